@@ -1,0 +1,31 @@
+"""The `fleetpipe` command line.
+
+Commands live in `pipeline/commands/<name>.py`, each with `register(app, bench_app,
+expert_app)`. They import heavy dependencies (ray, torch, mujoco, mlflow) inside the command
+body so that `fleetpipe --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
+                  no_args_is_help=True, pretty_exceptions_show_locals=False)
+bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet.", no_args_is_help=True)
+expert_app = typer.Typer(help="Train and evaluate the expert supervisors.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+app.add_typer(expert_app, name="expert")
+
+# One entry per module in pipeline/commands/.
+COMMAND_MODULES: list[str] = [
+    "bench_allocation",
+]
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(f"pipeline.commands.{_name}").register(app, bench_app, expert_app)
+
+
+if __name__ == "__main__":
+    app()
