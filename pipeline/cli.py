@@ -21,6 +21,7 @@ app.add_typer(expert_app, name="expert")
 # One entry per module in pipeline/commands/.
 COMMAND_MODULES: list[str] = [
     "bench_allocation",
+    "job",
 ]
 
 for _name in COMMAND_MODULES:

@@ -1,0 +1,45 @@
+"""`fleetpipe job`: run one job in this process (no Ray), for debugging and for scripts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
+    @app.command("job")
+    def job(
+        task: str = typer.Option(..., "--task", help="ball_balance | humanoid | anymal | allegro_hand"),
+        network: str = typer.Option(..., "--network", help="always | mixed_scarce | changing_scarce | ookla | 5g"),
+        policy: str = typer.Option(..., "--policy", help="random | fd | fe | ft | n_fd | n_asa | asa"),
+        seed: int = typer.Option(0, "--seed"),
+        out: Path = typer.Option(..., "--out", help="Folder for timeseries.parquet and summary.json."),
+        robots: int = typer.Option(100, "--robots", help="N robots."),
+        humans: int = typer.Option(5, "--humans", help="H humans."),
+        steps: int = typer.Option(10_000, "--steps", help="T fleet steps."),
+        t_T: int = typer.Option(5, "--t-T", help="Minimum intervention time (steps)."),
+        t_R: int = typer.Option(5, "--t-R", help="Hard-reset time (steps)."),
+        t_B: int = typer.Option(5, "--t-B", help="Failed-connection penalty (steps)."),
+        device: str = typer.Option("cpu", "--device", help="Learner device: cpu | cuda | auto."),
+        backend: str = typer.Option("cpu", "--backend", help="Physics backend: cpu | gpu."),
+        data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
+        overrides: str = typer.Option("{}", "--overrides", help="JSON object of overrides."),
+    ) -> None:
+        """Run one (task, network, policy, seed) job and print its final metrics."""
+        from workers.fleet import run_job
+
+        try:
+            extra = json.loads(overrides)
+        except json.JSONDecodeError as e:
+            raise typer.BadParameter(f"--overrides is not valid JSON: {e}") from e
+        spec = {
+            "task": task, "network": network, "policy": policy, "seed": seed,
+            "out_dir": str(out), "n_robots": robots, "n_humans": humans, "steps": steps,
+            "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
+            "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
+        }
+        summary = run_job(spec)
+        typer.echo(json.dumps({"job_id": summary["job_id"], **summary["final"],
+                               "wall_time_s": round(summary["wall_time_s"], 2)}, indent=2))

@@ -1,0 +1,313 @@
+"""One job of the paper: N robots learn from H humans through an allocation policy.
+
+`run_job(spec) -> summary` reads a plain dict (see `resolve_spec` for the fields and their
+defaults), runs SPEC section 2's fleet step T times and writes `timeseries.parquet` and
+`summary.json` into `spec["out_dir"]` atomically. Read top to bottom: setup, then the loop.
+
+Per step t (SPEC section 2):
+  1. robot policy actions a_i and signals u_i, r_i (and g_i for FT),
+  2-3. keep rule, then the allocation policy assigns released humans (links may fail),
+  4. blocked countdowns (inside the assignment object),
+  5. held+violating -> hard reset (t_R idle steps, then reset, no data); held -> expert
+     action and a human sample; violating and not held -> zero action, idle,
+  6. physics, episodes that end without violation reset by themselves,
+  7. the learner trains, 8. the step's counters are recorded.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.paths import CONFIGS, REPO_ROOT
+
+# Defaults of SPEC section 1; a spec may override any of them.
+JOB_DEFAULTS: dict[str, Any] = {
+    "n_robots": 100,
+    "n_humans": 5,
+    "steps": 10_000,
+    "t_T": 5,
+    "t_R": 5,
+    "t_B": 5,
+    "backend": "cpu",
+    "device": "cpu",
+    "threads": None,  # torch/MuJoCo threads; None = all cores
+    "data_dir": None,
+    "overrides": {},
+    "progress": None,  # None = a progress bar only on a terminal
+}
+REQUIRED = ("task", "network", "policy", "seed", "out_dir")
+
+
+def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    """Fill defaults and check the fields a job needs; raises ValueError naming the field."""
+    missing = [k for k in REQUIRED if k not in spec]
+    if missing:
+        raise ValueError(f"job spec is missing required field(s): {', '.join(missing)}")
+    resolved = {**JOB_DEFAULTS, **spec}
+    for key in ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B", "seed"):
+        value = resolved[key]
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"job spec field {key!r} must be an integer, got {value!r}")
+    if resolved["n_robots"] < 1 or resolved["steps"] < 1:
+        raise ValueError("job spec fields 'n_robots' and 'steps' must be >= 1")
+    if not 0 <= resolved["n_humans"] <= resolved["n_robots"]:
+        raise ValueError(
+            f"job spec field 'n_humans' must be in [0, n_robots={resolved['n_robots']}], "
+            f"got {resolved['n_humans']}"
+        )
+    for key in ("t_T", "t_R", "t_B"):
+        if resolved[key] < 0:
+            raise ValueError(f"job spec field {key!r} must be >= 0, got {resolved[key]}")
+    return resolved
+
+
+def job_id_of(spec: dict[str, Any]) -> str:
+    """A stable id from the fields that define the experiment (not where it is written)."""
+    keys = ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
+            "t_R", "t_B", "backend", "overrides")
+    canon = json.dumps({k: spec.get(k) for k in keys}, sort_keys=True, default=str)
+    digest = hashlib.sha256(canon.encode()).hexdigest()[:8]
+    return f"{spec['task']}-{spec['network']}-{spec['policy']}-s{spec['seed']}-{digest}"
+
+
+def load_policy_hyperparams(task: str, policy: str, overrides: dict[str, Any] | None) -> dict:
+    """Per-task hyperparameters of `policy` from configs/policies/<task>.yaml, then overrides."""
+    import yaml
+
+    path = CONFIGS / "policies" / f"{task}.yaml"
+    with open(path) as f:
+        table = yaml.safe_load(f) or {}
+    table = table.get("policies", table)
+    if policy not in table:
+        raise ValueError(f"{path} has no hyperparameters for policy {policy!r}")
+    return {**table[policy], **(overrides or {})}
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the code and of the libraries that decide the numbers."""
+    import mujoco
+    import torch
+
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "rev-parse", "HEAD"], capture_output=True,
+            text=True, timeout=5, check=False,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(REPO_ROOT), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=5, check=False,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = "", ""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        fleetpipe_version = version("fleetpipe")
+    except PackageNotFoundError:
+        fleetpipe_version = "unknown"
+    return {
+        "fleetpipe": fleetpipe_version,
+        "git_commit": commit + ("+dirty" if dirty else "") if commit else "unknown",
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "mujoco": mujoco.__version__,
+    }
+
+
+class _Timer:
+    """Accumulates wall time per part of the fleet step (for `fleetpipe bench fleet`)."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, part: str) -> None:
+        now = time.perf_counter()
+        self.totals[part] = self.totals.get(part, 0.0) + now - self._last
+        self._last = now
+
+
+def _progress(enabled: bool | None, total: int, label: str):
+    """A rich progress bar on a terminal, else a no-op advance function."""
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    if not enabled:
+        return None, lambda: None
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    bar = Progress("[bold]{task.description}", BarColumn(), MofNCompleteColumn(),
+                   TimeRemainingColumn(), transient=True)
+    handle = bar.add_task(label, total=total)
+    bar.start()
+    return bar, lambda: bar.advance(handle)
+
+
+def run_job(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one (task, network, policy, seed) job; returns the summary written to disk."""
+    import torch
+
+    from tasks import make_task
+    from tasks.demos import expert_demonstrations, noisy_transitions
+    from tasks.experts import load_expert
+    from workers.allocation import StepSignals, make_policy
+    from workers.assignment import HumanAssignment
+    from workers.learner import Learner, LearnerConfig
+    from workers.metrics import MetricsRecorder, final_metrics, write_json_atomic, \
+        write_parquet_atomic
+    from workers.networks import connect, make_network
+
+    started = time.perf_counter()
+    spec = resolve_spec(spec)
+    spec.setdefault("job_id", job_id_of(spec))
+    out_dir = Path(spec["out_dir"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    overrides = spec["overrides"] or {}
+    n, n_humans, steps = spec["n_robots"], spec["n_humans"], spec["steps"]
+    t_R = spec["t_R"]
+    if spec["threads"]:
+        torch.set_num_threads(int(spec["threads"]))
+    device = spec["device"]
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+
+    # Independent, reproducible random streams for each part of the job.
+    seeds = np.random.SeedSequence(spec["seed"]).spawn(5)
+    task_seed, net_seed, link_seed, policy_seed, learner_seed = (
+        int(s.generate_state(1)[0]) for s in seeds
+    )
+    env = make_task(spec["task"], n, seed=task_seed, backend=spec["backend"])
+    expert = load_expert(spec["task"], device=device)
+    network = make_network(spec["network"], n, seed=net_seed, total_steps=steps,
+                           data_dir=spec["data_dir"], **overrides.get("network", {}))
+    link_rng = np.random.default_rng(link_seed)
+    hyper = load_policy_hyperparams(spec["task"], spec["policy"], overrides.get("policy"))
+    policy = make_policy(spec["policy"], hyper, n_robots=n, n_humans=n_humans,
+                         initial_p=network.initial_p, rng=np.random.default_rng(policy_seed),
+                         total_steps=steps)
+    uses_goal = spec["policy"] == "ft"
+    learner = Learner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
+                      LearnerConfig(**overrides.get("learner", {})), device=device,
+                      seed=learner_seed, goal_critic=uses_goal)
+    demo_obs, demo_act = expert_demonstrations(spec["task"])
+    learner.pretrain(demo_obs, demo_act)
+    if learner.config.critic_pretrain_steps > 0:
+        learner.pretrain_critic(*noisy_transitions(spec["task"]))
+
+    assignment = HumanAssignment(n_humans, n, spec["t_T"], spec["t_B"])
+    recorder = MetricsRecorder(steps)
+    timer = _Timer()
+    obs = env.reset(None)
+    violating = np.zeros(n, dtype=bool)  # sticky flag, cleared only by a reset
+    reset_countdown = np.zeros(n, dtype=np.int64)  # > 0: idling in a hard reset
+    setup_s = time.perf_counter() - started
+    bar, advance = _progress(spec["progress"], steps, spec["job_id"])
+
+    try:
+        timer.lap("setup")
+        for t in range(steps):
+            # 1. Robot policy and allocation signals.
+            actions, uncertainty = learner.act(obs)
+            risk = learner.risk(obs, actions)
+            goal_risk = learner.goal_risk(obs, actions) if uses_goal else None
+            timer.lap("policy")
+
+            # 2-4. Keep rule, assignment of released humans, blocked countdowns.
+            in_hard_reset = reset_countdown > 0
+            assignment.begin_step(in_hard_reset)
+            p_now = network.p(t)
+            signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk,
+                                  goal_risk=goal_risk, violating=violating, states=obs,
+                                  actions=actions, p_now=p_now)
+            policy.allocate(signals, assignment,
+                            lambda j, p=p_now: bool(connect(link_rng, p[j])))
+            held = assignment.robot_held()
+            effort = assignment.end_step()
+            timer.lap("allocation")
+
+            # 5. What each robot does this step.
+            new_hard_reset = held & violating & ~in_hard_reset
+            reset_countdown[new_hard_reset] = t_R
+            waiting = violating & ~held
+            idle = (reset_countdown > 0) | new_hard_reset | waiting
+            human = held & ~violating & ~in_hard_reset
+            if human.any():
+                human_actions = expert(obs[human])
+                actions[human] = human_actions
+                learner.add_human_data(obs[human], human_actions)
+            actions[idle] = 0.0
+            timer.lap("expert")
+
+            # 6. Physics; a robot whose hard reset is over resets now.
+            result = env.step(actions)
+            timer.lap("physics")
+            acting = ~violating & ~idle  # transitions that carry information
+            new_violation = result.violation & ~violating
+            if acting.any():
+                learner.add_transitions(obs[acting], actions[acting],
+                                        new_violation[acting], result.obs[acting],
+                                        (result.done | new_violation)[acting],
+                                        result.success[acting])
+            violating = violating | result.violation
+            reset_countdown[reset_countdown > 0] -= 1
+            finished_hard_reset = new_hard_reset | in_hard_reset
+            finished_hard_reset &= reset_countdown == 0
+            auto_reset = result.done & ~violating
+            to_reset = finished_hard_reset | auto_reset
+            obs = result.obs
+            if to_reset.any():
+                obs = env.reset(to_reset)
+                violating[to_reset] = False
+            timer.lap("physics")
+
+            # 7. Learning.
+            learner.update()
+            timer.lap("learning")
+
+            # 8. The step's record.
+            recorder.record(
+                t,
+                successes=int(result.success.sum()),
+                violations=int(new_violation.sum()),
+                hard_resets=int(new_hard_reset.sum()),
+                idle=int(idle.sum()),
+                human_effort=effort.effort,
+                attempts=effort.attempts,
+                failed_attempts=effort.failures,
+                reward=float(result.reward[~idle].sum()),
+                switches=effort.switches,
+            )
+            advance()
+            timer.lap("metrics")
+    finally:
+        if bar is not None:
+            bar.stop()
+
+    frame = recorder.to_frame()
+    write_parquet_atomic(frame, out_dir / "timeseries.parquet")
+    wall = time.perf_counter() - started
+    summary = {
+        "job_id": spec["job_id"],
+        "spec": {k: v for k, v in spec.items() if k != "progress"},
+        "policy_hyperparams": hyper,
+        "learner_config": learner.config_dict(),
+        "final": final_metrics(frame),
+        "versions": library_versions(),
+        "host": platform.node(),
+        "pid": os.getpid(),
+        "setup_s": setup_s,
+        "wall_time_s": wall,
+        "timing_s": timer.totals,
+    }
+    write_json_atomic(summary, out_dir / "summary.json")
+    return summary
