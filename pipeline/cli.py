@@ -22,6 +22,7 @@ app.add_typer(expert_app, name="expert")
 COMMAND_MODULES: list[str] = [
     "bench_allocation",
     "job",
+    "bench_fleet",
 ]
 
 for _name in COMMAND_MODULES:

@@ -1,0 +1,75 @@
+"""Robot-steps per second of a full job next to raw physics, and where the time goes.
+
+A full job = physics + robot policy and signals + allocation + expert + learning + metrics,
+timed by `run_job` itself (`summary["timing_s"]`). Raw physics steps the same task with
+uniform random actions and no learner. Both run in this process, one after the other.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+
+import numpy as np
+
+
+def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
+                     seed: int = 0) -> float:
+    """Robot-steps per second of the task's backend alone (random actions, auto-resets)."""
+    from tasks import make_task
+
+    env = make_task(task, robots, seed=seed, backend=backend)
+    rng = np.random.default_rng(seed)
+    env.reset(None)
+    low, high = env.action_low, env.action_high
+    actions = rng.uniform(low, high, size=(steps, robots, env.act_dim)).astype(np.float32)
+    start = time.perf_counter()
+    for t in range(steps):
+        result = env.step(actions[t])
+        finished = result.done | result.violation
+        if finished.any():
+            env.reset(finished)
+    return robots * steps / (time.perf_counter() - start)
+
+
+def run(task: str, robots: int, humans: int, steps: int, policy: str, network: str,
+        device: str, json_out: bool) -> dict:
+    """Time one job and raw physics; print a table (or one JSON object) and return it."""
+    from workers.fleet import run_job
+
+    with tempfile.TemporaryDirectory() as out:
+        summary = run_job({"task": task, "network": network, "policy": policy, "seed": 0,
+                           "n_robots": robots, "n_humans": humans, "steps": steps,
+                           "device": device, "out_dir": out, "progress": False})
+    timing = summary["timing_s"]
+    loop_s = sum(v for k, v in timing.items() if k != "setup")
+    physics = raw_physics_rate(task, robots, steps)
+    result = {
+        "task": task, "robots": robots, "humans": humans, "steps": steps,
+        "policy": policy, "network": network,
+        "job_robot_steps_per_s": robots * steps / loop_s,
+        "raw_physics_robot_steps_per_s": physics,
+        "setup_s": timing.get("setup", 0.0),
+        "share": {k: v / loop_s for k, v in timing.items() if k != "setup"},
+        "ms_per_step": {k: 1e3 * v / steps for k, v in timing.items() if k != "setup"},
+    }
+    if json_out:
+        print(json.dumps(result))
+        return result
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"fleet step, {task}, N={robots}, H={humans}, T={steps}, {policy}")
+    table.add_column("part")
+    table.add_column("ms / step", justify="right")
+    table.add_column("share", justify="right")
+    for part, share in sorted(result["share"].items(), key=lambda kv: -kv[1]):
+        table.add_row(part, f"{result['ms_per_step'][part]:.3f}", f"{100 * share:.1f}%")
+    console = Console()
+    console.print(table)
+    console.print(f"full job: {result['job_robot_steps_per_s']:,.0f} robot-steps/s; "
+                  f"raw physics: {physics:,.0f} robot-steps/s "
+                  f"(ratio {physics / result['job_robot_steps_per_s']:.1f}x); "
+                  f"setup {result['setup_s']:.1f} s")
+    return result
