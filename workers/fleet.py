@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from pipeline.paths import CONFIGS, REPO_ROOT
 
@@ -153,6 +154,104 @@ def _progress(enabled: bool | None, total: int, label: str):
     return bar, lambda: bar.advance(handle)
 
 
+def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, t_R: int,
+              link_rng: np.random.Generator, uses_goal: bool = False,
+              timer: _Timer | None = None, on_step=None) -> pd.DataFrame:
+    """The fleet loop of SPEC section 2 over `steps` steps; returns the per-step frame.
+
+    env: a task env (`reset(mask)`, `step(actions)`); expert: obs (k,D) -> actions (k,A);
+    learner: `workers.learner.Learner`; network: `Network` (p(t)); policy: an allocation
+    `Policy`; assignment: a fresh `HumanAssignment`. All state lives in local arrays.
+    """
+    from workers.allocation import StepSignals
+    from workers.metrics import MetricsRecorder
+    from workers.networks import connect
+
+    timer = timer or _Timer()
+    n = env.n
+    recorder = MetricsRecorder(steps)
+    obs = env.reset(None)
+    violating = np.zeros(n, dtype=bool)  # sticky flag, cleared only by a reset
+    reset_countdown = np.zeros(n, dtype=np.int64)  # > 0: idling in a hard reset
+    timer.lap("setup")
+    for t in range(steps):
+        # 1. Robot policy and allocation signals.
+        actions, uncertainty = learner.act(obs)
+        risk = learner.risk(obs, actions)
+        goal_risk = learner.goal_risk(obs, actions) if uses_goal else None
+        timer.lap("policy")
+
+        # 2-4. Keep rule, assignment of released humans, blocked countdowns.
+        in_hard_reset = reset_countdown > 0
+        assignment.begin_step(in_hard_reset)
+        p_now = network.p(t)
+        signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk,
+                              goal_risk=goal_risk, violating=violating, states=obs,
+                              actions=actions, p_now=p_now)
+        policy.allocate(signals, assignment,
+                        lambda j, p=p_now: bool(connect(link_rng, p[j])))
+        held = assignment.robot_held()
+        effort = assignment.end_step()
+        timer.lap("allocation")
+
+        # 5. What each robot does this step.
+        new_hard_reset = held & violating & ~in_hard_reset
+        reset_countdown[new_hard_reset] = t_R
+        waiting = violating & ~held
+        idle = (reset_countdown > 0) | new_hard_reset | waiting
+        human = held & ~violating & ~in_hard_reset
+        if human.any():
+            human_actions = expert(obs[human])
+            actions[human] = human_actions
+            learner.add_human_data(obs[human], human_actions)
+        actions[idle] = 0.0
+        timer.lap("expert")
+
+        # 6. Physics; a robot whose hard reset is over resets now.
+        result = env.step(actions)
+        timer.lap("physics")
+        acting = ~violating & ~idle  # transitions that carry information
+        new_violation = result.violation & ~violating
+        if acting.any():
+            learner.add_transitions(obs[acting], actions[acting],
+                                    new_violation[acting], result.obs[acting],
+                                    (result.done | new_violation)[acting],
+                                    result.success[acting])
+        violating = violating | result.violation
+        reset_countdown[reset_countdown > 0] -= 1
+        finished_hard_reset = new_hard_reset | in_hard_reset
+        finished_hard_reset &= reset_countdown == 0
+        auto_reset = result.done & ~violating
+        to_reset = finished_hard_reset | auto_reset
+        obs = result.obs
+        if to_reset.any():
+            obs = env.reset(to_reset)
+            violating[to_reset] = False
+        timer.lap("physics")
+
+        # 7. Learning.
+        learner.update()
+        timer.lap("learning")
+
+        # 8. The step's record.
+        recorder.record(
+            t,
+            successes=int(result.success.sum()),
+            violations=int(new_violation.sum()),
+            hard_resets=int(new_hard_reset.sum()),
+            idle=int(idle.sum()),
+            human_effort=effort.effort,
+            attempts=effort.attempts,
+            failed_attempts=effort.failures,
+            reward=float(result.reward[~idle].sum()),
+            switches=effort.switches,
+        )
+        if on_step is not None:
+            on_step()
+        timer.lap("metrics")
+    return recorder.to_frame()
+
+
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one (task, network, policy, seed) job; returns the summary written to disk."""
     import torch
@@ -160,12 +259,11 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     from tasks import make_task
     from tasks.demos import expert_demonstrations, noisy_transitions
     from tasks.experts import load_expert
-    from workers.allocation import StepSignals, make_policy
+    from workers.allocation import make_policy
     from workers.assignment import HumanAssignment
     from workers.learner import Learner, LearnerConfig
-    from workers.metrics import MetricsRecorder, final_metrics, write_json_atomic, \
-        write_parquet_atomic
-    from workers.networks import connect, make_network
+    from workers.metrics import final_metrics, write_json_atomic, write_parquet_atomic
+    from workers.networks import make_network
 
     started = time.perf_counter()
     spec = resolve_spec(spec)
@@ -174,7 +272,6 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     overrides = spec["overrides"] or {}
     n, n_humans, steps = spec["n_robots"], spec["n_humans"], spec["steps"]
-    t_R = spec["t_R"]
     if spec["threads"]:
         torch.set_num_threads(int(spec["threads"]))
     device = spec["device"]
@@ -205,95 +302,16 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
         learner.pretrain_critic(*noisy_transitions(spec["task"]))
 
     assignment = HumanAssignment(n_humans, n, spec["t_T"], spec["t_B"])
-    recorder = MetricsRecorder(steps)
-    timer = _Timer()
-    obs = env.reset(None)
-    violating = np.zeros(n, dtype=bool)  # sticky flag, cleared only by a reset
-    reset_countdown = np.zeros(n, dtype=np.int64)  # > 0: idling in a hard reset
     setup_s = time.perf_counter() - started
     bar, advance = _progress(spec["progress"], steps, spec["job_id"])
-
+    timer = _Timer()
     try:
-        timer.lap("setup")
-        for t in range(steps):
-            # 1. Robot policy and allocation signals.
-            actions, uncertainty = learner.act(obs)
-            risk = learner.risk(obs, actions)
-            goal_risk = learner.goal_risk(obs, actions) if uses_goal else None
-            timer.lap("policy")
-
-            # 2-4. Keep rule, assignment of released humans, blocked countdowns.
-            in_hard_reset = reset_countdown > 0
-            assignment.begin_step(in_hard_reset)
-            p_now = network.p(t)
-            signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk,
-                                  goal_risk=goal_risk, violating=violating, states=obs,
-                                  actions=actions, p_now=p_now)
-            policy.allocate(signals, assignment,
-                            lambda j, p=p_now: bool(connect(link_rng, p[j])))
-            held = assignment.robot_held()
-            effort = assignment.end_step()
-            timer.lap("allocation")
-
-            # 5. What each robot does this step.
-            new_hard_reset = held & violating & ~in_hard_reset
-            reset_countdown[new_hard_reset] = t_R
-            waiting = violating & ~held
-            idle = (reset_countdown > 0) | new_hard_reset | waiting
-            human = held & ~violating & ~in_hard_reset
-            if human.any():
-                human_actions = expert(obs[human])
-                actions[human] = human_actions
-                learner.add_human_data(obs[human], human_actions)
-            actions[idle] = 0.0
-            timer.lap("expert")
-
-            # 6. Physics; a robot whose hard reset is over resets now.
-            result = env.step(actions)
-            timer.lap("physics")
-            acting = ~violating & ~idle  # transitions that carry information
-            new_violation = result.violation & ~violating
-            if acting.any():
-                learner.add_transitions(obs[acting], actions[acting],
-                                        new_violation[acting], result.obs[acting],
-                                        (result.done | new_violation)[acting],
-                                        result.success[acting])
-            violating = violating | result.violation
-            reset_countdown[reset_countdown > 0] -= 1
-            finished_hard_reset = new_hard_reset | in_hard_reset
-            finished_hard_reset &= reset_countdown == 0
-            auto_reset = result.done & ~violating
-            to_reset = finished_hard_reset | auto_reset
-            obs = result.obs
-            if to_reset.any():
-                obs = env.reset(to_reset)
-                violating[to_reset] = False
-            timer.lap("physics")
-
-            # 7. Learning.
-            learner.update()
-            timer.lap("learning")
-
-            # 8. The step's record.
-            recorder.record(
-                t,
-                successes=int(result.success.sum()),
-                violations=int(new_violation.sum()),
-                hard_resets=int(new_hard_reset.sum()),
-                idle=int(idle.sum()),
-                human_effort=effort.effort,
-                attempts=effort.attempts,
-                failed_attempts=effort.failures,
-                reward=float(result.reward[~idle].sum()),
-                switches=effort.switches,
-            )
-            advance()
-            timer.lap("metrics")
+        frame = run_fleet(env, expert, learner, network, policy, assignment, steps=steps,
+                          t_R=spec["t_R"], link_rng=link_rng, uses_goal=uses_goal,
+                          timer=timer, on_step=advance)
     finally:
         if bar is not None:
             bar.stop()
-
-    frame = recorder.to_frame()
     write_parquet_atomic(frame, out_dir / "timeseries.parquet")
     wall = time.perf_counter() - started
     summary = {
