@@ -23,6 +23,7 @@ COMMAND_MODULES: list[str] = [
     "bench_allocation",
     "job",
     "bench_fleet",
+    "networks",
 ]
 
 for _name in COMMAND_MODULES:
