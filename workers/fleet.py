@@ -169,7 +169,7 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
 
     timer = timer or _Timer()
     n = env.n
-    recorder = MetricsRecorder(steps)
+    recorder = MetricsRecorder(steps, n_humans=assignment.n_humans, n_robots=n)  # Eq. 3 factor
     obs = env.reset(None)
     violating = np.zeros(n, dtype=bool)  # sticky flag, cleared only by a reset
     reset_countdown = np.zeros(n, dtype=np.int64)  # > 0: idling in a hard reset
