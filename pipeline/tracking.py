@@ -1,0 +1,490 @@
+"""MLflow tracking of a sweep: one parent run per sweep folder, one nested run per job.
+
+Only the sweep driver writes here (workers never import MLflow). Everything a run holds is
+already on disk (the job's Parquet and summary.json), so tracking is best effort: a store
+that is down or locked never fails a job or the sweep. `log_job` catches the error, warns
+once per store, writes `jobs/<job_id>/tracking_pending.json`, and `fleetpipe sync SWEEP`
+(`sync_sweep`) later logs every finished job that has no FINISHED run under the sweep's
+parent run. Runs are found by their `job_id` tag, so syncing twice never duplicates a run.
+
+What a job run holds:
+- params: task, network, policy, seed, n_robots, n_humans, steps, t_T, t_R, t_B and the
+  overrides flattened to `overrides.<a>.<b>`;
+- metrics: the summary's final values (`rohe`, `cumulative_success`, ...), `wall_time_s`,
+  and the curves `curve/rohe`, `curve/cum_successes` at ~100 steps (logged with step=);
+- tags: job_id, sweep, sweep_dir, status (finished | failed), kind=job,
+  mlflow.parentRunId (the nesting), git_commit;
+- artifacts: timeseries.parquet and summary.json.
+All params, metrics and tags go through `MlflowClient.log_batch` (chunked to MLflow's
+per-request limits). `import mlflow` costs about a second, so it happens inside functions.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import warnings
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit, urlunsplit
+
+import numpy as np
+
+from pipeline.paths import ARTIFACTS
+
+EXPERIMENT_NAME = "fleetpipe"
+CURVE_POINTS = 100  # points per logged curve
+CURVES = ("rohe", "cum_successes")  # Parquet columns logged as curves
+SPEC_PARAMS = ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
+               "t_R", "t_B", "backend")
+DONE_MARKER = "tracking.json"
+PENDING_MARKER = "tracking_pending.json"
+RETRY_AFTER_S = 60.0  # after a failure, skip the store for this long (no stall per job)
+# MLflow's per-request limits for log_batch.
+_MAX_PARAMS, _MAX_TAGS, _MAX_METRICS, _MAX_ENTITIES = 100, 100, 1000, 1000
+# Short HTTP timeouts for remote stores, unless the user set them (MLflow's default is 120 s
+# with 7 retries, which would stall the driver for minutes per job on a dead server).
+_HTTP_ENV_DEFAULTS = {"MLFLOW_HTTP_REQUEST_TIMEOUT": "10", "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1",
+                      "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+
+_down_until: dict[str, float] = {}  # tracking uri -> monotonic time before which we skip it
+_warned: set[str] = set()
+_clients: dict[str, Any] = {}
+_parents: dict[str, tuple[str, str]] = {}  # parent run id -> (experiment id, sweep name)
+
+
+class TrackingWarning(UserWarning):
+    """The tracking store could not be written; results are safe on disk, sync later."""
+
+
+def default_tracking_uri() -> str:
+    """`sqlite:///<repo>/artifacts/mlflow.db` (MLflow 3 has no file store)."""
+    return f"sqlite:///{ARTIFACTS / 'mlflow.db'}"
+
+
+def resolve_tracking_uri(tracking_uri: str | None) -> str:
+    """The given URI, or the default sqlite store (whose folder is created)."""
+    if tracking_uri:
+        return str(tracking_uri)
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    return default_tracking_uri()
+
+
+def redact(uri: str) -> str:
+    """The URI without a password (safe to print and to write into marker files)."""
+    parts = urlsplit(uri)
+    if parts.password is None:
+        return uri
+    netloc = f"{parts.username}:***@{parts.hostname}" + (f":{parts.port}" if parts.port else "")
+    return urlunsplit(parts._replace(netloc=netloc))
+
+
+def _sqlite_path(uri: str) -> Path | None:
+    """The database file of a sqlite:/// URI, None for other stores."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    return Path(uri[len("sqlite:///"):])
+
+
+def _client(uri: str) -> Any:
+    """A cached MlflowClient for `uri` (imports mlflow on first use)."""
+    if uri not in _clients:
+        if uri.startswith(("http://", "https://")):
+            for key, value in _HTTP_ENV_DEFAULTS.items():
+                os.environ.setdefault(key, value)
+        db = _sqlite_path(uri)
+        if db is not None and not db.parent.is_dir():
+            # SQLAlchemy would say only "unable to open database file".
+            raise FileNotFoundError(f"folder of the sqlite tracking store does not exist: {db}")
+        from mlflow.tracking import MlflowClient
+
+        _clients[uri] = MlflowClient(tracking_uri=uri)
+    return _clients[uri]
+
+
+def _experiment_id(client: Any, uri: str) -> str:
+    """The id of the `fleetpipe` experiment, created on first use. For a sqlite store the
+    artifacts go beside the database (MLflow would otherwise use ./mlruns of the cwd)."""
+    experiment = client.get_experiment_by_name(EXPERIMENT_NAME)
+    if experiment is not None:
+        return experiment.experiment_id
+    db = _sqlite_path(uri)
+    location = (db.parent / "mlflow-artifacts").resolve().as_uri() if db is not None else None
+    try:
+        return client.create_experiment(EXPERIMENT_NAME, artifact_location=location)
+    except Exception:
+        # Another process may have created it between our two calls.
+        experiment = client.get_experiment_by_name(EXPERIMENT_NAME)
+        if experiment is None:
+            raise
+        return experiment.experiment_id
+
+
+def _search_all(client: Any, experiment_id: str, filter_string: str) -> Iterator[Any]:
+    """Every active run matching `filter_string`, over all result pages."""
+    token = None
+    while True:
+        page = client.search_runs([experiment_id], filter_string=filter_string,
+                                  max_results=1000, page_token=token)
+        yield from page
+        token = page.token
+        if not token:
+            return
+
+
+def _quoted(value: str) -> str:
+    """`value` as a filter-string literal; ids and paths with quotes are refused (MLflow's
+    filter grammar has no reliable escape)."""
+    if "'" in value:
+        raise ValueError(f"cannot search MLflow for a value containing a quote: {value!r}")
+    return f"'{value}'"
+
+
+def flatten(mapping: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested dicts to one level with dotted keys: {"a": {"b": 1}} -> {"a.b": 1}."""
+    flat: dict[str, Any] = {}
+    for key in sorted(mapping):
+        value = mapping[key]
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def job_params(spec: Mapping[str, Any]) -> dict[str, str]:
+    """The run's params: the experiment-defining spec fields and the flattened overrides
+    (where the job ran, e.g. out_dir or device, is not a param)."""
+    params = {k: spec[k] for k in SPEC_PARAMS if k in spec}
+    params.update(flatten(spec.get("overrides") or {}, "overrides."))
+    return {k: _param_value(v) for k, v in params.items()}
+
+
+def _param_value(value: Any) -> str:
+    text = value if isinstance(value, str) else json.dumps(value, sort_keys=True, default=str)
+    return text[:6000]  # MLflow's limit on a param value
+
+
+def downsample_indices(n_rows: int, points: int = CURVE_POINTS) -> np.ndarray:
+    """Up to `points` row indices spread evenly over 0 .. n_rows-1, always including the
+    last row (so the curve ends on the final value). Shape (k,), k <= points, increasing."""
+    if n_rows <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.linspace(0, n_rows - 1, min(points, n_rows)).round().astype(np.int64))
+
+
+def _final_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
+    metrics: dict[str, float] = {}
+    for key, value in (summary.get("final") or {}).items():
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            metrics[key] = float(value)
+    if isinstance(summary.get("wall_time_s"), int | float):
+        metrics["wall_time_s"] = float(summary["wall_time_s"])
+    return metrics
+
+
+def _log_batches(client: Any, run_id: str, params: list, metrics: list, tags: list) -> None:
+    """Everything in as few log_batch calls as MLflow's per-request limits allow."""
+    while params or metrics or tags:
+        p, params = params[:_MAX_PARAMS], params[_MAX_PARAMS:]
+        t, tags = tags[:_MAX_TAGS], tags[_MAX_TAGS:]
+        room = min(_MAX_METRICS, _MAX_ENTITIES - len(p) - len(t))
+        m, metrics = metrics[:room], metrics[room:]
+        client.log_batch(run_id, metrics=m, params=p, tags=t)
+
+
+def _job_dir(parquet_path: str | os.PathLike) -> Path:
+    return Path(parquet_path).parent
+
+
+def _sweep_dir_of(parquet_path: str | os.PathLike) -> Path:
+    """SWEEP from SWEEP/jobs/<job_id>/timeseries.parquet."""
+    return Path(parquet_path).resolve().parents[2]
+
+
+def _write_marker(path: Path, payload: dict[str, Any]) -> None:
+    """Atomic JSON write (temp file + rename) of a tracking marker."""
+    from workers.metrics import write_json_atomic
+
+    write_json_atomic(payload, path)
+
+
+def _find_parent(client: Any, experiment_id: str, sweep_dir: Path) -> Any | None:
+    key = str(sweep_dir.resolve())
+    for run in _search_all(client, experiment_id, "tags.kind = 'sweep'"):
+        if run.data.tags.get("sweep_dir") == key:
+            return run
+    return None
+
+
+def _ensure_parent(uri: str, sweep_dir: Path, sweep_name: str | None,
+                   params: Mapping[str, Any] | None = None,
+                   mark_running: bool = True) -> tuple[str, bool]:
+    """Find or create the parent run of `sweep_dir`; raises on store errors.
+    Returns (run id, whether it was created now)."""
+    client = _client(uri)
+    experiment_id = _experiment_id(client, uri)
+    run = _find_parent(client, experiment_id, sweep_dir)
+    created = run is None
+    if run is not None:
+        run_id = run.info.run_id
+        name = run.data.tags.get("sweep", sweep_name or sweep_dir.name)
+        if mark_running and run.info.status != "RUNNING":
+            client.update_run(run_id, status="RUNNING")
+    else:
+        from mlflow.entities import Param
+
+        name = sweep_name or sweep_dir.name
+        run = client.create_run(experiment_id, run_name=name, tags={
+            "kind": "sweep", "sweep": name, "sweep_dir": str(sweep_dir.resolve())})
+        run_id = run.info.run_id
+        flat = {k: _param_value(v) for k, v in flatten(params or {}).items()}
+        _log_batches(client, run_id, [Param(k, v) for k, v in flat.items()], [], [])
+    _parents[run_id] = (experiment_id, name)
+    return run_id, created
+
+
+def _parent_info(client: Any, parent_run_id: str) -> tuple[str, str]:
+    if parent_run_id not in _parents:
+        run = client.get_run(parent_run_id)
+        _parents[parent_run_id] = (run.info.experiment_id, run.data.tags.get("sweep", ""))
+    return _parents[parent_run_id]
+
+
+def _children(client: Any, experiment_id: str, parent_run_id: str,
+              job_id: str | None = None) -> list[Any]:
+    query = f"tags.`mlflow.parentRunId` = {_quoted(parent_run_id)}"
+    if job_id is not None:
+        query += f" and tags.job_id = {_quoted(job_id)}"
+    return list(_search_all(client, experiment_id, query))
+
+
+def _log_job_strict(uri: str, parent_run_id: str, job_id: str, spec: Mapping[str, Any],
+                    summary: Mapping[str, Any] | None, parquet_path: str | os.PathLike,
+                    error: str | None = None) -> str:
+    """Log one job run under `parent_run_id`, replacing any earlier run of the same job id
+    (a rerun, or a log cut off half way). Raises on store errors. Returns the run id."""
+    from mlflow.entities import Metric, Param, RunTag
+
+    client = _client(uri)
+    experiment_id, sweep_name = _parent_info(client, parent_run_id)
+    for old in _children(client, experiment_id, parent_run_id, job_id):
+        client.delete_run(old.info.run_id)
+    status = "finished" if summary is not None else "failed"
+    versions = (summary or {}).get("versions") or {}
+    run = client.create_run(experiment_id, run_name=job_id, tags={
+        "mlflow.parentRunId": parent_run_id, "kind": "job", "job_id": job_id,
+        "sweep": sweep_name, "status": status})
+    run_id = run.info.run_id
+
+    now_ms = int(time.time() * 1000)
+    metrics = []
+    if summary is not None:
+        last_step = int((summary.get("spec") or spec).get("steps", 0)) - 1
+        metrics = [Metric(k, v, now_ms, max(last_step, 0))
+                   for k, v in sorted(_final_metrics(summary).items())]
+        metrics += _curve_metrics(Path(parquet_path), now_ms)
+    tags = [RunTag("sweep_dir", str(_sweep_dir_of(parquet_path)))]
+    if versions.get("git_commit"):
+        tags.append(RunTag("git_commit", str(versions["git_commit"])))
+    if error:
+        tags.append(RunTag("error", error[-5000:]))
+    params = [Param(k, v) for k, v in sorted(job_params(spec).items())]
+    _log_batches(client, run_id, params, metrics, tags)
+
+    job_dir = _job_dir(parquet_path)
+    for name in ("timeseries.parquet", "summary.json"):
+        if (job_dir / name).is_file():
+            client.log_artifact(run_id, str(job_dir / name))
+    client.set_terminated(run_id, "FINISHED" if summary is not None else "FAILED")
+    return run_id
+
+
+def _curve_metrics(parquet_path: Path, now_ms: int) -> list:
+    """`curve/<column>` metrics at ~CURVE_POINTS steps of the job's timeseries."""
+    import pyarrow.parquet as pq
+    from mlflow.entities import Metric
+
+    table = pq.read_table(parquet_path, columns=["step", *CURVES])
+    steps = table.column("step").to_numpy()
+    rows = downsample_indices(len(steps))
+    metrics = []
+    for column in CURVES:
+        values = table.column(column).to_numpy().astype(np.float64)
+        metrics += [Metric(f"curve/{column}", float(values[i]), now_ms, int(steps[i]))
+                    for i in rows if math.isfinite(values[i])]
+    return metrics
+
+
+def _store_down(uri: str, exc: BaseException) -> None:
+    """Warn once per store and skip it for RETRY_AFTER_S seconds."""
+    _down_until[uri] = time.monotonic() + RETRY_AFTER_S
+    if uri not in _warned:
+        _warned.add(uri)
+        warnings.warn(f"MLflow tracking store {redact(uri)} failed ({type(exc).__name__}: "
+                      f"{exc}); results stay in the sweep folder, run `fleetpipe sync SWEEP` "
+                      "to log them later", TrackingWarning, stacklevel=3)
+
+
+def _skipping(uri: str) -> bool:
+    return time.monotonic() < _down_until.get(uri, 0.0)
+
+
+def start_sweep(tracking_uri: str | None, sweep_dir: str | os.PathLike, sweep_name: str,
+                params: Mapping[str, Any] | None = None) -> str | None:
+    """Find or create the sweep's parent run (one per sweep folder) and mark it RUNNING.
+
+    `params` (e.g. the config path and job count; nested dicts are flattened) are logged
+    when the run is created. Returns the parent run id, or None when the store is
+    unreachable (warned once; never raises)."""
+    uri = resolve_tracking_uri(tracking_uri)
+    if _skipping(uri):
+        return None
+    try:
+        return _ensure_parent(uri, Path(sweep_dir), sweep_name, params)[0]
+    except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
+        _store_down(uri, exc)
+        return None
+
+
+def log_job(tracking_uri: str | None, sweep_run_id: str | None, job_id: str,
+            spec: Mapping[str, Any], summary: Mapping[str, Any] | None,
+            parquet_path: str | os.PathLike, error: str | None = None) -> str | None:
+    """Log one job as a nested run of the sweep's parent run; never raises.
+
+    `parquet_path` is SWEEP/jobs/<job_id>/timeseries.parquet (the markers go beside it);
+    `sweep_run_id` None means: find or create the parent from SWEEP. `summary` None logs a
+    FAILED run (params and the `error` tag only). On success writes `tracking.json`
+    {tracking_uri, run_id, parent_run_id} in the job folder and removes
+    `tracking_pending.json`; on failure writes `tracking_pending.json` {tracking_uri, error}
+    for `sync_sweep`. Returns the run id, or None when nothing was logged."""
+    uri = resolve_tracking_uri(tracking_uri)
+    job_dir = _job_dir(parquet_path)
+    try:
+        if _skipping(uri):
+            raise ConnectionError("store failed recently; skipped until the retry interval")
+        parent = sweep_run_id or _ensure_parent(uri, _sweep_dir_of(parquet_path), None)[0]
+        run_id = _log_job_strict(uri, parent, job_id, spec, summary, parquet_path, error)
+    except Exception as exc:  # noqa: BLE001 - tracking must never fail a job or the sweep
+        if not _skipping(uri):
+            _store_down(uri, exc)
+        try:
+            _write_marker(job_dir / PENDING_MARKER, {
+                "tracking_uri": redact(uri), "job_id": job_id,
+                "error": f"{type(exc).__name__}: {exc}"[:2000], "time": time.time()})
+        except OSError as marker_exc:
+            warnings.warn(f"could not write {job_dir / PENDING_MARKER}: {marker_exc}",
+                          TrackingWarning, stacklevel=2)
+        return None
+    _mark_logged(job_dir, uri, run_id, parent)
+    return run_id
+
+
+def _mark_logged(job_dir: Path, uri: str, run_id: str, parent_run_id: str) -> None:
+    try:
+        _write_marker(job_dir / DONE_MARKER, {"tracking_uri": redact(uri), "run_id": run_id,
+                                              "parent_run_id": parent_run_id})
+        (job_dir / PENDING_MARKER).unlink(missing_ok=True)
+    except OSError as exc:
+        warnings.warn(f"could not write tracking marker in {job_dir}: {exc}", TrackingWarning,
+                      stacklevel=2)
+
+
+def finish_sweep(tracking_uri: str | None, sweep_run_id: str | None,
+                 status: str = "FINISHED", metrics: Mapping[str, float] | None = None) -> None:
+    """Close the parent run (status FINISHED, FAILED or KILLED), logging `metrics` (e.g. job
+    counts) first. Never raises; does nothing for a None run id."""
+    if sweep_run_id is None:
+        return
+    uri = resolve_tracking_uri(tracking_uri)
+    if _skipping(uri):
+        return
+    try:
+        from mlflow.entities import Metric
+
+        client = _client(uri)
+        now_ms = int(time.time() * 1000)
+        entries = [Metric(k, float(v), now_ms, 0) for k, v in sorted((metrics or {}).items())]
+        _log_batches(client, sweep_run_id, [], entries, [])
+        client.set_terminated(sweep_run_id, status)
+    except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
+        _store_down(uri, exc)
+
+
+def finished_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any]]]:
+    """(job_id, parquet path, summary) of every finished job in SWEEP/jobs, sorted by id.
+    A job is finished when its summary.json parses and its timeseries.parquet exists."""
+    out = []
+    jobs = Path(sweep_dir, "jobs")
+    for job_dir in sorted(p for p in jobs.iterdir() if p.is_dir()) if jobs.is_dir() else ():
+        parquet, summary_path = job_dir / "timeseries.parquet", job_dir / "summary.json"
+        if not (parquet.is_file() and summary_path.is_file()):
+            continue
+        try:
+            summary = json.loads(summary_path.read_text())
+        except (OSError, ValueError):
+            continue
+        out.append((str(summary.get("job_id", job_dir.name)), parquet, summary))
+    return out
+
+
+def pending_jobs(sweep_dir: str | os.PathLike) -> list[str]:
+    """Job ids in SWEEP/jobs that carry a `tracking_pending.json` marker, sorted."""
+    return sorted(p.parent.name for p in Path(sweep_dir, "jobs").glob(f"*/{PENDING_MARKER}"))
+
+
+def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
+               sweep_name: str | None = None) -> dict[str, Any]:
+    """Log every finished job of SWEEP that has no FINISHED run under the sweep's parent run
+    in this store (idempotent: runs are matched by their job_id tag; a half-logged run is
+    replaced). Raises when the store cannot be written (the user asked for it).
+
+    Returns {tracking_uri, parent_run_id, logged: [job ids], already: [job ids]}."""
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"sweep folder not found: {sweep_dir}")
+    uri = resolve_tracking_uri(tracking_uri)
+    parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
+    client = _client(uri)
+    experiment_id, _ = _parent_info(client, parent)
+    done = {run.data.tags.get("job_id") for run in _children(client, experiment_id, parent)
+            if run.info.status == "FINISHED" and run.data.tags.get("status") == "finished"}
+    logged, already = [], []
+    for job_id, parquet, summary in finished_jobs(sweep_dir):
+        if job_id in done:
+            already.append(job_id)
+            if not (parquet.parent / DONE_MARKER).is_file() or (
+                    parquet.parent / PENDING_MARKER).is_file():
+                run = _children(client, experiment_id, parent, job_id)[0]
+                _mark_logged(parquet.parent, uri, run.info.run_id, parent)
+            continue
+        spec = summary.get("spec") or {}
+        run_id = _log_job_strict(uri, parent, job_id, spec, summary, parquet)
+        _mark_logged(parquet.parent, uri, run_id, parent)
+        logged.append(job_id)
+    _down_until.pop(uri, None)  # the store works again
+    if created:  # a parent made by sync closes; one of a running sweep stays as it is
+        client.set_terminated(parent, "FINISHED")
+    return {"tracking_uri": redact(uri), "parent_run_id": parent, "logged": logged,
+            "already": already}
+
+
+def ui_command(tracking_uri: str | None, host: str = "127.0.0.1", port: int = 5000) -> list[str]:
+    """The `mlflow ui` command line for the store (loopback by default)."""
+    import sys
+
+    uri = resolve_tracking_uri(tracking_uri)
+    return [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
+            "--host", host, "--port", str(int(port))]
+
+
+def _reset_for_tests() -> None:
+    """Forget cached clients and failed stores (tests use many stores in one process)."""
+    _down_until.clear()
+    _warned.clear()
+    _clients.clear()
+    _parents.clear()
