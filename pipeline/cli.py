@@ -24,6 +24,7 @@ COMMAND_MODULES: list[str] = [
     "job",
     "bench_fleet",
     "networks",
+    "bench_learner",
 ]
 
 for _name in COMMAND_MODULES:
