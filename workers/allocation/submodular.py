@@ -1,0 +1,191 @@
+"""ASA and n-ASA (SPEC section 3): facility location over the fleet.
+
+M[i, j] = S(i, j) * U(i) (+ K on the diagonal) is the value of candidate j covering robot i:
+S = alpha_S*cos(states) + alpha_A*cos(actions), alpha_A = 1 - alpha_S;
+U = alpha_U*u + (1-alpha_U)*r with u, r set to 0 below their thresholds;
+M[i, i] += alpha_K*v_i once t >= t_W, -= alpha_K*v_i before. f(X) = sum_i max(0, max_{j in X} M[i,j])
+with the robots kept by the keep rule already in X.
+
+Only rows that can ever contribute are built: robot i's row is identically <= 0 unless
+U(i) > 0 or (v_i and t >= t_W), so the matrix is (R, N) with R the robots that need anything,
+stored transposed (N, R). This is exact, not an approximation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from workers.allocation.base import Connect, Policy, parse_params, require_unit
+from workers.allocation.coverage import (
+    DeterministicCover,
+    LazyGreedy,
+    StochasticCover,
+    normalize_rows,
+)
+from workers.allocation.priority import thresholded
+from workers.allocation.signals import StepSignals
+from workers.assignment import HumanAssignment
+
+P_HAT_MODES = ("current", "outcomes")
+
+
+@dataclass(frozen=True)
+class FacilityParams:
+    u_thresh: float
+    r_thresh: float
+    t_W: int
+    threshold: float  # stop when the best (expected) marginal gain is below this
+    alpha_S: float
+    alpha_U: float
+    alpha_K: float = 10000.0  # violation weight on the diagonal (paper A.1.3)
+
+    def check(self, policy: str) -> None:
+        require_unit(policy, "alpha_S", self.alpha_S)
+        require_unit(policy, "alpha_U", self.alpha_U)
+
+
+@dataclass(frozen=True)
+class ASAParams(FacilityParams):
+    p_hat: str = "current"  # refresh after an attempt: link's current p, or EWMA of outcomes
+    p_hat_rate: float = 0.2  # EWMA step for p_hat: outcomes
+
+    def check(self, policy: str) -> None:
+        super().check(policy)
+        if self.p_hat not in P_HAT_MODES:
+            raise ValueError(f"policy {policy!r}: p_hat must be one of {P_HAT_MODES}, got {self.p_hat!r}")
+        require_unit(policy, "p_hat_rate", self.p_hat_rate)
+
+
+def informativeness(signals: StepSignals, params: FacilityParams) -> np.ndarray:
+    """U = alpha_U * u + (1 - alpha_U) * r after thresholding, (N,) float64."""
+    u = thresholded(signals.uncertainty, params.u_thresh)
+    r = thresholded(signals.risk, params.r_thresh)
+    return params.alpha_U * u + (1.0 - params.alpha_U) * r
+
+
+def needed_rows(signals: StepSignals, params: FacilityParams, U: np.ndarray) -> np.ndarray:
+    """Robots whose row of M can be positive: U > 0, or violating once t >= t_W."""
+    need = U > 0
+    if signals.t >= params.t_W:
+        need |= np.asarray(signals.violating)
+    return np.flatnonzero(need)
+
+
+def similarity_features(signals: StepSignals, alpha_S: float) -> np.ndarray:
+    """Z (N, D+A) with Z_i . Z_j = alpha_S cos(s_i, s_j) + (1-alpha_S) cos(a_i, a_j): one
+    matrix product gives S."""
+    s = normalize_rows(np.asarray(signals.states, dtype=np.float64))
+    a = normalize_rows(np.asarray(signals.actions, dtype=np.float64))
+    return np.concatenate([np.sqrt(alpha_S) * s, np.sqrt(1.0 - alpha_S) * a], axis=1)
+
+
+def facility_matrix_T(signals: StepSignals, params: FacilityParams,
+                      rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(MT (N, R), rows (R,)): MT[j, r] = M[rows[r], j]. rows default: `needed_rows`."""
+    U = informativeness(signals, params)
+    if rows is None:
+        rows = needed_rows(signals, params, U)
+    if rows.size == 0:
+        return np.zeros((signals.n_robots, 0)), rows
+    Z = similarity_features(signals, params.alpha_S)
+    MT = Z @ Z[rows].T  # (N, R) similarities
+    MT *= U[rows][None, :]
+    violating = np.asarray(signals.violating)[rows]
+    sign = 1.0 if signals.t >= params.t_W else -1.0
+    MT[rows, np.arange(rows.size)] += sign * params.alpha_K * violating
+    return MT, rows
+
+
+def facility_matrix(signals: StepSignals, params: FacilityParams) -> np.ndarray:
+    """The full M (N, N), M[i, j] = value of candidate j covering robot i (tests, analysis)."""
+    MT, _ = facility_matrix_T(signals, params, rows=np.arange(signals.n_robots))
+    return MT.T.copy()
+
+
+class _FacilityPolicy(Policy):
+    params_cls: type = FacilityParams
+
+    def __init__(self, hyperparams, n_robots, n_humans, initial_p, rng, total_steps) -> None:
+        super().__init__(n_robots, n_humans, initial_p, rng, total_steps)
+        self.params = parse_params(self.params_cls, self.name, hyperparams)
+
+    def _setup(self, signals: StepSignals, held: np.ndarray):
+        """Transposed matrix, per-row coverage of the held robots, candidate robots."""
+        MT, _ = facility_matrix_T(signals, self.params)
+        held_idx = np.flatnonzero(held)
+        base = (np.maximum(MT[held_idx].max(axis=0), 0.0) if held_idx.size
+                else np.zeros(MT.shape[1]))
+        return MT, base, np.flatnonzero(~held)
+
+
+class NonAdaptiveSubmodular(_FacilityPolicy):
+    """n-ASA: the whole list by lazy greedy on the exact expected coverage F under
+    Bernoulli(initial p), before any outcome; stop when the best gain < threshold."""
+
+    name = "n_asa"
+
+    def priority_list(self, signals: StepSignals, held: np.ndarray,
+                      max_len: int | None = None) -> np.ndarray:
+        """Greedy list (k,) int64 of at most max_len robots (default: H - held)."""
+        if max_len is None:
+            max_len = self.n_humans - int(held.sum())
+        if max_len <= 0:
+            return np.zeros(0, dtype=np.int64)
+        MT, base, cand = self._setup(signals, held)
+        greedy = LazyGreedy(StochasticCover(MT, base), self.initial_p, cand)
+        picks: list[int] = []
+        while len(picks) < max_len:
+            best = greedy.best()
+            if best is None or best[1] < self.params.threshold:
+                break
+            picks.append(best[0])
+            greedy.add(best[0], float(self.initial_p[best[0]]))
+        return np.asarray(picks, dtype=np.int64)
+
+    def allocate(self, signals: StepSignals, assignment: HumanAssignment, connect: Connect) -> None:
+        n_free = assignment.free_humans()
+        if n_free == 0:
+            return
+        assignment.walk(self.priority_list(signals, assignment.robot_held(), n_free), connect)
+
+
+class AdaptiveSubmodular(_FacilityPolicy):
+    """ASA: one robot per free human by lazy greedy on p_hat_j * (f(X + j) - f(X)), X the
+    robots actually connected (kept ones included); a failed robot adds nothing and is not
+    retried this step; stop when the best gain < threshold. p_hat starts at the initial p;
+    after each attempt on j it becomes the link's current p_j (`p_hat: current`) or moves
+    toward the outcome by an EWMA (`p_hat: outcomes`)."""
+
+    name = "asa"
+    params_cls = ASAParams
+
+    def __init__(self, hyperparams, n_robots, n_humans, initial_p, rng, total_steps) -> None:
+        super().__init__(hyperparams, n_robots, n_humans, initial_p, rng, total_steps)
+        self.p_hat = self.initial_p.copy()
+
+    def allocate(self, signals: StepSignals, assignment: HumanAssignment, connect: Connect) -> None:
+        if assignment.free_humans() == 0:
+            return
+        MT, base, cand = self._setup(signals, assignment.robot_held())
+        greedy = LazyGreedy(DeterministicCover(MT, base), self.p_hat, cand)
+        p_now = np.asarray(signals.p_now)
+        outcomes = self.params.p_hat == "outcomes"
+        rate = self.params.p_hat_rate
+        while assignment.free_humans() > 0:
+            best = greedy.best()
+            if best is None or best[1] < self.params.threshold:
+                break
+            j = best[0]
+            ok = assignment.attempt(j, bool(connect(j)))
+            # The greedy holds a reference to p_hat, but j is out of the running this step,
+            # so the refresh only affects later steps.
+            if outcomes:
+                self.p_hat[j] += rate * (float(ok) - self.p_hat[j])
+            else:
+                self.p_hat[j] = p_now[j]
+            if ok:
+                greedy.add(j)
+            else:
+                greedy.remove(j)
