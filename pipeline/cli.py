@@ -21,10 +21,13 @@ app.add_typer(expert_app, name="expert")
 # One entry per module in pipeline/commands/.
 COMMAND_MODULES: list[str] = [
     "bench_allocation",
+    "expert",
     "job",
     "bench_fleet",
     "networks",
     "bench_learner",
+    "results",
+    "sweep",
 ]
 
 for _name in COMMAND_MODULES:

@@ -1,0 +1,145 @@
+"""The CPU backend: N worlds of one MuJoCo model stepped in C on a thread pool.
+
+Two engines, same results bit for bit (tests/test_tasks.py checks it):
+- "batch" (default): `mujoco.batch.Batch`, which keeps each world's full integration state
+  in one row of a (N, nstate) array and steps the rows on its own thread pool; controls
+  and resets are written straight into the rows, so a step costs one C call.
+- "rollout": `mujoco.rollout.Rollout`, a persistent thread pool that rolls the full physics
+  state (warmstart included) forward; the state lives in a numpy array here and is copied
+  in and out of the call. Measured slower (docs/benchmarks.md, "Physics"), kept as the
+  reference engine.
+Neither loops over worlds in Python per substep; resets run only on the masked worlds.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import numpy as np
+
+from tasks.base import Physics, ResetState
+
+ENGINES = ("batch", "rollout")
+
+
+def default_threads() -> int:
+    """Threads for physics: all cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class BatchEngine:
+    """N worlds in a `mujoco.batch.Batch` (state rows stepped on its thread pool)."""
+
+    def __init__(self, model: mujoco.MjModel, n: int, nthread: int) -> None:
+        from mujoco.batch import Batch
+
+        self.model, self.n = model, n
+        self._batch = Batch(model, nsim=n, nthread=nthread)
+        # Live views of the state rows; sensordata is refreshed after every call.
+        self._qpos = self._batch.bind("qpos")
+        self._qvel = self._batch.bind("qvel")
+        self._ctrl = self._batch.bind("ctrl")
+        self._sensordata = self._batch.bind("sensordata")
+
+    def physics(self) -> Physics:
+        return Physics(self._qpos, self._qvel, self._ctrl, self._sensordata)
+
+    def step(self, ctrl: np.ndarray, nstep: int) -> None:
+        self._ctrl[:] = ctrl
+        self._batch.step(nstep=nstep)
+
+    def reset(self, ids: np.ndarray, state: ResetState) -> None:
+        # Back to the model defaults (zero warmstart, time, act), then the drawn state;
+        # forward() computes the sensors (force/torque need the constraint forces).
+        self._batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self._qpos[ids] = state.qpos
+        self._qvel[ids] = state.qvel
+        self._ctrl[ids] = state.ctrl
+        self._batch.forward(ids)
+
+
+class RolloutEngine:
+    """N worlds as (N, nstate) full-physics states advanced by a persistent Rollout pool."""
+
+    _SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+    def __init__(self, model: mujoco.MjModel, n: int, nthread: int) -> None:
+        from mujoco.rollout import Rollout
+
+        self.model, self.n = model, n
+        self._pool = Rollout(nthread=nthread)
+        self._datas = [mujoco.MjData(model) for _ in range(max(1, nthread))]
+        nstate = mujoco.mj_stateSize(model, self._SPEC)
+        data = self._datas[0]
+        mujoco.mj_forward(model, data)
+        row = np.empty(nstate)
+        mujoco.mj_getState(model, data, row, self._SPEC)
+        self._state = np.tile(row, (n, 1))
+        self._ctrl = np.zeros((n, model.nu))
+        self._sensordata = np.tile(data.sensordata, (n, 1))
+        self._qadr = slice(1, 1 + model.nq)  # FULLPHYSICS row: time, qpos, qvel, ...
+        self._vadr = slice(1 + model.nq, 1 + model.nq + model.nv)
+
+    def physics(self) -> Physics:
+        return Physics(self._state[:, self._qadr], self._state[:, self._vadr], self._ctrl,
+                       self._sensordata)
+
+    def step(self, ctrl: np.ndarray, nstep: int) -> None:
+        self._ctrl[:] = ctrl
+        control = np.repeat(self._ctrl[:, None, :], nstep, axis=1)
+        states, sensors = self._pool.rollout(self.model, self._datas, self._state, control,
+                                             nstep=nstep)
+        self._state = np.ascontiguousarray(states[:, -1])
+        self._sensordata = np.ascontiguousarray(sensors[:, -1])
+
+    def reset(self, ids: np.ndarray, state: ResetState) -> None:
+        data = self._datas[0]
+        for k, i in enumerate(ids):  # resets only: never per substep
+            mujoco.mj_resetData(self.model, data)
+            data.qpos[:] = state.qpos[k]
+            data.qvel[:] = state.qvel[k]
+            data.ctrl[:] = state.ctrl[k]
+            mujoco.mj_forward(self.model, data)
+            mujoco.mj_getState(self.model, data, self._state[i], self._SPEC)
+            self._ctrl[i] = state.ctrl[k]
+            self._sensordata[i] = data.sensordata
+
+
+class CpuBackend:
+    """MuJoCo C on the CPU: `physics()` views, `step(ctrl, nstep)`, `reset(ids, state)`.
+
+    n: worlds; nthread: pool threads (None: all cores); engine: "batch" or "rollout".
+    """
+
+    def __init__(self, model: mujoco.MjModel, n: int, nthread: int | None = None,
+                 engine: str = "batch") -> None:
+        if n < 1:
+            raise ValueError(f"n (worlds) must be >= 1, got {n}")
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        nthread = default_threads() if nthread is None else int(nthread)
+        if nthread < 1:
+            raise ValueError(f"nthread must be >= 1, got {nthread}")
+        self.n, self.nthread, self.engine = n, nthread, engine
+        cls = BatchEngine if engine == "batch" else RolloutEngine
+        self._engine = cls(model, n, nthread)
+
+    def physics(self) -> Physics:
+        """Current qpos (N,nq), qvel (N,nv), ctrl (N,nu), sensordata (N,ns): live views,
+        read-only by convention. After a step the sensors describe the state before the
+        last substep, as with mj_step."""
+        return self._engine.physics()
+
+    def step(self, ctrl: np.ndarray, nstep: int) -> None:
+        """Apply ctrl (N, nu) and advance every world by nstep physics substeps."""
+        self._engine.step(np.asarray(ctrl, dtype=np.float64), int(nstep))
+
+    def reset(self, ids: np.ndarray, state: ResetState) -> None:
+        """Put worlds `ids` (k,) into `state` (k rows each) with fresh solver warmstarts."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.size:
+            self._engine.reset(ids, state)

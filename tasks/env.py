@@ -1,0 +1,89 @@
+"""The batched env the fleet drives: a task, a physics backend and per-world episode state.
+
+`reset(mask)` starts new episodes in the masked worlds and returns every world's
+observation; `step(actions)` applies actions, advances the physics one control step and
+returns a `TaskStep`. The env never resets a world by itself: the caller resets worlds
+that are done (timeout or success) or, after a hard reset, violating. Violation is sticky
+until the world resets. Deterministic per seed: one numpy Generator draws every reset.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tasks.base import Task, TaskStep
+
+BACKENDS = ("cpu",)
+
+
+class TaskEnv:
+    """N worlds of `task`. Attributes: n, name, obs_dim, act_dim, episode_length,
+    action_low / action_high (A,) float32, goal_conditioned; per world: elapsed (N,) int64
+    steps since reset, episode_return (N,) float64, violation (N,) bool."""
+
+    def __init__(self, task: Task, n: int, seed: int, backend: str = "cpu",
+                 nthread: int | None = None, engine: str = "batch") -> None:
+        if backend not in BACKENDS:
+            hint = " (the MuJoCo Warp backend is not built yet)" if backend == "gpu" else ""
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}{hint}")
+        from tasks.backend_cpu import CpuBackend
+
+        self.task = task
+        self.n = int(n)
+        self.name = task.name
+        self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
+        self.episode_length = task.episode_length
+        self.goal_conditioned = task.goal_conditioned
+        self.action_low, self.action_high = task.action_low, task.action_high
+        self.backend = CpuBackend(task.model, self.n, nthread=nthread, engine=engine)
+        self.rng = np.random.default_rng(seed)
+        self.elapsed = np.zeros(self.n, dtype=np.int64)
+        self.episode_return = np.zeros(self.n, dtype=np.float64)
+        self.violation = np.zeros(self.n, dtype=bool)
+        self.reset(None)
+
+    def observe(self) -> np.ndarray:
+        """Every world's observation now, (N, D) float32."""
+        return np.asarray(self.task.observation(self.backend.physics()), dtype=np.float32)
+
+    def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """Reset the worlds where mask (N,) is True (all when None); returns obs (N, D)."""
+        if mask is None:
+            ids = np.arange(self.n)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (self.n,) or mask.dtype != bool:
+                raise ValueError(f"reset mask must be a ({self.n},) bool array, got "
+                                 f"shape {mask.shape} dtype {mask.dtype}")
+            ids = np.flatnonzero(mask)
+        if ids.size:
+            self.backend.reset(ids, self.task.sample_reset(self.rng, ids.size))
+            self.elapsed[ids] = 0
+            self.episode_return[ids] = 0.0
+            self.violation[ids] = False
+        return self.observe()
+
+    def step(self, actions: np.ndarray) -> TaskStep:
+        """Apply actions (N, A) (clipped to the action box) for one control step."""
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.n, self.act_dim):
+            raise ValueError(f"actions must have shape ({self.n}, {self.act_dim}), got "
+                             f"{actions.shape}")
+        if not np.isfinite(actions).all():
+            raise ValueError("actions contain NaN or inf")
+        actions = actions.clip(self.action_low, self.action_high)
+        physics = self.backend.physics()
+        ctrl = self.task.ctrl_from_action(actions, physics.ctrl)
+        self.backend.step(ctrl, self.task.n_substeps)
+
+        physics = self.backend.physics()
+        reward = np.asarray(self.task.reward(physics), dtype=np.float64)
+        self.violation |= np.asarray(self.task.violation(physics), dtype=bool)
+        self.elapsed += 1
+        self.episode_return += reward
+        timeout = self.elapsed == self.episode_length
+        success = np.asarray(self.task.success(physics, self.episode_return, timeout,
+                                               self.violation), dtype=bool)
+        done = (timeout | success) & ~self.violation
+        obs = np.asarray(self.task.observation(physics), dtype=np.float32)
+        return TaskStep(obs, reward, self.violation.copy(), success, done)

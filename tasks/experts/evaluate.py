@@ -1,0 +1,191 @@
+"""Expert quality: the expert, a random policy and the behaviour-cloned robot policy.
+
+Each policy runs `episodes` worlds for one episode each, from the same seeded initial
+states. An episode ends at its first violation or at its end (timeout / success); its
+return is the reward summed until then. Reported per policy: success_rate (episodes with a
+success event), mean_return, violation_rate. The pretrained row is the learner
+(`workers.learner.Learner`, SPEC section 5 defaults) after `pretrain` on the 5000 expert
+pairs of `tasks.demos` (demo seed 0: states apart from the evaluation's).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+POLICIES = ("expert", "random", "pretrained")
+
+
+def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes: int,
+                 seed: int) -> dict[str, float]:
+    """One episode in each of `episodes` worlds; success_rate, mean_return, violation_rate."""
+    from tasks.base import make_task
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = make_task(task, episodes, seed=seed)
+    obs = env.reset(None)
+    running = np.ones(env.n, dtype=bool)
+    returns = np.zeros(env.n)
+    violated = np.zeros(env.n, dtype=bool)
+    succeeded = np.zeros(env.n, dtype=bool)
+    for _ in range(env.episode_length):
+        step = env.step(policy(obs))
+        returns[running] = env.episode_return[running]
+        violated |= running & step.violation
+        succeeded |= running & step.success
+        running &= ~(step.done | step.violation)
+        obs = step.obs
+        if not running.any():
+            break
+    return {"success_rate": float(succeeded.mean()), "mean_return": float(returns.mean()),
+            "violation_rate": float(violated.mean())}
+
+
+def random_policy(task: str, seed: int) -> Callable[[np.ndarray], np.ndarray]:
+    """Uniform actions in the task's action box."""
+    from tasks.base import task_class
+
+    t = task_class(task)()
+    low, high = t.action_low, t.action_high
+    rng = np.random.default_rng(seed)
+    return lambda obs: rng.uniform(low, high, size=(obs.shape[0], low.shape[0]))
+
+
+def pretrained_policy(task: str, seed: int, device: str
+                      ) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The learner's ensemble mean after BC pretraining; None while workers/learner.py is
+    absent."""
+    try:
+        from workers.learner import Learner, LearnerConfig
+    except ImportError:
+        return None
+    from tasks.base import task_class
+    from tasks.demos import expert_demonstrations
+
+    t = task_class(task)()
+    cfg = (LearnerConfig.for_task(task) if hasattr(LearnerConfig, "for_task")
+           else LearnerConfig())
+    learner = Learner(t.obs_dim, t.act_dim, t.action_low, t.action_high, cfg,
+                      device=device, seed=seed)
+    learner.pretrain(*expert_demonstrations(task))
+    return lambda obs: learner.act(obs)[0]
+
+
+def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
+                 device: str = "auto") -> dict[str, Any]:
+    """{expert, random, pretrained: {success_rate, mean_return, violation_rate}} plus
+    `success_return`; pretrained is {"pending": reason} when the learner is absent."""
+    import torch
+
+    from tasks.base import task_class
+    from tasks.experts.policy import load_expert
+
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    expert = load_expert(task, device=device)
+    results: dict[str, Any] = {
+        "expert": run_episodes(task, expert, episodes, seed),
+        "random": run_episodes(task, random_policy(task, seed), episodes, seed),
+    }
+    pretrained = pretrained_policy(task, seed, device)
+    results["pretrained"] = (run_episodes(task, pretrained, episodes, seed)
+                             if pretrained is not None
+                             else {"pending": "workers/learner.py has not landed"})
+    results["success_return"] = task_class(task).default_config().get("success_return")
+    return results
+
+
+def format_table(task: str, results: dict[str, Any]) -> str:
+    lines = [f"{task}: success threshold on episode return {results['success_return']}",
+             f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"]
+    for name in POLICIES:
+        row = results[name]
+        if "pending" in row:
+            lines.append(f"{name:<12}  pending ({row['pending']})")
+        else:
+            lines.append(f"{name:<12}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
+                         f"{row['violation_rate']:>16.2f}")
+    return "\n".join(lines)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -> Path:
+    """artifacts/experts/<task>.json and <task>.md: the three rows, the command, the
+    expert's training summary and weight hash."""
+    from tasks.experts.policy import expert_path, read_expert_file
+
+    weights = expert_path(task)
+    train = read_expert_file(weights).get("train", {})
+    command = f"fleetpipe expert eval {task} --episodes {episodes} --seed {seed} --report"
+    payload = {
+        "task": task, "command": command, "episodes": episodes, "seed": seed,
+        "weights": weights.name,
+        "weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+        "code_commit": _git_commit(), "results": results, "train": train,
+    }
+    _write_atomic(weights.with_suffix(".json"), json.dumps(payload, indent=2) + "\n")
+    cfg = train.get("config", {})
+    last = (train.get("last") or [{}])[-1]
+    md = [
+        f"# Expert: {task}",
+        "",
+        f"Weights: `{weights.name}` (sha256 `{payload['weights_sha256'][:16]}...`), an MLP "
+        f"{cfg.get('hidden')} (tanh) behind a fixed observation normaliser; loaded with "
+        "`tasks.experts.load_expert` (`torch.load(weights_only=True)`).",
+        "",
+        "## Training",
+        "",
+        f"PPO (`fleetpipe expert train {task} --steps {cfg.get('total_steps')} --envs "
+        f"{cfg.get('n_envs')}`), seed {cfg.get('seed')}, device {cfg.get('device')}: "
+        f"{train.get('steps')} robot-steps in {train.get('wall_s', 0):.0f} s. Last log "
+        f"line (stochastic policy, last 500 episodes): mean return "
+        f"{last.get('mean_return', float('nan')):.1f}, violation rate "
+        f"{last.get('violation_rate', float('nan')):.3f}, success rate "
+        f"{last.get('success_rate', float('nan')):.3f}. Log: `{task}.train.jsonl`.",
+        "",
+        "## Evaluation",
+        "",
+        f"`{command}` (code {payload['code_commit']}); {episodes} episodes per policy from "
+        f"the same initial states; success = episode ends without violation with return > "
+        f"{results['success_return']}.",
+        "",
+        "| policy | success rate | mean return | violation rate |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name in POLICIES:
+        row = results[name]
+        if "pending" in row:
+            md.append(f"| {name} | pending | pending | pending |")
+        else:
+            md.append(f"| {name} | {row['success_rate']:.2f} | {row['mean_return']:.1f} | "
+                      f"{row['violation_rate']:.2f} |")
+    md.append("")
+    _write_atomic(weights.with_suffix(".md"), "\n".join(md))
+    return weights.with_suffix(".md")

@@ -1,0 +1,158 @@
+"""Experts: weight files, the shipped ball_balance expert, PPO, evaluation, demonstrations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tasks.demos import (
+    NoisyTransitions,
+    expert_demonstrations,
+    generate_expert_demonstrations,
+    generate_noisy_transitions,
+    noisy_transitions,
+)
+from tasks.experts import expert_path, load_expert
+from tasks.experts.evaluate import random_policy, run_episodes
+from tasks.experts.policy import Expert, read_expert_file, save_expert
+from tasks.experts.ppo import PPOConfig, RunningMeanStd, train_ppo
+
+SHIPPED = expert_path("ball_balance")
+
+
+def _tiny_expert() -> Expert:
+    torch.manual_seed(0)
+    return Expert(24, 3, [8, 8], np.linspace(-1, 1, 24), np.linspace(0.5, 2, 24), 5.0,
+                  -np.ones(3), np.ones(3), task="ball_balance")
+
+
+def test_weight_file_round_trip_with_weights_only(tmp_path):
+    expert = _tiny_expert()
+    path = tmp_path / "e.pt"
+    save_expert(expert, path, {"note": "test"})
+    blob = torch.load(path, weights_only=True)  # plain tensors and numbers only
+    assert blob["train"] == {"note": "test"}
+    loaded = load_expert("ball_balance", path=path)
+    obs = np.random.default_rng(0).normal(size=(50, 24)).astype(np.float32) * 10
+    out = loaded(obs)
+    np.testing.assert_array_equal(out, expert(obs))
+    assert out.shape == (50, 3) and out.dtype == np.float32
+    assert out.min() >= -1 and out.max() <= 1
+    with pytest.raises(ValueError, match="obs must have shape"):
+        loaded(obs[:, :10])
+    with pytest.raises(ValueError, match="holds the expert of"):
+        load_expert("humanoid", path=path)
+    with pytest.raises(FileNotFoundError, match="expert train"):
+        load_expert("ball_balance", path=tmp_path / "missing.pt")
+
+
+def test_running_mean_std_matches_numpy():
+    rms = RunningMeanStd(3)
+    x = np.random.default_rng(1).normal(2.0, 3.0, size=(1000, 3))
+    for chunk in np.split(x, 10):
+        rms.update(chunk)
+    np.testing.assert_allclose(rms.mean, x.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(rms.var, x.var(0), rtol=1e-4)
+
+
+def test_ppo_smoke_writes_a_loadable_expert(tmp_path):
+    cfg = PPOConfig(total_steps=2 * 16 * 8, n_envs=16, horizon=8, epochs=1, minibatches=2,
+                    hidden=[8], critic_hidden=[8], log_every=1)
+    summary = train_ppo("ball_balance", cfg, tmp_path / "bb.pt", tmp_path / "log.jsonl")
+    assert summary["iterations"] == 2 and summary["steps"] == 256
+    assert len((tmp_path / "log.jsonl").read_text().splitlines()) == 2
+    expert = load_expert("ball_balance", path=tmp_path / "bb.pt")
+    assert expert(np.zeros((2, 24), dtype=np.float32)).shape == (2, 3)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="no shipped expert yet")
+def test_shipped_expert_loads_and_beats_random():
+    blob = read_expert_file(SHIPPED)
+    assert blob["obs_dim"] == 24 and blob["act_dim"] == 3
+    assert SHIPPED.stat().st_size < 200_000  # small
+    expert = load_expert("ball_balance")
+    # 16 short episodes (200 of 500 steps) from the same initial states.
+    short = 16
+
+    def run(policy):
+        from tasks import make_task
+
+        env = make_task("ball_balance", short, seed=11)
+        obs, violated, ret = env.reset(None), np.zeros(short, bool), np.zeros(short)
+        for _ in range(200):
+            step = env.step(policy(obs))
+            ret += np.where(violated, 0.0, step.reward)
+            violated |= step.violation
+            obs = step.obs
+        return violated.mean(), ret.mean()
+
+    expert_viol, expert_ret = run(expert)
+    random_viol, random_ret = run(random_policy("ball_balance", 0))
+    assert expert_viol <= 0.125 and random_viol >= 0.75
+    assert expert_ret > 2 * random_ret
+
+
+def test_run_episodes_counts_each_episode_once():
+    # Random actions violate within the episode almost always; zero actions sometimes.
+    result = run_episodes("ball_balance", lambda o: np.zeros((o.shape[0], 3)), 20, seed=0)
+    assert set(result) == {"success_rate", "mean_return", "violation_rate"}
+    assert 0 <= result["success_rate"] <= 1 - result["violation_rate"] + 1e-12
+    assert 0 < result["mean_return"] <= 500
+
+
+@pytest.fixture()
+def tiny_expert_file(tmp_path):
+    path = tmp_path / "bb.pt"
+    save_expert(_tiny_expert(), path)
+    return path
+
+
+def test_noisy_transitions_shapes_labels_and_determinism(tiny_expert_file):
+    a = generate_noisy_transitions("ball_balance", n=4000, seed=0, expert_file=tiny_expert_file)
+    b = generate_noisy_transitions("ball_balance", n=4000, seed=0, expert_file=tiny_expert_file)
+    c = generate_noisy_transitions("ball_balance", n=4000, seed=1, expert_file=tiny_expert_file)
+    assert isinstance(a, NoisyTransitions)
+    assert a.obs.shape == a.next_obs.shape == (4000, 24) and a.act.shape == (4000, 3)
+    assert a.violation.shape == a.done.shape == a.success.shape == (4000,)
+    assert a.obs.dtype == a.act.dtype == np.float32 and a.violation.dtype == bool
+    assert np.all(a.done[a.violation])  # a violation ends the episode
+    assert a.violation.any()  # the tiny untrained expert drops balls within 100 steps
+    # Violation labels agree with the next state's ball height (obs[8]).
+    np.testing.assert_array_equal(a.violation, a.next_obs[:, 8] < 0.15)
+    assert np.abs(a.act).max() <= 1
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a.act, c.act)
+
+
+def test_demonstrations_deterministic_and_cached(tiny_expert_file, tmp_path, monkeypatch):
+    import tasks.demos as demos
+
+    monkeypatch.setattr(demos, "cache_dir", lambda: tmp_path / "cache")
+    obs, act = expert_demonstrations("ball_balance", n_pairs=300, seed=0,
+                                     expert_file=tiny_expert_file)
+    assert obs.shape == (300, 24) and act.shape == (300, 3)
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 1
+    # Expert labels: the actions are the expert's on those states.
+    np.testing.assert_array_equal(act, load_expert("ball_balance",
+                                                   path=tiny_expert_file)(obs))
+    again = expert_demonstrations("ball_balance", n_pairs=300, seed=0,
+                                  expert_file=tiny_expert_file)
+    np.testing.assert_array_equal(again[0], obs)
+    fresh = generate_expert_demonstrations("ball_balance", n_pairs=300, seed=0,
+                                           expert_file=tiny_expert_file)
+    np.testing.assert_array_equal(fresh[0], obs)
+    data = noisy_transitions("ball_balance", n=80, seed=0, expert_file=tiny_expert_file)
+    cached = noisy_transitions("ball_balance", n=80, seed=0, expert_file=tiny_expert_file)
+    for x, y in zip(data, cached, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_cli_registers_expert_commands():
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    out = CliRunner().invoke(app, ["expert", "--help"]).output
+    assert "train" in out and "eval" in out
