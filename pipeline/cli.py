@@ -26,8 +26,6 @@ COMMAND_MODULES: list[str] = [
     "bench_fleet",
     "networks",
     "bench_learner",
-    "results",
-    "sweep",
 ]
 
 for _name in COMMAND_MODULES:
