@@ -1,0 +1,147 @@
+"""`fleetpipe bench learner`: what the learner costs per fleet step.
+
+Times, on synthetic data of the task's sizes (5000 human pairs, 20,000 critic transitions
+with violations and successes):
+  - update(): the per-step learning (iters_per_step x (ensemble step + critic step(s))),
+  - its parts: one ensemble gradient step, one safety-critic step, one goal-critic step,
+  - act(), risk() and goal_risk() for N robots,
+  - the per-step learner cost = update + act + risk (+ goal_risk), and what it adds up to
+    over a T-step job,
+  - batched-vs-looped: one gradient step of E separate torch.nn MLPs (each its own Adam),
+    one after the other, divided by the batched ensemble step.
+Each number is the median over `repeat` timed calls (min beside it): the machine is shared,
+and the median shrugs off the calls another process interrupts.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+
+def _timed(fn: Callable[[], object], repeat: int, warmup: int = 3) -> dict[str, float]:
+    for _ in range(warmup):
+        fn()
+    times = np.empty(repeat)
+    for i in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times[i] = time.perf_counter() - start
+    return {"median_ms": float(np.median(times) * 1e3), "min_ms": float(times.min() * 1e3)}
+
+
+def _looped_members_step(obs_dim: int, act_dim: int, members: int, hidden: int, batch: int,
+                         lr: float, device: str, seed: int) -> Callable[[], None]:
+    """One BC step of `members` separate nn.Sequential MLPs, looped (the unbatched way)."""
+    import torch
+    from torch import nn
+
+    torch.manual_seed(seed)
+    nets = [nn.Sequential(nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden),
+                          nn.ReLU(), nn.Linear(hidden, act_dim)).to(device)
+            for _ in range(members)]
+    opts = [torch.optim.Adam(net.parameters(), lr=lr) for net in nets]
+    gen = torch.Generator(device=device).manual_seed(seed)
+    obs = torch.randn(members, batch, obs_dim, generator=gen, device=device)
+    act = torch.rand(members, batch, act_dim, generator=gen, device=device) * 2 - 1
+
+    def step() -> None:
+        for e, (net, opt) in enumerate(zip(nets, opts, strict=True)):
+            loss = (torch.tanh(net(obs[e])) - act[e]).square().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+    return step
+
+
+def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: int = 100,
+            repeat: int = 50, steps: int = 10_000, precision: str = "float32",
+            goal_critic: bool = False, threads: int | None = None, seed: int = 0) -> dict:
+    """Run every timing and return one plain dict (see the module docstring)."""
+    import torch
+
+    from workers.learner import Learner, LearnerConfig
+
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    config = LearnerConfig(precision=precision)
+    rng = np.random.default_rng(seed)
+    low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
+    learner = Learner(obs_dim, act_dim, low, high, config, device=device, seed=seed,
+                      goal_critic=goal_critic)
+    expert = rng.normal(size=(obs_dim, act_dim)) / np.sqrt(obs_dim)
+    demo_obs = rng.normal(size=(5000, obs_dim)).astype(np.float32)
+    learner.pretrain(demo_obs, np.tanh(demo_obs @ expert).astype(np.float32), steps=0)
+    k = 20_000
+    t_obs = rng.normal(size=(k, obs_dim)).astype(np.float32)
+    t_next = (t_obs + 0.1 * rng.normal(size=(k, obs_dim))).astype(np.float32)
+    violation = t_next[:, 0] > 1.5
+    success = rng.random(k) < 0.01
+    learner.add_transitions(t_obs, np.tanh(t_obs @ expert).astype(np.float32), violation,
+                            t_next, violation | success | (rng.random(k) < 0.002), success)
+    obs = rng.normal(size=(robots, obs_dim)).astype(np.float32)
+    actions, _ = learner.act(obs)
+
+    timings = {
+        "update": _timed(learner.update, repeat),
+        "ensemble_step": _timed(lambda: learner._actor_step(learner.human), repeat),
+        "safety_critic_step": _timed(
+            lambda: learner._critic_step(learner.safety_critic, goal=False), repeat),
+        "act": _timed(lambda: learner.act(obs), 4 * repeat),
+        "risk": _timed(lambda: learner.risk(obs, actions), 4 * repeat),
+    }
+    if goal_critic:
+        timings["goal_critic_step"] = _timed(
+            lambda: learner._critic_step(learner.goal_critic, goal=True), repeat)
+        timings["goal_risk"] = _timed(lambda: learner.goal_risk(obs, actions), 4 * repeat)
+    looped = _timed(_looped_members_step(obs_dim, act_dim, config.members, config.hidden,
+                                         config.batch, config.lr, device, seed), repeat)
+    timings["looped_members_step"] = looped
+    signal_keys = ["act", "risk"] + (["goal_risk"] if goal_critic else [])
+    per_step = timings["update"]["median_ms"] + sum(timings[k]["median_ms"]
+                                                     for k in signal_keys)
+    return {
+        "obs_dim": obs_dim, "act_dim": act_dim, "device": device, "robots": robots,
+        "precision": precision, "goal_critic": goal_critic,
+        "threads": torch.get_num_threads(), "torch": torch.__version__,
+        "members": config.members, "batch": config.batch,
+        "iters_per_step": config.iters_per_step,
+        "timings": timings,
+        "ms_per_update": timings["update"]["median_ms"],
+        "ms_per_act": timings["act"]["median_ms"],
+        "per_step_ms": per_step,
+        "job_learner_s": per_step * steps / 1e3, "job_steps": steps,
+        "batched_vs_looped": looped["median_ms"] / timings["ensemble_step"]["median_ms"],
+    }
+
+
+def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps: int,
+        precision: str, goal_critic: bool, threads: int | None, json_out: bool) -> dict:
+    """Measure, then print a table (or one JSON object); returns the result."""
+    result = measure(obs_dim=obs_dim, act_dim=act_dim, device=device, robots=robots,
+                     repeat=repeat, steps=steps, precision=precision,
+                     goal_critic=goal_critic, threads=threads)
+    if json_out:
+        print(json.dumps(result))
+        return result
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"learner: obs {obs_dim}, act {act_dim}, {device}, {precision}, "
+                        f"{result['threads']} threads, torch {result['torch']}")
+    table.add_column("call")
+    table.add_column("median ms", justify="right")
+    table.add_column("min ms", justify="right")
+    for name, t in result["timings"].items():
+        label = f"{name} (N={robots})" if name in ("act", "risk", "goal_risk") else name
+        table.add_row(label, f"{t['median_ms']:.3f}", f"{t['min_ms']:.3f}")
+    console = Console()
+    console.print(table)
+    console.print(f"per fleet step (update + signals): {result['per_step_ms']:.2f} ms; "
+                  f"x {steps} steps = {result['job_learner_s']:.0f} s")
+    console.print(f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster")
+    return result

@@ -1,0 +1,33 @@
+"""`fleetpipe bench learner`."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
+    @bench_app.command("learner")
+    def bench_learner(
+        obs: int = typer.Option(24, "--obs", help="Observation size D (ball_balance: 24)."),
+        act: int = typer.Option(3, "--act", help="Action size A (ball_balance: 3)."),
+        device: str = typer.Option("cpu", "--device", help="torch device: cpu, cuda, cuda:1."),
+        robots: int = typer.Option(100, "--robots", help="N robots for act()/risk()."),
+        repeat: int = typer.Option(50, "--repeat", help="Timed calls per measurement."),
+        steps: int = typer.Option(10_000, "--steps", help="T fleet steps to project a job."),
+        precision: str = typer.Option("float32", "--precision",
+                                      help="float32 or bfloat16 hidden matmuls."),
+        goal_critic: bool = typer.Option(False, "--goal-critic",
+                                         help="Also time the goal critic (policy ft)."),
+        threads: int = typer.Option(0, "--threads", help="torch threads (0: leave as is)."),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
+    ) -> None:
+        """Milliseconds per learner update, per act()/risk() for N robots, the per-step
+        learner cost, and the batched-vs-looped ensemble speed-up."""
+        if precision not in ("float32", "bfloat16"):
+            raise typer.BadParameter(f"--precision must be float32 or bfloat16, got "
+                                     f"{precision!r}")
+        from pipeline.bench.learner import run
+
+        run(obs_dim=obs, act_dim=act, device=device, robots=robots, repeat=repeat,
+            steps=steps, precision=precision, goal_critic=goal_critic,
+            threads=threads or None, json_out=json_out)

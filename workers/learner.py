@@ -1,0 +1,439 @@
+"""The learner (SPEC section 5): the robot policy pi_R and the allocation signals.
+
+- pi_R: an ensemble of `members` MLPs (obs -> hidden -> hidden -> act, ReLU, tanh scaled to
+  the action bounds), trained by behaviour cloning (MSE, Adam) on the human dataset, each
+  member on its own bootstrap buffer (`workers.ensemble`). The robot acts with the ensemble
+  mean.
+- uncertainty u = mean over action dims of the ensemble variance / max_var, with
+  max_var = mean(((high - low) / 2)^2), the largest variance actions in bounds can have;
+  so u is in [0, 1].
+- risk r = max(Q1, Q2)(s, a) of the Q-risk safety critic; goal risk g = 1 - min(Q1, Q2)(s, a)
+  of the goal critic (Fleet-ThriftyDAgger only) (`workers.critics`).
+
+Units inside the learner: observations are normalised with mean/std fitted once on the first
+demonstrations (`normalize_obs`, then frozen so that the networks' input distribution does
+not drift under them) and clipped to +-`obs_clip`; actions are expressed in units of half the
+action range, a_n = (a - centre) / half_range in [-1, 1]. The BC loss is the MSE in those
+units (so every action dimension weighs the same whatever its range), and the critics read
+[s_n, a_n].
+
+Conventions of the critic transitions (`add_transitions`): row k is (s, a) -> s' with
+`violation[k]` = 1 if s' violates the constraint, `done[k]` = 1 if the episode ended at s'
+(timeout, success or reset), `success[k]` = 1 if the task's success fired at s'. A violation
+is terminal for both critics and a success is terminal for the goal critic (Recovery RL and
+ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
+`violation_terminal=False` to bootstrap through violations as the literal SPEC formula does.
+
+Everything random draws from two torch.Generators seeded from `seed` (initialisation on the
+CPU, so that weights do not depend on the device; sampling on the device): the same seed and
+the same calls give bit-identical results on CPU at a fixed thread count.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from workers.critics import TransitionReplay, TwinQCritic, adam_kernel_options
+from workers.ensemble import BatchedMLP, BootstrapDataset
+
+# SPEC section 5: critic pretraining steps per task (the default elsewhere is 500).
+CRITIC_PRETRAIN_STEPS_BY_TASK: dict[str, int] = {"allegro_hand": 5000, "ball_balance": 0}
+
+
+class LearnerConfig(BaseModel):
+    """Hyperparameters of the learner. Defaults are SPEC section 5's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    members: int = Field(5, ge=1, description="ensemble members")
+    hidden: int = Field(256, ge=1, description="width of both hidden layers (actor)")
+    lr: float = Field(3e-4, gt=0, description="Adam learning rate of the actor")
+    batch: int = Field(512, ge=1, description="minibatch per member / per critic step")
+    iters_per_step: int = Field(2, ge=0, description="update() iterations per fleet step")
+    pretrain_steps: int = Field(1000, ge=0, description="BC gradient steps in pretrain()")
+    pretrain_data_in_dataset: bool = Field(
+        True, description="the pretraining pairs stay in the human dataset (DAgger aggregates)")
+    bootstrap: Literal["poisson", "bernoulli", "none"] = Field(
+        "poisson", description="per-member inclusion of each human sample (workers.ensemble)")
+    normalize_obs: bool = Field(True, description="fit obs mean/std on the first demos")
+    obs_clip: float = Field(10.0, gt=0, description="normalised obs are clipped to +-obs_clip")
+    std_floor: float = Field(1e-3, gt=0, description="smallest std used by the normaliser")
+    human_capacity: int = Field(65536, ge=1, description="initial rows of the human dataset "
+                                "(it doubles when full)")
+
+    critic_hidden: int = Field(256, ge=1, description="width of the critics' hidden layers")
+    critic_lr: float = Field(3e-4, gt=0, description="Adam learning rate of the critics")
+    critic_pretrain_steps: int = Field(500, ge=0, description="pretrain_critic() steps "
+                                       "(SPEC: allegro_hand 5000, ball_balance 0)")
+    gamma_risk: float = Field(0.5, ge=0, le=1, description="safety critic discount")
+    gamma_goal: float = Field(0.999, ge=0, le=1, description="goal critic discount")
+    polyak: float = Field(2e-4, gt=0, le=1, description="target <- (1-polyak) target + polyak online")
+    violating_fraction: float = Field(0.25, ge=0, le=1, description="share of each safety "
+                                      "batch drawn from violating transitions (when any)")
+    success_fraction: float = Field(0.1, ge=0, le=1, description="share of each goal batch "
+                                    "drawn from successful transitions (when any)")
+    violation_terminal: bool = Field(True, description="a violation ends the bootstrap")
+    replay_capacity: int = Field(300_000, ge=1, description="critic transitions kept (ring)")
+    event_capacity: int = Field(50_000, ge=1, description="violating / successful "
+                                "transitions kept for oversampling (rings)")
+    precision: Literal["float32", "bfloat16"] = Field(
+        "float32", description="dtype of the hidden-to-hidden matmuls (bfloat16: AMX/tensor "
+        "cores; first and last layers stay float32)")
+    fused_adam: bool = Field(True, description="Adam's fused kernel (else foreach)")
+
+    @model_validator(mode="after")
+    def _check(self) -> LearnerConfig:
+        if self.event_capacity > self.replay_capacity:
+            raise ValueError(f"event_capacity ({self.event_capacity}) must not exceed "
+                             f"replay_capacity ({self.replay_capacity})")
+        return self
+
+    @classmethod
+    def for_task(cls, task: str, **overrides: object) -> LearnerConfig:
+        """SPEC defaults with the task's critic pretraining steps, then `overrides`."""
+        values: dict[str, object] = {}
+        if task in CRITIC_PRETRAIN_STEPS_BY_TASK:
+            values["critic_pretrain_steps"] = CRITIC_PRETRAIN_STEPS_BY_TASK[task]
+        values.update(overrides)
+        return cls(**values)
+
+
+class Learner:
+    """Ensemble robot policy + safety critic (+ goal critic) and the signals they give.
+
+    obs_dim D, act_dim A; act_low/act_high (A,) action bounds; `goal_critic=True` adds the
+    Fleet-ThriftyDAgger goal critic. `device` is any torch device ("cpu", "cuda", "cuda:1").
+    All array arguments are numpy (or array-like) float arrays with a leading batch axis.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, act_low: np.ndarray, act_high: np.ndarray,
+                 config: LearnerConfig | None = None, device: str | torch.device = "cpu",
+                 seed: int = 0, goal_critic: bool = False) -> None:
+        if int(obs_dim) < 1 or int(act_dim) < 1:
+            raise ValueError(f"obs_dim and act_dim must be >= 1, got {obs_dim}, {act_dim}")
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.config = config if config is not None else LearnerConfig()
+        self.device = torch.device(device)
+        self.seed = int(seed)
+        low = np.asarray(act_low, dtype=np.float64).reshape(-1)
+        high = np.asarray(act_high, dtype=np.float64).reshape(-1)
+        if low.shape != (self.act_dim,) or high.shape != (self.act_dim,):
+            raise ValueError(f"act_low/act_high must have shape ({self.act_dim},), got "
+                             f"{low.shape} / {high.shape}")
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
+            raise ValueError(f"action bounds must be finite with high > low, got low={low}, "
+                             f"high={high}")
+        self.act_low_np, self.act_high_np = low.astype(np.float32), high.astype(np.float32)
+        half = (high - low) / 2
+        self.max_var = float(np.mean(half**2))
+        dev = self.device
+        self._act_low = torch.as_tensor(self.act_low_np, device=dev)
+        self._act_high = torch.as_tensor(self.act_high_np, device=dev)
+        self._centre = torch.as_tensor((high + low) / 2, dtype=torch.float32, device=dev)
+        self._half = torch.as_tensor(half, dtype=torch.float32, device=dev)
+
+        cfg = self.config
+        # Two independent streams derived from the seed: init (CPU) and sampling (device).
+        init_seed, sample_seed = np.random.SeedSequence(self.seed).generate_state(2)
+        self._init_gen = torch.Generator().manual_seed(int(init_seed))
+        self._gen = torch.Generator(device=dev).manual_seed(int(sample_seed))
+        compute_dtype = torch.bfloat16 if cfg.precision == "bfloat16" else torch.float32
+
+        self.actor = BatchedMLP(cfg.members, [self.obs_dim, cfg.hidden, cfg.hidden,
+                                              self.act_dim], self._init_gen,
+                                compute_dtype).to(dev)
+        self.actor_optimizer = torch.optim.Adam(
+            self.actor.parameters(), lr=cfg.lr, **adam_kernel_options(dev, cfg.fused_adam))
+        critic_in = self.obs_dim + self.act_dim
+        self.safety_critic = TwinQCritic(critic_in, cfg.critic_hidden, cfg.critic_lr,
+                                         cfg.gamma_risk, cfg.polyak, "max", self._init_gen,
+                                         dev, compute_dtype, cfg.fused_adam)
+        self.goal_critic = (TwinQCritic(critic_in, cfg.critic_hidden, cfg.critic_lr,
+                                        cfg.gamma_goal, cfg.polyak, "min", self._init_gen, dev,
+                                        compute_dtype, cfg.fused_adam)
+                            if goal_critic else None)
+        self.human = BootstrapDataset(cfg.members, self.obs_dim, self.act_dim, cfg.bootstrap,
+                                      self._gen, dev, cfg.human_capacity)
+        self.replay = TransitionReplay(self.obs_dim, self.act_dim, cfg.replay_capacity,
+                                       cfg.event_capacity, dev)
+        self._obs_mean = torch.zeros(self.obs_dim, device=dev)
+        self._obs_inv_std = torch.ones(self.obs_dim, device=dev)
+        self.normalizer_fitted = False
+        self.updates_done = 0  # update() iterations run so far
+
+    # ----------------------------------------------------------------- input checking
+    def _tensor(self, name: str, x: object, width: int | None, rows: int | None = None
+                ) -> torch.Tensor:
+        """(k, width) float32 tensor on the device (or (k,) when width is None)."""
+        arr = np.asarray(x, dtype=np.float32)
+        expected = "(k,)" if width is None else f"(k, {width})"
+        if (width is None and arr.ndim != 1) or (width is not None and
+                                                 (arr.ndim != 2 or arr.shape[1] != width)):
+            raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
+        if rows is not None and arr.shape[0] != rows:
+            raise ValueError(f"{name} has {arr.shape[0]} rows, expected {rows} (as obs)")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} contains NaN or inf")
+        return torch.from_numpy(np.ascontiguousarray(arr)).to(self.device)
+
+    # ------------------------------------------------------------------ normalisation
+    def fit_normalizer(self, obs: np.ndarray) -> None:
+        """Fit the observation mean/std on obs (k, D), k >= 2; later calls are ignored."""
+        if self.normalizer_fitted or not self.config.normalize_obs:
+            return
+        o = self._tensor("obs", obs, self.obs_dim)
+        if o.shape[0] < 2:
+            raise ValueError(f"fit_normalizer needs >= 2 observations, got {o.shape[0]}")
+        o64 = o.double()
+        self._obs_mean = o64.mean(dim=0).float()
+        std = o64.std(dim=0, unbiased=False).clamp(min=self.config.std_floor)
+        self._obs_inv_std = (1.0 / std).float()
+        self.normalizer_fitted = True
+
+    def _norm_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        clip = self.config.obs_clip
+        return ((obs - self._obs_mean) * self._obs_inv_std).clamp_(-clip, clip)
+
+    def _norm_act(self, act: torch.Tensor) -> torch.Tensor:
+        return (act - self._centre) / self._half
+
+    # ---------------------------------------------------------------------- the policy
+    def _member_actions_n(self, obs_n: torch.Tensor) -> torch.Tensor:
+        """(E, B, A) member actions in [-1, 1] units at normalised obs (B, D) or (E, B, D)."""
+        return torch.tanh(self.actor(obs_n))
+
+    @staticmethod
+    def _mean_var(members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Ensemble mean and population variance over axis 0. Shifted by member 0 so that
+        identical members give exactly their common value and exactly zero variance."""
+        dev = members - members[0]
+        mean_dev = dev.mean(dim=0)
+        return members[0] + mean_dev, (dev - mean_dev).square().mean(dim=0)
+
+    def _policy_mean_n(self, obs_n: torch.Tensor) -> torch.Tensor:
+        return self._mean_var(self._member_actions_n(obs_n))[0]
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """obs (N, D) -> (actions (N, A) float32, ensemble mean within [low, high];
+        uncertainty (N,) float64 in [0, 1], the mean over action dims of the ensemble
+        variance (in action units squared) divided by max_var)."""
+        with torch.inference_mode():
+            o = self._norm_obs(self._tensor("obs", obs, self.obs_dim))
+            mean_n, var_n = self._mean_var(self._member_actions_n(o))
+            actions = torch.clamp(self._centre + self._half * mean_n, self._act_low,
+                                  self._act_high)
+            uncertainty = (var_n * self._half.square()).mean(dim=1) / self.max_var
+            return actions.cpu().numpy(), uncertainty.double().cpu().numpy()
+
+    def _critic_input(self, obs: np.ndarray, act: np.ndarray) -> torch.Tensor:
+        o = self._tensor("obs", obs, self.obs_dim)
+        a = self._tensor("act", act, self.act_dim, rows=o.shape[0])
+        return torch.cat([self._norm_obs(o), self._norm_act(a)], dim=1)
+
+    def risk(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """obs (N, D), act (N, A) -> (N,) float64 max(Q1, Q2)(s, a) of the safety critic:
+        the discounted probability of a constraint violation, in [0, 1]."""
+        with torch.inference_mode():
+            return self.safety_critic.value(self._critic_input(obs, act)).double().cpu().numpy()
+
+    def goal_risk(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """obs (N, D), act (N, A) -> (N,) float64 1 - min(Q1, Q2)(s, a) of the goal critic."""
+        if self.goal_critic is None:
+            raise RuntimeError("goal_risk needs Learner(..., goal_critic=True)")
+        with torch.inference_mode():
+            q = self.goal_critic.value(self._critic_input(obs, act))
+            return (1.0 - q).double().cpu().numpy()
+
+    # -------------------------------------------------------------------------- data
+    @property
+    def human_data_size(self) -> int:
+        return len(self.human)
+
+    @property
+    def transitions_size(self) -> int:
+        return len(self.replay)
+
+    def add_human_data(self, obs: np.ndarray, act: np.ndarray) -> None:
+        """Append k expert labels: obs (k, D), act (k, A) (each member gets its bootstrap
+        multiplicity of every sample)."""
+        o = self._tensor("obs", obs, self.obs_dim)
+        a = self._tensor("act", act, self.act_dim, rows=o.shape[0])
+        self.human.add(o, a)
+
+    def add_transitions(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
+                        next_obs: np.ndarray, done: np.ndarray,
+                        success: np.ndarray | None = None) -> None:
+        """Append k critic transitions: obs, next_obs (k, D); act (k, A); violation, done,
+        success (k,) bool or {0, 1} (success defaults to all 0). See the module docstring
+        for what each flag means."""
+        o = self._tensor("obs", obs, self.obs_dim)
+        k = o.shape[0]
+        a = self._tensor("act", act, self.act_dim, rows=k)
+        o2 = self._tensor("next_obs", next_obs, self.obs_dim, rows=k)
+        flags = [self._flag(name, x, k) for name, x in
+                 (("violation", violation), ("done", done),
+                  ("success", np.zeros(k) if success is None else success))]
+        self.replay.add(o, a, flags[0], o2, flags[1], flags[2])
+
+    def _flag(self, name: str, x: object, rows: int) -> torch.Tensor:
+        t = self._tensor(name, np.asarray(x, dtype=np.float32).reshape(-1), None, rows=rows)
+        if bool(((t != 0) & (t != 1)).any()):
+            raise ValueError(f"{name} must hold only 0/1 (or bools)")
+        return t
+
+    # ----------------------------------------------------------------------- training
+    def _actor_step(self, dataset: BootstrapDataset) -> torch.Tensor:
+        obs, act = dataset.sample(self.config.batch)  # (E, B, D), (E, B, A)
+        pred = self._member_actions_n(self._norm_obs(obs))
+        target = self._norm_act(act).clamp_(-1.0, 1.0)  # tanh cannot leave [-1, 1]
+        # Sum over members of each member's own MSE: the gradients stay per member.
+        loss = (pred - target).square().mean(dim=(1, 2)).sum()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return loss.detach()
+
+    def _critic_step(self, critic: TwinQCritic, goal: bool) -> torch.Tensor:
+        cfg = self.config
+        event = "success" if goal else "violation"
+        fraction = cfg.success_fraction if goal else cfg.violating_fraction
+        b = self.replay.sample(cfg.batch, event, fraction, self._gen)
+        obs_n, next_n = self._norm_obs(b["obs"]), self._norm_obs(b["next_obs"])
+        with torch.no_grad():
+            next_act_n = self._policy_mean_n(next_n)  # pi(s'), the current ensemble mean
+        x = torch.cat([obs_n, self._norm_act(b["act"])], dim=1)
+        next_x = torch.cat([next_n, next_act_n], dim=1)
+        mask = 1.0 - b["done"]
+        if cfg.violation_terminal or goal:
+            mask = mask * (1.0 - b["violation"])
+        if goal:
+            return critic.step(x, b["success"], next_x, mask * (1.0 - b["success"]))
+        return critic.step(x, b["violation"], next_x, mask)
+
+    def _critic_steps(self) -> None:
+        self._critic_step(self.safety_critic, goal=False)
+        if self.goal_critic is not None:
+            self._critic_step(self.goal_critic, goal=True)
+
+    def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
+        """Behaviour cloning on expert pairs obs (k, D), act (k, A): `steps` (default
+        config.pretrain_steps) gradient steps per member, each member on its bootstrap of
+        the pairs. Fits the observation normaliser first. Returns the last mean member MSE
+        (in half-range units)."""
+        o = self._tensor("obs", obs, self.obs_dim)
+        a = self._tensor("act", act, self.act_dim, rows=o.shape[0])
+        if o.shape[0] == 0:
+            raise ValueError("pretrain needs at least one (obs, act) pair")
+        if not self.normalizer_fitted and o.shape[0] >= 2:
+            self.fit_normalizer(obs)
+        if self.config.pretrain_data_in_dataset:
+            dataset = self.human
+        else:
+            dataset = BootstrapDataset(self.config.members, self.obs_dim, self.act_dim,
+                                       self.config.bootstrap, self._gen, self.device,
+                                       o.shape[0])
+        dataset.add(o, a)
+        n = self.config.pretrain_steps if steps is None else int(steps)
+        loss = torch.zeros(())
+        for _ in range(n):
+            loss = self._actor_step(dataset)
+        return float(loss) / self.config.members
+
+    def pretrain_critic(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
+                        next_obs: np.ndarray, done: np.ndarray,
+                        success: np.ndarray | None = None, steps: int | None = None) -> None:
+        """Add noisy-expert transitions (as `add_transitions`) to the critic replay, then run
+        `steps` (default config.critic_pretrain_steps) critic steps (the goal critic too when
+        it exists). Call after `pretrain` so that pi(s') in the targets is the BC policy."""
+        if not self.normalizer_fitted and np.asarray(obs).shape[0] >= 2:
+            self.fit_normalizer(obs)
+        self.add_transitions(obs, act, violation, next_obs, done, success)
+        n = self.config.critic_pretrain_steps if steps is None else int(steps)
+        for _ in range(n):
+            self._critic_steps()
+
+    def update(self) -> bool:
+        """One fleet step of learning: when the human dataset holds more than `batch`
+        samples, `iters_per_step` iterations of (one BC step per member, one safety-critic
+        step, one goal-critic step); critic steps need >= `batch` stored transitions.
+        Returns whether the policy trained."""
+        cfg = self.config
+        if len(self.human) <= cfg.batch:
+            return False
+        critics_ready = len(self.replay) >= cfg.batch
+        for _ in range(cfg.iters_per_step):
+            self._actor_step(self.human)
+            if critics_ready:
+                self._critic_steps()
+        self.updates_done += cfg.iters_per_step
+        return True
+
+    # -------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        """Everything needed to continue bit-identically: networks, optimizers, normaliser,
+        human dataset, critic replay and generator states (tensors and plain values only,
+        loadable with torch.load(weights_only=True))."""
+        return {
+            "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
+                     "goal_critic": self.goal_critic is not None},
+            "config": self.config.model_dump(),
+            "actor": self.actor.state_dict(),
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "safety_critic": self.safety_critic.state_dict(),
+            "goal_critic": None if self.goal_critic is None else self.goal_critic.state_dict(),
+            "normalizer": {"mean": self._obs_mean.clone(), "inv_std": self._obs_inv_std.clone(),
+                           "fitted": self.normalizer_fitted},
+            "human": self.human.state_dict(),
+            "replay": self.replay.state_dict(),
+            "generators": {"init": self._init_gen.get_state(), "sample": self._gen.get_state()},
+            "updates_done": self.updates_done,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        dims = state["dims"]
+        mine = {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
+                "goal_critic": self.goal_critic is not None}
+        if dims != mine:
+            raise ValueError(f"checkpoint dims {dims} do not match this learner's {mine}")
+        if state["config"] != self.config.model_dump():
+            raise ValueError("checkpoint config differs from this learner's config: "
+                             f"{state['config']} vs {self.config.model_dump()}")
+        self.actor.load_state_dict(state["actor"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.safety_critic.load_state_dict(state["safety_critic"])
+        if self.goal_critic is not None:
+            self.goal_critic.load_state_dict(state["goal_critic"])
+        norm = state["normalizer"]
+        self._obs_mean = norm["mean"].to(self.device)
+        self._obs_inv_std = norm["inv_std"].to(self.device)
+        self.normalizer_fitted = bool(norm["fitted"])
+        self.human.load_state_dict(state["human"])
+        self.replay.load_state_dict(state["replay"])
+        self._init_gen.set_state(state["generators"]["init"])
+        self._gen.set_state(state["generators"]["sample"])
+        self.updates_done = int(state["updates_done"])
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write state_dict() to `path` atomically (temporary file in the same folder, then
+        os.replace)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(self.state_dict(), f)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Load a file written by `save` (torch.load with weights_only=True)."""
+        self.load_state_dict(torch.load(path, map_location=self.device, weights_only=True))
