@@ -26,6 +26,7 @@ COMMAND_MODULES: list[str] = [
     "bench_fleet",
     "networks",
     "bench_learner",
+    "results",
 ]
 
 for _name in COMMAND_MODULES:

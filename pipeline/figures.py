@@ -1,0 +1,366 @@
+"""The paper's figures from a sweep (SPEC section 7), as PNG and PDF.
+
+- Figure 3 and Figures 6-10: one curve per policy over steps, in a grid of networks (rows)
+  x tasks (columns); each curve is the mean over seeds with a one-standard-deviation band
+  (sample std, ddof = 1; no band for one seed). Metrics: RoHE (3), cumulative human effort
+  (6, the paper's "human actions"), idle time (7), hard resets (8), reward (9), successes (10).
+- Figure 4: connection probabilities of each network of the sweep, robots in 10 consecutive
+  groups (`workers.networks.group_means`), at t = 0 and, for time-varying networks, at the
+  last step; drawn with `workers.networks.make_network` for the sweep's first seed.
+- Figure 5: percentage gain of ASA and n-ASA over the best baseline per network and task,
+  and for the mean over networks (the numbers are in tables/gain_over_best_baseline.csv).
+- Figures 11-13 (ablation sweeps): ASA on one network with n_humans, t_T or t_R varied, the
+  other fields at the main variant's values; rows tasks, columns cumulative success, RoHE,
+  cumulative hard resets, cumulative idle time; one curve per value.
+- Figure 2: the 2D toy (`pipeline.toy2d`).
+
+Figures are drawn on `matplotlib.figure.Figure` objects with the Agg canvas (no pyplot
+state, no display) and saved without timestamps, so the same sweep gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.aggregate import (
+    LABELS,
+    NETWORKS,
+    OURS,
+    POLICIES,
+    TASKS,
+    VARIANT_FIELDS,
+    JobResult,
+    Sweep,
+    _order,
+    atomic_write_bytes,
+    gain_over_best_baseline,
+    variant_of,
+)
+
+# Figure number, stem, Parquet column, y label.
+CURVE_FIGURES = (
+    (3, "fig03_rohe", "rohe", "RoHE"),
+    (6, "fig06_cum_human_actions", "cum_human_effort", "Cumulative human actions"),
+    (7, "fig07_cum_idle_time", "cum_idle", "Cumulative idle time"),
+    (8, "fig08_cum_hard_resets", "cum_hard_resets", "Cumulative hard resets"),
+    (9, "fig09_cum_reward", "cum_reward", "Cumulative reward"),
+    (10, "fig10_cum_successes", "cum_successes", "Cumulative success"),
+)
+ABLATIONS = ((11, "fig11_ablation_n_humans", "n_humans", "N_human"),
+             (12, "fig12_ablation_t_T", "t_T", "t_T"),
+             (13, "fig13_ablation_t_R", "t_R", "t_R"))
+ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
+                    ("cum_hard_resets", "Cumulative hard resets"),
+                    ("cum_idle", "Cumulative idle time"))
+POLICY_COLORS = {"random": "#7f7f7f", "ft": "#8c564b", "fe": "#2ca02c", "fd": "#1f77b4",
+                 "n_fd": "#17becf", "n_asa": "#ff7f0e", "asa": "#d62728"}
+DPI = 110
+
+
+def new_figure(width: float, height: float) -> Any:
+    """A Figure on the Agg canvas (no pyplot, no global state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig: Any, stem: Path) -> list[Path]:
+    """Write stem.png and stem.pdf atomically, without timestamps (deterministic bytes)."""
+    paths = []
+    for fmt, metadata in (("png", {"Software": None}),
+                          ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None})):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=DPI, metadata=metadata)
+        path = stem.with_suffix(f".{fmt}")
+        atomic_write_bytes(path, buffer.getvalue())
+        paths.append(path)
+    return paths
+
+
+def _label(name: str) -> str:
+    return LABELS.get(name, name)
+
+
+def mean_band(jobs: list[JobResult], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(steps (k,), mean (k,), std (k,)) of `column` over the jobs (one per seed), on the
+    steps all of them share; std is NaN for a single job."""
+    common = jobs[0].steps
+    for job in jobs[1:]:
+        common = np.intersect1d(common, job.steps)
+    stack = np.stack([job.curves[column][np.searchsorted(job.steps, common)] for job in jobs])
+    std = stack.std(axis=0, ddof=1) if len(jobs) > 1 else np.full(len(common), np.nan)
+    return common, stack.mean(axis=0), std
+
+
+def _plot_band(ax: Any, steps: np.ndarray, mean: np.ndarray, std: np.ndarray, color: str,
+               label: str) -> None:
+    ax.plot(steps, mean, color=color, lw=1.3, label=label)
+    if np.isfinite(std).any():
+        ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+
+
+def _clip_warmup(ax: Any, cells: list[list[JobResult]], column: str,
+                 skip: float = 0.05) -> None:
+    """Y limits from the curves after the first `skip` of the run: a ratio like RoHE swings
+    wildly over the first steps (few successes over little effort) and would flatten the
+    rest of the plot."""
+    lows, highs = [], []
+    for cell in cells:
+        if not cell:
+            continue
+        steps, mean, std = mean_band(cell, column)
+        late = steps >= skip * steps[-1]
+        band = np.where(np.isfinite(std), std, 0.0)[late]
+        lows.append((mean[late] - band).min())
+        highs.append((mean[late] + band).max())
+    if lows:
+        low, high = min(lows), max(highs)
+        pad = 0.05 * (high - low) if high > low else max(abs(high), 1.0) * 0.05
+        ax.set_ylim(low - pad, high + pad)
+
+
+def _grid_axes(fig: Any, n_rows: int, n_cols: int) -> np.ndarray:
+    return np.asarray(fig.subplots(n_rows, n_cols, squeeze=False))
+
+
+def curve_grid(jobs: list[JobResult], column: str, ylabel: str, title: str) -> Any:
+    """Networks (rows) x tasks (columns), one mean curve with a std band per policy."""
+    networks = _order({j.spec["network"] for j in jobs}, NETWORKS)
+    tasks = _order({j.spec["task"] for j in jobs}, TASKS)
+    policies = _order({j.spec["policy"] for j in jobs}, POLICIES)
+    cells: dict[tuple[str, str, str], list[JobResult]] = {}
+    for job in jobs:
+        key = (job.spec["network"], job.spec["task"], job.spec["policy"])
+        cells.setdefault(key, []).append(job)
+    fig = new_figure(3.1 * len(tasks) + 0.6, 2.3 * len(networks) + 0.9)
+    axes = _grid_axes(fig, len(networks), len(tasks))
+    for r, network in enumerate(networks):
+        for c, task in enumerate(tasks):
+            ax = axes[r, c]
+            for policy in policies:
+                cell = sorted(cells.get((network, task, policy), []), key=lambda j: j.job_id)
+                if cell:
+                    _plot_band(ax, *mean_band(cell, column), POLICY_COLORS.get(policy, "k"),
+                               _label(policy))
+            if column == "rohe":
+                _clip_warmup(ax, [cells.get((network, task, p), []) for p in policies], column)
+            if r == 0:
+                ax.set_title(_label(task))
+            if c == 0:
+                ax.set_ylabel(f"{_label(network)}\n{ylabel}")
+            if r == len(networks) - 1:
+                ax.set_xlabel("step")
+            ax.grid(alpha=0.3)
+    handles = [_legend_handle(POLICY_COLORS.get(p, "k")) for p in policies]
+    fig.legend(handles, [_label(p) for p in policies], loc="outside lower center",
+               ncols=len(policies), frameon=False)
+    fig.suptitle(title)
+    return fig
+
+
+def _legend_handle(color: str) -> Any:
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], color=color, lw=2)
+
+
+def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | None, list[str]]:
+    """Figure 4: bars of the mean p of 10 robot groups per network (one spec per network,
+    giving n_robots, seed, steps, data_dir and overrides.network). Returns (figure or None,
+    notes about networks that could not be drawn)."""
+    from workers.networks import group_means, make_network
+
+    drawn, notes = [], []
+    for spec in specs:
+        try:
+            options = (spec.get("overrides") or {}).get("network") or {}
+            network = make_network(spec["network"], int(spec.get("n_robots", 100)),
+                                   seed=int(spec["seed"]), total_steps=int(spec.get("steps", 1)),
+                                   data_dir=spec.get("data_dir"), **options)
+        except (ValueError, OSError) as exc:
+            notes.append(f"Figure 4: network {spec['network']} not drawn: {exc}")
+            continue
+        drawn.append((spec, network))
+    if not drawn:
+        return None, notes
+    fig = new_figure(2.6 * len(drawn) + 0.4, 2.8)
+    axes = _grid_axes(fig, 1, len(drawn))[0]
+    for ax, (spec, network) in zip(axes, drawn, strict=True):
+        groups = np.arange(10)
+        start = group_means(network.initial_p, 10)
+        if network.time_varying:
+            end = group_means(network.p(network.total_steps - 1), 10)
+            ax.bar(groups - 0.2, start, 0.4, color="#1f77b4", label="t = 0")
+            ax.bar(groups + 0.2, end, 0.4, color="#ff7f0e",
+                   label=f"t = {network.total_steps - 1}")
+            ax.legend(fontsize=7, frameon=False, loc="upper center", ncols=2)
+        else:
+            ax.bar(groups, start, 0.7, color="#1f77b4")
+        ax.set_title(_label(spec["network"]))
+        ax.set_ylim(0, 1.2 if network.time_varying else 1.05)
+        ax.set_xticks(groups, [str(g + 1) for g in groups], fontsize=7)
+        ax.set_xlabel("robot group")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].set_ylabel("connection probability")
+    n = int(drawn[0][0].get("n_robots", 100))
+    fig.suptitle(f"Connection probabilities ({n} robots in 10 groups, seed "
+                 f"{drawn[0][0]['seed']})")
+    return fig, notes
+
+
+def gain_figure(gains: pd.DataFrame) -> Any:
+    """Figure 5: rows RoHE and cumulative success, columns tasks; grouped bars per network
+    (and the mean over networks) for ASA and n-ASA: 100 * (ours - best) / best."""
+    tasks = _order(gains["task"], TASKS)
+    networks = _order(gains.loc[gains["network"] != "mean", "network"], NETWORKS) + ["mean"]
+    metrics = (("rohe", "RoHE gain over best baseline (%)"),
+               ("cumulative_success", "Cum. success gain over best baseline (%)"))
+    fig = new_figure(3.2 * len(tasks) + 0.6, 5.4)
+    axes = _grid_axes(fig, 2, len(tasks))
+    index = gains.set_index(["metric", "task", "network"])
+    x = np.arange(len(networks))
+    for r, (metric, ylabel) in enumerate(metrics):
+        for c, task in enumerate(tasks):
+            ax = axes[r, c]
+            for k, ours in enumerate(OURS):
+                values = [index[f"{ours}_gain_pct"].get((metric, task, n), np.nan)
+                          for n in networks]
+                ax.bar(x + (k - 0.5) * 0.38, np.nan_to_num(values, nan=0.0), 0.38,
+                       color=POLICY_COLORS[ours], label=_label(ours))
+            ax.axhline(0.0, color="k", lw=0.8)
+            ax.set_xticks(x, [_label(n) if n != "mean" else "Mean" for n in networks],
+                          rotation=45, ha="right", fontsize=7)
+            if r == 0:
+                ax.set_title(_label(task))
+            if c == 0:
+                ax.set_ylabel(ylabel, fontsize=8)
+            ax.grid(axis="y", alpha=0.3)
+    handles = [_legend_handle(POLICY_COLORS[o]) for o in OURS]
+    fig.legend(handles, [_label(o) for o in OURS], loc="outside lower center", ncols=2,
+               frameon=False)
+    fig.suptitle("Gain of ASA and n-ASA over the best baseline")
+    return fig
+
+
+def ablation_groups(jobs: list[JobResult], variant: str | None) -> dict[str, dict[str, Any]]:
+    """For each ablation field (n_humans, t_T, t_R) with at least two values among the jobs
+    that match the main variant in every other variant field: {policy, network, values,
+    jobs}. The policy/network pair is (asa, always) when present, else the pair with the
+    most such jobs (ties: alphabetical)."""
+    if variant is None:
+        return {}
+    base = json.loads(variant)
+    out = {}
+    for _, _, field, _ in ABLATIONS:
+        matching = []
+        for job in jobs:
+            fields = json.loads(variant_of(job.spec))
+            if all(fields[k] == base[k] for k in VARIANT_FIELDS if k != field):
+                matching.append(job)
+        pairs: dict[tuple[str, str], list[JobResult]] = {}
+        for job in matching:
+            pairs.setdefault((job.spec["policy"], job.spec["network"]), []).append(job)
+        candidates = {pair: group for pair, group in pairs.items()
+                      if len({j.spec.get(field, base[field]) for j in group}) >= 2}
+        if not candidates:
+            continue
+        pair = ("asa", "always") if ("asa", "always") in candidates else min(
+            candidates, key=lambda p: (-len(candidates[p]), p))
+        group = sorted(candidates[pair], key=lambda j: j.job_id)
+        out[field] = {"policy": pair[0], "network": pair[1], "jobs": group,
+                      "values": sorted({j.spec.get(field, base[field]) for j in group})}
+    return out
+
+
+def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int) -> Any:
+    """Figures 11-13: rows tasks, columns the four ablation metrics, one curve per value."""
+    jobs = group["jobs"]
+    tasks = _order({j.spec["task"] for j in jobs}, TASKS)
+    values = group["values"]
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    colors = {v: cmap(i / max(len(values) - 1, 1)) for i, v in enumerate(values)}
+    fig = new_figure(3.0 * len(ABLATION_METRICS) + 0.4, 2.3 * len(tasks) + 0.9)
+    axes = _grid_axes(fig, len(tasks), len(ABLATION_METRICS))
+    for r, task in enumerate(tasks):
+        for c, (column, ylabel) in enumerate(ABLATION_METRICS):
+            ax = axes[r, c]
+            for value in values:
+                cell = [j for j in jobs if j.spec["task"] == task and j.spec.get(field) == value]
+                if cell:
+                    _plot_band(ax, *mean_band(cell, column), colors[value], f"{symbol}={value}")
+            if r == 0:
+                ax.set_title(ylabel)
+            if c == 0:
+                ax.set_ylabel(_label(task))
+            if r == len(tasks) - 1:
+                ax.set_xlabel("step")
+            ax.grid(alpha=0.3)
+    handles = [_legend_handle(colors[v]) for v in values]
+    fig.legend(handles, [f"{symbol} = {v}" for v in values], loc="outside lower center",
+               ncols=len(values), frameon=False)
+    fig.suptitle(f"Figure {number}: {_label(group['policy'])} on {_label(group['network'])}, "
+                 f"{symbol} varied")
+    return fig
+
+
+def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
+                  t1: pd.DataFrame | None, t3: pd.DataFrame | None,
+                  out_dir: Path) -> tuple[list[Path], list[str]]:
+    """Every figure the sweep supports into `out_dir`; returns (paths, notes on what was
+    not drawn and why)."""
+    paths: list[Path] = []
+    notes: list[str] = []
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    try:
+        from pipeline.toy2d import toy_figure
+
+        fig = toy_figure()
+        paths += save_figure(fig, out_dir / "fig02_submodular_toy")
+    except ImportError as exc:
+        notes.append(f"Figure 2 not drawn: the allocators are not importable ({exc})")
+
+    main = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
+    if main:
+        for number, stem, column, ylabel in CURVE_FIGURES:
+            fig = curve_grid(main, column, ylabel,
+                             f"Figure {number}: {ylabel} (mean over seeds, ±1 std)")
+            paths += save_figure(fig, out_dir / stem)
+        first_seed = min(j.spec["seed"] for j in main)
+        by_network = {}
+        for job in main:  # the lowest seed's job of each network (first by job id)
+            if job.spec["seed"] == first_seed and job.spec["network"] not in by_network:
+                by_network[job.spec["network"]] = job.spec
+        specs = [by_network[n] for n in _order(by_network, NETWORKS)]
+        try:
+            fig, fig4_notes = connection_probability_figure(specs)
+        except ImportError as exc:
+            fig, fig4_notes = None, [f"Figure 4 not drawn: workers.networks missing ({exc})"]
+        notes += fig4_notes
+        if fig is not None:
+            paths += save_figure(fig, out_dir / "fig04_connection_probabilities")
+    else:
+        notes.append("Figures 3-10 not drawn: no finished job.")
+    if t1 is not None and t3 is not None:
+        gains = gain_over_best_baseline(t1, t3)
+        if gains[[f"{o}_gain_pct" for o in OURS]].notna().any().any():
+            paths += save_figure(gain_figure(gains), out_dir / "fig05_gain_over_best_baseline")
+        else:
+            notes.append("Figure 5 not drawn: needs ASA or n-ASA and a baseline in one cell.")
+    groups = ablation_groups(sweep.jobs, variant)
+    for number, stem, field, symbol in ABLATIONS:
+        if field in groups:
+            paths += save_figure(ablation_figure(groups[field], field, symbol, number),
+                                 out_dir / stem)
+    return paths, notes

@@ -1,0 +1,273 @@
+"""Aggregation: tables equal an independent recomputation from the Parquet files, partial
+sweeps say what is missing, figures are written and the whole stage is deterministic."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from synthetic_sweep import make_spec, make_sweep, write_job
+from typer.testing import CliRunner
+
+from pipeline import aggregate
+from pipeline.aggregate import aggregate_sweep
+
+
+def _by_hand(sweep: Path) -> pd.DataFrame:
+    """Final values straight from every job's files: pandas only, no pipeline code."""
+    rows = []
+    for summary_path in sorted(sweep.glob("jobs/*/summary.json")):
+        spec = json.loads(summary_path.read_text())["spec"]
+        ts = pd.read_parquet(summary_path.parent / "timeseries.parquet")
+        last = ts.sort_values("step").iloc[-1]
+        rows.append({"task": spec["task"], "network": spec["network"], "policy": spec["policy"],
+                     "seed": spec["seed"], "rohe": float(last["rohe"]),
+                     "cs": float(last["cum_successes"])})
+    return pd.DataFrame(rows)
+
+
+def _assert_close(ours: pd.DataFrame, hand: pd.DataFrame, keys: list[str]) -> None:
+    merged = ours.merge(hand, on=keys, how="outer", validate="one_to_one", indicator=True)
+    assert (merged["_merge"] == "both").all(), merged[merged["_merge"] != "both"]
+    for a, b in (("rohe_mean", "rohe_m"), ("rohe_std", "rohe_s"),
+                 ("cumulative_success_mean", "cs_m"), ("cumulative_success_std", "cs_s")):
+        np.testing.assert_allclose(merged[a], merged[b], rtol=1e-12, atol=0, equal_nan=True)
+    assert (merged["n_seeds"] == merged["n"]).all()
+
+
+@pytest.fixture(scope="module")
+def full_sweep(tmp_path_factory):
+    sweep = tmp_path_factory.mktemp("agg") / "full"
+    make_sweep(sweep, tasks=("ball_balance", "allegro_hand"), networks=("always", "5g"),
+               policies=("random", "fd", "n_asa", "asa"), seeds=(0, 1, 2))
+    result = aggregate_sweep(sweep)
+    return sweep, result
+
+
+def test_tables_match_independent_recomputation(full_sweep):
+    sweep, result = full_sweep
+    hand = _by_hand(sweep)
+    assert len(hand) == result["n_jobs"] == 2 * 2 * 4 * 3
+
+    t3 = pd.read_csv(sweep / "tables" / "table3.csv")
+    g = hand.groupby(["network", "policy", "task"])
+    hand3 = pd.DataFrame({"rohe_m": g["rohe"].mean(), "rohe_s": g["rohe"].std(ddof=1),
+                          "cs_m": g["cs"].mean(), "cs_s": g["cs"].std(ddof=1),
+                          "n": g["seed"].count()}).reset_index()
+    _assert_close(t3, hand3, ["network", "policy", "task"])
+
+    t1 = pd.read_csv(sweep / "tables" / "table1.csv")
+    per_seed = hand.groupby(["policy", "task", "seed"])[["rohe", "cs"]].mean().reset_index()
+    g = per_seed.groupby(["policy", "task"])
+    hand1 = pd.DataFrame({"rohe_m": g["rohe"].mean(), "rohe_s": g["rohe"].std(ddof=1),
+                          "cs_m": g["cs"].mean(), "cs_s": g["cs"].std(ddof=1),
+                          "n": g["seed"].count()}).reset_index()
+    _assert_close(t1, hand1, ["policy", "task"])
+    assert (t1["n_networks"] == 2).all()
+    # Rows in the paper's order: policies random, fd, n_asa, asa; tasks allegro before ball.
+    assert t1["policy"].tolist()[::2] == ["random", "fd", "n_asa", "asa"]
+    assert t1["task"].tolist()[:2] == ["allegro_hand", "ball_balance"]
+
+    # The Markdown and LaTeX show the same numbers as "mean ± std".
+    cell = hand1[(hand1.policy == "asa") & (hand1.task == "ball_balance")].iloc[0]
+    md = (sweep / "tables" / "table1.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| ASA |"))
+    assert f"{cell.rohe_m:.2f} ± {cell.rohe_s:.2f}" in row
+    assert f"{cell.cs_m:.2f} ± {cell.cs_s:.2f}" in row
+    tex = (sweep / "tables" / "table1.tex").read_text()
+    assert f"{cell.rohe_m:.2f} $\\pm$ {cell.rohe_s:.2f}" in tex and r"\toprule" in tex
+    assert "Complete: every expected cell has all its seeds." in result["notes"]
+
+
+def test_comparison_and_ratio_tables(full_sweep):
+    sweep, _ = full_sweep
+    t3 = pd.read_csv(sweep / "tables" / "table3.csv")
+    comp = pd.read_csv(sweep / "tables" / "paper_comparison.csv")
+    ref3 = pd.read_csv(aggregate.REFERENCE_DIR / "table3.csv")
+    row = comp[(comp.network == "5g") & (comp.policy == "fd") & (comp.task == "allegro_hand")]
+    ours = t3[(t3.network == "5g") & (t3.policy == "fd") & (t3.task == "allegro_hand")]
+    paper = ref3[(ref3.network == "5g") & (ref3.policy == "fd") & (ref3.task == "allegro_hand")]
+    assert row.ours_rohe.item() == pytest.approx(ours.rohe_mean.item(), rel=1e-12)
+    assert row.paper_rohe.item() == paper.rohe.item() == 5.40
+
+    ratios = pd.read_csv(sweep / "tables" / "asa_vs_best_baseline.csv")
+    for (network, task), cells in t3.groupby(["network", "task"]):
+        base = cells[~cells.policy.isin(["asa", "n_asa"])].set_index("policy")["rohe_mean"]
+        asa = cells.set_index("policy")["rohe_mean"]["asa"]
+        r = ratios[(ratios.network == network) & (ratios.task == task)
+                   & (ratios.metric == "rohe")]
+        assert r.best_baseline_ours.item() == base.idxmax()
+        assert r.asa_ratio_ours.item() == pytest.approx(asa / base.max(), rel=1e-12)
+    # The paper's side: Allegro Hand, mean over networks: ASA 11.29 / n-FD 9.02.
+    r = ratios[(ratios.network == "mean") & (ratios.task == "allegro_hand")
+               & (ratios.metric == "rohe")]
+    assert r.best_baseline_paper.item() == "n_fd"
+    assert r.asa_ratio_paper.item() == pytest.approx(11.29 / 9.02, rel=1e-12)
+
+
+def test_paper_reference_ratios_reproduce_the_papers_claims():
+    """The paper: "outperforms other baselines in RoHE by up to 1.25x, 1.31x, 1.83x, 3.37x"
+    (Allegro, ANYmal, Ball Balance, Humanoid) = best of ASA/n-ASA over the best baseline."""
+    ref1, _ = aggregate.reference_tables()
+    ratios = aggregate.best_baseline_ratios(ref1, ["task"])
+    rohe = ratios[ratios.metric == "rohe"].set_index("task")
+    best_ours = rohe[["asa_ratio", "n_asa_ratio"]].max(axis=1).round(2)
+    assert best_ours.to_dict() == {"allegro_hand": 1.25, "anymal": 1.31, "ball_balance": 1.83,
+                                   "humanoid": 3.37}
+    assert rohe.loc["humanoid", "best_baseline"] == "n_fd"
+
+
+def test_figures_written(full_sweep):
+    sweep, result = full_sweep
+    stems = ["fig02_submodular_toy", "fig03_rohe", "fig04_connection_probabilities",
+             "fig05_gain_over_best_baseline", "fig06_cum_human_actions", "fig07_cum_idle_time",
+             "fig08_cum_hard_resets", "fig09_cum_reward", "fig10_cum_successes"]
+    for stem in stems:
+        png, pdf = sweep / "figures" / f"{stem}.png", sweep / "figures" / f"{stem}.pdf"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+        assert pdf.read_bytes()[:5] == b"%PDF-" and pdf.stat().st_size > 5000
+    assert sorted(Path(p).name for p in result["figures"]) == sorted(
+        f"{s}.{e}" for s in stems for e in ("png", "pdf"))
+    assert not list((sweep / "figures").glob("fig1[123]*"))  # not an ablation sweep
+    gains = pd.read_csv(sweep / "tables" / "gain_over_best_baseline.csv")
+    ratios = pd.read_csv(sweep / "tables" / "asa_vs_best_baseline.csv")
+    np.testing.assert_allclose(gains["asa_gain_pct"], 100 * (ratios["asa_ratio_ours"] - 1),
+                               rtol=1e-12)
+
+
+def test_aggregation_is_deterministic(full_sweep, tmp_path):
+    sweep, _ = full_sweep
+    copy = tmp_path / "full"  # same name, other place: the outputs must not depend on it
+    shutil.copytree(sweep / "jobs", copy / "jobs")
+    aggregate_sweep(copy)
+    for folder in ("tables", "figures"):
+        names = sorted(p.name for p in (sweep / folder).iterdir())
+        assert names == sorted(p.name for p in (copy / folder).iterdir())
+        for name in names:
+            assert (sweep / folder / name).read_bytes() == (copy / folder / name).read_bytes(), name
+
+
+def test_partial_sweep_says_what_is_missing(tmp_path):
+    sweep = tmp_path / "partial"
+    skip = frozenset({("ball_balance", "always", "asa", 1), ("ball_balance", "always", "asa", 2),
+                      ("ball_balance", "5g", "fd", 0), ("ball_balance", "5g", "fd", 1),
+                      ("ball_balance", "5g", "fd", 2)})
+    specs = make_sweep(sweep, tasks=("ball_balance",), networks=("always", "5g"),
+                       policies=("fd", "asa"), seeds=(0, 1, 2), skip=skip)
+    failed = next(s for s in specs if (s["network"], s["policy"], s["seed"]) == ("always", "asa", 1))
+    running = next(s for s in specs if (s["network"], s["policy"], s["seed"]) == ("always", "asa", 2))
+    states = {s["job_id"]: {"spec": s, "state": "done"} for s in specs}
+    states[failed["job_id"]] = {"spec": failed, "state": "failed",
+                                "error": "Traceback (most recent call last):\n  ...\n"
+                                         "RuntimeError: injected fault"}
+    states[running["job_id"]]["state"] = "running"
+    for s in specs:
+        if (s["task"], s["network"], s["policy"], s["seed"]) in skip and s is not failed \
+                and s is not running:
+            states[s["job_id"]]["state"] = "pending"
+    (sweep / "manifest.json").write_text(json.dumps({"jobs": states}))
+    (sweep / "jobs" / "broken").mkdir()
+    (sweep / "jobs" / "broken" / "summary.json").write_text("{not json")
+    (sweep / "jobs" / "broken" / "timeseries.parquet").write_bytes(b"")
+
+    result = CliRunner().invoke(_cli_app(), ["aggregate", str(sweep), "--no-figures"])
+    assert result.exit_code == 0, result.output
+    out = result.output
+    assert f"{failed['job_id']}: RuntimeError: injected fault" in out
+    assert "always / asa / ball_balance: 1 of 3" in out
+    assert "5g / fd / ball_balance (3 seeds expected)" in out
+    assert running["job_id"] in out and "not finished" in out
+    assert "broken" in out and "unreadable" in out
+
+    report = json.loads((sweep / "tables" / "report.json").read_text())
+    missing = report["missing"]
+    assert missing["expected_from"] == "manifest"
+    assert list(missing["failed"]) == [failed["job_id"]]
+    assert missing["cells_fewer_seeds"] == [{"network": "always", "policy": "asa",
+                                             "task": "ball_balance", "n_seeds": 1,
+                                             "expected": 3}]
+    assert missing["cells_missing"] == [{"network": "5g", "policy": "fd",
+                                         "task": "ball_balance", "n_seeds": 0, "expected": 3}]
+    assert missing["unfinished"] == sorted(
+        [s["job_id"] for s in specs if s["policy"] == "fd" and s["network"] == "5g"]
+        + [running["job_id"]])
+    md = (sweep / "tables" / "table3.md").read_text()
+    assert "*" in next(line for line in md.splitlines() if line.startswith("| Always | ASA |"))
+    assert "injected fault" in (sweep / "tables" / "NOTES.md").read_text()
+    t3 = pd.read_csv(sweep / "tables" / "table3.csv")
+    one = t3[(t3.network == "always") & (t3.policy == "asa")].iloc[0]
+    assert one.n_seeds == 1 and np.isnan(one.rohe_std)  # one seed: no std
+    t1 = pd.read_csv(sweep / "tables" / "table1.csv")
+    fd = t1[t1.policy == "fd"].iloc[0]
+    assert fd.n_networks == 1  # fd has no 5g job: its seeds average over one network
+
+
+def test_without_manifest_missing_seeds_are_inferred(tmp_path):
+    sweep = tmp_path / "nomanifest"
+    make_sweep(sweep, tasks=("ball_balance",), networks=("always",), policies=("fd", "asa"),
+               seeds=(0, 1), skip=frozenset({("ball_balance", "always", "fd", 1)}))
+    result = aggregate_sweep(sweep, figures=False)
+    assert result["missing"]["cells_fewer_seeds"] == [
+        {"network": "always", "policy": "fd", "task": "ball_balance", "n_seeds": 1,
+         "expected": 2}]
+    assert "inferred" in result["missing"]["expected_from"]
+
+
+def test_ablation_sweep_draws_figures_11_and_keeps_tables_on_the_main_variant(tmp_path):
+    sweep = tmp_path / "ablation"
+    for n_humans in (1, 2, 5):
+        for seed in (0, 1):
+            write_job(sweep, make_spec("ball_balance", "always", "asa", seed, n_humans=n_humans,
+                                       n_robots=20))
+    for seed in (0, 1):  # t_T = 25 beside the n_humans = 5 point: two t_T values
+        write_job(sweep, make_spec("ball_balance", "always", "asa", seed, t_T=25, n_humans=5,
+                                   n_robots=20))
+    result = aggregate_sweep(sweep)
+    figures = {Path(p).name for p in result["figures"]}
+    assert {"fig11_ablation_n_humans.png", "fig11_ablation_n_humans.pdf",
+            "fig12_ablation_t_T.png"} <= figures
+    assert not any(name.startswith("fig13") for name in figures)
+    # Four variants with two jobs each; the tie goes to the one closest to SPEC defaults
+    # (n_humans = 5).
+    assert json.loads(result["variant"])["n_humans"] == 5
+    t3 = pd.read_csv(sweep / "tables" / "table3.csv")
+    assert t3.n_seeds.tolist() == [2]
+    assert sum("left out of Tables 1 and 3" in n for n in result["notes"]) == 3
+
+
+def test_toy_picks_come_from_the_allocators():
+    from pipeline import toy2d
+    from workers.allocation import cosine_similarity
+
+    picks = toy2d.toy_picks(n_robots=40, n_picks=5, seed=3)
+    u = picks["u"]
+    # score-based = the 5 most uncertain robots
+    assert sorted(picks["score"].tolist()) == sorted(np.argsort(-u)[:5].tolist())
+    # submodular = plain greedy facility location on M = cos(features) * u, by hand
+    M = cosine_similarity(toy2d.state_features(picks["xy"])) * u[:, None]
+    chosen, cover = [], np.zeros(len(u))
+    for _ in range(5):
+        gains = np.maximum(M - cover[:, None], 0.0).sum(axis=0)
+        gains[chosen] = -1
+        j = int(np.argmax(gains))
+        chosen.append(j)
+        cover = np.maximum(cover, M[:, j])
+    assert picks["submodular"].tolist() == chosen
+    assert picks["coverage_submodular"] == pytest.approx(cover.sum(), rel=1e-12)
+    assert picks["coverage_submodular"] > picks["coverage_score"]
+    assert len(set(picks["submodular"].tolist())) == 5
+
+
+def test_missing_sweep_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="sweep folder not found"):
+        aggregate_sweep(tmp_path / "nope")
+
+
+def _cli_app():
+    from pipeline.cli import app
+
+    return app
