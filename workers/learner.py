@@ -300,27 +300,41 @@ class Learner:
         self.actor_optimizer.step()
         return loss.detach()
 
-    def _critic_step(self, critic: TwinQCritic, goal: bool) -> torch.Tensor:
+    def _critic_batch(self, goal: bool) -> dict[str, torch.Tensor]:
         cfg = self.config
-        event = "success" if goal else "violation"
-        fraction = cfg.success_fraction if goal else cfg.violating_fraction
-        b = self.replay.sample(cfg.batch, event, fraction, self._gen)
-        obs_n, next_n = self._norm_obs(b["obs"]), self._norm_obs(b["next_obs"])
-        with torch.no_grad():
-            next_act_n = self._policy_mean_n(next_n)  # pi(s'), the current ensemble mean
-        x = torch.cat([obs_n, self._norm_act(b["act"])], dim=1)
-        next_x = torch.cat([next_n, next_act_n], dim=1)
+        if goal:
+            return self.replay.sample(cfg.batch, "success", cfg.success_fraction, self._gen)
+        return self.replay.sample(cfg.batch, "violation", cfg.violating_fraction, self._gen)
+
+    def _critic_step(self, critic: TwinQCritic, b: dict[str, torch.Tensor],
+                     next_act_n: torch.Tensor, goal: bool) -> torch.Tensor:
+        """One step of `critic` on batch b, with pi(s') (B, A) already in [-1, 1] units."""
+        x = torch.cat([self._norm_obs(b["obs"]), self._norm_act(b["act"])], dim=1)
+        next_x = torch.cat([self._norm_obs(b["next_obs"]), next_act_n], dim=1)
         mask = 1.0 - b["done"]
-        if cfg.violation_terminal or goal:
+        if self.config.violation_terminal or goal:
             mask = mask * (1.0 - b["violation"])
         if goal:
             return critic.step(x, b["success"], next_x, mask * (1.0 - b["success"]))
         return critic.step(x, b["violation"], next_x, mask)
 
-    def _critic_steps(self) -> None:
-        self._critic_step(self.safety_critic, goal=False)
+    def policy_step(self) -> None:
+        """One BC gradient step of every member on its bootstrap of the human dataset."""
+        self._actor_step(self.human)
+
+    def critics_step(self) -> None:
+        """One safety-critic step (and one goal-critic step): pi(s') of both batches in one
+        ensemble forward, the current ensemble mean (no target actor)."""
+        batches = [self._critic_batch(goal=False)]
         if self.goal_critic is not None:
-            self._critic_step(self.goal_critic, goal=True)
+            batches.append(self._critic_batch(goal=True))
+        with torch.no_grad():
+            next_obs = torch.cat([b["next_obs"] for b in batches], dim=0)
+            next_act = self._policy_mean_n(self._norm_obs(next_obs))
+        n = self.config.batch
+        self._critic_step(self.safety_critic, batches[0], next_act[:n], goal=False)
+        if self.goal_critic is not None:
+            self._critic_step(self.goal_critic, batches[1], next_act[n:], goal=True)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
         """Behaviour cloning on expert pairs obs (k, D), act (k, A): `steps` (default
@@ -357,7 +371,7 @@ class Learner:
         self.add_transitions(obs, act, violation, next_obs, done, success)
         n = self.config.critic_pretrain_steps if steps is None else int(steps)
         for _ in range(n):
-            self._critic_steps()
+            self.critics_step()
 
     def update(self) -> bool:
         """One fleet step of learning: when the human dataset holds more than `batch`
@@ -369,13 +383,17 @@ class Learner:
             return False
         critics_ready = len(self.replay) >= cfg.batch
         for _ in range(cfg.iters_per_step):
-            self._actor_step(self.human)
+            self.policy_step()
             if critics_ready:
-                self._critic_steps()
+                self.critics_step()
         self.updates_done += cfg.iters_per_step
         return True
 
     # -------------------------------------------------------------------- checkpoints
+    def config_dict(self) -> dict:
+        """The resolved LearnerConfig as plain values (for summaries and logs)."""
+        return self.config.model_dump()
+
     def state_dict(self) -> dict:
         """Everything needed to continue bit-identically: networks, optimizers, normaliser,
         human dataset, critic replay and generator states (tensors and plain values only,

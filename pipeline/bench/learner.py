@@ -3,7 +3,8 @@
 Times, on synthetic data of the task's sizes (5000 human pairs, 20,000 critic transitions
 with violations and successes):
   - update(): the per-step learning (iters_per_step x (ensemble step + critic step(s))),
-  - its parts: one ensemble gradient step, one safety-critic step, one goal-critic step,
+  - its parts: one ensemble gradient step, one critics step (safety critic, and the goal
+    critic with --goal-critic),
   - act(), risk() and goal_risk() for N robots,
   - the per-step learner cost = update + act + risk (+ goal_risk), and what it adds up to
     over a T-step job,
@@ -88,15 +89,12 @@ def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: in
 
     timings = {
         "update": _timed(learner.update, repeat),
-        "ensemble_step": _timed(lambda: learner._actor_step(learner.human), repeat),
-        "safety_critic_step": _timed(
-            lambda: learner._critic_step(learner.safety_critic, goal=False), repeat),
+        "ensemble_step": _timed(learner.policy_step, repeat),
+        "critics_step": _timed(learner.critics_step, repeat),
         "act": _timed(lambda: learner.act(obs), 4 * repeat),
         "risk": _timed(lambda: learner.risk(obs, actions), 4 * repeat),
     }
     if goal_critic:
-        timings["goal_critic_step"] = _timed(
-            lambda: learner._critic_step(learner.goal_critic, goal=True), repeat)
         timings["goal_risk"] = _timed(lambda: learner.goal_risk(obs, actions), 4 * repeat)
     looped = _timed(_looped_members_step(obs_dim, act_dim, config.members, config.hidden,
                                          config.batch, config.lr, device, seed), repeat)
