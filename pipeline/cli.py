@@ -27,6 +27,7 @@ COMMAND_MODULES: list[str] = [
     "networks",
     "bench_learner",
     "results",
+    "sweep",
 ]
 
 for _name in COMMAND_MODULES:

@@ -1,0 +1,21 @@
+# The paper's grid (SPEC section 1): 4 tasks x 5 networks x 7 policies x 3 seeds, FT only on
+# the goal-conditioned tasks (allegro_hand, ball_balance): 4*5*6*3 + 2*5*3 = 390 jobs.
+# Run: fleetpipe sweep configs/paper.yaml   (stop with Ctrl-C or kill; rerun to resume)
+name: paper
+description: "Fleet supervisor allocation, Tables 1 and 3 and Figures 3-10 of the paper"
+defaults:             # SPEC section 1; times in fleet steps
+  n_robots: 100
+  n_humans: 5
+  steps: 10000
+  t_T: 5              # minimum intervention time
+  t_R: 5              # hard-reset time
+  t_B: 5              # failed-connection penalty
+  backend: cpu
+  device: cpu
+grid:
+  tasks: [ball_balance, humanoid, anymal, allegro_hand]
+  networks: [always, mixed_scarce, changing_scarce, ookla, 5g]
+  policies: [random, fd, fe, ft, n_fd, n_asa, asa]
+  seeds: [0, 1, 2]
+skip_ft_without_goals: true   # FT needs a goal critic: dropped for humanoid and anymal
+# Per-task policy hyperparameters: configs/policies/<task>.yaml (read by each job).

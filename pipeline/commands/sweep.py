@@ -1,0 +1,139 @@
+"""`fleetpipe sweep CONFIG` and `fleetpipe status SWEEP`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+STAGES = ("n_human", "t_T", "t_R")
+
+
+def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
+    @app.command("sweep")
+    def sweep(
+        config: str = typer.Argument("quick", help="Sweep file, or a name in configs/ "
+                                     "(quick, paper, ablations)."),
+        out: Path | None = typer.Option(None, "--out", help="Sweep folder "
+                                        "[default: artifacts/sweeps/<config name>]."),
+        address: str | None = typer.Option(None, "--address", help="Ray cluster address "
+                                           "(host:port); default: a local Ray on 127.0.0.1."),
+        stage: str | None = typer.Option(None, "--stage", help="Run one ablation stage: "
+                                         "n_human | t_T | t_R."),
+        max_parallel: int | None = typer.Option(None, "--max-parallel", min=1, help="Jobs in "
+                                                "flight at once [default: CPUs / cpus-per-job]."),
+        cpus_per_job: float = typer.Option(1.0, "--cpus-per-job", min=0.0, help="Ray CPUs per job."),
+        gpus_per_job: float = typer.Option(0.0, "--gpus-per-job", min=0.0, help="Ray GPUs per job."),
+        dry_run: bool = typer.Option(False, "--dry-run", help="Validate, print the job count "
+                                     "and ids, run nothing."),
+        force: bool = typer.Option(False, "--force", help="Rerun every job, finished or not."),
+        tracking_uri: str | None = typer.Option(None, "--tracking-uri", help="MLflow store "
+                                                "[default: sqlite artifacts/mlflow.db]."),
+        no_tracking: bool = typer.Option(False, "--no-tracking", help="Do not log to MLflow "
+                                         "(`fleetpipe sync` can log later)."),
+        no_aggregate: bool = typer.Option(False, "--no-aggregate", help="Skip the tables and "
+                                          "figures at the end."),
+        max_retries: int = typer.Option(3, "--max-retries", min=0, help="Ray retries of a job "
+                                        "whose worker process or node died."),
+        job_fn: str = typer.Option("workers.fleet:run_job", "--job-fn", hidden=True,
+                                   help="The job function (tests)."),
+    ) -> None:
+        """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
+        from rich.console import Console
+
+        from pipeline.config import ConfigError
+        from pipeline.manifest import SweepBusyError, state_on_disk
+
+        err = Console(stderr=True)
+        if stage is not None and stage not in STAGES:
+            raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
+                                     param_hint="--stage")
+        try:
+            if dry_run:
+                from pipeline.sweep import plan_sweep
+
+                plan = plan_sweep(config, out, stage)
+                done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
+                                         j.settings["steps"]) == "done" for j in plan.selected)
+                typer.echo(f"{len(plan.selected)} jobs in {plan.loaded.name}"
+                           + (f" stage {stage}" if stage else "")
+                           + f" ({done} already done in {plan.folder.root})")
+                for job in plan.selected:
+                    typer.echo(job.job_id)
+                return
+            from pipeline.sweep import run_sweep
+
+            report = run_sweep(config, out=out, address=address, stage=stage,
+                               max_parallel=max_parallel, cpus_per_job=cpus_per_job,
+                               gpus_per_job=gpus_per_job, force=force,
+                               tracking_uri=tracking_uri, tracking=not no_tracking,
+                               aggregate=not no_aggregate, max_retries=max_retries,
+                               job_fn=job_fn, console=err)
+        except (ConfigError, SweepBusyError) as e:
+            err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+        ran = len(report.done) + len(report.failed)
+        line = (f"{report.sweep_dir}: {len(report.done)} done, {len(report.failed)} failed, "
+                f"{report.skipped} skipped (already done) of {report.selected} in "
+                f"{report.wall_s:.1f} s")
+        if report.job_s:
+            import statistics
+
+            line += (f"; scheduling overhead {statistics.median(report.overhead_s):.3f} s per "
+                     f"job (median), {100 * report.overhead_fraction:.2f}% of job time")
+        err.print(line, highlight=False, soft_wrap=True)
+        for job_id, error in report.failed.items():
+            err.print(f"[red]failed[/] {job_id}: {error.strip().splitlines()[-1]}",
+                      highlight=False, soft_wrap=True)
+        if report.interrupted:
+            raise typer.Exit(130)
+        if report.failed or ran < report.selected - report.skipped:
+            raise typer.Exit(1)
+
+    @app.command("status")
+    def status(
+        sweep_dir: Path = typer.Argument(..., help="Sweep folder (or a config name: "
+                                         "artifacts/sweeps/<name>)."),
+        lines: int = typer.Option(6, "--lines", min=0, help="Traceback lines shown per "
+                                  "failed job (its last lines; the whole one is in error.txt)."),
+    ) -> None:
+        """Counts of done/failed/running/pending jobs and the failed jobs with their errors."""
+        from rich.console import Console
+
+        from pipeline.manifest import sweep_status
+        from pipeline.sweep import default_out_dir
+
+        console = Console()
+        folder = sweep_dir
+        if not (folder / "manifest.json").is_file() and (default_out_dir(str(sweep_dir))
+                                                           / "manifest.json").is_file():
+            folder = default_out_dir(str(sweep_dir))
+        try:
+            info = sweep_status(folder)
+        except FileNotFoundError as e:
+            console.print(f"[red]error:[/] {e}", highlight=False)
+            raise typer.Exit(2) from None
+        counts = info["counts"]
+        total = sum(counts.values())
+        driver = "a driver is running" if info["driver_alive"] else "no driver running"
+        console.print(f"[bold]{info['name']}[/] {folder}: {total} jobs, {driver}", highlight=False)
+        console.print("  " + ", ".join(f"{state} {n}" for state, n in counts.items()),
+                      highlight=False)
+        stages = info["manifest"].get("stages") or {}
+        for stage in stages:
+            ids = [i for i, e in info["manifest"]["jobs"].items() if stage in e.get("stages", {})]
+            done = sum(info["jobs"][i] == "done" for i in ids)
+            console.print(f"  stage {stage}: {done}/{len(ids)} done", highlight=False)
+        timing = info["timing"]
+        if timing:
+            console.print(f"  last run: {timing['jobs']} jobs, median job {timing['job_s_median']:.1f} s, "
+                          f"scheduling overhead {timing['overhead_s_median']:.3f} s per job "
+                          f"({100 * timing['overhead_fraction']:.2f}% of job time)", highlight=False)
+        for job_id, error in info["failed"].items():
+            tail = error.rstrip().splitlines()[-lines:] if lines else []
+            console.print(f"[red]failed[/] {job_id}  ({folder / 'jobs' / job_id / 'error.txt'})",
+                          highlight=False)
+            for text in tail:
+                console.print(f"    {text}", highlight=False, markup=False, soft_wrap=True)
+        if counts["failed"]:
+            raise typer.Exit(1)

@@ -1,0 +1,476 @@
+"""`fleetpipe sweep`: run a config's jobs as Ray tasks, resumable, with a progress bar.
+
+Read top to bottom: the worker side (one job in a Ray worker, with fault injection for
+tests), Ray connection, hooks into tracking and aggregation, then the driver loop.
+
+Driver loop: expand the config, take the driver lock, read each job's state from its
+folder (done = valid outputs, pipeline/manifest.py), submit the jobs that are not done as
+Ray tasks (at most `max_parallel` in flight, each with its CPU/GPU share and Ray's retries
+for a crashed worker or a lost node), and record every result in the manifest as it comes.
+A job that raises is failed with its traceback; the others go on. At the end: tracking's
+`finish_sweep`, then `aggregate_sweep`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+import os
+import platform
+import socket
+import statistics
+import sys
+import time
+import traceback
+import warnings
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import ray
+
+from pipeline.config import Job, LoadedConfig, expand, load_config
+from pipeline.manifest import (
+    DriverLock,
+    Manifest,
+    SweepFolder,
+    check_job_outputs,
+    clear_job_outputs,
+    now_iso,
+    read_starts,
+    record_start,
+    state_on_disk,
+    write_text_atomic,
+)
+from pipeline.paths import ARTIFACTS
+from pipeline.paths import data_dir as resolve_data_dir
+
+DEFAULT_JOB_FN = "workers.fleet:run_job"
+DEFAULT_MAX_RETRIES = 3
+CRASH_EXIT_CODE = 77  # what an injected worker crash exits with
+
+
+# ----------------------------------------------------------------------------- worker side
+
+
+class InjectedFault(RuntimeError):
+    """Raised on purpose by a job whose spec has fault.raise_error (tests)."""
+
+
+def load_job_fn(ref: str) -> Callable[[dict], dict]:
+    """`package.module:function` or `/path/to/file.py:function`."""
+    module, _, attr = ref.rpartition(":")
+    if not module or not attr:
+        raise ValueError(f"job function {ref!r} is not 'module:function' or 'file.py:function'")
+    if module.endswith(".py"):
+        name = f"_fleetpipe_job_{abs(hash(module))}"
+        if name not in sys.modules:
+            spec = importlib.util.spec_from_file_location(name, module)
+            if spec is None or spec.loader is None:
+                raise ImportError(f"cannot load job module from {module}")
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+            sys.modules[name] = mod
+        return getattr(sys.modules[name], attr)
+    return getattr(importlib.import_module(module), attr)
+
+
+def execute_job(spec: dict[str, Any], job_fn: str = DEFAULT_JOB_FN) -> dict[str, Any]:
+    """Run one job in this (worker) process and report how it went; never raises.
+
+    Records the start in `runs.log`, applies `spec["fault"]` (crash this process on the
+    first k starts, sleep, raise), then calls the job. Returns {ok, traceback, job_s,
+    attempt, node, pid}; job_s is the wall time of the job itself (seconds)."""
+    out_dir = Path(spec["out_dir"])
+    node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
+    attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(), "node": node,
+                                     "host": platform.node()})
+    fault = spec.get("fault") or {}
+    if attempt <= fault.get("crash_process", 0):
+        os._exit(CRASH_EXIT_CODE)  # a hard crash: no cleanup, no exception, like a segfault
+    started = time.perf_counter()
+    error = None
+    try:
+        if fault.get("delay_s"):
+            time.sleep(fault["delay_s"])
+        if fault.get("raise_error"):
+            raise InjectedFault(fault["raise_error"])
+        load_job_fn(job_fn)(spec)
+    except Exception:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
+        error = traceback.format_exc()
+    return {"ok": error is None, "traceback": error, "job_s": time.perf_counter() - started,
+            "attempt": attempt, "node": node, "pid": os.getpid()}
+
+
+_execute_remote = ray.remote(execute_job)
+
+
+# ----------------------------------------------------------------------------- Ray
+
+
+def connect_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
+    """Join the cluster at `address`, or start a local Ray kept wholly on 127.0.0.1.
+    Returns True when this call started Ray (the caller shuts it down); does nothing when
+    Ray is already initialised in this process."""
+    if ray.is_initialized():
+        return False
+    from ray._private import ray_constants
+
+    local = address is None
+    # RAY.md: on Linux Ray swaps 127.0.0.1 for the interface address and binds it (even
+    # with _node_ip_address="127.0.0.1"); RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 keeps a
+    # single-node Ray on loopback but refuses other nodes, so it is for local mode only.
+    # Ray reads it once at import: set the env var for the processes Ray spawns and the
+    # constant for this already-imported one.
+    if local:
+        os.environ[ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR] = "0"
+    else:
+        os.environ.pop(ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR, None)
+    ray_constants.ENABLE_RAY_CLUSTER = not local and sys.platform not in ("darwin", "win32")
+    if local:
+        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+                 log_to_driver=False, logging_level="WARNING")
+        addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
+        if addresses != {"127.0.0.1"}:
+            ray.shutdown()
+            raise RuntimeError(f"local Ray is not on loopback (nodes at {sorted(addresses)})")
+    else:
+        ray.init(address=address, log_to_driver=False, logging_level="WARNING")
+    return True
+
+
+def default_parallelism(cpus_per_job: float, gpus_per_job: float) -> int:
+    """How many jobs the cluster's CPUs (and GPUs, if asked for) hold at once."""
+    resources = ray.cluster_resources()
+    slots = int(resources.get("CPU", 1) // cpus_per_job) if cpus_per_job > 0 else 10**6
+    if gpus_per_job > 0:
+        slots = min(slots, int(resources.get("GPU", 0) // gpus_per_job))
+    return max(1, slots)
+
+
+# ----------------------------------------------------------------------------- hooks
+
+
+def _hook(module: str, name: str, warn: Callable[[str], None]) -> Callable | None:
+    """`module.name` if that module exists (it may land later than this one)."""
+    if importlib.util.find_spec(module) is None:
+        return None
+    try:
+        return getattr(importlib.import_module(module), name, None)
+    except Exception as e:  # noqa: BLE001 - a broken hook must not stop the sweep
+        warn(f"{module} failed to import ({type(e).__name__}: {e}); skipping {name}")
+        return None
+
+
+class Hooks:
+    """Calls into pipeline.tracking and pipeline.aggregate (docs/DESIGN.md, "Sweep folder
+    and hooks"); each call is guarded: tracking or aggregation never fails a job."""
+
+    def __init__(self, folder: SweepFolder, name: str, tracking_uri: str | None,
+                 tracking: bool, aggregate: bool, warn: Callable[[str], None]) -> None:
+        self.folder, self.uri, self.warn = folder, tracking_uri, warn
+        get = (lambda n: _hook("pipeline.tracking", n, warn)) if tracking else (lambda n: None)
+        self._start, self._log, self._finish = get("start_sweep"), get("log_job"), get("finish_sweep")
+        self._aggregate = _hook("pipeline.aggregate", "aggregate_sweep", warn) if aggregate else None
+        self.run_id: str | None = None
+        self.name = name
+
+    def _call(self, fn: Callable | None, *args: Any, **kwargs: Any) -> Any:
+        if fn is None:
+            return None
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                result = fn(*args, **kwargs)
+            for w in caught:
+                self.warn(f"{fn.__module__}.{fn.__name__}: {w.message}")
+            return result
+        except Exception as e:  # noqa: BLE001
+            self.warn(f"{fn.__module__}.{fn.__name__} failed: {type(e).__name__}: {e}")
+            return None
+
+    def start(self, params: dict[str, Any]) -> None:
+        self.run_id = self._call(self._start, self.uri, self.folder.root, self.name, params)
+
+    def job_finished(self, job_id: str, spec: dict, summary: dict | None,
+                     error: str | None) -> None:
+        parquet = self.folder.job_dir(job_id) / "timeseries.parquet"
+        self._call(self._log, self.uri, self.run_id, job_id, spec, summary, parquet, error=error)
+
+    def finish(self, status: str, metrics: dict[str, float]) -> None:
+        self._call(self._finish, self.uri, self.run_id, status, metrics)
+
+    def aggregate(self) -> dict | None:
+        return self._call(self._aggregate, self.folder.root)
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+@dataclass
+class SweepPlan:
+    loaded: LoadedConfig
+    folder: SweepFolder
+    all_jobs: list[Job]  # every job of the config (all stages)
+    selected: list[Job]  # what this run is about (one stage, or all)
+    stage: str | None
+
+
+@dataclass
+class SweepReport:
+    sweep_dir: Path
+    selected: int
+    skipped: int
+    done: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)  # job id -> error text
+    wall_s: float = 0.0
+    job_s: list[float] = field(default_factory=list)
+    overhead_s: list[float] = field(default_factory=list)
+    interrupted: bool = False
+    aggregate: dict | None = None
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and not self.interrupted
+
+    @property
+    def overhead_fraction(self) -> float:
+        """Driver-observed time per job beyond the job's own wall time, over all jobs."""
+        return sum(self.overhead_s) / sum(self.job_s) if sum(self.job_s) > 0 else 0.0
+
+
+def default_out_dir(name: str) -> Path:
+    return ARTIFACTS / "sweeps" / name
+
+
+def plan_sweep(config: str | Path | LoadedConfig, out: str | Path | None = None,
+               stage: str | None = None) -> SweepPlan:
+    """Validate the config and list its jobs; touches nothing on disk."""
+    loaded = config if isinstance(config, LoadedConfig) else load_config(config)
+    all_jobs = expand(loaded)
+    selected = expand(loaded, stage) if stage is not None else all_jobs
+    folder = SweepFolder(Path(out) if out is not None else default_out_dir(loaded.name))
+    return SweepPlan(loaded, folder, all_jobs, selected, stage)
+
+
+class _Progress:
+    """A rich bar with done/failed/running counts and ETA on a terminal; else one line per
+    finished job (logs, CI)."""
+
+    def __init__(self, console: Any, total: int, label: str, live: bool | None) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.console, self.total, self.finished = console, total, 0
+        self.started = time.perf_counter()
+        self.live = console.is_terminal if live is None else live
+        self.bar = None
+        if self.live:
+            self.bar = Progress(
+                TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("[green]done {task.fields[done]}[/] [red]failed {task.fields[failed]}"
+                           "[/] [cyan]running {task.fields[running]}[/]"),
+                TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+                console=console)
+            self.task = self.bar.add_task(label, total=total, done=0, failed=0, running=0)
+            self.bar.start()
+
+    def update(self, done: int, failed: int, running: int, message: str | None = None) -> None:
+        finished = done + failed
+        if self.bar is not None:
+            self.bar.update(self.task, completed=finished, done=done, failed=failed,
+                            running=running)
+            if message:
+                self.bar.console.print(message)
+        elif message:
+            elapsed = time.perf_counter() - self.started
+            eta = elapsed / finished * (self.total - finished) if finished else float("nan")
+            self.console.print(f"[{finished}/{self.total}] {message} (done {done}, failed "
+                               f"{failed}, running {running}, eta {eta:.0f} s)",
+                               highlight=False, soft_wrap=True)
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _manifest_entry(job: Job, spec: dict, state: str) -> dict[str, Any]:
+    return {"task": job.task, "network": job.network, "policy": job.policy, "seed": job.seed,
+            "stages": dict(job.stages), "state": state, "attempts": 0, "error": None,
+            "started_at": None, "finished_at": None, "job_s": None, "overhead_s": None,
+            "node": None, "spec": spec}
+
+
+def _last_line(text: str) -> str:
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[-1][:300] if lines else text[:300]
+
+
+def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = None,
+              address: str | None = None, stage: str | None = None,
+              max_parallel: int | None = None, cpus_per_job: float = 1.0,
+              gpus_per_job: float = 0.0, force: bool = False,
+              tracking_uri: str | None = None, tracking: bool = True, aggregate: bool = True,
+              max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str = DEFAULT_JOB_FN,
+              console: Any = None, live: bool | None = None) -> SweepReport:
+    """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
+    unless `force`. Raises ConfigError before anything runs if the config is invalid, and
+    SweepBusyError if another driver holds the folder."""
+    from rich.console import Console
+
+    console = console or Console(stderr=True)
+    plan = plan_sweep(config, out, stage)
+    folder, loaded = plan.folder, plan.loaded
+    threads = max(1, int(cpus_per_job)) if cpus_per_job >= 1 else 1
+    data_dir = str(resolve_data_dir())
+    specs = {j.job_id: j.spec(folder.job_dir(j.job_id), data_dir, threads) for j in plan.all_jobs}
+    started = time.perf_counter()
+
+    def warn(message: str) -> None:
+        console.print(f"[yellow]warning:[/] {message}", highlight=False)
+
+    folder.create()
+    with DriverLock(folder):
+        entries = {j.job_id: _manifest_entry(
+            j, specs[j.job_id],
+            state_on_disk(folder.job_dir(j.job_id), j.job_id, j.settings["steps"]))
+            for j in plan.all_jobs}
+        header = {
+            "format": 1, "name": loaded.name,
+            "config_path": str(loaded.path) if loaded.path else None, "config": loaded.raw,
+            "stages": {k: list(v) for k, v in loaded.config.stages.items()},
+            "selection": {"stage": stage, "job_ids": [j.job_id for j in plan.selected]},
+            "driver": {"pid": os.getpid(), "host": socket.gethostname(),
+                       "started_at": now_iso(), "finished_at": None, "address": address},
+            "timing": {},
+        }
+        manifest = Manifest(folder, header, entries)
+        to_run = [j for j in plan.selected if force or entries[j.job_id]["state"] != "done"]
+        report = SweepReport(folder.root, selected=len(plan.selected),
+                             skipped=len(plan.selected) - len(to_run))
+        for job in to_run:
+            entries[job.job_id].update(state="pending")
+        manifest.write()
+        if report.skipped:
+            console.print(f"{report.skipped} of {len(plan.selected)} jobs already done in "
+                          f"{folder.root}; running {len(to_run)}", highlight=False)
+        if not to_run:
+            report.wall_s = time.perf_counter() - started
+            header["driver"]["finished_at"] = now_iso()
+            manifest.write()
+            report.aggregate = Hooks(folder, loaded.name, tracking_uri, False, aggregate,
+                                     warn).aggregate()
+            return report
+
+        started_ray = connect_ray(address)
+        try:
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
+            hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
+                         "jobs": len(plan.selected)})
+            _drive(plan, to_run, specs, manifest, report, hooks, console, live,
+                   max_parallel or default_parallelism(cpus_per_job, gpus_per_job),
+                   cpus_per_job, gpus_per_job, max_retries, job_fn)
+        finally:
+            report.wall_s = time.perf_counter() - started
+            header["driver"]["finished_at"] = now_iso()
+            header["timing"] = _timing(report)
+            manifest.write()
+            if started_ray:
+                ray.shutdown()
+        status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
+        hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
+                              "jobs_skipped": report.skipped, "wall_s": report.wall_s})
+        report.aggregate = hooks.aggregate()
+    return report
+
+
+def _timing(report: SweepReport) -> dict[str, Any]:
+    if not report.job_s:
+        return {}
+    return {"jobs": len(report.job_s), "job_s_total": sum(report.job_s),
+            "job_s_median": statistics.median(report.job_s),
+            "overhead_s_median": statistics.median(report.overhead_s),
+            "overhead_s_total": sum(report.overhead_s),
+            "overhead_fraction": report.overhead_fraction, "sweep_wall_s": report.wall_s}
+
+
+def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest: Manifest,
+           report: SweepReport, hooks: Hooks, console: Any, live: bool | None,
+           max_parallel: int, cpus_per_job: float, gpus_per_job: float, max_retries: int,
+           job_fn: str) -> None:
+    """Submit, wait, record: the scheduling loop."""
+    folder = plan.folder
+    queue = deque(to_run)
+    in_flight: dict[ray.ObjectRef, tuple[Job, float]] = {}
+    task = _execute_remote.options(num_cpus=cpus_per_job, num_gpus=gpus_per_job,
+                                   max_retries=max_retries, retry_exceptions=False)
+    progress = _Progress(console, len(to_run), plan.loaded.name + (
+        f" [{plan.stage}]" if plan.stage else ""), live)
+
+    def finish(ref: ray.ObjectRef) -> None:
+        job, submitted = in_flight.pop(ref)
+        latency = time.perf_counter() - submitted
+        job_dir = folder.job_dir(job.job_id)
+        try:
+            result = ray.get(ref)
+        except ray.exceptions.RayError as e:  # the worker or its node died past the retries
+            result = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
+                      "node": None, "attempt": None}
+        error = result["traceback"]
+        if result["ok"]:
+            reason = check_job_outputs(job_dir, job.job_id, job.settings["steps"])
+            if reason is not None:
+                error = f"the job returned but its outputs are not a result: {reason}\n"
+        summary = None
+        if error is None:
+            summary = json.loads((job_dir / "summary.json").read_text())
+            report.done.append(job.job_id)
+            if result["job_s"] is not None:
+                report.job_s.append(result["job_s"])
+                report.overhead_s.append(latency - result["job_s"])
+        else:
+            write_text_atomic(job_dir / "error.txt", error)
+            report.failed[job.job_id] = error
+        manifest.update(job.job_id, state="done" if error is None else "failed",
+                        error=None if error is None else _last_line(error),
+                        finished_at=now_iso(), job_s=result["job_s"],
+                        overhead_s=(latency - result["job_s"]) if result["job_s"] else None,
+                        node=result["node"], attempts=len(read_starts(job_dir)))
+        message = (f"[green]done[/] {job.job_id} ({latency:.1f} s)" if error is None
+                   else f"[red]failed[/] {job.job_id}: {_last_line(error)}")
+        progress.update(len(report.done), len(report.failed), len(in_flight), message)
+        hooks.job_finished(job.job_id, specs[job.job_id], summary, None if summary else error)
+
+    try:
+        while queue or in_flight:
+            while queue and len(in_flight) < max_parallel:
+                job = queue.popleft()
+                clear_job_outputs(folder.job_dir(job.job_id))
+                folder.job_dir(job.job_id).mkdir(parents=True, exist_ok=True)
+                ref = task.remote(specs[job.job_id], job_fn)
+                in_flight[ref] = (job, time.perf_counter())
+                manifest.update(job.job_id, state="running", started_at=now_iso(),
+                                finished_at=None, error=None)
+            progress.update(len(report.done), len(report.failed), len(in_flight))
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
+            if ready:  # take everything that is ready, not one per wake-up
+                ready, _ = ray.wait(list(in_flight), num_returns=len(in_flight), timeout=0)
+            for ref in ready:
+                finish(ref)
+    except KeyboardInterrupt:  # Ctrl-C: stop the running jobs, keep what is done
+        report.interrupted = True
+        for ref, (job, _) in list(in_flight.items()):
+            ray.cancel(ref, force=True)
+            manifest.update(job.job_id, state="pending")
+        console.print("interrupted: rerun the same command to resume", highlight=False)
+    finally:
+        progress.stop()
