@@ -101,33 +101,46 @@ class Sweep:
     failed: dict[str, str] = field(default_factory=dict)
     unfinished: list[str] = field(default_factory=list)
     unreadable: dict[str, str] = field(default_factory=dict)
+    manifest_name: str | None = None
 
     @property
     def name(self) -> str:
-        return self.path.resolve().name
+        """The manifest's sweep name, else the folder's name."""
+        return self.manifest_name or self.path.resolve().name
 
 
-def _read_manifest(sweep_dir: Path) -> dict[str, dict[str, Any]]:
-    """job id -> {spec, state, error} from SWEEP/manifest.json ({"jobs": {id: {...}}} or
-    {"jobs": [{"job_id": ...}, ...]}); {} when there is no manifest."""
+def _read_manifest(sweep_dir: Path) -> tuple[str | None, dict[str, dict[str, Any]]]:
+    """(sweep name, job id -> {spec, state, error}) from SWEEP/manifest.json (layout in
+    pipeline/manifest.py: {name, jobs: {id: {state, error, spec, ...}}}; a list of entries
+    with job_id is read too); (None, {}) without a manifest. A job folder's error.txt (the
+    traceback of its last failed attempt) marks it failed and gives the error text."""
     path = sweep_dir / "manifest.json"
     if not path.is_file():
-        return {}
+        return None, {}
     try:
         manifest = json.loads(path.read_text())
     except ValueError as exc:
         raise ValueError(f"{path} is not valid JSON: {exc}") from exc
-    jobs = manifest.get("jobs", {}) if isinstance(manifest, dict) else {}
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{path}: expected a JSON object with 'jobs', got {type(manifest).__name__}")
+    jobs = manifest.get("jobs") or {}
     if isinstance(jobs, list):
         jobs = {str(j.get("job_id")): j for j in jobs if isinstance(j, dict)}
     out = {}
     for job_id, entry in sorted(jobs.items()):
         entry = entry if isinstance(entry, dict) else {"state": entry}
-        error = entry.get("error") or entry.get("traceback") or ""
-        out[str(job_id)] = {"spec": entry.get("spec") or {},
-                            "state": str(entry.get("state") or entry.get("status") or ""),
-                            "error": str(error)}
-    return out
+        state = str(entry.get("state") or entry.get("status") or "")
+        error = str(entry.get("error") or entry.get("traceback") or "")
+        error_file = sweep_dir / "jobs" / str(job_id) / "error.txt"
+        if error_file.is_file():
+            state = "failed"
+            try:
+                error = error_file.read_text() or error
+            except OSError:
+                pass
+        out[str(job_id)] = {"spec": entry.get("spec") or {}, "state": state, "error": error}
+    name = manifest.get("name")
+    return (str(name) if name else None), out
 
 
 def _downsample(n_rows: int, points: int) -> np.ndarray:
@@ -165,14 +178,19 @@ def load_sweep(sweep_dir: str | os.PathLike, curve_points: int = CURVE_POINTS) -
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep folder not found: {sweep_dir}")
-    manifest = _read_manifest(sweep_dir)
+    name, manifest = _read_manifest(sweep_dir)
     jobs, unreadable, failed = [], {}, {}
     jobs_dir = sweep_dir / "jobs"
     folders = sorted(p for p in jobs_dir.iterdir() if p.is_dir()) if jobs_dir.is_dir() else []
     finished = set()
     for folder in folders:
         if not (folder / "summary.json").is_file():
-            continue  # not finished (or failed: the manifest says which)
+            if (folder / "error.txt").is_file():  # failed (also without a manifest)
+                try:
+                    failed[folder.name] = folder.joinpath("error.txt").read_text().strip()
+                except OSError as exc:
+                    failed[folder.name] = f"(error.txt unreadable: {exc})"
+            continue
         try:
             job = read_job(folder, curve_points)
         except ValueError as exc:
@@ -183,11 +201,13 @@ def load_sweep(sweep_dir: str | os.PathLike, curve_points: int = CURVE_POINTS) -
     jobs.sort(key=lambda j: j.job_id)
     for job_id, entry in manifest.items():
         if job_id not in finished and entry["state"].lower() in FAILED_STATES:
-            failed[job_id] = entry["error"].strip() or "(no error recorded)"
+            failed.setdefault(job_id, entry["error"].strip() or "(no error recorded)")
+    for job_id in finished:
+        failed.pop(job_id, None)  # an error.txt left from an attempt before the one that finished
     unfinished = sorted(j for j in manifest if j not in finished and j not in failed
                         and j not in unreadable)
     planned = {j: e["spec"] for j, e in manifest.items()}
-    return Sweep(sweep_dir, jobs, planned, failed, unfinished, unreadable)
+    return Sweep(sweep_dir, jobs, planned, failed, unfinished, unreadable, manifest_name=name)
 
 
 # --- frames ------------------------------------------------------------------------------------

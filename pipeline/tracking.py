@@ -432,6 +432,31 @@ def finished_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[st
     return out
 
 
+def failed_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any], str]]:
+    """(job_id, parquet path, spec, error) of every job folder with an error.txt (the
+    driver's record of a failed attempt) and no finished result, sorted by id; the spec
+    comes from manifest.json ({} when the manifest lacks the job)."""
+    sweep_dir = Path(sweep_dir)
+    try:
+        entries = json.loads((sweep_dir / "manifest.json").read_text()).get("jobs") or {}
+    except (OSError, ValueError, AttributeError):
+        entries = {}
+    finished = {job_id for job_id, _, _ in finished_jobs(sweep_dir)}
+    out = []
+    for error_file in sorted(sweep_dir.glob("jobs/*/error.txt")):
+        job_id = error_file.parent.name
+        if job_id in finished:
+            continue
+        entry = entries.get(job_id) if isinstance(entries, dict) else None
+        spec = (entry.get("spec") or {}) if isinstance(entry, dict) else {}
+        try:
+            error = error_file.read_text()
+        except OSError as exc:
+            error = f"(error.txt unreadable: {exc})"
+        out.append((job_id, error_file.parent / "timeseries.parquet", spec, error))
+    return out
+
+
 def pending_jobs(sweep_dir: str | os.PathLike) -> list[str]:
     """Job ids in SWEEP/jobs that carry a `tracking_pending.json` marker, sorted."""
     return sorted(p.parent.name for p in Path(sweep_dir, "jobs").glob(f"*/{PENDING_MARKER}"))
@@ -440,8 +465,9 @@ def pending_jobs(sweep_dir: str | os.PathLike) -> list[str]:
 def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
                sweep_name: str | None = None) -> dict[str, Any]:
     """Log every finished job of SWEEP that has no FINISHED run under the sweep's parent run
-    in this store (idempotent: runs are matched by their job_id tag; a half-logged run is
-    replaced). Raises when the store cannot be written (the user asked for it).
+    in this store, and every failed job (error.txt) that has no FAILED run (idempotent:
+    runs are matched by their job_id tag; a half-logged run is replaced). Raises when the
+    store cannot be written (the user asked for it).
 
     Returns {tracking_uri, parent_run_id, logged: [job ids], already: [job ids]}."""
     sweep_dir = Path(sweep_dir)
@@ -451,9 +477,20 @@ def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
     parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
     client = _client(uri)
     experiment_id, _ = _parent_info(client, parent)
-    done = {run.data.tags.get("job_id") for run in _children(client, experiment_id, parent)
+    children = _children(client, experiment_id, parent)
+    done = {run.data.tags.get("job_id") for run in children
             if run.info.status == "FINISHED" and run.data.tags.get("status") == "finished"}
+    failed_logged = {run.data.tags.get("job_id") for run in children
+                     if run.info.status == "FAILED" and run.data.tags.get("status") == "failed"}
     logged, already = [], []
+    for job_id, parquet, spec, error in failed_jobs(sweep_dir):
+        if job_id in failed_logged:
+            already.append(job_id)
+            (parquet.parent / PENDING_MARKER).unlink(missing_ok=True)
+            continue
+        run_id = _log_job_strict(uri, parent, job_id, spec, None, parquet, error)
+        _mark_logged(parquet.parent, uri, run_id, parent)
+        logged.append(job_id)
     for job_id, parquet, summary in finished_jobs(sweep_dir):
         if job_id in done:
             already.append(job_id)

@@ -160,16 +160,21 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
                        policies=("fd", "asa"), seeds=(0, 1, 2), skip=skip)
     failed = next(s for s in specs if (s["network"], s["policy"], s["seed"]) == ("always", "asa", 1))
     running = next(s for s in specs if (s["network"], s["policy"], s["seed"]) == ("always", "asa", 2))
-    states = {s["job_id"]: {"spec": s, "state": "done"} for s in specs}
-    states[failed["job_id"]] = {"spec": failed, "state": "failed",
-                                "error": "Traceback (most recent call last):\n  ...\n"
-                                         "RuntimeError: injected fault"}
-    states[running["job_id"]]["state"] = "running"
+    # The manifest as pipeline/manifest.py writes it; the failed job's traceback sits in its
+    # error.txt (the manifest keeps only the last line).
+    states = {s["job_id"]: {"task": s["task"], "network": s["network"], "policy": s["policy"],
+                            "seed": s["seed"], "state": "done", "error": None, "spec": s}
+              for s in specs}
     for s in specs:
-        if (s["task"], s["network"], s["policy"], s["seed"]) in skip and s is not failed \
-                and s is not running:
+        if (s["task"], s["network"], s["policy"], s["seed"]) in skip:
             states[s["job_id"]]["state"] = "pending"
-    (sweep / "manifest.json").write_text(json.dumps({"jobs": states}))
+    states[failed["job_id"]].update(state="failed", error="RuntimeError: injected fault")
+    states[running["job_id"]]["state"] = "running"
+    (sweep / "manifest.json").write_text(json.dumps({"format": 1, "name": "partial-sweep",
+                                                     "jobs": states}))
+    (sweep / "jobs" / failed["job_id"]).mkdir(parents=True)
+    (sweep / "jobs" / failed["job_id"] / "error.txt").write_text(
+        "Traceback (most recent call last):\n  ...\nRuntimeError: injected fault\n")
     (sweep / "jobs" / "broken").mkdir()
     (sweep / "jobs" / "broken" / "summary.json").write_text("{not json")
     (sweep / "jobs" / "broken" / "timeseries.parquet").write_bytes(b"")
@@ -198,6 +203,7 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
     md = (sweep / "tables" / "table3.md").read_text()
     assert "*" in next(line for line in md.splitlines() if line.startswith("| Always | ASA |"))
     assert "injected fault" in (sweep / "tables" / "NOTES.md").read_text()
+    assert "partial-sweep" in (sweep / "tables" / "table1.md").read_text()  # manifest name
     t3 = pd.read_csv(sweep / "tables" / "table3.csv")
     one = t3[(t3.network == "always") & (t3.policy == "asa")].iloc[0]
     assert one.n_seeds == 1 and np.isnan(one.rohe_std)  # one seed: no std

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from synthetic_sweep import make_sweep
+from synthetic_sweep import make_sweep, write_job
 
 from pipeline import tracking
 
@@ -239,3 +239,33 @@ def test_ui_command_defaults_to_loopback(tmp_path):
     assert cmd[cmd.index("--host") + 1] == "127.0.0.1"
     assert cmd[cmd.index("--port") + 1] == "5000"
     assert tracking.ui_command(None)[5] == tracking.default_tracking_uri()
+
+
+def test_failed_jobs_are_logged_as_failed_runs_once(tmp_path):
+    sweep = tmp_path / "sweep"
+    specs = make_sweep(sweep, tasks=("ball_balance",), networks=("always",),
+                       policies=("asa", "fd"), seeds=(0,),
+                       skip=frozenset({("ball_balance", "always", "fd", 0)}))
+    bad = next(s for s in specs if s["policy"] == "fd")
+    (sweep / "jobs" / bad["job_id"]).mkdir(parents=True)
+    (sweep / "jobs" / bad["job_id"] / "error.txt").write_text(
+        "Traceback (most recent call last):\nValueError: task 'x' is not built yet\n")
+    (sweep / "manifest.json").write_text(json.dumps(
+        {"jobs": {s["job_id"]: {"spec": s, "state": "failed" if s is bad else "done"}
+                  for s in specs}}))
+    uri = f"sqlite:///{tmp_path / 'm.db'}"
+    report = tracking.sync_sweep(sweep, uri)
+    assert sorted(report["logged"]) == sorted(s["job_id"] for s in specs)
+    (failed,) = _runs(uri, f"tags.job_id = '{bad['job_id']}'")
+    assert failed.info.status == "FAILED" and failed.data.tags["status"] == "failed"
+    assert failed.data.tags["error"].endswith("is not built yet\n")
+    assert failed.data.params["policy"] == "fd" and failed.data.metrics == {}
+    again = tracking.sync_sweep(sweep, uri)
+    assert again["logged"] == [] and sorted(again["already"]) == sorted(report["logged"])
+    # The job is rerun and finishes: the next sync replaces the failed run.
+    (sweep / "jobs" / bad["job_id"] / "error.txt").unlink()
+    write_job(sweep, bad)
+    third = tracking.sync_sweep(sweep, uri)
+    assert third["logged"] == [bad["job_id"]]
+    (run,) = _runs(uri, f"tags.job_id = '{bad['job_id']}'")
+    assert run.info.status == "FINISHED" and run.data.tags["status"] == "finished"
