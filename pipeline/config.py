@@ -368,8 +368,9 @@ def canonical_json(value: Any) -> str:
                       allow_nan=False)
 
 
-def _policy_table(task: str, policy_dir: Path = POLICY_DIR) -> dict[str, Any] | None:
-    path = policy_dir / f"{task}.yaml"
+def _policy_table(task: str) -> dict[str, Any] | None:
+    """configs/policies/<task>.yaml ({policy: {hyperparameter: value}}), None if absent."""
+    path = POLICY_DIR / f"{task}.yaml"
     if not path.is_file():
         return None
     with open(path) as f:
@@ -433,8 +434,12 @@ def _check_job(task: str, network: str, policy: str, settings: dict[str, Any],
     valid_options = NETWORK_OPTIONS[network]
     unknown = [k for k in settings["network_options"] if k not in valid_options]
     if unknown:
+        elsewhere = sorted({n for n, opts in NETWORK_OPTIONS.items() for k in unknown if k in opts})
+        hint = (f"; {', '.join(elsewhere)} take(s) it: scope it with an override "
+                f"`match: {{network: ...}}`" if elsewhere else "")
         raise ConfigError(f"{source['network_options']}: unknown option(s) {unknown} for "
-                          f"network {network!r} ({where}); valid: {', '.join(valid_options) or '(none)'}")
+                          f"network {network!r} ({where}); valid: "
+                          f"{', '.join(valid_options) or '(none)'}{hint}")
     if policy_table is not None and isinstance(policy_table.get(policy), dict):
         valid_params = policy_table[policy]
         unknown = [k for k in settings["policy_params"] if k not in valid_params]

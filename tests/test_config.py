@@ -1,0 +1,293 @@
+"""Sweep config schema: malformed configs are rejected naming the field, grid expansion
+counts, override composition, stable ids."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline import config as cfg
+from pipeline.config import ConfigError, canonical_json, expand, load_config, parse_config
+
+BASE = {
+    "name": "t",
+    "defaults": {"n_robots": 8, "n_humans": 2, "steps": 40},
+    "grid": {"tasks": ["ball_balance"], "networks": ["always", "mixed_scarce"],
+             "policies": ["random", "asa"], "seeds": [0, 1]},
+}
+
+
+def with_(path: str, value, base: dict | None = None) -> dict:
+    """BASE with the value at dotted `path` replaced (`a.b.0` indexes lists)."""
+    raw = copy.deepcopy(base or BASE)
+    *parents, last = path.split(".")
+    node = raw
+    for key in parents:
+        node = node[int(key)] if isinstance(node, list) else node.setdefault(key, {})
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return raw
+
+
+# (config, substrings the message must contain: the field, the bad value, the valid ones)
+MALFORMED = {
+    "unknown task": (with_("grid.tasks", ["ball_balance", "humanoidd"]),
+                     ["grid.tasks[1]", "'humanoidd'", "'allegro_hand'"]),
+    "unknown network": (with_("grid.networks", ["always", "wifi"]),
+                        ["grid.networks[1]", "'wifi'", "'mixed_scarce'", "'5g'"]),
+    "unknown policy": (with_("grid.policies", ["asaa"]), ["grid.policies[0]", "'asaa'", "'n_asa'"]),
+    "n_humans > n_robots": (with_("defaults.n_humans", 9),
+                            ["defaults.n_humans", "n_humans 9 > n_robots 8"]),
+    "n_humans > n_robots by override": (
+        with_("overrides", [{"match": {"policy": "asa"}, "set": {"n_robots": 1}}]),
+        ["overrides[0].set.n_robots", "n_humans 2 > n_robots 1", "asa"]),
+    "zero steps": (with_("defaults.steps", 0), ["defaults.steps", "greater than 0", "(got 0)"]),
+    "negative steps": (with_("defaults.steps", -5), ["defaults.steps", "(got -5)"]),
+    "steps as string": (with_("defaults.steps", "1000"),
+                        ["defaults.steps", "valid integer", "(got '1000')"]),
+    "n_robots as float": (with_("defaults.n_robots", 8.0), ["defaults.n_robots", "(got 8.0)"]),
+    "seed as bool": (with_("grid.seeds", [0, True]), ["grid.seeds[1]", "(got True)"]),
+    "repeated seed": (with_("grid.seeds", [0, 1, 1]), ["grid.seeds", "repeated", "[1]"]),
+    "empty grid axis": (with_("grid.policies", []), ["grid.policies", "at least 1"]),
+    "missing grid axis": ({**BASE, "grid": {k: v for k, v in BASE["grid"].items() if k != "seeds"}},
+                          ["grid.seeds", "Field required"]),
+    "unknown top-level key": (with_("overide", []), ["'overide'", "valid keys", "overrides"]),
+    "unknown key in defaults": (with_("defaults.n_robot", 3),
+                                ["defaults", "'n_robot'", "n_robots"]),
+    "unknown key in override set": (with_("overrides", [{"set": {"t_r": 3}}]),
+                                    ["overrides[0].set", "'t_r'", "t_R"]),
+    "unknown key in match": (with_("overrides", [{"match": {"tasks": "ball_balance"},
+                                                  "set": {"steps": 5}}]),
+                             ["overrides[0].match", "'tasks'", "task"]),
+    "bad value in match": (with_("overrides", [{"match": {"policy": "fdd"}, "set": {"steps": 5}}]),
+                           ["overrides[0].match.policy[0]", "'fdd'", "'fd'"]),
+    "ft on humanoid": (with_("grid.tasks", ["humanoid"], with_("grid.policies", ["ft", "asa"])),
+                       ["grid.policies", "'ft'", "humanoid", "allegro_hand, ball_balance",
+                        "skip_ft_without_goals"]),
+    "unknown stage": (with_("stages", {"n_humans": [1, 2]}),
+                      ["stages.n_humans", "'n_human'", "'t_T'", "'t_R'"]),
+    "zero ablation value": (with_("stages", {"t_T": [0, 5]}), ["stages.t_T[0]", "(got 0)"]),
+    "negative ablation value": (with_("stages", {"t_R": [5, -1]}), ["stages.t_R[1]", "(got -1)"]),
+    "repeated ablation value": (with_("stages", {"t_T": [1, 5, 5]}), ["stages", "'t_T'", "repeated"]),
+    "empty ablation stage": (with_("stages", {"t_R": []}), ["stages.t_R", "at least 1"]),
+    "ablation n_human > n_robots": (with_("stages", {"n_human": [1, 50]}),
+                                    ["stages.n_human", "n_humans 50 > n_robots 8"]),
+    "ablation value as string": (with_("stages", {"t_T": ["5"]}), ["stages.t_T[0]", "(got '5')"]),
+    "bad backend": (with_("defaults.backend", "tpu"), ["defaults.backend", "'cpu'", "'gpu'", "'tpu'"]),
+    "bad device": (with_("defaults.device", "gpu0"), ["defaults.device", "'gpu0'", "cuda:<index>"]),
+    "unknown network option": (
+        with_("overrides", [{"match": {"network": "mixed_scarce"},
+                             "set": {"network_options": {"p_hi": 0.8}}}]),
+        ["overrides[0].set.network_options", "'p_hi'", "mixed_scarce", "p_high"]),
+    "network option of another network": (
+        with_("defaults.network_options", {"ramp_start": 0.1}),
+        ["defaults.network_options", "'ramp_start'", "'always'", "changing_scarce take(s) it"]),
+    "unknown policy hyperparameter": (
+        with_("overrides", [{"match": {"policy": "asa"}, "set": {"policy_params": {"tresh": 1}}}]),
+        ["overrides[0].set.policy_params", "'tresh'", "'asa'", "threshold"]),
+    "fault with unknown key": (with_("defaults.fault", {"crash": True}),
+                               ["defaults.fault", "'crash'", "crash_process"]),
+    "root is a list": ([1, 2], ["must be a mapping", "list"]),
+}
+
+
+@pytest.mark.parametrize("name", list(MALFORMED))
+def test_malformed_config_is_rejected_naming_the_field(name: str) -> None:
+    raw, expected = MALFORMED[name]
+    with pytest.raises(ConfigError) as info:
+        parse_config(raw, source="bad.yaml")
+    message = str(info.value)
+    for text in expected:
+        assert text in message, f"{name}: {text!r} not in:\n{message}"
+
+
+def test_learner_override_checked_against_learner_config() -> None:
+    raw = with_("overrides", [{"match": {"task": "ball_balance"},
+                               "set": {"learner": {"batch": 64, "lr_actor": 1e-3}}}])
+    with pytest.raises(ConfigError) as info:
+        parse_config(raw)
+    message = str(info.value)
+    assert "overrides[0].set.learner.lr_actor: unknown key" in message
+    assert "valid learner keys" in message and "lr" in message
+    raw = with_("defaults.learner", {"lr": "fast"})
+    with pytest.raises(ConfigError, match=r"defaults\.learner\.lr: .*'fast'"):
+        parse_config(raw)
+    assert parse_config(with_("defaults.learner", {"batch": 64})).config.defaults.learner == {
+        "batch": 64}
+
+
+def test_yaml_errors_name_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "dup.yaml"
+    path.write_text("grid:\n  tasks: [ball_balance]\n  tasks: [humanoid]\n")
+    with pytest.raises(ConfigError, match=r"dup\.yaml: not valid YAML.*'tasks' appears twice"):
+        load_config(path)
+    with pytest.raises(ConfigError, match=r"not found \(configs/ has: .*paper"):
+        load_config(tmp_path / "missing.yaml")
+
+
+def test_rejected_before_any_job_runs(tmp_path: Path) -> None:
+    """A bad config stops run_sweep before it makes the sweep folder or starts Ray."""
+    import ray
+
+    from pipeline.sweep import run_sweep
+
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(with_("defaults.n_humans", 99)))
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError, match="defaults.n_humans"):
+        run_sweep(path, out=out, tracking=False, aggregate=False)
+    assert not out.exists()
+    assert not ray.is_initialized()
+
+
+# ----------------------------------------------------------------------------- expansion
+
+
+def test_paper_expands_to_390_jobs() -> None:
+    jobs = expand(load_config("paper"))
+    assert len(jobs) == 390
+    assert len({j.job_id for j in jobs}) == 390
+    ft = [j for j in jobs if j.policy == "ft"]
+    assert len(ft) == 2 * 5 * 3 and {j.task for j in ft} == {"allegro_hand", "ball_balance"}
+    for task in ("humanoid", "anymal"):
+        assert sum(j.task == task for j in jobs) == 5 * 6 * 3
+    for task in ("allegro_hand", "ball_balance"):
+        assert sum(j.task == task for j in jobs) == 5 * 7 * 3
+    s = jobs[0].settings
+    assert (s["n_robots"], s["n_humans"], s["steps"], s["t_T"], s["t_R"], s["t_B"]) == (
+        100, 5, 10_000, 5, 5, 5)
+    assert all(j.settings == s or j.settings["policy_params"] for j in jobs)  # no stray overrides
+
+
+def test_ablation_stages() -> None:
+    loaded = load_config("ablations")
+    expected = {"n_human": ("n_humans", [1, 5, 10, 25, 50]), "t_T": ("t_T", [1, 5, 25, 100, 500]),
+                "t_R": ("t_R", [1, 5, 10, 25, 50])}
+    for stage, (setting, values) in expected.items():
+        jobs = expand(loaded, stage)
+        assert len(jobs) == 5 * 4 * 3
+        assert all(j.policy == "asa" and j.network == "always" for j in jobs)
+        assert sorted({j.settings[setting] for j in jobs}) == values
+        assert {j.task for j in jobs} == set(cfg.TASKS) and {j.seed for j in jobs} == {0, 1, 2}
+        others = {k for k in ("n_humans", "t_T", "t_R") if k != setting}
+        assert all(j.settings[k] == 5 for j in jobs for k in others)
+        assert all(j.stages[stage] == j.settings[setting] for j in jobs)
+    everything = expand(loaded)
+    # The three stages share their default cell (5, 5, 5): 4 tasks x 3 seeds run once.
+    assert len(everything) == 3 * 60 - 2 * 12
+    shared = [j for j in everything if len(j.stages) == 3]
+    assert len(shared) == 12 and all(j.stages == {"n_human": 5, "t_T": 5, "t_R": 5} for j in shared)
+    with pytest.raises(ConfigError, match="no such stage"):
+        expand(load_config("paper"), "t_T")
+
+
+def test_quick_config() -> None:
+    jobs = expand(load_config("quick"))
+    assert len(jobs) == 1 * 2 * 7 * 2
+    assert {j.policy for j in jobs} == set(cfg.POLICIES)
+    assert {j.network for j in jobs} == {"always", "mixed_scarce"}
+
+
+def test_overrides_compose_in_order() -> None:
+    raw = with_("overrides", [
+        {"set": {"learner": {"batch": 64, "lr": 1e-3}, "t_B": 2}},
+        {"match": {"policy": "asa"}, "set": {"learner": {"batch": 32}, "policy_params": {
+            "threshold": 0.3}}},
+        {"match": {"policy": ["asa"], "network": "mixed_scarce", "seed": 1},
+         "set": {"t_B": 7, "network_options": {"p_low": 0.2}}},
+    ])
+    jobs = {(j.network, j.policy, j.seed): j for j in expand(parse_config(raw))}
+    rnd = jobs[("always", "random", 0)].settings
+    assert rnd["learner"] == {"batch": 64, "lr": 1e-3} and rnd["t_B"] == 2
+    assert rnd["policy_params"] == {}
+    asa = jobs[("always", "asa", 0)].settings
+    assert asa["learner"] == {"batch": 32, "lr": 1e-3}  # merged key by key, later wins
+    assert asa["policy_params"] == {"threshold": 0.3} and asa["t_B"] == 2
+    last = jobs[("mixed_scarce", "asa", 1)]
+    assert last.settings["t_B"] == 7 and last.settings["network_options"] == {"p_low": 0.2}
+    assert jobs[("mixed_scarce", "asa", 0)].settings["t_B"] == 2
+    spec = last.spec("/out/x", data_dir="/data", threads=1)
+    assert spec["overrides"] == {"learner": {"batch": 32, "lr": 1e-3},
+                                 "network": {"p_low": 0.2}, "policy": {"threshold": 0.3}}
+    assert json.loads(json.dumps(spec)) == spec
+    for key in ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
+                "t_R", "t_B", "backend", "device", "overrides", "data_dir", "out_dir", "job_id"):
+        assert key in spec
+    assert "fault" not in spec
+
+
+def test_stage_value_wins_over_overrides() -> None:
+    raw = with_("stages", {"n_human": [1, 3]},
+                with_("overrides", [{"match": {"policy": "asa"}, "set": {"n_humans": 4}}]))
+    jobs = expand(parse_config(raw))
+    assert sorted({j.settings["n_humans"] for j in jobs if j.policy == "asa"}) == [1, 3]
+
+
+def test_skip_ft_without_goals_drops_only_those_cells() -> None:
+    raw = with_("skip_ft_without_goals", True, with_("grid.tasks", ["ball_balance", "humanoid"],
+                                                     with_("grid.policies", ["ft", "asa"])))
+    pairs = {(j.task, j.policy) for j in expand(parse_config(raw))}
+    assert pairs == {("ball_balance", "ft"), ("ball_balance", "asa"), ("humanoid", "asa")}
+
+
+# ----------------------------------------------------------------------------- ids
+
+
+def test_ids_are_stable_and_follow_the_resolved_config() -> None:
+    first = [j.job_id for j in expand(load_config("paper"))]
+    again = [j.job_id for j in expand(load_config("paper"))]
+    assert first == again
+    assert all(re.fullmatch(r"[a-z_]+-[a-z0-9_]+-[a-z_]+-s\d+-[0-9a-f]{8}", i) for i in first)
+    assert first[0].startswith("ball_balance-always-random-s0-")
+
+    base = {j.job_id for j in expand(parse_config(BASE))}
+    # Key order in the file does not matter.
+    reordered = {k: BASE[k] for k in reversed(list(BASE))}
+    reordered["defaults"] = dict(reversed(list(BASE["defaults"].items())))
+    assert {j.job_id for j in expand(parse_config(reordered))} == base
+    # A default that equals the built-in one resolves to the same config: same ids.
+    assert {j.job_id for j in expand(parse_config(with_("defaults.t_R", 5)))} == base
+    # Any change of a resolved setting changes every affected id, and only those.
+    assert not base & {j.job_id for j in expand(parse_config(with_("defaults.steps", 41)))}
+    changed = {(j.policy, j.job_id) for j in expand(parse_config(
+        with_("overrides", [{"match": {"policy": "asa"}, "set": {"policy_params": {
+            "threshold": 0.3}}}])))}
+    assert {i for p, i in changed if p == "random"} <= base
+    assert not {i for p, i in changed if p == "asa"} & base
+    # fault injection is a test knob, not part of a job's identity.
+    faulty = with_("overrides", [{"set": {"fault": {"delay_s": 1.0, "raise_error": "x"}}}])
+    assert {j.job_id for j in expand(parse_config(faulty))} == base
+
+
+def test_id_is_the_documented_hash() -> None:
+    job = expand(parse_config(BASE))[0]
+    table = yaml.safe_load((cfg.POLICY_DIR / f"{job.task}.yaml").read_text())
+    section = {k: v for k, v in table.items() if k == job.policy or k not in cfg.POLICIES}
+    identity = {"task": job.task, "network": job.network, "policy": job.policy,
+                "seed": job.seed, "policy_file": section,
+                "settings": {k: v for k, v in job.settings.items() if k != "fault"}}
+    text = json.dumps(identity, sort_keys=True, separators=(",", ":"))
+    assert canonical_json(identity) == text
+    digest = hashlib.sha256(text.encode()).hexdigest()[:8]
+    assert job.job_id == f"ball_balance-always-random-s0-{digest}"
+
+
+def test_policy_file_change_changes_the_ids_of_that_policy(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    base = {j.policy: j.job_id for j in expand(parse_config(BASE)) if j.network == "always"
+            and j.seed == 0}
+    table = yaml.safe_load((cfg.POLICY_DIR / "ball_balance.yaml").read_text())
+    table["asa"]["threshold"] = 0.123
+    (tmp_path / "ball_balance.yaml").write_text(yaml.safe_dump(table))
+    monkeypatch.setattr(cfg, "POLICY_DIR", tmp_path)
+    now = {j.policy: j.job_id for j in expand(parse_config(BASE)) if j.network == "always"
+           and j.seed == 0}
+    assert now["random"] == base["random"] and now["asa"] != base["asa"]
