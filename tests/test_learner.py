@@ -8,7 +8,7 @@ import torch
 from pydantic import ValidationError
 from torch import nn
 
-from workers.critics import TransitionReplay
+from workers.critics import CriticHead, TransitionReplay, TwinQCritics
 from workers.ensemble import BatchedMLP, BootstrapDataset
 from workers.learner import Learner, LearnerConfig
 
@@ -239,8 +239,58 @@ def test_goal_critic_learns_success_and_goal_risk_is_one_minus_q():
     assert np.all(g[:2] < 0.1) and np.all(g[2:] > 0.9), g
     with torch.no_grad():
         x = learner._critic_input(states, np.zeros((4, 1), np.float32))
-        q = torch.sigmoid(learner.goal_critic.online(x).squeeze(-1)).amin(0).double().numpy()
+        q = torch.sigmoid(learner.critics.online(x).squeeze(-1))[2:].amin(0).double().numpy()
     np.testing.assert_allclose(g, 1 - q, rtol=1e-6)
+
+
+def test_critic_bank_step_equals_separate_critics():
+    """Safety + goal critics trained in one batched bank == each trained alone."""
+    heads = [CriticHead("safety", 0.5, "max"), CriticHead("goal", 0.9, "min")]
+    cpu = torch.device("cpu")
+    bank = TwinQCritics(heads, 5, 16, 1e-2, 0.1, torch.Generator().manual_seed(0), cpu)
+    alone = [TwinQCritics([h], 5, 16, 1e-2, 0.1, torch.Generator().manual_seed(1), cpu)
+             for h in heads]
+    for k, critic in enumerate(alone):
+        for mine, theirs in ((critic.online, bank.online), (critic.target, bank.target)):
+            with torch.no_grad():
+                for p, q in zip(mine.parameters(), theirs.parameters(), strict=True):
+                    p.copy_(q[2 * k:2 * k + 2])
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(3):
+        x, next_x = torch.randn(2, 32, 5, generator=gen), torch.randn(2, 32, 5, generator=gen)
+        signal = torch.bernoulli(torch.full((2, 32), 0.3), generator=gen)
+        mask = torch.bernoulli(torch.full((2, 32), 0.8), generator=gen)
+        bank.step(x, signal, next_x, mask)
+        for k, critic in enumerate(alone):
+            critic.step(x[k:k + 1], signal[k:k + 1], next_x[k:k + 1], mask[k:k + 1])
+    probe = torch.randn(50, 5, generator=gen)
+    for k, (head, critic) in enumerate(zip(heads, alone, strict=True)):
+        torch.testing.assert_close(bank.value(probe, head.name),
+                                   critic.value(probe, head.name), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(bank.target.weights[1][2 * k:2 * k + 2],
+                                   critic.target.weights[1], rtol=1e-5, atol=1e-6)
+    twins = bank.twins(probe, "goal")
+    torch.testing.assert_close(bank.value(probe, "goal"), twins.amin(0))
+    torch.testing.assert_close(bank.value(probe, "safety"), bank.twins(probe, "safety").amax(0))
+
+
+def test_critic_target_is_signal_plus_discounted_merged_target():
+    heads = [CriticHead("safety", 0.5, "max"), CriticHead("goal", 0.9, "min")]
+    bank = TwinQCritics(heads, 3, 8, 1e-3, 1.0, torch.Generator().manual_seed(0),
+                        torch.device("cpu"))
+    x, next_x = torch.randn(2, 4, 3), torch.randn(2, 4, 3)
+    signal = torch.tensor([[1.0, 0, 0, 1], [0, 1, 0, 0]])
+    mask = torch.tensor([[0.0, 1, 1, 1], [1, 0, 1, 1]])
+    with torch.no_grad():
+        q_next = torch.sigmoid(bank.target(
+            next_x.repeat_interleave(2, dim=0)).squeeze(-1))  # (4, B)
+        q_now = torch.sigmoid(bank.online(x.repeat_interleave(2, dim=0)).squeeze(-1))
+    y = torch.stack([signal[0] + mask[0] * 0.5 * q_next[:2].amax(0),
+                     signal[1] + mask[1] * 0.9 * q_next[2:].amin(0)])
+    expected = (q_now.view(2, 2, 4) - y[:, None]).square().mean(dim=2).sum()
+    torch.testing.assert_close(bank.step(x, signal, next_x, mask), expected)
+    # polyak = 1: the target now equals the online networks.
+    torch.testing.assert_close(bank.target.weights[1], bank.online.weights[1].detach())
 
 
 def test_update_does_nothing_at_or_below_batch_size():
@@ -266,13 +316,13 @@ def test_update_trains_critics_only_with_enough_transitions():
     obs, act = linear_expert_data(200, seed=0)
     learner = small_learner()
     learner.add_human_data(obs, act)
-    safety_before = learner.safety_critic.online.weights[1].detach().clone()
+    safety_before = learner.critics.online.weights[1].detach().clone()
     learner.add_transitions(obs[:10], act[:10], np.zeros(10), obs[:10], np.zeros(10))
     assert learner.update()
-    assert torch.equal(learner.safety_critic.online.weights[1], safety_before)
+    assert torch.equal(learner.critics.online.weights[1], safety_before)
     learner.add_transitions(obs, act, np.zeros(200), obs, np.zeros(200))
     assert learner.update()
-    assert not torch.equal(learner.safety_critic.online.weights[1], safety_before)
+    assert not torch.equal(learner.critics.online.weights[1], safety_before)
 
 
 def run_script(seed: int, bootstrap: str = "poisson") -> Learner:
@@ -404,3 +454,41 @@ def test_bfloat16_precision_tracks_float32():
     test_act = linear_expert_data(100, seed=1)[1]
     assert np.mean((bf16.act(test_obs)[0] - test_act) ** 2) < 2 * np.mean(
         (fp32.act(test_obs)[0] - test_act) ** 2) + 1e-3
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu_init_and_trains_deterministically(tmp_path):
+    obs, act = linear_expert_data(500, seed=0)
+    cpu = small_learner(seed=4, goal=True)
+    gpu = Learner(4, 2, -np.ones(2), np.ones(2), LearnerConfig(**SMALL), device="cuda", seed=4,
+                  goal_critic=True)
+    # Initial weights come from the CPU generator: same on every device.
+    torch.testing.assert_close(gpu.actor.weights[1].cpu(), cpu.actor.weights[1])
+    np.testing.assert_allclose(gpu.act(obs)[0], cpu.act(obs)[0], atol=1e-5)
+
+    def train(learner: Learner) -> Learner:
+        learner.pretrain(obs, act, steps=20)
+        learner.pretrain_critic(obs, act, obs[:, 0] > 1, obs, obs[:, 0] > 1, obs[:, 1] > 5,
+                                steps=10)
+        for _ in range(3):
+            learner.add_human_data(obs[:5], act[:5])
+            learner.add_transitions(obs[:50], act[:50], obs[:50, 0] > 1, obs[:50],
+                                    obs[:50, 0] > 1, obs[:50, 1] > 5)
+            learner.update()
+        return learner
+
+    a = train(gpu)
+    b = train(Learner(4, 2, -np.ones(2), np.ones(2), LearnerConfig(**SMALL), device="cuda",
+                      seed=4, goal_critic=True))
+    actions, u = a.act(obs)
+    assert np.all(np.abs(actions) <= 1) and np.all((u >= 0) & (u <= 1))
+    assert a.risk(obs, actions).shape == (500,) and a.goal_risk(obs, actions).shape == (500,)
+    np.testing.assert_array_equal(actions, b.act(obs)[0])
+    a.save(tmp_path / "gpu.pt")
+    c = Learner(4, 2, -np.ones(2), np.ones(2), LearnerConfig(**SMALL), device="cuda", seed=0,
+                goal_critic=True)
+    c.load(tmp_path / "gpu.pt")
+    a.update()
+    c.update()
+    assert all(torch.equal(x, y) for x, y in
+               zip(all_state_tensors(a), all_state_tensors(c), strict=True))

@@ -61,24 +61,34 @@ class BatchedMLP(nn.Module):
     def n_layers(self) -> int:
         return len(self.weights)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x: (B, in) fed to every member, or (E, B, in) one batch per member -> (E, B, out)."""
+    def forward(self, x: torch.Tensor, members: slice | None = None) -> torch.Tensor:
+        """x: (B, in) fed to every member, or (E', B, in) one batch per member -> (E', B, out).
+
+        `members` runs only that contiguous slice of the members (E' of them; all by
+        default), through views of the stacked weights.
+        """
+        weights, biases = list(self.weights), list(self.biases)
+        count = self.members
+        if members is not None:
+            weights = [w[members] for w in weights]
+            biases = [b[members] for b in biases]
+            count = weights[0].shape[0]
         if x.dim() == 2:
             # A stride-0 expand: the shared input is not copied E times.
-            x = x.unsqueeze(0).expand(self.members, -1, -1)
-        if x.dim() != 3 or x.shape[0] != self.members or x.shape[2] != self.sizes[0]:
+            x = x.unsqueeze(0).expand(count, -1, -1)
+        if x.dim() != 3 or x.shape[0] != count or x.shape[2] != self.sizes[0]:
             raise ValueError(f"BatchedMLP input must be (B, {self.sizes[0]}) or "
-                             f"({self.members}, B, {self.sizes[0]}), got {tuple(x.shape)}")
+                             f"({count}, B, {self.sizes[0]}), got {tuple(x.shape)}")
         h = x
         last = self.n_layers - 1
-        for layer, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+        for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
             if layer < last and self.compute_dtype != torch.float32:
                 h = torch.baddbmm(b.to(self.compute_dtype), h.to(self.compute_dtype),
                                   w.to(self.compute_dtype))
             else:
                 h = torch.baddbmm(b, h.to(w.dtype), w)
             if layer < last:
-                h = torch.relu(h)
+                h = torch.relu_(h)  # in place: baddbmm's backward does not need its output
         return h
 
     def copy_member(self, source: int, target: int) -> None:

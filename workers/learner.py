@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from workers.critics import TransitionReplay, TwinQCritic, adam_kernel_options
+from workers.critics import CriticHead, TransitionReplay, TwinQCritics, adam_kernel_options
 from workers.ensemble import BatchedMLP, BootstrapDataset
 
 # SPEC section 5: critic pretraining steps per task (the default elsewhere is 500).
@@ -152,13 +152,14 @@ class Learner:
         self.actor_optimizer = torch.optim.Adam(
             self.actor.parameters(), lr=cfg.lr, **adam_kernel_options(dev, cfg.fused_adam))
         critic_in = self.obs_dim + self.act_dim
-        self.safety_critic = TwinQCritic(critic_in, cfg.critic_hidden, cfg.critic_lr,
-                                         cfg.gamma_risk, cfg.polyak, "max", self._init_gen,
-                                         dev, compute_dtype, cfg.fused_adam)
-        self.goal_critic = (TwinQCritic(critic_in, cfg.critic_hidden, cfg.critic_lr,
-                                        cfg.gamma_goal, cfg.polyak, "min", self._init_gen, dev,
-                                        compute_dtype, cfg.fused_adam)
-                            if goal_critic else None)
+        heads = [CriticHead("safety", cfg.gamma_risk, "max")]
+        if goal_critic:
+            heads.append(CriticHead("goal", cfg.gamma_goal, "min"))
+        # Safety (and goal) critic in one bank: one batched step trains both.
+        self.critics = TwinQCritics(heads, critic_in, cfg.critic_hidden, cfg.critic_lr,
+                                    cfg.polyak, self._init_gen, dev, compute_dtype,
+                                    cfg.fused_adam)
+        self.has_goal_critic = bool(goal_critic)
         self.human = BootstrapDataset(cfg.members, self.obs_dim, self.act_dim, cfg.bootstrap,
                                       self._gen, dev, cfg.human_capacity)
         self.replay = TransitionReplay(self.obs_dim, self.act_dim, cfg.replay_capacity,
@@ -241,14 +242,15 @@ class Learner:
         """obs (N, D), act (N, A) -> (N,) float64 max(Q1, Q2)(s, a) of the safety critic:
         the discounted probability of a constraint violation, in [0, 1]."""
         with torch.inference_mode():
-            return self.safety_critic.value(self._critic_input(obs, act)).double().cpu().numpy()
+            q = self.critics.value(self._critic_input(obs, act), "safety")
+            return q.double().cpu().numpy()
 
     def goal_risk(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """obs (N, D), act (N, A) -> (N,) float64 1 - min(Q1, Q2)(s, a) of the goal critic."""
-        if self.goal_critic is None:
+        if not self.has_goal_critic:
             raise RuntimeError("goal_risk needs Learner(..., goal_critic=True)")
         with torch.inference_mode():
-            q = self.goal_critic.value(self._critic_input(obs, act))
+            q = self.critics.value(self._critic_input(obs, act), "goal")
             return (1.0 - q).double().cpu().numpy()
 
     # -------------------------------------------------------------------------- data
@@ -306,35 +308,37 @@ class Learner:
             return self.replay.sample(cfg.batch, "success", cfg.success_fraction, self._gen)
         return self.replay.sample(cfg.batch, "violation", cfg.violating_fraction, self._gen)
 
-    def _critic_step(self, critic: TwinQCritic, b: dict[str, torch.Tensor],
-                     next_act_n: torch.Tensor, goal: bool) -> torch.Tensor:
-        """One step of `critic` on batch b, with pi(s') (B, A) already in [-1, 1] units."""
+    def _critic_targets(self, b: dict[str, torch.Tensor], next_act_n: torch.Tensor,
+                        goal: bool) -> tuple[torch.Tensor, ...]:
+        """(x, signal, next_x, bootstrap mask) of one critic's batch b, with pi(s') (B, A)
+        already in [-1, 1] units."""
         x = torch.cat([self._norm_obs(b["obs"]), self._norm_act(b["act"])], dim=1)
         next_x = torch.cat([self._norm_obs(b["next_obs"]), next_act_n], dim=1)
         mask = 1.0 - b["done"]
         if self.config.violation_terminal or goal:
             mask = mask * (1.0 - b["violation"])
         if goal:
-            return critic.step(x, b["success"], next_x, mask * (1.0 - b["success"]))
-        return critic.step(x, b["violation"], next_x, mask)
+            return x, b["success"], next_x, mask * (1.0 - b["success"])
+        return x, b["violation"], next_x, mask
 
     def policy_step(self) -> None:
         """One BC gradient step of every member on its bootstrap of the human dataset."""
         self._actor_step(self.human)
 
     def critics_step(self) -> None:
-        """One safety-critic step (and one goal-critic step): pi(s') of both batches in one
-        ensemble forward, the current ensemble mean (no target actor)."""
-        batches = [self._critic_batch(goal=False)]
-        if self.goal_critic is not None:
-            batches.append(self._critic_batch(goal=True))
+        """One step of the safety critic (and of the goal critic, in the same batched
+        step), each on its own batch; pi(s') of all batches in one ensemble forward, the
+        current ensemble mean (no target actor)."""
+        goals = [False, True] if self.has_goal_critic else [False]
+        batches = [self._critic_batch(goal) for goal in goals]
+        n = self.config.batch
         with torch.no_grad():
             next_obs = torch.cat([b["next_obs"] for b in batches], dim=0)
             next_act = self._policy_mean_n(self._norm_obs(next_obs))
-        n = self.config.batch
-        self._critic_step(self.safety_critic, batches[0], next_act[:n], goal=False)
-        if self.goal_critic is not None:
-            self._critic_step(self.goal_critic, batches[1], next_act[n:], goal=True)
+        parts = [self._critic_targets(b, next_act[i * n:(i + 1) * n], goal)
+                 for i, (b, goal) in enumerate(zip(batches, goals, strict=True))]
+        x, signal, next_x, mask = (torch.stack(column) for column in zip(*parts, strict=True))
+        self.critics.step(x, signal, next_x, mask)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
         """Behaviour cloning on expert pairs obs (k, D), act (k, A): `steps` (default
@@ -400,12 +404,11 @@ class Learner:
         loadable with torch.load(weights_only=True))."""
         return {
             "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
-                     "goal_critic": self.goal_critic is not None},
+                     "goal_critic": self.has_goal_critic},
             "config": self.config.model_dump(),
             "actor": self.actor.state_dict(),
             "actor_optimizer": self.actor_optimizer.state_dict(),
-            "safety_critic": self.safety_critic.state_dict(),
-            "goal_critic": None if self.goal_critic is None else self.goal_critic.state_dict(),
+            "critics": self.critics.state_dict(),
             "normalizer": {"mean": self._obs_mean.clone(), "inv_std": self._obs_inv_std.clone(),
                            "fitted": self.normalizer_fitted},
             "human": self.human.state_dict(),
@@ -417,7 +420,7 @@ class Learner:
     def load_state_dict(self, state: dict) -> None:
         dims = state["dims"]
         mine = {"obs_dim": self.obs_dim, "act_dim": self.act_dim,
-                "goal_critic": self.goal_critic is not None}
+                "goal_critic": self.has_goal_critic}
         if dims != mine:
             raise ValueError(f"checkpoint dims {dims} do not match this learner's {mine}")
         if state["config"] != self.config.model_dump():
@@ -425,9 +428,7 @@ class Learner:
                              f"{state['config']} vs {self.config.model_dump()}")
         self.actor.load_state_dict(state["actor"])
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.safety_critic.load_state_dict(state["safety_critic"])
-        if self.goal_critic is not None:
-            self.goal_critic.load_state_dict(state["goal_critic"])
+        self.critics.load_state_dict(state["critics"])
         norm = state["normalizer"]
         self._obs_mean = norm["mean"].to(self.device)
         self._obs_inv_std = norm["inv_std"].to(self.device)

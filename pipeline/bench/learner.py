@@ -23,13 +23,17 @@ from collections.abc import Callable
 import numpy as np
 
 
-def _timed(fn: Callable[[], object], repeat: int, warmup: int = 3) -> dict[str, float]:
+def _timed(fn: Callable[[], object], repeat: int, sync: Callable[[], None] = lambda: None,
+           warmup: int = 3) -> dict[str, float]:
+    """Median and min wall time of fn() in ms; `sync` waits for queued device work (CUDA)."""
     for _ in range(warmup):
         fn()
+    sync()
     times = np.empty(repeat)
     for i in range(repeat):
         start = time.perf_counter()
         fn()
+        sync()
         times[i] = time.perf_counter() - start
     return {"median_ms": float(np.median(times) * 1e3), "min_ms": float(times.min() * 1e3)}
 
@@ -86,18 +90,19 @@ def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: in
                             t_next, violation | success | (rng.random(k) < 0.002), success)
     obs = rng.normal(size=(robots, obs_dim)).astype(np.float32)
     actions, _ = learner.act(obs)
+    sync = torch.cuda.synchronize if learner.device.type == "cuda" else (lambda: None)
 
     timings = {
-        "update": _timed(learner.update, repeat),
-        "ensemble_step": _timed(learner.policy_step, repeat),
-        "critics_step": _timed(learner.critics_step, repeat),
+        "update": _timed(learner.update, repeat, sync),
+        "ensemble_step": _timed(learner.policy_step, repeat, sync),
+        "critics_step": _timed(learner.critics_step, repeat, sync),
         "act": _timed(lambda: learner.act(obs), 4 * repeat),
         "risk": _timed(lambda: learner.risk(obs, actions), 4 * repeat),
     }
     if goal_critic:
         timings["goal_risk"] = _timed(lambda: learner.goal_risk(obs, actions), 4 * repeat)
     looped = _timed(_looped_members_step(obs_dim, act_dim, config.members, config.hidden,
-                                         config.batch, config.lr, device, seed), repeat)
+                                         config.batch, config.lr, device, seed), repeat, sync)
     timings["looped_members_step"] = looped
     signal_keys = ["act", "risk"] + (["goal_risk"] if goal_critic else [])
     per_step = timings["update"]["median_ms"] + sum(timings[k]["median_ms"]
