@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.paths import CONFIGS, REPO_ROOT
+from pipeline.paths import REPO_ROOT
 
 # Defaults of SPEC section 1; a spec may override any of them.
 JOB_DEFAULTS: dict[str, Any] = {
@@ -81,16 +81,13 @@ def job_id_of(spec: dict[str, Any]) -> str:
     return f"{spec['task']}-{spec['network']}-{spec['policy']}-s{spec['seed']}-{digest}"
 
 
-def load_policy_hyperparams(task: str, policy: str, overrides: dict[str, Any] | None) -> dict:
-    """Per-task hyperparameters of `policy` from configs/policies/<task>.yaml, then overrides."""
-    import yaml
+def policy_hyperparams(task: str, policy: str, overrides: dict[str, Any] | None) -> dict:
+    """`policy`'s section of configs/policies/<task>.yaml with `overrides` on top."""
+    from workers.allocation import load_task_hyperparams
 
-    path = CONFIGS / "policies" / f"{task}.yaml"
-    with open(path) as f:
-        table = yaml.safe_load(f) or {}
-    table = table.get("policies", table)
+    table = load_task_hyperparams(task)
     if policy not in table:
-        raise ValueError(f"{path} has no hyperparameters for policy {policy!r}")
+        raise ValueError(f"configs/policies/{task}.yaml has no section for policy {policy!r}")
     return {**table[policy], **(overrides or {})}
 
 
@@ -283,18 +280,20 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     task_seed, net_seed, link_seed, policy_seed, learner_seed = (
         int(s.generate_state(1)[0]) for s in seeds
     )
-    env = make_task(spec["task"], n, seed=task_seed, backend=spec["backend"])
+    env = make_task(spec["task"], n, seed=task_seed, backend=spec["backend"],
+                    nthread=spec["threads"])
     expert = load_expert(spec["task"], device=device)
     network = make_network(spec["network"], n, seed=net_seed, total_steps=steps,
                            data_dir=spec["data_dir"], **overrides.get("network", {}))
     link_rng = np.random.default_rng(link_seed)
-    hyper = load_policy_hyperparams(spec["task"], spec["policy"], overrides.get("policy"))
+    hyper = policy_hyperparams(spec["task"], spec["policy"], overrides.get("policy"))
     policy = make_policy(spec["policy"], hyper, n_robots=n, n_humans=n_humans,
                          initial_p=network.initial_p, rng=np.random.default_rng(policy_seed),
                          total_steps=steps)
     uses_goal = spec["policy"] == "ft"
     learner = Learner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
-                      LearnerConfig(**overrides.get("learner", {})), device=device,
+                      LearnerConfig.for_task(spec["task"], **overrides.get("learner", {})),
+                      device=device,
                       seed=learner_seed, goal_critic=uses_goal)
     demo_obs, demo_act = expert_demonstrations(spec["task"])
     learner.pretrain(demo_obs, demo_act)

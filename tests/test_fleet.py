@@ -1,0 +1,188 @@
+"""The fleet loop (SPEC section 2) on tiny scripted fleets, and a short real job twice."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tasks.base import TaskStep
+from workers.allocation import make_policy
+from workers.assignment import HumanAssignment
+from workers.fleet import run_fleet, run_job
+from workers.learner import Learner, LearnerConfig
+from workers.networks import make_network
+
+OBS, ACT = 3, 2
+
+
+class ScriptedEnv:
+    """N worlds whose violations happen at scripted (robot, step) pairs; episodes never end.
+
+    Records the actions each step received, so tests can see idle (zero) and expert actions.
+    """
+
+    def __init__(self, n: int, violate_at: dict[int, int] | None = None) -> None:
+        self.n, self.obs_dim, self.act_dim = n, OBS, ACT
+        self.action_low, self.action_high = -np.ones(ACT, np.float32), np.ones(ACT, np.float32)
+        self.violate_at = violate_at or {}
+        self.t = 0
+        self.violation = np.zeros(n, dtype=bool)
+        self.actions: list[np.ndarray] = []
+        self.resets: list[np.ndarray] = []
+
+    def _obs(self) -> np.ndarray:
+        base = np.arange(self.n, dtype=np.float32)[:, None] + 1.0
+        return np.hstack([base, np.full((self.n, 1), self.t, np.float32),
+                          self.violation[:, None].astype(np.float32)])
+
+    def reset(self, mask: np.ndarray | None) -> np.ndarray:
+        mask = np.ones(self.n, bool) if mask is None else mask
+        self.resets.append(mask.copy())
+        self.violation[mask] = False
+        return self._obs()
+
+    def step(self, actions: np.ndarray) -> TaskStep:
+        self.actions.append(actions.copy())
+        for robot, when in self.violate_at.items():
+            if when == self.t:
+                self.violation[robot] = True
+        self.t += 1
+        zeros = np.zeros(self.n, dtype=bool)
+        return TaskStep(self._obs(), np.ones(self.n), self.violation.copy(), zeros, zeros)
+
+
+class CountingExpert:
+    """Expert supervisor that returns a fixed action and counts the states it labelled."""
+
+    def __init__(self) -> None:
+        self.labelled = 0
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        self.labelled += len(obs)
+        return np.full((len(obs), ACT), 0.5, np.float32)
+
+
+def tiny_learner(seed: int = 0) -> Learner:
+    config = LearnerConfig(members=2, hidden=8, critic_hidden=8, batch=4, pretrain_steps=0,
+                           critic_pretrain_steps=0, replay_capacity=4096, event_capacity=512,
+                           human_capacity=64, normalize_obs=False)
+    return Learner(OBS, ACT, -np.ones(ACT), np.ones(ACT), config, seed=seed)
+
+
+def only_violators(n: int, humans: int, steps: int):
+    """fd with signals thresholded away: only violating robots (after t_W = 0) get listed."""
+    return make_policy("fd", {"u_thresh": 1e9, "r_thresh": 1e9, "t_W": 0}, n, humans,
+                       np.ones(n), np.random.default_rng(0), steps)
+
+
+def run(env, learner, policy, humans, steps, *, t_T=1, t_R=3, t_B=5, network=None,
+        expert=None, assignment=None):
+    network = network or make_network("always", env.n, seed=0, total_steps=steps)
+    assignment = assignment or HumanAssignment(humans, env.n, t_T, t_B)
+    expert = expert or CountingExpert()
+    frame = run_fleet(env, expert, learner, network, policy, assignment, steps=steps, t_R=t_R,
+                      link_rng=np.random.default_rng(1))
+    return frame, expert
+
+
+def test_hard_reset_costs_t_R_idle_steps_and_no_data():
+    env = ScriptedEnv(2, violate_at={0: 3})
+    learner = tiny_learner()
+    frame, expert = run(env, learner, only_violators(2, 1, 12), humans=1, steps=12, t_R=3)
+    # Violation during step 3's physics; the human comes at step 4 -> hard reset.
+    assert frame["violations"].tolist()[3] == 1 and frame["cum_violations"].iat[-1] == 1
+    assert frame["hard_resets"].tolist() == [0, 0, 0, 0, 1] + [0] * 7
+    assert frame["idle"].tolist() == [0, 0, 0, 0, 1, 1, 1] + [0] * 5
+    # Robot 0 idled with zero actions for exactly t_R steps, then reset once.
+    zero = [bool(np.all(a[0] == 0)) for a in env.actions]
+    assert zero[4:7] == [True, True, True] and not zero[7]
+    assert [bool(r[0]) for r in env.resets[1:]] == [True] and not env.resets[1][1]
+    # The human held it through the hard reset (keep rule), then was free: effort 3.
+    assert frame["human_effort"].tolist() == [0, 0, 0, 0, 1, 1, 1] + [0] * 5
+    assert expert.labelled == 0 and learner.human_data_size == 0
+
+
+def test_violating_robot_waits_idle_until_a_human_comes():
+    env = ScriptedEnv(3, violate_at={1: 0})
+    frame, _ = run(env, tiny_learner(), only_violators(3, 0, 6), humans=0, steps=6)
+    assert frame["idle"].tolist() == [0, 1, 1, 1, 1, 1]
+    assert all(np.all(a[1] == 0) for a in env.actions[1:])
+    assert frame["cum_hard_resets"].iat[-1] == 0
+
+
+def test_human_data_only_from_held_non_violating_robots():
+    n, humans, steps = 6, 2, 40
+    env = ScriptedEnv(n, violate_at={0: 5, 3: 17})
+    learner = tiny_learner()
+    held_log: list[tuple[np.ndarray, np.ndarray]] = []
+
+    class LoggingAssignment(HumanAssignment):
+        def end_step(self):
+            held_log.append((self.robot_held().copy(), env.violation.copy()))
+            return super().end_step()
+
+    policy = make_policy("random", {"budget": humans * steps, "std_frac": 0.0}, n, humans,
+                         np.ones(n), np.random.default_rng(3), steps)
+    frame, expert = run(env, learner, policy, humans, steps, t_T=3,
+                        assignment=LoggingAssignment(humans, n, 3, 5))
+    expected = sum(int((held & ~viol).sum()) for held, viol in held_log)
+    assert expected > 0 and frame["cum_hard_resets"].iat[-1] >= 1
+    assert expert.labelled == expected == learner.human_data_size
+    # Always-on links: effort is exactly the humans holding a robot each step.
+    assert frame["human_effort"].tolist() == [int(h.sum()) for h, _ in held_log]
+
+
+def test_effort_accounting_matches_protocol_with_failing_links():
+    n, humans, steps = 20, 3, 60
+    env = ScriptedEnv(n)
+    efforts = []
+
+    class LoggingAssignment(HumanAssignment):
+        def end_step(self):
+            e = super().end_step()
+            efforts.append(e)
+            return e
+
+    policy = make_policy("random", {"budget": humans * steps, "std_frac": 0.0}, n, humans,
+                         np.ones(n), np.random.default_rng(5), steps)
+    network = make_network("mixed_scarce", n, seed=2, total_steps=steps)
+    frame, _ = run(env, tiny_learner(), policy, humans, steps, t_T=2, network=network,
+                   assignment=LoggingAssignment(humans, n, 2, 5))
+    assert frame["cum_failed_attempts"].iat[-1] > 0
+    assert frame["human_effort"].tolist() == [e.holding + e.failures + e.blocked_at_start
+                                              for e in efforts]
+    assert frame["failed_attempts"].tolist() == [e.failures for e in efforts]
+    assert frame["attempts"].tolist() == [e.attempts for e in efforts]
+
+
+def test_no_humans_no_data_no_training():
+    env = ScriptedEnv(5, violate_at={2: 4})
+    learner = tiny_learner()
+    frame, expert = run(env, learner, only_violators(5, 0, 30), humans=0, steps=30)
+    assert learner.human_data_size == 0 and learner.updates_done == 0
+    assert expert.labelled == 0 and frame["cum_human_effort"].iat[-1] == 0
+    assert frame["cum_attempts"].iat[-1] == 0 and frame["rohe"].iat[-1] == 0
+
+
+def _sha(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.slow
+def test_short_job_twice_identical_parquet(tmp_path):
+    spec = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa", "seed": 7,
+            "n_robots": 20, "n_humans": 3, "steps": 200, "threads": 1, "progress": False,
+            "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
+                                      "pretrain_steps": 50}}}
+    a = run_job({**spec, "out_dir": str(tmp_path / "a")})
+    b = run_job({**spec, "out_dir": str(tmp_path / "b")})
+    fa, fb = tmp_path / "a" / "timeseries.parquet", tmp_path / "b" / "timeseries.parquet"
+    pd.testing.assert_frame_equal(pd.read_parquet(fa), pd.read_parquet(fb))
+    assert _sha(fa) == _sha(fb)
+    assert a["final"] == b["final"] and a["job_id"] == b["job_id"]
+    frame = pd.read_parquet(fa)
+    assert len(frame) == 200 and frame["cum_human_effort"].iat[-1] > 0
+    assert (frame["rohe"] >= 0).all()
