@@ -290,7 +290,9 @@ def test_facility_matrix_and_warmup_sign_of_violation_term():
         S = 0.6 * unit_s @ unit_s.T + 0.4 * unit_a @ unit_a.T
         U = 0.7 * s.uncertainty + 0.3 * s.risk
         want = S * U[:, None] + np.diag(sign * 1e4 * s.violating)
-        np.testing.assert_allclose(M, want, atol=1e-9)
+        np.testing.assert_allclose(M, want, atol=1e-6)  # similarities in float32
+        diag_offset = np.diag(M) - np.diag(S * U[:, None])
+        np.testing.assert_allclose(diag_offset, sign * 1e4 * s.violating, atol=1e-6)
         # The restricted (needed rows only) matrix is the same rows, and gives the same f.
         MT, rows = facility_matrix_T(s, pol.params)
         np.testing.assert_allclose(MT.T, M[rows], atol=1e-12)
@@ -467,3 +469,17 @@ def test_seeded_run_is_reproducible(name):
     one, two = run_steps(name, seed=3), run_steps(name, seed=3)
     assert one == two
     assert sum(e.attempts for _, e in one) > 0
+
+
+@pytest.mark.parametrize("name", ["asa", "n_asa"])
+def test_lazy_and_plain_greedy_give_the_same_policy_decisions(name, monkeypatch):
+    """Small matrices use plain greedy, large ones lazy greedy: same picks either way."""
+    from workers.allocation.coverage import LazyGreedy
+
+    hyper = dict(FACILITY, u_thresh=0.3, r_thresh=0.4, threshold=0.02)
+    logs = {}
+    for mode, limit in (("plain", 10**12), ("lazy", 0)):
+        monkeypatch.setattr(LazyGreedy, "EAGER_MAX_ENTRIES", limit)
+        logs[mode] = run_steps(name, seed=11, steps=25, n=60, h=8, hyper=hyper)
+    assert logs["plain"] == logs["lazy"]
+    assert sum(len(calls) for calls, _ in logs["lazy"]) > 20

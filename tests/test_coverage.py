@@ -93,10 +93,10 @@ def test_polynomial_at_fifty_selected():
     M, p = random_instance(rng, 300, 1000)
     sel = rng.choice(1000, size=50, replace=False)
     cover = StochasticCover(np.ascontiguousarray(M.T), np.zeros(300))
+    incremental = 0.0  # F(empty) = 0, then the sum of the exact marginal gains
     for j in sel:
+        incremental += p[j] * cover.gains(np.array([j]))[0]
         cover.add(int(j), float(p[j]))
-    incremental = (cover.vals * cover.w).sum()
-    assert np.allclose(cover.w.sum(axis=0), 1.0)
     assert expected_coverage(M, p, sel) == pytest.approx(incremental, rel=1e-12)
 
 

@@ -73,9 +73,9 @@ class HumanAssignment:
         self._holder = np.full(self.n_robots, -1, dtype=np.int64)  # robot -> human
         # Per-step state.
         self._in_step = False
-        self._tried = np.zeros(self.n_humans, dtype=bool)  # human attempted this step
         self._attempted = np.zeros(self.n_robots, dtype=bool)  # robot attempted this step
         self._n_free = 0
+        self._free_queue: list[int] = []
         self._blocked_at_start = 0
         self._attempts = self._failures = self._switches = 0
 
@@ -101,10 +101,11 @@ class HumanAssignment:
         self.held[release] = -1
         self.timer[release] = 0
         self._blocked_at_start = int(np.count_nonzero(self.blocked > 0))
-        self._tried[:] = False
         self._attempted[:] = False
         self._attempts = self._failures = self._switches = 0
-        self._n_free = int(np.count_nonzero((self.held < 0) & (self.blocked == 0)))
+        # Free humans in index order; attempts take them from the front.
+        self._free_queue = np.flatnonzero((self.held < 0) & (self.blocked == 0)).tolist()
+        self._n_free = len(self._free_queue)
         self._in_step = True
 
     # -- step 3 -------------------------------------------------------------------------
@@ -142,9 +143,7 @@ class HumanAssignment:
             raise ValueError(f"attempt: robot {robot} is already held by human {self._holder[robot]}")
         if self._attempted[robot]:
             raise ValueError(f"attempt: robot {robot} was already attempted this step")
-        free = (self.held < 0) & (self.blocked == 0) & ~self._tried
-        human = int(np.argmax(free))  # lowest free index
-        self._tried[human] = True
+        human = self._free_queue[len(self._free_queue) - self._n_free]  # lowest free index
         self._attempted[robot] = True
         self._attempts += 1
         self._n_free -= 1

@@ -12,17 +12,34 @@ Closed form (SPEC section 3): for row i, sort the selected columns by v_k = max(
 descending; then E[max(b_i, max_k C_k M[i,k])] = sum_k v_(k) p_(k) prod_{l<k} (1 - p_(l))
 + b_i prod_k (1 - p_k). O(N k log k) instead of the reference's 2^k enumeration.
 
-The greedy keeps, per row, the distribution of the current coverage value V_i as a small
-set of support points (value, weight). Adding column k with probability p_k moves the
-weight below a_k = M[i,k] to a_k with probability p_k, so the marginal gain of a candidate
-with column c is p_c * sum_i E[(c_i - V_i)^+] = p_c * sum_i sum_l w_il (c_i - v_il)^+. Both
-covers below store the matrix transposed (candidates x rows) so that a candidate's column
-is a contiguous row.
+The marginal gain of candidate j is p_j * sum_i E[(M[i,j] - V_i)^+], V_i the current
+coverage value of row i; `StochasticCover` keeps these expectations up to date exactly
+with an elementwise update per pick (see its docstring). The covers store the matrix
+transposed (candidates x rows) so that a candidate's column is a contiguous row.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+
+class Workspace:
+    """Reusable scratch arrays. Fresh multi-megabyte temporaries every fleet step cost page
+    faults (several ms at N = 1000); these buffers are allocated once and reused."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[str, np.ndarray] = {}
+
+    def array(self, name: str, shape: tuple[int, ...], dtype=np.float64) -> np.ndarray:
+        """A C-contiguous (uninitialised) array of `shape`, backed by the named buffer."""
+        size = math.prod(shape)
+        buf = self._buffers.get(name)
+        if buf is None or buf.size < size or buf.dtype != np.dtype(dtype):
+            buf = np.empty(size, dtype=dtype)
+            self._buffers[name] = buf
+        return buf[:size].reshape(shape)
 
 
 def cosine_similarity(x: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
@@ -37,7 +54,7 @@ def cosine_similarity(x: np.ndarray, rows: np.ndarray | None = None) -> np.ndarr
 
 def normalize_rows(x: np.ndarray) -> np.ndarray:
     """Rows of x scaled to unit norm; zero rows stay zero."""
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
+    norm = np.sqrt(np.einsum("ij,ij->i", x, x))[:, None]
     return x / np.where(norm > 0, norm, 1.0)
 
 
@@ -97,11 +114,20 @@ class DeterministicCover:
     MT: (N, R) transposed matrix (MT[j, i] = M[i, j]); base: (R,) coverage held for sure.
     """
 
-    def __init__(self, MT: np.ndarray, base: np.ndarray) -> None:
+    def __init__(self, MT: np.ndarray, base: np.ndarray, workspace: Workspace | None = None) -> None:
         self.MT = MT
         self.cur = np.maximum(base, 0.0).astype(MT.dtype, copy=True)
+        self.workspace = workspace or Workspace()
 
-    def gains(self, cols: np.ndarray) -> np.ndarray:
+    def all_gains(self) -> np.ndarray:
+        """Marginal coverage of every candidate (N,), before the p factor."""
+        tmp = self.workspace.array("cover_scratch", self.MT.shape, self.MT.dtype)
+        np.subtract(self.MT, self.cur, out=tmp)
+        np.maximum(tmp, 0.0, out=tmp)
+        return tmp.sum(axis=1)
+
+
+    def gains(self, cols) -> np.ndarray:
         """Exact marginal coverage of each candidate in cols (B,) before the p factor."""
         return np.maximum(self.MT[cols] - self.cur, 0.0).sum(axis=1)
 
@@ -111,29 +137,78 @@ class DeterministicCover:
 
 
 class StochasticCover:
-    """Coverage of a list whose outcomes are not seen yet (n-ASA): per row, the exact
-    distribution of the coverage value as support points `vals (m+1, R)` with weights
-    `w (m+1, R)` (each column of w sums to 1)."""
+    """Coverage of a list whose outcomes are not seen yet (n-ASA).
 
-    def __init__(self, MT: np.ndarray, base: np.ndarray) -> None:
+    Keeps H[j, i] = h_i(M[i, j]) with h_i(c) = E[(c - V_i)^+], V_i the coverage value of row
+    i under the list so far, so that candidate j's marginal gain is p_j * sum_i H[j, i].
+    Adding pick k (column a = M[:, k], probability p_k) changes h_i exactly to
+        h_i'(c) = (1 - p_k) h_i(c)        if c <= a_i,
+        h_i'(c) = h_i(c) - p_k h_i(a_i)   if c >  a_i,
+    (from (c - max(V, a))^+ = (c - V)^+ - (a - V)^+ for c > a), and since h_i is
+    non-decreasing this is h_i'(c) = h_i(c) - p_k min(h_i(c), h_i(a_i)): an elementwise
+    update that needs only h_i(a_i) = H[k, i] at the time of the pick, not M. Rows of H are
+    brought up to date lazily: a candidate pays only for the picks since its last refresh.
+    """
+
+    def __init__(self, MT: np.ndarray, base: np.ndarray, workspace: Workspace | None = None) -> None:
         self.MT = MT
-        self.vals = np.maximum(base, 0.0).astype(MT.dtype)[None, :].copy()
-        self.w = np.ones_like(self.vals)
+        self.workspace = workspace or Workspace()
+        # H (N, R), row j valid as of pick ver[j].
+        self.H = self.workspace.array("cover_H", MT.shape, MT.dtype)
+        np.subtract(MT, np.maximum(base, 0.0), out=self.H)
+        np.maximum(self.H, 0.0, out=self.H)
+        self.ver = np.zeros(MT.shape[0], dtype=np.int64)
+        self._p: list[float] = []
+        self._hk: list[np.ndarray] = []  # H[k_l] when k_l was picked
+
+    def _catch_up(self, cols: np.ndarray) -> None:
+        m = len(self._p)
+        stale = cols[self.ver[cols] < m]
+        if stale.size == 0:
+            return
+        since = self.ver[stale]
+        order = np.argsort(since, kind="stable")
+        stale, since = stale[order], since[order]
+        Hs = self.H[stale]
+        D = np.empty_like(Hs)
+        for pick in range(int(since[0]), m):
+            # Rows are sorted by version, so the rows that still need this pick are a prefix.
+            k = int(np.searchsorted(since, pick, side="right"))
+            # h is non-decreasing, so [c <= a] selects H = h(c) <= h(a) = hk: the update
+            # H -= p * (H if c <= a else hk) is H -= p * min(H, hk), branch-free.
+            np.minimum(Hs[:k], self._hk[pick], out=D[:k])
+            D[:k] *= self._p[pick]
+            Hs[:k] -= D[:k]
+        self.H[stale] = Hs
+        self.ver[stale] = m
+
+    def all_gains(self) -> np.ndarray:
+        """Gains (N,) of every candidate, bringing all of H up to date in place (the eager
+        path: no gathers when every row is equally stale)."""
+        m = len(self._p)
+        low = int(self.ver.min())
+        if low < m and int(self.ver.max()) == low:
+            D = self.workspace.array("cover_scratch", self.H.shape, self.H.dtype)
+            for pick in range(low, m):
+                np.minimum(self.H, self._hk[pick], out=D)
+                D *= self._p[pick]
+                self.H -= D
+            self.ver[:] = m
+        elif low < m:
+            self._catch_up(np.arange(self.H.shape[0]))
+        return self.H.sum(axis=1)
 
     def gains(self, cols: np.ndarray) -> np.ndarray:
         """Exact E[sum_i (M[i, j] - V_i)^+] of each candidate j in cols (B,), before p_j."""
-        c = self.MT[cols]  # (B, R)
-        excess = np.maximum(c[:, None, :] - self.vals[None, :, :], 0.0)  # (B, m+1, R)
-        return (excess * self.w[None]).sum(axis=(1, 2))
+        cols = np.asarray(cols, dtype=np.int64)
+        self._catch_up(cols)
+        return self.H[cols].sum(axis=1)
 
     def add(self, j: int, p: float) -> None:
-        """Candidate j joins with connection probability p."""
-        a = self.MT[j]
-        below = self.vals < a  # support points that a success would raise to a
-        moved = p * np.where(below, self.w, 0.0).sum(axis=0)
-        self.w = np.where(below, self.w * (1.0 - p), self.w)
-        self.vals = np.vstack([self.vals, a[None, :]])
-        self.w = np.vstack([self.w, moved[None, :]])
+        """Candidate j joins the list with connection probability p."""
+        self._catch_up(np.array([j]))
+        self._p.append(float(p))
+        self._hk.append(self.H[j].copy())
 
 
 class LazyGreedy:
@@ -142,20 +217,25 @@ class LazyGreedy:
     Stale gains are upper bounds (the objective is submodular); the best candidate is the
     argmax of the bounds, lowest index on ties, accepted once its bound is fresh, so the
     picks equal those of plain greedy (max gain, lowest index). Stale candidates are
-    refreshed in growing vectorised batches.
+    refreshed in growing vectorised batches. lazy=False is plain greedy (every gain after
+    every pick); lazy=None picks plain greedy for small matrices, where it is faster.
     """
 
+    # Below this many matrix entries, recomputing every gain after each pick (a few array
+    # operations) beats the bookkeeping of lazy evaluation.
+    EAGER_MAX_ENTRIES = 40_000
+
     def __init__(self, cover: DeterministicCover | StochasticCover, weight: np.ndarray,
-                 candidates: np.ndarray, lazy: bool = True) -> None:
+                 candidates: np.ndarray, lazy: bool | None = None, first_batch: int = 1) -> None:
         self.cover = cover
         self.weight = np.asarray(weight, dtype=np.float64)
-        self.lazy = lazy
+        self.lazy = cover.MT.size > self.EAGER_MAX_ENTRIES if lazy is None else lazy
+        self.first_batch = first_batch
         n = self.weight.shape[0]
-        self.bound = np.full(n, -np.inf)
-        self.fresh = np.zeros(n, dtype=bool)
         self.alive = np.zeros(n, dtype=bool)
         self.alive[candidates] = True
-        self._refresh(np.flatnonzero(self.alive))
+        self.bound = np.where(self.alive, self.weight * cover.all_gains(), -np.inf)
+        self.fresh = self.alive.copy()
 
     def _refresh(self, cols: np.ndarray) -> None:
         if cols.size:
@@ -164,11 +244,15 @@ class LazyGreedy:
 
     def best(self) -> tuple[int, float] | None:
         """(candidate, exact gain) of the best remaining candidate, or None if none is left."""
-        if not self.lazy:
-            self._refresh(np.flatnonzero(self.alive & ~self.fresh))
-        batch = 1
+        j = int(self.bound.argmax())
+        if not self.lazy and not self.fresh[j]:
+            # Plain greedy: every remaining gain, exactly, in one vectorised pass.
+            np.multiply(self.weight, self.cover.all_gains(), out=self.bound)
+            self.bound[~self.alive] = -np.inf
+            self.fresh[:] = self.alive
+            j = int(self.bound.argmax())
+        batch = self.first_batch
         while True:
-            j = int(np.argmax(self.bound))
             if not self.alive[j]:
                 return None  # every bound is -inf
             if self.fresh[j]:
@@ -179,8 +263,9 @@ class LazyGreedy:
                 stale = np.flatnonzero(self.alive & ~self.fresh)
                 if stale.size > batch:
                     stale = stale[np.argpartition(-self.bound[stale], batch - 1)[:batch]]
-                self._refresh(stale)
-            batch = min(batch * 2, 64)
+                self._refresh(np.sort(stale))
+            batch = min(batch * 2, 128)
+            j = int(self.bound.argmax())
 
     def remove(self, j: int) -> None:
         """Candidate j is no longer available (selected or attempted)."""
@@ -191,8 +276,8 @@ class LazyGreedy:
     def add(self, j: int, p: float = 1.0) -> None:
         """Add j to the solution (with connection probability p for a stochastic cover);
         every remaining gain becomes stale."""
-        self.remove(j)
         self.cover.add(j, p)
+        self.remove(j)
         self.fresh[:] = False
 
 

@@ -6,6 +6,7 @@ U = alpha_U*u + (1-alpha_U)*r with u, r set to 0 below their thresholds;
 M[i, i] += alpha_K*v_i once t >= t_W, -= alpha_K*v_i before. f(X) = sum_i max(0, max_{j in X} M[i,j])
 with the robots kept by the keep rule already in X.
 
+Similarities are computed in float32 (cosines exact to ~1e-7), the rest in float64.
 Only rows that can ever contribute are built: robot i's row is identically <= 0 unless
 U(i) > 0 or (v_i and t >= t_W), so the matrix is (R, N) with R the robots that need anything,
 stored transposed (N, R). This is exact, not an approximation.
@@ -22,7 +23,7 @@ from workers.allocation.coverage import (
     DeterministicCover,
     LazyGreedy,
     StochasticCover,
-    normalize_rows,
+    Workspace,
 )
 from workers.allocation.priority import thresholded
 from workers.allocation.signals import StepSignals
@@ -73,25 +74,41 @@ def needed_rows(signals: StepSignals, params: FacilityParams, U: np.ndarray) -> 
     return np.flatnonzero(need)
 
 
-def similarity_features(signals: StepSignals, alpha_S: float) -> np.ndarray:
-    """Z (N, D+A) with Z_i . Z_j = alpha_S cos(s_i, s_j) + (1-alpha_S) cos(a_i, a_j): one
-    matrix product gives S."""
-    s = normalize_rows(np.asarray(signals.states, dtype=np.float64))
-    a = normalize_rows(np.asarray(signals.actions, dtype=np.float64))
-    return np.concatenate([np.sqrt(alpha_S) * s, np.sqrt(1.0 - alpha_S) * a], axis=1)
+def similarity_features(signals: StepSignals, alpha_S: float,
+                        workspace: Workspace | None = None) -> np.ndarray:
+    """Z (N, D+A) float32 with Z_i . Z_j = alpha_S cos(s_i, s_j) + (1-alpha_S) cos(a_i, a_j):
+    one matrix product gives S. Zero vectors get zero rows (similarity 0)."""
+    states = np.asarray(signals.states, dtype=np.float64)
+    actions = np.asarray(signals.actions, dtype=np.float64)
+    n, d = states.shape
+    Z = (workspace or Workspace()).array("features", (n, d + actions.shape[1]), np.float32)
+    for x, weight, cols in ((states, alpha_S, slice(0, d)), (actions, 1.0 - alpha_S, slice(d, None))):
+        norm = np.sqrt(np.einsum("ij,ij->i", x, x))
+        scale = np.sqrt(weight) / np.where(norm > 0, norm, 1.0)
+        np.multiply(x, scale[:, None], out=Z[:, cols], casting="same_kind")
+    return Z
 
 
 def facility_matrix_T(signals: StepSignals, params: FacilityParams,
-                      rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(MT (N, R), rows (R,)): MT[j, r] = M[rows[r], j]. rows default: `needed_rows`."""
+                      rows: np.ndarray | None = None,
+                      workspace: Workspace | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(MT (N, R), rows (R,)): MT[j, r] = M[rows[r], j]. rows default: `needed_rows`.
+    With a workspace, MT lives in its buffer (valid until the next call)."""
     U = informativeness(signals, params)
     if rows is None:
         rows = needed_rows(signals, params, U)
     if rows.size == 0:
         return np.zeros((signals.n_robots, 0)), rows
-    Z = similarity_features(signals, params.alpha_S)
-    MT = Z @ Z[rows].T  # (N, R) similarities
-    MT *= U[rows][None, :]
+    workspace = workspace or Workspace()
+    Z = similarity_features(signals, params.alpha_S, workspace)
+    # The product S(i, j) * U(i) in float32 (cosines to ~1e-7, half the cost of float64);
+    # everything after it, the 10^4 violation term included, in float64.
+    covered = Z[rows] * U[rows].astype(np.float32)[:, None]
+    shape = (signals.n_robots, rows.size)
+    S = workspace.array("similarity", shape, np.float32)
+    np.matmul(Z, covered.T, out=S)
+    MT = workspace.array("facility", shape, np.float64)
+    np.copyto(MT, S)
     violating = np.asarray(signals.violating)[rows]
     sign = 1.0 if signals.t >= params.t_W else -1.0
     MT[rows, np.arange(rows.size)] += sign * params.alpha_K * violating
@@ -110,10 +127,11 @@ class _FacilityPolicy(Policy):
     def __init__(self, hyperparams, n_robots, n_humans, initial_p, rng, total_steps) -> None:
         super().__init__(n_robots, n_humans, initial_p, rng, total_steps)
         self.params = parse_params(self.params_cls, self.name, hyperparams)
+        self.workspace = Workspace()
 
     def _setup(self, signals: StepSignals, held: np.ndarray):
         """Transposed matrix, per-row coverage of the held robots, candidate robots."""
-        MT, _ = facility_matrix_T(signals, self.params)
+        MT, _ = facility_matrix_T(signals, self.params, workspace=self.workspace)
         held_idx = np.flatnonzero(held)
         base = (np.maximum(MT[held_idx].max(axis=0), 0.0) if held_idx.size
                 else np.zeros(MT.shape[1]))
@@ -134,7 +152,7 @@ class NonAdaptiveSubmodular(_FacilityPolicy):
         if max_len <= 0:
             return np.zeros(0, dtype=np.int64)
         MT, base, cand = self._setup(signals, held)
-        greedy = LazyGreedy(StochasticCover(MT, base), self.initial_p, cand)
+        greedy = LazyGreedy(StochasticCover(MT, base, self.workspace), self.initial_p, cand)
         picks: list[int] = []
         while len(picks) < max_len:
             best = greedy.best()
@@ -169,7 +187,7 @@ class AdaptiveSubmodular(_FacilityPolicy):
         if assignment.free_humans() == 0:
             return
         MT, base, cand = self._setup(signals, assignment.robot_held())
-        greedy = LazyGreedy(DeterministicCover(MT, base), self.p_hat, cand)
+        greedy = LazyGreedy(DeterministicCover(MT, base, self.workspace), self.p_hat, cand)
         p_now = np.asarray(signals.p_now)
         outcomes = self.params.p_hat == "outcomes"
         rate = self.params.p_hat_rate

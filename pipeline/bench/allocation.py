@@ -1,0 +1,179 @@
+"""`fleetpipe bench allocation`: milliseconds per fleet step of every allocation policy.
+
+A timed step is the allocation part of a fleet step, exactly as the fleet worker runs it:
+`begin_step` (keep rule), `policy.allocate` (signals to M, the greedy or the ranking, the
+attempts with their link draws) and `end_step`. Inputs are random but realistic:
+allegro_hand sizes (obs 88, act 16) and its hyperparameters (all seven policies run on it);
+states and actions in 12 clusters (robots in similar phases of the task); uncertainty
+0.25*LogNormal(0, 0.8) and risk Beta(0.6, 6), so that ~40% of robots have a nonzero ASA
+informativeness (u >= 0.53 or r >= 0.12) and ~74% pass FD's u >= 0.15; ~2% of robots
+violating, sticky, cleared by a hard reset once a human holds them; links like
+mixed_scarce (70% at 0.9, 30% at 0.1). Steps start at t = 3000, after every warm-up.
+
+Humans released together are assigned together, so with t_T = t_B = 5 the fleet makes its
+decisions in bursts and most steps have no free human. The headline number (and `--json`)
+is therefore the median over *decision steps*, those that start with at least one free
+human; the table adds the median over all steps and the worst case, a step with all H
+humans free. Times are wall-clock on whatever else the machine is running; BLAS runs on
+one thread by default (`blas_threads`): the products here are small, and a multi-threaded
+BLAS competing with a loaded machine (or with the fleet's own threads) is several times
+slower, not faster.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+TASK = "allegro_hand"
+OBS_DIM, ACT_DIM = 88, 16
+T_T, T_B, T_R = 5, 5, 5
+TOTAL_STEPS = 10_000
+T0 = 3000
+POOL = 48  # distinct signal snapshots, cycled
+WARMUP_STEPS = 20  # untimed steps first (humans take up their holds)
+ALL_FREE_REPEATS = 15
+TARGET_MS = {(100, 5): dict.fromkeys(("random", "fd", "fe", "ft", "n_fd", "n_asa", "asa"), 0.3),
+             (1000, 50): {"asa": 10.0, "n_asa": 50.0}}
+
+
+def signal_pool(n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
+    """POOL snapshots of per-robot signals (violations and p are set per step)."""
+    centers = rng.normal(size=(12, OBS_DIM))
+    act_centers = rng.normal(size=(12, ACT_DIM))
+    pool = []
+    for _ in range(POOL):
+        cluster = rng.integers(0, 12, size=n)
+        pool.append(dict(
+            states=centers[cluster] + 0.6 * rng.normal(size=(n, OBS_DIM)),
+            actions=np.tanh(act_centers[cluster] + 0.5 * rng.normal(size=(n, ACT_DIM))),
+            uncertainty=0.25 * rng.lognormal(0.0, 0.8, size=n),
+            risk=rng.beta(0.6, 6.0, size=n),
+            goal_risk=rng.beta(2.0, 2.0, size=n),
+        ))
+    return pool
+
+
+def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int) -> dict[str, float]:
+    """Timings (ms) and activity of one policy over `repeat` fleet steps."""
+    from workers.allocation import StepSignals, make_policy
+    from workers.assignment import HumanAssignment
+
+    rng = np.random.default_rng(seed)
+    pool = signal_pool(n, rng)
+    p = np.where(rng.permutation(n) < round(0.7 * n), 0.9, 0.1)
+    policy = make_policy(name, hyper, n, h, p, np.random.default_rng(seed + 1), TOTAL_STEPS)
+    assignment = HumanAssignment(h, n, T_T, T_B)
+    link = np.random.default_rng(seed + 2)
+    fleet = np.random.default_rng(seed + 3)
+
+    def connect(j: int) -> bool:
+        return bool(link.random() < p[j])
+
+    violating = fleet.random(n) < 0.02
+    countdown = np.zeros(n, dtype=np.int64)
+    times, cpu_times, decision, attempts, effort = [], [], [], [], []
+    for k in range(WARMUP_STEPS + repeat):
+        snap = pool[k % POOL]
+        signals = StepSignals(t=T0 + k, violating=violating.copy(), p_now=p, **snap)
+        in_hard_reset = countdown > 0
+        start, cpu_start = time.perf_counter(), time.process_time()
+        assignment.begin_step(in_hard_reset)
+        free = assignment.free_humans()
+        policy.allocate(signals, assignment, connect)
+        held = assignment.robot_held()
+        step = assignment.end_step()
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+        if k >= WARMUP_STEPS:
+            times.append(elapsed)
+            cpu_times.append(cpu)
+            decision.append(free > 0)
+            attempts.append(step.attempts)
+            effort.append(step.effort)
+        # A crude fleet between steps: held violators go through a hard reset, new
+        # violations appear at a low rate.
+        countdown[held & violating & ~in_hard_reset] = T_R
+        countdown[countdown > 0] -= 1
+        violating &= ~(in_hard_reset & (countdown == 0))
+        violating |= fleet.random(n) < 0.002
+
+    # Worst case: every human free at once (the first step, or a synchronised release).
+    all_free = []
+    for k in range(ALL_FREE_REPEATS):
+        signals = StepSignals(t=T0 + k, violating=fleet.random(n) < 0.02, p_now=p, **pool[k])
+        fresh = HumanAssignment(h, n, T_T, T_B)
+        start = time.perf_counter()
+        fresh.begin_step(None)
+        policy.allocate(signals, fresh, connect)
+        fresh.end_step()
+        all_free.append(time.perf_counter() - start)
+
+    ms, cpu_ms = 1e3 * np.asarray(times), 1e3 * np.asarray(cpu_times)
+    decision = np.asarray(decision)
+    return dict(
+        decision_ms=float(np.median(ms[decision])) if decision.any() else float("nan"),
+        decision_cpu_ms=float(np.median(cpu_ms[decision])) if decision.any() else float("nan"),
+        all_steps_ms=float(np.median(ms)),
+        mean_ms=float(ms.mean()),
+        all_free_ms=float(1e3 * np.median(all_free)),
+        decision_share=float(decision.mean()),
+        attempts=float(np.mean(attempts)),
+        effort=float(np.mean(effort)),
+    )
+
+
+def _blas_limit(threads: int | None):
+    """Context limiting BLAS threads (threadpoolctl, installed with mlflow's scikit-learn);
+    a no-op when threads is None or threadpoolctl is missing."""
+    import contextlib
+
+    if threads is None:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=threads, user_api="blas")
+
+
+def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = False,
+        task: str = TASK, seed: int = 0, blas_threads: int | None = 1) -> dict[str, float]:
+    """Time every policy; print a table, or with json_out exactly one JSON object
+    {policy: median ms per decision step}; return that dict."""
+    from workers.allocation import POLICIES, load_task_hyperparams
+
+    if robots < 1 or humans < 0 or repeat < 1:
+        raise ValueError(f"bench allocation: need robots >= 1, humans >= 0, repeat >= 1; got "
+                         f"robots={robots}, humans={humans}, repeat={repeat}")
+    table = load_task_hyperparams(task)
+    with _blas_limit(blas_threads):
+        results = {name: time_policy(name, table[name], robots, humans, repeat, seed)
+                   for name in POLICIES if name in table}
+    headline = {name: round(r["decision_ms"], 4) for name, r in results.items()}
+    if json_out:
+        print(json.dumps(headline))
+        return headline
+
+    from rich.console import Console
+    from rich.table import Table
+
+    targets = TARGET_MS.get((robots, humans), {})
+    out = Table(title=f"allocation ms per fleet step: N={robots}, H={humans}, {repeat} steps, "
+                      f"{task} hyperparameters, BLAS threads {blas_threads or 'default'}",
+                caption="decision = median over steps with a free human (the --json number); "
+                        "cpu = its process CPU time; all = median over all steps; "
+                        "burst = all H humans free; share = fraction of decision steps")
+    for col in ("policy", "decision", "target", "cpu", "all", "mean", "burst", "share",
+                "attempts", "effort"):
+        out.add_column(col, justify="left" if col == "policy" else "right")
+    for name, r in results.items():
+        target = targets.get(name)
+        verdict = "-" if target is None else (
+            f"{target:g} {'ok' if r['decision_ms'] <= target else 'MISSED'}")
+        out.add_row(name, f"{r['decision_ms']:.3f}", verdict, f"{r['decision_cpu_ms']:.3f}",
+                    f"{r['all_steps_ms']:.3f}", f"{r['mean_ms']:.3f}", f"{r['all_free_ms']:.3f}",
+                    f"{r['decision_share']:.2f}", f"{r['attempts']:.2f}", f"{r['effort']:.2f}")
+    Console(width=max(100, Console().width)).print(out)
+    return headline
