@@ -483,3 +483,14 @@ def test_lazy_and_plain_greedy_give_the_same_policy_decisions(name, monkeypatch)
         logs[mode] = run_steps(name, seed=11, steps=25, n=60, h=8, hyper=hyper)
     assert logs["plain"] == logs["lazy"]
     assert sum(len(calls) for calls, _ in logs["lazy"]) > 20
+
+
+def test_bench_allocation_prints_one_json_object(capsys):
+    import json
+
+    from pipeline.bench.allocation import run
+
+    result = run(robots=30, humans=3, repeat=5, json_out=True)
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == result and set(printed) == set(POLICIES)
+    assert all(v >= 0 for v in printed.values())

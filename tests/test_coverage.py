@@ -207,3 +207,26 @@ def test_cosine_similarity_and_base_cover():
     held[[1, 4]] = True
     np.testing.assert_allclose(base_cover(M, held), np.maximum(M[:, [1, 4]].max(1), 0))
     np.testing.assert_allclose(base_cover(M, np.zeros(6, bool)), np.zeros(5))
+
+
+@pytest.mark.parametrize("first_batch", [1, 4, 16])
+def test_lazy_greedy_with_mixed_staleness_equals_plain(first_batch):
+    """Larger instance: candidates refreshed at different picks (mixed versions) are caught
+    up exactly."""
+    rng = np.random.default_rng(21)
+    n, rows, k = 80, 50, 20
+    centers = rng.normal(size=(5, rows))
+    M = centers[rng.integers(0, 5, size=n)].T + 0.3 * rng.normal(size=(rows, n))  # clustered
+    p = rng.choice([0.1, 0.5, 0.9, 1.0], size=n)
+    base = np.maximum(rng.normal(size=rows) - 1.5, 0)
+    MT = np.ascontiguousarray(M.T)
+    g = LazyGreedy(StochasticCover(MT, base), p, np.arange(n), lazy=True, first_batch=first_batch)
+    lazy = []
+    for _ in range(k):
+        j, gain = g.best()
+        before = expected_coverage(M, p, lazy, base)
+        assert gain == pytest.approx(expected_coverage(M, p, lazy + [j], base) - before, abs=1e-9)
+        lazy.append(j)
+        g.add(j, float(p[j]))
+    assert lazy == greedy_expected_coverage(M, p, k, base=base, lazy=False)
+    assert lazy[:8] == plain_greedy(M, p, 8, base)

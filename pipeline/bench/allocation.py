@@ -151,7 +151,9 @@ def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = 
     with _blas_limit(blas_threads):
         results = {name: time_policy(name, table[name], robots, humans, repeat, seed)
                    for name in POLICIES if name in table}
-    headline = {name: round(r["decision_ms"], 4) for name, r in results.items()}
+    # null when a policy never had a free human to decide for (nothing to time).
+    headline = {name: round(r["decision_ms"], 4) if np.isfinite(r["decision_ms"]) else None
+                for name, r in results.items()}
     if json_out:
         print(json.dumps(headline))
         return headline

@@ -226,7 +226,7 @@ class LazyGreedy:
     EAGER_MAX_ENTRIES = 40_000
 
     def __init__(self, cover: DeterministicCover | StochasticCover, weight: np.ndarray,
-                 candidates: np.ndarray, lazy: bool | None = None, first_batch: int = 1) -> None:
+                 candidates: np.ndarray, lazy: bool | None = None, first_batch: int = 16) -> None:
         self.cover = cover
         self.weight = np.asarray(weight, dtype=np.float64)
         self.lazy = cover.MT.size > self.EAGER_MAX_ENTRIES if lazy is None else lazy
