@@ -157,12 +157,18 @@ def read_job(job_dir: Path, curve_points: int = CURVE_POINTS) -> JobResult:
         table = pq.read_table(parquet_path, columns=["step", *CURVE_COLUMNS])
     except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"{type(exc).__name__}: {exc}") from exc
+    # The driver's rule for a finished job (docs/DESIGN.md, "Sweep folder and hooks").
+    if not isinstance(summary, dict) or not isinstance(summary.get("final"), dict):
+        raise ValueError("summary.json has no 'final' metrics")
+    if summary.get("job_id", job_dir.name) != job_dir.name:
+        raise ValueError(f"summary.json is job {summary.get('job_id')!r}, not {job_dir.name!r}")
     spec = summary.get("spec")
     missing = [k for k in ("task", "network", "policy", "seed") if k not in (spec or {})]
     if missing:
         raise ValueError(f"summary.json spec lacks {missing}")
-    if table.num_rows == 0:
-        raise ValueError("timeseries.parquet has no rows")
+    if table.num_rows == 0 or table.num_rows != int(spec.get("steps", table.num_rows)):
+        raise ValueError(f"timeseries.parquet has {table.num_rows} rows, expected "
+                         f"{spec.get('steps')} (one per step)")
     columns = {c: table.column(c).to_numpy().astype(np.float64) for c in CURVE_COLUMNS}
     rows = _downsample(table.num_rows, curve_points)
     final = {name: float(columns[col][-1]) for name, col in FINAL_COLUMNS.items()}

@@ -92,6 +92,9 @@ def _sqlite_path(uri: str) -> Path | None:
 def _client(uri: str) -> Any:
     """A cached MlflowClient for `uri` (imports mlflow on first use)."""
     if uri not in _clients:
+        # No usage telemetry to MLflow's servers from experiment machines (unless the user
+        # asked for it by setting the variable).
+        os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
         if uri.startswith(("http://", "https://")):
             for key, value in _HTTP_ENV_DEFAULTS.items():
                 os.environ.setdefault(key, value)

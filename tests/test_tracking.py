@@ -269,3 +269,55 @@ def test_failed_jobs_are_logged_as_failed_runs_once(tmp_path):
     assert third["logged"] == [bad["job_id"]]
     (run,) = _runs(uri, f"tags.job_id = '{bad['job_id']}'")
     assert run.info.status == "FINISHED" and run.data.tags["status"] == "finished"
+
+
+@pytest.mark.slow
+def test_real_sweep_logs_to_mlflow_and_survives_a_broken_store(tmp_path):
+    """The driver (pipeline.sweep.run_sweep on a local Ray, fake millisecond jobs) calls the
+    hooks: with a working store every job is a nested run queryable through MlflowClient;
+    with a broken one the sweep still succeeds, leaves pending markers, and sync fills in."""
+    import io
+
+    import ray
+    import yaml
+    from rich.console import Console
+
+    from pipeline.sweep import connect_ray, run_sweep
+
+    raw = {"name": "e2e", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 30},
+           "grid": {"tasks": ["ball_balance"], "networks": ["always"],
+                    "policies": ["fd", "asa"], "seeds": [0, 1]}}
+    config = tmp_path / "e2e.yaml"
+    config.write_text(yaml.safe_dump(raw))
+    fake_job = f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job"
+    good = f"sqlite:///{tmp_path / 'good.db'}"
+    broken = f"sqlite:///{tmp_path / 'missing' / 'dir' / 'm.db'}"
+    started = connect_ray(None, num_cpus=2)
+    try:
+        quiet = {"console": Console(file=io.StringIO()), "live": False, "job_fn": fake_job}
+        ok = run_sweep(config, out=tmp_path / "ok", tracking_uri=good, **quiet)
+        assert ok.ok and len(ok.done) == 4
+        down = run_sweep(config, out=tmp_path / "down", tracking_uri=broken, aggregate=False,
+                         **quiet)
+        assert down.ok and len(down.done) == 4
+    finally:
+        if started:
+            ray.shutdown()
+
+    (parent,) = _runs(good, "tags.kind = 'sweep'")
+    assert parent.info.status == "FINISHED" and parent.data.tags["sweep"] == "e2e"
+    assert parent.data.params["jobs"] == "4" and parent.data.metrics["jobs_done"] == 4
+    children = _runs(good, f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'")
+    assert sorted(r.data.tags["job_id"] for r in children) == sorted(ok.done)
+    for run in children:
+        summary = json.loads((tmp_path / "ok" / "jobs" / run.data.tags["job_id"]
+                              / "summary.json").read_text())
+        assert run.data.params["policy"] == summary["spec"]["policy"]
+        assert run.data.params["steps"] == "30"
+        assert run.data.metrics["rohe"] == pytest.approx(summary["final"]["rohe"], rel=1e-12)
+    assert (tmp_path / "ok" / "tables" / "table3.csv").is_file()  # the driver aggregated
+
+    assert tracking.pending_jobs(tmp_path / "down") == sorted(down.done)
+    report = tracking.sync_sweep(tmp_path / "down", good)
+    assert sorted(report["logged"]) == sorted(down.done)
+    assert len(_runs(good, "tags.kind = 'sweep'")) == 2  # one parent per sweep folder

@@ -62,15 +62,17 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                       "exposes the UI to the network)."),
     ) -> None:
         """Start the MLflow UI for the tracking store (Ctrl-C stops it)."""
-        import subprocess
+        import os
+        import sys
 
         from pipeline.tracking import redact, ui_command
 
         command = ui_command(tracking_uri, host=host, port=port)
         store = command[command.index("--backend-store-uri") + 1]
         typer.echo(f"MLflow UI for {redact(store)} on http://{host}:{port}")
-        try:
-            code = subprocess.call(command)
-        except KeyboardInterrupt:
-            code = 0
-        raise typer.Exit(code)
+        sys.stdout.flush()
+        env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": os.environ.get(
+            "MLFLOW_DISABLE_TELEMETRY", "true")}
+        # Replace this process, so that signals (Ctrl-C, kill) reach the server directly
+        # and no orphan is left behind.
+        os.execve(command[0], command, env)
