@@ -126,7 +126,6 @@ class DeterministicCover:
         np.maximum(tmp, 0.0, out=tmp)
         return tmp.sum(axis=1)
 
-
     def gains(self, cols) -> np.ndarray:
         """Exact marginal coverage of each candidate in cols (B,) before the p factor."""
         return np.maximum(self.MT[cols] - self.cur, 0.0).sum(axis=1)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from workers.allocation.base import Connect, Policy, parse_params, require_unit
+from workers.allocation.base import Connect, ListPolicy, Policy, parse_params, require_unit
 from workers.allocation.coverage import (
     DeterministicCover,
     LazyGreedy,
@@ -138,7 +138,7 @@ class _FacilityPolicy(Policy):
         return MT, base, np.flatnonzero(~held)
 
 
-class NonAdaptiveSubmodular(_FacilityPolicy):
+class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
     """n-ASA: the whole list by lazy greedy on the exact expected coverage F under
     Bernoulli(initial p), before any outcome; stop when the best gain < threshold."""
 
