@@ -14,10 +14,9 @@ Humans released together are assigned together, so with t_T = t_B = 5 the fleet 
 decisions in bursts and most steps have no free human. The headline number (and `--json`)
 is therefore the median over *decision steps*, those that start with at least one free
 human; the table adds the median over all steps and the worst case, a step with all H
-humans free. Times are wall-clock on whatever else the machine is running; BLAS runs on
-one thread by default (`blas_threads`): the products here are small, and a multi-threaded
-BLAS competing with a loaded machine (or with the fleet's own threads) is several times
-slower, not faster.
+humans free. Times are wall-clock on whatever else the machine is running, so the table
+also gives each decision step's process CPU time. (ASA/n-ASA run their similarity product
+on one BLAS thread themselves; `blas_threads` can limit BLAS for the whole benchmark.)
 """
 
 from __future__ import annotations
@@ -139,7 +138,7 @@ def _blas_limit(threads: int | None):
 
 
 def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = False,
-        task: str = TASK, seed: int = 0, blas_threads: int | None = 1) -> dict[str, float]:
+        task: str = TASK, seed: int = 0, blas_threads: int | None = None) -> dict[str, float]:
     """Time every policy; print a table, or with json_out exactly one JSON object
     {policy: median ms per decision step}; return that dict."""
     from workers.allocation import POLICIES, load_task_hyperparams

@@ -14,6 +14,7 @@ stored transposed (N, R). This is exact, not an approximation.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,29 @@ from workers.allocation.signals import StepSignals
 from workers.assignment import HumanAssignment
 
 P_HAT_MODES = ("current", "outcomes")
+# Products above this many multiply-adds run on one BLAS thread: at fleet sizes a
+# multi-threaded BLAS gains little when idle and loses badly on a busy machine (measured:
+# 0.6 ms vs 20 ms median at N = 1000 with other jobs running).
+SINGLE_THREAD_BLAS_ABOVE = 1_000_000
+_blas_controller = None
+
+
+def _one_blas_thread(work: int):
+    """Context running BLAS on one thread for products of `work` multiply-adds or more
+    (threadpoolctl, installed with mlflow's scikit-learn; a no-op without it)."""
+    global _blas_controller
+    if work < SINGLE_THREAD_BLAS_ABOVE:
+        return contextlib.nullcontext()
+    if _blas_controller is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - the dependency comes with mlflow
+            _blas_controller = False
+        else:
+            _blas_controller = ThreadpoolController()
+    if _blas_controller is False:
+        return contextlib.nullcontext()
+    return _blas_controller.limit(limits=1, user_api="blas")
 
 
 @dataclass(frozen=True)
@@ -106,7 +130,8 @@ def facility_matrix_T(signals: StepSignals, params: FacilityParams,
     covered = Z[rows] * U[rows].astype(np.float32)[:, None]
     shape = (signals.n_robots, rows.size)
     S = workspace.array("similarity", shape, np.float32)
-    np.matmul(Z, covered.T, out=S)
+    with _one_blas_thread(Z.size * rows.size):
+        np.matmul(Z, covered.T, out=S)
     MT = workspace.array("facility", shape, np.float64)
     np.copyto(MT, S)
     violating = np.asarray(signals.violating)[rows]
