@@ -194,11 +194,12 @@ def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | No
         return None, notes
     fig = new_figure(2.6 * len(drawn) + 0.4, 2.8)
     axes = _grid_axes(fig, 1, len(drawn))[0]
+    n_groups = min(10, min(network.n_robots for _, network in drawn))
     for ax, (spec, network) in zip(axes, drawn, strict=True):
-        groups = np.arange(10)
-        start = group_means(network.initial_p, 10)
+        groups = np.arange(n_groups)
+        start = group_means(network.initial_p, n_groups)
         if network.time_varying:
-            end = group_means(network.p(network.total_steps - 1), 10)
+            end = group_means(network.p(network.total_steps - 1), n_groups)
             ax.bar(groups - 0.2, start, 0.4, color="#1f77b4", label="t = 0")
             ax.bar(groups + 0.2, end, 0.4, color="#ff7f0e",
                    label=f"t = {network.total_steps - 1}")
@@ -212,7 +213,7 @@ def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | No
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("connection probability")
     n = int(drawn[0][0].get("n_robots", 100))
-    fig.suptitle(f"Connection probabilities ({n} robots in 10 groups, seed "
+    fig.suptitle(f"Connection probabilities ({n} robots in {n_groups} groups, seed "
                  f"{drawn[0][0]['seed']})")
     return fig, notes
 
@@ -318,49 +319,57 @@ def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
                   t1: pd.DataFrame | None, t3: pd.DataFrame | None,
                   out_dir: Path) -> tuple[list[Path], list[str]]:
     """Every figure the sweep supports into `out_dir`; returns (paths, notes on what was
-    not drawn and why)."""
+    not drawn and why). A figure that fails is reported in the notes and does not stop
+    the others (the tables are already written)."""
     paths: list[Path] = []
     notes: list[str] = []
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    try:
+    def draw(number: int, stem: str, build: Any) -> None:
+        try:
+            fig = build()
+        except Exception as exc:  # noqa: BLE001 - one figure must not cost the others
+            notes.append(f"Figure {number} not drawn: {type(exc).__name__}: {exc}")
+            return
+        if fig is not None:
+            paths.extend(save_figure(fig, out_dir / stem))
+
+    def toy() -> Any:
         from pipeline.toy2d import toy_figure
 
-        fig = toy_figure()
-        paths += save_figure(fig, out_dir / "fig02_submodular_toy")
-    except ImportError as exc:
-        notes.append(f"Figure 2 not drawn: the allocators are not importable ({exc})")
+        return toy_figure()
 
+    draw(2, "fig02_submodular_toy", toy)
     main = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
     if main:
         for number, stem, column, ylabel in CURVE_FIGURES:
-            fig = curve_grid(main, column, ylabel,
-                             f"Figure {number}: {ylabel} (mean over seeds, ±1 std)")
-            paths += save_figure(fig, out_dir / stem)
+            draw(number, stem, lambda c=column, y=ylabel, n=number: curve_grid(
+                main, c, y, f"Figure {n}: {y} (mean over seeds, ±1 std)"))
         first_seed = min(j.spec["seed"] for j in main)
         by_network = {}
         for job in main:  # the lowest seed's job of each network (first by job id)
             if job.spec["seed"] == first_seed and job.spec["network"] not in by_network:
                 by_network[job.spec["network"]] = job.spec
         specs = [by_network[n] for n in _order(by_network, NETWORKS)]
-        try:
+
+        def probabilities() -> Any:
             fig, fig4_notes = connection_probability_figure(specs)
-        except ImportError as exc:
-            fig, fig4_notes = None, [f"Figure 4 not drawn: workers.networks missing ({exc})"]
-        notes += fig4_notes
-        if fig is not None:
-            paths += save_figure(fig, out_dir / "fig04_connection_probabilities")
+            notes.extend(fig4_notes)
+            return fig
+
+        draw(4, "fig04_connection_probabilities", probabilities)
     else:
-        notes.append("Figures 3-10 not drawn: no finished job.")
+        notes.append("Figures 3, 4 and 6-10 not drawn: no finished job.")
     if t1 is not None and t3 is not None:
         gains = gain_over_best_baseline(t1, t3)
         if gains[[f"{o}_gain_pct" for o in OURS]].notna().any().any():
-            paths += save_figure(gain_figure(gains), out_dir / "fig05_gain_over_best_baseline")
+            draw(5, "fig05_gain_over_best_baseline", lambda: gain_figure(gains))
         else:
-            notes.append("Figure 5 not drawn: needs ASA or n-ASA and a baseline in one cell.")
+            notes.append("Figure 5 not drawn: no cell has ASA or n-ASA beside a baseline with "
+                         "a positive mean (the gain over a best baseline of 0 is undefined).")
     groups = ablation_groups(sweep.jobs, variant)
     for number, stem, field, symbol in ABLATIONS:
         if field in groups:
-            paths += save_figure(ablation_figure(groups[field], field, symbol, number),
-                                 out_dir / stem)
+            draw(number, stem, lambda f=field, s=symbol, n=number: ablation_figure(
+                groups[f], f, s, n))
     return paths, notes

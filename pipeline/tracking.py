@@ -27,6 +27,7 @@ import os
 import time
 import warnings
 from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
@@ -54,6 +55,16 @@ _down_until: dict[str, float] = {}  # tracking uri -> monotonic time before whic
 _warned: set[str] = set()
 _clients: dict[str, Any] = {}
 _parents: dict[str, tuple[str, str]] = {}  # parent run id -> (experiment id, sweep name)
+
+
+@contextmanager
+def _library_warnings_silenced() -> Iterator[None]:
+    """MLflow and SQLAlchemy deprecation chatter is theirs, not the user's: keep it out of
+    the driver's output (our own TrackingWarning still goes through)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", FutureWarning)
+        yield
 
 
 class TrackingWarning(UserWarning):
@@ -348,7 +359,8 @@ def start_sweep(tracking_uri: str | None, sweep_dir: str | os.PathLike, sweep_na
     if _skipping(uri):
         return None
     try:
-        return _ensure_parent(uri, Path(sweep_dir), sweep_name, params)[0]
+        with _library_warnings_silenced():
+            return _ensure_parent(uri, Path(sweep_dir), sweep_name, params)[0]
     except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
         _store_down(uri, exc)
         return None
@@ -370,8 +382,9 @@ def log_job(tracking_uri: str | None, sweep_run_id: str | None, job_id: str,
     try:
         if _skipping(uri):
             raise ConnectionError("store failed recently; skipped until the retry interval")
-        parent = sweep_run_id or _ensure_parent(uri, _sweep_dir_of(parquet_path), None)[0]
-        run_id = _log_job_strict(uri, parent, job_id, spec, summary, parquet_path, error)
+        with _library_warnings_silenced():
+            parent = sweep_run_id or _ensure_parent(uri, _sweep_dir_of(parquet_path), None)[0]
+            run_id = _log_job_strict(uri, parent, job_id, spec, summary, parquet_path, error)
     except Exception as exc:  # noqa: BLE001 - tracking must never fail a job or the sweep
         if not _skipping(uri):
             _store_down(uri, exc)
@@ -409,11 +422,12 @@ def finish_sweep(tracking_uri: str | None, sweep_run_id: str | None,
     try:
         from mlflow.entities import Metric
 
-        client = _client(uri)
         now_ms = int(time.time() * 1000)
         entries = [Metric(k, float(v), now_ms, 0) for k, v in sorted((metrics or {}).items())]
-        _log_batches(client, sweep_run_id, [], entries, [])
-        client.set_terminated(sweep_run_id, status)
+        with _library_warnings_silenced():
+            client = _client(uri)
+            _log_batches(client, sweep_run_id, [], entries, [])
+            client.set_terminated(sweep_run_id, status)
     except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
         _store_down(uri, exc)
 
@@ -476,7 +490,11 @@ def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep folder not found: {sweep_dir}")
-    uri = resolve_tracking_uri(tracking_uri)
+    with _library_warnings_silenced():
+        return _sync(resolve_tracking_uri(tracking_uri), sweep_dir, sweep_name)
+
+
+def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
     parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
     client = _client(uri)
     experiment_id, _ = _parent_info(client, parent)
