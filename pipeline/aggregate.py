@@ -65,6 +65,8 @@ FINAL_COLUMNS = {
 }
 CURVE_COLUMNS = ("rohe", "cum_human_effort", "cum_idle", "cum_hard_resets", "cum_reward",
                  "cum_successes")
+ABLATION_FIELDS = ("n_humans", "t_T", "t_R")  # Figures 11, 12, 13
+ABLATION_FINALS = ("rohe", "cumulative_success", "cumulative_hard_resets", "cumulative_idle")
 CURVE_POINTS = 400  # points kept per curve for the figures
 _UMASK = os.umask(0o022)  # read the process umask (no call only reads it) ...
 os.umask(_UMASK)  # ... and put it back at once
@@ -333,6 +335,67 @@ def best_baseline_ratios(table: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
                "n_asa_mean", "n_asa_ratio"]
     out = pd.DataFrame(rows, columns=columns)
     return _sort_cells(out, [*keys, "metric"])
+
+
+def ablation_groups(jobs: list[JobResult], variant: str | None) -> dict[str, dict[str, Any]]:
+    """For each ablation field (n_humans, t_T, t_R) with at least two values among the jobs
+    that match the main variant in every other variant axis: {policy, network, values,
+    jobs}. The policy/network pair is (asa, always) when present, else the pair with the
+    most such jobs (ties: alphabetical)."""
+    if variant is None:
+        return {}
+    base = json.loads(variant)
+    out = {}
+    for axis in ABLATION_FIELDS:
+        matching = []
+        for job in jobs:
+            fields = json.loads(variant_of(job.spec))
+            if all(fields[k] == base[k] for k in VARIANT_FIELDS if k != axis):
+                matching.append(job)
+        pairs: dict[tuple[str, str], list[JobResult]] = {}
+        for job in matching:
+            pairs.setdefault((job.spec["policy"], job.spec["network"]), []).append(job)
+        candidates = {pair: group for pair, group in pairs.items()
+                      if len({j.spec.get(axis, base[axis]) for j in group}) >= 2}
+        if not candidates:
+            continue
+        pair = ("asa", "always") if ("asa", "always") in candidates else min(
+            candidates, key=lambda p: (-len(candidates[p]), p))
+        group = sorted(candidates[pair], key=lambda j: j.job_id)
+        out[axis] = {"policy": pair[0], "network": pair[1], "jobs": group,
+                      "values": sorted({j.spec.get(axis, base[axis]) for j in group})}
+    return out
+
+
+def ablation_table(groups: dict[str, dict[str, Any]]) -> pd.DataFrame:
+    """Final values of the ablation jobs (`ablation_groups`): per axis, task and value:
+    policy, network, n_seeds and mean / sample std (ddof = 1) over seeds of RoHE,
+    cumulative success, hard resets and idle time (the panels of Figures 11-13)."""
+    rows = []
+    for axis in ABLATION_FIELDS:
+        if axis not in groups:
+            continue
+        group = groups[axis]
+        for job in group["jobs"]:
+            rows.append({"field": axis, "policy": group["policy"], "network": group["network"],
+                         "task": job.spec["task"], "value": job.spec.get(axis), "seed": job.spec["seed"],
+                         **{k: job.final[k] for k in ABLATION_FINALS}})
+    columns = ["field", "policy", "network", "task", "value", "n_seeds"] + [
+        f"{k}_{s}" for k in ABLATION_FINALS for s in ("mean", "std")]
+    if not rows:
+        return pd.DataFrame(columns=columns)
+    frame = pd.DataFrame(rows)
+    aggs: dict[str, Any] = {"n_seeds": ("seed", "nunique")}
+    for k in ABLATION_FINALS:
+        aggs[f"{k}_mean"] = (k, "mean")
+        aggs[f"{k}_std"] = (k, "std")
+    out = frame.groupby(["field", "policy", "network", "task", "value"], sort=True).agg(
+        **aggs).reset_index()
+    rank = {f: i for i, f in enumerate(ABLATION_FIELDS)}
+    out = out.assign(_f=out["field"].map(rank), _t=out["task"].map(
+        {t: i for i, t in enumerate(_order(out["task"], TASKS))}))
+    out = out.sort_values(["_f", "_t", "value"], kind="stable").drop(columns=["_f", "_t"])
+    return out[columns].reset_index(drop=True)
 
 
 def reference_tables() -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -648,6 +711,20 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
                                 f"({sweep.name})", notes, 3)
         written.append(_write_csv(tables_dir / "gain_over_best_baseline.csv",
                                   gain_over_best_baseline(t1, t3)))
+    groups = ablation_groups(sweep.jobs, variant)
+    if groups:
+        ablation = ablation_table(groups)
+        header = ["Field", "Policy", "Network", "Task", "Value", "Seeds", "RoHE",
+                  "Cum. success", "Cum. hard resets", "Cum. idle time"]
+        rows = [[r.field, _label(r.policy), _label(r.network), _label(r.task), str(r.value),
+                 str(int(r.n_seeds)), _fmt(r.rohe_mean, r.rohe_std),
+                 _fmt(r.cumulative_success_mean, r.cumulative_success_std),
+                 _fmt(r.cumulative_hard_resets_mean, r.cumulative_hard_resets_std),
+                 _fmt(r.cumulative_idle_mean, r.cumulative_idle_std)]
+                for r in ablation.itertuples()]
+        written += _write_table(tables_dir, "ablations", ablation, header, rows,
+                                f"Ablations: final values per varied setting ({sweep.name})",
+                                notes, 5)
     figure_paths: list[Path] = []
     if figures:
         from pipeline.figures import write_figures

@@ -21,7 +21,6 @@ state, no display) and saved without timestamps, so the same sweep gives the sam
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +33,10 @@ from pipeline.aggregate import (
     OURS,
     POLICIES,
     TASKS,
-    VARIANT_FIELDS,
     JobResult,
     Sweep,
     _order,
+    ablation_groups,
     atomic_write_bytes,
     gain_over_best_baseline,
     variant_of,
@@ -52,6 +51,7 @@ CURVE_FIGURES = (
     (9, "fig09_cum_reward", "cum_reward", "Cumulative reward"),
     (10, "fig10_cum_successes", "cum_successes", "Cumulative success"),
 )
+# Figure number, stem, spec field, symbol.
 ABLATIONS = ((11, "fig11_ablation_n_humans", "n_humans", "N_human"),
              (12, "fig12_ablation_t_T", "t_T", "t_T"),
              (13, "fig13_ablation_t_R", "t_R", "t_R"))
@@ -250,36 +250,6 @@ def gain_figure(gains: pd.DataFrame) -> Any:
                frameon=False)
     fig.suptitle("Gain of ASA and n-ASA over the best baseline")
     return fig
-
-
-def ablation_groups(jobs: list[JobResult], variant: str | None) -> dict[str, dict[str, Any]]:
-    """For each ablation field (n_humans, t_T, t_R) with at least two values among the jobs
-    that match the main variant in every other variant field: {policy, network, values,
-    jobs}. The policy/network pair is (asa, always) when present, else the pair with the
-    most such jobs (ties: alphabetical)."""
-    if variant is None:
-        return {}
-    base = json.loads(variant)
-    out = {}
-    for _, _, field, _ in ABLATIONS:
-        matching = []
-        for job in jobs:
-            fields = json.loads(variant_of(job.spec))
-            if all(fields[k] == base[k] for k in VARIANT_FIELDS if k != field):
-                matching.append(job)
-        pairs: dict[tuple[str, str], list[JobResult]] = {}
-        for job in matching:
-            pairs.setdefault((job.spec["policy"], job.spec["network"]), []).append(job)
-        candidates = {pair: group for pair, group in pairs.items()
-                      if len({j.spec.get(field, base[field]) for j in group}) >= 2}
-        if not candidates:
-            continue
-        pair = ("asa", "always") if ("asa", "always") in candidates else min(
-            candidates, key=lambda p: (-len(candidates[p]), p))
-        group = sorted(candidates[pair], key=lambda j: j.job_id)
-        out[field] = {"policy": pair[0], "network": pair[1], "jobs": group,
-                      "values": sorted({j.spec.get(field, base[field]) for j in group})}
-    return out
 
 
 def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int) -> Any:

@@ -243,6 +243,22 @@ def test_ablation_sweep_draws_figures_11_and_keeps_tables_on_the_main_variant(tm
     t3 = pd.read_csv(sweep / "tables" / "table3.csv")
     assert t3.n_seeds.tolist() == [2]
     assert sum("left out of Tables 1 and 3" in n for n in result["notes"]) == 3
+    # The ablation table: per varied value, mean and std over seeds from the Parquet files.
+    hand = []
+    for summary_path in sorted(sweep.glob("jobs/*/summary.json")):
+        spec = json.loads(summary_path.read_text())["spec"]
+        last = pd.read_parquet(summary_path.parent / "timeseries.parquet").iloc[-1]
+        hand.append({"n_humans": spec["n_humans"], "t_T": spec["t_T"], "rohe": last["rohe"],
+                     "idle": last["cum_idle"]})
+    hand = pd.DataFrame(hand)
+    table = pd.read_csv(sweep / "tables" / "ablations.csv")
+    rows = table[table.field == "n_humans"]
+    assert rows.value.tolist() == [1, 2, 5] and (rows.n_seeds == 2).all()
+    expect = hand[hand.t_T == 5].groupby("n_humans")
+    np.testing.assert_allclose(rows.rohe_mean, expect["rohe"].mean(), rtol=1e-12)
+    np.testing.assert_allclose(rows.cumulative_idle_std, expect["idle"].std(ddof=1), rtol=1e-12)
+    assert table[table.field == "t_T"].value.tolist() == [5, 25]
+    assert (sweep / "tables" / "ablations.md").is_file()
 
 
 def test_toy_picks_come_from_the_allocators():
