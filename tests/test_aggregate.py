@@ -293,3 +293,48 @@ def _cli_app():
     from pipeline.cli import app
 
     return app
+
+
+def test_ablations_config_jobs_fall_into_the_three_ablations(tmp_path):
+    """Jobs with the exact specs the sweep driver builds from configs/ablations.yaml (one
+    task, steps shortened alike) give the three ablation groups of Figures 11-13 and keep
+    Tables 1 and 3 on the shared default point."""
+    from pipeline.config import expand, load_config
+    from pipeline.paths import CONFIGS
+
+    sweep = tmp_path / "ablations"
+    jobs = [j for j in expand(load_config(CONFIGS / "ablations.yaml"))
+            if j.task == "ball_balance"]
+    for job in jobs:
+        spec = job.spec(sweep / "jobs" / job.job_id)
+        write_job(sweep, {**spec, "steps": 30})
+    result = aggregate_sweep(sweep, figures=False)
+    table = pd.read_csv(sweep / "tables" / "ablations.csv")
+    values = {f: table[table.field == f].value.tolist() for f in ("n_humans", "t_T", "t_R")}
+    assert values == {"n_humans": [1, 5, 10, 25, 50], "t_T": [1, 5, 25, 100, 500],
+                      "t_R": [1, 5, 10, 25, 50]}
+    assert (table.n_seeds == 3).all() and set(table.policy) == {"asa"}
+    main = json.loads(result["variant"])
+    assert (main["n_humans"], main["t_T"], main["t_R"]) == (5, 5, 5)
+    t3 = pd.read_csv(sweep / "tables" / "table3.csv")
+    assert t3[["network", "policy", "task", "n_seeds"]].values.tolist() == [
+        ["always", "asa", "ball_balance", 3]]
+
+
+def test_paper_config_cells_match_the_reference_tables(tmp_path):
+    """Seed 0 of configs/paper.yaml (130 jobs, shortened): every Table 1 and Table 3 cell
+    has its paper value beside it (same task, network and policy names as the reference)."""
+    from pipeline.config import expand, load_config
+    from pipeline.paths import CONFIGS
+
+    sweep = tmp_path / "paper"
+    jobs = [j for j in expand(load_config(CONFIGS / "paper.yaml")) if j.seed == 0]
+    assert len(jobs) == 130
+    for job in jobs:
+        write_job(sweep, {**job.spec(sweep / "jobs" / job.job_id), "steps": 20, "n_robots": 10})
+    aggregate_sweep(sweep, figures=False)
+    comp = pd.read_csv(sweep / "tables" / "paper_comparison.csv")
+    assert len(comp) == 26 + 130
+    assert comp[["paper_rohe", "paper_cumulative_success"]].notna().all().all()
+    ratios = pd.read_csv(sweep / "tables" / "asa_vs_best_baseline.csv")
+    assert len(ratios) == (1 + 5) * 4 * 2 and ratios["asa_ratio_paper"].notna().all()
