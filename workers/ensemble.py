@@ -32,9 +32,11 @@ class BatchedMLP(nn.Module):
 
     Weights `weight_l` have shape (E, in, out) and biases `bias_l` (E, 1, out), so member e's
     layer l is the torch.nn.Linear with `weight = weight_l[e].T`, `bias = bias_l[e, 0]`.
-    All layers but the last can run in bfloat16 (`compute_dtype`, as autocast would: weights
-    and inputs cast on the fly, parameters and their gradients stay float32); the last layer
-    always runs in float32 so that outputs (actions, Q values) keep full precision. Initialisation matches torch.nn.Linear's default,
+    The layers can run in bfloat16 (`compute_dtype`), as torch.autocast would run them:
+    weights and inputs cast on the fly, float32 accumulation inside the matmul, parameters,
+    gradients and optimizer state in float32, the output returned as float32. (Keeping only
+    the last layer in float32 cost more than the rest of the network: its 3-column matmuls
+    and the casts of the last hidden layer are slow paths on the CPU.) Initialisation matches torch.nn.Linear's default,
     U(-1/sqrt(in), 1/sqrt(in)) for weights and biases, drawn from `generator`.
     """
 
@@ -79,17 +81,14 @@ class BatchedMLP(nn.Module):
         if x.dim() != 3 or x.shape[0] != count or x.shape[2] != self.sizes[0]:
             raise ValueError(f"BatchedMLP input must be (B, {self.sizes[0]}) or "
                              f"({count}, B, {self.sizes[0]}), got {tuple(x.shape)}")
-        h = x
+        dtype = self.compute_dtype
+        h = x.to(dtype)
         last = self.n_layers - 1
         for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
-            if layer < last and self.compute_dtype != torch.float32:
-                h = torch.baddbmm(b.to(self.compute_dtype), h.to(self.compute_dtype),
-                                  w.to(self.compute_dtype))
-            else:
-                h = torch.baddbmm(b, h.to(w.dtype), w)
+            h = torch.baddbmm(b.to(dtype), h, w.to(dtype))
             if layer < last:
                 h = torch.relu_(h)  # in place: baddbmm's backward does not need its output
-        return h
+        return h.float()
 
     def copy_member(self, source: int, target: int) -> None:
         """Overwrite member `target`'s weights with member `source`'s (tests, diagnostics)."""

@@ -10,13 +10,15 @@ with violations and successes):
     over a T-step job,
   - batched-vs-looped: one gradient step of E separate torch.nn MLPs (each its own Adam),
     one after the other, divided by the batched ensemble step.
-Each number is the median over `repeat` timed calls (min beside it): the machine is shared,
-and the median shrugs off the calls another process interrupts.
+Each number is the median over `repeat` timed calls (min beside it, and the median process
+CPU time of all threads): the machine is shared, and the median shrugs off the calls another
+process interrupts.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 
@@ -25,17 +27,21 @@ import numpy as np
 
 def _timed(fn: Callable[[], object], repeat: int, sync: Callable[[], None] = lambda: None,
            warmup: int = 3) -> dict[str, float]:
-    """Median and min wall time of fn() in ms; `sync` waits for queued device work (CUDA)."""
+    """Median and min wall time of fn() in ms, and the median process CPU time (all threads;
+    the machine's other load inflates it far less than wall time). `sync` waits for queued
+    device work (CUDA)."""
     for _ in range(warmup):
         fn()
     sync()
-    times = np.empty(repeat)
+    wall, cpu = np.empty(repeat), np.empty(repeat)
     for i in range(repeat):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
         sync()
-        times[i] = time.perf_counter() - start
-    return {"median_ms": float(np.median(times) * 1e3), "min_ms": float(times.min() * 1e3)}
+        wall[i] = time.perf_counter() - start
+        cpu[i] = time.process_time() - start_cpu
+    return {"median_ms": float(np.median(wall) * 1e3), "min_ms": float(wall.min() * 1e3),
+            "cpu_ms": float(np.median(cpu) * 1e3)}
 
 
 def _looped_members_step(obs_dim: int, act_dim: int, members: int, hidden: int, batch: int,
@@ -111,6 +117,7 @@ def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: in
         "obs_dim": obs_dim, "act_dim": act_dim, "device": device, "robots": robots,
         "precision": precision, "goal_critic": goal_critic,
         "threads": torch.get_num_threads(), "torch": torch.__version__,
+        "load_average": os.getloadavg()[0],
         "members": config.members, "batch": config.batch,
         "iters_per_step": config.iters_per_step,
         "timings": timings,
@@ -139,12 +146,14 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
     table.add_column("call")
     table.add_column("median ms", justify="right")
     table.add_column("min ms", justify="right")
+    table.add_column("cpu ms", justify="right")
     for name, t in result["timings"].items():
         label = f"{name} (N={robots})" if name in ("act", "risk", "goal_risk") else name
-        table.add_row(label, f"{t['median_ms']:.3f}", f"{t['min_ms']:.3f}")
+        table.add_row(label, f"{t['median_ms']:.3f}", f"{t['min_ms']:.3f}", f"{t['cpu_ms']:.3f}")
     console = Console()
     console.print(table)
     console.print(f"per fleet step (update + signals): {result['per_step_ms']:.2f} ms; "
                   f"x {steps} steps = {result['job_learner_s']:.0f} s")
-    console.print(f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster")
+    console.print(f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster; "
+                  f"load average {result['load_average']:.1f}")
     return result
