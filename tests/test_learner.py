@@ -375,10 +375,16 @@ def test_bootstrap_lists_follow_the_scheme_and_batches_come_from_them():
     for scheme, mean_multiplicity in (("poisson", 1.0), ("bernoulli", 0.5)):
         data = BootstrapDataset(5, 1, 1, scheme, gen, torch.device("cpu"), capacity=16)
         rows = torch.arange(20_000, dtype=torch.float32)[:, None]
-        data.add(rows, -rows)  # grows from 16 rows
+        for chunk in (slice(0, 7000), slice(7000, 7001), slice(7001, 20_000)):
+            data.add(rows[chunk], -rows[chunk])  # grows from 16 rows
         counts = data.member_count.double() / 20_000
         assert torch.allclose(counts, torch.full((5,), mean_multiplicity, dtype=torch.float64),
                               atol=0.02)
+        distinct_share = 1 - np.exp(-1) if scheme == "poisson" else 0.5
+        for e in range(5):
+            index = data.member_index[e, :data.member_count[e]]
+            assert int(index.min()) >= 0 and int(index.max()) < 20_000
+            assert abs(index.unique().numel() / 20_000 - distinct_share) < 0.02
         obs, act = data.sample(4000)
         assert obs.shape == (5, 4000, 1) and torch.equal(act, -obs)
         for e in range(5):

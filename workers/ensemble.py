@@ -154,14 +154,18 @@ class BootstrapDataset:
             multiplicity = torch.poisson(rates, generator=self.generator).long()
         else:
             multiplicity = torch.bernoulli(rates * 0.5, generator=self.generator).long()
-        rows = torch.arange(start, stop, device=self.device)
-        counts = multiplicity.sum(dim=1)
+        counts = multiplicity.sum(dim=1)  # (E,) new entries per member
         self.member_index = self._grown(self.member_index,
                                         int((self.member_count + counts).max()), dim=1)
-        for e in range(self.members):  # a loop over the 5 members, not over samples
-            new = torch.repeat_interleave(rows, multiplicity[e])
-            c = int(self.member_count[e])
-            self.member_index[e, c:c + new.shape[0]] = new
+        # All members' new entries in one flat list, member by member, then one scatter.
+        rows = torch.arange(start, stop, device=self.device).repeat(self.members)
+        new_rows = torch.repeat_interleave(rows, multiplicity.reshape(-1))
+        member = torch.repeat_interleave(torch.arange(self.members, device=self.device),
+                                         counts)
+        first_of_member = torch.cumsum(counts, dim=0) - counts
+        slot = (torch.arange(new_rows.shape[0], device=self.device) - first_of_member[member]
+                + self.member_count[member])
+        self.member_index[member, slot] = new_rows
         self.member_count += counts
 
     def sample(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
