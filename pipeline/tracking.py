@@ -121,12 +121,13 @@ def _client(uri: str) -> Any:
 
 def _experiment_id(client: Any, uri: str) -> str:
     """The id of the `fleetpipe` experiment, created on first use. For a sqlite store the
-    artifacts go beside the database (MLflow would otherwise use ./mlruns of the cwd)."""
+    artifacts go to mlruns/ beside the database (MLflow would otherwise use ./mlruns of the
+    current folder)."""
     experiment = client.get_experiment_by_name(EXPERIMENT_NAME)
     if experiment is not None:
         return experiment.experiment_id
     db = _sqlite_path(uri)
-    location = (db.parent / "mlflow-artifacts").resolve().as_uri() if db is not None else None
+    location = (db.parent / "mlruns").resolve().as_uri() if db is not None else None
     try:
         return client.create_experiment(EXPERIMENT_NAME, artifact_location=location)
     except Exception:
