@@ -18,9 +18,11 @@ import importlib.util
 import json
 import os
 import platform
+import signal
 import socket
 import statistics
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -372,6 +374,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             return report
 
         started_ray = connect_ray(address)
+        stop_on_sigterm = threading.current_thread() is threading.main_thread()
+        previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
         try:
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
@@ -384,6 +388,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             header["driver"]["finished_at"] = now_iso()
             header["timing"] = _timing(report)
             manifest.write()
+            if stop_on_sigterm:
+                signal.signal(signal.SIGTERM, previous_handler)
             if started_ray:
                 ray.shutdown()
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
@@ -391,6 +397,11 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
         report.aggregate = hooks.aggregate()
     return report
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    """SIGTERM stops the sweep like Ctrl-C: running jobs are cancelled, the manifest kept."""
+    raise KeyboardInterrupt
 
 
 def _timing(report: SweepReport) -> dict[str, Any]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -232,8 +233,12 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
 def test_worker_crashing_past_its_retries_is_a_failed_job(tmp_path: Path, local_ray) -> None:
     cfg = write_config(tmp_path, policies=("asa",), seeds=(0,),
                        overrides=[{"set": {"fault": {"crash_process": 5}}}])
+    terminal = Console(file=io.StringIO(), force_terminal=True, width=160)
     report = run_sweep(cfg, out=tmp_path / "out", max_retries=1, tracking=False,
-                       aggregate=False, job_fn=FAKE_JOB, console=quiet_console(), live=False)
+                       aggregate=False, job_fn=FAKE_JOB, console=terminal, live=None)
+    # The rich progress bar, drawn on a (forced) terminal, without its colour codes.
+    bar = re.sub(r"\x1b\[[0-9;?]*[a-zA-Z]", "", terminal.file.getvalue())
+    assert "done 0 failed 1 running 0" in bar and "1/1" in bar and "eta" in bar
     (job_id, error), = report.failed.items()
     assert "died" in error.lower() or "crash" in error.lower(), error
     folder = tmp_path / "out" / "jobs" / job_id
@@ -242,9 +247,27 @@ def test_worker_crashing_past_its_retries_is_a_failed_job(tmp_path: Path, local_
     assert not report.ok
 
 
+def _caught_mid_run(out: Path, min_done: int) -> bool:
+    """At least `min_done` jobs finished, and one that the manifest shows running is far
+    from its end (not started in a worker yet, or started < 0.1 s ago of its 0.3 s)."""
+    if len(list(out.glob("jobs/*/summary.json"))) < min_done:
+        return False
+    try:
+        entries = read_manifest(out)["jobs"]
+    except (FileNotFoundError, ValueError):
+        return False
+    for job_id, entry in entries.items():
+        folder = out / "jobs" / job_id
+        if entry["state"] == "running" and not (folder / "summary.json").exists():
+            starts = read_starts(folder)
+            if not starts or time.time() - starts[-1]["time"] < 0.1:
+                return True
+    return False
+
+
 def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, local_ray) -> None:
     cfg = write_config(tmp_path, policies=("random", "fd", "n_asa", "asa"),
-                       networks=("always", "mixed_scarce"), delay_s=0.4)
+                       networks=("always", "mixed_scarce"), delay_s=0.3)
     n_jobs = 16
     reference = run_sweep(cfg, out=tmp_path / "reference", tracking=False, aggregate=False,
                           job_fn=FAKE_JOB, console=quiet_console(), live=False)
@@ -259,8 +282,7 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, loca
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
-            done = [p for p in (out / "jobs").glob("*/summary.json")] if out.exists() else []
-            if len(done) >= 4:
+            if _caught_mid_run(out, min_done=4):
                 break
             assert driver.poll() is None, (tmp_path / "driver.log").read_text()
             time.sleep(0.05)
@@ -270,7 +292,7 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, loca
         # watches its driver); whatever lingers is ended by pid.
         ray_pids = descendants(driver.pid)
         os.kill(driver.pid, signal.SIGKILL)
-        end(ray_pids)
+        end(ray_pids, wait_s=2)
     finally:
         if driver.poll() is None:
             driver.kill()
@@ -287,7 +309,15 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, loca
                   (f / "timeseries.parquet").stat().st_mtime_ns, len(read_starts(f)))
               for i, f in finished.items()}
     status = CliRunner().invoke(app, ["status", str(out)])
-    assert f"done {len(finished)}," in status.output and "no driver running" in status.output
+    assert "no driver running" in status.output
+    counts = dict((state, int(n)) for n, state in ((m.group(2), m.group(1)) for m in re.finditer(
+        r"(done|failed|running|interrupted|pending) (\d+)", status.output)))
+    assert counts["done"] == len(finished) and counts["failed"] == counts["running"] == 0
+    # In flight when the driver died (a worker may still have finished its job after it).
+    in_flight = [i for i, e in manifest["jobs"].items() if e["state"] == "running"]
+    assert in_flight
+    assert counts["interrupted"] == len([i for i in in_flight if i not in finished])
+    assert counts["done"] + counts["interrupted"] + counts["pending"] == n_jobs
 
     time.sleep(0.02)  # a rerun would leave a newer mtime
     result = sweep_cli(cfg, "--out", out)
@@ -308,3 +338,41 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, loca
                          (folder / "timeseries.parquet").stat().st_mtime_ns,
                          len(read_starts(folder)))
     assert read_manifest(out)["counts"]["done"] == n_jobs
+
+
+@pytest.mark.slow
+def test_real_jobs_run_through_the_sweep(tmp_path: Path, local_ray) -> None:
+    """workers.fleet.run_job (the default job) on tiny ball_balance jobs: the spec reaches
+    the job, its outputs count as done, and a rerun skips them."""
+    small_learner = {"members": 2, "hidden": 32, "critic_hidden": 32, "batch": 32,
+                     "pretrain_steps": 20, "critic_pretrain_steps": 0}
+    raw = {"name": "real", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 40,
+                                        "learner": small_learner},
+           "grid": {"tasks": ["ball_balance"], "networks": ["mixed_scarce"],
+                    "policies": ["random", "asa"], "seeds": [0]}}
+    cfg = tmp_path / "real.yaml"
+    cfg.write_text(yaml.safe_dump(raw))
+    out = tmp_path / "out"
+    report = run_sweep(cfg, out=out, tracking=False, aggregate=False, console=quiet_console(),
+                       live=False)
+    assert report.ok, report.failed
+    assert len(report.done) == 2
+    for job_id, folder in job_dirs(out).items():
+        summary = json.loads((folder / "summary.json").read_text())
+        assert summary["job_id"] == job_id
+        assert summary["spec"]["n_robots"] == 8 and summary["spec"]["n_humans"] == 2
+        assert summary["spec"]["overrides"]["learner"] == small_learner
+        frame = pd.read_parquet(folder / "timeseries.parquet")
+        assert len(frame) == 40 and list(frame["step"]) == list(range(40))
+        assert frame["cum_human_effort"].iloc[-1] == summary["final"]["cumulative_human_effort"]
+    frames = {j: pd.read_parquet(f / "timeseries.parquet") for j, f in job_dirs(out).items()}
+    again = run_sweep(cfg, out=out, tracking=False, aggregate=False, console=quiet_console(),
+                      live=False)
+    assert again.skipped == 2 and not again.done and again.ok
+    # Resume compares results across runs: a rerun in another worker gives the same numbers.
+    forced = run_sweep(cfg, out=out, force=True, tracking=False, aggregate=False,
+                       console=quiet_console(), live=False)
+    assert forced.ok and len(forced.done) == 2
+    for job_id, folder in job_dirs(out).items():
+        pd.testing.assert_frame_equal(pd.read_parquet(folder / "timeseries.parquet"),
+                                      frames[job_id])
