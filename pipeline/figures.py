@@ -177,6 +177,7 @@ def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | No
     """Figure 4: bars of the mean p of 10 robot groups per network (one spec per network,
     giving n_robots, seed, steps, data_dir and overrides.network). Returns (figure or None,
     notes about networks that could not be drawn)."""
+    from workers.fleet import job_seeds
     from workers.networks import group_means, make_network
 
     drawn, notes = [], []
@@ -184,7 +185,7 @@ def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | No
         try:
             options = (spec.get("overrides") or {}).get("network") or {}
             network = make_network(spec["network"], int(spec.get("n_robots", 100)),
-                                   seed=int(spec["seed"]), total_steps=int(spec.get("steps", 1)),
+                                   seed=job_seeds(int(spec["seed"]))["network"], total_steps=int(spec.get("steps", 1)),
                                    data_dir=spec.get("data_dir"), **options)
         except (ValueError, OSError) as exc:
             notes.append(f"Figure 4: network {spec['network']} not drawn: {exc}")

@@ -81,6 +81,14 @@ def job_id_of(spec: dict[str, Any]) -> str:
     return f"{spec['task']}-{spec['network']}-{spec['policy']}-s{spec['seed']}-{digest}"
 
 
+def job_seeds(seed: int) -> dict[str, int]:
+    """Independent, reproducible seeds for each part of a job, derived from its seed
+    (the network's is what `make_network` gets: figures redraw a job's exact p vector)."""
+    parts = ("task", "network", "links", "policy", "learner")
+    streams = np.random.SeedSequence(seed).spawn(len(parts))
+    return {part: int(s.generate_state(1)[0]) for part, s in zip(parts, streams, strict=True)}
+
+
 def policy_hyperparams(task: str, policy: str, overrides: dict[str, Any] | None) -> dict:
     """`policy`'s section of configs/policies/<task>.yaml with `overrides` on top."""
     from workers.allocation import load_task_hyperparams
@@ -275,11 +283,9 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
 
-    # Independent, reproducible random streams for each part of the job.
-    seeds = np.random.SeedSequence(spec["seed"]).spawn(5)
-    task_seed, net_seed, link_seed, policy_seed, learner_seed = (
-        int(s.generate_state(1)[0]) for s in seeds
-    )
+    seeds = job_seeds(spec["seed"])
+    task_seed, net_seed, link_seed = seeds["task"], seeds["network"], seeds["links"]
+    policy_seed, learner_seed = seeds["policy"], seeds["learner"]
     env = make_task(spec["task"], n, seed=task_seed, backend=spec["backend"],
                     nthread=spec["threads"])
     expert = load_expert(spec["task"], device=device)
