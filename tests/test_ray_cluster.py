@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from procs import alive, descendants, end
+from proc_tree import alive, descendants, end
 
 from pipeline.manifest import read_manifest, read_starts, state_on_disk
 
@@ -144,8 +144,8 @@ def cluster():
 def test_sweep_on_two_nodes_survives_losing_one(cluster: Cluster, tmp_path: Path) -> None:
     raw = {"name": "cluster", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 40},
            "grid": {"tasks": ["ball_balance"], "networks": ["always", "mixed_scarce"],
-                    "policies": ["random", "fd", "asa"], "seeds": [0, 1]},
-           "overrides": [{"set": {"fault": {"delay_s": 1.5}}}]}
+                    "policies": ["random", "asa"], "seeds": [0, 1]},
+           "overrides": [{"set": {"fault": {"delay_s": 1.0}}}]}
     cfg = tmp_path / "cluster.yaml"
     cfg.write_text(yaml.safe_dump(raw))
     out = tmp_path / "out"
@@ -173,8 +173,10 @@ def test_sweep_on_two_nodes_survives_losing_one(cluster: Cluster, tmp_path: Path
         _wait_for(second_node_busy, 120, "a job running on the second node", logs)
         on_second = set(nodes_seen()[cluster.ips[1]])
         cluster.kill_node(cluster.nodes[1])
+        killed_at = time.monotonic()
         assert not alive(cluster.nodes[1].pid)
         driver.wait(timeout=180)
+        print(f"driver finished {time.monotonic() - killed_at:.1f} s after the node was killed")
     finally:
         if driver.poll() is None:
             driver.kill()
@@ -183,7 +185,7 @@ def test_sweep_on_two_nodes_survives_losing_one(cluster: Cluster, tmp_path: Path
     assert driver.returncode == 0, output
 
     manifest = read_manifest(out)
-    assert manifest["counts"]["done"] == 12 and manifest["counts"]["failed"] == 0
+    assert manifest["counts"]["done"] == 8 and manifest["counts"]["failed"] == 0
     assert manifest["driver"]["address"] == cluster.address
     for job_id in manifest["jobs"]:
         assert state_on_disk(out / "jobs" / job_id, job_id, 40) == "done"

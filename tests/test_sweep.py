@@ -22,7 +22,7 @@ import pandas as pd
 import pytest
 import ray
 import yaml
-from procs import descendants, end, listening_addresses
+from proc_tree import descendants, end, listening_addresses
 from rich.console import Console
 from typer.testing import CliRunner
 
@@ -338,6 +338,8 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, loca
                          (folder / "timeseries.parquet").stat().st_mtime_ns,
                          len(read_starts(folder)))
     assert read_manifest(out)["counts"]["done"] == n_jobs
+    # The CLI's default local Ray ran every job on loopback too.
+    assert {s["node"] for f in jobs.values() for s in read_starts(f)} == {"127.0.0.1"}
 
 
 @pytest.mark.slow
