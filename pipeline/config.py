@@ -189,11 +189,15 @@ class Match(Strict):
 
 
 class Override(Strict):
+    """Settings for the jobs that `match` selects (an empty match selects every job)."""
+
     match: Match = Field(default_factory=Match)
     set: SettingsPatch  # type: ignore[valid-type]
 
 
 class Grid(Strict):
+    """The job axes: every combination of one value of each is a job."""
+
     tasks: Annotated[list[TaskName], Field(min_length=1)]
     networks: Annotated[list[NetworkName], Field(min_length=1)]
     policies: Annotated[list[PolicyName], Field(min_length=1)]
@@ -203,6 +207,8 @@ class Grid(Strict):
 
 
 class SweepConfig(Strict):
+    """A sweep file (the module docstring shows one)."""
+
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]+$")] | None = None
     description: str = ""
     defaults: JobSettings = Field(default_factory=JobSettings)

@@ -36,6 +36,7 @@ import ray
 
 from pipeline.config import Job, LoadedConfig, expand, load_config
 from pipeline.manifest import (
+    MANIFEST_FORMAT,
     DriverLock,
     Manifest,
     SweepFolder,
@@ -347,7 +348,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             state_on_disk(folder.job_dir(j.job_id), j.job_id, j.settings["steps"]))
             for j in plan.all_jobs}
         header = {
-            "format": 1, "name": loaded.name,
+            "format": MANIFEST_FORMAT, "name": loaded.name,
             "config_path": str(loaded.path) if loaded.path else None, "config": loaded.raw,
             "stages": {k: list(v) for k, v in loaded.config.stages.items()},
             "selection": {"stage": stage, "job_ids": [j.job_id for j in plan.selected]},

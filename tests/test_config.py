@@ -142,10 +142,11 @@ def test_rejected_before_any_job_runs(tmp_path: Path) -> None:
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(with_("defaults.n_humans", 99)))
     out = tmp_path / "out"
+    ray_before = ray.is_initialized()
     with pytest.raises(ConfigError, match="defaults.n_humans"):
         run_sweep(path, out=out, tracking=False, aggregate=False)
     assert not out.exists()
-    assert not ray.is_initialized()
+    assert ray.is_initialized() == ray_before  # no Ray started for it
 
 
 # ----------------------------------------------------------------------------- expansion

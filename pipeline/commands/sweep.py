@@ -97,7 +97,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         lines: int = typer.Option(6, "--lines", min=0, help="Traceback lines shown per "
                                   "failed job (its last lines; the whole one is in error.txt)."),
     ) -> None:
-        """Counts of done/failed/running/pending jobs and the failed jobs with their errors."""
+        """Counts of done/failed/running/interrupted/pending jobs and the failed jobs with
+        their errors (exit code 1 if any job failed)."""
         from rich.console import Console
 
         from pipeline.manifest import sweep_status
