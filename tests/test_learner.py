@@ -10,9 +10,11 @@ from torch import nn
 
 from workers.critics import CriticHead, TransitionReplay, TwinQCritics
 from workers.ensemble import BatchedMLP, BootstrapDataset
-from workers.learner import Learner, LearnerConfig
+from workers.learner import Learner, LearnerConfig, resolve_precision
 
-SMALL = {"hidden": 32, "critic_hidden": 32, "batch": 64}
+# Exact checks run in float32 on every machine; bfloat16 has its own tests below.
+SMALL = {"hidden": 32, "critic_hidden": 32, "batch": 64, "precision": "float32"}
+PRECISIONS = ["float32", "bfloat16"]
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -177,10 +179,11 @@ def linear_expert_data(n: int, seed: int, obs_dim: int = 4, act_dim: int = 2):
     return obs.astype(np.float32), act.astype(np.float32)
 
 
-def test_bc_pretraining_reduces_mse_on_linear_expert():
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_bc_pretraining_reduces_mse_on_linear_expert(precision):
     obs, act = linear_expert_data(2000, seed=0)
     test_obs, test_act = linear_expert_data(500, seed=1)
-    learner = small_learner(seed=0, hidden=64)
+    learner = small_learner(seed=0, hidden=64, precision=precision)
     before = np.mean((learner.act(test_obs)[0] - test_act) ** 2)
     learner.pretrain(obs, act, steps=300)
     after = np.mean((learner.act(test_obs)[0] - test_act) ** 2)
@@ -210,9 +213,10 @@ def toy_constraint_transitions(n: int, seed: int):
     return obs, act, violation, next_obs, violation.copy()
 
 
-def test_safety_critic_learns_a_toy_constraint():
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_safety_critic_learns_a_toy_constraint(precision):
     learner = small_learner(obs_dim=2, act_dim=1, seed=0, hidden=16, critic_hidden=64,
-                            batch=128, critic_lr=1e-3, polyak=0.01)
+                            batch=128, critic_lr=1e-3, polyak=0.01, precision=precision)
     learner.pretrain_critic(*toy_constraint_transitions(4000, seed=0), steps=400)
     grid = np.linspace(-1, 1, 41, dtype=np.float32)
     xs, ys = np.meshgrid(grid, grid)
@@ -451,6 +455,7 @@ def test_config_defaults_and_per_task_critic_pretraining():
 def test_bfloat16_precision_tracks_float32():
     obs, act = linear_expert_data(500, seed=0)
     fp32, bf16 = small_learner(seed=2), small_learner(seed=2, precision="bfloat16")
+    assert (fp32.precision, bf16.precision) == ("float32", "bfloat16")
     test_obs = linear_expert_data(100, seed=1)[0]
     a32, u32 = fp32.act(test_obs)
     a16, u16 = bf16.act(test_obs)  # same init weights, bf16 hidden matmuls
@@ -498,3 +503,14 @@ def test_cuda_matches_cpu_init_and_trains_deterministically(tmp_path):
     c.update()
     assert all(torch.equal(x, y) for x, y in
                zip(all_state_tensors(a), all_state_tensors(c), strict=True))
+
+
+def test_auto_precision_is_bfloat16_only_on_cpus_with_amx():
+    amx = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+    assert resolve_precision("auto", torch.device("cpu")) == (
+        torch.bfloat16 if amx else torch.float32)
+    assert resolve_precision("auto", torch.device("cuda")) == torch.float32
+    assert resolve_precision("float32", torch.device("cpu")) == torch.float32
+    learner = small_learner(precision="auto")
+    assert learner.config_dict()["precision_resolved"] == learner.precision
+    assert learner.config_dict()["precision"] == "auto"

@@ -80,12 +80,14 @@ class LearnerConfig(BaseModel):
     success_fraction: float = Field(0.1, ge=0, le=1, description="share of each goal batch "
                                     "drawn from successful transitions (when any)")
     violation_terminal: bool = Field(True, description="a violation ends the bootstrap")
-    replay_capacity: int = Field(300_000, ge=1, description="critic transitions kept (ring)")
-    event_capacity: int = Field(50_000, ge=1, description="violating / successful "
+    replay_capacity: int = Field(1_000_000, ge=1, description="critic transitions kept (ring; "
+                                 "Recovery RL's 1e6: all of a 100-robot, 10,000-step job)")
+    event_capacity: int = Field(100_000, ge=1, description="violating / successful "
                                 "transitions kept for oversampling (rings)")
-    precision: Literal["float32", "bfloat16"] = Field(
-        "float32", description="dtype of the hidden-to-hidden matmuls (bfloat16: AMX/tensor "
-        "cores; first and last layers stay float32)")
+    precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "auto", description="dtype the networks compute in; bfloat16 is autocast-like "
+        "(weights, gradients, Adam state and outputs stay float32). auto: bfloat16 on CPUs "
+        "with AMX (2x faster here, same BC quality), else float32")
     fused_adam: bool = Field(True, description="Adam's fused kernel (else foreach)")
 
     @model_validator(mode="after")
@@ -103,6 +105,23 @@ class LearnerConfig(BaseModel):
             values["critic_pretrain_steps"] = CRITIC_PRETRAIN_STEPS_BY_TASK[task]
         values.update(overrides)
         return cls(**values)
+
+
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
+    """The compute dtype for `precision` on `device`. "auto" picks bfloat16 only where the
+    hardware multiplies it natively and it pays: CPUs with AMX tiles (Sapphire Rapids and
+    later). On CUDA the learner's small matmuls are launch-bound, so auto keeps float32."""
+    if precision == "float32":
+        return torch.float32
+    if precision == "bfloat16":
+        return torch.bfloat16
+    if precision != "auto":
+        raise ValueError(f"precision must be auto, float32 or bfloat16, got {precision!r}")
+    if device.type == "cpu":
+        has_amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+        if has_amx is not None and bool(has_amx()):
+            return torch.bfloat16
+    return torch.float32
 
 
 class Learner:
@@ -144,7 +163,8 @@ class Learner:
         init_seed, sample_seed = np.random.SeedSequence(self.seed).generate_state(2)
         self._init_gen = torch.Generator().manual_seed(int(init_seed))
         self._gen = torch.Generator(device=dev).manual_seed(int(sample_seed))
-        compute_dtype = torch.bfloat16 if cfg.precision == "bfloat16" else torch.float32
+        compute_dtype = resolve_precision(cfg.precision, dev)
+        self.precision = "bfloat16" if compute_dtype == torch.bfloat16 else "float32"
 
         self.actor = BatchedMLP(cfg.members, [self.obs_dim, cfg.hidden, cfg.hidden,
                                               self.act_dim], self._init_gen,
@@ -395,8 +415,9 @@ class Learner:
 
     # -------------------------------------------------------------------- checkpoints
     def config_dict(self) -> dict:
-        """The resolved LearnerConfig as plain values (for summaries and logs)."""
-        return self.config.model_dump()
+        """The LearnerConfig as plain values, with the precision "auto" resolved to on this
+        machine as `precision_resolved` (for summaries and logs)."""
+        return {**self.config.model_dump(), "precision_resolved": self.precision}
 
     def state_dict(self) -> dict:
         """Everything needed to continue bit-identically: networks, optimizers, normaliser,

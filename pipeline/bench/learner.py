@@ -70,7 +70,7 @@ def _looped_members_step(obs_dim: int, act_dim: int, members: int, hidden: int, 
 
 
 def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: int = 100,
-            repeat: int = 50, steps: int = 10_000, precision: str = "float32",
+            repeat: int = 50, steps: int = 10_000, precision: str = "auto",
             goal_critic: bool = False, threads: int | None = None, seed: int = 0) -> dict:
     """Run every timing and return one plain dict (see the module docstring)."""
     import torch
@@ -115,7 +115,7 @@ def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: in
                                                      for k in signal_keys)
     return {
         "obs_dim": obs_dim, "act_dim": act_dim, "device": device, "robots": robots,
-        "precision": precision, "goal_critic": goal_critic,
+        "precision": learner.precision, "goal_critic": goal_critic,
         "threads": torch.get_num_threads(), "torch": torch.__version__,
         "load_average": os.getloadavg()[0],
         "members": config.members, "batch": config.batch,
@@ -141,7 +141,7 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"learner: obs {obs_dim}, act {act_dim}, {device}, {precision}, "
+    table = Table(title=f"learner: obs {obs_dim}, act {act_dim}, {device}, {result['precision']}, "
                         f"{result['threads']} threads, torch {result['torch']}")
     table.add_column("call")
     table.add_column("median ms", justify="right")

@@ -14,8 +14,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         robots: int = typer.Option(100, "--robots", help="N robots for act()/risk()."),
         repeat: int = typer.Option(50, "--repeat", help="Timed calls per measurement."),
         steps: int = typer.Option(10_000, "--steps", help="T fleet steps to project a job."),
-        precision: str = typer.Option("float32", "--precision",
-                                      help="float32 or bfloat16 hidden matmuls."),
+        precision: str = typer.Option("auto", "--precision",
+                                      help="auto, float32 or bfloat16 (LearnerConfig)."),
         goal_critic: bool = typer.Option(False, "--goal-critic",
                                          help="Also time the goal critic (policy ft)."),
         threads: int = typer.Option(0, "--threads", help="torch threads (0: leave as is)."),
@@ -23,8 +23,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     ) -> None:
         """Milliseconds per learner update, per act()/risk() for N robots, the per-step
         learner cost, and the batched-vs-looped ensemble speed-up."""
-        if precision not in ("float32", "bfloat16"):
-            raise typer.BadParameter(f"--precision must be float32 or bfloat16, got "
+        if precision not in ("auto", "float32", "bfloat16"):
+            raise typer.BadParameter(f"--precision must be auto, float32 or bfloat16, got "
                                      f"{precision!r}")
         from pipeline.bench.learner import run
 
