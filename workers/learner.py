@@ -456,8 +456,9 @@ class Learner:
         self.normalizer_fitted = bool(norm["fitted"])
         self.human.load_state_dict(state["human"])
         self.replay.load_state_dict(state["replay"])
-        self._init_gen.set_state(state["generators"]["init"])
-        self._gen.set_state(state["generators"]["sample"])
+        # Generator states are CPU byte tensors whatever the device (map_location moves them).
+        self._init_gen.set_state(state["generators"]["init"].cpu())
+        self._gen.set_state(state["generators"]["sample"].cpu())
         self.updates_done = int(state["updates_done"])
 
     def save(self, path: str | os.PathLike) -> None:
