@@ -8,8 +8,9 @@ with violations and successes):
   - act(), risk() and goal_risk() for N robots,
   - the per-step learner cost = update + act + risk (+ goal_risk), and what it adds up to
     over a T-step job,
-  - batched-vs-looped: one gradient step of E separate torch.nn MLPs (each its own Adam),
-    one after the other, divided by the batched ensemble step.
+  - batched-vs-looped: one gradient step of E separate torch.nn MLPs (each its own Adam, the
+    same precision through autocast), one after the other, divided by the batched ensemble
+    step (best-of-repeat times of both).
 Each number is the median over `repeat` timed calls (min beside it, and the median process
 CPU time of all threads): the machine is shared, and the median shrugs off the calls another
 process interrupts.
@@ -45,8 +46,10 @@ def _timed(fn: Callable[[], object], repeat: int, sync: Callable[[], None] = lam
 
 
 def _looped_members_step(obs_dim: int, act_dim: int, members: int, hidden: int, batch: int,
-                         lr: float, device: str, seed: int) -> Callable[[], None]:
-    """One BC step of `members` separate nn.Sequential MLPs, looped (the unbatched way)."""
+                         lr: float, device: str, seed: int,
+                         precision: str) -> Callable[[], None]:
+    """One BC step of `members` separate nn.Sequential MLPs, looped (the unbatched way), at
+    the learner's precision (bfloat16 through torch.autocast)."""
     import torch
     from torch import nn
 
@@ -59,9 +62,14 @@ def _looped_members_step(obs_dim: int, act_dim: int, members: int, hidden: int, 
     obs = torch.randn(members, batch, obs_dim, generator=gen, device=device)
     act = torch.rand(members, batch, act_dim, generator=gen, device=device) * 2 - 1
 
+    device_type = torch.device(device).type
+    low_precision = precision == "bfloat16"
+
     def step() -> None:
         for e, (net, opt) in enumerate(zip(nets, opts, strict=True)):
-            loss = (torch.tanh(net(obs[e])) - act[e]).square().mean()
+            with torch.autocast(device_type, dtype=torch.bfloat16, enabled=low_precision):
+                out = net(obs[e])
+            loss = (torch.tanh(out.float()) - act[e]).square().mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -108,11 +116,13 @@ def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: in
     if goal_critic:
         timings["goal_risk"] = _timed(lambda: learner.goal_risk(obs, actions), 4 * repeat)
     looped = _timed(_looped_members_step(obs_dim, act_dim, config.members, config.hidden,
-                                         config.batch, config.lr, device, seed), repeat, sync)
+                                         config.batch, config.lr, device, seed,
+                                         learner.precision), repeat, sync)
     timings["looped_members_step"] = looped
     signal_keys = ["act", "risk"] + (["goal_risk"] if goal_critic else [])
     per_step = timings["update"]["median_ms"] + sum(timings[k]["median_ms"]
                                                      for k in signal_keys)
+    per_step_cpu = timings["update"]["cpu_ms"] + sum(timings[k]["cpu_ms"] for k in signal_keys)
     return {
         "obs_dim": obs_dim, "act_dim": act_dim, "device": device, "robots": robots,
         "precision": learner.precision, "goal_critic": goal_critic,
@@ -123,9 +133,10 @@ def measure(obs_dim: int = 24, act_dim: int = 3, device: str = "cpu", robots: in
         "timings": timings,
         "ms_per_update": timings["update"]["median_ms"],
         "ms_per_act": timings["act"]["median_ms"],
-        "per_step_ms": per_step,
+        "per_step_ms": per_step, "per_step_cpu_ms": per_step_cpu,
         "job_learner_s": per_step * steps / 1e3, "job_steps": steps,
-        "batched_vs_looped": looped["median_ms"] / timings["ensemble_step"]["median_ms"],
+        # Best-of-repeat times: the least disturbed by the machine's other load.
+        "batched_vs_looped": looped["min_ms"] / timings["ensemble_step"]["min_ms"],
     }
 
 
@@ -152,8 +163,9 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
         table.add_row(label, f"{t['median_ms']:.3f}", f"{t['min_ms']:.3f}", f"{t['cpu_ms']:.3f}")
     console = Console()
     console.print(table)
-    console.print(f"per fleet step (update + signals): {result['per_step_ms']:.2f} ms; "
-                  f"x {steps} steps = {result['job_learner_s']:.0f} s")
+    console.print(f"per fleet step (update + signals): {result['per_step_ms']:.2f} ms "
+                  f"(CPU {result['per_step_cpu_ms']:.2f} ms); x {steps} steps = "
+                  f"{result['job_learner_s']:.0f} s")
     console.print(f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster; "
                   f"load average {result['load_average']:.1f}")
     return result
