@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+
+from pipeline.atomic import write_text_atomic
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
 POLICIES = ("random", "ft", "fe", "fd", "n_fd", "n_asa", "asa")  # the paper's row order
@@ -68,8 +69,6 @@ CURVE_COLUMNS = ("rohe", "cum_human_effort", "cum_idle", "cum_hard_resets", "cum
 ABLATION_FIELDS = ("n_humans", "t_T", "t_R")  # Figures 11, 12, 13
 ABLATION_FINALS = ("rohe", "cumulative_success", "cumulative_hard_resets", "cumulative_idle")
 CURVE_POINTS = 400  # points kept per curve for the figures
-_UMASK = os.umask(0o022)  # read the process umask (no call only reads it) ...
-os.umask(_UMASK)  # ... and put it back at once
 METRICS = (("rohe", "RoHE"), ("cumulative_success", "Cumulative success"))
 FAILED_STATES = {"failed", "error", "crashed"}
 
@@ -595,24 +594,8 @@ def latex_table(header: list[str], rows: list[list[str]], caption: str, notes: l
     return "\n".join(lines) + "\n"
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temp file in the same folder and os.replace; the
-    file gets the usual permissions (0666 less the umask; mkstemp would leave 0600)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o666 & ~_UMASK)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _write_text(path: Path, text: str) -> Path:
-    atomic_write_bytes(path, text.encode("utf-8"))
-    return path
+    return write_text_atomic(path, text)
 
 
 def _write_csv(path: Path, frame: pd.DataFrame) -> Path:

@@ -37,10 +37,10 @@ from pipeline.aggregate import (
     Sweep,
     _order,
     ablation_groups,
-    atomic_write_bytes,
     gain_over_best_baseline,
     variant_of,
 )
+from pipeline.atomic import write_bytes_atomic
 
 # Figure number, stem, Parquet column, y label.
 CURVE_FIGURES = (
@@ -81,7 +81,7 @@ def save_figure(fig: Any, stem: Path) -> list[Path]:
         buffer = io.BytesIO()
         fig.savefig(buffer, format=fmt, dpi=DPI, metadata=metadata)
         path = stem.with_suffix(f".{fmt}")
-        atomic_write_bytes(path, buffer.getvalue())
+        write_bytes_atomic(path, buffer.getvalue())
         paths.append(path)
     return paths
 

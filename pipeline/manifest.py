@@ -24,32 +24,16 @@ import fcntl
 import json
 import os
 import socket
-import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pipeline.atomic import write_json_atomic
+
 MANIFEST_FORMAT = 1
 STATES = ("pending", "running", "done", "failed")
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write `text` to a temp file beside `path`, then rename it over `path`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json_atomic(path: Path, value: Any) -> None:
-    write_text_atomic(path, json.dumps(value, indent=1, sort_keys=False, default=str) + "\n")
 
 
 def now_iso() -> str:
@@ -193,7 +177,7 @@ class Manifest:
     def write(self) -> None:
         body = {**self.header, "counts": self.counts(), "updated_at": now_iso(),
                 "jobs": self.jobs}
-        write_json_atomic(self.folder.manifest, body)
+        write_json_atomic(body, self.folder.manifest, indent=1)
 
 
 def read_manifest(sweep_dir: Path) -> dict[str, Any]:

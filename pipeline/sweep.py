@@ -34,6 +34,7 @@ from typing import Any
 
 import ray
 
+from pipeline.atomic import write_text_atomic
 from pipeline.config import Job, LoadedConfig, expand, load_config
 from pipeline.manifest import (
     MANIFEST_FORMAT,
@@ -46,7 +47,6 @@ from pipeline.manifest import (
     read_starts,
     record_start,
     state_on_disk,
-    write_text_atomic,
 )
 from pipeline.paths import ARTIFACTS
 from pipeline.paths import data_dir as resolve_data_dir

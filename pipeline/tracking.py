@@ -223,7 +223,7 @@ def _sweep_dir_of(parquet_path: str | os.PathLike) -> Path:
 
 def _write_marker(path: Path, payload: dict[str, Any]) -> None:
     """Atomic JSON write (temp file + rename) of a tracking marker."""
-    from workers.metrics import write_json_atomic
+    from pipeline.atomic import write_json_atomic
 
     write_json_atomic(payload, path)
 

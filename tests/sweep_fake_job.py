@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from workers.metrics import MetricsRecorder, final_metrics, write_json_atomic, write_parquet_atomic
+from pipeline.atomic import write_json_atomic, write_parquet_atomic
+from workers.metrics import MetricsRecorder, final_metrics
 
 
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:

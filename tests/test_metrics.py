@@ -9,14 +9,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline import atomic
+from pipeline.atomic import write_json_atomic, write_parquet_atomic
 from workers import metrics
 from workers.metrics import (
     COLUMNS,
     DTYPES,
     MetricsRecorder,
     final_metrics,
-    write_json_atomic,
-    write_parquet_atomic,
 )
 
 # Four hand-made steps: (successes, violations, hard_resets, idle, human_effort, attempts,
@@ -156,7 +156,7 @@ def test_parquet_write_that_raises_leaves_no_partial_file(tmp_path, monkeypatch)
     def failing_replace(src, dst):
         raise OSError("disk gone")
 
-    monkeypatch.setattr(metrics.os, "replace", failing_replace)
+    monkeypatch.setattr(atomic.os, "replace", failing_replace)
     with pytest.raises(OSError, match="disk gone"):
         write_parquet_atomic(good.iloc[:1], path)
     monkeypatch.undo()

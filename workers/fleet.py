@@ -261,13 +261,14 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one (task, network, policy, seed) job; returns the summary written to disk."""
     import torch
 
+    from pipeline.atomic import write_json_atomic, write_parquet_atomic
     from tasks import make_task
     from tasks.demos import expert_demonstrations, noisy_transitions
     from tasks.experts import load_expert
     from workers.allocation import make_policy
     from workers.assignment import HumanAssignment
     from workers.learner import Learner, LearnerConfig
-    from workers.metrics import final_metrics, write_json_atomic, write_parquet_atomic
+    from workers.metrics import final_metrics
     from workers.networks import make_network
 
     started = time.perf_counter()

@@ -31,12 +31,6 @@ Derived columns:
 
 from __future__ import annotations
 
-import json
-import os
-import tempfile
-from pathlib import Path
-from typing import Any
-
 import numpy as np
 import pandas as pd
 
@@ -159,41 +153,3 @@ def final_metrics(frame: pd.DataFrame) -> dict[str, float | int]:
         "failed_attempts": int(last["cum_failed_attempts"]),
         "switches": int(last["cum_switches"]),
     }
-
-
-def _write_atomic(path: str | os.PathLike, write: Any, mode: str) -> Path:
-    """Write through `write(file)` into a temp file beside `path`, fsync, then os.replace.
-
-    On any error the temp file is removed and `path` keeps its previous content (or stays
-    absent)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; results and artifacts are meant to be read
-        with os.fdopen(fd, mode, encoding=None if "b" in mode else "utf-8") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
-def write_parquet_atomic(frame: pd.DataFrame, path: str | os.PathLike) -> Path:
-    """Write `frame` (without its index) as Parquet to `path` atomically."""
-    return _write_atomic(path, lambda f: frame.to_parquet(f, index=False), "wb")
-
-
-def write_json_atomic(obj: Any, path: str | os.PathLike, indent: int | None = 2) -> Path:
-    """Write `obj` as JSON (UTF-8, trailing newline) to `path` atomically."""
-    def write(f: Any) -> None:
-        json.dump(obj, f, indent=indent, sort_keys=False)
-        f.write("\n")
-
-    return _write_atomic(path, write, "w")
