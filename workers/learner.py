@@ -24,9 +24,18 @@ is terminal for both critics and a success is terminal for the goal critic (Reco
 ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
 `violation_terminal=False` to bootstrap through violations as the literal SPEC formula does.
 
+Normalisation, measured on 5000 ball_balance expert pairs (4000 train / 1000 held out, 1000
+BC steps, SPEC sizes): held-out MSE 0.0127 with it, 0.0383 without (seeds 0 and 1 agree to
+1e-4); the observation scales span 0.05 to 12.6, so it stays on by default.
+
+Speed (docs/benchmarks.md, "Learner"): `precision="auto"` computes in bfloat16 on CPUs with
+AMX (same BC loss, about 2x faster per step here) and float32 elsewhere; on this shared
+2-core machine run torch on one thread (two threads collapse when other processes compete).
+
 Everything random draws from two torch.Generators seeded from `seed` (initialisation on the
 CPU, so that weights do not depend on the device; sampling on the device): the same seed and
-the same calls give bit-identical results on CPU at a fixed thread count.
+the same calls give bit-identical results on CPU at a fixed thread count (and on CUDA, as
+far as tested).
 """
 
 from __future__ import annotations
