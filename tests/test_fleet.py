@@ -161,8 +161,11 @@ def test_effort_accounting_matches_protocol_with_failing_links():
 def test_no_humans_no_data_no_training():
     env = ScriptedEnv(5, violate_at={2: 4})
     learner = tiny_learner()
+    rng = np.random.default_rng(0)
+    demo_obs = rng.normal(size=(64, OBS)).astype(np.float32)
+    learner.pretrain(demo_obs, np.tanh(demo_obs[:, :ACT]), steps=3)  # 64 pairs > batch 4
     frame, expert = run(env, learner, only_violators(5, 0, 30), humans=0, steps=30)
-    assert learner.human_data_size == 0 and learner.updates_done == 0
+    assert learner.fleet_samples == 0 and learner.updates_done == 0
     assert expert.labelled == 0 and frame["cum_human_effort"].iat[-1] == 0
     assert frame["cum_attempts"].iat[-1] == 0 and frame["rohe"].iat[-1] == 0
 

@@ -41,7 +41,9 @@ JOB_DEFAULTS: dict[str, Any] = {
     "t_B": 5,
     "backend": "cpu",
     "device": "cpu",
-    "threads": None,  # torch/MuJoCo threads; None = all cores
+    # torch and MuJoCo threads: 1, since two torch threads collapse when another process
+    # shares the cores (docs/benchmarks.md, Learner); sweeps set it to --cpus-per-job.
+    "threads": 1,
     "data_dir": None,
     "overrides": {},
     "progress": None,  # None = a progress bar only on a terminal

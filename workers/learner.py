@@ -197,6 +197,7 @@ class Learner:
         self._obs_inv_std = torch.ones(self.obs_dim, device=dev)
         self.normalizer_fitted = False
         self.updates_done = 0  # update() iterations run so far
+        self.fleet_samples = 0  # human samples added by add_human_data (not pretraining)
 
     # ----------------------------------------------------------------- input checking
     def _tensor(self, name: str, x: object, width: int | None, rows: int | None = None
@@ -297,6 +298,7 @@ class Learner:
         o = self._tensor("obs", obs, self.obs_dim)
         a = self._tensor("act", act, self.act_dim, rows=o.shape[0])
         self.human.add(o, a)
+        self.fleet_samples += int(o.shape[0])
 
     def add_transitions(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
                         next_obs: np.ndarray, done: np.ndarray,
@@ -407,12 +409,13 @@ class Learner:
             self.critics_step()
 
     def update(self) -> bool:
-        """One fleet step of learning: when the human dataset holds more than `batch`
-        samples, `iters_per_step` iterations of (one BC step per member, one safety-critic
+        """One fleet step of learning: once the fleet's humans have given more than `batch`
+        samples (SPEC section 5; the pretraining pairs do not count, so a fleet without
+        humans never trains), `iters_per_step` iterations of (one BC step per member, one safety-critic
         step, one goal-critic step); critic steps need >= `batch` stored transitions.
         Returns whether the policy trained."""
         cfg = self.config
-        if len(self.human) <= cfg.batch:
+        if self.fleet_samples <= cfg.batch:
             return False
         critics_ready = len(self.replay) >= cfg.batch
         for _ in range(cfg.iters_per_step):
@@ -445,6 +448,7 @@ class Learner:
             "replay": self.replay.state_dict(),
             "generators": {"init": self._init_gen.get_state(), "sample": self._gen.get_state()},
             "updates_done": self.updates_done,
+            "fleet_samples": self.fleet_samples,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -469,6 +473,7 @@ class Learner:
         self._init_gen.set_state(state["generators"]["init"].cpu())
         self._gen.set_state(state["generators"]["sample"].cpu())
         self.updates_done = int(state["updates_done"])
+        self.fleet_samples = int(state.get("fleet_samples", 0))
 
     def save(self, path: str | os.PathLike) -> None:
         """Write state_dict() to `path` atomically (temporary file in the same folder, then
