@@ -445,7 +445,7 @@ def export_network_vectors(data_dir: str | os.PathLike | None = None,
     Floats are written with Python's repr, so they read back bit for bit."""
     import pandas as pd
 
-    from workers.metrics import write_json_atomic
+    from pipeline.atomic import write_json_atomic
 
     folder = resolve_data_dir(data_dir)
     out = Path(out_dir) if out_dir is not None else SHIPPED_DIR
