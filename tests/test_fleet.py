@@ -189,3 +189,19 @@ def test_short_job_twice_identical_parquet(tmp_path):
     frame = pd.read_parquet(fa)
     assert len(frame) == 200 and frame["cum_human_effort"].iat[-1] > 0
     assert (frame["rohe"] >= 0).all()
+
+
+@pytest.mark.parametrize("patch, field", [
+    ({"task": "walker"}, "task"), ({"network": "wifi"}, "network"),
+    ({"policy": "greedy"}, "policy"), ({"task": "humanoid", "policy": "ft"}, "policy"),
+    ({"n_humans": 30}, "n_humans"), ({"steps": 0}, "steps"), ({"t_T": -1}, "t_T"),
+    ({"seed": 1.5}, "seed"),
+])
+def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
+    from workers.fleet import resolve_spec
+
+    spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
+            "n_robots": 20, "out_dir": str(tmp_path), **patch}
+    with pytest.raises(ValueError, match=f"'{field}'"):
+        resolve_spec(spec)
+    assert not any(tmp_path.iterdir())

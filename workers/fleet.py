@@ -71,6 +71,18 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
     for key in ("t_T", "t_R", "t_B"):
         if resolved[key] < 0:
             raise ValueError(f"job spec field {key!r} must be >= 0, got {resolved[key]}")
+    from tasks.base import TASKS, task_info
+    from workers.allocation import POLICIES
+    from workers.networks import NETWORK_NAMES
+
+    for key, valid in (("task", TASKS), ("network", NETWORK_NAMES), ("policy", POLICIES)):
+        if resolved[key] not in valid:
+            raise ValueError(f"job spec field {key!r}: unknown value {resolved[key]!r}; "
+                             f"valid: {', '.join(valid)}")
+    if resolved["policy"] == "ft" and not task_info(resolved["task"]).goal_conditioned:
+        goals = [t for t in TASKS if task_info(t).goal_conditioned]
+        raise ValueError(f"job spec field 'policy': ft needs a goal-conditioned task "
+                         f"({', '.join(goals)}), got {resolved['task']!r}")
     return resolved
 
 

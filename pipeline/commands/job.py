@@ -40,6 +40,13 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
             "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
         }
+        from workers.fleet import resolve_spec
+
+        try:
+            resolve_spec(spec)
+        except ValueError as e:  # bad input: say so before any work, no traceback
+            typer.echo(f"error: {e}", err=True)
+            raise typer.Exit(2) from None
         summary = run_job(spec)
         typer.echo(json.dumps({"job_id": summary["job_id"], **summary["final"],
                                "wall_time_s": round(summary["wall_time_s"], 2)}, indent=2))
