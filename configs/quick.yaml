@@ -1,19 +1,26 @@
 # The first sweep to run (README): every policy on the task that exists so far, two
-# networks, two seeds: 1 x 2 x 7 x 2 = 28 small jobs, <= 10 minutes on a 2-core machine.
-# N and T are scaled down from the paper's 100 robots / 10,000 steps to fit that budget.
+# networks, two seeds: 1 x 2 x 7 x 2 = 28 small jobs, a few minutes on a 2-core laptop.
+# Scaled down from the paper (100 robots, 5 humans, 10,000 steps, SPEC's learner) to fit
+# that budget; the warm-up t_W is scaled with T (SPEC/Table 2: 1750 of 10,000 steps).
 name: quick
 description: "Small end-to-end sweep: ball_balance, all seven policies, two networks"
 defaults:
   n_robots: 20
   n_humans: 2
-  steps: 1500
+  steps: 1000
   t_T: 5
   t_R: 5
   t_B: 5
   backend: cpu
   device: cpu
+  learner:
+    batch: 256          # SPEC: 512
+    pretrain_steps: 200 # SPEC: 1000
 grid:
   tasks: [ball_balance]
   networks: [always, mixed_scarce]
   policies: [random, fd, fe, ft, n_fd, n_asa, asa]
   seeds: [0, 1]
+overrides:
+  - match: {policy: [fd, n_fd, n_asa, asa]}
+    set: {policy_params: {t_W: 175}}
