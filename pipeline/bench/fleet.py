@@ -15,11 +15,12 @@ import numpy as np
 
 
 def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
-                     seed: int = 0) -> float:
-    """Robot-steps per second of the task's backend alone (random actions, auto-resets)."""
+                     seed: int = 0, threads: int = 1) -> float:
+    """Robot-steps per second of the task's backend alone (random actions, auto-resets),
+    on `threads` MuJoCo threads (1: as a job runs by default)."""
     from tasks import make_task
 
-    env = make_task(task, robots, seed=seed, backend=backend)
+    env = make_task(task, robots, seed=seed, backend=backend, nthread=threads)
     rng = np.random.default_rng(seed)
     env.reset(None)
     low, high = env.action_low, env.action_high
@@ -44,13 +45,13 @@ def run(task: str, robots: int, humans: int, steps: int, policy: str, network: s
                            "device": device, "out_dir": out, "progress": False})
     timing = summary["timing_s"]
     loop_s = sum(v for k, v in timing.items() if k != "setup")
-    physics = raw_physics_rate(task, robots, steps)
+    physics = raw_physics_rate(task, robots, steps, threads=summary["spec"]["threads"] or 1)
     result = {
         "task": task, "robots": robots, "humans": humans, "steps": steps,
         "policy": policy, "network": network,
         "job_robot_steps_per_s": robots * steps / loop_s,
         "raw_physics_robot_steps_per_s": physics,
-        "setup_s": timing.get("setup", 0.0),
+        "setup_s": summary["setup_s"],
         "share": {k: v / loop_s for k, v in timing.items() if k != "setup"},
         "ms_per_step": {k: 1e3 * v / steps for k, v in timing.items() if k != "setup"},
     }
@@ -71,5 +72,5 @@ def run(task: str, robots: int, humans: int, steps: int, policy: str, network: s
     console.print(f"full job: {result['job_robot_steps_per_s']:,.0f} robot-steps/s; "
                   f"raw physics: {physics:,.0f} robot-steps/s "
                   f"(ratio {physics / result['job_robot_steps_per_s']:.1f}x); "
-                  f"setup {result['setup_s']:.1f} s")
+                  f"setup (model, expert, demos, pretraining) {result['setup_s']:.1f} s")
     return result
