@@ -1,13 +1,15 @@
 """The CPU backend: N worlds of one MuJoCo model stepped in C on a thread pool.
 
-Two engines, same results bit for bit (tests/test_tasks.py checks it):
+Two engines (tests/test_tasks.py checks both against each other and "batch" against a
+plain MjData loop, bit for bit):
 - "batch" (default): `mujoco.batch.Batch`, which keeps each world's full integration state
   in one row of a (N, nstate) array and steps the rows on its own thread pool; controls
   and resets are written straight into the rows, so a step costs one C call.
-- "rollout": `mujoco.rollout.Rollout`, a persistent thread pool that rolls the full physics
-  state (warmstart included) forward; the state lives in a numpy array here and is copied
-  in and out of the call. Measured slower (docs/benchmarks.md, "Physics"), kept as the
-  reference engine.
+- "rollout": `mujoco.rollout.Rollout`, a persistent thread pool that rolls the
+  mjSTATE_FULLPHYSICS rows forward; the state lives in a numpy array here and is copied in
+  and out of every call. Those rows hold no solver warmstart (and rollout returns none), so
+  each call starts the constraint solver cold: it agrees with "batch" to solver tolerance,
+  not bit for bit. Measured slower (docs/benchmarks.md, "Physics"); kept as a reference.
 Neither loops over worlds in Python per substep; resets run only on the masked worlds.
 """
 

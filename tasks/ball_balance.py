@@ -45,7 +45,7 @@ class BallBalance(Task):
     def default_config(cls) -> dict[str, Any]:
         return {
             # Physics, tuned for speed at stability (docs/benchmarks.md, "Physics").
-            "timestep": 0.01,
+            "timestep": 0.005,
             "iterations": 4,
             "ls_iterations": 4,
             "solver": "Newton",
@@ -58,8 +58,11 @@ class BallBalance(Task):
             "ball_height_range": (1.0, 2.0),
             "ball_speed_scale_range": (0.0, 5.0),
             "ball_vertical_speed": -5.0,
-            # Success: return over a 500-step episode (max 500).
-            "success_return": 300.0,
+            # Success: return over a 500-step episode (at most 500). At 350 the expert
+            # succeeds in 99% of episodes, uniform random actions never (their best return
+            # in 500 episodes: 77), holding still (zero actions) in 27%
+            # (artifacts/experts/ball_balance.md).
+            "success_return": 350.0,
         }
 
     def build_model(self) -> mujoco.MjModel:

@@ -1,9 +1,12 @@
 """Demonstration data generated from the trained experts, cached under artifacts/cache/.
 
 - `expert_demonstrations(task)`: 5000 (state, expert action) pairs for the learner's
-  behaviour-cloning pretraining (SPEC section 5). 50 worlds run the expert for one full
-  episode each (violating worlds reset at once), and 5000 of the visited states are drawn
-  without replacement, so the pairs cover every phase of an episode.
+  behaviour-cloning pretraining (SPEC section 5), collected as an offline fleet run would
+  collect them: the expert drives a fresh fleet of `worlds` = 100 robots for 50 steps
+  (episodes that end reset at once) and every visited (state, action) pair is kept. For
+  ball_balance that is the first 0.5 s of 100 episodes: drops and catches, little steady
+  balancing. `worlds` is an option: 10 worlds x 500 steps cover whole episodes instead
+  (the BC policy then matches the expert almost exactly; artifacts/experts/*.md).
 - `noisy_transitions(task)`: 20,000 transitions (s, a, violation, s', done, success) of a
   noisy expert, a = clip(expert(s) + 0.25 * half_range * N(0, 1)), for the safety critic.
   violation: the constraint is broken in s'. done: the episode ended at s' by timeout,
@@ -28,7 +31,7 @@ import numpy as np
 DEMO_PAIRS = 5000
 NOISY_TRANSITIONS = 20_000
 NOISE = 0.25
-_DEMO_WORLDS = 50
+DEMO_WORLDS = 100  # the paper's fleet size
 _NOISY_WORLDS = 40
 # Demo envs draw from seed streams apart from evaluation's and the fleet's seeds.
 _DEMO_STREAM, _NOISY_STREAM = 71, 72
@@ -79,11 +82,12 @@ def _env_and_expert(task: str, n: int, seed: int, stream: int, expert_file: Path
 
 
 def generate_expert_demonstrations(task: str, n_pairs: int = DEMO_PAIRS, seed: int = 0,
-                                   expert_file: Path | None = None
+                                   expert_file: Path | None = None,
+                                   worlds: int = DEMO_WORLDS
                                    ) -> tuple[np.ndarray, np.ndarray]:
     """(obs (k, D) float32, act (k, A) float32) of the expert on its own states, no cache."""
-    env, expert, _ = _env_and_expert(task, _DEMO_WORLDS, seed, _DEMO_STREAM, expert_file)
-    steps = max(env.episode_length, -(-n_pairs // env.n))  # ceil, at least one episode
+    env, expert, _ = _env_and_expert(task, worlds, seed, _DEMO_STREAM, expert_file)
+    steps = -(-n_pairs // env.n)  # ceil
     obs_log = np.zeros((steps, env.n, env.obs_dim), dtype=np.float32)
     act_log = np.zeros((steps, env.n, env.act_dim), dtype=np.float32)
     obs = env.reset(None)
@@ -93,9 +97,8 @@ def generate_expert_demonstrations(task: str, n_pairs: int = DEMO_PAIRS, seed: i
         step = env.step(act)
         ended = step.done | step.violation
         obs = env.reset(ended) if ended.any() else step.obs
-    rng = np.random.default_rng(np.random.SeedSequence([seed, _DEMO_STREAM, 1]))
-    pick = np.sort(rng.choice(steps * env.n, size=n_pairs, replace=False))
-    return obs_log.reshape(-1, env.obs_dim)[pick], act_log.reshape(-1, env.act_dim)[pick]
+    return (obs_log.reshape(-1, env.obs_dim)[:n_pairs],
+            act_log.reshape(-1, env.act_dim)[:n_pairs])
 
 
 def generate_noisy_transitions(task: str, n: int = NOISY_TRANSITIONS, noise: float = NOISE,
@@ -131,18 +134,18 @@ def generate_noisy_transitions(task: str, n: int = NOISY_TRANSITIONS, noise: flo
 
 
 def expert_demonstrations(task: str, n_pairs: int = DEMO_PAIRS, seed: int = 0,
-                          expert_file: Path | None = None, cache: bool = True
-                          ) -> tuple[np.ndarray, np.ndarray]:
+                          expert_file: Path | None = None, cache: bool = True,
+                          worlds: int = DEMO_WORLDS) -> tuple[np.ndarray, np.ndarray]:
     """Cached `generate_expert_demonstrations`: (obs (k, D), act (k, A)) float32."""
     from tasks.experts.policy import expert_path
 
     path = Path(expert_file) if expert_file is not None else expert_path(task)
-    key = f"{task}-pairs-n{n_pairs}-s{seed}-{_expert_hash(path)}.npz"
+    key = f"{task}-pairs-n{n_pairs}-w{worlds}-s{seed}-{_expert_hash(path)}.npz"
     file = cache_dir() / key
     if cache and file.exists():
         with np.load(file) as z:
             return z["obs"], z["act"]
-    obs, act = generate_expert_demonstrations(task, n_pairs, seed, path)
+    obs, act = generate_expert_demonstrations(task, n_pairs, seed, path, worlds)
     if cache:
         _save_npz_atomic(file, {"obs": obs, "act": act})
     return obs, act

@@ -9,7 +9,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     @expert_app.command("train")
     def expert_train(
         task: str = typer.Argument(..., help="Task name, e.g. ball_balance."),
-        steps: int = typer.Option(30_000_000, "--steps", help="Total robot-steps of PPO."),
+        steps: int = typer.Option(20_000_000, "--steps", help="Total robot-steps of PPO."),
         envs: int = typer.Option(256, "--envs", help="Parallel worlds."),
         device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
         seed: int = typer.Option(0, "--seed"),

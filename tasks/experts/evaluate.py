@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 POLICIES = ("expert", "random", "pretrained")
+BASELINES = ("zero",)  # extra rows of the report: zero actions (hold the targets still)
 
 
 def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes: int,
@@ -100,6 +101,8 @@ def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
     results["pretrained"] = (run_episodes(task, pretrained, episodes, seed)
                              if pretrained is not None
                              else {"pending": "workers/learner.py has not landed"})
+    results["zero"] = run_episodes(task, lambda obs: np.zeros((obs.shape[0], expert.act_dim)),
+                                   episodes, seed)
     results["success_return"] = task_class(task).default_config().get("success_return")
     return results
 
@@ -107,7 +110,7 @@ def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
 def format_table(task: str, results: dict[str, Any]) -> str:
     lines = [f"{task}: success threshold on episode return {results['success_return']}",
              f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"]
-    for name in POLICIES:
+    for name in (*POLICIES, *(b for b in BASELINES if b in results)):
         row = results[name]
         if "pending" in row:
             lines.append(f"{name:<12}  pending ({row['pending']})")
@@ -164,28 +167,35 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "",
         f"PPO (`fleetpipe expert train {task} --steps {cfg.get('total_steps')} --envs "
         f"{cfg.get('n_envs')}`), seed {cfg.get('seed')}, device {cfg.get('device')}: "
-        f"{train.get('steps')} robot-steps in {train.get('wall_s', 0):.0f} s. Last log "
-        f"line (stochastic policy, last 500 episodes): mean return "
-        f"{last.get('mean_return', float('nan')):.1f}, violation rate "
-        f"{last.get('violation_rate', float('nan')):.3f}, success rate "
-        f"{last.get('success_rate', float('nan')):.3f}. Log: `{task}.train.jsonl`.",
+        f"{train.get('steps')} robot-steps in {train.get('wall_s', 0):.0f} s on the shared "
+        f"2-core machine. Last log line (stochastic policy, last 500 episodes): mean "
+        f"return {last.get('mean_return', float('nan')):.1f}, violation rate "
+        f"{last.get('violation_rate', float('nan')):.3f}. Log: `{task}.train.jsonl`.",
         "",
         "## Evaluation",
         "",
         f"`{command}` (code {payload['code_commit']}); {episodes} episodes per policy from "
         f"the same initial states; success = episode ends without violation with return > "
-        f"{results['success_return']}.",
+        f"{results['success_return']}. pretrained: `workers.learner.Learner` (SPEC section 5 "
+        f"defaults) after `pretrain` on the 5000 expert pairs of `tasks.demos`; zero: all "
+        f"actions 0 (a reference, not one of the three required rows).",
         "",
         "| policy | success rate | mean return | violation rate |",
         "| --- | --- | --- | --- |",
     ]
-    for name in POLICIES:
+    for name in (*POLICIES, *(b for b in BASELINES if b in results)):
         row = results[name]
         if "pending" in row:
             md.append(f"| {name} | pending | pending | pending |")
         else:
             md.append(f"| {name} | {row['success_rate']:.2f} | {row['mean_return']:.1f} | "
                       f"{row['violation_rate']:.2f} |")
+    expert_row, pre_row = results["expert"], results["pretrained"]
+    if "pending" not in pre_row and expert_row["mean_return"] > 0:
+        share = pre_row["mean_return"] / expert_row["mean_return"]
+        md += ["", f"The pretrained robot policy reaches {share:.0%} of the expert's mean "
+               f"return (success {pre_row['success_rate']:.2f} vs "
+               f"{expert_row['success_rate']:.2f})."]
     md.append("")
     _write_atomic(weights.with_suffix(".md"), "\n".join(md))
     return weights.with_suffix(".md")

@@ -31,13 +31,17 @@ class PPOConfig:
     epochs: int = 5
     minibatches: int = 4
     lr: float = 3e-4
-    gamma: float = 0.99
+    gamma: float = 0.995  # ~2 s horizon: catching a fast ball pays off seconds later
     gae_lambda: float = 0.95
     clip: float = 0.2
     vf_coef: float = 0.5
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
     reward_scale: float = 0.1  # keeps value targets O(1)
+    # Training-only shaping: minus this times the mean squared change of the (clipped)
+    # action between steps. Without it PPO settles on a bang-bang controller that shakes
+    # the tray and the ball (and loses task reward the policy cannot attribute to noise).
+    action_rate_penalty: float = 0.1
     init_log_std: float = -0.5
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     critic_hidden: list[int] = field(default_factory=lambda: [128, 128])
@@ -132,6 +136,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     log_file = open(log_path, "a") if log_path is not None else None
     obs = env.reset(None)
     obs_rms.update(obs)
+    prev_action = np.zeros((n, a))  # clipped action of the previous step (0 at a reset)
     episodes: list[tuple[float, bool, bool]] = []  # (return, violation, success)
     started = time.perf_counter()
     history: list[dict[str, Any]] = []
@@ -148,8 +153,10 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 logp_buf[t] = dist.log_prob(action).sum(-1)
                 val_buf[t] = agent.value(z)
             act_buf[t] = action
-            step = env.step(action.cpu().numpy())
-            reward = step.reward * cfg.reward_scale
+            applied = action.cpu().numpy().clip(env.action_low, env.action_high)
+            step = env.step(applied)
+            rate = ((applied - prev_action) ** 2).mean(1)
+            reward = (step.reward - cfg.action_rate_penalty * rate) * cfg.reward_scale
             truncated = step.done  # timeout or success, never a violation
             ended = step.done | step.violation
             if truncated.any():  # bootstrap the cut-off tail from the value estimate
@@ -162,6 +169,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
             for i in np.flatnonzero(ended):
                 episodes.append((float(env.episode_return[i]), bool(step.violation[i]),
                                  bool(step.success[i])))
+            prev_action = np.where(ended[:, None], 0.0, applied)
             obs = env.reset(ended) if ended.any() else step.obs
         obs_rms.update(obs_buf.reshape(-1, d))
 
