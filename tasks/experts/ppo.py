@@ -1,7 +1,9 @@
 """PPO for the expert supervisors (CleanRL's continuous PPO, on the batched task env).
 
 Clipped surrogate, GAE(lambda), separate value MLP, optional entropy bonus, running
-observation normalisation, state-independent Gaussian log-std, linear learning-rate decay.
+observation normalisation, state-independent Gaussian log-std, linear learning-rate decay,
+and a small training-only penalty on action changes (`action_rate_penalty`), which turned a
+bang-bang controller (return ~370, the tray shaking the ball) into a smooth one (~410).
 A violation ends an episode as terminal (value 0); a timeout bootstraps from the value of
 the last observation. The env never resets by itself (tasks/env.py): the trainer resets
 worlds that are done or violating after each step. The actor's mean with the final
