@@ -135,6 +135,8 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     rew_buf = torch.zeros((horizon, n), device=device)
     term_buf = torch.zeros((horizon, n), device=device)  # episode ended after this step
 
+    if log_path is not None:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
     log_file = open(log_path, "a") if log_path is not None else None
     obs = env.reset(None)
     obs_rms.update(obs)
