@@ -338,3 +338,16 @@ def test_paper_config_cells_match_the_reference_tables(tmp_path):
     assert comp[["paper_rohe", "paper_cumulative_success"]].notna().all().all()
     ratios = pd.read_csv(sweep / "tables" / "asa_vs_best_baseline.csv")
     assert len(ratios) == (1 + 5) * 4 * 2 and ratios["asa_ratio_paper"].notna().all()
+
+
+def test_per_policy_hyperparameter_overrides_stay_in_one_table(tmp_path):
+    # quick.yaml tunes t_W for some policies only: all policies must still share Table 3.
+    sweep = tmp_path / "sweep"
+    for policy in ("random", "fd", "asa"):
+        for seed in (0, 1):
+            overrides = {"policy": {"t_W": 175}} if policy != "random" else {}
+            write_job(sweep, make_spec("ball_balance", "always", policy, seed,
+                                       overrides=overrides))
+    aggregate_sweep(sweep, figures=False)
+    table = pd.read_csv(sweep / "tables" / "table3.csv")
+    assert sorted(table["policy"].unique()) == ["asa", "fd", "random"]
