@@ -22,5 +22,15 @@ grid:
   policies: [random, fd, fe, ft, n_fd, n_asa, asa]
   seeds: [0, 1]
 overrides:
-  - match: {policy: [fd, n_fd, n_asa, asa]}
-    set: {policy_params: {t_W: 175}}
+  # Thresholds scaled to our signals. The paper's (configs/policies/ball_balance.yaml) were
+  # tuned for Isaac Gym: on our ball_balance the pretrained ensemble's normalised
+  # uncertainty has quantiles 50/90/99% = 0.0002/0.0008/0.005 (max 0.05), so FD's 0.738 and
+  # ASA's 0.47 are never passed and only the untrained safety critic's ~0.5 risk moves the
+  # allocators. Here: u_thresh at the 90% quantile, risk counted only above 0.5, ASA's
+  # marginal-gain threshold scaled down with U (gains are sums of S x U over robots).
+  - match: {policy: [fd, n_fd]}
+    set: {policy_params: {t_W: 175, u_thresh: 0.0008, r_thresh: 0.5}}
+  - match: {policy: fe}
+    set: {policy_params: {u_thresh: 0.0008}}
+  - match: {policy: [n_asa, asa]}
+    set: {policy_params: {t_W: 175, u_thresh: 0.0008, r_thresh: 0.5, threshold: 0.01}}
