@@ -21,12 +21,12 @@ retrained expert never serves stale data. Writes are atomic (temp file + rename)
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from pipeline.atomic import write_atomic
 
 DEMO_PAIRS = 5000
 NOISY_TRANSITIONS = 20_000
@@ -60,15 +60,7 @@ def _expert_hash(path: Path) -> str:
 
 
 def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda f: np.savez(f, **arrays))
 
 
 def _env_and_expert(task: str, n: int, seed: int, stream: int, expert_file: Path | None):

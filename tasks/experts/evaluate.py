@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import subprocess
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from pipeline.atomic import write_text_atomic
 
 POLICIES = ("expert", "random", "pretrained")
 BASELINES = ("zero",)  # extra rows of the report: zero actions (hold the targets still)
@@ -120,17 +120,6 @@ def format_table(task: str, results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _git_commit() -> str:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -153,7 +142,7 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
         "code_commit": _git_commit(), "results": results, "train": train,
     }
-    _write_atomic(weights.with_suffix(".json"), json.dumps(payload, indent=2) + "\n")
+    write_text_atomic(weights.with_suffix(".json"), json.dumps(payload, indent=2) + "\n")
     cfg = train.get("config", {})
     last = (train.get("last") or [{}])[-1]
     md = [
@@ -197,5 +186,5 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
                f"return (success {pre_row['success_rate']:.2f} vs "
                f"{expert_row['success_rate']:.2f})."]
     md.append("")
-    _write_atomic(weights.with_suffix(".md"), "\n".join(md))
+    write_text_atomic(weights.with_suffix(".md"), "\n".join(md))
     return weights.with_suffix(".md")

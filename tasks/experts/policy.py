@@ -9,13 +9,14 @@ plain dicts of tensors and numbers, saved atomically and loaded with
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
+
+from pipeline.atomic import write_atomic
 
 FORMAT = "fleetpipe-expert/1"
 
@@ -83,16 +84,7 @@ class Expert(nn.Module):
 
 def save_expert(expert: Expert, path: os.PathLike, train_info: dict | None = None) -> None:
     """Write the expert's weight file atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(expert.to_file_dict(train_info), tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, lambda f: torch.save(expert.to_file_dict(train_info), f))
 
 
 def read_expert_file(path: os.PathLike) -> dict[str, Any]:
