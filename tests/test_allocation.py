@@ -494,3 +494,24 @@ def test_bench_allocation_prints_one_json_object(capsys):
     printed = json.loads(capsys.readouterr().out)
     assert printed == result and set(printed) == set(POLICIES)
     assert all(v >= 0 for v in printed.values())
+
+
+@pytest.mark.parametrize("name", ["asa", "n_asa"])
+def test_zero_gain_robots_get_no_human_even_at_threshold_zero(name):
+    from workers.allocation import StepSignals, make_policy
+    from workers.assignment import HumanAssignment
+
+    n, humans = 6, 3
+    params = {"u_thresh": 0.0, "r_thresh": 0.0, "t_W": 0, "threshold": 0.0, "alpha_S": 0.5,
+              "alpha_U": 1.0, "alpha_K": 10000.0}
+    if name == "asa":
+        params.update({"p_hat": "current", "p_hat_rate": 0.2})
+    policy = make_policy(name, params, n, humans, np.ones(n), np.random.default_rng(0), 10)
+    rng = np.random.default_rng(1)
+    signals = StepSignals(t=5, uncertainty=np.zeros(n), risk=np.zeros(n), goal_risk=None,
+                          violating=np.zeros(n, bool), states=rng.normal(size=(n, 4)),
+                          actions=rng.normal(size=(n, 2)), p_now=np.ones(n))
+    assignment = HumanAssignment(humans, n, 5, 5)
+    assignment.begin_step(np.zeros(n, bool))
+    policy.allocate(signals, assignment, lambda j: True)
+    assert assignment.end_step().attempts == 0

@@ -234,7 +234,7 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
         if acting.any():
             learner.add_transitions(obs[acting], actions[acting],
                                     new_violation[acting], result.obs[acting],
-                                    (result.done | new_violation)[acting],
+                                    result.done[acting],  # the learner ends on violations
                                     result.success[acting])
         violating = violating | result.violation
         reset_countdown[reset_countdown > 0] -= 1

@@ -181,7 +181,8 @@ class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
         picks: list[int] = []
         while len(picks) < max_len:
             best = greedy.best()
-            if best is None or best[1] < self.params.threshold:
+            # A pick that covers nothing costs effort for no gain, even at threshold <= 0.
+            if best is None or best[1] <= 0.0 or best[1] < self.params.threshold:
                 break
             picks.append(best[0])
             greedy.add(best[0], float(self.initial_p[best[0]]))
@@ -218,7 +219,8 @@ class AdaptiveSubmodular(_FacilityPolicy):
         rate = self.params.p_hat_rate
         while assignment.free_humans() > 0:
             best = greedy.best()
-            if best is None or best[1] < self.params.threshold:
+            # A pick that covers nothing costs effort for no gain, even at threshold <= 0.
+            if best is None or best[1] <= 0.0 or best[1] < self.params.threshold:
                 break
             j = best[0]
             ok = assignment.attempt(j, bool(connect(j)))
