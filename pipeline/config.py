@@ -376,12 +376,12 @@ def canonical_json(value: Any) -> str:
 
 def _policy_table(task: str) -> dict[str, Any] | None:
     """configs/policies/<task>.yaml ({policy: {hyperparameter: value}}), None if absent."""
-    path = POLICY_DIR / f"{task}.yaml"
-    if not path.is_file():
+    from workers.allocation import load_task_hyperparams
+
+    try:
+        return load_task_hyperparams(task, POLICY_DIR)
+    except FileNotFoundError:
         return None
-    with open(path) as f:
-        table = yaml.safe_load(f) or {}
-    return table if isinstance(table, dict) else None
 
 
 def job_id_for(task: str, network: str, policy: str, seed: int, settings: dict[str, Any],

@@ -61,20 +61,14 @@ def random_policy(task: str, seed: int) -> Callable[[np.ndarray], np.ndarray]:
     return lambda obs: rng.uniform(low, high, size=(obs.shape[0], low.shape[0]))
 
 
-def pretrained_policy(task: str, seed: int, device: str
-                      ) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The learner's ensemble mean after BC pretraining; None while workers/learner.py is
-    absent."""
-    try:
-        from workers.learner import Learner, LearnerConfig
-    except ImportError:
-        return None
+def pretrained_policy(task: str, seed: int, device: str) -> Callable[[np.ndarray], np.ndarray]:
+    """The learner's ensemble mean after BC pretraining on the expert demonstrations."""
     from tasks.base import task_class
     from tasks.demos import expert_demonstrations
+    from workers.learner import Learner, LearnerConfig
 
     t = task_class(task)()
-    cfg = (LearnerConfig.for_task(task) if hasattr(LearnerConfig, "for_task")
-           else LearnerConfig())
+    cfg = LearnerConfig.for_task(task)
     learner = Learner(t.obs_dim, t.act_dim, t.action_low, t.action_high, cfg,
                       device=device, seed=seed)
     learner.pretrain(*expert_demonstrations(task))
@@ -84,7 +78,7 @@ def pretrained_policy(task: str, seed: int, device: str
 def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
                  device: str = "auto") -> dict[str, Any]:
     """{expert, random, pretrained: {success_rate, mean_return, violation_rate}} plus
-    `success_return`; pretrained is {"pending": reason} when the learner is absent."""
+    `success_return`."""
     import torch
 
     from tasks.base import task_class
@@ -97,26 +91,25 @@ def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
         "expert": run_episodes(task, expert, episodes, seed),
         "random": run_episodes(task, random_policy(task, seed), episodes, seed),
     }
-    pretrained = pretrained_policy(task, seed, device)
-    results["pretrained"] = (run_episodes(task, pretrained, episodes, seed)
-                             if pretrained is not None
-                             else {"pending": "workers/learner.py has not landed"})
+    results["pretrained"] = run_episodes(task, pretrained_policy(task, seed, device),
+                                         episodes, seed)
     results["zero"] = run_episodes(task, lambda obs: np.zeros((obs.shape[0], expert.act_dim)),
                                    episodes, seed)
     results["success_return"] = task_class(task).default_config().get("success_return")
     return results
 
 
+def _rows(results: dict[str, Any]) -> list[tuple[str, dict[str, float]]]:
+    """(policy, its numbers) in report order: the three required rows, then baselines."""
+    return [(name, results[name]) for name in (*POLICIES, *(b for b in BASELINES
+                                                             if b in results))]
+
+
 def format_table(task: str, results: dict[str, Any]) -> str:
     lines = [f"{task}: success threshold on episode return {results['success_return']}",
              f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"]
-    for name in (*POLICIES, *(b for b in BASELINES if b in results)):
-        row = results[name]
-        if "pending" in row:
-            lines.append(f"{name:<12}  pending ({row['pending']})")
-        else:
-            lines.append(f"{name:<12}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
-                         f"{row['violation_rate']:>16.2f}")
+    lines += [f"{name:<12}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
+              f"{row['violation_rate']:>16.2f}" for name, row in _rows(results)]
     return "\n".join(lines)
 
 
@@ -172,15 +165,10 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "| policy | success rate | mean return | violation rate |",
         "| --- | --- | --- | --- |",
     ]
-    for name in (*POLICIES, *(b for b in BASELINES if b in results)):
-        row = results[name]
-        if "pending" in row:
-            md.append(f"| {name} | pending | pending | pending |")
-        else:
-            md.append(f"| {name} | {row['success_rate']:.2f} | {row['mean_return']:.1f} | "
-                      f"{row['violation_rate']:.2f} |")
+    md += [f"| {name} | {row['success_rate']:.2f} | {row['mean_return']:.1f} | "
+           f"{row['violation_rate']:.2f} |" for name, row in _rows(results)]
     expert_row, pre_row = results["expert"], results["pretrained"]
-    if "pending" not in pre_row and expert_row["mean_return"] > 0:
+    if expert_row["mean_return"] > 0:
         share = pre_row["mean_return"] / expert_row["mean_return"]
         md += ["", f"The pretrained robot policy reaches {share:.0%} of the expert's mean "
                f"return (success {pre_row['success_rate']:.2f} vs "
