@@ -384,6 +384,13 @@ def _policy_table(task: str) -> dict[str, Any] | None:
         return None
 
 
+def _policy_section(table: dict[str, Any] | None, policy: str) -> dict[str, Any] | None:
+    """What of a policy table a job's id covers: its policy's section and shared keys."""
+    if not table:
+        return None
+    return {k: v for k, v in table.items() if k == policy or k not in POLICIES}
+
+
 def job_id_for(task: str, network: str, policy: str, seed: int, settings: dict[str, Any],
                policy_section: Any = None) -> str:
     """`<task>-<network>-<policy>-s<seed>-<hash8>`, the hash over the canonical JSON of the
@@ -393,6 +400,27 @@ def job_id_for(task: str, network: str, policy: str, seed: int, settings: dict[s
                 "policy_file": policy_section}
     digest = hashlib.sha256(canonical_json(identity).encode()).hexdigest()[:8]
     return f"{task}-{network}-{policy}-s{seed}-{digest}"
+
+
+def job_id_of_spec(spec: dict[str, Any]) -> str:
+    """The id a sweep gives the job that `spec` (a `workers.run_job` spec, e.g. from
+    `fleetpipe job`) describes: its settings validated as a sweep's, hashed with the
+    policy's per-task section exactly as `expand` does, so one experiment has one id."""
+    overrides = spec.get("overrides") or {}
+    by_spec_key = {v: k for k, v in SPEC_OVERRIDE_KEYS.items()}
+    unknown = sorted(set(overrides) - set(by_spec_key))
+    if unknown:
+        raise ConfigError(f"overrides: unknown keys {unknown}; valid: {sorted(by_spec_key)}")
+    fields = {k: spec[k] for k in ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
+                                   "backend", "device") if spec.get(k) is not None}
+    fields.update({by_spec_key[k]: v for k, v in overrides.items()})
+    try:
+        settings = JobSettings(**fields).model_dump()
+    except ValidationError as e:
+        raise ConfigError(str(e)) from None
+    task, policy = spec["task"], spec["policy"]
+    section = _policy_section(_policy_table(task), policy)
+    return job_id_for(task, spec["network"], policy, int(spec["seed"]), settings, section)
 
 
 def _merge(base: dict[str, Any], patch: dict[str, Any]) -> dict[str, Any]:
@@ -505,8 +533,7 @@ def expand(loaded: LoadedConfig | SweepConfig, stage: str | None = None) -> list
                             if key not in learner_checked:
                                 _check_learner(settings, source, where)
                                 learner_checked.add(key)
-                        section = ({k: v for k, v in table.items()
-                                    if k == policy or k not in POLICIES} if table else None)
+                        section = _policy_section(table, policy)
                         job_id = job_id_for(task, network, policy, seed, settings, section)
                         job = jobs.get(job_id) or Job(job_id, task, network, policy, seed,
                                                       settings)

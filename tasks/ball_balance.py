@@ -56,7 +56,7 @@ class BallBalance(Task):
             # Reset distribution (Isaac Gym's).
             "ball_radius_range": (0.001, 0.5),
             "ball_height_range": (1.0, 2.0),
-            "ball_speed_scale_range": (0.0, 5.0),
+            "ball_speed_range": (0.0, 5.0),  # m/s at the rim
             "ball_vertical_speed": -5.0,
             # Success: return over a 500-step episode (at most 500). At 350 the expert
             # succeeds in 99% of episodes, uniform random actions never (their best return
@@ -98,13 +98,16 @@ class BallBalance(Task):
     # --- batched task functions ------------------------------------------------------------
     def sample_reset(self, rng: np.random.Generator, k: int) -> ResetState:
         """Robot at rest in its default pose (targets 0); ball dropped above the tray:
-        horizontal distance U(0.001, 0.5) at a uniform angle, height U(1, 2), horizontal
-        velocity toward the centre of distance * U(0, 5), vertical velocity -5 m/s."""
+        horizontal distance d ~ U(0.001, 0.5) m at a uniform angle, height U(1, 2) m,
+        horizontal speed toward the centre (d - 0.001) / (0.5 - 0.001) * U(0, 5) m/s (Isaac
+        Gym scales the speed by the distance normalised to [0, 1], so a ball dropped at the
+        rim comes in at up to 5 m/s), vertical velocity -5 m/s."""
         c = self.config
         radius = rng.uniform(*c["ball_radius_range"], size=k)
         angle = rng.uniform(0.0, 2 * np.pi, size=k)
         height = rng.uniform(*c["ball_height_range"], size=k)
-        speed = radius * rng.uniform(*c["ball_speed_scale_range"], size=k)
+        low, high = c["ball_radius_range"]
+        speed = (radius - low) / (high - low) * rng.uniform(*c["ball_speed_range"], size=k)
         direction = np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
         qpos = np.tile(self.qpos0, (k, 1))

@@ -63,22 +63,26 @@ def _save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
     write_atomic(path, lambda f: np.savez(f, **arrays))
 
 
-def _env_and_expert(task: str, n: int, seed: int, stream: int, expert_file: Path | None):
+def _env_and_expert(task: str, n: int, seed: int, stream: int, expert_file: Path | None,
+                    task_config: dict | None = None):
     from tasks.base import make_task
     from tasks.experts.policy import expert_path, load_expert
 
     path = Path(expert_file) if expert_file is not None else expert_path(task)
     expert = load_expert(task, device="cpu", path=path)
     env_seed = int(np.random.SeedSequence([seed, stream]).generate_state(1)[0])
-    return make_task(task, n, seed=env_seed), expert, path
+    return make_task(task, n, seed=env_seed, config=task_config), expert, path
 
 
 def generate_expert_demonstrations(task: str, n_pairs: int = DEMO_PAIRS, seed: int = 0,
                                    expert_file: Path | None = None,
-                                   worlds: int = DEMO_WORLDS
+                                   worlds: int = DEMO_WORLDS,
+                                   task_config: dict | None = None
                                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(obs (k, D) float32, act (k, A) float32) of the expert on its own states, no cache."""
-    env, expert, _ = _env_and_expert(task, worlds, seed, _DEMO_STREAM, expert_file)
+    """(obs (k, D) float32, act (k, A) float32) of the expert on its own states, no cache.
+    task_config: overrides of the task's config for the demo envs (the BC study's designs)."""
+    env, expert, _ = _env_and_expert(task, worlds, seed, _DEMO_STREAM, expert_file,
+                                     task_config)
     steps = -(-n_pairs // env.n)  # ceil
     obs_log = np.zeros((steps, env.n, env.obs_dim), dtype=np.float32)
     act_log = np.zeros((steps, env.n, env.act_dim), dtype=np.float32)

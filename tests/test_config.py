@@ -292,3 +292,23 @@ def test_policy_file_change_changes_the_ids_of_that_policy(tmp_path: Path,
     now = {j.policy: j.job_id for j in expand(parse_config(BASE)) if j.network == "always"
            and j.seed == 0}
     assert now["random"] == base["random"] and now["asa"] != base["asa"]
+
+
+@pytest.mark.parametrize("name", ["quick", "ablations", "paper"])
+def test_a_jobs_spec_hashes_back_to_its_sweep_id(name, tmp_path):
+    # `fleetpipe job` names a job with job_id_of_spec: it must be the sweep's id.
+    jobs = expand(load_config(name))
+    for job in jobs:
+        assert cfg.job_id_of_spec(job.spec(tmp_path)) == job.job_id
+
+
+def test_job_id_of_spec_changes_with_what_defines_the_experiment(tmp_path):
+    job = expand(load_config("quick"))[0]
+    spec = job.spec(tmp_path)
+    other = dict(spec, overrides={**spec["overrides"], "learner": {"batch": 128}})
+    assert cfg.job_id_of_spec(other) != job.job_id
+    assert cfg.job_id_of_spec(dict(spec, out_dir="/elsewhere", threads=4)) == job.job_id
+    with pytest.raises(ConfigError, match="unknown keys"):
+        cfg.job_id_of_spec(dict(spec, overrides={"learnr": {}}))
+    with pytest.raises(ConfigError, match="n_robots"):
+        cfg.job_id_of_spec(dict(spec, n_robots=0))

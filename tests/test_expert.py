@@ -156,3 +156,34 @@ def test_cli_registers_expert_commands():
 
     out = CliRunner().invoke(app, ["expert", "--help"]).output
     assert "train" in out and "eval" in out
+
+
+def test_demo_task_config_changes_only_the_demo_envs(tiny_expert_file):
+    # Vertical drops: the first observation's horizontal ball velocity is exactly zero.
+    obs, _ = generate_expert_demonstrations("ball_balance", 40, seed=0,
+                                            expert_file=tiny_expert_file, worlds=40,
+                                            task_config={"ball_speed_range": (0.0, 0.0)})
+    np.testing.assert_array_equal(obs[:, 9:11], 0.0)
+    thrown, _ = generate_expert_demonstrations("ball_balance", 40, seed=0,
+                                               expert_file=tiny_expert_file, worlds=40)
+    assert np.abs(thrown[:, 9:11]).max() > 0.5
+
+
+def test_bc_study_rows_follow_the_designs(tiny_expert_file, monkeypatch):
+    from tasks.experts import bc_study
+
+    designs = (bc_study.Design("a", "two steps", pairs=60, worlds=20,
+                               learner={"pretrain_steps": 2, "batch": 16}),
+               bc_study.Design("b", "vertical", pairs=60, worlds=20,
+                               demo_task_config={"ball_speed_range": (0.0, 0.0)},
+                               learner={"pretrain_steps": 2, "batch": 16}))
+    monkeypatch.setattr(bc_study, "designs_for", lambda task: designs)
+    result = bc_study.run_study("ball_balance", episodes=4, seeds=(0, 1),
+                                expert_file=tiny_expert_file)
+    assert [r["design"] for r in result["rows"]] == ["a", "b"]
+    for row in result["rows"]:
+        assert len(row["per_seed"]) == 2
+        for key, value in row["mean"].items():
+            assert value == pytest.approx(np.mean([s[key] for s in row["per_seed"]]))
+    table = bc_study.format_study(result)
+    assert table.count("\n| BC: ") == 2 and "| expert |" in table

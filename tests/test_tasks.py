@@ -108,8 +108,10 @@ def test_reset_distribution(task):
     assert abs(ball[:, 2].mean() - 1.5) < 0.01
     np.testing.assert_array_equal(vel[:, 2], -5.0)
     speed = np.hypot(vel[:, 0], vel[:, 1])
-    scale = speed / radius
+    # Isaac Gym's speed: U(0, 5) m/s times the distance normalised to [0, 1].
+    scale = speed / ((radius - 0.001) / 0.499)
     assert scale.min() >= 0 and scale.max() <= 5 and abs(scale.mean() - 2.5) < 0.05
+    assert speed.max() > 4.5  # a rim drop comes in fast, not at distance * 5 (<= 2.5)
     # Horizontal velocity points at the centre.
     inward = -(ball[:, 0] * vel[:, 0] + ball[:, 1] * vel[:, 1]) / radius
     np.testing.assert_allclose(inward, speed, rtol=1e-9, atol=1e-12)

@@ -16,8 +16,6 @@ Per step t (SPEC section 2):
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import platform
 import subprocess
@@ -86,13 +84,10 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
     return resolved
 
 
-def job_id_of(spec: dict[str, Any]) -> str:
-    """A stable id from the fields that define the experiment (not where it is written)."""
-    keys = ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
-            "t_R", "t_B", "backend", "overrides")
-    canon = json.dumps({k: spec.get(k) for k in keys}, sort_keys=True, default=str)
-    digest = hashlib.sha256(canon.encode()).hexdigest()[:8]
-    return f"{spec['task']}-{spec['network']}-{spec['policy']}-s{spec['seed']}-{digest}"
+def job_label(spec: dict[str, Any]) -> str:
+    """`<task>-<network>-<policy>-s<seed>`: the name of a job run without an id. Sweeps and
+    `fleetpipe job` pass the hashed id of `pipeline.config.job_id_for` instead."""
+    return f"{spec['task']}-{spec['network']}-{spec['policy']}-s{spec['seed']}"
 
 
 def job_seeds(seed: int) -> dict[str, int]:
@@ -287,7 +282,7 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
 
     started = time.perf_counter()
     spec = resolve_spec(spec)
-    spec.setdefault("job_id", job_id_of(spec))
+    spec.setdefault("job_id", job_label(spec))
     out_dir = Path(spec["out_dir"])
     out_dir.mkdir(parents=True, exist_ok=True)
     overrides = spec["overrides"] or {}

@@ -13,6 +13,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         envs: int = typer.Option(256, "--envs", help="Parallel worlds."),
         device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
         seed: int = typer.Option(0, "--seed"),
+        threads: int = typer.Option(None, "--threads", help="MuJoCo threads (default: all "
+                                    "cores)."),
         out: str = typer.Option(None, "--out", help="Weights file (default "
                                 "artifacts/experts/TASK.pt)."),
         log: str = typer.Option(None, "--log", help="JSON-lines training log (default "
@@ -33,7 +35,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             device = "cuda" if torch.cuda.is_available() else "cpu"
         out_path = Path(out) if out else expert_path(task)
         log_path = Path(log) if log else out_path.with_suffix(".train.jsonl")
-        cfg = PPOConfig(total_steps=steps, n_envs=envs, seed=seed, device=device)
+        cfg = PPOConfig(total_steps=steps, n_envs=envs, seed=seed, device=device,
+                        physics_threads=threads)
         summary = train_ppo(task, cfg, out_path, log_path)
         typer.echo(json.dumps({"weights": str(out_path), **summary["last"][-1]}))
 
@@ -61,3 +64,28 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                                             "pretrained")}))
         else:
             typer.echo(format_table(task, results))
+
+    @expert_app.command("study")
+    def expert_study(
+        task: str = typer.Argument(..., help="Task name, e.g. ball_balance."),
+        episodes: int = typer.Option(200, "--episodes", help="Episodes per row."),
+        seeds: int = typer.Option(2, "--seeds", help="Learner seeds per design."),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
+        report: bool = typer.Option(False, "--report", help="Also write "
+                                    "artifacts/experts/TASK.bc_study.md and .json."),
+    ) -> None:
+        """Behaviour cloning against the expert under several demonstration designs and
+        learner settings: how close the pretrained robot policy gets to its supervisor."""
+        import json
+
+        from tasks.base import task_class
+        from tasks.experts.bc_study import format_study, run_study, write_study
+        from tasks.experts.policy import expert_path
+
+        task_class(task)
+        if episodes < 1 or seeds < 1:
+            raise typer.BadParameter("--episodes and --seeds must be >= 1")
+        result = run_study(task, episodes=episodes, seeds=tuple(range(seeds)))
+        if report:
+            write_study(result, expert_path(task).with_suffix(".bc_study.md"))
+        typer.echo(json.dumps(result) if json_out else format_study(result))

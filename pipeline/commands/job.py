@@ -40,10 +40,12 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
             "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
         }
+        from pipeline.config import job_id_of_spec
         from workers.fleet import resolve_spec
 
         try:
             resolve_spec(spec)
+            spec["job_id"] = job_id_of_spec(spec)  # the id a sweep gives this job
         except ValueError as e:  # bad input: say so before any work, no traceback
             typer.echo(f"error: {e}", err=True)
             raise typer.Exit(2) from None

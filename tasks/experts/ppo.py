@@ -51,6 +51,7 @@ class PPOConfig:
     seed: int = 0
     device: str = "cpu"
     torch_threads: int = 1  # physics takes the cores; the nets are small
+    physics_threads: int | None = None  # MuJoCo threads; None: all cores
     log_every: int = 10  # iterations
     checkpoint_every: int = 50  # iterations
 
@@ -109,7 +110,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     torch.set_num_threads(cfg.torch_threads)
     device = torch.device(cfg.device)
     task = task_class(task_name)(task_config)
-    env = TaskEnv(task, n=cfg.n_envs, seed=cfg.seed)
+    env = TaskEnv(task, n=cfg.n_envs, seed=cfg.seed, nthread=cfg.physics_threads)
     n, d, a, horizon = cfg.n_envs, env.obs_dim, env.act_dim, cfg.horizon
     agent = ActorCritic(d, a, cfg).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=1e-5)
