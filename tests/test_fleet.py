@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 
 import numpy as np
 import pandas as pd
@@ -181,7 +182,13 @@ def test_short_job_twice_identical_parquet(tmp_path):
             "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
                                       "pretrain_steps": 50}}}
     a = run_job({**spec, "out_dir": str(tmp_path / "a")})
-    b = run_job({**spec, "out_dir": str(tmp_path / "b")})
+    # The second run also records the signals: watching them must not change the job.
+    b = run_job({**spec, "out_dir": str(tmp_path / "b"), "signals": True})
+    signals = json.loads((tmp_path / "b" / "signals.json").read_text())
+    assert set(signals["signals"]) == {"uncertainty", "risk"}  # asa: no goal critic
+    assert 0 < signals["signals"]["risk"]["count"] <= 20 * 200
+    assert set(signals["thresholds"]) == {"u_thresh", "r_thresh"}
+    assert not (tmp_path / "a" / "signals.json").exists()
     fa, fb = tmp_path / "a" / "timeseries.parquet", tmp_path / "b" / "timeseries.parquet"
     pd.testing.assert_frame_equal(pd.read_parquet(fa), pd.read_parquet(fb))
     assert _sha(fa) == _sha(fb)

@@ -45,6 +45,7 @@ JOB_DEFAULTS: dict[str, Any] = {
     "data_dir": None,
     "overrides": {},
     "progress": None,  # None = a progress bar only on a terminal
+    "signals": False,  # also write signals.json: quantiles of u, r, g (workers/signal_log.py)
 }
 REQUIRED = ("task", "network", "policy", "seed", "out_dir")
 
@@ -306,6 +307,10 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     policy = make_policy(spec["policy"], hyper, n_robots=n, n_humans=n_humans,
                          initial_p=network.initial_p, rng=np.random.default_rng(policy_seed),
                          total_steps=steps)
+    if spec["signals"]:
+        from workers.signal_log import SignalRecorder
+
+        policy = SignalRecorder(policy, steps, n)
     uses_goal = spec["policy"] == "ft"
     learner = Learner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
                       LearnerConfig.for_task(spec["task"], **overrides.get("learner", {})),
@@ -342,5 +347,7 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
         "wall_time_s": wall,
         "timing_s": timer.totals,
     }
+    if spec["signals"]:
+        write_json_atomic(policy.summary(hyper), out_dir / "signals.json")
     write_json_atomic(summary, out_dir / "summary.json")
     return summary

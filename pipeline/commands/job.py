@@ -26,6 +26,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         backend: str = typer.Option("cpu", "--backend", help="Physics backend: cpu | gpu."),
         data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
         overrides: str = typer.Option("{}", "--overrides", help="JSON object of overrides."),
+        signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "
+                                     "and print the quantiles of the robots' u, r (and g) "
+                                     "next to the job's thresholds."),
     ) -> None:
         """Run one (task, network, policy, seed) job and print its final metrics."""
         from workers.fleet import run_job
@@ -39,6 +42,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             "out_dir": str(out), "n_robots": robots, "n_humans": humans, "steps": steps,
             "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
             "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
+            "signals": signals,
         }
         from pipeline.config import job_id_of_spec
         from workers.fleet import resolve_spec
@@ -52,3 +56,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         summary = run_job(spec)
         typer.echo(json.dumps({"job_id": summary["job_id"], **summary["final"],
                                "wall_time_s": round(summary["wall_time_s"], 2)}, indent=2))
+        if signals:
+            from workers.signal_log import format_summary
+
+            typer.echo(format_summary(json.loads((out / "signals.json").read_text())))

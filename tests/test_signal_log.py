@@ -1,0 +1,62 @@
+"""The signal recorder: what the allocators saw, exactly, and nothing changed by watching."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workers.allocation import StepSignals
+from workers.signal_log import SignalRecorder, format_summary
+
+
+class _Counting:
+    def __init__(self) -> None:
+        self.calls = []
+
+    def allocate(self, signals, assignment, connect) -> None:
+        self.calls.append((signals.t, assignment, connect))
+
+
+def _signals(t, u, r, violating, g=None):
+    n = len(u)
+    return StepSignals(t=t, uncertainty=np.asarray(u, float), risk=np.asarray(r, float),
+                       goal_risk=None if g is None else np.asarray(g, float),
+                       violating=np.asarray(violating, bool), states=np.zeros((n, 2)),
+                       actions=np.zeros((n, 1)), p_now=np.ones(n))
+
+
+def test_quantiles_and_threshold_shares_over_non_violating_robot_steps():
+    rng = np.random.default_rng(0)
+    steps, n = 50, 8
+    inner = _Counting()
+    rec = SignalRecorder(inner, steps, n)
+    u, r = rng.random((steps, n)), rng.random((steps, n))
+    violating = rng.random((steps, n)) < 0.2
+    for t in range(steps):
+        rec.allocate(_signals(t, u[t], r[t], violating[t]), "A", "C")
+    assert [c[0] for c in inner.calls] == list(range(steps))
+    assert all(c[1:] == ("A", "C") for c in inner.calls)  # delegated as given
+    out = rec.summary({"u_thresh": 0.3, "r_thresh": 0.9, "t_W": 5})
+    ok = ~violating
+    expected_u = u[ok].astype(np.float32).astype(np.float64)
+    assert out["signals"]["uncertainty"]["count"] == ok.sum()
+    assert out["signals"]["uncertainty"]["q90"] == pytest.approx(np.quantile(expected_u, 0.9))
+    assert out["signals"]["risk"]["max"] == pytest.approx(r[ok].max(), rel=1e-6)
+    assert "goal_risk" not in out["signals"]
+    assert out["thresholds"]["u_thresh"]["share_above"] == pytest.approx(
+        (u[ok].astype(np.float32) > 0.3).mean())
+    assert out["thresholds"]["r_thresh"]["share_above"] == pytest.approx(
+        (r[ok].astype(np.float32) > 0.9).mean())
+    assert set(out["thresholds"]) == {"u_thresh", "r_thresh"}
+    text = format_summary(out)
+    assert "uncertainty" in text and "u_thresh = 0.3" in text
+
+
+def test_goal_risk_is_recorded_when_given_and_short_jobs_are_cut():
+    rec = SignalRecorder(_Counting(), steps=10, n_robots=3)
+    rec.allocate(_signals(0, [0.1, 0.2, 0.3], [0, 0, 0], [False, True, False],
+                          g=[0.5, 0.6, 0.7]), None, None)
+    out = rec.summary()
+    assert out["signals"]["goal_risk"]["count"] == 2
+    assert out["signals"]["goal_risk"]["max"] == pytest.approx(0.7)
+    assert out["thresholds"] == {}

@@ -1,0 +1,80 @@
+"""What the allocators see over a job: the distribution of the robots' signals.
+
+The paper's thresholds (configs/policies/<task>.yaml, Table 2) were tuned on Isaac Gym's
+signals; ours have other scales. `SignalRecorder` wraps a job's allocation policy, keeps the
+uncertainty u, risk r and (FT) goal risk g of every non-violating robot at every step, and
+`summary` reports their quantiles next to the share of robot-steps above each of the job's
+thresholds, so that thresholds can be set from measured quantiles (`fleetpipe job
+--signals`). Violating robots are left out: every policy ranks them by the violation flag,
+not by their signals.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from workers.allocation.signals import StepSignals
+
+QUANTILES = (0.5, 0.9, 0.99)
+# Hyperparameter -> the signal it thresholds (SPEC section 3). FT's `thresh` acts on a
+# combined z-score, not on one signal, so it is not listed.
+THRESHOLD_SIGNALS = {"u_thresh": "uncertainty", "r_thresh": "risk"}
+
+
+class SignalRecorder:
+    """An allocation policy that records the signals, then lets `policy` allocate.
+
+    Memory: three float32 arrays of (steps, n_robots), 12 bytes per robot-step.
+    """
+
+    def __init__(self, policy: Any, steps: int, n_robots: int) -> None:
+        self.policy = policy
+        shape = (steps, n_robots)
+        self.values = {name: np.full(shape, np.nan, dtype=np.float32)
+                       for name in ("uncertainty", "risk", "goal_risk")}
+        self.steps_seen = 0
+
+    def allocate(self, signals: StepSignals, assignment: Any, connect: Any) -> None:
+        ok = ~np.asarray(signals.violating, dtype=bool)
+        t = signals.t
+        for name in self.values:
+            value = getattr(signals, name)
+            if value is not None:
+                self.values[name][t, ok] = np.asarray(value, dtype=np.float32)[ok]
+        self.steps_seen = max(self.steps_seen, t + 1)
+        self.policy.allocate(signals, assignment, connect)
+
+    def summary(self, hyperparams: dict[str, Any] | None = None) -> dict[str, Any]:
+        """{signal: {count, mean, q50, q90, q99, max}} for the signals that were given, and
+        {threshold name: {value, signal, share_above}} for the job's thresholds."""
+        out: dict[str, Any] = {"signals": {}, "thresholds": {}}
+        for name, array in self.values.items():
+            v = array[:self.steps_seen].ravel()
+            v = v[~np.isnan(v)].astype(np.float64)
+            if v.size == 0:
+                continue
+            stats = {"count": int(v.size), "mean": float(v.mean()), "max": float(v.max())}
+            stats.update({f"q{round(q * 100)}": float(np.quantile(v, q)) for q in QUANTILES})
+            out["signals"][name] = stats
+        for key, signal in THRESHOLD_SIGNALS.items():
+            if hyperparams and key in hyperparams and signal in out["signals"]:
+                v = self.values[signal][:self.steps_seen].ravel()
+                v = v[~np.isnan(v)]
+                value = float(hyperparams[key])
+                out["thresholds"][key] = {"value": value, "signal": signal,
+                                          "share_above": float((v > value).mean())}
+        return out
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A small text table of `SignalRecorder.summary`."""
+    lines = [f"{'signal':<12}{'q50':>10}{'q90':>10}{'q99':>10}{'max':>10}{'mean':>10}"]
+    for name, s in summary["signals"].items():
+        lines.append(f"{name:<12}{s['q50']:>10.4g}{s['q90']:>10.4g}{s['q99']:>10.4g}"
+                     f"{s['max']:>10.4g}{s['mean']:>10.4g}")
+    for key, th in summary["thresholds"].items():
+        lines.append(f"{key} = {th['value']:g}: {th['share_above']:.2%} of robot-steps have "
+                     f"{th['signal']} above it")
+    return "\n".join(lines)
