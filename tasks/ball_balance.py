@@ -59,9 +59,8 @@ class BallBalance(Task):
             "ball_speed_range": (0.0, 5.0),  # m/s at the rim
             "ball_vertical_speed": -5.0,
             # Success: return over a 500-step episode (at most 500). At 350 the expert
-            # succeeds in 99% of episodes, uniform random actions never (their best return
-            # in 500 episodes: 77), holding still (zero actions) in 27%
-            # (artifacts/experts/ball_balance.md).
+            # succeeds in 95% of episodes, uniform random actions never, holding still (zero
+            # actions) in 7% (artifacts/experts/ball_balance.md).
             "success_return": 350.0,
         }
 

@@ -173,6 +173,15 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         md += ["", f"The pretrained robot policy reaches {share:.0%} of the expert's mean "
                f"return (success {pre_row['success_rate']:.2f} vs "
                f"{expert_row['success_rate']:.2f})."]
+    study = weights.with_suffix(".bc_study.json")
+    if study.exists():  # `fleetpipe expert study TASK --report`
+        rows = json.loads(study.read_text())
+        rates = [r["mean"]["success_rate"] for r in rows["rows"]]
+        md += ["", f"How close behaviour cloning gets under other demonstration designs and "
+               f"learner settings: `{study.with_suffix('.md').name}` (`fleetpipe expert "
+               f"study {task} --report`): over {len(rates)} designs the pretrained success "
+               f"rate spans {min(rates):.2f} to {max(rates):.2f}, the expert's is "
+               f"{rows['expert']['success_rate']:.2f}."]
     md.append("")
     write_text_atomic(weights.with_suffix(".md"), "\n".join(md))
     return weights.with_suffix(".md")
