@@ -23,14 +23,16 @@ grid:
   seeds: [0, 1]
 overrides:
   # Thresholds scaled to our signals. The paper's (configs/policies/ball_balance.yaml) were
-  # tuned for Isaac Gym: on our ball_balance the pretrained ensemble's normalised
-  # uncertainty has quantiles 50/90/99% = 0.0002/0.0008/0.005 (max 0.05), so FD's 0.738 and
-  # ASA's 0.47 are never passed and only the untrained safety critic's ~0.5 risk moves the
-  # allocators. Here: u_thresh at the 90% quantile, risk counted only above 0.5, ASA's
+  # tuned for Isaac Gym. Measured on this sweep's jobs (`fleetpipe job --task ball_balance
+  # --network always --policy fd --robots 20 --humans 2 --steps 1000 --overrides
+  # '{"learner": {"batch": 256, "pretrain_steps": 200}}' --out DIR --signals`): the
+  # ensemble's normalised uncertainty has quantiles 50/90/99% = 0.0001/0.0003/0.0024 (max
+  # 0.06) and the safety critic's risk 0.24/0.50/0.52, so FD's u_thresh 0.738 and ASA's 0.47
+  # are never passed. Here: u_thresh at the 90% quantile, risk counted only above 0.5, ASA's
   # marginal-gain threshold scaled down with U (gains are sums of S x U over robots).
   - match: {policy: [fd, n_fd]}
-    set: {policy_params: {t_W: 175, u_thresh: 0.0008, r_thresh: 0.5}}
+    set: {policy_params: {t_W: 175, u_thresh: 0.0003, r_thresh: 0.5}}
   - match: {policy: fe}
-    set: {policy_params: {u_thresh: 0.0008}}
+    set: {policy_params: {u_thresh: 0.0003}}
   - match: {policy: [n_asa, asa]}
-    set: {policy_params: {t_W: 175, u_thresh: 0.0008, r_thresh: 0.5, threshold: 0.01}}
+    set: {policy_params: {t_W: 175, u_thresh: 0.0003, r_thresh: 0.5, threshold: 0.01}}
