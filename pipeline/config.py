@@ -18,6 +18,14 @@ stages:                        # ablations: each stage varies one axis over the 
   n_human: [1, 5, 10, 25, 50]
 ```
 
+`extends: paper` (a file beside this one, with or without `.yaml`, else a name in configs/)
+starts from another sweep file: its `defaults` and `grid` merge key by key with this file's;
+its `overrides` come first and this file's are appended (applied later, so they win; a base
+override cannot be removed, only overridden); every other key (`stages`,
+`skip_ft_without_goals`) is replaced whole; the name and description are never inherited.
+Mind that an override always beats `defaults`: a base's override still applies when this
+file changes a default it touches. The merged mapping is validated as one file.
+
 A job's settings are the defaults, then every matching override (dict-valued settings
 `learner`, `network_options`, `policy_params`, `fault` merge key by key, the rest replace),
 then the stage value. Per-task policy hyperparameters live in configs/policies/<task>.yaml
@@ -139,10 +147,10 @@ class JobSettings(Strict):
     """One job's parameters (SPEC section 1 defaults). Times are in fleet steps."""
 
     n_robots: PositiveInt = 100
-    n_humans: PositiveInt = 5
+    n_humans: NonNegativeInt = 5  # 0: no humans (the fleet never trains)
     steps: PositiveInt = 10_000
-    t_T: PositiveInt = 5
-    t_R: PositiveInt = 5
+    t_T: NonNegativeInt = 5
+    t_R: NonNegativeInt = 5
     t_B: NonNegativeInt = 5
     backend: Literal["cpu", "gpu"] = "cpu"
     device: Annotated[str, AfterValidator(_device)] = "cpu"
@@ -325,10 +333,63 @@ def format_validation_error(err: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
-def parse_config(raw: Any, source: str = "<config>", name: str | None = None) -> LoadedConfig:
-    """Validate a parsed YAML mapping and resolve every job (all cross-field checks)."""
+def _read_yaml(path: Path) -> Any:
+    try:
+        with open(path) as f:
+            return yaml.load(f, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+
+
+def _extended(raw: dict[str, Any], source: str, base_dir: Path,
+              seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """`raw` with its `extends: BASE` resolved: BASE's mapping (itself resolved), then this
+    file's keys on top. `overrides` are appended after BASE's (so this file's win), and
+    `defaults` and `grid` merge key by key; every other key replaces BASE's."""
+    if "extends" not in raw:
+        return raw
+    target = raw["extends"]
+    if not isinstance(target, str) or not target:
+        raise ConfigError(f"{source}: extends: expected the name or path of a sweep config, "
+                          f"got {target!r}")
+    # Beside the extending file first, then a name in configs/; never the working directory.
+    candidates = [base_dir / target, base_dir / f"{target}.yaml", CONFIGS / target,
+                  CONFIGS / f"{target}.yaml"]
+    found = [c for c in candidates if c.is_file()]
+    if not found:
+        known = ", ".join(sorted(p.stem for p in CONFIGS.glob("*.yaml")))
+        raise ConfigError(f"{source}: extends: sweep config {target!r} not found beside the "
+                          f"file ({base_dir}) or in configs/ (which has: {known})")
+    path = found[0].resolve()
+    if path in seen:
+        chain = " -> ".join(str(p) for p in (*seen, path))
+        raise ConfigError(f"{source}: extends: a cycle ({chain})")
+    base = _read_yaml(path)
+    if not isinstance(base, dict):
+        raise ConfigError(f"{path}: a sweep config must be a mapping, got {type(base).__name__}")
+    base = _extended(base, str(path), path.parent, (*seen, path))
+    # A child never inherits its base's name or description: they would mislabel it.
+    merged = {k: v for k, v in base.items() if k not in ("name", "description")}
+    for key, value in raw.items():
+        if key == "extends":
+            continue
+        if key == "overrides" and isinstance(value, list):
+            merged[key] = list(base.get(key) or []) + value
+        elif key in ("defaults", "grid") and isinstance(value, dict) \
+                and isinstance(base.get(key), dict):
+            merged[key] = _merge(base[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def parse_config(raw: Any, source: str = "<config>", name: str | None = None,
+                 base_dir: Path | None = None) -> LoadedConfig:
+    """Validate a parsed YAML mapping and resolve every job (all cross-field checks).
+    `extends` is looked up beside the file (base_dir), then in configs/."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: a sweep config must be a mapping, got {type(raw).__name__}")
+    raw = _extended(raw, source, base_dir or CONFIGS, ())
     try:
         config = SweepConfig.model_validate(raw)
     except ValidationError as e:
@@ -356,13 +417,12 @@ def resolve_config_path(config: str | Path) -> Path:
 def load_config(config: str | Path) -> LoadedConfig:
     """Read and validate a sweep file (a path or a name in configs/)."""
     path = resolve_config_path(config)
-    try:
-        with open(path) as f:
-            raw = yaml.load(f, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    loaded = parse_config(raw, source=str(path), name=path.stem)
-    return LoadedConfig(config=loaded.config, name=loaded.name, path=path.resolve(), raw=raw)
+    raw = _read_yaml(path)
+    if isinstance(raw, dict) and "extends" in raw:  # a file that extends itself is a cycle
+        raw = _extended(raw, str(path), path.parent, (path.resolve(),))
+    loaded = parse_config(raw, source=str(path), name=path.stem, base_dir=path.parent)
+    return LoadedConfig(config=loaded.config, name=loaded.name, path=path.resolve(),
+                        raw=loaded.raw)
 
 
 # ----------------------------------------------------------------------------- expansion
@@ -417,7 +477,8 @@ def job_id_of_spec(spec: dict[str, Any]) -> str:
     try:
         settings = JobSettings(**fields).model_dump()
     except ValidationError as e:
-        raise ConfigError(str(e)) from None
+        raise ConfigError(format_validation_error(e, "job spec").replace(
+            "invalid sweep config", "invalid job settings")) from None
     task, policy = spec["task"], spec["policy"]
     section = _policy_section(_policy_table(task), policy)
     return job_id_for(task, spec["network"], policy, int(spec["seed"]), settings, section)

@@ -115,7 +115,7 @@ def state_on_disk(job_dir: Path, job_id: str, steps: int) -> str:
 
 def clear_job_outputs(job_dir: Path) -> None:
     """Before a rerun: a killed rerun must not leave the old result or error looking current."""
-    for name in ("summary.json", "timeseries.parquet", "error.txt"):
+    for name in ("summary.json", "timeseries.parquet", "error.txt", "signals.json"):
         (job_dir / name).unlink(missing_ok=True)
 
 

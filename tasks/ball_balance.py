@@ -106,7 +106,8 @@ class BallBalance(Task):
         angle = rng.uniform(0.0, 2 * np.pi, size=k)
         height = rng.uniform(*c["ball_height_range"], size=k)
         low, high = c["ball_radius_range"]
-        speed = (radius - low) / (high - low) * rng.uniform(*c["ball_speed_range"], size=k)
+        share = (radius - low) / (high - low) if high > low else np.ones(k)  # in [0, 1]
+        speed = share * rng.uniform(*c["ball_speed_range"], size=k)
         direction = np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
         qpos = np.tile(self.qpos0, (k, 1))

@@ -312,3 +312,88 @@ def test_job_id_of_spec_changes_with_what_defines_the_experiment(tmp_path):
         cfg.job_id_of_spec(dict(spec, overrides={"learnr": {}}))
     with pytest.raises(ConfigError, match="n_robots"):
         cfg.job_id_of_spec(dict(spec, n_robots=0))
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_extends_merges_defaults_grid_and_appends_overrides(tmp_path):
+    child = _write(tmp_path / "child.yaml", """
+extends: quick
+defaults: {steps: 500}
+grid: {seeds: [0]}
+overrides:
+  - match: {policy: fd}
+    set: {policy_params: {u_thresh: 0.002}}
+""")
+    loaded = load_config(child)
+    base = load_config("quick")
+    assert loaded.name == "child" and loaded.config.description == ""
+    assert loaded.config.defaults.steps == 500
+    assert loaded.config.defaults.n_robots == base.config.defaults.n_robots  # inherited
+    assert loaded.config.grid.seeds == [0]
+    assert loaded.config.grid.policies == base.config.grid.policies
+    assert len(loaded.config.overrides) == len(base.config.overrides) + 1
+    jobs = {(j.network, j.policy): j for j in expand(loaded)}
+    assert len(jobs) == len(base.config.grid.networks) * len(base.config.grid.policies)
+    # quick's fd override (u_thresh 0.0003, t_W 175) is applied first, the child's wins.
+    assert jobs[("always", "fd")].settings["policy_params"]["u_thresh"] == 0.002
+    assert jobs[("always", "fd")].settings["policy_params"]["t_W"] == 175
+    assert jobs[("always", "fe")].settings["policy_params"]["u_thresh"] == 0.0003
+    assert loaded.raw["overrides"][-1]["set"]["policy_params"] == {"u_thresh": 0.002}
+
+
+def test_extends_errors_name_the_problem(tmp_path):
+    missing = _write(tmp_path / "m.yaml", "extends: no_such_config\n")
+    with pytest.raises(ConfigError, match="extends: sweep config 'no_such_config' not found"):
+        load_config(missing)
+    _write(tmp_path / "a.yaml", "extends: b.yaml\n")
+    _write(tmp_path / "b.yaml", "extends: a.yaml\n")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(tmp_path / "a.yaml")
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(_write(tmp_path / "self.yaml", "extends: self.yaml\n"))
+    with pytest.raises(ConfigError, match="extends: expected the name"):
+        load_config(_write(tmp_path / "bad.yaml", "extends: [quick]\n"))
+    # The merged file is validated like any other: a bad key in the child is refused.
+    with pytest.raises(ConfigError, match="stepz"):
+        load_config(_write(tmp_path / "typo.yaml", "extends: quick\ndefaults: {stepz: 5}\n"))
+
+
+def test_extends_looks_beside_the_file_then_configs_never_the_cwd(tmp_path, monkeypatch):
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    _write(sub / "sib.yaml", "extends: quick\ngrid: {seeds: [5]}\n")
+    child = _write(sub / "child.yaml", "extends: sib\n")  # bare name of a file beside it
+    assert load_config(child).config.grid.seeds == [5]
+    _write(tmp_path / "other.yaml", "extends: quick\n")
+    monkeypatch.chdir(tmp_path)  # other.yaml is in the working directory, not beside
+    with pytest.raises(ConfigError, match="not found beside the file"):
+        load_config(_write(sub / "c2.yaml", "extends: other.yaml\n"))
+    (sub / "adir").mkdir()
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(_write(sub / "c3.yaml", "extends: adir\n"))
+
+
+def test_job_id_of_spec_takes_what_a_job_takes(tmp_path):
+    spec = expand(load_config("quick"))[0].spec(tmp_path)
+    ids = {cfg.job_id_of_spec(dict(spec, n_humans=0)), cfg.job_id_of_spec(dict(spec, t_T=0)),
+           cfg.job_id_of_spec(dict(spec, t_R=0)), cfg.job_id_of_spec(spec)}
+    assert len(ids) == 4
+    with pytest.raises(ConfigError, match="invalid job settings") as err:
+        cfg.job_id_of_spec(dict(spec, t_R=-1))
+    assert "t_R" in str(err.value) and "http" not in str(err.value)
+
+
+def test_paper_calibrated_changes_only_ball_balance_thresholds():
+    paper = {j.job_id: j for j in expand(load_config("paper"))}
+    calibrated = expand(load_config("paper_calibrated"))
+    assert len(calibrated) == len(paper) == 390
+    for job in calibrated:
+        if job.task != "ball_balance" or job.policy in ("random", "ft"):
+            assert job.job_id in paper  # untouched jobs keep the paper's ids
+        else:
+            assert job.job_id not in paper
+            assert job.settings["policy_params"]["u_thresh"] == 0.0005

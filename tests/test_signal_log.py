@@ -44,9 +44,9 @@ def test_quantiles_and_threshold_shares_over_non_violating_robot_steps():
     assert out["signals"]["risk"]["max"] == pytest.approx(r[ok].max(), rel=1e-6)
     assert "goal_risk" not in out["signals"]
     assert out["thresholds"]["u_thresh"]["share_above"] == pytest.approx(
-        (u[ok].astype(np.float32) > 0.3).mean())
+        (u[ok].astype(np.float32) >= 0.3).mean())
     assert out["thresholds"]["r_thresh"]["share_above"] == pytest.approx(
-        (r[ok].astype(np.float32) > 0.9).mean())
+        (r[ok].astype(np.float32) >= 0.9).mean())
     assert set(out["thresholds"]) == {"u_thresh", "r_thresh"}
     text = format_summary(out)
     assert "uncertainty" in text and "u_thresh = 0.3" in text

@@ -5,8 +5,9 @@ signals; ours have other scales. `SignalRecorder` wraps a job's allocation polic
 uncertainty u, risk r and (FT) goal risk g of every non-violating robot at every step, and
 `summary` reports their quantiles next to the share of robot-steps above each of the job's
 thresholds, so that thresholds can be set from measured quantiles (`fleetpipe job
---signals`). Violating robots are left out: every policy ranks them by the violation flag,
-not by their signals.
+--signals`). Violating robots are left out: the thresholds are meant for robots that are
+still acting (fd/n_fd rank violating robots by the flag first; fe and asa/n_asa still read
+their u and r).
 """
 
 from __future__ import annotations
@@ -61,10 +62,11 @@ class SignalRecorder:
         for key, signal in THRESHOLD_SIGNALS.items():
             if hyperparams and key in hyperparams and signal in out["signals"]:
                 v = self.values[signal][:self.steps_seen].ravel()
-                v = v[~np.isnan(v)]
+                v = v[~np.isnan(v)].astype(np.float64)
                 value = float(hyperparams[key])
+                # The policies keep a signal at or above its threshold (x < thresh -> 0).
                 out["thresholds"][key] = {"value": value, "signal": signal,
-                                          "share_above": float((v > value).mean())}
+                                          "share_above": float((v >= value).mean())}
         return out
 
 
@@ -76,5 +78,5 @@ def format_summary(summary: dict[str, Any]) -> str:
                      f"{s['max']:>10.4g}{s['mean']:>10.4g}")
     for key, th in summary["thresholds"].items():
         lines.append(f"{key} = {th['value']:g}: {th['share_above']:.2%} of robot-steps have "
-                     f"{th['signal']} above it")
+                     f"{th['signal']} at or above it")
     return "\n".join(lines)

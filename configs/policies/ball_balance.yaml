@@ -2,8 +2,8 @@
 # workers.allocation.load_task_hyperparams and passed to make_policy(name, section, ...).
 # Every number carries its source. Table 2 = the paper's appendix A.3 Table 2, row
 # "BallBalance"; SPEC 3 = ../shared/SPEC.md section 3. These values were tuned by the authors
-# for Isaac Gym; retuned values for our MuJoCo tasks go beside them (keep both) once the
-# tuning stage has run. Unknown or missing keys are errors (workers/allocation/base.py).
+# for Isaac Gym; the values calibrated to our signals are in configs/paper_calibrated.yaml
+# (and, at the quick sweep's scale, configs/quick.yaml), so both are kept. Unknown or missing keys are errors (workers/allocation/base.py).
 
 random:
   budget: 50000        # SPEC 3 random budget (ball_balance): mean busy humans = budget / T

@@ -46,7 +46,7 @@ TASK_DESIGNS: dict[str, tuple[Design, ...]] = {
                demo_task_config={"ball_speed_range": (0.0, 0.0)}),
         Design("vertical, whole episodes", "10 whole episodes of vertical drops", worlds=10,
                demo_task_config={"ball_speed_range": (0.0, 0.0)}),
-        Design("falling only", "degenerate: 100 worlds x 10 steps, the ball never lands",
+        Design("falling only", "degenerate: 100 worlds x 10 steps, most balls still falling",
                pairs=1000),
     ),
 }
@@ -69,8 +69,12 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
     path = Path(expert_file) if expert_file is not None else expert_path(task)
     t = task_class(task)()
     expert = load_expert(task, device="cpu", path=path)
-    result: dict[str, Any] = {"task": task, "episodes": episodes, "seeds": list(seeds),
-                              "expert": run_episodes(task, expert, episodes, 0), "rows": []}
+    import hashlib
+
+    result: dict[str, Any] = {
+        "task": task, "episodes": episodes, "seeds": list(seeds),
+        "weights_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "expert": run_episodes(task, expert, episodes, 0), "rows": []}
     for design in designs_for(task):
         obs, act = generate_expert_demonstrations(
             task, design.pairs, seed=0, expert_file=path, worlds=design.worlds,

@@ -174,8 +174,10 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
                f"return (success {pre_row['success_rate']:.2f} vs "
                f"{expert_row['success_rate']:.2f})."]
     study = weights.with_suffix(".bc_study.json")
-    if study.exists():  # `fleetpipe expert study TASK --report`
-        rows = json.loads(study.read_text())
+    rows = json.loads(study.read_text()) if study.exists() else None
+    if rows is not None and rows.get("weights_sha256") != payload["weights_sha256"]:
+        rows = None  # a study of other weights: not cited
+    if rows is not None:  # `fleetpipe expert study TASK --report` on these weights
         rates = [r["mean"]["success_rate"] for r in rows["rows"]]
         md += ["", f"How close behaviour cloning gets under other demonstration designs and "
                f"learner settings: `{study.with_suffix('.md').name}` (`fleetpipe expert "
