@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 import torch
@@ -187,3 +189,26 @@ def test_bc_study_rows_follow_the_designs(tiny_expert_file, monkeypatch):
             assert value == pytest.approx(np.mean([s[key] for s in row["per_seed"]]))
     table = bc_study.format_study(result)
     assert table.count("\n| BC: ") == 2 and "| expert |" in table
+
+
+def test_report_cites_a_study_only_of_the_same_weights(tmp_path, monkeypatch):
+    import json
+    import shutil
+
+    from tasks.experts import evaluate, policy
+
+    weights = tmp_path / "ball_balance.pt"
+    shutil.copy(SHIPPED, weights)
+    monkeypatch.setattr(policy, "expert_path", lambda task: weights)
+    row = {"success_rate": 0.9, "mean_return": 300.0, "violation_rate": 0.1}
+    results = {"expert": row, "random": row, "pretrained": row, "success_return": 350.0}
+    study = {"weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+             "expert": row, "rows": [{"mean": {"success_rate": 0.5}},
+                                     {"mean": {"success_rate": 0.7}}]}
+    (tmp_path / "ball_balance.bc_study.json").write_text(json.dumps(study))
+    md = evaluate.write_report("ball_balance", results, episodes=3, seed=0).read_text()
+    assert "over 2 designs the pretrained success rate spans 0.50 to 0.70" in md
+    study["weights_sha256"] = "0" * 64  # a study of other weights
+    (tmp_path / "ball_balance.bc_study.json").write_text(json.dumps(study))
+    md = evaluate.write_report("ball_balance", results, episodes=3, seed=0).read_text()
+    assert "designs" not in md
