@@ -286,7 +286,8 @@ class LoadedConfig:
     config: SweepConfig
     name: str
     path: Path | None
-    raw: dict[str, Any]
+    raw: dict[str, Any]  # the mapping that was validated (extends already merged in)
+    extends: tuple[str, ...] = ()  # the base files `extends` pulled in, nearest first
 
 
 # ----------------------------------------------------------------------------- loading
@@ -342,7 +343,7 @@ def _read_yaml(path: Path) -> Any:
 
 
 def _extended(raw: dict[str, Any], source: str, base_dir: Path,
-              seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+              seen: tuple[Path, ...] = (), chain: list[Path] | None = None) -> dict[str, Any]:
     """`raw` with its `extends: BASE` resolved: BASE's mapping (itself resolved), then this
     file's keys on top. `overrides` are appended after BASE's (so this file's win), and
     `defaults` and `grid` merge key by key; every other key replaces BASE's."""
@@ -361,13 +362,15 @@ def _extended(raw: dict[str, Any], source: str, base_dir: Path,
         raise ConfigError(f"{source}: extends: sweep config {target!r} not found beside the "
                           f"file ({base_dir}) or in configs/ (which has: {known})")
     path = found[0].resolve()
+    if chain is not None:
+        chain.append(path)
     if path in seen:
         chain = " -> ".join(str(p) for p in (*seen, path))
         raise ConfigError(f"{source}: extends: a cycle ({chain})")
     base = _read_yaml(path)
     if not isinstance(base, dict):
         raise ConfigError(f"{path}: a sweep config must be a mapping, got {type(base).__name__}")
-    base = _extended(base, str(path), path.parent, (*seen, path))
+    base = _extended(base, str(path), path.parent, (*seen, path), chain)
     # A child never inherits its base's name or description: they would mislabel it.
     merged = {k: v for k, v in base.items() if k not in ("name", "description")}
     for key, value in raw.items():
@@ -418,11 +421,12 @@ def load_config(config: str | Path) -> LoadedConfig:
     """Read and validate a sweep file (a path or a name in configs/)."""
     path = resolve_config_path(config)
     raw = _read_yaml(path)
+    chain: list[Path] = []
     if isinstance(raw, dict) and "extends" in raw:  # a file that extends itself is a cycle
-        raw = _extended(raw, str(path), path.parent, (path.resolve(),))
+        raw = _extended(raw, str(path), path.parent, (path.resolve(),), chain)
     loaded = parse_config(raw, source=str(path), name=path.stem, base_dir=path.parent)
     return LoadedConfig(config=loaded.config, name=loaded.name, path=path.resolve(),
-                        raw=loaded.raw)
+                        raw=loaded.raw, extends=tuple(str(p) for p in chain))
 
 
 # ----------------------------------------------------------------------------- expansion

@@ -350,6 +350,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         header = {
             "format": MANIFEST_FORMAT, "name": loaded.name,
             "config_path": str(loaded.path) if loaded.path else None, "config": loaded.raw,
+            "config_extends": list(loaded.extends),
             "stages": {k: list(v) for k, v in loaded.config.stages.items()},
             "selection": {"stage": stage, "job_ids": [j.job_id for j in plan.selected]},
             "driver": {"pid": os.getpid(), "host": socket.gethostname(),

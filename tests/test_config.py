@@ -367,7 +367,10 @@ def test_extends_looks_beside_the_file_then_configs_never_the_cwd(tmp_path, monk
     sub.mkdir()
     _write(sub / "sib.yaml", "extends: quick\ngrid: {seeds: [5]}\n")
     child = _write(sub / "child.yaml", "extends: sib\n")  # bare name of a file beside it
-    assert load_config(child).config.grid.seeds == [5]
+    loaded = load_config(child)
+    assert loaded.config.grid.seeds == [5]
+    assert loaded.extends == (str((sub / "sib.yaml").resolve()),
+                              str(cfg.CONFIGS.joinpath("quick.yaml").resolve()))
     _write(tmp_path / "other.yaml", "extends: quick\n")
     monkeypatch.chdir(tmp_path)  # other.yaml is in the working directory, not beside
     with pytest.raises(ConfigError, match="not found beside the file"):
