@@ -527,6 +527,12 @@ def _check_job(task: str, network: str, policy: str, settings: dict[str, Any],
         raise ConfigError(
             f"{source['n_humans']}: n_humans {settings['n_humans']} > n_robots "
             f"{settings['n_robots']} ({source['n_robots']}) for {where}; need n_humans <= n_robots")
+    if settings["backend"] == "gpu":
+        from tasks.backend_gpu import warp_available
+
+        if not warp_available():
+            raise ConfigError(f"{source['backend']}: backend 'gpu' ({where}) needs MuJoCo Warp; "
+                              f"install it with pip install -e '.[gpu]' or use backend 'cpu'")
     if policy in GOAL_POLICIES and task not in GOAL_CONDITIONED_TASKS:
         raise ConfigError(f"policy {policy!r} on task {task!r} ({where}): {policy} needs a "
                           f"goal-conditioned task ({', '.join(GOAL_CONDITIONED_TASKS)})")

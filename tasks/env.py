@@ -13,7 +13,7 @@ import numpy as np
 
 from tasks.base import Task, TaskStep
 
-BACKENDS = ("cpu",)
+BACKENDS = ("cpu", "gpu")  # MuJoCo C; MuJoCo Warp (tasks/backend_gpu.py)
 
 
 class TaskEnv:
@@ -22,11 +22,10 @@ class TaskEnv:
     steps since reset, episode_return (N,) float64, violation (N,) bool."""
 
     def __init__(self, task: Task, n: int, seed: int, backend: str = "cpu",
-                 nthread: int | None = None, engine: str = "batch") -> None:
+                 nthread: int | None = None, engine: str = "batch",
+                 device: str | None = None) -> None:
         if backend not in BACKENDS:
-            hint = " (the MuJoCo Warp backend is not built yet)" if backend == "gpu" else ""
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}{hint}")
-        from tasks.backend_cpu import CpuBackend
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
         self.task = task
         self.n = int(n)
@@ -35,7 +34,14 @@ class TaskEnv:
         self.episode_length = task.episode_length
         self.goal_conditioned = task.goal_conditioned
         self.action_low, self.action_high = task.action_low, task.action_high
-        self.backend = CpuBackend(task.model, self.n, nthread=nthread, engine=engine)
+        if backend == "gpu":
+            from tasks.backend_gpu import GpuBackend
+
+            self.backend = GpuBackend(task.model, self.n, device=device)
+        else:
+            from tasks.backend_cpu import CpuBackend
+
+            self.backend = CpuBackend(task.model, self.n, nthread=nthread, engine=engine)
         self.rng = np.random.default_rng(seed)
         self.elapsed = np.zeros(self.n, dtype=np.int64)
         self.episode_return = np.zeros(self.n, dtype=np.float64)

@@ -400,3 +400,19 @@ def test_paper_calibrated_changes_only_ball_balance_thresholds():
         else:
             assert job.job_id not in paper
             assert job.settings["policy_params"]["u_thresh"] == 0.0005
+
+
+def test_gpu_backend_without_warp_is_refused_before_any_work(monkeypatch, tmp_path):
+    from tasks import backend_gpu
+    from workers.fleet import resolve_spec
+
+    monkeypatch.setattr(backend_gpu, "warp_available", lambda: False)
+    path = _write(tmp_path / "g.yaml", "extends: quick\ndefaults: {backend: gpu}\n")
+    with pytest.raises(ConfigError, match=r"defaults.backend: backend 'gpu'.*\.\[gpu\]"):
+        load_config(path)
+    spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
+            "out_dir": str(tmp_path), "backend": "gpu"}
+    with pytest.raises(ValueError, match="'backend': gpu needs MuJoCo Warp"):
+        resolve_spec(spec)
+    with pytest.raises(ValueError, match="'backend': unknown value 'tpu'"):
+        resolve_spec(dict(spec, backend="tpu"))

@@ -78,6 +78,17 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
         if resolved[key] not in valid:
             raise ValueError(f"job spec field {key!r}: unknown value {resolved[key]!r}; "
                              f"valid: {', '.join(valid)}")
+    from tasks.env import BACKENDS
+
+    if resolved["backend"] not in BACKENDS:
+        raise ValueError(f"job spec field 'backend': unknown value {resolved['backend']!r}; "
+                         f"valid: {', '.join(BACKENDS)}")
+    if resolved["backend"] == "gpu":
+        from tasks.backend_gpu import warp_available
+
+        if not warp_available():
+            raise ValueError("job spec field 'backend': gpu needs MuJoCo Warp "
+                             "(pip install -e '.[gpu]')")
     if resolved["policy"] == "ft" and not task_info(resolved["task"]).goal_conditioned:
         goals = [t for t in TASKS if task_info(t).goal_conditioned]
         raise ValueError(f"job spec field 'policy': ft needs a goal-conditioned task "

@@ -35,19 +35,21 @@ def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
 
 
 def run(task: str, robots: int, humans: int, steps: int, policy: str, network: str,
-        device: str, json_out: bool) -> dict:
+        device: str, json_out: bool, backend: str = "cpu") -> dict:
     """Time one job and raw physics; print a table (or one JSON object) and return it."""
     from workers.fleet import run_job
 
     with tempfile.TemporaryDirectory() as out:
         summary = run_job({"task": task, "network": network, "policy": policy, "seed": 0,
                            "n_robots": robots, "n_humans": humans, "steps": steps,
-                           "device": device, "out_dir": out, "progress": False})
+                           "device": device, "backend": backend, "out_dir": out,
+                           "progress": False})
     timing = summary["timing_s"]
     loop_s = sum(v for k, v in timing.items() if k != "setup")
-    physics = raw_physics_rate(task, robots, steps, threads=summary["spec"]["threads"] or 1)
+    physics = raw_physics_rate(task, robots, steps, backend=backend,
+                               threads=summary["spec"]["threads"] or 1)
     result = {
-        "task": task, "robots": robots, "humans": humans, "steps": steps,
+        "task": task, "robots": robots, "humans": humans, "steps": steps, "backend": backend,
         "policy": policy, "network": network,
         "job_robot_steps_per_s": robots * steps / loop_s,
         "raw_physics_robot_steps_per_s": physics,
@@ -61,7 +63,8 @@ def run(task: str, robots: int, humans: int, steps: int, policy: str, network: s
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"fleet step, {task}, N={robots}, H={humans}, T={steps}, {policy}")
+    table = Table(title=f"fleet step, {task}, N={robots}, H={humans}, T={steps}, {policy}, "
+                        f"{backend} physics")
     table.add_column("part")
     table.add_column("ms / step", justify="right")
     table.add_column("share", justify="right")

@@ -1,0 +1,120 @@
+"""The GPU backend: N worlds of one MuJoCo model stepped by MuJoCo Warp.
+
+Same interface as `tasks.backend_cpu.CpuBackend` (`physics()`, `step(ctrl, nstep)`,
+`reset(ids, state)`), so every task function runs unchanged: the worlds live on the device
+(`mujoco_warp.Data` with `nworld = N`), and after each control step the four arrays the task
+functions read (qpos, qvel, ctrl, sensordata; a few hundred bytes a world) are copied to
+host numpy arrays. Substeps run on the device without a round trip; on CUDA they are
+captured once into a CUDA graph and replayed. Warp also runs on the CPU (device "cpu"),
+which is how the tests exercise this backend on a machine without a GPU.
+
+Numbers: MuJoCo Warp computes in float32 and its solver is not MuJoCo C's, so trajectories
+agree with the CPU backend to float32 and solver tolerance, not bit for bit; and on CUDA
+contact order is not guaranteed to be the same from run to run. The CPU backend stays the
+reference for bit-identical results.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from tasks.base import Physics, ResetState
+
+
+def warp_available() -> bool:
+    """Whether warp-lang and mujoco-warp are installed (without importing them)."""
+    from importlib.util import find_spec
+
+    return find_spec("warp") is not None and find_spec("mujoco_warp") is not None
+
+
+class GpuBackend:
+    """MuJoCo Warp: `physics()` host copies, `step(ctrl, nstep)`, `reset(ids, state)`.
+
+    n: worlds; device: a Warp device ("cuda", "cuda:1", "cpu"; None: CUDA if present).
+    """
+
+    def __init__(self, model: mujoco.MjModel, n: int, device: str | None = None) -> None:
+        if n < 1:
+            raise ValueError(f"n (worlds) must be >= 1, got {n}")
+        if not warp_available():
+            raise ImportError("the gpu backend needs MuJoCo Warp: pip install -e '.[gpu]'")
+        import mujoco_warp as mjw
+        import warp as wp
+
+        wp.config.quiet = True
+        self._wp, self._mjw = wp, mjw
+        self.n = int(n)
+        self.device = device or ("cuda" if wp.is_cuda_available() else "cpu")
+        with wp.ScopedDevice(self.device):
+            self._m = mjw.put_model(model)
+            self._d = mjw.make_data(model, nworld=self.n)
+            self._reset_mask = wp.zeros(self.n, dtype=bool)
+        self._graphs: dict[int, object] = {}
+        self._host: dict[str, np.ndarray] = {}
+        with wp.ScopedDevice(self.device):
+            mjw.forward(self._m, self._d)
+        self._pull()
+
+    # --- host mirrors ---------------------------------------------------------------------
+    def _pull(self) -> None:
+        """Copy what the task functions read to host float64 arrays."""
+        d = self._d
+        self._host = {name: getattr(d, name).numpy().astype(np.float64)
+                      for name in ("qpos", "qvel", "ctrl", "sensordata")}
+
+    def physics(self) -> Physics:
+        """Current qpos (N,nq), qvel (N,nv), ctrl (N,nu), sensordata (N,ns): host copies of
+        the device state after the last step or reset (read-only by convention)."""
+        h = self._host
+        return Physics(h["qpos"], h["qvel"], h["ctrl"], h["sensordata"])
+
+    # --- stepping -------------------------------------------------------------------------
+    def _substeps(self, nstep: int) -> None:
+        for _ in range(nstep):
+            self._mjw.step(self._m, self._d)
+
+    def step(self, ctrl: np.ndarray, nstep: int) -> None:
+        """Apply ctrl (N, nu) and advance every world by nstep physics substeps."""
+        wp = self._wp
+        ctrl = np.asarray(ctrl, dtype=np.float32).reshape(self.n, -1)
+        nstep = int(nstep)
+        with wp.ScopedDevice(self.device):
+            self._d.ctrl.assign(ctrl)
+            if wp.get_device(self.device).is_cuda:
+                graph = self._graphs.get(nstep)
+                if graph is None:  # capture once per substep count, replay after
+                    with wp.ScopedCapture() as capture:
+                        self._substeps(nstep)
+                    graph = self._graphs[nstep] = capture.graph
+                wp.capture_launch(graph)
+            else:
+                self._substeps(nstep)
+        self._pull()
+
+    def reset(self, ids: np.ndarray, state: ResetState) -> None:
+        """Put worlds `ids` (k,) into `state` (k rows each): model defaults (zero warmstart,
+        time, activations), the drawn qpos/qvel/ctrl, then forward for their sensors; the
+        other worlds' state and observations are left as they were."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if not ids.size:
+            return
+        wp, mjw, d = self._wp, self._mjw, self._d
+        mask = np.zeros(self.n, dtype=bool)
+        mask[ids] = True
+        sensors_before = self._host["sensordata"].copy()
+        with wp.ScopedDevice(self.device):
+            self._reset_mask.assign(mask)
+            mjw.reset_data(self._m, d, reset=self._reset_mask)
+            for name, rows in (("qpos", state.qpos), ("qvel", state.qvel),
+                               ("ctrl", state.ctrl)):
+                full = getattr(d, name).numpy()
+                full[ids] = rows
+                getattr(d, name).assign(full)
+            # forward recomputes every world's sensors at its current state; the solver's
+            # warmstart is only written by step, so the other worlds' next step is unchanged.
+            mjw.forward(self._m, d)
+        self._pull()
+        keep = ~mask
+        self._host["sensordata"][keep] = sensors_before[keep]
