@@ -49,6 +49,11 @@ class GpuBackend:
         self.device = device or ("cuda" if wp.is_cuda_available() else "cpu")
         with wp.ScopedDevice(self.device):
             self._m = mjw.put_model(model)
+            # Our models cap the solver's iterations on purpose (tasks' default_config, tuned
+            # for speed): hitting the cap is expected, not a warning. Buffer overflows still
+            # warn.
+            self._m.opt.warn_overflow &= ~int(mjw.OverflowType.ITERATIONS) & ~int(
+                mjw.OverflowType.LS_ITERATIONS)
             self._d = mjw.make_data(model, nworld=self.n)
             self._reset_mask = wp.zeros(self.n, dtype=bool)
         self._graphs: dict[int, object] = {}
