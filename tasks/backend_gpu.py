@@ -56,7 +56,7 @@ class GpuBackend:
                 mjw.OverflowType.LS_ITERATIONS)
             self._d = mjw.make_data(model, nworld=self.n)
             self._reset_mask = wp.zeros(self.n, dtype=bool)
-        self._graphs: dict[int, object] = {}
+        self._graphs: dict[int, object | None] = {}
         self._host: dict[str, np.ndarray] = {}
         with wp.ScopedDevice(self.device):
             mjw.forward(self._m, self._d)
@@ -80,6 +80,18 @@ class GpuBackend:
         for _ in range(nstep):
             self._mjw.step(self._m, self._d)
 
+    def _graph(self, nstep: int) -> object | None:
+        """The CUDA graph of `nstep` substeps, captured on first use; None (launch the
+        kernels one by one) if this Warp / MuJoCo Warp cannot capture them."""
+        if nstep not in self._graphs:
+            try:
+                with self._wp.ScopedCapture() as capture:
+                    self._substeps(nstep)
+                self._graphs[nstep] = capture.graph
+            except Exception:  # noqa: BLE001 - any capture failure: run uncaptured
+                self._graphs[nstep] = None
+        return self._graphs[nstep]
+
     def step(self, ctrl: np.ndarray, nstep: int) -> None:
         """Apply ctrl (N, nu) and advance every world by nstep physics substeps."""
         wp = self._wp
@@ -87,12 +99,8 @@ class GpuBackend:
         nstep = int(nstep)
         with wp.ScopedDevice(self.device):
             self._d.ctrl.assign(ctrl)
-            if wp.get_device(self.device).is_cuda:
-                graph = self._graphs.get(nstep)
-                if graph is None:  # capture once per substep count, replay after
-                    with wp.ScopedCapture() as capture:
-                        self._substeps(nstep)
-                    graph = self._graphs[nstep] = capture.graph
+            graph = self._graph(nstep) if wp.get_device(self.device).is_cuda else None
+            if graph is not None:
                 wp.capture_launch(graph)
             else:
                 self._substeps(nstep)
