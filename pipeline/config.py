@@ -75,6 +75,9 @@ STAGE_FIELDS: dict[str, str] = {"n_human": "n_humans", "t_T": "t_T", "t_R": "t_R
 # Settings that merge key by key when overridden (the rest replace).
 DICT_SETTINGS: tuple[str, ...] = ("learner", "network_options", "policy_params", "fault")
 # Settings -> the key of the job spec's `overrides` the job reads (workers/fleet.py).
+# Settings a job spec carries as top-level fields (Job.spec and job_id_of_spec agree on them).
+SPEC_FIELDS: tuple[str, ...] = ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
+                                "backend", "device")
 SPEC_OVERRIDE_KEYS: dict[str, str] = {"learner": "learner", "network_options": "network",
                                       "policy_params": "policy"}
 POLICY_DIR = CONFIGS / "policies"
@@ -268,8 +271,7 @@ class Job:
         spec: dict[str, Any] = {
             "job_id": self.job_id, "task": self.task, "network": self.network,
             "policy": self.policy, "seed": self.seed,
-            **{k: s[k] for k in ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
-                                 "backend", "device")},
+            **{k: s[k] for k in SPEC_FIELDS},
             "overrides": {SPEC_OVERRIDE_KEYS[k]: s[k] for k in SPEC_OVERRIDE_KEYS if s[k]},
             "data_dir": str(data_dir) if data_dir is not None else None,
             "out_dir": str(out_dir),
@@ -475,8 +477,7 @@ def job_id_of_spec(spec: dict[str, Any]) -> str:
     unknown = sorted(set(overrides) - set(by_spec_key))
     if unknown:
         raise ConfigError(f"overrides: unknown keys {unknown}; valid: {sorted(by_spec_key)}")
-    fields = {k: spec[k] for k in ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
-                                   "backend", "device") if spec.get(k) is not None}
+    fields = {k: spec[k] for k in SPEC_FIELDS if spec.get(k) is not None}
     fields.update({by_spec_key[k]: v for k, v in overrides.items()})
     try:
         settings = JobSettings(**fields).model_dump()

@@ -21,6 +21,8 @@ import numpy as np
 
 from tasks.base import Physics, ResetState
 
+_MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
+
 
 def warp_available() -> bool:
     """Whether warp-lang and mujoco-warp are installed (without importing them)."""
@@ -64,10 +66,12 @@ class GpuBackend:
 
     # --- host mirrors ---------------------------------------------------------------------
     def _pull(self) -> None:
-        """Copy what the task functions read to host float64 arrays."""
-        d = self._d
-        self._host = {name: getattr(d, name).numpy().astype(np.float64)
-                      for name in ("qpos", "qvel", "ctrl", "sensordata")}
+        """Copy what the task functions read into the host float64 mirrors (allocated once)."""
+        for name in _MIRRORED:
+            device_rows = getattr(self._d, name).numpy()
+            if name not in self._host:
+                self._host[name] = np.empty(device_rows.shape, dtype=np.float64)
+            np.copyto(self._host[name], device_rows)
 
     def physics(self) -> Physics:
         """Current qpos (N,nq), qvel (N,nv), ctrl (N,nu), sensordata (N,ns): host copies of
@@ -120,11 +124,12 @@ class GpuBackend:
         with wp.ScopedDevice(self.device):
             self._reset_mask.assign(mask)
             mjw.reset_data(self._m, d, reset=self._reset_mask)
+            # The host mirrors hold every other world's state exactly (float32 -> float64
+            # -> float32 is lossless): write the drawn rows into them and send them whole.
             for name, rows in (("qpos", state.qpos), ("qvel", state.qvel),
                                ("ctrl", state.ctrl)):
-                full = getattr(d, name).numpy()
-                full[ids] = rows
-                getattr(d, name).assign(full)
+                self._host[name][ids] = rows
+                getattr(d, name).assign(self._host[name].astype(np.float32))
             # forward recomputes every world's sensors at its current state; the solver's
             # warmstart is only written by step, so the other worlds' next step is unchanged.
             mjw.forward(self._m, d)

@@ -157,24 +157,25 @@ def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = 
         print(json.dumps(headline))
         return headline
 
-    from rich.console import Console
-    from rich.table import Table
+    from pipeline.bench import print_table
 
     targets = TARGET_MS.get((robots, humans), {})
-    out = Table(title=f"allocation ms per fleet step: N={robots}, H={humans}, {repeat} steps, "
-                      f"{task} hyperparameters, BLAS threads {blas_threads or 'default'}",
-                caption="decision = median over steps with a free human (the --json number); "
-                        "cpu = its process CPU time; all = median over all steps; "
-                        "burst = all H humans free; share = fraction of decision steps")
-    for col in ("policy", "decision", "target", "cpu", "all", "mean", "burst", "share",
-                "attempts", "effort"):
-        out.add_column(col, justify="left" if col == "policy" else "right")
+    rows = []
     for name, r in results.items():
         target = targets.get(name)
         verdict = "-" if target is None else (
             f"{target:g} {'ok' if r['decision_ms'] <= target else 'MISSED'}")
-        out.add_row(name, f"{r['decision_ms']:.3f}", verdict, f"{r['decision_cpu_ms']:.3f}",
-                    f"{r['all_steps_ms']:.3f}", f"{r['mean_ms']:.3f}", f"{r['all_free_ms']:.3f}",
-                    f"{r['decision_share']:.2f}", f"{r['attempts']:.2f}", f"{r['effort']:.2f}")
-    Console(width=max(100, Console().width)).print(out)
+        rows.append((name, f"{r['decision_ms']:.3f}", verdict, f"{r['decision_cpu_ms']:.3f}",
+                     f"{r['all_steps_ms']:.3f}", f"{r['mean_ms']:.3f}",
+                     f"{r['all_free_ms']:.3f}", f"{r['decision_share']:.2f}",
+                     f"{r['attempts']:.2f}", f"{r['effort']:.2f}"))
+    print_table(
+        f"allocation ms per fleet step: N={robots}, H={humans}, {repeat} steps, "
+        f"{task} hyperparameters, BLAS threads {blas_threads or 'default'}",
+        ("policy", "decision", "target", "cpu", "all", "mean", "burst", "share", "attempts",
+         "effort"), rows,
+        caption="decision = median over steps with a free human (the --json number); "
+                "cpu = its process CPU time; all = median over all steps; "
+                "burst = all H humans free; share = fraction of decision steps",
+        min_width=100)
     return headline

@@ -60,20 +60,15 @@ def run(task: str, robots: int, humans: int, steps: int, policy: str, network: s
     if json_out:
         print(json.dumps(result))
         return result
-    from rich.console import Console
-    from rich.table import Table
+    from pipeline.bench import print_table
 
-    table = Table(title=f"fleet step, {task}, N={robots}, H={humans}, T={steps}, {policy}, "
-                        f"{backend} physics")
-    table.add_column("part")
-    table.add_column("ms / step", justify="right")
-    table.add_column("share", justify="right")
-    for part, share in sorted(result["share"].items(), key=lambda kv: -kv[1]):
-        table.add_row(part, f"{result['ms_per_step'][part]:.3f}", f"{100 * share:.1f}%")
-    console = Console()
-    console.print(table)
-    console.print(f"full job: {result['job_robot_steps_per_s']:,.0f} robot-steps/s; "
-                  f"raw physics: {physics:,.0f} robot-steps/s "
-                  f"(ratio {physics / result['job_robot_steps_per_s']:.1f}x); "
-                  f"setup (model, expert, demos, pretraining) {result['setup_s']:.1f} s")
+    print_table(
+        f"fleet step, {task}, N={robots}, H={humans}, T={steps}, {policy}, {backend} physics",
+        ("part", "ms / step", "share"),
+        [(part, f"{result['ms_per_step'][part]:.3f}", f"{100 * share:.1f}%")
+         for part, share in sorted(result["share"].items(), key=lambda kv: -kv[1])],
+        notes=[f"full job: {result['job_robot_steps_per_s']:,.0f} robot-steps/s; "
+               f"raw physics: {physics:,.0f} robot-steps/s "
+               f"(ratio {physics / result['job_robot_steps_per_s']:.1f}x); "
+               f"setup (model, expert, demos, pretraining) {result['setup_s']:.1f} s"])
     return result

@@ -149,23 +149,18 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
     if json_out:
         print(json.dumps(result))
         return result
-    from rich.console import Console
-    from rich.table import Table
+    from pipeline.bench import print_table
 
-    table = Table(title=f"learner: obs {obs_dim}, act {act_dim}, {device}, {result['precision']}, "
-                        f"{result['threads']} threads, torch {result['torch']}")
-    table.add_column("call")
-    table.add_column("median ms", justify="right")
-    table.add_column("min ms", justify="right")
-    table.add_column("cpu ms", justify="right")
-    for name, t in result["timings"].items():
-        label = f"{name} (N={robots})" if name in ("act", "risk", "goal_risk") else name
-        table.add_row(label, f"{t['median_ms']:.3f}", f"{t['min_ms']:.3f}", f"{t['cpu_ms']:.3f}")
-    console = Console()
-    console.print(table)
-    console.print(f"per fleet step (update + signals): {result['per_step_ms']:.2f} ms "
-                  f"(CPU {result['per_step_cpu_ms']:.2f} ms); x {steps} steps = "
-                  f"{result['job_learner_s']:.0f} s")
-    console.print(f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster; "
-                  f"load average {result['load_average']:.1f}")
+    print_table(
+        f"learner: obs {obs_dim}, act {act_dim}, {device}, {result['precision']}, "
+        f"{result['threads']} threads, torch {result['torch']}",
+        ("call", "median ms", "min ms", "cpu ms"),
+        [(f"{name} (N={robots})" if name in ("act", "risk", "goal_risk") else name,
+          f"{t['median_ms']:.3f}", f"{t['min_ms']:.3f}", f"{t['cpu_ms']:.3f}")
+         for name, t in result["timings"].items()],
+        notes=[f"per fleet step (update + signals): {result['per_step_ms']:.2f} ms "
+               f"(CPU {result['per_step_cpu_ms']:.2f} ms); x {steps} steps = "
+               f"{result['job_learner_s']:.0f} s",
+               f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster; "
+               f"load average {result['load_average']:.1f}"])
     return result

@@ -60,14 +60,11 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
               expert_file: Path | None = None) -> dict[str, Any]:
     """{expert: numbers, rows: [{design, why, seeds: [numbers per learner seed], mean}]};
     numbers = {success_rate, mean_return, violation_rate}."""
-    from tasks.base import task_class
     from tasks.demos import generate_expert_demonstrations
-    from tasks.experts.evaluate import run_episodes
+    from tasks.experts.evaluate import pretrained_policy, run_episodes
     from tasks.experts.policy import expert_path, load_expert
-    from workers.learner import Learner, LearnerConfig
 
     path = Path(expert_file) if expert_file is not None else expert_path(task)
-    t = task_class(task)()
     expert = load_expert(task, device="cpu", path=path)
     import hashlib
 
@@ -79,14 +76,9 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
         obs, act = generate_expert_demonstrations(
             task, design.pairs, seed=0, expert_file=path, worlds=design.worlds,
             task_config=design.demo_task_config or None)
-        per_seed = []
-        for seed in seeds:
-            cfg = LearnerConfig.for_task(task, **design.learner)
-            learner = Learner(t.obs_dim, t.act_dim, t.action_low, t.action_high, cfg,
-                              device="cpu", seed=seed)
-            learner.pretrain(obs, act)
-            per_seed.append(run_episodes(task, lambda o, m=learner: m.act(o)[0],
-                                         episodes, 0))
+        per_seed = [run_episodes(task, pretrained_policy(task, seed, "cpu", (obs, act),
+                                                         **design.learner), episodes, 0)
+                    for seed in seeds]
         mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
         result["rows"].append({"design": design.name, "why": design.why,
                                "per_seed": per_seed, "mean": mean})

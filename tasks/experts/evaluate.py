@@ -61,17 +61,20 @@ def random_policy(task: str, seed: int) -> Callable[[np.ndarray], np.ndarray]:
     return lambda obs: rng.uniform(low, high, size=(obs.shape[0], low.shape[0]))
 
 
-def pretrained_policy(task: str, seed: int, device: str) -> Callable[[np.ndarray], np.ndarray]:
-    """The learner's ensemble mean after BC pretraining on the expert demonstrations."""
+def pretrained_policy(task: str, seed: int, device: str,
+                      demos: tuple[np.ndarray, np.ndarray] | None = None,
+                      **learner_overrides: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """The learner's ensemble mean after BC pretraining on `demos` (obs, act), by default
+    the cached expert demonstrations; `learner_overrides` go to `LearnerConfig.for_task`."""
     from tasks.base import task_class
     from tasks.demos import expert_demonstrations
     from workers.learner import Learner, LearnerConfig
 
     t = task_class(task)()
-    cfg = LearnerConfig.for_task(task)
+    cfg = LearnerConfig.for_task(task, **learner_overrides)
     learner = Learner(t.obs_dim, t.act_dim, t.action_low, t.action_high, cfg,
                       device=device, seed=seed)
-    learner.pretrain(*expert_demonstrations(task))
+    learner.pretrain(*(demos if demos is not None else expert_demonstrations(task)))
     return lambda obs: learner.act(obs)[0]
 
 
