@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.atomic import write_text_atomic
+from tasks.atomic import write_text_atomic
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
 POLICIES = ("random", "ft", "fe", "fd", "n_fd", "n_asa", "asa")  # the paper's row order

@@ -40,7 +40,7 @@ from pipeline.aggregate import (
     gain_over_best_baseline,
     variant_of,
 )
-from pipeline.atomic import write_bytes_atomic
+from tasks.atomic import write_bytes_atomic
 
 # Figure number, stem, Parquet column, y label.
 CURVE_FIGURES = (

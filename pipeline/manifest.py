@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import write_json_atomic
+from tasks.atomic import write_json_atomic
 
 MANIFEST_FORMAT = 1
 STATES = ("pending", "running", "done", "failed")

@@ -34,7 +34,7 @@ from typing import Any
 
 import ray
 
-from pipeline.atomic import write_text_atomic
+from tasks.atomic import write_text_atomic
 from pipeline.config import Job, LoadedConfig, expand, load_config
 from pipeline.manifest import (
     MANIFEST_FORMAT,
@@ -48,8 +48,8 @@ from pipeline.manifest import (
     record_start,
     state_on_disk,
 )
-from pipeline.paths import ARTIFACTS
-from pipeline.paths import data_dir as resolve_data_dir
+from tasks.paths import ARTIFACTS
+from tasks.paths import data_dir as resolve_data_dir
 
 DEFAULT_JOB_FN = "workers.fleet:run_job"
 DEFAULT_MAX_RETRIES = 3

@@ -34,7 +34,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
-from pipeline.paths import ARTIFACTS
+from tasks.paths import ARTIFACTS
 
 EXPERIMENT_NAME = "fleetpipe"
 CURVE_POINTS = 100  # points per logged curve
@@ -223,7 +223,7 @@ def _sweep_dir_of(parquet_path: str | os.PathLike) -> Path:
 
 def _write_marker(path: Path, payload: dict[str, Any]) -> None:
     """Atomic JSON write (temp file + rename) of a tracking marker."""
-    from pipeline.atomic import write_json_atomic
+    from tasks.atomic import write_json_atomic
 
     write_json_atomic(payload, path)
 

@@ -20,7 +20,7 @@ import os
 import mujoco
 import numpy as np
 
-from tasks.base import Physics, ResetState
+from tasks.records import Physics, ResetState
 
 ENGINES = ("batch", "rollout")
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from tasks.base import Physics, ResetState
+from tasks.records import Physics, ResetState
 
 _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
 

@@ -15,41 +15,15 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import numpy as np
 
+from tasks.env import TaskEnv
+from tasks.records import Physics, ResetState, TaskStep
 
-class TaskStep(NamedTuple):
-    """What `TaskEnv.step` returns, all (N,) except obs (N, D) float32.
-
-    reward: float64 this step's reward. violation: bool, sticky until the world resets.
-    success: bool, an event this step. done: bool, the episode ended this step by timeout
-    or success; never set for a violating world (it waits for a hard reset instead).
-    """
-
-    obs: np.ndarray
-    reward: np.ndarray
-    violation: np.ndarray
-    success: np.ndarray
-    done: np.ndarray
-
-
-class Physics(NamedTuple):
-    """A batch of physics states as the task functions see them (units SI)."""
-
-    qpos: Any
-    qvel: Any
-    ctrl: Any
-    sensordata: Any
-
-
-class ResetState(NamedTuple):
-    """Initial physics state of k worlds: qpos (k, nq), qvel (k, nv), ctrl (k, nu)."""
-
-    qpos: np.ndarray
-    qvel: np.ndarray
-    ctrl: np.ndarray
+__all__ = ["Physics", "ResetState", "Task", "TaskEnv", "TaskInfo", "TaskNotBuiltError",
+           "TaskStep", "make_task", "task_class", "task_info"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +113,10 @@ class Task:
 
 
 # --- registry ----------------------------------------------------------------------------
+# The one list of tasks: everything else (config types and checks, the worker's checks,
+# table order, FT's eligibility) derives from it. A new task is one entry here, built or not
+# (module None: its sizes are known, `task_class` refuses it); its class must declare the
+# same sizes (`task_class` checks, tests/test_registries.py too).
 _REGISTRY: dict[str, TaskInfo] = {
     "ball_balance": TaskInfo("ball_balance", 24, 3, 500, True,
                              "tasks.ball_balance:BallBalance"),
@@ -168,7 +146,16 @@ def task_class(name: str) -> type[Task]:
         raise TaskNotBuiltError(f"task {name!r} is not built yet (declared: obs "
                                 f"{info.obs_dim}, act {info.act_dim}); built tasks: {built}")
     module, cls = info.module.split(":")
-    return getattr(importlib.import_module(module), cls)
+    task = getattr(importlib.import_module(module), cls)  # by name: only the task asked for loads
+    declared = {k: getattr(info, k) for k in _DECLARED}
+    defined = {k: getattr(task, k, None) for k in _DECLARED}
+    if declared != defined:
+        raise TypeError(f"{info.module} defines {defined}, but the registry (tasks/base.py) "
+                        f"declares {declared}")
+    return task
+
+
+_DECLARED = ("name", "obs_dim", "act_dim", "episode_length", "goal_conditioned")
 
 
 def make_task(name: str, n: int, seed: int, backend: str = "cpu",
@@ -177,7 +164,5 @@ def make_task(name: str, n: int, seed: int, backend: str = "cpu",
 
     backend: "cpu" (MuJoCo C on a thread pool); nthread: its threads (None: all cores).
     """
-    from tasks.env import TaskEnv
-
     task = task_class(name)(config)
     return TaskEnv(task, n=n, seed=seed, backend=backend, nthread=nthread)

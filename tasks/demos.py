@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from pipeline.atomic import write_atomic
+from tasks.atomic import write_atomic
 
 DEMO_PAIRS = 5000
 NOISY_TRANSITIONS = 20_000
@@ -50,7 +50,7 @@ class NoisyTransitions(NamedTuple):
 
 
 def cache_dir() -> Path:
-    from pipeline.paths import ARTIFACTS
+    from tasks.paths import ARTIFACTS
 
     return ARTIFACTS / "cache" / "demos"
 

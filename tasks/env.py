@@ -9,19 +9,21 @@ until the world resets. Deterministic per seed: one numpy Generator draws every 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
-from tasks.base import Task, TaskStep
+from tasks.records import TaskStep
 
 BACKENDS = ("cpu", "gpu")  # MuJoCo C; MuJoCo Warp (tasks/backend_gpu.py)
 
 
 class TaskEnv:
-    """N worlds of `task`. Attributes: n, name, obs_dim, act_dim, episode_length,
-    action_low / action_high (A,) float32, goal_conditioned; per world: elapsed (N,) int64
-    steps since reset, episode_return (N,) float64, violation (N,) bool."""
+    """N worlds of `task` (a `tasks.base.Task`). Attributes: n, name, obs_dim, act_dim,
+    episode_length, action_low / action_high (A,) float32, goal_conditioned; per world:
+    elapsed (N,) int64 steps since reset, episode_return (N,) float64, violation (N,) bool."""
 
-    def __init__(self, task: Task, n: int, seed: int, backend: str = "cpu",
+    def __init__(self, task: Any, n: int, seed: int, backend: str = "cpu",
                  nthread: int | None = None, engine: str = "batch",
                  device: str | None = None) -> None:
         if backend not in BACKENDS:

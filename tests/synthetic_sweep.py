@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_json_atomic, write_parquet_atomic
+from tasks.atomic import write_json_atomic, write_parquet_atomic
 from workers.metrics import MetricsRecorder, final_metrics
 
 POLICY_SKILL = {"random": 0.2, "ft": 0.35, "fe": 0.3, "fd": 0.4, "n_fd": 0.45, "n_asa": 0.55,

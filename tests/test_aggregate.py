@@ -300,7 +300,7 @@ def test_ablations_config_jobs_fall_into_the_three_ablations(tmp_path):
     task, steps shortened alike) give the three ablation groups of Figures 11-13 and keep
     Tables 1 and 3 on the shared default point."""
     from pipeline.config import expand, load_config
-    from pipeline.paths import CONFIGS
+    from tasks.paths import CONFIGS
 
     sweep = tmp_path / "ablations"
     jobs = [j for j in expand(load_config(CONFIGS / "ablations.yaml"))
@@ -325,7 +325,7 @@ def test_paper_config_cells_match_the_reference_tables(tmp_path):
     """Seed 0 of configs/paper.yaml (130 jobs, shortened): every Table 1 and Table 3 cell
     has its paper value beside it (same task, network and policy names as the reference)."""
     from pipeline.config import expand, load_config
-    from pipeline.paths import CONFIGS
+    from tasks.paths import CONFIGS
 
     sweep = tmp_path / "paper"
     jobs = [j for j in expand(load_config(CONFIGS / "paper.yaml")) if j.seed == 0]

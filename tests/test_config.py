@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from pipeline import config as cfg
+from tasks.paths import CONFIGS
 from pipeline.config import ConfigError, canonical_json, expand, load_config, parse_config
 
 BASE = {
@@ -288,7 +289,7 @@ def test_policy_file_change_changes_the_ids_of_that_policy(tmp_path: Path,
     table = yaml.safe_load((cfg.POLICY_DIR / "ball_balance.yaml").read_text())
     table["asa"]["threshold"] = 0.123
     (tmp_path / "ball_balance.yaml").write_text(yaml.safe_dump(table))
-    monkeypatch.setattr(cfg, "POLICY_DIR", tmp_path)
+    monkeypatch.setattr(cfg.expansion, "POLICY_DIR", tmp_path)
     now = {j.policy: j.job_id for j in expand(parse_config(BASE)) if j.network == "always"
            and j.seed == 0}
     assert now["random"] == base["random"] and now["asa"] != base["asa"]
@@ -370,7 +371,7 @@ def test_extends_looks_beside_the_file_then_configs_never_the_cwd(tmp_path, monk
     loaded = load_config(child)
     assert loaded.config.grid.seeds == [5]
     assert loaded.extends == (str((sub / "sib.yaml").resolve()),
-                              str(cfg.CONFIGS.joinpath("quick.yaml").resolve()))
+                              str(CONFIGS.joinpath("quick.yaml").resolve()))
     _write(tmp_path / "other.yaml", "extends: quick\n")
     monkeypatch.chdir(tmp_path)  # other.yaml is in the working directory, not beside
     with pytest.raises(ConfigError, match="not found beside the file"):
@@ -412,7 +413,7 @@ def test_gpu_backend_without_warp_is_refused_before_any_work(monkeypatch, tmp_pa
         load_config(path)
     spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
             "out_dir": str(tmp_path), "backend": "gpu"}
-    with pytest.raises(ValueError, match="'backend': gpu needs MuJoCo Warp"):
+    with pytest.raises(ValueError, match="'backend': backend 'gpu' needs MuJoCo Warp"):
         resolve_spec(spec)
     with pytest.raises(ValueError, match="'backend': unknown value 'tpu'"):
         resolve_spec(dict(spec, backend="tpu"))

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from pipeline import atomic
-from pipeline.atomic import write_json_atomic, write_parquet_atomic
+from tasks.atomic import write_json_atomic, write_parquet_atomic
 from workers import metrics
 from workers.metrics import (
     COLUMNS,

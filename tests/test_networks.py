@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.paths import DATA_ENV_VAR, data_dir
+from tasks.paths import DATA_ENV_VAR, data_dir
 from workers import networks
 from workers.networks import (
     NETWORK_NAMES,

@@ -27,73 +27,59 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.paths import REPO_ROOT
-
-# Defaults of SPEC section 1; a spec may override any of them.
-JOB_DEFAULTS: dict[str, Any] = {
-    "n_robots": 100,
-    "n_humans": 5,
-    "steps": 10_000,
-    "t_T": 5,
-    "t_R": 5,
-    "t_B": 5,
-    "backend": "cpu",
-    "device": "cpu",
-    # torch and MuJoCo threads: 1, since two torch threads collapse when another process
-    # shares the cores (docs/benchmarks.md, Learner); sweeps set it to --cpus-per-job.
-    "threads": 1,
-    "data_dir": None,
-    "overrides": {},
-    "progress": None,  # None = a progress bar only on a terminal
-    "signals": False,  # also write signals.json: quantiles of u, r, g (workers/signal_log.py)
-}
-REQUIRED = ("task", "network", "policy", "seed", "out_dir")
+from tasks.env import BACKENDS
+from tasks.paths import REPO_ROOT
+from workers.job_spec import (
+    JOB_DEFAULTS,
+    REQUIRED,
+    SPEC_FIELDS,
+    SPEC_OVERRIDE_KEYS,
+    job_problems,
+    settings_of_spec,
+)
 
 
 def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
-    """Fill defaults and check the fields a job needs; raises ValueError naming the field."""
+    """`spec` with `JOB_DEFAULTS` filled in, checked by `workers.job_spec` (the rules a
+    sweep config applies too); raises ValueError naming the field."""
+    from pydantic import ValidationError
+
+    from tasks.base import TASKS
+    from workers.allocation import POLICIES, load_task_hyperparams
+    from workers.networks import NETWORK_NAMES
+
     missing = [k for k in REQUIRED if k not in spec]
     if missing:
         raise ValueError(f"job spec is missing required field(s): {', '.join(missing)}")
     resolved = {**JOB_DEFAULTS, **spec}
-    for key in ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B", "seed"):
-        value = resolved[key]
-        if not isinstance(value, int) or isinstance(value, bool):
-            raise ValueError(f"job spec field {key!r} must be an integer, got {value!r}")
-    if resolved["n_robots"] < 1 or resolved["steps"] < 1:
-        raise ValueError("job spec fields 'n_robots' and 'steps' must be >= 1")
-    if not 0 <= resolved["n_humans"] <= resolved["n_robots"]:
-        raise ValueError(
-            f"job spec field 'n_humans' must be in [0, n_robots={resolved['n_robots']}], "
-            f"got {resolved['n_humans']}"
-        )
-    for key in ("t_T", "t_R", "t_B"):
-        if resolved[key] < 0:
-            raise ValueError(f"job spec field {key!r} must be >= 0, got {resolved[key]}")
-    from tasks.base import TASKS, task_info
-    from workers.allocation import POLICIES
-    from workers.networks import NETWORK_NAMES
-
-    for key, valid in (("task", TASKS), ("network", NETWORK_NAMES), ("policy", POLICIES)):
+    if not isinstance(resolved["seed"], int) or isinstance(resolved["seed"], bool):
+        raise ValueError(f"job spec field 'seed' must be an integer, got {resolved['seed']!r}")
+    for key, valid in (("task", TASKS), ("network", NETWORK_NAMES), ("policy", POLICIES),
+                       ("backend", BACKENDS)):
         if resolved[key] not in valid:
             raise ValueError(f"job spec field {key!r}: unknown value {resolved[key]!r}; "
                              f"valid: {', '.join(valid)}")
-    from tasks.env import BACKENDS
-
-    if resolved["backend"] not in BACKENDS:
-        raise ValueError(f"job spec field 'backend': unknown value {resolved['backend']!r}; "
-                         f"valid: {', '.join(BACKENDS)}")
-    if resolved["backend"] == "gpu":
-        from tasks.backend_gpu import warp_available
-
-        if not warp_available():
-            raise ValueError("job spec field 'backend': gpu needs MuJoCo Warp "
-                             "(pip install -e '.[gpu]')")
-    if resolved["policy"] == "ft" and not task_info(resolved["task"]).goal_conditioned:
-        goals = [t for t in TASKS if task_info(t).goal_conditioned]
-        raise ValueError(f"job spec field 'policy': ft needs a goal-conditioned task "
-                         f"({', '.join(goals)}), got {resolved['task']!r}")
+    try:
+        settings = settings_of_spec(resolved)
+    except ValidationError as e:
+        first = e.errors()[0]
+        field = ".".join(str(part) for part in first["loc"])
+        raise ValueError(f"job spec field {field!r}: {first['msg']} (got "
+                         f"{first.get('input')!r})") from None
+    try:
+        table = load_task_hyperparams(resolved["task"])
+    except FileNotFoundError:
+        table = None
+    for problem in job_problems(resolved["task"], resolved["network"], resolved["policy"],
+                                settings, table):
+        raise ValueError(f"job spec field {SPEC_FIELD_OF[problem.field]!r}: {problem.message}"
+                         + (f"; {problem.hint}" if problem.hint else ""))
     return resolved
+
+
+# Where a job spec keeps each setting (a dict setting lives under `overrides`).
+SPEC_FIELD_OF: dict[str, str] = {**{k: k for k in SPEC_FIELDS}, "policy": "policy",
+                                 **{k: f"overrides.{v}" for k, v in SPEC_OVERRIDE_KEYS.items()}}
 
 
 def job_label(spec: dict[str, Any]) -> str:
@@ -282,11 +268,11 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one (task, network, policy, seed) job; returns the summary written to disk."""
     import torch
 
-    from pipeline.atomic import write_json_atomic, write_parquet_atomic
     from tasks import make_task
+    from tasks.atomic import write_json_atomic, write_parquet_atomic
     from tasks.demos import expert_demonstrations, noisy_transitions
     from tasks.experts import load_expert
-    from workers.allocation import make_policy
+    from workers.allocation import make_policy, policy_info
     from workers.assignment import HumanAssignment
     from workers.learner import Learner, LearnerConfig
     from workers.metrics import final_metrics
@@ -322,7 +308,7 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
         from workers.signal_log import SignalRecorder
 
         policy = SignalRecorder(policy, steps, n)
-    uses_goal = spec["policy"] == "ft"
+    uses_goal = policy_info(spec["policy"]).needs_goal_risk
     learner = Learner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
                       LearnerConfig.for_task(spec["task"], **overrides.get("learner", {})),
                       device=device,

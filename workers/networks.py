@@ -15,7 +15,7 @@ exactly the `mixed_scarce` vector.
 
 The two data-driven networks read `ookla_region_stats.csv` and `att_5g_teleop_trace.csv` from
 the data folder (`data_dir` argument, else $FLEETPIPE_DATA_DIR, else ../shared/data beside the
-repo: `pipeline.paths.data_dir`). The project ships the 100-robot vectors this module derives
+repo: `tasks.paths.data_dir`). The project ships the 100-robot vectors this module derives
 from them, before any per-seed permutation, in `artifacts/networks/{ookla,5g}.json` with their
 provenance (`export_network_vectors`, CLI `fleetpipe networks export`); they are used when the
 CSVs are absent.
@@ -36,12 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.paths import ARTIFACTS, DATA_ENV_VAR
-from pipeline.paths import data_dir as resolve_data_dir
+from tasks.paths import ARTIFACTS, DATA_ENV_VAR
+from tasks.paths import data_dir as resolve_data_dir
 
-NETWORK_NAMES: tuple[str, ...] = (
-    "always", "mixed_scarce", "changing_scarce", "ookla", "5g", "gilbert_elliott",
-)
 OOKLA_CSV = "ookla_region_stats.csv"
 FIVEG_CSV = "att_5g_teleop_trace.csv"
 SHIPPED_DIR = ARTIFACTS / "networks"
@@ -58,6 +55,7 @@ OPTIONS: dict[str, dict[str, Any]] = {
     "gilbert_elliott": {"p_good": 0.9, "p_bad": 0.1, "good_to_bad": 0.01,
                         "bad_to_good": 0.1, "n_cells": None},
 }
+NETWORK_NAMES: tuple[str, ...] = tuple(OPTIONS)  # the network registry: OPTIONS' keys
 
 # SPEC section 4 constants.
 OOKLA_FLOOR = 0.5  # p = 0.5 + 0.5 * minmax(log(1 + download))
@@ -445,7 +443,7 @@ def export_network_vectors(data_dir: str | os.PathLike | None = None,
     Floats are written with Python's repr, so they read back bit for bit."""
     import pandas as pd
 
-    from pipeline.atomic import write_json_atomic
+    from tasks.atomic import write_json_atomic
 
     folder = resolve_data_dir(data_dir)
     out = Path(out_dir) if out_dir is not None else SHIPPED_DIR

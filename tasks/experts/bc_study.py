@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_text_atomic
+from tasks.atomic import write_text_atomic
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_text_atomic
+from tasks.atomic import write_text_atomic
 
 POLICIES = ("expert", "random", "pretrained")
 BASELINES = ("zero",)  # extra rows of the report: zero actions (hold the targets still)

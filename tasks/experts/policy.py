@@ -16,14 +16,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.atomic import write_atomic
+from tasks.atomic import write_atomic
 
 FORMAT = "fleetpipe-expert/1"
 
 
 def experts_dir() -> Path:
     """artifacts/experts/ of this checkout."""
-    from pipeline.paths import ARTIFACTS
+    from tasks.paths import ARTIFACTS
 
     return ARTIFACTS / "experts"
 

@@ -7,11 +7,23 @@
 from workers.allocation.base import ListPolicy, Policy
 from workers.allocation.coverage import cosine_similarity, expected_coverage
 from workers.allocation.hyperparams import load_task_hyperparams
-from workers.allocation.registry import POLICIES, make_policy
+from workers.allocation.registry import (
+    GOAL_POLICIES,
+    POLICIES,
+    PROPOSED,
+    REGISTRY,
+    PolicyInfo,
+    make_policy,
+    policy_info,
+)
 from workers.allocation.signals import StepSignals
 
 __all__ = [
+    "GOAL_POLICIES",
     "POLICIES",
+    "PROPOSED",
+    "REGISTRY",
+    "PolicyInfo",
     "ListPolicy",
     "Policy",
     "StepSignals",
@@ -19,4 +31,5 @@ __all__ = [
     "expected_coverage",
     "load_task_hyperparams",
     "make_policy",
+    "policy_info",
 ]

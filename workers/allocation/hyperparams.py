@@ -8,7 +8,9 @@ from typing import Any
 
 import yaml
 
-DEFAULT_DIR = Path(__file__).resolve().parents[2] / "configs" / "policies"
+from tasks.paths import CONFIGS
+
+DEFAULT_DIR = CONFIGS / "policies"
 
 
 def load_task_hyperparams(task: str, config_dir: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:

@@ -1,7 +1,14 @@
-"""Select an allocation policy by name."""
+"""The one list of allocation policies: their names, classes and capabilities.
+
+Config types and checks, the worker, the tables' "best baseline" and the figures derive from
+`REGISTRY`. A new policy is its class (a module in workers/allocation/) plus one entry here,
+plus its section in every configs/policies/<task>.yaml (tests/test_registries.py checks
+that the files and this list agree).
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -16,16 +23,40 @@ from workers.allocation.priority import (
 )
 from workers.allocation.submodular import AdaptiveSubmodular, NonAdaptiveSubmodular
 
-_CLASSES: dict[str, type[Policy]] = {
-    "random": RandomPolicy,
-    "fd": FleetDAgger,
-    "fe": FleetEnsembleDAgger,
-    "ft": FleetThriftyDAgger,
-    "n_fd": NetworkFleetDAgger,
-    "n_asa": NonAdaptiveSubmodular,
-    "asa": AdaptiveSubmodular,
-}
-POLICIES: tuple[str, ...] = tuple(_CLASSES)
+
+@dataclass(frozen=True)
+class PolicyInfo:
+    """A policy's name, class and what it needs of the fleet.
+
+    needs_goal_risk: it reads `StepSignals.goal_risk`, so the fleet trains a goal critic and
+    the task must be goal-conditioned (FT). proposed: the paper's own method, never the
+    "best baseline" it is compared with (ASA, n-ASA)."""
+
+    name: str
+    cls: type[Policy]
+    needs_goal_risk: bool = False
+    proposed: bool = False
+
+
+REGISTRY: dict[str, PolicyInfo] = {info.name: info for info in (
+    PolicyInfo("random", RandomPolicy),
+    PolicyInfo("fd", FleetDAgger),
+    PolicyInfo("fe", FleetEnsembleDAgger),
+    PolicyInfo("ft", FleetThriftyDAgger, needs_goal_risk=True),
+    PolicyInfo("n_fd", NetworkFleetDAgger),
+    PolicyInfo("n_asa", NonAdaptiveSubmodular, proposed=True),
+    PolicyInfo("asa", AdaptiveSubmodular, proposed=True),
+)}
+POLICIES: tuple[str, ...] = tuple(REGISTRY)
+GOAL_POLICIES: tuple[str, ...] = tuple(n for n, i in REGISTRY.items() if i.needs_goal_risk)
+PROPOSED: tuple[str, ...] = tuple(n for n, i in REGISTRY.items() if i.proposed)
+
+
+def policy_info(name: str) -> PolicyInfo:
+    """The registry entry of policy `name`."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown allocation policy {name!r}; valid: {', '.join(POLICIES)}")
+    return REGISTRY[name]
 
 
 def make_policy(name: str, hyperparams: dict[str, Any] | None, n_robots: int, n_humans: int,
@@ -36,8 +67,7 @@ def make_policy(name: str, hyperparams: dict[str, Any] | None, n_robots: int, n_
     initial_p (N,): connection probabilities at t = 0 (n_fd, n_asa, asa's first p_hat);
     rng: the policy's own generator (tie-breaks, random's draws); total_steps: T.
     """
-    if name not in _CLASSES:
-        raise ValueError(f"unknown allocation policy {name!r}; valid: {', '.join(POLICIES)}")
+    info = policy_info(name)
     if int(n_robots) != n_robots or n_robots < 1:
         raise ValueError(f"make_policy: n_robots must be an integer >= 1, got {n_robots!r}")
     if int(n_humans) != n_humans or n_humans < 0:
@@ -51,4 +81,4 @@ def make_policy(name: str, hyperparams: dict[str, Any] | None, n_robots: int, n_
         raise ValueError("make_policy: initial_p must lie in [0, 1]")
     if not isinstance(rng, np.random.Generator):
         raise TypeError(f"make_policy: rng must be a numpy Generator, got {type(rng).__name__}")
-    return _CLASSES[name](hyperparams, int(n_robots), int(n_humans), initial_p, rng, int(total_steps))
+    return info.cls(hyperparams, int(n_robots), int(n_humans), initial_p, rng, int(total_steps))

@@ -1,4 +1,6 @@
-"""Where things live: the repository root, shipped artifacts, the network data folder."""
+"""Where things live: the repository root, shipped artifacts, configs, the network data folder.
+
+At the lowest floor (tasks/) so that every layer may use it."""
 
 from __future__ import annotations
 

@@ -1,0 +1,197 @@
+"""One job's settings: their defaults (SPEC section 1), their types and the cross-field rules.
+
+The sweep config (`pipeline.config`: `defaults` and every override's `set` are
+`JobSettings` fields), `fleetpipe job` (its option defaults) and the worker
+(`workers.fleet.resolve_spec`) all read this module, so a job means the same thing however
+it is started. `job_problems` holds the rules that involve several fields or a registry
+(n_humans <= n_robots, gpu needs MuJoCo Warp, a policy that needs goal risk needs a
+goal-conditioned task, network options, policy hyperparameters); each caller words the
+place of a problem its own way (a sweep names the YAML key, the worker the spec field).
+
+A job spec (the JSON-ready dict `workers.fleet.run_job` takes) carries the settings in
+`SPEC_FIELDS` as top-level keys and the dict settings under `overrides`
+(`SPEC_OVERRIDE_KEYS`), plus `task, network, policy, seed, out_dir` and the run options in
+`RUN_DEFAULTS`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    NonNegativeFloat,
+    NonNegativeInt,
+    PositiveInt,
+    field_validator,
+    model_validator,
+)
+
+from tasks.env import BACKENDS
+
+
+class Strict(BaseModel):
+    """No type coercion, no unknown keys (listed with the valid ones), immutable."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _reject_unknown_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            unknown = [k for k in data if k not in cls.model_fields]
+            if unknown:
+                raise ValueError(f"unknown key(s) {', '.join(map(repr, unknown))}; "
+                                 f"valid keys: {', '.join(cls.model_fields)}")
+        return data
+
+
+def json_ready(value: dict[str, Any]) -> dict[str, Any]:
+    """`value` if it holds plain JSON values only (what a job id can hash)."""
+    import json
+
+    try:
+        json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"must hold plain JSON values (numbers, strings, lists, mappings): {e}") from e
+    return value
+
+
+def _device(value: str) -> str:
+    if not re.fullmatch(r"cpu|auto|cuda(:\d+)?", value):
+        raise ValueError(f"device {value!r} is not one of cpu, cuda, cuda:<index>, auto")
+    return value
+
+
+Options = Annotated[dict[str, Any], BeforeValidator(lambda v: {} if v is None else v)]
+BackendName = Literal[BACKENDS]  # type: ignore[valid-type]
+
+
+class Fault(Strict):
+    """Fault injection for tests, applied by the sweep's worker wrapper around the job."""
+
+    raise_error: str | None = Field(None, description="raise InjectedFault(message) "
+                                       "instead of running the job")
+    crash_process: NonNegativeInt = Field(0, description="kill the worker process on each of "
+                                          "the job's first k starts (Ray retries it)")
+    delay_s: NonNegativeFloat = Field(0.0, description="sleep this long before the job")
+
+
+class JobSettings(Strict):
+    """One job's parameters (SPEC section 1 defaults). Times are in fleet steps."""
+
+    n_robots: PositiveInt = 100
+    n_humans: NonNegativeInt = 5  # 0: no humans (the fleet never trains)
+    steps: PositiveInt = 10_000
+    t_T: NonNegativeInt = 5
+    t_R: NonNegativeInt = 5
+    t_B: NonNegativeInt = 5
+    backend: BackendName = "cpu"
+    device: Annotated[str, AfterValidator(_device)] = "cpu"
+    learner: Options = Field(default_factory=dict, description="workers.learner.LearnerConfig fields")
+    network_options: Options = Field(default_factory=dict, description="make_network options")
+    policy_params: Options = Field(default_factory=dict, description="on top of "
+                                   "configs/policies/<task>.yaml, for the job's policy")
+    fault: Fault | None = None
+
+    check_json = field_validator("learner", "network_options", "policy_params")(json_ready)
+
+
+# Settings a job spec carries as top-level fields.
+SPEC_FIELDS: tuple[str, ...] = ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
+                                "backend", "device")
+# Dict settings -> the key of the job spec's `overrides` the job reads (workers/fleet.py).
+SPEC_OVERRIDE_KEYS: dict[str, str] = {"learner": "learner", "network_options": "network",
+                                      "policy_params": "policy"}
+# Settings that merge key by key when a sweep overrides them (the rest replace).
+DICT_SETTINGS: tuple[str, ...] = ("learner", "network_options", "policy_params", "fault")
+SETTING_DEFAULTS: dict[str, Any] = JobSettings().model_dump()
+# How a job runs, not what it computes (never part of a job id).
+RUN_DEFAULTS: dict[str, Any] = {
+    # torch and MuJoCo threads: 1, since two torch threads collapse when another process
+    # shares the cores (docs/benchmarks.md, Learner); sweeps set it to --cpus-per-job.
+    "threads": 1,
+    "data_dir": None,
+    "progress": None,  # None = a progress bar only on a terminal
+    "signals": False,  # also write signals.json: quantiles of u, r, g (workers/signal_log.py)
+}
+# What `workers.fleet.resolve_spec` fills into a spec that lacks a field.
+JOB_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in SPEC_FIELDS},
+                                **RUN_DEFAULTS, "overrides": {}}
+REQUIRED: tuple[str, ...] = ("task", "network", "policy", "seed", "out_dir")
+
+
+def settings_of_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    """The `JobSettings` (as a dict, defaults filled) that a job spec describes; raises
+    ValueError for unknown `overrides` keys, pydantic's ValidationError for bad values."""
+    overrides = spec.get("overrides") or {}
+    by_spec_key = {v: k for k, v in SPEC_OVERRIDE_KEYS.items()}
+    unknown = sorted(set(overrides) - set(by_spec_key))
+    if unknown:
+        raise ValueError(f"overrides: unknown keys {unknown}; valid: {sorted(by_spec_key)}")
+    fields = {k: spec[k] for k in SPEC_FIELDS if spec.get(k) is not None}
+    fields.update({by_spec_key[k]: v for k, v in overrides.items()})
+    if spec.get("fault") is not None:
+        fields["fault"] = spec["fault"]
+    return JobSettings(**fields).model_dump()
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A rule a job's settings break. `field` is the setting at fault, `related` other
+    settings the rule reads; `message` says what is wrong, `hint` what to do."""
+
+    field: str
+    message: str
+    related: tuple[str, ...] = ()
+    hint: str = ""
+
+
+def job_problems(task: str, network: str, policy: str, settings: dict[str, Any],
+                 policy_table: dict[str, Any] | None = None) -> list[Problem]:
+    """Every cross-field rule that the job (task, network, policy, resolved `settings`)
+    breaks, in a fixed order; `policy_table` is configs/policies/<task>.yaml as read (None:
+    not checked). Names must already be valid (the registries)."""
+    from tasks.base import TASKS, task_info
+    from workers.allocation import policy_info
+    from workers.networks import OPTIONS as NETWORK_OPTIONS
+
+    problems = []
+    if settings["n_humans"] > settings["n_robots"]:
+        problems.append(Problem("n_humans", f"n_humans {settings['n_humans']} > n_robots "
+                                f"{settings['n_robots']}", ("n_robots",),
+                                "need n_humans <= n_robots"))
+    if settings["backend"] == "gpu":
+        from tasks.backend_gpu import warp_available
+
+        if not warp_available():
+            problems.append(Problem("backend", "backend 'gpu' needs MuJoCo Warp", (),
+                                    "install it with pip install -e '.[gpu]' or use "
+                                    "backend 'cpu'"))
+    if policy_info(policy).needs_goal_risk and not task_info(task).goal_conditioned:
+        goals = ", ".join(t for t in sorted(TASKS) if task_info(t).goal_conditioned)
+        problems.append(Problem("policy", f"policy {policy!r} on task {task!r}: {policy} "
+                                f"needs a goal-conditioned task ({goals})"))
+    valid_options = NETWORK_OPTIONS[network]
+    unknown = [k for k in settings["network_options"] if k not in valid_options]
+    if unknown:
+        elsewhere = sorted({n for n, opts in NETWORK_OPTIONS.items() for k in unknown if k in opts})
+        hint = (f"; {', '.join(elsewhere)} take(s) it: scope it with an override "
+                f"`match: {{network: ...}}`" if elsewhere else "")
+        problems.append(Problem("network_options", f"unknown option(s) {unknown} for network "
+                                f"{network!r}", (), f"valid: "
+                                f"{', '.join(valid_options) or '(none)'}{hint}"))
+    if policy_table is not None and isinstance(policy_table.get(policy), dict):
+        valid_params = policy_table[policy]
+        unknown = [k for k in settings["policy_params"] if k not in valid_params]
+        if unknown:
+            problems.append(Problem("policy_params", f"unknown hyperparameter(s) {unknown} "
+                                    f"for policy {policy!r} on {task}", (),
+                                    f"valid: {', '.join(valid_params)}"))
+    return problems
