@@ -7,9 +7,18 @@ body so that `fleetpipe --help` stays fast.
 
 from __future__ import annotations
 
-import importlib
-
 import typer
+
+from pipeline.commands import (
+    bench_allocation,
+    bench_fleet,
+    bench_learner,
+    expert,
+    job,
+    networks,
+    results,
+    sweep,
+)
 
 app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
                   no_args_is_help=True, pretty_exceptions_show_locals=False)
@@ -19,19 +28,11 @@ app.add_typer(bench_app, name="bench")
 app.add_typer(expert_app, name="expert")
 
 # One entry per module in pipeline/commands/.
-COMMAND_MODULES: list[str] = [
-    "bench_allocation",
-    "expert",
-    "job",
-    "bench_fleet",
-    "networks",
-    "bench_learner",
-    "results",
-    "sweep",
-]
+COMMAND_MODULES = (bench_allocation, expert, job, bench_fleet, networks, bench_learner, results,
+                   sweep)
 
-for _name in COMMAND_MODULES:
-    importlib.import_module(f"pipeline.commands.{_name}").register(app, bench_app, expert_app)
+for _module in COMMAND_MODULES:
+    _module.register(app, bench_app, expert_app)
 
 
 if __name__ == "__main__":

@@ -20,15 +20,15 @@ state, no display) and saved without timestamps, so the same sweep gives the sam
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from pipeline.aggregate import (
-    LABELS,
+from pipeline.labels import label as _label
+from pipeline.plotting import new_figure, save_figure
+from pipeline.results import (
     NETWORKS,
     OURS,
     POLICIES,
@@ -40,7 +40,6 @@ from pipeline.aggregate import (
     gain_over_best_baseline,
     variant_of,
 )
-from tasks.atomic import write_bytes_atomic
 
 # Figure number, stem, Parquet column, y label.
 CURVE_FIGURES = (
@@ -60,36 +59,6 @@ ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
                     ("cum_idle", "Cumulative idle time"))
 POLICY_COLORS = {"random": "#7f7f7f", "ft": "#8c564b", "fe": "#2ca02c", "fd": "#1f77b4",
                  "n_fd": "#17becf", "n_asa": "#ff7f0e", "asa": "#d62728"}
-DPI = 110
-
-
-def new_figure(width: float, height: float) -> Any:
-    """A Figure on the Agg canvas (no pyplot, no global state)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def save_figure(fig: Any, stem: Path) -> list[Path]:
-    """Write stem.png and stem.pdf atomically, without timestamps (deterministic bytes)."""
-    paths = []
-    for fmt, metadata in (("png", {"Software": None}),
-                          ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None})):
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format=fmt, dpi=DPI, metadata=metadata)
-        path = stem.with_suffix(f".{fmt}")
-        write_bytes_atomic(path, buffer.getvalue())
-        paths.append(path)
-    return paths
-
-
-def _label(name: str) -> str:
-    return LABELS.get(name, name)
-
-
 def mean_band(jobs: list[JobResult], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(steps (k,), mean (k,), std (k,)) of `column` over the jobs (one per seed), on the
     steps all of them share; std is NaN for a single job."""

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tasks.atomic import write_json_atomic
 
 MANIFEST_FORMAT = 1
@@ -200,31 +202,117 @@ def driver_alive(driver: dict[str, Any]) -> bool:
     return True
 
 
-def sweep_status(sweep_dir: Path) -> dict[str, Any]:
-    """States from the job folders (the truth), with a dead driver's `running` jobs shown as
-    `interrupted`. Returns {name, counts, jobs: {id: state}, failed: {id: error text},
-    driver_alive}."""
-    manifest = read_manifest(sweep_dir)
+# Manifest words for a job whose last attempt failed (older manifests used the others).
+FAILED_STATES = ("failed", "error", "crashed")
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """What a sweep folder holds about one job.
+
+    state: `done` (its outputs are a finished result: `check_job_outputs`, the one
+    definition), `failed` (error.txt of the last attempt, or the manifest says so),
+    `invalid` (a summary.json that is not a finished result), `running` / `interrupted`
+    (the manifest says running and its driver lives / is gone), else `pending`.
+    spec: the manifest's spec of the job, else the one in its summary ({} if neither).
+    summary: the parsed summary.json when done. error: the error text when failed, why
+    the outputs are not a result when invalid, else None."""
+
+    job_id: str
+    state: str
+    spec: dict[str, Any]
+    summary: dict[str, Any] | None
+    error: str | None
+    path: Path
+    in_manifest: bool
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def read_jobs(sweep_dir: str | os.PathLike) -> list[JobRecord]:
+    """Every job of a sweep folder, sorted by id: those manifest.json lists and every
+    folder under jobs/ (a folder without a manifest entry is read from its own files).
+    The one reader of a sweep folder: status, aggregation, tracking and sync use it."""
     folder = SweepFolder(Path(sweep_dir))
-    alive = driver_alive(manifest.get("driver", {}))
+    manifest = _read_json(folder.manifest) if folder.manifest.is_file() else None
+    manifest = manifest if isinstance(manifest, dict) else {}
+    entries = manifest.get("jobs") or {}
+    if isinstance(entries, list):  # an older layout: a list of entries with job_id
+        entries = {str(e.get("job_id")): e for e in entries if isinstance(e, dict)}
+    alive = driver_alive(manifest.get("driver") or {})
+    on_disk = {p.name for p in folder.jobs.iterdir() if p.is_dir()} if folder.jobs.is_dir() \
+        else set()
+    records = []
+    for job_id in sorted(set(map(str, entries)) | on_disk):
+        entry = entries.get(job_id)
+        entry = entry if isinstance(entry, dict) else {"state": entry} if entry else {}
+        job_dir = folder.job_dir(job_id)
+        summary = _read_json(job_dir / "summary.json") if (job_dir / "summary.json").is_file() \
+            else None
+        spec = entry.get("spec") or (summary.get("spec") if isinstance(summary, dict) else None)
+        spec = spec if isinstance(spec, dict) else {}
+        steps = spec.get("steps")
+        why = (check_job_outputs(job_dir, job_id, steps) if isinstance(steps, int)
+               else "no step count in the job's spec")
+        listed_state = str(entry.get("state") or entry.get("status") or "").lower()
+        error: str | None = None
+        if why is None:
+            state = "done"
+        elif (job_dir / "error.txt").is_file():
+            state = "failed"
+            try:
+                error = (job_dir / "error.txt").read_text()
+            except OSError as e:
+                error = f"(error.txt unreadable: {e})"
+        elif listed_state in FAILED_STATES:
+            state = "failed"
+            error = str(entry.get("error") or entry.get("traceback") or "") \
+                or "(no error recorded)"
+        elif (job_dir / "summary.json").is_file():
+            state, error = "invalid", why
+        elif listed_state == "running":
+            state = "running" if alive else "interrupted"
+        else:
+            state = "pending"
+        records.append(JobRecord(job_id, state, spec, summary if state == "done" else None,
+                                 error, job_dir, job_id in entries))
+    return records
+
+
+def downsample_indices(n_rows: int, points: int) -> np.ndarray:
+    """Up to `points` row indices spread evenly over 0 .. n_rows-1, always including the
+    last row (so a curve ends on the final value). Shape (k,), k <= points, increasing."""
+    if n_rows <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.linspace(0, n_rows - 1, min(points, n_rows)).round().astype(np.int64))
+
+
+def sweep_status(sweep_dir: Path) -> dict[str, Any]:
+    """States of the manifest's jobs from the job folders (the truth), with a dead driver's
+    `running` jobs shown as `interrupted`. Returns {name, counts, jobs: {id: state},
+    failed: {id: error text}, driver_alive, timing, manifest}."""
+    manifest = read_manifest(sweep_dir)
     states: dict[str, str] = {}
     failed: dict[str, str] = {}
-    for job_id, entry in manifest["jobs"].items():
-        job_dir = folder.job_dir(job_id)
-        state = state_on_disk(job_dir, job_id, entry["spec"]["steps"])
-        if state == "pending" and entry.get("state") == "running":
-            state = "running" if alive else "interrupted"
+    for record in read_jobs(sweep_dir):
+        if not record.in_manifest:
+            continue
+        state = "pending" if record.state == "invalid" else record.state
         if state == "failed":
-            try:
-                failed[job_id] = (job_dir / "error.txt").read_text()
-            except OSError as e:
-                failed[job_id] = f"(error.txt unreadable: {e})"
-        states[job_id] = state
+            failed[record.job_id] = record.error or ""
+        states[record.job_id] = state
+    states = {job_id: states[job_id] for job_id in manifest["jobs"]}  # the manifest's order
     order = ("done", "failed", "running", "interrupted", "pending")
     found = Counter(states.values())
     return {"name": manifest.get("name"), "counts": {s: found.get(s, 0) for s in order},
-            "jobs": states, "failed": failed, "driver_alive": alive,
-            "timing": manifest.get("timing", {}), "manifest": manifest}
+            "jobs": states, "failed": failed, "driver_alive": driver_alive(
+                manifest.get("driver", {})), "timing": manifest.get("timing", {}),
+            "manifest": manifest}
 
 
 # ----------------------------------------------------------------------------- driver lock

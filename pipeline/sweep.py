@@ -34,7 +34,8 @@ from typing import Any
 
 import ray
 
-from tasks.atomic import write_text_atomic
+from pipeline import aggregate as aggregate_hooks
+from pipeline import tracking as tracking_hooks
 from pipeline.config import Job, LoadedConfig, expand, load_config
 from pipeline.manifest import (
     MANIFEST_FORMAT,
@@ -48,6 +49,7 @@ from pipeline.manifest import (
     record_start,
     state_on_disk,
 )
+from tasks.atomic import write_text_atomic
 from tasks.paths import ARTIFACTS
 from tasks.paths import data_dir as resolve_data_dir
 
@@ -157,17 +159,6 @@ def default_parallelism(cpus_per_job: float, gpus_per_job: float) -> int:
 # ----------------------------------------------------------------------------- hooks
 
 
-def _hook(module: str, name: str, warn: Callable[[str], None]) -> Callable | None:
-    """`module.name` if that module exists (it may land later than this one)."""
-    if importlib.util.find_spec(module) is None:
-        return None
-    try:
-        return getattr(importlib.import_module(module), name, None)
-    except Exception as e:  # noqa: BLE001 - a broken hook must not stop the sweep
-        warn(f"{module} failed to import ({type(e).__name__}: {e}); skipping {name}")
-        return None
-
-
 class Hooks:
     """Calls into pipeline.tracking and pipeline.aggregate (docs/DESIGN.md, "Sweep folder
     and hooks"); each call is guarded: tracking or aggregation never fails a job."""
@@ -175,9 +166,10 @@ class Hooks:
     def __init__(self, folder: SweepFolder, name: str, tracking_uri: str | None,
                  tracking: bool, aggregate: bool, warn: Callable[[str], None]) -> None:
         self.folder, self.uri, self.warn = folder, tracking_uri, warn
-        get = (lambda n: _hook("pipeline.tracking", n, warn)) if tracking else (lambda n: None)
-        self._start, self._log, self._finish = get("start_sweep"), get("log_job"), get("finish_sweep")
-        self._aggregate = _hook("pipeline.aggregate", "aggregate_sweep", warn) if aggregate else None
+        self._start, self._log, self._finish = ((tracking_hooks.start_sweep, tracking_hooks.log_job,
+                                                 tracking_hooks.finish_sweep) if tracking
+                                                else (None, None, None))
+        self._aggregate = aggregate_hooks.aggregate_sweep if aggregate else None
         self.run_id: str | None = None
         self.name = name
 

@@ -34,6 +34,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
+from pipeline.manifest import downsample_indices, read_jobs
 from tasks.paths import ARTIFACTS
 
 EXPERIMENT_NAME = "fleetpipe"
@@ -184,14 +185,6 @@ def _param_value(value: Any) -> str:
     return text[:6000]  # MLflow's limit on a param value
 
 
-def downsample_indices(n_rows: int, points: int = CURVE_POINTS) -> np.ndarray:
-    """Up to `points` row indices spread evenly over 0 .. n_rows-1, always including the
-    last row (so the curve ends on the final value). Shape (k,), k <= points, increasing."""
-    if n_rows <= 0:
-        return np.zeros(0, dtype=np.int64)
-    return np.unique(np.linspace(0, n_rows - 1, min(points, n_rows)).round().astype(np.int64))
-
-
 def _final_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
     metrics: dict[str, float] = {}
     for key, value in (summary.get("final") or {}).items():
@@ -326,7 +319,7 @@ def _curve_metrics(parquet_path: Path, now_ms: int) -> list:
 
     table = pq.read_table(parquet_path, columns=["step", *CURVES])
     steps = table.column("step").to_numpy()
-    rows = downsample_indices(len(steps))
+    rows = downsample_indices(len(steps), CURVE_POINTS)
     metrics = []
     for column in CURVES:
         values = table.column(column).to_numpy().astype(np.float64)
@@ -434,45 +427,16 @@ def finish_sweep(tracking_uri: str | None, sweep_run_id: str | None,
 
 
 def finished_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any]]]:
-    """(job_id, parquet path, summary) of every finished job in SWEEP/jobs, sorted by id.
-    A job is finished when its summary.json parses and its timeseries.parquet exists."""
-    out = []
-    jobs = Path(sweep_dir, "jobs")
-    for job_dir in sorted(p for p in jobs.iterdir() if p.is_dir()) if jobs.is_dir() else ():
-        parquet, summary_path = job_dir / "timeseries.parquet", job_dir / "summary.json"
-        if not (parquet.is_file() and summary_path.is_file()):
-            continue
-        try:
-            summary = json.loads(summary_path.read_text())
-        except (OSError, ValueError):
-            continue
-        out.append((str(summary.get("job_id", job_dir.name)), parquet, summary))
-    return out
+    """(job_id, parquet path, summary) of every done job of SWEEP (`read_jobs`), by id."""
+    return [(r.job_id, r.path / "timeseries.parquet", r.summary or {})
+            for r in read_jobs(sweep_dir) if r.state == "done"]
 
 
 def failed_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any], str]]:
-    """(job_id, parquet path, spec, error) of every job folder with an error.txt (the
-    driver's record of a failed attempt) and no finished result, sorted by id; the spec
-    comes from manifest.json ({} when the manifest lacks the job)."""
-    sweep_dir = Path(sweep_dir)
-    try:
-        entries = json.loads((sweep_dir / "manifest.json").read_text()).get("jobs") or {}
-    except (OSError, ValueError, AttributeError):
-        entries = {}
-    finished = {job_id for job_id, _, _ in finished_jobs(sweep_dir)}
-    out = []
-    for error_file in sorted(sweep_dir.glob("jobs/*/error.txt")):
-        job_id = error_file.parent.name
-        if job_id in finished:
-            continue
-        entry = entries.get(job_id) if isinstance(entries, dict) else None
-        spec = (entry.get("spec") or {}) if isinstance(entry, dict) else {}
-        try:
-            error = error_file.read_text()
-        except OSError as exc:
-            error = f"(error.txt unreadable: {exc})"
-        out.append((job_id, error_file.parent / "timeseries.parquet", spec, error))
-    return out
+    """(job_id, parquet path, spec, error) of every failed job of SWEEP (`read_jobs`: the
+    driver's error.txt of the last attempt, no finished result), sorted by id."""
+    return [(r.job_id, r.path / "timeseries.parquet", r.spec if r.in_manifest else {},
+             r.error or "") for r in read_jobs(sweep_dir) if r.state == "failed"]
 
 
 def pending_jobs(sweep_dir: str | os.PathLike) -> list[str]:

@@ -13,8 +13,8 @@ import pytest
 import yaml
 
 from pipeline import config as cfg
-from tasks.paths import CONFIGS
 from pipeline.config import ConfigError, canonical_json, expand, load_config, parse_config
+from tasks.paths import CONFIGS
 
 BASE = {
     "name": "t",

@@ -16,9 +16,9 @@ from tasks.demos import (
     noisy_transitions,
 )
 from tasks.experts import expert_path, load_expert
-from tasks.experts.evaluate import random_policy, run_episodes
 from tasks.experts.policy import Expert, read_expert_file, save_expert
 from tasks.experts.ppo import PPOConfig, RunningMeanStd, train_ppo
+from workers.expert_eval import random_policy, run_episodes
 
 SHIPPED = expert_path("ball_balance")
 
@@ -172,7 +172,7 @@ def test_demo_task_config_changes_only_the_demo_envs(tiny_expert_file):
 
 
 def test_bc_study_rows_follow_the_designs(tiny_expert_file, monkeypatch):
-    from tasks.experts import bc_study
+    from workers import bc_study
 
     designs = (bc_study.Design("a", "two steps", pairs=60, worlds=20,
                                learner={"pretrain_steps": 2, "batch": 16}),
@@ -195,7 +195,8 @@ def test_report_cites_a_study_only_of_the_same_weights(tmp_path, monkeypatch):
     import json
     import shutil
 
-    from tasks.experts import evaluate, policy
+    from tasks.experts import policy
+    from workers import expert_eval as evaluate
 
     weights = tmp_path / "ball_balance.pt"
     shutil.copy(SHIPPED, weights)

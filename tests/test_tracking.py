@@ -131,11 +131,14 @@ def test_downsampled_curve_has_100_points_and_the_last_step(tmp_path):
 
 
 def test_downsample_indices_exact():
-    assert tracking.downsample_indices(0).tolist() == []
-    assert tracking.downsample_indices(1).tolist() == [0]
-    assert tracking.downsample_indices(5, points=100).tolist() == [0, 1, 2, 3, 4]
-    assert tracking.downsample_indices(10_000, points=3).tolist() == [0, 5000, 9999]
-    idx = tracking.downsample_indices(10_000)
+    from pipeline.manifest import downsample_indices
+
+    points = tracking.CURVE_POINTS
+    assert downsample_indices(0, points).tolist() == []
+    assert downsample_indices(1, points).tolist() == [0]
+    assert downsample_indices(5, points=100).tolist() == [0, 1, 2, 3, 4]
+    assert downsample_indices(10_000, points=3).tolist() == [0, 5000, 9999]
+    idx = downsample_indices(10_000, points)
     assert len(idx) == 100 and idx[0] == 0 and idx[-1] == 9999
 
 

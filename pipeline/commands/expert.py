@@ -54,7 +54,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         the robot policy after behaviour-cloning pretraining on the expert's demos."""
         import json
 
-        from tasks.experts.evaluate import evaluate_all, format_table, write_report
+        from workers.expert_eval import evaluate_all, format_table, write_report
 
         results = evaluate_all(task, episodes=episodes, seed=seed, device=device)
         if report:
@@ -79,8 +79,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         import json
 
         from tasks.base import task_class
-        from tasks.experts.bc_study import format_study, run_study, write_study
         from tasks.experts.policy import expert_path
+        from workers.bc_study import format_study, run_study, write_study
 
         task_class(task)
         if episodes < 1 or seeds < 1:

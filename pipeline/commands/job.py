@@ -7,23 +7,28 @@ from pathlib import Path
 
 import typer
 
+from tasks.base import TASKS
+from workers.allocation import POLICIES
+from workers.job_spec import SETTING_DEFAULTS as D
+from workers.networks import NETWORK_NAMES
+
 
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @app.command("job")
     def job(
-        task: str = typer.Option(..., "--task", help="ball_balance | humanoid | anymal | allegro_hand"),
-        network: str = typer.Option(..., "--network", help="always | mixed_scarce | changing_scarce | ookla | 5g"),
-        policy: str = typer.Option(..., "--policy", help="random | fd | fe | ft | n_fd | n_asa | asa"),
+        task: str = typer.Option(..., "--task", help=" | ".join(TASKS)),
+        network: str = typer.Option(..., "--network", help=" | ".join(NETWORK_NAMES)),
+        policy: str = typer.Option(..., "--policy", help=" | ".join(POLICIES)),
         seed: int = typer.Option(0, "--seed"),
         out: Path = typer.Option(..., "--out", help="Folder for timeseries.parquet and summary.json."),
-        robots: int = typer.Option(100, "--robots", help="N robots."),
-        humans: int = typer.Option(5, "--humans", help="H humans."),
-        steps: int = typer.Option(10_000, "--steps", help="T fleet steps."),
-        t_T: int = typer.Option(5, "--t-T", help="Minimum intervention time (steps)."),
-        t_R: int = typer.Option(5, "--t-R", help="Hard-reset time (steps)."),
-        t_B: int = typer.Option(5, "--t-B", help="Failed-connection penalty (steps)."),
-        device: str = typer.Option("cpu", "--device", help="Learner device: cpu | cuda | auto."),
-        backend: str = typer.Option("cpu", "--backend", help="Physics backend: cpu | gpu."),
+        robots: int = typer.Option(D["n_robots"], "--robots", help="N robots."),
+        humans: int = typer.Option(D["n_humans"], "--humans", help="H humans."),
+        steps: int = typer.Option(D["steps"], "--steps", help="T fleet steps."),
+        t_T: int = typer.Option(D["t_T"], "--t-T", help="Minimum intervention time (steps)."),
+        t_R: int = typer.Option(D["t_R"], "--t-R", help="Hard-reset time (steps)."),
+        t_B: int = typer.Option(D["t_B"], "--t-B", help="Failed-connection penalty (steps)."),
+        device: str = typer.Option(D["device"], "--device", help="Learner device: cpu | cuda | auto."),
+        backend: str = typer.Option(D["backend"], "--backend", help="Physics backend: cpu | gpu."),
         data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
         overrides: str = typer.Option("{}", "--overrides", help="JSON object of overrides."),
         signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "

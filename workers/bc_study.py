@@ -7,7 +7,7 @@ reasonable choice leaves the pretrained policy clearly below the expert (issue 3
 that). Each design is (demo pairs, demo worlds, task-config overrides of the demo envs,
 learner-config overrides); demo worlds x (pairs / worlds) steps from fresh resets, episodes
 that end reset at once (as `tasks.demos`). Every row is evaluated with
-`tasks.experts.evaluate.run_episodes` on the same seeded initial states as the expert.
+`workers.expert_eval.run_episodes` on the same seeded initial states as the expert.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
     """{expert: numbers, rows: [{design, why, seeds: [numbers per learner seed], mean}]};
     numbers = {success_rate, mean_return, violation_rate}."""
     from tasks.demos import generate_expert_demonstrations
-    from tasks.experts.evaluate import pretrained_policy, run_episodes
     from tasks.experts.policy import expert_path, load_expert
+    from workers.expert_eval import pretrained_policy, run_episodes
 
     path = Path(expert_file) if expert_file is not None else expert_path(task)
     expert = load_expert(task, device="cpu", path=path)

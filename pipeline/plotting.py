@@ -1,0 +1,34 @@
+"""Figure plumbing shared by every figure: an Agg canvas and deterministic PNG/PDF files."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+from tasks.atomic import write_bytes_atomic
+
+DPI = 110
+
+
+def new_figure(width: float, height: float) -> Any:
+    """A Figure on the Agg canvas (no pyplot, no global state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig: Any, stem: Path) -> list[Path]:
+    """Write stem.png and stem.pdf atomically, without timestamps (deterministic bytes)."""
+    paths = []
+    for fmt, metadata in (("png", {"Software": None}),
+                          ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None})):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=DPI, metadata=metadata)
+        path = stem.with_suffix(f".{fmt}")
+        write_bytes_atomic(path, buffer.getvalue())
+        paths.append(path)
+    return paths
