@@ -2,7 +2,7 @@
 # signals instead of the paper's Isaac Gym values (SPEC section 3: "re-tune on our tasks ...
 # and record both"; the paper's stay in configs/policies/ball_balance.yaml).
 # Measured at paper scale (`fleetpipe job --task ball_balance --network always --policy fd
-# --robots 100 --humans 5 --steps 10000 --out DIR --signals`, session 2): the ensemble's
+# --robots 100 --humans 5 --steps 10000 --out DIR --signals`, 2026-12-12, commit 6727f51): the ensemble's
 # normalised uncertainty has quantiles 50/90/99% = 0.00016/0.0005/0.0037 (max 0.10), the
 # safety critic's risk 0.10/0.22/0.49; so the paper's u_thresh (0.738 FD, 0.47 ASA) is
 # never reached and FD's r_thresh 0.5 by 0.75% of robot-steps. Here both thresholds sit at

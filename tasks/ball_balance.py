@@ -140,11 +140,7 @@ class BallBalance(Task):
             self.ball_velocity(physics),
             physics.sensordata[:, self.sensor_index] / SENSOR_SCALE,
         ]
-        if isinstance(parts[0], np.ndarray):
-            return np.concatenate(parts, axis=1)
-        import torch  # a GPU backend's tensors
-
-        return torch.cat(parts, dim=1)
+        return np.concatenate(parts, axis=1)
 
     def reward(self, physics: Physics) -> Any:
         p = self.ball_position(physics)

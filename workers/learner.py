@@ -24,13 +24,9 @@ is terminal for both critics and a success is terminal for the goal critic (Reco
 ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
 `violation_terminal=False` to bootstrap through violations as the literal SPEC formula does.
 
-Normalisation, measured on 5000 ball_balance expert pairs (4000 train / 1000 held out, 1000
-BC steps, SPEC sizes): held-out MSE 0.0127 with it, 0.0383 without (seeds 0 and 1 agree to
-1e-4); the observation scales span 0.05 to 12.6, so it stays on by default.
-
-Speed (docs/benchmarks.md, "Learner"): `precision="auto"` computes in bfloat16 on CPUs with
-AMX (same BC loss, about 2x faster per step here) and float32 elsewhere; on this shared
-2-core machine run torch on one thread (two threads collapse when other processes compete).
+Observation normalisation is on by default and `precision="auto"` computes the hidden
+layers in bfloat16 on CPUs with AMX, float32 elsewhere; what those choices were measured to
+give is in docs/benchmarks.md ("Learner").
 
 Everything random draws from two torch.Generators seeded from `seed` (initialisation on the
 CPU, so that weights do not depend on the device; sampling on the device): the same seed and
@@ -287,10 +283,6 @@ class Learner:
     @property
     def human_data_size(self) -> int:
         return len(self.human)
-
-    @property
-    def transitions_size(self) -> int:
-        return len(self.replay)
 
     def add_human_data(self, obs: np.ndarray, act: np.ndarray) -> None:
         """Append k expert labels: obs (k, D), act (k, A) (each member gets its bootstrap

@@ -1,6 +1,6 @@
 """Robot-steps per second of the CPU backend (physics + task functions, no policy).
 
-    python -m tasks.bench_physics [--task ball_balance] [--robots 100] [--steps 1000]
+    fleetpipe bench physics [--task ball_balance] [--robots 100] [--steps 1000]
         [--engine batch|rollout] [--threads K] [--set timestep=0.01 ...] [--json]
 
 Random actions in the action box, episodes reset as the fleet resets them (done or
@@ -10,8 +10,6 @@ finite, a coarse stability check for physics options.
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import numpy as np
@@ -44,32 +42,24 @@ def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
             "finite": finite}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="ball_balance")
-    parser.add_argument("--robots", type=int, default=100)
-    parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--engine", default="batch")
-    parser.add_argument("--threads", type=int, default=None)
-    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                        help="task config overrides (numbers or strings)")
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args()
-    config = {}
-    for item in args.set:
+def run(task: str, robots: int, steps: int, engine: str, threads: int | None,
+        settings: list[str], json_out: bool) -> dict:
+    """`bench` with `settings` as KEY=VALUE task-config overrides (numbers or strings);
+    prints one line (or one JSON object) and returns the measurements."""
+    import json
+
+    config: dict = {}
+    for item in settings:
         key, _, value = item.partition("=")
         try:
             config[key] = int(value) if value.isdigit() else float(value)
         except ValueError:
             config[key] = value
-    result = bench(args.task, args.robots, args.steps, args.engine, args.threads, config)
-    if args.json:
+    result = bench(task, robots, steps, engine, threads, config)
+    if json_out:
         print(json.dumps(result))
     else:
         print(f"{result['task']} N={result['robots']} engine={result['engine']} "
               f"threads={result['threads']}: {result['robot_steps_per_s']:,.0f} robot-steps/s "
               f"(finite={result['finite']})")
-
-
-if __name__ == "__main__":
-    main()
+    return result
