@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from oracles import facility_matrix, greedy_expected_coverage
 
 from workers.allocation import (
     POLICIES,
@@ -15,8 +16,7 @@ from workers.allocation import (
     load_task_hyperparams,
     make_policy,
 )
-from workers.allocation.coverage import greedy_expected_coverage
-from workers.allocation.submodular import facility_matrix, facility_matrix_T
+from workers.allocation.submodular import facility_matrix_T
 from workers.assignment import HumanAssignment
 
 FACILITY = dict(u_thresh=0.0, r_thresh=0.0, t_W=100, threshold=0.0, alpha_S=0.6, alpha_U=0.7)

@@ -6,14 +6,13 @@ import itertools
 
 import numpy as np
 import pytest
+from oracles import base_cover, greedy_expected_coverage
 
 from workers.allocation import cosine_similarity, expected_coverage
 from workers.allocation.coverage import (
     DeterministicCover,
     LazyGreedy,
     StochasticCover,
-    base_cover,
-    greedy_expected_coverage,
 )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from oracles import copy_member
 from pydantic import ValidationError
 from torch import nn
 
@@ -121,7 +122,7 @@ def test_init_matches_linear_default_range():
 def test_uncertainty_is_exactly_zero_when_members_agree():
     learner = small_learner(seed=1)
     for e in range(1, learner.config.members):
-        learner.actor.copy_member(0, e)
+        copy_member(learner.actor, 0, e)
     obs = np.random.default_rng(0).normal(size=(50, 4)).astype(np.float32)
     actions, uncertainty = learner.act(obs)
     assert np.all(uncertainty == 0.0)

@@ -90,12 +90,6 @@ class BatchedMLP(nn.Module):
                 h = torch.relu_(h)  # in place: baddbmm's backward does not need its output
         return h.float()
 
-    def copy_member(self, source: int, target: int) -> None:
-        """Overwrite member `target`'s weights with member `source`'s (tests, diagnostics)."""
-        with torch.no_grad():
-            for p in [*self.weights, *self.biases]:
-                p[target].copy_(p[source])
-
 
 class BootstrapDataset:
     """Growable store of (obs (D,), act (A,)) pairs with one bootstrap index list per member.

@@ -58,16 +58,6 @@ def normalize_rows(x: np.ndarray) -> np.ndarray:
     return x / np.where(norm > 0, norm, 1.0)
 
 
-def base_cover(M: np.ndarray, held: np.ndarray) -> np.ndarray:
-    """Per-row coverage of robots held for sure: max(0, max_{k in held} M[i, k]), (rows,)."""
-    M = np.asarray(M, dtype=np.float64)
-    held = np.asarray(held)
-    idx = np.flatnonzero(held) if held.dtype == bool else held.astype(np.int64)
-    if idx.size == 0:
-        return np.zeros(M.shape[0])
-    return np.maximum(M[:, idx].max(axis=1), 0.0)
-
-
 def expected_coverage(M: np.ndarray, p: np.ndarray, selected, base: np.ndarray | None = None) -> float:
     """E_C[sum_i max(b_i, max_{j in selected} C_j M[i,j])] exactly, C_j ~ Bernoulli(p_j).
 
@@ -278,23 +268,3 @@ class LazyGreedy:
         self.cover.add(j, p)
         self.remove(j)
         self.fresh[:] = False
-
-
-def greedy_expected_coverage(M: np.ndarray, p: np.ndarray, k: int, base: np.ndarray | None = None,
-                             candidates: np.ndarray | None = None, threshold: float = -np.inf,
-                             lazy: bool = True) -> list[int]:
-    """Non-adaptive greedy on F (n-ASA's list): up to k columns of M (R, N), each the
-    argmax of the exact expected marginal gain, stopping when the best gain < threshold."""
-    M = np.asarray(M, dtype=np.float64)
-    n = M.shape[1]
-    cand = np.arange(n) if candidates is None else np.asarray(candidates)
-    base = np.zeros(M.shape[0]) if base is None else np.asarray(base, dtype=np.float64)
-    greedy = LazyGreedy(StochasticCover(np.ascontiguousarray(M.T), base), p, cand, lazy=lazy)
-    picks: list[int] = []
-    while len(picks) < k:
-        best = greedy.best()
-        if best is None or best[1] < threshold:
-            break
-        picks.append(best[0])
-        greedy.add(best[0], float(p[best[0]]))
-    return picks

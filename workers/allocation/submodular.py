@@ -140,12 +140,6 @@ def facility_matrix_T(signals: StepSignals, params: FacilityParams,
     return MT, rows
 
 
-def facility_matrix(signals: StepSignals, params: FacilityParams) -> np.ndarray:
-    """The full M (N, N), M[i, j] = value of candidate j covering robot i (tests, analysis)."""
-    MT, _ = facility_matrix_T(signals, params, rows=np.arange(signals.n_robots))
-    return MT.T.copy()
-
-
 class _FacilityPolicy(Policy):
     params_cls: type = FacilityParams
 
