@@ -141,7 +141,7 @@ def test_missing_task_config_is_a_clear_error():
 
 
 # -- shared rules ---------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["fd", "fe", "ft", "n_fd", "n_asa", "asa"])
+@pytest.mark.parametrize("name", ["fd", "fe", "ft", "n_asa", "asa"])
 def test_zero_signal_robots_are_left_off_and_humans_stay_free(name):
     n, h = 12, 3
     hyper = dict(HYPER[name])
@@ -239,7 +239,7 @@ def test_ft_running_z_scores_match_numpy_on_full_history():
         np.testing.assert_allclose(pol.combined_z(s), z, rtol=1e-10, atol=1e-12)
         got = pol.priority_list(s, np.zeros(n, bool))
         zt = np.where(z <= 0.5, 0, z)
-        c = (s.violating & (np.cumsum(s.violating) <= h)).astype(float)
+        c = s.violating.astype(float)  # FT: c = 1 for every violating robot
         listed = {i for i in range(n) if zt[i] != 0 or c[i] > 0}
         assert set(got) == listed
         assert all(zt[a] >= zt[b] for a, b in zip(got[:-1], got[1:], strict=True))
@@ -497,21 +497,105 @@ def test_bench_allocation_prints_one_json_object(capsys):
 
 
 @pytest.mark.parametrize("name", ["asa", "n_asa"])
-def test_zero_gain_robots_get_no_human_even_at_threshold_zero(name):
-    from workers.allocation import StepSignals, make_policy
-    from workers.assignment import HumanAssignment
+@pytest.mark.parametrize("threshold", [0.0, -1.0])
+def test_threshold_zero_sends_every_free_human_zero_gain_picks_included(name, threshold):
+    """SPEC 3: at threshold 0 picks go on while humans are free. Robot 2 is the only one
+    with a signal (gain 0.5); the two other humans take zero-gain robots, lowest index
+    first (ties); robot 0 is held and is never picked again."""
+    n, humans = 6, 4
+    params = dict(FACILITY, alpha_U=1.0, t_W=0, threshold=threshold)
+    u = np.zeros(n)
+    u[2] = 0.5
+    for held_robots, want in (([], [2, 0, 1, 3]), ([0], [2, 1, 3])):
+        pol = make_policy(name, params, n, humans, np.ones(n), np.random.default_rng(0), 10)
+        a = held_assignment(humans, n, held_robots)
+        connect, calls = recording()
+        pol.allocate(orthogonal_signals(u), a, connect)
+        e = a.end_step()
+        assert calls == want
+        assert (e.attempts, e.holding, e.effort) == (len(want), humans, humans)
+    # A positive threshold still stops at zero gain: only robot 2 is worth a human.
+    pol = make_policy(name, dict(params, threshold=1e-9), n, humans, np.ones(n),
+                      np.random.default_rng(0), 10)
+    a = HumanAssignment(humans, n, 5, 5)
+    a.begin_step(None)
+    connect, calls = recording()
+    pol.allocate(orthogonal_signals(u), a, connect)
+    assert calls == [2] and a.end_step().effort == 1
 
-    n, humans = 6, 3
-    params = {"u_thresh": 0.0, "r_thresh": 0.0, "t_W": 0, "threshold": 0.0, "alpha_S": 0.5,
-              "alpha_U": 1.0, "alpha_K": 10000.0}
-    if name == "asa":
-        params.update({"p_hat": "current", "p_hat_rate": 0.2})
-    policy = make_policy(name, params, n, humans, np.ones(n), np.random.default_rng(0), 10)
-    rng = np.random.default_rng(1)
-    signals = StepSignals(t=5, uncertainty=np.zeros(n), risk=np.zeros(n), goal_risk=None,
-                          violating=np.zeros(n, bool), states=rng.normal(size=(n, 4)),
-                          actions=rng.normal(size=(n, 2)), p_now=np.ones(n))
-    assignment = HumanAssignment(humans, n, 5, 5)
-    assignment.begin_step(np.zeros(n, bool))
-    policy.allocate(signals, assignment, lambda j: True)
-    assert assignment.end_step().attempts == 0
+
+def test_asa_at_threshold_zero_retries_nothing_and_moves_on_after_failures():
+    """Zero-gain picks at threshold 0 follow the same protocol: a failed robot is not
+    retried, the failed human is blocked, the next free human takes the next robot."""
+    n, humans = 5, 3
+    params = dict(FACILITY, alpha_U=1.0, t_W=0, threshold=0.0)
+    pol = make_policy("asa", params, n, humans, np.full(n, 0.5), np.random.default_rng(0), 10)
+    a = HumanAssignment(humans, n, 5, 5)
+    a.begin_step(None)
+    connect, calls = recording(lambda j: j != 0)
+    pol.allocate(orthogonal_signals(np.zeros(n), p_now=np.full(n, 0.5)), a, connect)
+    e = a.end_step()
+    assert calls == [0, 1, 2]
+    assert (e.failures, e.holding, e.effort) == (1, 2, 3)
+
+
+def test_n_fd_sends_every_free_human_to_a_reachable_robot():
+    """SPEC 3: n-FD's leading term 1[p >= 0.4] counts as a signal. With no uncertainty,
+    risk or violation anywhere, every reachable robot is listed (in the random tie-break
+    order), unreachable ones never; every free human is sent."""
+    n, humans = 8, 3
+    p = np.array([0.9, 0.1, 0.5, 0.39, 0.4, 1.0, 0.0, 0.8])
+    reachable = [0, 2, 4, 5, 7]
+    s = zero_signals(n)
+    pol = make_policy("n_fd", FD, n, humans, p, np.random.default_rng(5), 100)
+    got = pol.priority_list(s, np.zeros(n, bool))
+    tie = np.random.default_rng(5).random(n)  # the policy's first draw
+    assert list(got) == sorted(reachable, key=lambda i: tie[i], reverse=True)
+    held = np.zeros(n, bool)
+    held[[got[0], 1]] = True  # held robots are never listed
+    assert set(pol.priority_list(s, held)) == set(reachable) - {got[0]}
+    # Through the assignment: all three humans connect although nothing needs them.
+    pol = make_policy("n_fd", FD, n, humans, p, np.random.default_rng(5), 100)
+    a = HumanAssignment(humans, n, 5, 5)
+    a.begin_step(None)
+    connect, calls = recording()
+    pol.allocate(s, a, connect)
+    e = a.end_step()
+    assert calls == list(got[:humans]) and e.effort == humans
+    # Signals still order the list: a violating robot (after warm-up) first, then u, then r.
+    s = zero_signals(n, t=500)
+    s.violating[7] = True
+    s.uncertainty[4] = 0.35  # >= u_thresh 0.3
+    s.risk[2] = 0.6  # >= r_thresh 0.5
+    s.risk[1] = 0.9  # unreachable: still left off
+    got = list(make_policy("n_fd", FD, n, humans, p, np.random.default_rng(5),
+                           100).priority_list(s, np.zeros(n, bool)))
+    assert got[:3] == [7, 4, 2] and set(got[3:]) == {0, 5} and 1 not in got
+    # Warm-up: the violating robot's c = -1 puts it last, but it stays listed.
+    s.t = 10
+    got = list(make_policy("n_fd", FD, n, humans, p, np.random.default_rng(5),
+                           100).priority_list(s, np.zeros(n, bool)))
+    assert got[:2] == [4, 2] and got[-1] == 7 and len(got) == 5
+
+
+def test_ft_gives_c_one_to_every_violating_robot():
+    """SPEC 3: FT's c_i = 1 for every violating robot (not fd's first-H rule). With every
+    z at the threshold or below, the list is exactly the violating robots, all five of them
+    although H = 2, in tie-break order; fd lists only the first H."""
+    n, humans = 10, 2
+    pol = policy("ft", n, humans, seed=4)
+    pol.observe(signals(np.random.default_rng(1), n, goal=True))  # moments with spread
+    s = zero_signals(n)
+    s.goal_risk[:] = pol.goal_moments.mean
+    s.uncertainty[:] = pol.unc_moments.mean
+    violating = [1, 3, 4, 6, 9]
+    s.violating[violating] = True
+    pol.observe(s)
+    np.testing.assert_allclose(pol.combined_z(s), 0.0, atol=1e-6)
+    tie = np.random.default_rng(4).random(n)  # the policy's first draw
+    got = list(pol.priority_list(s, np.zeros(n, bool)))
+    assert got == sorted(violating, key=lambda i: tie[i], reverse=True)
+    fd = policy("fd", n, humans, hyper=dict(FD, t_W=0))
+    quiet = zero_signals(n)
+    quiet.violating[violating] = True
+    assert set(fd.priority_list(quiet, np.zeros(n, bool))) == {1, 3}

@@ -5,8 +5,10 @@ attempt per robot). Signals below their thresholds are set to 0 (u < u_thresh ->
 r < r_thresh -> 0), and a robot whose remaining ranking signals are all <= 0 (no positive
 violation priority, no uncertainty, no risk) is left off the list, so humans stay free when
 nothing needs them. Like the reference, a violating robot under the warm-up penalty
-(c = -1) with no uncertainty or risk counts as needing nothing. Ties are broken by a
-uniform random number drawn per robot per step.
+(c = -1) with no uncertainty or risk counts as needing nothing. n_fd is the exception SPEC
+makes: its leading reachability term 1[p_i >= p_thresh] counts as a signal, so every
+reachable robot is listed and every free human is sent. Ties are broken by a uniform random
+number drawn per robot per step.
 """
 
 from __future__ import annotations
@@ -19,11 +21,14 @@ from workers.allocation.base import ListPolicy, parse_params, require_unit
 from workers.allocation.signals import StepSignals
 
 
-def violation_priority(violating: np.ndarray, n_humans: int, warmup: bool) -> np.ndarray:
+def violation_priority(violating: np.ndarray, n_humans: int | None, warmup: bool) -> np.ndarray:
     """c_i: 1 for the first H violating robots (by index), 0 for the rest and for
-    non-violating robots; -1 for every violating robot while warming up. (N,) float."""
+    non-violating robots; -1 for every violating robot while warming up. (N,) float.
+    n_humans=None: 1 for every violating robot (FT's c_i, SPEC section 3)."""
     if warmup:
         return -violating.astype(np.float64)
+    if n_humans is None:
+        return violating.astype(np.float64)
     rank = np.cumsum(violating)
     return (violating & (rank <= n_humans)).astype(np.float64)
 
@@ -154,16 +159,18 @@ class FleetDAgger(ListPolicy):
 
 class NetworkFleetDAgger(FleetDAgger):
     """n-FD: Fleet-DAgger with a leading term 1[p_i >= p_thresh] on the initial p, robots
-    below p_thresh left off (p is never updated)."""
+    below p_thresh left off (p is never updated). The leading term counts as a signal
+    (SPEC section 3, the reference's behaviour): every reachable robot is listed, those with
+    zero c, u and r last (in random order), so every free human is sent to one."""
 
     name = "n_fd"
     params_cls = NFDParams
 
     def priority_list(self, signals: StepSignals, held: np.ndarray) -> np.ndarray:
-        keys, needed = self.keys(signals)
+        keys, _ = self.keys(signals)
         reachable = self.initial_p >= self.params.p_thresh
         # The leading term is 1 on every robot that survives the filter.
-        return rank_descending([reachable.astype(np.float64)] + keys, needed & reachable & ~held)
+        return rank_descending([reachable.astype(np.float64)] + keys, reachable & ~held)
 
 
 # -- fe ----------------------------------------------------------------------------------
@@ -204,7 +211,8 @@ class FTParams:
 class FleetThriftyDAgger(ListPolicy):
     """Fleet-ThriftyDAgger: z = alpha*z(g) + (1-alpha)*z(u) with running z-scores over every
     value seen so far (this step's included); z <= thresh -> 0; descending by
-    (z, c_i, random), c_i without warm-up. u and g enter raw (no threshold)."""
+    (z, c_i, random) with c_i = 1 for every violating robot (the reference; not fd's
+    first-H rule), no warm-up. u and g enter raw (no threshold)."""
 
     name = "ft"
 
@@ -233,6 +241,6 @@ class FleetThriftyDAgger(ListPolicy):
             raise RuntimeError("policy 'ft': call observe(signals) once per step before priority_list")
         z = self.combined_z(signals)
         z = np.where(z <= self.params.thresh, 0.0, z)
-        c = violation_priority(np.asarray(signals.violating), self.n_humans, warmup=False)
+        c = violation_priority(np.asarray(signals.violating), None, warmup=False)
         needed = (z != 0) | (c > 0)
         return rank_descending([z, c, self.rng.random(self.n_robots)], needed & ~held)

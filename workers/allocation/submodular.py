@@ -159,7 +159,9 @@ class _FacilityPolicy(Policy):
 
 class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
     """n-ASA: the whole list by lazy greedy on the exact expected coverage F under
-    Bernoulli(initial p), before any outcome; stop when the best gain < threshold."""
+    Bernoulli(initial p), before any outcome; stop when the best gain < threshold (at
+    threshold <= 0 the list runs to the free humans, zero-gain picks included; ties go to
+    the lowest index)."""
 
     name = "n_asa"
 
@@ -175,8 +177,10 @@ class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
         picks: list[int] = []
         while len(picks) < max_len:
             best = greedy.best()
-            # A pick that covers nothing costs effort for no gain, even at threshold <= 0.
-            if best is None or best[1] <= 0.0 or best[1] < self.params.threshold:
+            # Gains are >= 0, so threshold <= 0 picks while humans are free, zero-gain picks
+            # included (SPEC section 3: "set to 0 if all human supervisors want to be
+            # allocated").
+            if best is None or best[1] < self.params.threshold:
                 break
             picks.append(best[0])
             greedy.add(best[0], float(self.initial_p[best[0]]))
@@ -192,7 +196,8 @@ class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
 class AdaptiveSubmodular(_FacilityPolicy):
     """ASA: one robot per free human by lazy greedy on p_hat_j * (f(X + j) - f(X)), X the
     robots actually connected (kept ones included); a failed robot adds nothing and is not
-    retried this step; stop when the best gain < threshold. p_hat starts at the initial p;
+    retried this step; stop when the best gain < threshold (at threshold <= 0, while humans
+    are free: zero-gain picks included, lowest index first). p_hat starts at the initial p;
     after each attempt on j it becomes the link's current p_j (`p_hat: current`) or moves
     toward the outcome by an EWMA (`p_hat: outcomes`)."""
 
@@ -213,8 +218,8 @@ class AdaptiveSubmodular(_FacilityPolicy):
         rate = self.params.p_hat_rate
         while assignment.free_humans() > 0:
             best = greedy.best()
-            # A pick that covers nothing costs effort for no gain, even at threshold <= 0.
-            if best is None or best[1] <= 0.0 or best[1] < self.params.threshold:
+            # threshold <= 0: every free human is sent, zero-gain picks included (SPEC 3).
+            if best is None or best[1] < self.params.threshold:
                 break
             j = best[0]
             ok = assignment.attempt(j, bool(connect(j)))
