@@ -25,8 +25,10 @@ class ScriptedEnv:
     Records the actions each step received, so tests can see idle (zero) and expert actions.
     """
 
-    def __init__(self, n: int, violate_at: dict[int, int] | None = None) -> None:
+    def __init__(self, n: int, violate_at: dict[int, int] | None = None,
+                 reward: np.ndarray | None = None) -> None:
         self.n, self.obs_dim, self.act_dim = n, OBS, ACT
+        self.reward = np.ones(n) if reward is None else np.asarray(reward, dtype=np.float64)
         self.action_low, self.action_high = -np.ones(ACT, np.float32), np.ones(ACT, np.float32)
         self.violate_at = violate_at or {}
         self.t = 0
@@ -52,7 +54,7 @@ class ScriptedEnv:
                 self.violation[robot] = True
         self.t += 1
         zeros = np.zeros(self.n, dtype=bool)
-        return TaskStep(self._obs(), np.ones(self.n), self.violation.copy(), zeros, zeros)
+        return TaskStep(self._obs(), self.reward.copy(), self.violation.copy(), zeros, zeros)
 
 
 class CountingExpert:
@@ -112,6 +114,30 @@ def test_violating_robot_waits_idle_until_a_human_comes():
     assert frame["idle"].tolist() == [0, 1, 1, 1, 1, 1]
     assert all(np.all(a[1] == 0) for a in env.actions[1:])
     assert frame["cum_hard_resets"].iat[-1] == 0
+
+
+def test_reward_sums_over_all_robots_idle_ones_included():
+    """SPEC 2.8 / Eq. 3: rohe_reward's reward is the sum over all robots, also those idling
+    (robots 1 and 2 violate at steps 0 and 2; the one human keeps failing on robot 1's
+    dead link, so both wait idle)."""
+    from workers.metrics import rohe_reward
+
+    n, steps = 4, 10
+    env = ScriptedEnv(n, violate_at={1: 0, 2: 2}, reward=[1.0, 10.0, 100.0, 1000.0])
+    policy = make_policy("fd", {"u_thresh": 1e9, "r_thresh": 1e9, "t_W": 0}, n, 1,
+                         np.array([1.0, 0.0, 1.0, 1.0]), np.random.default_rng(0), steps)
+    # Robot 1's link never connects (p = 0); fd's first-H rule keeps the human on it.
+    network = make_network("always", n, seed=0, total_steps=steps)
+    network.p = lambda t: np.array([1.0, 0.0, 1.0, 1.0])
+    frame, _ = run(env, tiny_learner(), policy, humans=1, steps=steps, t_R=3, t_B=1,
+                   network=network)
+    assert frame["idle"].tolist() == [0, 1, 1] + [2] * 7
+    assert frame["failed_attempts"].tolist() == [0] + [1] * 9
+    assert frame["reward"].tolist() == [1111.0] * steps
+    assert frame["cum_reward"].iat[-1] == 11110.0
+    effort = frame["cum_human_effort"].to_numpy()
+    np.testing.assert_array_equal(frame["rohe_reward"].to_numpy(),
+                                  rohe_reward(1111.0 * np.arange(1, steps + 1), effort, 1 / n))
 
 
 def test_human_data_only_from_held_non_violating_robots():

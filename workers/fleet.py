@@ -255,7 +255,8 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
             human_effort=effort.effort,
             attempts=effort.attempts,
             failed_attempts=effort.failures,
-            reward=float(result.reward[~idle].sum()),
+            # SPEC 2.8: Eq. 3's reward sums over all robots, idle ones included.
+            reward=float(result.reward.sum()),
             switches=effort.switches,
         )
         if on_step is not None:

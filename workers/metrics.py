@@ -11,7 +11,8 @@ last row into the summary. Counter meanings (all counts over the whole fleet, pe
 - human_effort:    humans holding a robot + failed attempts this step + humans blocked at the
                    start of the step (SPEC 2.8)
 - attempts:        connection attempts this step; failed_attempts: those that failed
-- reward:          sum over robots of this step's task reward (float)
+- reward:          sum over all robots (idle ones included, SPEC) of this step's task
+                   reward (float)
 - switches:        humans that moved to a different robot this step
 
 Derived columns:
