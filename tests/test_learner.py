@@ -447,10 +447,47 @@ def test_config_defaults_and_per_task_critic_pretraining():
         (5, 256, 3e-4, 512, 2, 1000)
     assert (c.gamma_risk, c.gamma_goal, c.polyak, c.violating_fraction) == \
         (0.5, 0.999, 2e-4, 0.25)
-    assert LearnerConfig.for_task("ball_balance").critic_pretrain_steps == 0
+    assert c.critic_pretrain_polyak is None
+    bb = LearnerConfig.for_task("ball_balance")
+    assert (bb.critic_pretrain_steps, bb.critic_pretrain_polyak) == (500, 0.02)
     assert LearnerConfig.for_task("allegro_hand").critic_pretrain_steps == 5000
+    assert LearnerConfig.for_task("allegro_hand").critic_pretrain_polyak is None
     assert LearnerConfig.for_task("humanoid").critic_pretrain_steps == 500
     assert LearnerConfig.for_task("ball_balance", critic_pretrain_steps=7).critic_pretrain_steps == 7
+    assert LearnerConfig.for_task("ball_balance",
+                                  critic_pretrain_polyak=None).critic_pretrain_polyak is None
+    with pytest.raises(ValidationError, match="critic_pretrain_polyak"):
+        LearnerConfig(critic_pretrain_polyak=0.0)
+
+
+def test_fast_pretraining_target_makes_safe_states_read_safe():
+    """With SPEC's Polyak 2e-4 the target hardly moves in a few hundred pretraining steps,
+    so a safe state's target stays near gamma x the untrained 0.5 (ball_balance's issue);
+    `critic_pretrain_polyak` lets the target follow during pretraining only."""
+    data = toy_constraint_transitions(4000, seed=0)
+    grid = np.linspace(-1, 1, 41, dtype=np.float32)
+    xs, ys = np.meshgrid(grid, grid)
+    states = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    safe = states[:, 0] < 0.1
+    risk = {}
+    for fast in (None, 0.02):
+        learner = small_learner(obs_dim=2, act_dim=1, seed=0, hidden=16, critic_hidden=64,
+                                batch=128, critic_lr=1e-3, polyak=2e-4,
+                                critic_pretrain_polyak=fast)
+        learner.pretrain_critic(*data, steps=300)
+        assert learner.critics.polyak == 2e-4  # the fleet's updates use SPEC's rate again
+        risk[fast] = learner.risk(states, np.zeros((len(states), 1), np.float32))
+    assert np.median(risk[None][safe]) > 0.2
+    assert np.median(risk[0.02][safe]) < 0.05
+    assert risk[0.02][states[:, 0] > 0.7].mean() > 0.9  # the unsafe side still reads unsafe
+    # Exactly the same as running the steps with the critics' rate set by hand.
+    a = small_learner(obs_dim=2, act_dim=1, seed=3, critic_pretrain_polyak=0.05)
+    b = small_learner(obs_dim=2, act_dim=1, seed=3)
+    a.pretrain_critic(*data, steps=20)
+    b.critics.polyak = 0.05
+    b.pretrain_critic(*data, steps=20)
+    for x, y in zip(a.critics.target.parameters(), b.critics.target.parameters(), strict=True):
+        assert torch.equal(x, y)
 
 
 def test_bfloat16_precision_tracks_float32():

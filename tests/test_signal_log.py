@@ -60,3 +60,17 @@ def test_goal_risk_is_recorded_when_given_and_short_jobs_are_cut():
     assert out["signals"]["goal_risk"]["count"] == 2
     assert out["signals"]["goal_risk"]["max"] == pytest.approx(0.7)
     assert out["thresholds"] == {}
+
+
+def test_shares_at_extra_values_and_unknown_signal():
+    rec = SignalRecorder(_Counting(), steps=2, n_robots=4)
+    rec.allocate(_signals(0, [0, 0, 0, 0], [0.1, 0.2, 0.3, 0.9], [False] * 4), None, None)
+    rec.allocate(_signals(1, [0, 0, 0, 0], [0.5, 0.6, 0.2, 0.1], [False, False, True, True]),
+                 None, None)
+    out = rec.summary({"r_thresh": 0.5}, at={"risk": [0.2, 0.5]})
+    # Six non-violating robot-steps: risks 0.1 0.2 0.3 0.9 0.5 0.6 (float32 0.2 >= 0.2).
+    assert out["at"]["risk"] == {"0.2": pytest.approx(5 / 6), "0.5": pytest.approx(3 / 6)}
+    assert out["thresholds"]["r_thresh"]["share_above"] == pytest.approx(3 / 6)
+    assert "risk >= 0.2: 83.33% of robot-steps" in format_summary(out)
+    with pytest.raises(ValueError, match="unknown signal 'rsik'"):
+        rec.summary(at={"rsik": [0.1]})

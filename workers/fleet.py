@@ -346,6 +346,6 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
         "timing_s": timer.totals,
     }
     if spec["signals"]:
-        write_json_atomic(policy.summary(hyper), out_dir / "signals.json")
+        write_json_atomic(policy.summary(hyper, spec["signals_at"]), out_dir / "signals.json")
     write_json_atomic(summary, out_dir / "summary.json")
     return summary

@@ -120,6 +120,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "data_dir": None,
     "progress": None,  # None = a progress bar only on a terminal
     "signals": False,  # also write signals.json: quantiles of u, r, g (workers/signal_log.py)
+    "signals_at": None,  # {signal: [values]}: signals.json also gives the shares at these
 }
 # What `workers.fleet.resolve_spec` fills into a spec that lacks a field.
 JOB_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in SPEC_FIELDS},

@@ -47,9 +47,12 @@ class SignalRecorder:
         self.steps_seen = max(self.steps_seen, t + 1)
         self.policy.allocate(signals, assignment, connect)
 
-    def summary(self, hyperparams: dict[str, Any] | None = None) -> dict[str, Any]:
-        """{signal: {count, mean, q50, q90, q99, max}} for the signals that were given, and
-        {threshold name: {value, signal, share_above}} for the job's thresholds."""
+    def summary(self, hyperparams: dict[str, Any] | None = None,
+                at: dict[str, list[float]] | None = None) -> dict[str, Any]:
+        """{signal: {count, mean, q50, q90, q99, max}} for the signals that were given,
+        {threshold name: {value, signal, share_above}} for the job's thresholds, and with
+        `at` ({signal: [values]}, e.g. other configs' thresholds) {signal: {value: share at
+        or above}} under "at"."""
         out: dict[str, Any] = {"signals": {}, "thresholds": {}}
         for name, array in self.values.items():
             v = array[:self.steps_seen].ravel()
@@ -67,6 +70,15 @@ class SignalRecorder:
                 # The policies keep a signal at or above its threshold (x < thresh -> 0).
                 out["thresholds"][key] = {"value": value, "signal": signal,
                                           "share_above": float((v >= value).mean())}
+        for signal, values in (at or {}).items():
+            if signal not in self.values:
+                raise ValueError(f"signals at: unknown signal {signal!r}; valid: "
+                                 f"{', '.join(self.values)}")
+            v = self.values[signal][:self.steps_seen].ravel()
+            v = v[~np.isnan(v)].astype(np.float64)
+            if v.size:
+                out.setdefault("at", {})[signal] = {
+                    f"{float(x):g}": float((v >= float(x)).mean()) for x in values}
         return out
 
 
@@ -79,4 +91,7 @@ def format_summary(summary: dict[str, Any]) -> str:
     for key, th in summary["thresholds"].items():
         lines.append(f"{key} = {th['value']:g}: {th['share_above']:.2%} of robot-steps have "
                      f"{th['signal']} at or above it")
+    for signal, shares in summary.get("at", {}).items():
+        for value, share in shares.items():
+            lines.append(f"{signal} >= {value}: {share:.2%} of robot-steps")
     return "\n".join(lines)

@@ -34,6 +34,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "
                                      "and print the quantiles of the robots' u, r (and g) "
                                      "next to the job's thresholds."),
+        signals_at: str = typer.Option("", "--signals-at", help="With --signals: also the "
+                                       "shares at these values, e.g. 'risk=0.21,0.5;"
+                                       "uncertainty=0.0003' (other configs' thresholds)."),
     ) -> None:
         """Run one (task, network, policy, seed) job and print its final metrics."""
         from workers.fleet import run_job
@@ -42,12 +45,23 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             extra = json.loads(overrides)
         except json.JSONDecodeError as e:
             raise typer.BadParameter(f"--overrides is not valid JSON: {e}") from e
+        at: dict[str, list[float]] = {}
+        try:
+            for part in filter(None, (p.strip() for p in signals_at.split(";"))):
+                name, _, values = part.partition("=")
+                at[name.strip()] = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError as e:
+            raise typer.BadParameter(f"--signals-at: expected 'signal=v1,v2;...': {e}") from e
+        unknown = sorted(set(at) - {"uncertainty", "risk", "goal_risk"})
+        if unknown:
+            raise typer.BadParameter(f"--signals-at: unknown signal(s) {unknown}; valid: "
+                                     "uncertainty, risk, goal_risk")
         spec = {
             "task": task, "network": network, "policy": policy, "seed": seed,
             "out_dir": str(out), "n_robots": robots, "n_humans": humans, "steps": steps,
             "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
             "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
-            "signals": signals,
+            "signals": signals, "signals_at": at or None,
         }
         from pipeline.config import job_id_of_spec
         from workers.fleet import resolve_spec
