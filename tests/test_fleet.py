@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -238,3 +239,41 @@ def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
     with pytest.raises(ValueError, match=f"'{field}'"):
         resolve_spec(spec)
     assert not any(tmp_path.iterdir())
+
+
+# A short float32 CPU job whose output is pinned: a change in the numbers (code, MuJoCo,
+# torch, numpy) or in the file encoding (pandas, pyarrow) fails here. Regenerate after a
+# deliberate change with: PIN_PRINT=1 python -m pytest tests/test_fleet.py -k pinned -s
+PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa", "seed": 3,
+               "n_robots": 10, "n_humans": 2, "steps": 300, "threads": 1, "progress": False,
+               "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
+                                         "pretrain_steps": 50, "critic_pretrain_steps": 50,
+                                         "precision": "float32"},
+                             "policy": {"t_W": 30, "u_thresh": 0.0003, "r_thresh": 0.1,
+                                        "threshold": 0.01}}}
+PINNED_CONTENT_SHA256 = "f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375"
+PINNED_FILE_SHA256 = "e2e527bbde762cceda2a839aadf3294213e28663ef8e15b64ef511e6d6b6592d"
+
+
+def frame_content_sha256(frame: pd.DataFrame) -> str:
+    """sha256 over the column names, dtypes and values of a frame (not the file encoding)."""
+    digest = hashlib.sha256()
+    for name in frame.columns:
+        values = np.ascontiguousarray(frame[name].to_numpy())
+        digest.update(f"{name}:{values.dtype.str}:".encode())
+        digest.update(values.tobytes())
+    return digest.hexdigest()
+
+
+@pytest.mark.slow
+def test_pinned_job_parquet_sha256(tmp_path):
+    summary = run_job({**PINNED_SPEC, "out_dir": str(tmp_path)})
+    path = tmp_path / "timeseries.parquet"
+    content, file = frame_content_sha256(pd.read_parquet(path)), _sha(path)
+    if os.environ.get("PIN_PRINT"):
+        print(f"\nPINNED_CONTENT_SHA256 = {content!r}\nPINNED_FILE_SHA256 = {file!r}")
+    assert summary["learner_config"]["precision_resolved"] == "float32"
+    assert summary["final"]["cumulative_human_effort"] > 0  # the pin covers allocation too
+    # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
+    assert content == PINNED_CONTENT_SHA256, "the job's numbers changed (see requirements.lock)"
+    assert file == PINNED_FILE_SHA256, "same numbers, other Parquet bytes (pandas/pyarrow)"

@@ -448,6 +448,10 @@ def test_config_defaults_and_per_task_critic_pretraining():
     assert (c.gamma_risk, c.gamma_goal, c.polyak, c.violating_fraction) == \
         (0.5, 0.999, 2e-4, 0.25)
     assert c.critic_pretrain_polyak is None
+    # float32 on every CPU by default: the same digits on machines with and without AMX.
+    assert c.precision == "float32" and LearnerConfig.for_task("ball_balance").precision == "float32"
+    assert Learner(3, 2, -np.ones(2), np.ones(2), LearnerConfig(hidden=4, critic_hidden=4)
+                   ).precision == "float32"
     bb = LearnerConfig.for_task("ball_balance")
     assert (bb.critic_pretrain_steps, bb.critic_pretrain_polyak) == (500, 0.02)
     assert LearnerConfig.for_task("allegro_hand").critic_pretrain_steps == 5000

@@ -24,9 +24,11 @@ is terminal for both critics and a success is terminal for the goal critic (Reco
 ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
 `violation_terminal=False` to bootstrap through violations as the literal SPEC formula does.
 
-Observation normalisation is on by default and `precision="auto"` computes the hidden
-layers in bfloat16 on CPUs with AMX, float32 elsewhere; what those choices were measured to
-give is in docs/benchmarks.md ("Learner").
+Observation normalisation is on by default. The networks compute in float32 by default, so
+that every x86 CPU gives the same digits; `precision="auto"` computes the hidden layers in
+bfloat16 on CPUs with AMX (faster there, digits that depend on the CPU), float32 elsewhere;
+what those choices were measured to give is in docs/benchmarks.md ("Learner",
+"Reproducibility").
 
 Everything random draws from two torch.Generators seeded from `seed` (initialisation on the
 CPU, so that weights do not depend on the device; sampling on the device): the same seed and
@@ -105,9 +107,10 @@ class LearnerConfig(BaseModel):
     event_capacity: int = Field(100_000, ge=1, description="violating / successful "
                                 "transitions kept for oversampling (rings)")
     precision: Literal["auto", "float32", "bfloat16"] = Field(
-        "auto", description="dtype the networks compute in; bfloat16 is autocast-like "
+        "float32", description="dtype the networks compute in; bfloat16 is autocast-like "
         "(weights, gradients, Adam state and outputs stay float32). auto: bfloat16 on CPUs "
-        "with AMX (2x faster here, same BC quality), else float32")
+        "with AMX (2x faster there, same BC quality), else float32; the default float32 "
+        "gives the same digits on every x86 CPU")
     fused_adam: bool = Field(True, description="Adam's fused kernel (else foreach)")
 
     @model_validator(mode="after")
