@@ -220,6 +220,14 @@ def test_short_job_twice_identical_parquet(tmp_path):
     pd.testing.assert_frame_equal(pd.read_parquet(fa), pd.read_parquet(fb))
     assert _sha(fa) == _sha(fb)
     assert a["final"] == b["final"] and a["job_id"] == b["job_id"]
+    # Every job's summary carries the share of robot-steps passing each threshold, counted
+    # from the job itself; signals.json's shares (float32 copies) agree.
+    assert a["signal_shares"] == b["signal_shares"]
+    assert set(a["signal_shares"]) == {"u_thresh", "r_thresh"}
+    for key, entry in a["signal_shares"].items():
+        assert entry["robot_steps"] == signals["signals"]["risk"]["count"]
+        assert entry["share"] == pytest.approx(signals["thresholds"][key]["share_above"],
+                                               abs=2 / entry["robot_steps"])
     frame = pd.read_parquet(fa)
     assert len(frame) == 200 and frame["cum_human_effort"].iat[-1] > 0
     assert (frame["rohe"] >= 0).all()

@@ -74,3 +74,42 @@ def test_shares_at_extra_values_and_unknown_signal():
     assert "risk >= 0.2: 83.33% of robot-steps" in format_summary(out)
     with pytest.raises(ValueError, match="unknown signal 'rsik'"):
         rec.summary(at={"rsik": [0.1]})
+
+
+def test_threshold_shares_count_non_violating_robot_steps_exactly():
+    from workers.signal_log import ThresholdShares
+
+    inner = _Counting()
+    shares = ThresholdShares(inner, {"u_thresh": 0.3, "r_thresh": 0.5, "t_W": 5})
+    shares.allocate(_signals(0, [0.1, 0.3, 0.9, 0.5], [0.5, 0.4, 0.6, 1.0],
+                             [False, False, False, True]), "A", "C")
+    shares.allocate(_signals(1, [0.29, 0.31, 0.0, 0.0], [0.49, 0.5, 0.0, 0.0],
+                             [False] * 4), "A", "C")
+    assert [c[0] for c in inner.calls] == [0, 1]  # delegated, unchanged
+    out = shares.summary()
+    # 7 non-violating robot-steps; u >= 0.3: 0.3, 0.9, 0.31; r >= 0.5: 0.5, 0.6, 0.5.
+    assert out == {
+        "u_thresh": {"value": 0.3, "signal": "uncertainty", "rule": ">=", "share": 3 / 7,
+                     "robot_steps": 7},
+        "r_thresh": {"value": 0.5, "signal": "risk", "rule": ">=", "share": 3 / 7,
+                     "robot_steps": 7}}
+    assert ThresholdShares(_Counting(), {"budget": 10}).summary() == {}  # random: none
+
+
+def test_threshold_shares_of_ft_use_its_combined_z():
+    from workers.allocation import make_policy
+    from workers.assignment import HumanAssignment
+    from workers.signal_log import ThresholdShares
+
+    n = 6
+    policy = make_policy("ft", {"alpha": 0.5, "thresh": 0.0}, n, 1, np.ones(n),
+                         np.random.default_rng(0), 10)
+    shares = ThresholdShares(policy, {"alpha": 0.5, "thresh": 0.0})
+    a = HumanAssignment(1, n, 5, 5)
+    u = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+    a.begin_step(None)
+    shares.allocate(_signals(0, u, np.zeros(n), [False] * 5 + [True], g=u), a, lambda j: True)
+    a.end_step()
+    # One step: z = z(g) = z(u) is above 0 for the three largest; robot 5 is violating.
+    assert shares.summary()["thresh"] == {"value": 0.0, "signal": "combined_z", "rule": ">",
+                                          "share": 2 / 5, "robot_steps": 5}

@@ -305,10 +305,12 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     policy = make_policy(spec["policy"], hyper, n_robots=n, n_humans=n_humans,
                          initial_p=network.initial_p, rng=np.random.default_rng(policy_seed),
                          total_steps=steps)
-    if spec["signals"]:
-        from workers.signal_log import SignalRecorder
+    from workers.signal_log import SignalRecorder, ThresholdShares
 
-        policy = SignalRecorder(policy, steps, n)
+    # Every job counts how often its signals pass its thresholds (summary.json); with
+    # `signals`, the full distributions are recorded too (signals.json).
+    shares = ThresholdShares(policy, hyper)
+    policy = SignalRecorder(shares, steps, n) if spec["signals"] else shares
     uses_goal = policy_info(spec["policy"]).needs_goal_risk
     learner = Learner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
                       LearnerConfig.for_task(spec["task"], **overrides.get("learner", {})),
@@ -338,6 +340,7 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
         "policy_hyperparams": hyper,
         "learner_config": learner.config_dict(),
         "final": final_metrics(frame),
+        "signal_shares": shares.summary(),
         "versions": library_versions(),
         "host": platform.node(),
         "pid": os.getpid(),

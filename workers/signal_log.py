@@ -24,6 +24,53 @@ QUANTILES = (0.5, 0.9, 0.99)
 THRESHOLD_SIGNALS = {"u_thresh": "uncertainty", "r_thresh": "risk"}
 
 
+class ThresholdShares:
+    """An allocation policy that counts, for each of its thresholds, the non-violating
+    robot-steps whose signal passes it, then lets `policy` allocate (changing nothing).
+
+    Thresholds: u_thresh on the uncertainty and r_thresh on the risk (kept at or above:
+    the policies set x < thresh to 0), and FT's `thresh` on its combined z-score (kept
+    strictly above: z <= thresh becomes 0), read from the policy's hyperparameters. One
+    vectorised count per threshold per step (no loop over robots), two integers per
+    threshold in memory: every job carries it, and `summary()` goes into summary.json.
+    """
+
+    def __init__(self, policy: Any, hyperparams: dict[str, Any] | None) -> None:
+        self.policy = policy
+        hyper = hyperparams or {}
+        self.thresholds = {key: float(hyper[key]) for key in THRESHOLD_SIGNALS if key in hyper}
+        # FT's combined z exists once the policy has observed this step's signals.
+        self.z_thresh = (float(hyper["thresh"]) if "thresh" in hyper
+                         and hasattr(policy, "combined_z") else None)
+        self.passing = dict.fromkeys([*self.thresholds, *(["thresh"] if self.z_thresh
+                                                              is not None else [])], 0)
+        self.robot_steps = 0
+
+    def allocate(self, signals: StepSignals, assignment: Any, connect: Any) -> None:
+        ok = ~np.asarray(signals.violating, dtype=bool)
+        self.robot_steps += int(np.count_nonzero(ok))
+        for key, value in self.thresholds.items():
+            x = np.asarray(getattr(signals, THRESHOLD_SIGNALS[key]), dtype=np.float64)
+            self.passing[key] += int(np.count_nonzero((x >= value) & ok))
+        self.policy.allocate(signals, assignment, connect)
+        if self.z_thresh is not None:  # after allocate: the policy has observed the step
+            z = self.policy.combined_z(signals)
+            self.passing["thresh"] += int(np.count_nonzero((z > self.z_thresh) & ok))
+
+    def summary(self) -> dict[str, Any]:
+        """{threshold name: {value, signal, rule, share, robot_steps}}: share = passing
+        non-violating robot-steps / all non-violating robot-steps (0 when there were none)."""
+        out = {}
+        for key, count in self.passing.items():
+            is_z = key == "thresh"
+            out[key] = {"value": self.z_thresh if is_z else self.thresholds[key],
+                        "signal": "combined_z" if is_z else THRESHOLD_SIGNALS[key],
+                        "rule": ">" if is_z else ">=",
+                        "share": count / self.robot_steps if self.robot_steps else 0.0,
+                        "robot_steps": self.robot_steps}
+        return out
+
+
 class SignalRecorder:
     """An allocation policy that records the signals, then lets `policy` allocate.
 
