@@ -11,8 +11,10 @@ figures in `pipeline.figures`; this module runs them and writes the notes.
     SWEEP/tables/paper_comparison.{md,csv,tex}   our numbers beside the paper's
     SWEEP/tables/asa_vs_best_baseline.{md,csv,tex}  ASA (and n-ASA) / best baseline, both
     SWEEP/tables/gain_over_best_baseline.csv     the numbers behind Figure 5
+    SWEEP/tables/claims.{md,json}         the paper's four claims tested (pipeline.claims)
+    SWEEP/tables/effort_matched.{md,csv}  success at equal human effort (pipeline.effort)
     SWEEP/tables/NOTES.md, report.json    what is missing, failed or left out
-    SWEEP/figures/fig02 .. fig13 (.png and .pdf)
+    SWEEP/figures/fig02 .. fig13, effort_matched (.png and .pdf)
 
 Definitions (SPEC section 7):
 - A job's final values are the last row of its Parquet (the source of truth); `rohe` is
@@ -136,6 +138,10 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
     Returns {tables: [paths], figures: [paths], notes: [lines], missing: {...}, failed:
     {job id: error}, n_jobs: int, variant: str | None}. Deterministic: same jobs, same
     bytes."""
+    from pipeline.claims import claims_outputs
+    from pipeline.effort import effort_figure, effort_outputs
+    from pipeline.scope import scope
+
     sweep = load_sweep(sweep_dir)
     frame = results_frame(sweep)
     variant = main_variant(frame["variant"].tolist())
@@ -158,15 +164,18 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
         written += _write_table(tables_dir, "table3", t3, header, rows,
                                 f"Table 3: RoHE and cumulative success per network "
                                 f"({sweep.name})", notes, 2)
+        compared = scope(main)["line"]  # what the comparison with the paper compares
         comp = paper_comparison(t1, t3)
         header, rows = _comparison_rows(comp)
         written += _write_table(tables_dir, "paper_comparison", comp, header, rows,
-                                f"Our numbers beside the paper's ({sweep.name})", notes, 3)
+                                f"Our numbers beside the paper's ({sweep.name}; {compared})",
+                                [f"Compared: {compared}.", *notes], 3)
         ratios = ratio_comparison(t1, t3)
         header, rows = _ratio_rows(ratios)
         written += _write_table(tables_dir, "asa_vs_best_baseline", ratios, header, rows,
                                 f"ASA and n-ASA over the best baseline, ours and the paper's "
-                                f"({sweep.name})", notes, 3)
+                                f"({sweep.name}; {compared})", [f"Compared: {compared}.",
+                                                                *notes], 3)
         written.append(_write_csv(tables_dir / "gain_over_best_baseline.csv",
                                   gain_over_best_baseline(t1, t3)))
     groups = ablation_groups(sweep.jobs, variant)
@@ -183,13 +192,21 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
         written += _write_table(tables_dir, "ablations", ablation, header, rows,
                                 f"Ablations: final values per varied setting ({sweep.name})",
                                 notes, 5)
+    main_jobs = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
+    reports = {**claims_outputs(frame, variant, sweep.name),
+               **effort_outputs(main_jobs, sweep.name, scope(main)["line"] if len(main) else None)}
+    written += [_write_text(tables_dir / name, text) for name, text in reports.items()]
     figure_paths: list[Path] = []
     if figures:
-        from pipeline.figures import write_figures
+        from pipeline.figures import save_figure, write_figures
 
         figure_paths, figure_notes = write_figures(sweep, frame, variant, t1, t3,
                                                    sweep.path / "figures")
         notes += figure_notes
+        if main_jobs:
+            figure_paths += save_figure(effort_figure(
+                main_jobs, "Cumulative success against cumulative human effort"),
+                sweep.path / "figures" / "effort_matched")
     written.append(_write_text(tables_dir / "NOTES.md", f"# Notes on {sweep.name}\n\n" + "\n".join(
         n if n.startswith("  - ") else f"- {n}" for n in notes) + "\n"))
     result = {"tables": [str(p) for p in written], "figures": [str(p) for p in figure_paths],
