@@ -6,7 +6,7 @@ human effort and cumulative success (both non-decreasing). Its success at budget
 most success it had while its effort was at most e:
     S_e = max { S(t) : E(t) <= e },
 linear between the recorded rows (`curve` points of the job, pipeline.aggregate keeps
-CURVE_POINTS evenly spaced rows). `step_e` is the step at which that happened; a job whose
+CURVE_POINTS evenly spaced rows). `step_e` is when that happened (steps elapsed); a job whose
 final effort is below e never spent the budget and keeps its final success (flagged
 `reached = False`: it had the whole run, the others less).
 
@@ -49,10 +49,11 @@ def success_at_effort(effort: np.ndarray, success: np.ndarray, steps: np.ndarray
     """S_e and step_e of one job (module docstring) at each budget e >= 0.
 
     effort, success, steps: (k,) rows of the job in step order (effort and success
-    non-decreasing); budgets: (b,). The run starts from (E, S) = (0, 0) at step 0."""
+    non-decreasing; a row holds the counters after step `steps`, 0-based); budgets: (b,).
+    `step` is in steps elapsed: the run starts from (E, S) = (0, 0) after 0 steps."""
     effort = np.concatenate([[0.0], np.asarray(effort, dtype=np.float64)])
     success = np.concatenate([[0.0], np.asarray(success, dtype=np.float64)])
-    steps = np.concatenate([[0.0], np.asarray(steps, dtype=np.float64)])
+    steps = np.concatenate([[0.0], np.asarray(steps, dtype=np.float64) + 1.0])
     budgets = np.asarray(budgets, dtype=np.float64)
     if np.any(np.diff(effort) < 0):
         raise ValueError("cumulative effort must be non-decreasing")
@@ -87,7 +88,7 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
                          ) -> pd.DataFrame:
     """One row per task x network x budget x policy: task, network, fraction, budget,
     policy, n_seeds, success_mean, success_low, success_high (95% over seeds),
-    step_mean (step at which the budget was reached, mean over seeds), n_not_reached,
+    step_mean (steps elapsed when the budget was reached, mean over seeds), n_not_reached,
     final_effort_mean, final_success_mean. `jobs` (one variant): objects with job_id,
     spec {task, network, policy, seed}, steps and curves {cum_human_effort,
     cum_successes} (pipeline.aggregate.JobResult)."""
