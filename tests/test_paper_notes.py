@@ -1,0 +1,34 @@
+"""docs/paper_notes.md quotes what pipeline.reference.consistency computes from the
+paper's tables, and the inconsistencies it names are the ones the CSVs hold."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pipeline.reference.consistency import headline_ratios, repeated_rows, report, table1_vs_table3
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "paper_notes.md"
+
+
+def test_doc_quotes_the_generated_report():
+    text = DOC.read_text()
+    start = text.index("<!-- generated: python -m pipeline.reference.consistency -->\n")
+    end = text.index("<!-- end generated -->")
+    block = text[start:end].split("\n", 1)[1]
+    assert block == report()
+
+
+def test_known_inconsistencies():
+    cells = table1_vs_table3().set_index(["policy", "task", "metric"])
+    assert cells.loc[("n_asa", "ball_balance", "rohe"), "table1"] == 5.10
+    assert cells.loc[("n_asa", "ball_balance", "rohe"), "table3_mean"] == pytest.approx(7.288)
+    assert cells.loc[("asa", "humanoid", "rohe"), "table3_mean"] == pytest.approx(1.76)
+    assert ("asa", "allegro_hand", "rohe") not in cells.index  # agrees within rounding
+    ratios = headline_ratios().set_index("task")
+    # The abstract's 3.37x is Table 1's humanoid cell; Table 3's means give 1.92.
+    assert ratios.loc["humanoid", "table1_ratio"] == 3.37
+    assert ratios.loc["humanoid", "table3_mean_ratio"] == 1.92
+    assert ratios["table1_ratio"].tolist() == [1.25, 1.31, 1.83, 3.37]  # the paper's text
+    assert repeated_rows()["policies"].unique().tolist() == ["fd, n_fd"]
