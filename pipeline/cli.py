@@ -14,6 +14,7 @@ from pipeline.commands import (
     bench_fleet,
     bench_learner,
     bench_physics,
+    calibrate,
     expert,
     job,
     networks,
@@ -30,8 +31,8 @@ app.add_typer(bench_app, name="bench")
 app.add_typer(expert_app, name="expert")
 
 # One entry per module in pipeline/commands/.
-COMMAND_MODULES = (bench_allocation, expert, job, bench_fleet, networks, bench_learner,
-                   bench_physics, results, sweep)
+COMMAND_MODULES = (bench_allocation, calibrate, expert, job, bench_fleet, networks,
+                   bench_learner, bench_physics, results, sweep)
 
 for _module in COMMAND_MODULES:
     _module.register(app, bench_app, expert_app)

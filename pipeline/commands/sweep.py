@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 STAGES = ("n_human", "t_T", "t_R")
+DEFAULT_JOB_FN = "workers.fleet:run_job"
 
 
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
@@ -37,6 +38,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                         "whose worker process or node died."),
         job_fn: str = typer.Option("workers.fleet:run_job", "--job-fn", hidden=True,
                                    help="The job function (tests)."),
+        calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "
+                                       "thresholds to the tasks' effort budgets (`fleetpipe "
+                                       "calibrate` with its defaults), then run the "
+                                       "calibrated sweep it writes (<config>_effort.yaml)."),
     ) -> None:
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
@@ -45,6 +50,15 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.manifest import SweepBusyError, state_on_disk
 
         err = Console(stderr=True)
+        if calibrate:
+            import shlex
+            import sys
+
+            from pipeline.calibrate import calibrate_command
+
+            config = str(calibrate_command(config, job_fn=None if job_fn == DEFAULT_JOB_FN
+                                           else job_fn,
+                                           command=shlex.join(["fleetpipe", *sys.argv[1:]])))
         if stage is not None and stage not in STAGES:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
                                      param_hint="--stage")

@@ -1,0 +1,96 @@
+"""Threshold calibration: the bisection on a known monotone effort, and the whole stage
+(runs through the sweep, the calibrated file, the cache) with a job whose effort is a
+known function of its thresholds."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import ray
+import yaml
+from calibration_fake_job import busy_fraction
+
+from pipeline.calibrate import KNOBS, Search, Settings, run_calibration, search, target_effort
+from pipeline.config import load_config
+from pipeline.sweep import connect_ray
+
+FAKE_JOB = str(Path(__file__).with_name("calibration_fake_job.py")) + ":run_job"
+
+
+def test_bisection_finds_a_known_threshold():
+    # effort(x) = 1000 * 2**-x: the target 125 is at x = 3 exactly.
+    s = Search("ball_balance", "fd", 125.0, {"u_thresh": 0.01, "r_thresh": 0.5}, KNOBS["fd"])
+    flat = Search("ball_balance", "n_fd", 125.0, {"u_thresh": 0.01, "r_thresh": 0.5},
+                  KNOBS["n_fd"])
+    calls = []
+
+    def evaluate(pairs):
+        calls.append(len(pairs))
+        for search_, x in pairs:
+            search_.efforts[x] = 900.0 if search_ is flat else 1000.0 * 2.0 ** -x
+
+    search([s, flat], evaluate, tolerance=0.01, max_rounds=20)
+    assert s.best == pytest.approx(3.0, abs=0.02) and s.done and not s.note
+    assert s.knob.values(s.base, 3.0) == {"u_thresh": 0.08, "r_thresh": 1.0}  # risk capped
+    assert flat.best == 0.0  # no threshold moves it: the sweep's own values stay
+    assert "below the least effort reached (900" in flat.note
+    assert calls[0] == 6 and all(n == 1 for n in calls[1:])  # the flat one stops at round 0
+
+
+def test_targets_scale_with_steps_and_humans():
+    assert target_effort(50_000, 10_000, 5) == 50_000
+    assert target_effort(50_000, 500, 2) == pytest.approx(1000.0)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    if ray.is_initialized():
+        ray.shutdown()
+    assert connect_ray(None, num_cpus=2)
+    yield
+    ray.shutdown()
+
+
+def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> None:
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump({
+        "name": "tiny", "defaults": {"n_robots": 4, "n_humans": 2, "steps": 200},
+        "grid": {"tasks": ["ball_balance"], "networks": ["always", "mixed_scarce"],
+                 "policies": ["random", "fd", "ft", "n_fd"], "seeds": [0, 1]},
+        "overrides": [{"match": {"policy": "fd"}, "set": {"policy_params": {"u_thresh": 0.001}}}]}))
+    settings = Settings(steps=50, seeds=(0, 1), budget="ball_balance=25000", tolerance=0.02)
+    info = run_calibration(config, settings, out=tmp_path / "cal", job_fn=FAKE_JOB,
+                           command="fleetpipe calibrate tiny.yaml")
+    results = {r["policy"]: r for r in info["results"]}
+    # Target: 25,000 per 10,000 steps and 5 humans -> 50 over 50 steps with 2 humans, i.e.
+    # half the humans busy: u_thresh 0.0003 for fd, thresh 0 for ft.
+    assert results["fd"]["target"] == pytest.approx(50.0)
+    assert abs(results["fd"]["effort"] - 50.0) <= 1.0
+    u = results["fd"]["calibrated"]["u_thresh"]
+    assert busy_fraction("fd", {"u_thresh": u}) == pytest.approx(0.5, abs=0.01)
+    assert results["fd"]["sweep"]["u_thresh"] == 0.001 and results["fd"]["paper"]["u_thresh"] == 0.738
+    assert abs(results["ft"]["calibrated"]["thresh"]) < 0.1
+    assert results["n_fd"]["note"].startswith("budget below the least effort")
+    assert results["random"]["calibrated"] == {"budget": 200.0}  # 25,000 * 200/10,000 * 2/5
+    # The calibrated file extends the config, carries the command, and loads.
+    path = info["path"]
+    assert path == tmp_path / "tiny_effort.yaml"
+    text = path.read_text()
+    assert "# Generated " in text and "by: fleetpipe calibrate tiny.yaml" in text
+    loaded = load_config(path)
+    assert loaded.name == "tiny_effort"
+    fd_jobs = [j for j in __import__("pipeline.config").config.expand(loaded) if j.policy == "fd"]
+    assert {j.settings["policy_params"]["u_thresh"] for j in fd_jobs} == {u}
+    assert json.loads((tmp_path / "cal" / "calibration.json").read_text())["results"]
+    # A rerun replays the search from the finished runs: nothing runs again.
+    starts = sorted((tmp_path / "cal" / "jobs").glob("*/runs.log"))
+    before = [p.read_text() for p in starts]
+    again = run_calibration(config, settings, out=tmp_path / "cal", job_fn=FAKE_JOB,
+                            command="fleetpipe calibrate tiny.yaml")
+    assert [p.read_text() for p in starts] == before
+    assert sorted((tmp_path / "cal" / "jobs").glob("*/runs.log")) == starts
+    assert again["results"] == info["results"]
+    assert not math.isnan(results["fd"]["relative_error"])
