@@ -221,7 +221,7 @@ def claim_b(main: pd.DataFrame) -> dict[str, Any]:
         cells = cs[(cs["task"] == task) & cs["policy"].isin(["asa", "n_asa"])]
         have = set(cells["policy"])
         if have != {"asa", "n_asa"}:
-            lacking = [LABELS[p] for p in ("asa", "n_asa") if p not in have]
+            lacking = [_label(p) for p in ("asa", "n_asa") if p not in have]
             parts.append(_missing(part, f"no changing_scarce jobs of {', '.join(lacking)} "
                                         f"on {task}"))
             continue
@@ -278,7 +278,7 @@ def claim_ablation(claim_id: str, frame: pd.DataFrame, variant: str | None) -> d
                 part["policy"], part["network"] = pair
                 if pair != ("asa", "always"):
                     part["note"] = (f"the paper's ablation is ASA on always; this sweep's is "
-                                    f"{LABELS.get(pair[0], pair[0])} on {pair[1]}")
+                                    f"{_label(pair[0])} on {pair[1]}")
                 cells = rows[(rows["policy"] == pair[0]) & (rows["network"] == pair[1])
                              & (rows["task"] == task)]
                 values = sorted(set(cells[field]))
@@ -432,7 +432,7 @@ def claims_markdown(result: dict[str, Any], sweep_name: str) -> str:
             by_reason: dict[str, list[str]] = {}
             for p in untested:
                 by_reason.setdefault(p["missing"], []).append(_part_name(p))
-            lines += [f"- {why}: {', '.join(names)}" for why, names in by_reason.items()]
+            lines += [f"- {', '.join(names)}: {why}" for why, names in by_reason.items()]
     return "\n".join(lines) + "\n"
 
 

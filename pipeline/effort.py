@@ -135,6 +135,10 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
     return out.drop(columns=[f"_{k}" for k in rank]).reset_index(drop=True)
 
 
+def _label(name: str) -> str:
+    return LABELS.get(name, name)
+
+
 def _num(x: float, digits: int = 1) -> str:
     return "-" if x != x else f"{x:,.{digits}f}"
 
@@ -150,16 +154,16 @@ def effort_matched_markdown(table: pd.DataFrame, title: str, scope_line: str | N
               "rows); mean over seeds [95% bootstrap interval]. Budgets are fractions of the "
               "smallest final effort of any job of the panel that called a human, so every "
               "job spends them (except those marked †, which stayed below: their final "
-              "success). 'step' is the mean step at which the largest budget was reached.",
+              "success). 'Steps elapsed (1)': mean over seeds of when the largest budget was reached.",
               ""]
     if table.empty:
         return "\n".join(lines + ["No job called a human: nothing to compare.", ""])
     for (task, network), panel in table.groupby(["task", "network"], sort=False):
         fractions = sorted(set(panel["fraction"]))
         budgets = {f: panel.loc[panel["fraction"] == f, "budget"].iloc[0] for f in fractions}
-        lines += [f"## {LABELS.get(task, task)}, {LABELS.get(network, network)}", ""]
+        lines += [f"## {_label(task)}, {_label(network)}", ""]
         head = ["Policy", "Seeds", *[f"E ≤ {_num(budgets[f], 0)} ({f:g})" for f in fractions],
-                "step (1)", "Final effort", "Final success"]
+                "Steps elapsed (1)", "Final effort", "Final success"]
         lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for policy, rows in panel.groupby("policy", sort=False):
             rows = rows.set_index("fraction")
@@ -171,7 +175,7 @@ def effort_matched_markdown(table: pd.DataFrame, title: str, scope_line: str | N
                     text += f" [{_num(r['success_low'])}, {_num(r['success_high'])}]"
                 cells.append(text + (" †" if r["n_not_reached"] else ""))
             last = rows.loc[fractions[-1]]
-            lines.append("| " + " | ".join([LABELS.get(policy, policy), str(int(last["n_seeds"])),
+            lines.append("| " + " | ".join([_label(policy), str(int(last["n_seeds"])),
                                            *cells, _num(last["step_mean"], 0),
                                            _num(last["final_effort_mean"], 0),
                                            _num(last["final_success_mean"])]) + " |")
@@ -214,14 +218,14 @@ def effort_figure(jobs: list[Any], title: str) -> Any:
             if positive:
                 ax.axvline(min(positive), color="k", ls=":", lw=0.8)
             if r == 0:
-                ax.set_title(LABELS.get(task, task))
+                ax.set_title(_label(task))
             if c == 0:
-                ax.set_ylabel(f"{LABELS.get(network, network)}\ncumulative success")
+                ax.set_ylabel(f"{_label(network)}\ncumulative success")
             if r == len(networks) - 1:
                 ax.set_xlabel("cumulative human effort")
             ax.grid(alpha=0.3)
     handles = [_legend_handle(POLICY_COLORS.get(p, "k")) for p in policies]
-    fig.legend(handles, [LABELS.get(p, p) for p in policies], loc="outside lower center",
+    fig.legend(handles, [_label(p) for p in policies], loc="outside lower center",
                ncols=len(policies), frameon=False)
     fig.suptitle(title)
     return fig
