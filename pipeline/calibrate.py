@@ -253,7 +253,14 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
                     command: str = "") -> dict[str, Any]:
     """Calibrate every (task, policy) of the sweep (module docstring); writes the
     calibrated sweep file and calibration.json and returns {results, path, folder}."""
+    from rich.console import Console
+
     from pipeline.sweep import DEFAULT_JOB_FN, connect_ray, run_sweep
+
+    console = console or Console(stderr=True)
+
+    def warn(message: str) -> None:
+        console.print(f"[yellow]warning:[/] {message}", highlight=False)
 
     loaded = load_config(config)
     folder = Path(out) if out is not None else ARTIFACTS / "calibration" / loaded.name
@@ -276,6 +283,10 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
                               "effort": None, "note": "set from the budget (no search)"})
                 continue
             knob = KNOBS[policy]
+            warmup = base["params"].get("t_W")
+            if warmup is not None and warmup >= settings.steps:
+                warn(f"{task}/{policy}: warm-up t_W {warmup} >= {settings.steps} calibration "
+                     "steps: the runs measure the warm-up's effort only")
             searches.append(Search(
                 task, policy, target_effort(budgets[task], settings.steps, humans),
                 {n: base["params"][n] for n, _, _ in knob.params}, knob,
