@@ -193,7 +193,7 @@ def effort_figure(jobs: list[Any], title: str) -> Any:
     networks = _order({n for _, n in panels}, NETWORKS)
     tasks = _order({t for t, _ in panels}, TASKS)
     policies = _order({j.spec["policy"] for j in jobs}, POLICIES)
-    fig = new_figure(3.1 * len(tasks) + 0.6, 2.4 * len(networks) + 0.9)
+    fig = new_figure(max(3.1 * len(tasks) + 0.6, 5.0), 2.4 * len(networks) + 0.9)
     axes = np.asarray(fig.subplots(len(networks), len(tasks), squeeze=False))
     for r, network in enumerate(networks):
         for c, task in enumerate(tasks):

@@ -94,3 +94,45 @@ def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> Non
     assert sorted((tmp_path / "cal" / "jobs").glob("*/runs.log")) == starts
     assert again["results"] == info["results"]
     assert not math.isnan(results["fd"]["relative_error"])
+
+
+def test_bad_calibration_input_is_one_clear_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    runner = CliRunner()
+    for args, message in ((["--budget", "ball_balance:5"], "is not 'task=effort'"),
+                          (["--budget", "anymal=5"], "no budget for task(s) ball_balance"),
+                          (["--seeds", "a,b"], "--seeds: 'a,b' is not"),
+                          (["--network", "wifi"], "--network: 'wifi' is not one of")):
+        result = runner.invoke(app, ["calibrate", "quick", "--out", str(tmp_path), *args])
+        assert result.exit_code == 2, result.output
+        assert message in result.output and "Traceback" not in result.output
+    assert not any(tmp_path.iterdir())  # nothing ran
+
+
+def test_sweep_calibrate_runs_the_calibrated_sweep(tmp_path: Path, local_ray) -> None:
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump({
+        "name": "tiny", "defaults": {"n_robots": 4, "n_humans": 2, "steps": 600},
+        "grid": {"tasks": ["ball_balance"], "networks": ["always"], "policies": ["fe"],
+                 "seeds": [0]},
+        "overrides": [{"match": {"policy": "fe"}, "set": {"policy_params": {"u_thresh": 0.01}}}]}))
+    result = CliRunner().invoke(app, ["sweep", str(config), "--calibrate", "--job-fn", FAKE_JOB,
+                                      "--no-tracking", "--out", str(tmp_path / "sweep")])
+    assert result.exit_code == 0, result.output
+    # spec budget for ball_balance (50,000 per 10,000 steps and 5 humans) is every human
+    # busy: the lowest thresholds (x = -10) are as close as fe gets.
+    calibrated = yaml.safe_load((tmp_path / "tiny_effort.yaml").read_text())
+    u = calibrated["overrides"][0]["set"]["policy_params"]["u_thresh"]
+    assert u == pytest.approx(0.01 / 1024, rel=1e-4)
+    summaries = list((tmp_path / "sweep" / "jobs").glob("*/summary.json"))
+    assert len(summaries) == 1
+    spec = json.loads(summaries[0].read_text())["spec"]
+    assert spec["overrides"]["policy"]["u_thresh"] == u
+    assert (tmp_path / "sweep" / "calibration" / "calibration.json").is_file()  # the stage's runs

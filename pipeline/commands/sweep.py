@@ -41,7 +41,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "
                                        "thresholds to the tasks' effort budgets (`fleetpipe "
                                        "calibrate` with its defaults), then run the "
-                                       "calibrated sweep it writes (<config>_effort.yaml)."),
+                                       "calibrated sweep it writes (<config>_effort.yaml); with "
+                                       "--out, its runs go to OUT/calibration."),
     ) -> None:
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
@@ -56,9 +57,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
             from pipeline.calibrate import calibrate_command
 
-            config = str(calibrate_command(config, job_fn=None if job_fn == DEFAULT_JOB_FN
-                                           else job_fn,
-                                           command=shlex.join(["fleetpipe", *sys.argv[1:]])))
+            config = str(calibrate_command(
+                config, out=out / "calibration" if out is not None else None,
+                job_fn=None if job_fn == DEFAULT_JOB_FN else job_fn,
+                command=shlex.join(["fleetpipe", *sys.argv[1:]])))
         if stage is not None and stage not in STAGES:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
                                      param_hint="--stage")
