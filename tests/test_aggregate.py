@@ -125,7 +125,8 @@ def test_figures_written(full_sweep):
     sweep, result = full_sweep
     stems = ["fig02_submodular_toy", "fig03_rohe", "fig04_connection_probabilities",
              "fig05_gain_over_best_baseline", "fig06_cum_human_actions", "fig07_cum_idle_time",
-             "fig08_cum_hard_resets", "fig09_cum_reward", "fig10_cum_successes"]
+             "fig08_cum_hard_resets", "fig09_cum_reward", "fig10_cum_successes",
+             "effort_matched"]
     for stem in stems:
         png, pdf = sweep / "figures" / f"{stem}.png", sweep / "figures" / f"{stem}.pdf"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
