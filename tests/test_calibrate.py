@@ -9,13 +9,11 @@ import math
 from pathlib import Path
 
 import pytest
-import ray
 import yaml
 from calibration_fake_job import busy_fraction
 
 from pipeline.calibrate import KNOBS, Search, Settings, run_calibration, search, target_effort
 from pipeline.config import load_config
-from pipeline.sweep import connect_ray
 
 FAKE_JOB = str(Path(__file__).with_name("calibration_fake_job.py")) + ":run_job"
 
@@ -43,15 +41,6 @@ def test_bisection_finds_a_known_threshold():
 def test_targets_scale_with_steps_and_humans():
     assert target_effort(50_000, 10_000, 5) == 50_000
     assert target_effort(50_000, 500, 2) == pytest.approx(1000.0)
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    if ray.is_initialized():
-        ray.shutdown()
-    assert connect_ray(None, num_cpus=2)
-    yield
-    ray.shutdown()
 
 
 def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> None:

@@ -37,21 +37,12 @@ from pipeline.manifest import (
     read_starts,
     state_on_disk,
 )
-from pipeline.sweep import connect_ray, run_sweep
+from pipeline.sweep import run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE_JOB = f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job"
 QUIET = ["--no-tracking", "--no-aggregate", "--job-fn", FAKE_JOB]
 LOOPBACK = {"127.0.0.1", "::1"}
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    if ray.is_initialized():
-        ray.shutdown()
-    assert connect_ray(None, num_cpus=2)
-    yield
-    ray.shutdown()
 
 
 def write_config(folder: Path, name: str = "t", policies=("random", "fd", "asa"),
