@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.claims import claims_outputs
 from pipeline.labels import label as _label
 from pipeline.render import (
     _comparison_rows,
@@ -70,7 +71,9 @@ from pipeline.results import (
     results_frame,
     table1,
     table3,
+    variant_of,
 )
+from pipeline.scope import scope
 
 __all__ = ["REFERENCE_DIR", "aggregate_sweep", "best_baseline_ratios", "load_sweep",
            "reference_tables"]
@@ -138,10 +141,6 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
     Returns {tables: [paths], figures: [paths], notes: [lines], missing: {...}, failed:
     {job id: error}, n_jobs: int, variant: str | None}. Deterministic: same jobs, same
     bytes."""
-    from pipeline.claims import claims_outputs
-    from pipeline.effort import effort_figure, effort_outputs
-    from pipeline.scope import scope
-
     sweep = load_sweep(sweep_dir)
     frame = results_frame(sweep)
     variant = main_variant(frame["variant"].tolist())
@@ -193,12 +192,16 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
                                 f"Ablations: final values per varied setting ({sweep.name})",
                                 notes, 5)
     main_jobs = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
+    from pipeline.effort import effort_outputs
+
     reports = {**claims_outputs(frame, variant, sweep.name),
                **effort_outputs(main_jobs, sweep.name, scope(main)["line"] if len(main) else None)}
     written += [_write_text(tables_dir / name, text) for name, text in reports.items()]
     figure_paths: list[Path] = []
     if figures:
-        from pipeline.figures import save_figure, write_figures
+        from pipeline.effort import effort_figure
+        from pipeline.figures import write_figures
+        from pipeline.plotting import save_figure
 
         figure_paths, figure_notes = write_figures(sweep, frame, variant, t1, t3,
                                                    sweep.path / "figures")

@@ -51,7 +51,7 @@ from typing import Any
 import yaml
 
 from pipeline.config import POLICY_DIR, ConfigError, LoadedConfig, expand, load_config, parse_config
-from pipeline.paths import ARTIFACTS
+from tasks.paths import ARTIFACTS
 
 REFERENCE_STEPS, REFERENCE_HUMANS = 10_000, 5  # the scale budgets are declared at
 SCALE_RANGE, SHIFT_RANGE = 10.0, 6.0  # x in [-10, 10] (x 1/1024 .. x 1024); shift +-6
@@ -157,7 +157,7 @@ def declared_budgets(kind: str, tasks: list[str]) -> dict[str, float]:
     if kind == "spec":
         return {t: float(load_task_hyperparams(t, POLICY_DIR)["random"]["budget"]) for t in tasks}
     if kind == "paper":
-        from pipeline.aggregate import reference_tables
+        from pipeline.results import reference_tables
 
         t1 = reference_tables()[0].set_index(["policy", "task"])
         out = {}
@@ -255,6 +255,7 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     calibrated sweep file and calibration.json and returns {results, path, folder}."""
     from rich.console import Console
 
+    from pipeline.manifest import read_jobs
     from pipeline.sweep import DEFAULT_JOB_FN, connect_ray, run_sweep
 
     console = console or Console(stderr=True)
@@ -306,13 +307,16 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
             if report.failed:
                 raise RuntimeError(f"calibration job(s) failed in {folder}: "
                                    + "; ".join(sorted(report.failed)))
+            records = {r.job_id: r for r in read_jobs(folder)}
             for s, x in group:
                 efforts = []
                 for job in expand(cfg):
                     if job.policy == s.policy:
-                        summary = json.loads((folder / "jobs" / job.job_id / "summary.json")
-                                             .read_text())
-                        efforts.append(float(summary["final"]["cumulative_human_effort"]))
+                        record = records[job.job_id]
+                        if record.state != "done":
+                            raise RuntimeError(f"calibration job {job.job_id} is "
+                                               f"{record.state} in {folder}")
+                        efforts.append(float(record.summary["final"]["cumulative_human_effort"]))
                 s.efforts[x] = sum(efforts) / len(efforts)
 
     try:

@@ -38,8 +38,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.aggregate import LABELS, NETWORKS, OURS, POLICIES, TASKS, reference_tables
 from pipeline.intervals import CONFIDENCE, N_RESAMPLES, SEED, Interval, bootstrap, log2_slope
+from pipeline.labels import label as _label
+from pipeline.labels import ordered
+from pipeline.results import OURS, POLICIES, TASKS, reference_tables
 from pipeline.scope import scope
 
 MIN_SEEDS = 2
@@ -107,11 +109,6 @@ def _few_seeds(groups: dict[Any, np.ndarray]) -> list[str]:
     return [f"{k}: {len(v)} seed" for k, v in groups.items() if len(v) < MIN_SEEDS]
 
 
-def _ordered(values, preferred: tuple[str, ...]) -> list[str]:
-    present = set(values)
-    return [v for v in preferred if v in present] + sorted(present - set(preferred))
-
-
 def _means(groups: dict[Any, np.ndarray]) -> dict[str, dict[str, float]]:
     out = {}
     for name, values in groups.items():
@@ -143,7 +140,7 @@ def _paper_best(table: pd.DataFrame, task: str, policies: list[str]) -> dict[str
     if best_ours is None or best_base is None:
         return None
     diff = means[best_ours] - means[best_base]
-    return {"rohe": {p: means[p] for p in _ordered(means, POLICIES)}, "best_ours": best_ours,
+    return {"rohe": {p: means[p] for p in ordered(means, "policy")}, "best_ours": best_ours,
             "best_baseline": best_base, "difference": diff,
             "ratio": means[best_ours] / means[best_base] if means[best_base] > 0 else None,
             "verdict": "holds" if diff > 0 else "does not hold"}
@@ -162,14 +159,14 @@ def claim_a(main: pd.DataFrame) -> dict[str, Any]:
             continue
         by_policy = cells.groupby("policy")["network"].apply(set)
         common = set.intersection(*by_policy.tolist())
-        networks = _ordered(common, NETWORKS)
+        networks = ordered(common, "network")
         part["networks"] = networks
         dropped = sorted(set(cells["network"]) - common)
         if dropped:
             part["networks_left_out"] = dropped  # not run for every policy
         ours = [p for p in OURS if p in by_policy.index]
-        baselines = [p for p in _ordered(by_policy.index, POLICIES) if p not in OURS]
-        part["policies"] = _ordered(by_policy.index, POLICIES)
+        baselines = [p for p in ordered(by_policy.index, "policy") if p not in OURS]
+        part["policies"] = ordered(by_policy.index, "policy")
         if not ours or not baselines:
             parts.append(_missing(part, f"{task} needs ASA or n-ASA and at least one baseline; "
                                         f"the sweep has {', '.join(part['policies'])}"))
@@ -361,10 +358,6 @@ def _ci(d: dict[str, float] | None) -> str:
     if not d:
         return "-"
     return f"{_num(d['estimate'])} [{_num(d['low'])}, {_num(d['high'])}]"
-
-
-def _label(name: str) -> str:
-    return LABELS.get(name, name)
 
 
 def _ours_text(part: dict[str, Any]) -> str:

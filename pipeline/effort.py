@@ -28,8 +28,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.aggregate import LABELS, NETWORKS, POLICIES, TASKS, _order
+from pipeline.figures import POLICY_COLORS, label_grid, policy_legend
 from pipeline.intervals import bootstrap
+from pipeline.labels import label as _label
+from pipeline.labels import ordered
+from pipeline.plotting import new_figure
 
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 GRID_POINTS = 200  # budgets per mean curve in the figure
@@ -103,7 +106,7 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
         by_policy: dict[str, list[Any]] = {}
         for job in panel:
             by_policy.setdefault(job.spec["policy"], []).append(job)
-        for policy in _order(by_policy, POLICIES):
+        for policy in ordered(by_policy, "policy"):
             seeds = sorted(by_policy[policy], key=lambda j: j.spec["seed"])
             at = [success_at_effort(*_curve(j), budgets) for j in seeds]
             success = np.stack([a.success for a in at])  # (seeds, budgets)
@@ -127,16 +130,12 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
     out = pd.DataFrame(rows, columns=columns)
     if out.empty:
         return out
-    rank = {"task": {t: i for i, t in enumerate(_order(out["task"], TASKS))},
-            "network": {n: i for i, n in enumerate(_order(out["network"], NETWORKS))},
-            "policy": {p: i for i, p in enumerate(_order(out["policy"], POLICIES))}}
+    rank = {"task": {t: i for i, t in enumerate(ordered(out["task"], "task"))},
+            "network": {n: i for i, n in enumerate(ordered(out["network"], "network"))},
+            "policy": {p: i for i, p in enumerate(ordered(out["policy"], "policy"))}}
     out = out.assign(**{f"_{k}": out[k].map(v) for k, v in rank.items()})
     out = out.sort_values(["_task", "_network", "fraction", "_policy"], kind="stable")
     return out.drop(columns=[f"_{k}" for k in rank]).reset_index(drop=True)
-
-
-def _label(name: str) -> str:
-    return LABELS.get(name, name)
 
 
 def _num(x: float, digits: int = 1) -> str:
@@ -187,12 +186,10 @@ def effort_figure(jobs: list[Any], title: str) -> Any:
     """Cumulative success against cumulative human effort: networks (rows) x tasks
     (columns); per policy each job's curve (thin) and the mean over seeds of S_e (thick)
     up to its seeds' smallest final effort; a dotted line at the panel's base budget."""
-    from pipeline.figures import POLICY_COLORS, _legend_handle, new_figure
-
     panels = _panels(jobs)
-    networks = _order({n for _, n in panels}, NETWORKS)
-    tasks = _order({t for t, _ in panels}, TASKS)
-    policies = _order({j.spec["policy"] for j in jobs}, POLICIES)
+    networks = ordered({n for _, n in panels}, "network")
+    tasks = ordered({t for t, _ in panels}, "task")
+    policies = ordered({j.spec["policy"] for j in jobs}, "policy")
     fig = new_figure(max(3.1 * len(tasks) + 0.6, 5.0), 2.4 * len(networks) + 0.9)
     axes = np.asarray(fig.subplots(len(networks), len(tasks), squeeze=False))
     for r, network in enumerate(networks):
@@ -217,17 +214,8 @@ def effort_figure(jobs: list[Any], title: str) -> Any:
             positive = [f for f in finals if f > 0]
             if positive:
                 ax.axvline(min(positive), color="k", ls=":", lw=0.8)
-            if r == 0:
-                ax.set_title(_label(task))
-            if c == 0:
-                ax.set_ylabel(f"{_label(network)}\ncumulative success")
-            if r == len(networks) - 1:
-                ax.set_xlabel("cumulative human effort")
-            ax.grid(alpha=0.3)
-    handles = [_legend_handle(POLICY_COLORS.get(p, "k")) for p in policies]
-    fig.legend(handles, [_label(p) for p in policies], loc="outside lower center",
-               ncols=len(policies), frameon=False)
-    fig.suptitle(title)
+    label_grid(axes, networks, tasks, "cumulative success", "cumulative human effort")
+    policy_legend(fig, policies, title)
     return fig
 
 

@@ -122,18 +122,32 @@ def curve_grid(jobs: list[JobResult], column: str, ylabel: str, title: str) -> A
                                _label(policy))
             if column == "rohe":
                 _clip_warmup(ax, [cells.get((network, task, p), []) for p in policies], column)
+    label_grid(axes, networks, tasks, ylabel, "step")
+    policy_legend(fig, policies, title)
+    return fig
+
+
+def label_grid(axes: np.ndarray, networks: list[str], tasks: list[str], ylabel: str,
+               xlabel: str) -> None:
+    """Titles (tasks) on the top row, network + `ylabel` on the left, `xlabel` at the bottom."""
+    for r, network in enumerate(networks):
+        for c, task in enumerate(tasks):
+            ax = axes[r, c]
             if r == 0:
                 ax.set_title(_label(task))
             if c == 0:
                 ax.set_ylabel(f"{_label(network)}\n{ylabel}")
             if r == len(networks) - 1:
-                ax.set_xlabel("step")
+                ax.set_xlabel(xlabel)
             ax.grid(alpha=0.3)
+
+
+def policy_legend(fig: Any, policies: list[str], title: str) -> None:
+    """One legend entry per policy below the panels, and the figure's title."""
     handles = [_legend_handle(POLICY_COLORS.get(p, "k")) for p in policies]
     fig.legend(handles, [_label(p) for p in policies], loc="outside lower center",
                ncols=len(policies), frameon=False)
     fig.suptitle(title)
-    return fig
 
 
 def _legend_handle(color: str) -> Any:

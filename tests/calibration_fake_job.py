@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_json_atomic, write_parquet_atomic
+from tasks.atomic import write_json_atomic, write_parquet_atomic
 from workers.metrics import MetricsRecorder, final_metrics
 
 
