@@ -199,6 +199,7 @@ class Settings:
     budget: str = "spec"
     tolerance: float = 0.1
     max_rounds: int = 8
+    policies: tuple[str, ...] | None = None  # None: every policy of the grid
 
 
 def _base_params(loaded: LoadedConfig, task: str, policy: str, network: str) -> dict[str, Any]:
@@ -270,6 +271,8 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     searches, fixed = [], []
     for task in g.tasks:
         for policy in g.policies:
+            if settings.policies is not None and policy not in settings.policies:
+                continue
             if not any(j.task == task and j.policy == policy for j in expand(loaded)):
                 continue  # e.g. ft on a task without goals, skipped by the sweep
             base = _base_params(loaded, task, policy, settings.network)
@@ -397,7 +400,8 @@ def _fmt(value: Any) -> str:
 
 def calibrate_command(config: str, *, steps: int = 500, seeds: str = "0",
                       network: str = "always", budget: str = "spec", tolerance: float = 0.1,
-                      max_rounds: int = 8, out: Path | None = None,
+                      max_rounds: int = 8, policies: str | None = None,
+                      out: Path | None = None,
                       write_to: Path | None = None, job_fn: str | None = None,
                       command: str = "") -> Path:
     """The `fleetpipe calibrate` command body: validate, calibrate, print the table;
@@ -418,9 +422,17 @@ def calibrate_command(config: str, *, steps: int = 500, seeds: str = "0",
             raise ConfigError(f"--seeds: {seeds!r}: give at least one seed >= 0")
         if network not in NETWORKS:
             raise ConfigError(f"--network: {network!r} is not one of {', '.join(NETWORKS)}")
+        grid = load_config(config).config.grid
+        chosen = None
+        if policies is not None:
+            chosen = tuple(p.strip() for p in policies.split(",") if p.strip())
+            unknown = [p for p in chosen if p not in grid.policies]
+            if unknown or not chosen:
+                raise ConfigError(f"--policies: {', '.join(unknown) or repr(policies)} not in "
+                                  f"the sweep's policies ({', '.join(grid.policies)})")
         settings = Settings(steps=steps, seeds=seed_list, network=network, budget=budget,
-                            tolerance=tolerance, max_rounds=max_rounds)
-        declared_budgets(budget, list(load_config(config).config.grid.tasks))  # checks
+                            tolerance=tolerance, max_rounds=max_rounds, policies=chosen)
+        declared_budgets(budget, list(grid.tasks))  # checks
         info = run_calibration(config, settings, out=out, write_to=write_to, job_fn=job_fn,
                                console=err, command=command)
     except ConfigError as e:

@@ -22,6 +22,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         tolerance: float = typer.Option(0.1, "--tolerance", min=0.0, help="Relative effort "
                                         "error that ends a search."),
         max_rounds: int = typer.Option(8, "--max-rounds", min=0, help="Bisection rounds."),
+        policies: str | None = typer.Option(None, "--policies", help="Only these policies, "
+                                            "comma-separated [default: the sweep's]."),
         out: Path | None = typer.Option(None, "--out", help="Folder of the calibration runs "
                                         "[default: artifacts/calibration/<config name>]."),
         write_to: Path | None = typer.Option(None, "--write-to", help="Calibrated sweep file "
@@ -35,6 +37,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.calibrate import calibrate_command
 
         calibrate_command(config, steps=steps, seeds=seeds, network=network, budget=budget,
-                          tolerance=tolerance, max_rounds=max_rounds, out=out,
+                          tolerance=tolerance, max_rounds=max_rounds, policies=policies,
+                          out=out,
                           write_to=write_to, job_fn=job_fn,
                           command=shlex.join(["fleetpipe", *sys.argv[1:]]))
