@@ -110,8 +110,13 @@ def _few_seeds(groups: dict[Any, np.ndarray]) -> list[str]:
 
 
 def _means(groups: dict[Any, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Mean and interval per group; policies in the paper's order, values ascending."""
     out = {}
-    for name, values in groups.items():
+    names = list(groups)
+    if all(isinstance(n, str) for n in names):
+        names = ordered(names, "policy")
+    for name in names:
+        values = groups[name]
         interval = bootstrap({"x": values}, lambda m: m["x"])
         out[str(name)] = {**interval.as_dict(), "n_seeds": int(len(values))}
     return out
