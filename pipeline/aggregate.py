@@ -44,6 +44,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.claims import claims_outputs
+from pipeline.effort import effort_outputs
 from pipeline.labels import label as _label
 from pipeline.render import (
     _comparison_rows,
@@ -192,24 +193,16 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
                                 f"Ablations: final values per varied setting ({sweep.name})",
                                 notes, 5)
     main_jobs = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
-    from pipeline.effort import effort_outputs
-
     reports = {**claims_outputs(frame, variant, sweep.name),
                **effort_outputs(main_jobs, sweep.name, scope(main)["line"] if len(main) else None)}
     written += [_write_text(tables_dir / name, text) for name, text in reports.items()]
     figure_paths: list[Path] = []
     if figures:
-        from pipeline.effort import effort_figure
         from pipeline.figures import write_figures
-        from pipeline.plotting import save_figure
 
         figure_paths, figure_notes = write_figures(sweep, frame, variant, t1, t3,
                                                    sweep.path / "figures")
         notes += figure_notes
-        if main_jobs:
-            figure_paths += save_figure(effort_figure(
-                main_jobs, "Cumulative success against cumulative human effort"),
-                sweep.path / "figures" / "effort_matched")
     written.append(_write_text(tables_dir / "NOTES.md", f"# Notes on {sweep.name}\n\n" + "\n".join(
         n if n.startswith("  - ") else f"- {n}" for n in notes) + "\n"))
     result = {"tables": [str(p) for p in written], "figures": [str(p) for p in figure_paths],

@@ -15,9 +15,8 @@ of the panel that called a human at all (jobs with zero final effort are flagged
 budgets are FRACTIONS of it, so every other job of the panel reaches every budget. Per
 policy and budget: the mean of S_e over seeds with a 95% bootstrap interval
 (`pipeline.intervals`), the mean step at which it was reached, and how many seeds never
-reached it. Written by `fleetpipe aggregate` as tables/effort_matched.{md,csv} and
-figures/effort_matched.{png,pdf} (each job's E-S curve, and per policy the mean over seeds
-of S_e on a grid of budgets up to its seeds' smallest final effort).
+reached it. Written by `fleetpipe aggregate` as tables/effort_matched.{md,csv}; the figure
+(figures/effort_matched.{png,pdf}) is `pipeline.figures.effort_figure`.
 """
 
 from __future__ import annotations
@@ -28,14 +27,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.figures import POLICY_COLORS, label_grid, policy_legend
 from pipeline.intervals import bootstrap
 from pipeline.labels import label as _label
 from pipeline.labels import ordered
-from pipeline.plotting import new_figure
 
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)
-GRID_POINTS = 200  # budgets per mean curve in the figure
 
 
 @dataclass(frozen=True)
@@ -75,12 +71,12 @@ def success_at_effort(effort: np.ndarray, success: np.ndarray, steps: np.ndarray
     return AtBudget(out_success, out_step, reached)
 
 
-def _curve(job: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def curve(job: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (job.curves["cum_human_effort"], job.curves["cum_successes"],
             np.asarray(job.steps, dtype=np.float64))
 
 
-def _panels(jobs: list[Any]) -> dict[tuple[str, str], list[Any]]:
+def panels(jobs: list[Any]) -> dict[tuple[str, str], list[Any]]:
     panels: dict[tuple[str, str], list[Any]] = {}
     for job in sorted(jobs, key=lambda j: j.job_id):
         panels.setdefault((job.spec["task"], job.spec["network"]), []).append(job)
@@ -96,8 +92,8 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
     spec {task, network, policy, seed}, steps and curves {cum_human_effort,
     cum_successes} (pipeline.aggregate.JobResult)."""
     rows = []
-    for (task, network), panel in _panels(jobs).items():
-        finals = np.array([_curve(j)[0][-1] for j in panel])
+    for (task, network), panel in panels(jobs).items():
+        finals = np.array([curve(j)[0][-1] for j in panel])
         positive = finals[finals > 0]
         if positive.size == 0:
             continue
@@ -108,7 +104,7 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
             by_policy.setdefault(job.spec["policy"], []).append(job)
         for policy in ordered(by_policy, "policy"):
             seeds = sorted(by_policy[policy], key=lambda j: j.spec["seed"])
-            at = [success_at_effort(*_curve(j), budgets) for j in seeds]
+            at = [success_at_effort(*curve(j), budgets) for j in seeds]
             success = np.stack([a.success for a in at])  # (seeds, budgets)
             step = np.stack([a.step for a in at])
             reached = np.stack([a.reached for a in at])
@@ -122,8 +118,8 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
                     "success_high": interval.high if len(seeds) > 1 else np.nan,
                     "step_mean": float(step[:, b].mean()),
                     "n_not_reached": int((~reached[:, b]).sum()),
-                    "final_effort_mean": float(np.mean([_curve(j)[0][-1] for j in seeds])),
-                    "final_success_mean": float(np.mean([_curve(j)[1][-1] for j in seeds]))})
+                    "final_effort_mean": float(np.mean([curve(j)[0][-1] for j in seeds])),
+                    "final_success_mean": float(np.mean([curve(j)[1][-1] for j in seeds]))})
     columns = ["task", "network", "fraction", "budget", "policy", "n_seeds", "success_mean",
                "success_low", "success_high", "step_mean", "n_not_reached",
                "final_effort_mean", "final_success_mean"]
@@ -180,43 +176,6 @@ def effort_matched_markdown(table: pd.DataFrame, title: str, scope_line: str | N
                                            _num(last["final_success_mean"])]) + " |")
         lines.append("")
     return "\n".join(lines)
-
-
-def effort_figure(jobs: list[Any], title: str) -> Any:
-    """Cumulative success against cumulative human effort: networks (rows) x tasks
-    (columns); per policy each job's curve (thin) and the mean over seeds of S_e (thick)
-    up to its seeds' smallest final effort; a dotted line at the panel's base budget."""
-    panels = _panels(jobs)
-    networks = ordered({n for _, n in panels}, "network")
-    tasks = ordered({t for t, _ in panels}, "task")
-    policies = ordered({j.spec["policy"] for j in jobs}, "policy")
-    fig = new_figure(max(3.1 * len(tasks) + 0.6, 5.0), 2.4 * len(networks) + 0.9)
-    axes = np.asarray(fig.subplots(len(networks), len(tasks), squeeze=False))
-    for r, network in enumerate(networks):
-        for c, task in enumerate(tasks):
-            ax = axes[r, c]
-            panel = panels.get((task, network), [])
-            finals = [float(_curve(j)[0][-1]) for j in panel]
-            for policy in policies:
-                seeds = [j for j in panel if j.spec["policy"] == policy]
-                if not seeds:
-                    continue
-                color = POLICY_COLORS.get(policy, "k")
-                for job in seeds:
-                    effort, success, _ = _curve(job)
-                    ax.plot(effort, success, color=color, lw=0.6, alpha=0.35)
-                top = min(float(_curve(j)[0][-1]) for j in seeds)
-                if top > 0:
-                    grid = np.linspace(0.0, top, GRID_POINTS)
-                    mean = np.mean([success_at_effort(*_curve(j), grid).success
-                                    for j in seeds], axis=0)
-                    ax.plot(grid, mean, color=color, lw=1.6)
-            positive = [f for f in finals if f > 0]
-            if positive:
-                ax.axvline(min(positive), color="k", ls=":", lw=0.8)
-    label_grid(axes, networks, tasks, "cumulative success", "cumulative human effort")
-    policy_legend(fig, policies, title)
-    return fig
 
 
 def effort_outputs(jobs: list[Any], sweep_name: str, scope_line: str | None) -> dict[str, str]:

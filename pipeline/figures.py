@@ -7,6 +7,9 @@
 - Figure 4: connection probabilities of each network of the sweep, robots in 10 consecutive
   groups (`workers.networks.group_means`), at t = 0 and, for time-varying networks, at the
   last step; drawn with `workers.networks.make_network` for the sweep's first seed.
+- effort_matched: cumulative success against cumulative human effort per policy, networks x
+  tasks (each job's curve and the mean over seeds of the success within each budget,
+  `pipeline.effort`).
 - Figure 5: percentage gain of ASA and n-ASA over the best baseline per network and task,
   and for the mean over networks (the numbers are in tables/gain_over_best_baseline.csv).
 - Figures 11-13 (ablation sweeps): ASA on one network with n_humans, t_T or t_R varied, the
@@ -26,6 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.effort import curve, panels, success_at_effort
 from pipeline.labels import label as _label
 from pipeline.plotting import new_figure, save_figure
 from pipeline.results import (
@@ -57,6 +61,7 @@ ABLATIONS = ((11, "fig11_ablation_n_humans", "n_humans", "N_human"),
 ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
                     ("cum_hard_resets", "Cumulative hard resets"),
                     ("cum_idle", "Cumulative idle time"))
+EFFORT_GRID_POINTS = 200  # budgets per mean curve of the effort-matched figure
 POLICY_COLORS = {"random": "#7f7f7f", "ft": "#8c564b", "fe": "#2ca02c", "fd": "#1f77b4",
                  "n_fd": "#17becf", "n_asa": "#ff7f0e", "asa": "#d62728"}
 def mean_band(jobs: list[JobResult], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -269,6 +274,44 @@ def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int)
     return fig
 
 
+def effort_figure(jobs: list[Any], title: str) -> Any:
+    """Cumulative success against cumulative human effort: networks (rows) x tasks
+    (columns); per policy each job's curve (thin) and the mean over seeds of S_e (thick)
+    up to its seeds' smallest final effort (`pipeline.effort.success_at_effort`); a dotted
+    line at the panel's base budget (the effort-matched table's largest budget)."""
+    by_panel = panels(jobs)
+    networks = _order({n for _, n in by_panel}, NETWORKS)
+    tasks = _order({t for t, _ in by_panel}, TASKS)
+    policies = _order({j.spec["policy"] for j in jobs}, POLICIES)
+    fig = new_figure(max(3.1 * len(tasks) + 0.6, 5.0), 2.4 * len(networks) + 0.9)
+    axes = np.asarray(fig.subplots(len(networks), len(tasks), squeeze=False))
+    for r, network in enumerate(networks):
+        for c, task in enumerate(tasks):
+            ax = axes[r, c]
+            panel = by_panel.get((task, network), [])
+            finals = [float(curve(j)[0][-1]) for j in panel]
+            for policy in policies:
+                seeds = [j for j in panel if j.spec["policy"] == policy]
+                if not seeds:
+                    continue
+                color = POLICY_COLORS.get(policy, "k")
+                for job in seeds:
+                    effort, success, _ = curve(job)
+                    ax.plot(effort, success, color=color, lw=0.6, alpha=0.35)
+                top = min(float(curve(j)[0][-1]) for j in seeds)
+                if top > 0:
+                    grid = np.linspace(0.0, top, EFFORT_GRID_POINTS)
+                    mean = np.mean([success_at_effort(*curve(j), grid).success
+                                    for j in seeds], axis=0)
+                    ax.plot(grid, mean, color=color, lw=1.6)
+            positive = [f for f in finals if f > 0]
+            if positive:
+                ax.axvline(min(positive), color="k", ls=":", lw=0.8)
+    label_grid(axes, networks, tasks, "cumulative success", "cumulative human effort")
+    policy_legend(fig, policies, title)
+    return fig
+
+
 def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
                   t1: pd.DataFrame | None, t3: pd.DataFrame | None,
                   out_dir: Path) -> tuple[list[Path], list[str]]:
@@ -279,7 +322,7 @@ def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
     notes: list[str] = []
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    def draw(number: int, stem: str, build: Any) -> None:
+    def draw(number: int | str, stem: str, build: Any) -> None:
         try:
             fig = build()
         except Exception as exc:  # noqa: BLE001 - one figure must not cost the others
@@ -312,6 +355,8 @@ def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
             return fig
 
         draw(4, "fig04_connection_probabilities", probabilities)
+        draw("effort-matched", "effort_matched", lambda: effort_figure(
+            main, "Cumulative success against cumulative human effort"))
     else:
         notes.append("Figures 3, 4 and 6-10 not drawn: no finished job.")
     if t1 is not None and t3 is not None:
