@@ -383,7 +383,9 @@ def _paper_text(part: dict[str, Any], claim_id: str) -> str:
             if p:
                 texts.append(f"{label}: {_label(p['best_ours'])} {_num(p['rohe'][p['best_ours']])}"
                              f" vs {_label(p['best_baseline'])} "
-                             f"{_num(p['rohe'][p['best_baseline']])} ({p['verdict']})")
+                             f"{_num(p['rohe'][p['best_baseline']])}"
+                             + (f" = {_num(p['ratio'])}x" if p["ratio"] is not None else "")
+                             + f" ({p['verdict']})")
         return "; ".join(texts) or "-"
     if claim_id == "b":
         p = part.get("paper_table3")
@@ -422,7 +424,10 @@ def claims_markdown(result: dict[str, Any], sweep_name: str) -> str:
                             f"vs {_label(p['best_baseline'])})"
                 if "note" in p:
                     name += f" ({p['note']})"
-                lines.append(f"| {name} | {_ours_text(p)} | {_ci(p.get('difference'))} | "
+                diff = _ci(p.get("difference"))
+                if p.get("ratio") is not None:
+                    diff += f"; ratio {_num(p['ratio'])}x"
+                lines.append(f"| {name} | {_ours_text(p)} | {diff} | "
                              f"{_paper_text(p, c['id'])} | {p['evidence']} | {p['verdict']} |")
         untested = [p for p in c["parts"] if p["verdict"] == "not testable"]
         if untested:
