@@ -37,6 +37,7 @@ import ray
 from pipeline import aggregate as aggregate_hooks
 from pipeline import tracking as tracking_hooks
 from pipeline.config import Job, LoadedConfig, expand, load_config
+from pipeline.faults import fault_point
 from pipeline.manifest import (
     MANIFEST_FORMAT,
     DriverLock,
@@ -164,11 +165,13 @@ class Hooks:
     and hooks"); each call is guarded: tracking or aggregation never fails a job."""
 
     def __init__(self, folder: SweepFolder, name: str, tracking_uri: str | None,
-                 tracking: bool, aggregate: bool, warn: Callable[[str], None]) -> None:
-        self.folder, self.uri, self.warn = folder, tracking_uri, warn
+                 tracking: bool, aggregate: bool, warn: Callable[[str], None],
+                 note: Callable[[str], None] = print) -> None:
+        self.folder, self.uri, self.warn, self.note = folder, tracking_uri, warn, note
         self._start, self._log, self._finish = ((tracking_hooks.start_sweep, tracking_hooks.log_job,
                                                  tracking_hooks.finish_sweep) if tracking
                                                 else (None, None, None))
+        self._reconcile = tracking_hooks.reconcile_sweep if tracking else None
         self._aggregate = aggregate_hooks.aggregate_sweep if aggregate else None
         self.run_id: str | None = None
         self.name = name
@@ -189,6 +192,17 @@ class Hooks:
 
     def start(self, params: dict[str, Any]) -> None:
         self.run_id = self._call(self._start, self.uri, self.folder.root, self.name, params)
+
+    def reconcile(self, retry: bool = False) -> None:
+        """Log what the store lacks of the jobs on disk (a driver killed before logging
+        them); adopts the parent run when start() could not reach the store."""
+        report = self._call(self._reconcile, self.uri, self.run_id, self.folder.root,
+                            self.name, retry=retry)
+        if report:
+            self.run_id = report["parent_run_id"]
+            if report["logged"]:
+                self.note(f"tracking: logged {len(report['logged'])} job(s) that "
+                          f"{report['tracking_uri']} lacked")
 
     def job_finished(self, job_id: str, spec: dict, summary: dict | None,
                      error: str | None) -> None:
@@ -333,6 +347,9 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     def warn(message: str) -> None:
         console.print(f"[yellow]warning:[/] {message}", highlight=False)
 
+    def note(message: str) -> None:
+        console.print(message, highlight=False)
+
     folder.create()
     with DriverLock(folder):
         entries = {j.job_id: _manifest_entry(
@@ -359,21 +376,28 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         if report.skipped:
             console.print(f"{report.skipped} of {len(plan.selected)} jobs already done in "
                           f"{folder.root}; running {len(to_run)}", highlight=False)
-        if not to_run:
+        if not to_run:  # a resume of a finished sweep still completes the store
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
+            hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
+                         "jobs": len(plan.selected)})
+            hooks.reconcile()
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             manifest.write()
-            report.aggregate = Hooks(folder, loaded.name, tracking_uri, False, aggregate,
-                                     warn).aggregate()
+            hooks.finish("FINISHED", {"jobs_done": 0, "jobs_failed": 0,
+                                      "jobs_skipped": report.skipped, "wall_s": report.wall_s})
+            report.aggregate = hooks.aggregate()
             return report
 
         started_ray = connect_ray(address)
         stop_on_sigterm = threading.current_thread() is threading.main_thread()
         previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
         try:
-            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
                          "jobs": len(plan.selected)})
+            if hooks.run_id is not None:
+                hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
             _drive(plan, to_run, specs, manifest, report, hooks, console, live,
                    max_parallel or default_parallelism(cpus_per_job, gpus_per_job),
                    cpus_per_job, gpus_per_job, max_retries, job_fn)
@@ -387,6 +411,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             if started_ray:
                 ray.shutdown()
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
+        hooks.reconcile(retry=True)  # what a locked or down store missed during the run
+        fault_point("die_before_sweep_finish")
         hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
         report.aggregate = hooks.aggregate()
@@ -453,6 +479,7 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
         message = (f"[green]done[/] {job.job_id} ({latency:.1f} s)" if error is None
                    else f"[red]failed[/] {job.job_id}: {_last_line(error)}")
         progress.update(len(report.done), len(report.failed), len(in_flight), message)
+        fault_point("die_after_job_outputs")  # the window: on disk, done, not logged yet
         hooks.job_finished(job.job_id, specs[job.job_id], summary, None if summary else error)
 
     try:

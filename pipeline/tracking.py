@@ -34,6 +34,7 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
+from pipeline.faults import fault_point
 from pipeline.manifest import downsample_indices, read_jobs
 from tasks.paths import ARTIFACTS
 
@@ -43,6 +44,7 @@ CURVES = ("rohe", "cum_successes")  # Parquet columns logged as curves
 SPEC_PARAMS = ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
                "t_R", "t_B", "backend")
 DONE_MARKER = "tracking.json"
+DIGEST_TAG = "summary_sha256"  # which result a run holds: a rerun's new summary differs
 PENDING_MARKER = "tracking_pending.json"
 RETRY_AFTER_S = 60.0  # after a failure, skip the store for this long (no stall per job)
 # MLflow's per-request limits for log_batch.
@@ -221,6 +223,16 @@ def _write_marker(path: Path, payload: dict[str, Any]) -> None:
     write_json_atomic(payload, path)
 
 
+def summary_digest(job_dir: Path) -> str | None:
+    """sha256 (hex) of the job's summary.json bytes; None when it cannot be read."""
+    import hashlib
+
+    try:
+        return hashlib.sha256((Path(job_dir) / "summary.json").read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
 def _find_parent(client: Any, experiment_id: str, sweep_dir: Path) -> Any | None:
     key = str(sweep_dir.resolve())
     for run in _search_all(client, experiment_id, "tags.kind = 'sweep'"):
@@ -297,12 +309,16 @@ def _log_job_strict(uri: str, parent_run_id: str, job_id: str, spec: Mapping[str
                    for k, v in sorted(_final_metrics(summary).items())]
         metrics += _curve_metrics(Path(parquet_path), now_ms)
     tags = [RunTag("sweep_dir", str(_sweep_dir_of(parquet_path)))]
+    digest = summary_digest(_job_dir(parquet_path)) if summary is not None else None
+    if digest:
+        tags.append(RunTag(DIGEST_TAG, digest))
     if versions.get("git_commit"):
         tags.append(RunTag("git_commit", str(versions["git_commit"])))
     if error:
         tags.append(RunTag("error", error[-5000:]))
     params = [Param(k, v) for k, v in sorted(job_params(spec).items())]
     _log_batches(client, run_id, params, metrics, tags)
+    fault_point("die_mid_job_log")
 
     job_dir = _job_dir(parquet_path)
     for name in ("timeseries.parquet", "summary.json"):
@@ -459,18 +475,61 @@ def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
         return _sync(resolve_tracking_uri(tracking_uri), sweep_dir, sweep_name)
 
 
-def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
-    parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
+def reconcile_sweep(tracking_uri: str | None, sweep_run_id: str | None,
+                    sweep_dir: str | os.PathLike, sweep_name: str | None = None,
+                    retry: bool = False) -> dict[str, Any] | None:
+    """Complete the store from the sweep folder; what the driver calls at its start and end.
+
+    Logs under the sweep's parent run (`sweep_run_id`, or the folder's, found or created)
+    every job on disk that the store lacks, holds only half (a RUNNING run of a killed
+    driver), holds twice, or holds with another result (`summary_sha256` differs: a rerun),
+    replacing the old runs: so whatever moment an earlier driver died at, the store ends
+    with one run per job, and a job it already holds is not logged again. Never raises; a
+    store error warns once (`TrackingWarning`) and returns None. `retry` tries a store that
+    failed recently anyway (the sweep's last chance to log). Returns sync_sweep's report."""
+    uri = resolve_tracking_uri(tracking_uri)
+    if retry:
+        _down_until.pop(uri, None)
+    if _skipping(uri):
+        return None
+    sweep_dir = Path(sweep_dir)
+    try:
+        with _library_warnings_silenced():
+            if sweep_run_id is None:
+                sweep_run_id = _ensure_parent(uri, sweep_dir, sweep_name)[0]
+            return _sync(uri, sweep_dir, sweep_name, parent=sweep_run_id)
+    except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
+        _store_down(uri, exc)
+        return None
+
+
+def _sync(uri: str, sweep_dir: Path, sweep_name: str | None,
+          parent: str | None = None) -> dict[str, Any]:
+    created = False
+    if parent is None:
+        parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
     client = _client(uri)
     experiment_id, _ = _parent_info(client, parent)
-    children = _children(client, experiment_id, parent)
-    done = {run.data.tags.get("job_id") for run in children
-            if run.info.status == "FINISHED" and run.data.tags.get("status") == "finished"}
-    failed_logged = {run.data.tags.get("job_id") for run in children
-                     if run.info.status == "FAILED" and run.data.tags.get("status") == "failed"}
+    runs_of: dict[str | None, list[Any]] = {}
+    for run in _children(client, experiment_id, parent):
+        runs_of.setdefault(run.data.tags.get("job_id"), []).append(run)
+
+    def held(job_id: str, status: str, digest: str | None = None) -> Any | None:
+        """The job's run if the store holds exactly one, closed as `status`, with this
+        result (runs logged before the digest tag existed count as holding it)."""
+        runs = runs_of.get(job_id, [])
+        if len(runs) != 1:
+            return None
+        run = runs[0]
+        if run.info.status != status.upper() or run.data.tags.get("status") != status:
+            return None
+        if digest is not None and run.data.tags.get(DIGEST_TAG, digest) != digest:
+            return None
+        return run
+
     logged, already = [], []
     for job_id, parquet, spec, error in failed_jobs(sweep_dir):
-        if job_id in failed_logged:
+        if held(job_id, "failed") is not None:
             already.append(job_id)
             (parquet.parent / PENDING_MARKER).unlink(missing_ok=True)
             continue
@@ -478,11 +537,11 @@ def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
         _mark_logged(parquet.parent, uri, run_id, parent)
         logged.append(job_id)
     for job_id, parquet, summary in finished_jobs(sweep_dir):
-        if job_id in done:
+        run = held(job_id, "finished", summary_digest(parquet.parent))
+        if run is not None:
             already.append(job_id)
             if not (parquet.parent / DONE_MARKER).is_file() or (
                     parquet.parent / PENDING_MARKER).is_file():
-                run = _children(client, experiment_id, parent, job_id)[0]
                 _mark_logged(parquet.parent, uri, run.info.run_id, parent)
             continue
         spec = summary.get("spec") or {}

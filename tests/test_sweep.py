@@ -153,10 +153,14 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     import pipeline.aggregate
     import pipeline.tracking
 
-    calls: dict[str, list] = {"start": [], "log": [], "finish": [], "aggregate": []}
+    calls: dict[str, list] = {"start": [], "log": [], "finish": [], "aggregate": [],
+                              "reconcile": []}
     monkeypatch.setattr(pipeline.tracking, "start_sweep",
                         lambda uri, sweep_dir, name, params=None: calls["start"].append(
                             (uri, Path(sweep_dir), name)) or "parent-1")
+    monkeypatch.setattr(pipeline.tracking, "reconcile_sweep",
+                        lambda uri, run_id, sweep_dir, name=None, retry=False:
+                        calls["reconcile"].append((run_id, len(calls["log"]), retry)))
     monkeypatch.setattr(pipeline.tracking, "log_job",
                         lambda uri, run_id, job_id, spec, summary, parquet, error=None:
                         calls["log"].append((run_id, job_id, spec["job_id"], summary, error,
@@ -206,6 +210,8 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     ok_id = next(i for i in jobs if i not in failed)
     assert logged[ok_id][3] == json.loads((jobs[ok_id] / "summary.json").read_text())
     assert [c[:2] for c in calls["finish"]] == [("parent-1", "FAILED")]
+    # The store is reconciled with the folder before the first job and after the last.
+    assert calls["reconcile"] == [("parent-1", 0, False), ("parent-1", 6, True)]
     assert calls["finish"][0][2]["jobs_done"] == 5 and calls["finish"][0][2]["jobs_failed"] == 1
     assert calls["aggregate"] == [out] and "aggregation broke" in result.output
 

@@ -1,0 +1,58 @@
+"""Fault points: named places in the driver where a test can make it die on purpose.
+
+`FLEETPIPE_FAULT=<point>[@<k>][,<point>[@<k>]...]` in the driver's environment makes the
+driver `os._exit(FAULT_EXIT_CODE)` the k-th time (default the first) it reaches `<point>`:
+no cleanup, no exception, no flush, the same as a SIGKILL at exactly that moment. Each one
+sits in a window that a kill at a random time would hit only now and then:
+
+- `die_after_job_outputs`: a job's outputs are on disk and in the manifest as done; its
+  MLflow run is not logged yet.
+- `die_mid_job_log`: the job's MLflow run is created (RUNNING, params and metrics logged),
+  its artifacts and final status are not.
+- `die_before_sweep_finish`: every job is logged; the parent run is not closed and the
+  tables are not written.
+
+Unset (the normal case) the check is one dictionary lookup.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+
+FAULT_ENV = "FLEETPIPE_FAULT"
+FAULT_EXIT_CODE = 86
+POINTS = ("die_after_job_outputs", "die_mid_job_log", "die_before_sweep_finish")
+
+_hits: Counter[str] = Counter()
+
+
+def parse_faults(text: str) -> dict[str, int]:
+    """`point[@k],...` -> {point: k}; raises ValueError naming a bad entry."""
+    faults: dict[str, int] = {}
+    for entry in filter(None, (part.strip() for part in text.split(","))):
+        point, _, count = entry.partition("@")
+        if point not in POINTS:
+            raise ValueError(f"{FAULT_ENV}: unknown fault point {point!r} "
+                             f"(valid: {', '.join(POINTS)})")
+        try:
+            faults[point] = int(count) if count else 1
+        except ValueError:
+            raise ValueError(f"{FAULT_ENV}: {entry!r}: the count after @ is not an integer") \
+                from None
+        if faults[point] < 1:
+            raise ValueError(f"{FAULT_ENV}: {entry!r}: the count after @ must be >= 1")
+    return faults
+
+
+def fault_point(point: str) -> None:
+    """Die here if FLEETPIPE_FAULT asks for this point and this is its k-th visit."""
+    text = os.environ.get(FAULT_ENV)
+    if not text:
+        return
+    wanted = parse_faults(text).get(point)
+    if wanted is None:
+        return
+    _hits[point] += 1
+    if _hits[point] == wanted:
+        os._exit(FAULT_EXIT_CODE)
