@@ -14,7 +14,15 @@ What survives a SIGKILL of the driver at any moment:
   write per line), which counts attempts and shows that a finished job was never rerun.
 - `.driver.lock`: an flock held by the running driver; the kernel drops it when the
   driver dies, however it dies, so a second driver on the same folder is refused while
-  the first lives and allowed at once after.
+  the first lives and allowed at once after. It is held on a read-only descriptor, so the
+  driver keeps no file in the folder open for writing.
+- A temp file of a writer killed mid-write (`.<name>.<random>.tmp`) is deleted by the next
+  driver at its start, and in a job's folder when the job ends.
+
+When the folder cannot be written (disk full, quota, read-only, permission denied) the
+driver stops at the first failed write (`SweepFolderUnwritable`, a clear message, no
+traceback): running jobs are cancelled and left to rerun, finished jobs stay as they are,
+and rerunning the command once space is back resumes.
 """
 
 from __future__ import annotations
@@ -323,7 +331,12 @@ class SweepBusyError(RuntimeError):
 
 
 class DriverLock:
-    """An exclusive flock on SWEEP/.driver.lock for the driver's lifetime."""
+    """An exclusive flock on SWEEP/.driver.lock for the driver's lifetime.
+
+    The flock is taken on a read-only descriptor (flock needs no write access) and the
+    holder's pid written through a second, short-lived one: a driver waiting on its jobs
+    holds no file open for writing, so the folder's file system can be remounted
+    read-only under it."""
 
     def __init__(self, folder: SweepFolder) -> None:
         self.path = folder.lock
@@ -331,7 +344,9 @@ class DriverLock:
 
     def __enter__(self) -> DriverLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        if not self.path.exists():
+            os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644))
+        fd = os.open(self.path, os.O_RDONLY)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:
@@ -341,8 +356,16 @@ class DriverLock:
                 raise SweepBusyError(f"another sweep driver ({holder or 'unknown pid'}) is "
                                      f"running on {self.path.parent}") from None
             raise
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        try:
+            writer = os.open(self.path, os.O_WRONLY | os.O_TRUNC)
+            try:
+                os.write(writer, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+            finally:
+                os.close(writer)
+        except BaseException:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+            raise
         self.fd = fd
         return self
 
@@ -351,3 +374,62 @@ class DriverLock:
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None
+
+
+# ----------------------------------------------------------------------------- unwritable folder
+
+# Errors that mean "this folder cannot take more writes" whatever the path; a permission
+# error counts only for a path inside the sweep folder (a job may fail to read elsewhere).
+_NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
+_NOT_PERMITTED = (errno.EACCES, errno.EPERM)
+
+
+class SweepFolderUnwritable(RuntimeError):
+    """The sweep folder cannot be written (disk full, quota, read-only, no permission);
+    `folder` is the sweep folder, `reason` what failed where."""
+
+    def __init__(self, folder: Path, reason: str) -> None:
+        self.folder, self.reason = Path(folder), reason
+        super().__init__(f"cannot write the sweep folder {folder}: {reason}")
+
+
+def _describe(exc: OSError) -> str:
+    text = exc.strerror or str(exc)
+    return f"{text} ({exc.filename})" if exc.filename else text
+
+
+def storage_error(exc: BaseException | None, folder: Path) -> str | None:
+    """What says `folder` cannot be written in `exc` or its causes: "No space left on
+    device (<path>)"; None when the error is something else."""
+    folder = Path(folder).resolve()
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError):
+            if exc.errno in _NO_ROOM:
+                return _describe(exc)
+            if exc.errno in _NOT_PERMITTED and exc.filename:
+                path = Path(os.fsdecode(exc.filename)).resolve()
+                if path == folder or folder in path.parents:
+                    return _describe(exc)
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+class StopWhenUnwritable:
+    """Context manager: a storage error from writing `folder` leaves as
+    SweepFolderUnwritable (message, no traceback), any other error as it is."""
+
+    def __init__(self, folder: SweepFolder) -> None:
+        self.folder = folder
+
+    def __enter__(self) -> StopWhenUnwritable:
+        return self
+
+    def __exit__(self, kind: type | None, exc: BaseException | None, tb: object) -> bool:
+        if exc is None or isinstance(exc, SweepFolderUnwritable):
+            return False
+        reason = storage_error(exc, self.folder.root) if isinstance(exc, Exception) else None
+        if reason is None:
+            return False
+        raise SweepFolderUnwritable(self.folder.root, reason) from None

@@ -42,15 +42,18 @@ from pipeline.manifest import (
     MANIFEST_FORMAT,
     DriverLock,
     Manifest,
+    StopWhenUnwritable,
     SweepFolder,
+    SweepFolderUnwritable,
     check_job_outputs,
     clear_job_outputs,
     now_iso,
     read_starts,
     record_start,
     state_on_disk,
+    storage_error,
 )
-from tasks.atomic import write_text_atomic
+from tasks.atomic import remove_temp_files, write_text_atomic
 from tasks.paths import ARTIFACTS
 from tasks.paths import data_dir as resolve_data_dir
 
@@ -89,26 +92,35 @@ def execute_job(spec: dict[str, Any], job_fn: str = DEFAULT_JOB_FN) -> dict[str,
 
     Records the start in `runs.log`, applies `spec["fault"]` (crash this process on the
     first k starts, sleep, raise), then calls the job. Returns {ok, traceback, job_s,
-    attempt, node, pid}; job_s is the wall time of the job itself (seconds)."""
+    attempt, node, pid, storage_error}; job_s is the wall time of the job itself (seconds),
+    storage_error what said the job's folder cannot be written (disk full, read-only), else
+    None."""
     out_dir = Path(spec["out_dir"])
     node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
-    attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(), "node": node,
-                                     "host": platform.node()})
+    try:
+        attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(),
+                                         "node": node, "host": platform.node()})
+    except OSError as e:
+        if storage_error(e, out_dir) is None:
+            raise
+        return {"ok": False, "traceback": traceback.format_exc(), "job_s": None,
+                "attempt": None, "node": node, "pid": os.getpid(),
+                "storage_error": storage_error(e, out_dir)}
     fault = spec.get("fault") or {}
     if attempt <= fault.get("crash_process", 0):
         os._exit(CRASH_EXIT_CODE)  # a hard crash: no cleanup, no exception, like a segfault
     started = time.perf_counter()
-    error = None
+    error = storage = None
     try:
         if fault.get("delay_s"):
             time.sleep(fault["delay_s"])
         if fault.get("raise_error"):
             raise InjectedFault(fault["raise_error"])
         load_job_fn(job_fn)(spec)
-    except Exception:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
-        error = traceback.format_exc()
+    except Exception as e:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
+        error, storage = traceback.format_exc(), storage_error(e, out_dir)
     return {"ok": error is None, "traceback": error, "job_s": time.perf_counter() - started,
-            "attempt": attempt, "node": node, "pid": os.getpid()}
+            "attempt": attempt, "node": node, "pid": os.getpid(), "storage_error": storage}
 
 
 _execute_remote = ray.remote(execute_job)
@@ -350,8 +362,11 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     def note(message: str) -> None:
         console.print(message, highlight=False)
 
-    folder.create()
-    with DriverLock(folder):
+    # Disk full or read-only: stop at the first failed write with a message naming the
+    # folder (the CLI prints it); what is finished stays, a rerun resumes.
+    with StopWhenUnwritable(folder), DriverLock(folder):
+        folder.create()
+        remove_temp_files(folder.root)  # of writers killed mid-write; none runs now
         entries = {j.job_id: _manifest_entry(
             j, specs[j.job_id],
             state_on_disk(folder.job_dir(j.job_id), j.job_id, j.settings["steps"]))
@@ -392,6 +407,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         started_ray = connect_ray(address)
         stop_on_sigterm = threading.current_thread() is threading.main_thread()
         previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
+        last_write: OSError | None = None
         try:
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
@@ -405,11 +421,18 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             header["timing"] = _timing(report)
-            manifest.write()
+            try:
+                manifest.write()
+            except OSError as e:  # kept for below: the error on its way (if any) goes first
+                if storage_error(e, folder.root) is None:
+                    raise
+                last_write = e
             if stop_on_sigterm:
                 signal.signal(signal.SIGTERM, previous_handler)
             if started_ray:
                 ray.shutdown()
+        if last_write is not None:
+            raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
         hooks.reconcile(retry=True)  # what a locked or down store missed during the run
         fault_point("die_before_sweep_finish")
@@ -456,6 +479,11 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
         except ray.exceptions.RayError as e:  # the worker or its node died past the retries
             result = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
                       "node": None, "attempt": None}
+        remove_temp_files(job_dir)  # a worker killed mid-write left them; none writes now
+        if result.get("storage_error"):  # not the job's fault: stop, rerun it on resume
+            manifest.jobs[job.job_id]["state"] = "pending"
+            raise SweepFolderUnwritable(folder.root, f"{result['storage_error']}, while "
+                                        f"job {job.job_id} wrote its outputs")
         error = result["traceback"]
         if result["ok"]:
             reason = check_job_outputs(job_dir, job.job_id, job.settings["steps"])
@@ -504,5 +532,12 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
             ray.cancel(ref, force=True)
             manifest.update(job.job_id, state="pending")
         console.print("interrupted: rerun the same command to resume", highlight=False)
+    except (OSError, SweepFolderUnwritable) as e:  # the folder may be full: no more writes
+        if not isinstance(e, SweepFolderUnwritable) and storage_error(e, folder.root) is None:
+            raise
+        for ref, (job, _) in list(in_flight.items()):
+            ray.cancel(ref, force=True)
+            manifest.jobs[job.job_id]["state"] = "pending"  # the caller's last write tries
+        raise
     finally:
         progress.stop()

@@ -42,7 +42,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from rich.console import Console
 
         from pipeline.config import ConfigError
-        from pipeline.manifest import SweepBusyError, state_on_disk
+        from pipeline.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
 
         err = Console(stderr=True)
         if stage is not None and stage not in STAGES:
@@ -72,6 +72,17 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         except (ConfigError, SweepBusyError) as e:
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
+        except SweepFolderUnwritable as e:
+            from pipeline.sweep import plan_sweep
+
+            plan = plan_sweep(config, out, stage)
+            done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
+                                     j.settings["steps"]) == "done" for j in plan.selected)
+            err.print(f"[red]error:[/] {e}\nThe sweep stopped; {done} of {len(plan.selected)} "
+                      f"jobs are finished and kept in {e.folder}. Free space there (or make "
+                      "it writable), then rerun the same command to resume.",
+                      highlight=False, soft_wrap=True)
+            raise typer.Exit(3) from None
         ran = len(report.done) + len(report.failed)
         line = (f"{report.sweep_dir}: {len(report.done)} done, {len(report.failed)} failed, "
                 f"{report.skipped} skipped (already done) of {report.selected} in "
