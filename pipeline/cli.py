@@ -11,6 +11,7 @@ import typer
 
 from pipeline.commands import (
     bench_allocation,
+    bench_faults,
     bench_fleet,
     bench_learner,
     bench_physics,
@@ -23,15 +24,15 @@ from pipeline.commands import (
 
 app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
                   no_args_is_help=True, pretty_exceptions_show_locals=False)
-bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics.",
+bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics, faults.",
                         no_args_is_help=True)
 expert_app = typer.Typer(help="Train and evaluate the expert supervisors.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 app.add_typer(expert_app, name="expert")
 
 # One entry per module in pipeline/commands/.
-COMMAND_MODULES = (bench_allocation, expert, job, bench_fleet, networks, bench_learner,
-                   bench_physics, results, sweep)
+COMMAND_MODULES = (bench_allocation, bench_faults, expert, job, bench_fleet, networks,
+                   bench_learner, bench_physics, results, sweep)
 
 for _module in COMMAND_MODULES:
     _module.register(app, bench_app, expert_app)

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 import yaml
-from proc_tree import alive, descendants, end
 
 from pipeline.manifest import read_manifest, read_starts, state_on_disk
+from pipeline.processes import alive, descendants, end
 
 REPO = Path(__file__).resolve().parents[1]
 RAY = str(Path(sys.executable).with_name("ray"))

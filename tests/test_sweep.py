@@ -22,7 +22,6 @@ import pandas as pd
 import pytest
 import ray
 import yaml
-from proc_tree import descendants, end, listening_addresses
 from rich.console import Console
 from typer.testing import CliRunner
 
@@ -37,6 +36,7 @@ from pipeline.manifest import (
     read_starts,
     state_on_disk,
 )
+from pipeline.processes import descendants, end, listening_addresses
 from pipeline.sweep import connect_ray, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,5 +1,6 @@
-"""Process helpers for the Ray tests, from /proc (no psutil in the environment): the
-descendants of a process we started, their listening addresses, ending them by pid."""
+"""Process helpers from /proc (no psutil in the environment), for the fault-trial harness
+and the Ray tests: the descendants or session of a process we started, their command
+lines and listening addresses, ending them by pid (never by name)."""
 
 from __future__ import annotations
 
@@ -47,12 +48,39 @@ def end(pids: list[int], sig: int = signal.SIGKILL, wait_s: float = 5.0) -> None
     deadline = time.monotonic() + wait_s
     while time.monotonic() < deadline and any(alive(p) for p in pids):
         time.sleep(0.1)
+    kill([p for p in pids if alive(p)], sig)
+
+
+def session_members(session: int) -> list[int]:
+    """Live processes of session `session` (a process started with start_new_session=True
+    leads one; what it spawns stays in it, even once orphaned)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        fields = text[text.rindex(")") + 2:].split()  # state ppid pgrp session ...
+        if int(fields[3]) == session and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+def cmdline(pid: int) -> str:
+    """The process's command line, arguments joined by spaces ("" once it is gone)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def kill(pids: list[int], sig: int = signal.SIGKILL) -> None:
+    """Send `sig` to each of `pids` that still exists."""
     for pid in pids:
-        if alive(pid):
-            try:
-                os.kill(pid, sig)
-            except ProcessLookupError:
-                pass
+        try:
+            os.kill(pid, sig)
+        except ProcessLookupError:
+            pass
 
 
 def _hex_address(text: str) -> str:
