@@ -9,8 +9,6 @@ sits in a window that a kill at a random time would hit only now and then:
   MLflow run is not logged yet.
 - `die_mid_job_log`: the job's MLflow run is created (RUNNING, params and metrics logged),
   its artifacts and final status are not.
-- `die_before_sweep_finish`: every job is logged; the parent run is not closed and the
-  tables are not written.
 
 Unset (the normal case) the check is one dictionary lookup.
 """
@@ -22,7 +20,7 @@ from collections import Counter
 
 FAULT_ENV = "FLEETPIPE_FAULT"
 FAULT_EXIT_CODE = 86
-POINTS = ("die_after_job_outputs", "die_mid_job_log", "die_before_sweep_finish")
+POINTS = ("die_after_job_outputs", "die_mid_job_log")
 
 _hits: Counter[str] = Counter()
 

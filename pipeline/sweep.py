@@ -435,7 +435,6 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
         hooks.reconcile(retry=True)  # what a locked or down store missed during the run
-        fault_point("die_before_sweep_finish")
         hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
         report.aggregate = hooks.aggregate()

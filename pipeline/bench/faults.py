@@ -247,11 +247,9 @@ def faulted_run(sweep: Sweep, fault: str, moment_s: float,
     the finished jobs (id -> summary mtime) at that moment."""
     driver, log = sweep.start()
     started = time.monotonic()
-    ray_pids: set[int] = set()
     hit_at, target, finished_then = None, "missed: the sweep ended first", {}
     holder = None
     while driver.poll() is None and time.monotonic() - started < RUN_TIMEOUT_S:
-        ray_pids.update(descendants(driver.pid))
         now = time.monotonic() - started
         if hit_at is None and now >= moment_s:
             finished_then = _finished_jobs(sweep)
@@ -264,7 +262,7 @@ def faulted_run(sweep: Sweep, fault: str, moment_s: float,
                     kill([running[1]])
                     hit_at, target = now, f"worker of {running[0]}"
             elif fault == "ray_head":
-                head = [p for p in ray_pids if alive(p) and Path(
+                head = [p for p in descendants(driver.pid) if Path(
                     cmdline(p).split(" ", 1)[0]).name in ("gcs_server", "raylet")]
                 if len(head) >= 2:
                     kill(head)
@@ -276,7 +274,7 @@ def faulted_run(sweep: Sweep, fault: str, moment_s: float,
                     hit_at, target = now, f"store locked {seconds} s"
             if hit_at is None:
                 finished_then = {}
-        time.sleep(0.05)
+        time.sleep(0.1)
     run = _finish(driver, log, started, RUN_TIMEOUT_S)
     if holder is not None:
         holder.wait()
