@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -400,8 +401,14 @@ def run_trials(trials: int = 10, seed: int = 0, workdir: Path | None = None,
     config.write_text(yaml.safe_dump(trial_config(policies, seeds, steps, delay_s),
                                      sort_keys=False))
     reference = Sweep(root / "reference", config, job_fn, max_parallel)
-    ref_run = run_plain(reference)
-    if ref_run.returncode != 0:
+    for _ in range(MAX_RESUMES):  # a loaded machine can fail to start Ray: start afresh
+        shutil.rmtree(reference.root, ignore_errors=True)
+        ref_run = run_plain(reference)
+        if ref_run.returncode == 0:
+            break
+        say(f"the uninterrupted sweep failed (exit {ref_run.returncode}), once more: "
+            f"{ref_run.output.strip().splitlines()[-1:]}")
+    else:
         raise RuntimeError(f"the uninterrupted sweep failed (exit {ref_run.returncode}):\n"
                            f"{ref_run.output[-3000:]}")
     reference_tables = _table_files(reference.out)
