@@ -7,8 +7,10 @@ Driver loop: expand the config, take the driver lock, read each job's state from
 folder (done = valid outputs, pipeline/manifest.py), submit the jobs that are not done as
 Ray tasks (at most `max_parallel` in flight, each with its CPU/GPU share and Ray's retries
 for a crashed worker or a lost node), and record every result in the manifest as it comes.
-A job that raises is failed with its traceback; the others go on. At the end: tracking's
-`finish_sweep`, then `aggregate_sweep`.
+A job that raises is failed with its traceback; the others go on. Tracking reconciles
+the store with the folder before the first job and after the last (a killed driver's
+unlogged jobs), then `finish_sweep`, then `aggregate_sweep`. A folder that cannot be
+written (disk full, read-only) stops the sweep: SweepFolderUnwritable.
 """
 
 from __future__ import annotations
@@ -344,8 +346,9 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str = DEFAULT_JOB_FN,
               console: Any = None, live: bool | None = None) -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
-    unless `force`. Raises ConfigError before anything runs if the config is invalid, and
-    SweepBusyError if another driver holds the folder."""
+    unless `force`. Raises ConfigError before anything runs if the config is invalid,
+    SweepBusyError if another driver holds the folder, and SweepFolderUnwritable when the
+    folder cannot be written (running jobs are cancelled, finished ones kept)."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
