@@ -49,7 +49,8 @@ from tasks.paths import REPO_ROOT
 from pipeline.processes import alive, cmdline, descendants, kill, session_members
 
 FAULTS = ("driver", "worker", "ray_head", "mlflow_lock")
-MAX_RESUMES = 3
+MAX_RESUMES = 6
+RAY_START_FAILED = "timed out during startup"  # Ray's words when its node did not come up
 LEDGER_ENV = "FLEETPIPE_LEDGER"  # file the wrapper appends one line per execution to
 LEDGER_JOB_ENV = "FLEETPIPE_LEDGER_JOB"  # the job function the wrapper runs
 REAL_JOB = "workers.fleet:run_job"
@@ -120,6 +121,11 @@ class Run:
     wall_s: float
     output: str
     hung: bool = False
+
+    @property
+    def ray_start_failed(self) -> bool:
+        """Ray's local node did not come up (a loaded machine): nothing ran, rerun."""
+        return self.returncode != 0 and RAY_START_FAILED in " ".join(self.output.split())
 
 
 @dataclass
@@ -448,8 +454,12 @@ def table_rows(trials: list[Trial]) -> list[list[str]]:
     def faulted(run: Run) -> str:
         return f"{'hung' if run.hung else f'exit {run.returncode}'} at {run.wall_s:.0f} s"
 
+    def resumes(trial: Trial) -> str:
+        failed = sum(r.ray_start_failed for r in trial.runs[1:])
+        return f"{len(trial.runs) - 1}" + (f" ({failed} Ray start failed)" if failed else "")
+
     return [[str(t.index), t.fault, "-" if t.moment_s is None else f"{t.moment_s:.1f}",
-             t.target, faulted(t.runs[0]), str(len(t.runs) - 1), str(t.jobs_rerun),
+             t.target, faulted(t.runs[0]), resumes(t), str(t.jobs_rerun),
              f"{t.time_lost_s:.1f}", "ok" if t.ok else "FAILED"] for t in trials]
 
 
