@@ -21,7 +21,6 @@ import ray
 import yaml
 from typer.testing import CliRunner
 
-from tasks.atomic import is_temp_name, remove_temp_files, write_atomic
 from pipeline.cli import app
 from pipeline.config import expand, load_config
 from pipeline.manifest import (
@@ -34,6 +33,7 @@ from pipeline.manifest import (
     storage_error,
 )
 from pipeline.sweep import connect_ray
+from tasks.atomic import is_temp_name, remove_temp_files, write_atomic
 
 STORAGE_JOB = f"{Path(__file__).with_name('sweep_storage_job.py')}:run_job"
 

@@ -45,8 +45,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tasks.paths import REPO_ROOT
 from pipeline.processes import alive, cmdline, descendants, kill, session_members
+from tasks.paths import REPO_ROOT
 
 FAULTS = ("driver", "worker", "ray_head", "mlflow_lock")
 MAX_RESUMES = 6
@@ -345,8 +345,8 @@ def check(sweep: Sweep, reference: Sweep, reference_tables: dict[str, bytes],
     started more than once (runs.log)."""
     import pandas as pd
 
-    from tasks.atomic import is_temp_name
     from pipeline.manifest import check_job_outputs, read_manifest, read_starts
+    from tasks.atomic import is_temp_name
 
     problems = []
     manifest = read_manifest(reference.out)
