@@ -426,7 +426,12 @@ def run_trials(trials: int = 10, seed: int = 0, workdir: Path | None = None,
         fault = faults[index % len(faults)]
         moment = round(rng.uniform(0.05, 0.95) * ref_run.wall_s, 2)
         sweep = Sweep(root / f"trial{index}", config, job_fn, max_parallel)
-        run, hit_at, target, finished_then = faulted_run(sweep, fault, moment, rng)
+        for _ in range(MAX_RESUMES):  # Ray did not start before the fault: start afresh
+            shutil.rmtree(sweep.root, ignore_errors=True)
+            run, hit_at, target, finished_then = faulted_run(sweep, fault, moment, rng)
+            if hit_at is not None or not run.ray_start_failed:
+                break
+            say(f"trial {index}: Ray did not start before the fault; the trial starts afresh")
         trial = Trial(index, fault, None if hit_at is None else round(hit_at, 2), target,
                       [run])
         while len(trial.runs) <= MAX_RESUMES and (trial.runs[-1].returncode != 0
