@@ -40,7 +40,9 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -394,9 +396,11 @@ def check(sweep: Sweep, reference: Sweep, reference_tables: dict[str, bytes],
 def run_trials(trials: int = 10, seed: int = 0, workdir: Path | None = None,
                job_fn: str = REAL_JOB, policies: int = 4, seeds: int = 2, steps: int = 60,
                delay_s: float = 0.0, max_parallel: int = 2,
-               faults: tuple[str, ...] = FAULTS, log: Any = None) -> dict[str, Any]:
+               faults: tuple[str, ...] = FAULTS, log: Any = None,
+               parallel: int = 1) -> dict[str, Any]:
     """The reference sweep, then `trials` trials (fault kinds in turn, moments from
-    `seed`). Returns {reference_wall_s, jobs, trials: [Trial]}; `log(str)` gets progress."""
+    `seed`; `parallel` at once). Returns {reference_wall_s, jobs, trials: [Trial]};
+    `log(str)` gets progress."""
     import yaml
 
     say = log or (lambda message: None)
@@ -420,8 +424,9 @@ def run_trials(trials: int = 10, seed: int = 0, workdir: Path | None = None,
     reference_tables = _table_files(reference.out)
     n_jobs = len(read_ledger(reference.ledger))
     say(f"uninterrupted sweep: {n_jobs} jobs in {ref_run.wall_s:.1f} s")
-    results = []
-    for index in range(trials):
+    checking = threading.Lock()  # checks run one at a time (MLflow, aggregation)
+
+    def one(index: int) -> Trial:
         rng = random.Random(f"{seed}-{index}")
         fault = faults[index % len(faults)]
         moment = round(rng.uniform(0.05, 0.95) * ref_run.wall_s, 2)
@@ -445,12 +450,19 @@ def run_trials(trials: int = 10, seed: int = 0, workdir: Path | None = None,
                                   f"{trial.runs[-1].output[-500:]}")
         trial.problems += [f"run {i} hung (killed after {RUN_TIMEOUT_S:.0f} s)"
                            for i, r in enumerate(trial.runs) if r.hung]
-        problems, trial.jobs_rerun = check(sweep, reference, reference_tables, finished_then)
+        with checking:
+            problems, trial.jobs_rerun = check(sweep, reference, reference_tables,
+                                               finished_then)
         trial.problems += problems
         trial.time_lost_s = sum(r.wall_s for r in trial.runs) - ref_run.wall_s
         say(f"trial {index}: {fault} at {trial.moment_s} s ({target}): "
             f"{'ok' if trial.ok else 'FAILED: ' + '; '.join(trial.problems)}")
-        results.append(trial)
+        return trial
+
+    # Trials at once (`parallel`) each drive their own sweep processes; on a small machine
+    # they slow each other down, which shows in the time lost.
+    with ThreadPoolExecutor(max_workers=max(1, parallel)) as pool:
+        results = list(pool.map(one, range(trials)))
     return {"reference_wall_s": ref_run.wall_s, "jobs": n_jobs, "workdir": str(root),
             "trials": results}
 
@@ -473,12 +485,14 @@ COLUMNS = ("trial", "fault", "moment (s)", "hit", "faulted run", "resumes", "job
 
 
 def run(trials: int, seed: int, workdir: Path | None, job_fn: str, policies: int, seeds: int,
-        steps: int, delay_s: float, max_parallel: int, json_out: bool, markdown: bool) -> bool:
+        steps: int, delay_s: float, max_parallel: int, json_out: bool, markdown: bool,
+        parallel: int = 1) -> bool:
     """The CLI: trials, then a table (or JSON, or a Markdown table). True if all passed."""
     from pipeline.bench import print_table
 
     result = run_trials(trials, seed, workdir, job_fn, policies, seeds, steps, delay_s,
-                        max_parallel, log=lambda m: print(m, file=sys.stderr, flush=True))
+                        max_parallel, log=lambda m: print(m, file=sys.stderr, flush=True),
+                        parallel=parallel)
     results: list[Trial] = result["trials"]
     if json_out:
         print(json.dumps({**result, "trials": [t.row() for t in results]}, indent=1))

@@ -20,6 +20,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         seeds: int = typer.Option(2, "--seeds", min=1, help="Seeds per policy."),
         steps: int = typer.Option(60, "--steps", min=1, help="Steps per job."),
         max_parallel: int = typer.Option(2, "--max-parallel", min=1, help="Jobs at once."),
+        parallel: int = typer.Option(1, "--parallel", min=1, help="Trials at once (each "
+                                     "its own sweep processes)."),
         delay_s: float = typer.Option(0.0, "--delay-s", min=0.0, hidden=True,
                                       help="Pad each job (tests)."),
         job_fn: str = typer.Option("workers.fleet:run_job", "--job-fn", hidden=True,
@@ -32,5 +34,5 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.bench.faults import run
 
         if not run(trials, seed, workdir, job_fn, policies, seeds, steps, delay_s,
-                   max_parallel, json_out, markdown):
+                   max_parallel, json_out, markdown, parallel):
             raise typer.Exit(1)
