@@ -7,8 +7,10 @@ Driver loop: expand the config, take the driver lock, read each job's state from
 folder (done = valid outputs, pipeline/manifest.py), submit the jobs that are not done as
 Ray tasks (at most `max_parallel` in flight, each with its CPU/GPU share and Ray's retries
 for a crashed worker or a lost node), and record every result in the manifest as it comes.
-A job that raises is failed with its traceback; the others go on. At the end: tracking's
-`finish_sweep`, then `aggregate_sweep`.
+A job that raises is failed with its traceback; the others go on. Tracking reconciles
+the store with the folder before the first job and after the last (a killed driver's
+unlogged jobs), then `finish_sweep`, then `aggregate_sweep`. A folder that cannot be
+written (disk full, read-only) stops the sweep: SweepFolderUnwritable.
 """
 
 from __future__ import annotations
@@ -37,19 +39,23 @@ import ray
 from pipeline import aggregate as aggregate_hooks
 from pipeline import tracking as tracking_hooks
 from pipeline.config import Job, LoadedConfig, expand, load_config
+from pipeline.faults import fault_point
 from pipeline.manifest import (
     MANIFEST_FORMAT,
     DriverLock,
     Manifest,
+    StopWhenUnwritable,
     SweepFolder,
+    SweepFolderUnwritable,
     check_job_outputs,
     clear_job_outputs,
     now_iso,
     read_starts,
     record_start,
     state_on_disk,
+    storage_error,
 )
-from tasks.atomic import write_text_atomic
+from tasks.atomic import remove_temp_files, write_text_atomic
 from tasks.paths import ARTIFACTS
 from tasks.paths import data_dir as resolve_data_dir
 
@@ -88,26 +94,35 @@ def execute_job(spec: dict[str, Any], job_fn: str = DEFAULT_JOB_FN) -> dict[str,
 
     Records the start in `runs.log`, applies `spec["fault"]` (crash this process on the
     first k starts, sleep, raise), then calls the job. Returns {ok, traceback, job_s,
-    attempt, node, pid}; job_s is the wall time of the job itself (seconds)."""
+    attempt, node, pid, storage_error}; job_s is the wall time of the job itself (seconds),
+    storage_error what said the job's folder cannot be written (disk full, read-only), else
+    None."""
     out_dir = Path(spec["out_dir"])
     node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
-    attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(), "node": node,
-                                     "host": platform.node()})
+    try:
+        attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(),
+                                         "node": node, "host": platform.node()})
+    except OSError as e:
+        if storage_error(e, out_dir) is None:
+            raise
+        return {"ok": False, "traceback": traceback.format_exc(), "job_s": None,
+                "attempt": None, "node": node, "pid": os.getpid(),
+                "storage_error": storage_error(e, out_dir)}
     fault = spec.get("fault") or {}
     if attempt <= fault.get("crash_process", 0):
         os._exit(CRASH_EXIT_CODE)  # a hard crash: no cleanup, no exception, like a segfault
     started = time.perf_counter()
-    error = None
+    error = storage = None
     try:
         if fault.get("delay_s"):
             time.sleep(fault["delay_s"])
         if fault.get("raise_error"):
             raise InjectedFault(fault["raise_error"])
         load_job_fn(job_fn)(spec)
-    except Exception:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
-        error = traceback.format_exc()
+    except Exception as e:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
+        error, storage = traceback.format_exc(), storage_error(e, out_dir)
     return {"ok": error is None, "traceback": error, "job_s": time.perf_counter() - started,
-            "attempt": attempt, "node": node, "pid": os.getpid()}
+            "attempt": attempt, "node": node, "pid": os.getpid(), "storage_error": storage}
 
 
 _execute_remote = ray.remote(execute_job)
@@ -164,11 +179,13 @@ class Hooks:
     and hooks"); each call is guarded: tracking or aggregation never fails a job."""
 
     def __init__(self, folder: SweepFolder, name: str, tracking_uri: str | None,
-                 tracking: bool, aggregate: bool, warn: Callable[[str], None]) -> None:
-        self.folder, self.uri, self.warn = folder, tracking_uri, warn
+                 tracking: bool, aggregate: bool, warn: Callable[[str], None],
+                 note: Callable[[str], None] = print) -> None:
+        self.folder, self.uri, self.warn, self.note = folder, tracking_uri, warn, note
         self._start, self._log, self._finish = ((tracking_hooks.start_sweep, tracking_hooks.log_job,
                                                  tracking_hooks.finish_sweep) if tracking
                                                 else (None, None, None))
+        self._reconcile = tracking_hooks.reconcile_sweep if tracking else None
         self._aggregate = aggregate_hooks.aggregate_sweep if aggregate else None
         self.run_id: str | None = None
         self.name = name
@@ -189,6 +206,17 @@ class Hooks:
 
     def start(self, params: dict[str, Any]) -> None:
         self.run_id = self._call(self._start, self.uri, self.folder.root, self.name, params)
+
+    def reconcile(self, retry: bool = False) -> None:
+        """Log what the store lacks of the jobs on disk (a driver killed before logging
+        them); adopts the parent run when start() could not reach the store."""
+        report = self._call(self._reconcile, self.uri, self.run_id, self.folder.root,
+                            self.name, retry=retry)
+        if report:
+            self.run_id = report["parent_run_id"]
+            if report["logged"]:
+                self.note(f"tracking: logged {len(report['logged'])} job(s) that "
+                          f"{report['tracking_uri']} lacked")
 
     def job_finished(self, job_id: str, spec: dict, summary: dict | None,
                      error: str | None) -> None:
@@ -318,8 +346,9 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str = DEFAULT_JOB_FN,
               console: Any = None, live: bool | None = None) -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
-    unless `force`. Raises ConfigError before anything runs if the config is invalid, and
-    SweepBusyError if another driver holds the folder."""
+    unless `force`. Raises ConfigError before anything runs if the config is invalid,
+    SweepBusyError if another driver holds the folder, and SweepFolderUnwritable when the
+    folder cannot be written (running jobs are cancelled, finished ones kept)."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
@@ -333,8 +362,14 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     def warn(message: str) -> None:
         console.print(f"[yellow]warning:[/] {message}", highlight=False)
 
-    folder.create()
-    with DriverLock(folder):
+    def note(message: str) -> None:
+        console.print(message, highlight=False)
+
+    # Disk full or read-only: stop at the first failed write with a message naming the
+    # folder (the CLI prints it); what is finished stays, a rerun resumes.
+    with StopWhenUnwritable(folder), DriverLock(folder):
+        folder.create()
+        remove_temp_files(folder.root)  # of writers killed mid-write; none runs now
         entries = {j.job_id: _manifest_entry(
             j, specs[j.job_id],
             state_on_disk(folder.job_dir(j.job_id), j.job_id, j.settings["steps"]))
@@ -359,21 +394,29 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         if report.skipped:
             console.print(f"{report.skipped} of {len(plan.selected)} jobs already done in "
                           f"{folder.root}; running {len(to_run)}", highlight=False)
-        if not to_run:
+        if not to_run:  # a resume of a finished sweep still completes the store
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
+            hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
+                         "jobs": len(plan.selected)})
+            hooks.reconcile()
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             manifest.write()
-            report.aggregate = Hooks(folder, loaded.name, tracking_uri, False, aggregate,
-                                     warn).aggregate()
+            hooks.finish("FINISHED", {"jobs_done": 0, "jobs_failed": 0,
+                                      "jobs_skipped": report.skipped, "wall_s": report.wall_s})
+            report.aggregate = hooks.aggregate()
             return report
 
         started_ray = connect_ray(address)
         stop_on_sigterm = threading.current_thread() is threading.main_thread()
         previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
+        last_write: OSError | None = None
         try:
-            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
                          "jobs": len(plan.selected)})
+            if hooks.run_id is not None:
+                hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
             _drive(plan, to_run, specs, manifest, report, hooks, console, live,
                    max_parallel or default_parallelism(cpus_per_job, gpus_per_job),
                    cpus_per_job, gpus_per_job, max_retries, job_fn)
@@ -381,12 +424,20 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             header["timing"] = _timing(report)
-            manifest.write()
+            try:
+                manifest.write()
+            except OSError as e:  # kept for below: the error on its way (if any) goes first
+                if storage_error(e, folder.root) is None:
+                    raise
+                last_write = e
             if stop_on_sigterm:
                 signal.signal(signal.SIGTERM, previous_handler)
             if started_ray:
                 ray.shutdown()
+        if last_write is not None:
+            raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
+        hooks.reconcile(retry=True)  # what a locked or down store missed during the run
         hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
         report.aggregate = hooks.aggregate()
@@ -430,6 +481,11 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
         except ray.exceptions.RayError as e:  # the worker or its node died past the retries
             result = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
                       "node": None, "attempt": None}
+        remove_temp_files(job_dir)  # a worker killed mid-write left them; none writes now
+        if result.get("storage_error"):  # not the job's fault: stop, rerun it on resume
+            manifest.jobs[job.job_id]["state"] = "pending"
+            raise SweepFolderUnwritable(folder.root, f"{result['storage_error']}, while "
+                                        f"job {job.job_id} wrote its outputs")
         error = result["traceback"]
         if result["ok"]:
             reason = check_job_outputs(job_dir, job.job_id, job.settings["steps"])
@@ -453,6 +509,7 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
         message = (f"[green]done[/] {job.job_id} ({latency:.1f} s)" if error is None
                    else f"[red]failed[/] {job.job_id}: {_last_line(error)}")
         progress.update(len(report.done), len(report.failed), len(in_flight), message)
+        fault_point("die_after_job_outputs")  # the window: on disk, done, not logged yet
         hooks.job_finished(job.job_id, specs[job.job_id], summary, None if summary else error)
 
     try:
@@ -477,5 +534,12 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
             ray.cancel(ref, force=True)
             manifest.update(job.job_id, state="pending")
         console.print("interrupted: rerun the same command to resume", highlight=False)
+    except (OSError, SweepFolderUnwritable) as e:  # the folder may be full: no more writes
+        if not isinstance(e, SweepFolderUnwritable) and storage_error(e, folder.root) is None:
+            raise
+        for ref, (job, _) in list(in_flight.items()):
+            ray.cancel(ref, force=True)
+            manifest.jobs[job.job_id]["state"] = "pending"  # the caller's last write tries
+        raise
     finally:
         progress.stop()
