@@ -37,7 +37,7 @@ from pipeline.manifest import (
     state_on_disk,
 )
 from pipeline.processes import descendants, end, listening_addresses
-from pipeline.sweep import connect_ray, run_sweep
+from pipeline.sweep import run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE_JOB = f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job"
