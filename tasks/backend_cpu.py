@@ -63,6 +63,17 @@ class BatchEngine:
         self._ctrl[ids] = state.ctrl
         self._batch.forward(ids)
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {"rows": self._batch.state.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        # The rows hold the whole integration state (qpos, qvel, ctrl, solver warmstart,
+        # ...), so stepping on from them is bit-identical to never having stopped. The
+        # derived sensordata is an output of the next call; until then `physics()` shows
+        # the restored state with the sensors of a fresh forward pass.
+        self._batch.state[:] = state["rows"]
+        self._batch.forward()
+
 
 class RolloutEngine:
     """N worlds as (N, nstate) full-physics states advanced by a persistent Rollout pool."""
@@ -110,6 +121,15 @@ class RolloutEngine:
             self._ctrl[i] = state.ctrl[k]
             self._sensordata[i] = data.sensordata
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {"rows": self._state.copy(), "ctrl": self._ctrl.copy(),
+                "sensordata": self._sensordata.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        self._state[:] = state["rows"]
+        self._ctrl[:] = state["ctrl"]
+        self._sensordata[:] = state["sensordata"]
+
 
 class CpuBackend:
     """MuJoCo C on the CPU: `physics()` views, `step(ctrl, nstep)`, `reset(ids, state)`.
@@ -145,3 +165,16 @@ class CpuBackend:
         ids = np.asarray(ids, dtype=np.int64)
         if ids.size:
             self._engine.reset(ids, state)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every world's full physics state as plain arrays (copies), for checkpoints."""
+        return self._engine.get_state()
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what `get_state` returned (same model, engine and number of worlds)."""
+        rows = np.asarray(state["rows"])
+        mine = self._engine.get_state()["rows"]
+        if rows.shape != mine.shape:
+            raise ValueError(f"physics state has shape {rows.shape}, this backend's "
+                             f"{mine.shape} (other model, engine or number of worlds)")
+        self._engine.set_state({k: np.asarray(v) for k, v in state.items()})

@@ -110,6 +110,18 @@ class GpuBackend:
                 self._substeps(nstep)
         self._pull()
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Every world's qpos, qvel, ctrl (host copies), for checkpoints. The solver's
+        warmstart is not included: a restored run continues to solver tolerance, not bit
+        for bit (the CPU backend restores exactly)."""
+        return {k: self._host[k].copy() for k in ("qpos", "qvel", "ctrl")}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore what `get_state` returned (every world reset into it)."""
+        self.reset(np.arange(self.n), ResetState(np.asarray(state["qpos"]),
+                                                 np.asarray(state["qvel"]),
+                                                 np.asarray(state["ctrl"])))
+
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
         """Put worlds `ids` (k,) into `state` (k rows each): model defaults (zero warmstart,
         time, activations), the drawn qpos/qvel/ctrl, then forward for their sensors; the

@@ -95,3 +95,51 @@ class TaskEnv:
         done = (timeout | success) & ~self.violation
         obs = np.asarray(self.task.observation(physics), dtype=np.float32)
         return TaskStep(obs, reward, self.violation.copy(), success, done)
+
+    # --- checkpoints -----------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The env's whole state as plain arrays and numbers (torch.save-able, loadable
+        with weights_only): physics, episode bookkeeping and the reset generator."""
+        import torch
+
+        return {
+            "n": self.n, "task": self.name,
+            "physics": {k: torch.from_numpy(np.ascontiguousarray(v))
+                        for k, v in self.backend.get_state().items()},
+            "elapsed": torch.from_numpy(self.elapsed.copy()),
+            "episode_return": torch.from_numpy(self.episode_return.copy()),
+            "violation": torch.from_numpy(self.violation.copy()),
+            "rng": _generator_state(self.rng),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from `state_dict()`'s output: on the CPU backend the next steps are bit
+        for bit those the saved env would have taken."""
+        if state["task"] != self.name or int(state["n"]) != self.n:
+            raise ValueError(f"env state of {state['task']!r} x {state['n']} worlds cannot "
+                             f"load into {self.name!r} x {self.n}")
+        self.backend.set_state({k: v.numpy() for k, v in state["physics"].items()})
+        self.elapsed[:] = state["elapsed"].numpy()
+        self.episode_return[:] = state["episode_return"].numpy()
+        self.violation[:] = state["violation"].numpy()
+        self.rng.bit_generator.state = _generator_from_state(state["rng"])
+
+
+def _generator_state(rng: np.random.Generator) -> dict:
+    """A numpy Generator's state with its big integers as decimal strings (the state of
+    PCG64 holds 128-bit integers; strings keep checkpoints plain and version-proof)."""
+    def encode(x):
+        if isinstance(x, dict):
+            return {k: encode(v) for k, v in x.items()}
+        return str(x) if isinstance(x, int) and not isinstance(x, bool) else x
+
+    return encode(rng.bit_generator.state)
+
+
+def _generator_from_state(state: dict) -> dict:
+    def decode(key, x):
+        if isinstance(x, dict):
+            return {k: decode(k, v) for k, v in x.items()}
+        return x if key == "bit_generator" else int(x)
+
+    return decode("", state)

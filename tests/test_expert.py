@@ -213,3 +213,78 @@ def test_report_cites_a_study_only_of_the_same_weights(tmp_path, monkeypatch):
     (tmp_path / "ball_balance.bc_study.json").write_text(json.dumps(study))
     md = evaluate.write_report("ball_balance", results, episodes=3, seed=0).read_text()
     assert "designs" not in md
+
+
+def _tiny_ppo(**kw) -> PPOConfig:
+    return PPOConfig(total_steps=4 * 16 * 8, n_envs=16, horizon=8, epochs=2, minibatches=2,
+                     hidden=[8], critic_hidden=[8], log_every=1, physics_threads=1, **kw)
+
+
+def test_ppo_resume_continues_the_same_run_bit_for_bit(tmp_path):
+    from tasks.experts.ppo import checkpoint_path, read_checkpoint
+
+    straight = train_ppo("ball_balance", _tiny_ppo(), tmp_path / "a.pt", tmp_path / "a.jsonl")
+    first = train_ppo("ball_balance", _tiny_ppo(stop_after=2), tmp_path / "b.pt",
+                      tmp_path / "b.jsonl")
+    assert not first["finished"] and first["iterations"] == 2
+    ckpt = read_checkpoint(checkpoint_path(tmp_path / "b.pt"))  # weights_only load
+    assert ckpt["iteration"] == 2 and set(ckpt["rng"]) == {"torch", "cuda"}
+    second = train_ppo("ball_balance", _tiny_ppo(), tmp_path / "b.pt", tmp_path / "b.jsonl",
+                       resume=True)
+    assert straight["finished"] and second["finished"] and second["iterations"] == 4
+    a = read_expert_file(tmp_path / "a.pt")["state_dict"]
+    b = read_expert_file(tmp_path / "b.pt")["state_dict"]
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    # The optimiser and the env went on identically too: the same log, line for line
+    # (up to timings).
+    import json
+
+    def lines(name):
+        drop = ("wall_s", "steps_per_s", "physics_s", "policy_s", "update_s")
+        return [{k: v for k, v in json.loads(x).items() if k not in drop}
+                for x in (tmp_path / name).read_text().splitlines()]
+
+    assert lines("a.jsonl") == lines("b.jsonl")
+    with pytest.raises(ValueError, match=r"other values of \['lr'\]"):
+        train_ppo("ball_balance", _tiny_ppo(lr=1e-3), tmp_path / "b.pt", resume=True)
+    with pytest.raises(FileNotFoundError, match="no training checkpoint"):
+        train_ppo("ball_balance", _tiny_ppo(), tmp_path / "c.pt", resume=True)
+
+
+def test_ppo_config_per_task():
+    from tasks.experts.ppo import ppo_config
+
+    assert ppo_config("ball_balance") == PPOConfig()
+    humanoid = ppo_config("humanoid", n_envs=64, seed=None)
+    assert humanoid.hidden == [256, 128] and humanoid.n_envs == 64 and humanoid.seed == 0
+    assert humanoid.gamma == 0.99 and humanoid.reward_scale == 0.01
+    with pytest.raises(ValueError, match="unknown PPO fields"):
+        ppo_config("humanoid", n_env=3)
+
+
+def test_cli_train_resumes_from_the_checkpoint(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    out = tmp_path / "bb.pt"
+    base = ["expert", "train", "ball_balance", "--envs", "16", "--threads", "1",
+            "--device", "cpu", "--out", str(out)]
+    missing = CliRunner().invoke(app, [*base, "--resume"])
+    assert missing.exit_code != 0 and "no training checkpoint" in missing.output
+    first = CliRunner().invoke(app, [*base, "--steps", "1024"])  # 2 iterations of 16 x 32
+    assert first.exit_code == 0, first.output
+    assert json.loads(first.output.splitlines()[-1])["iteration"] == 2
+    # --resume takes the checkpoint's settings (--envs 16 need not be repeated) and a
+    # longer total.
+    more = CliRunner().invoke(app, ["expert", "train", "ball_balance", "--out", str(out),
+                                    "--device", "cpu", "--resume", "--steps", "2048"])
+    assert more.exit_code == 0, more.output
+    last = json.loads(more.output.splitlines()[-1])
+    assert last["iteration"] == 4 and last["finished"] and last["config"]["n_envs"] == 16
+    log = out.with_suffix(".train.jsonl").read_text().splitlines()
+    assert [json.loads(x)["iteration"] for x in log] == [2, 4]

@@ -235,3 +235,24 @@ def test_rollout_engine_agrees_with_batch_engine(task):
     np.testing.assert_allclose(envs[0].observe(), envs[1].observe(), atol=1e-6)
     np.testing.assert_allclose(envs[0].backend.physics().qpos,
                                envs[1].backend.physics().qpos, atol=1e-9)
+
+
+def test_env_state_dict_continues_bit_for_bit(tmp_path):
+    import torch
+
+    env = make_task("ball_balance", 4, seed=0, nthread=1)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        env.step(rng.uniform(-1, 1, (4, 3)))
+    torch.save(env.state_dict(), tmp_path / "env.pt")
+    other = make_task("ball_balance", 4, seed=9, nthread=1)
+    other.load_state_dict(torch.load(tmp_path / "env.pt", weights_only=True))
+    for _ in range(20):
+        u = rng.uniform(-1, 1, (4, 3))
+        a, b = env.step(u), other.step(u)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+        ended = a.done | a.violation
+        np.testing.assert_array_equal(env.reset(ended), other.reset(ended))  # same draws
+    with pytest.raises(ValueError, match="cannot load"):
+        make_task("ball_balance", 3, seed=0).load_state_dict(env.state_dict())

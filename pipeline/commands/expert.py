@@ -9,12 +9,22 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     @expert_app.command("train")
     def expert_train(
         task: str = typer.Argument(..., help="Task name, e.g. ball_balance."),
-        steps: int = typer.Option(20_000_000, "--steps", help="Total robot-steps of PPO."),
-        envs: int = typer.Option(256, "--envs", help="Parallel worlds."),
-        device: str = typer.Option("auto", "--device", help="cpu, cuda or auto."),
-        seed: int = typer.Option(0, "--seed"),
+        steps: int = typer.Option(None, "--steps", help="Total robot-steps of PPO "
+                                  "(default: the task's, tasks/experts/ppo.py TASK_PPO)."),
+        envs: int = typer.Option(None, "--envs", help="Parallel worlds (default: the "
+                                 "task's)."),
+        device: str = typer.Option("auto", "--device", help="Device of the nets: cpu, "
+                                   "cuda or auto."),
+        seed: int = typer.Option(None, "--seed", help="Seed (default 0)."),
         threads: int = typer.Option(None, "--threads", help="MuJoCo threads (default: all "
                                     "cores)."),
+        torch_threads: int = typer.Option(None, "--torch-threads", help="CPU threads of "
+                                          "the nets (default 1; physics takes the cores)."),
+        time_limit: float = typer.Option(None, "--time-limit", help="Seconds: stop after "
+                                         "the iteration that passes it, with weights and "
+                                         "checkpoint written (continue with --resume)."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in the "
+                                    "checkpoint beside the weights (TASK.ckpt.pt)."),
         out: str = typer.Option(None, "--out", help="Weights file (default "
                                 "artifacts/experts/TASK.pt)."),
         log: str = typer.Option(None, "--log", help="JSON-lines training log (default "
@@ -22,23 +32,55 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     ) -> None:
         """Train the expert supervisor of TASK with PPO on the batched CPU physics."""
         import json
+        from dataclasses import asdict
         from pathlib import Path
 
         import torch
 
         from tasks.base import task_class
         from tasks.experts.policy import expert_path
-        from tasks.experts.ppo import PPOConfig, train_ppo
+        from tasks.experts.ppo import (
+            PPOConfig,
+            checkpoint_path,
+            ppo_config,
+            read_checkpoint,
+            train_ppo,
+        )
 
         task_class(task)  # clear error for unknown or not-built tasks before any work
+        for name, value in (("--steps", steps), ("--envs", envs), ("--threads", threads),
+                            ("--torch-threads", torch_threads)):
+            if value is not None and value < 1:
+                raise typer.BadParameter(f"{name} must be >= 1, got {value}")
+        if time_limit is not None and time_limit <= 0:
+            raise typer.BadParameter(f"--time-limit must be > 0 s, got {time_limit}")
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
         out_path = Path(out) if out else expert_path(task)
         log_path = Path(log) if log else out_path.with_suffix(".train.jsonl")
-        cfg = PPOConfig(total_steps=steps, n_envs=envs, seed=seed, device=device,
-                        physics_threads=threads)
-        summary = train_ppo(task, cfg, out_path, log_path)
-        typer.echo(json.dumps({"weights": str(out_path), **summary["last"][-1]}))
+        given = {"total_steps": steps, "n_envs": envs, "seed": seed, "device": device,
+                 "physics_threads": threads, "torch_threads": torch_threads,
+                 "time_limit_s": time_limit}
+        if resume:  # the checkpoint's settings, then what was given on this command line
+            ckpt = checkpoint_path(out_path)
+            try:
+                saved = read_checkpoint(ckpt)["config"]
+            except (FileNotFoundError, ValueError) as err:
+                raise typer.BadParameter(str(err), param_hint="--resume") from None
+            saved["time_limit_s"] = None
+            cfg = PPOConfig(**{**saved, **{k: v for k, v in given.items() if v is not None}})
+        else:
+            cfg = ppo_config(task, **given)
+        try:
+            summary = train_ppo(task, cfg, out_path, log_path, resume=resume)
+        except ValueError as err:
+            raise typer.BadParameter(str(err)) from None
+        last = summary["last"][-1] if summary["last"] else {}
+        typer.echo(json.dumps({"weights": str(out_path), "finished": summary["finished"],
+                               "checkpoint": str(checkpoint_path(out_path)),
+                               "config": {k: v for k, v in asdict(cfg).items()
+                                          if k in ("total_steps", "n_envs", "device")},
+                               **last}))
 
     @expert_app.command("eval")
     def expert_eval(

@@ -22,38 +22,98 @@ import numpy as np
 import torch
 from torch import nn
 
+from pipeline.atomic import write_atomic
 from tasks.experts.policy import Expert, mlp, save_expert
 
 
 @dataclass
 class PPOConfig:
-    total_steps: int = 20_000_000  # robot-steps
-    n_envs: int = 256
+    """PPO hyperparameters. The defaults are ball_balance's (tuned on it); other tasks
+    override fields in `TASK_PPO`, and `ppo_config(task, ...)` merges both."""
+
+    total_steps: int = 20_000_000  # robot-steps (env steps summed over the worlds)
+    n_envs: int = 256  # parallel worlds
     horizon: int = 32  # steps per env per rollout
-    epochs: int = 5
-    minibatches: int = 4
-    lr: float = 3e-4
+    epochs: int = 5  # passes over each rollout
+    minibatches: int = 4  # per epoch
+    lr: float = 3e-4  # Adam; decays linearly to 0 over total_steps
     gamma: float = 0.995  # ~2 s horizon: catching a fast ball pays off seconds later
     gae_lambda: float = 0.95
-    clip: float = 0.2
-    vf_coef: float = 0.5
-    ent_coef: float = 0.0
-    max_grad_norm: float = 0.5
+    clip: float = 0.2  # surrogate ratio clip
+    vf_coef: float = 0.5  # value loss weight
+    ent_coef: float = 0.0  # entropy bonus weight
+    max_grad_norm: float = 0.5  # global gradient-norm clip
     reward_scale: float = 0.1  # keeps value targets O(1)
     # Training-only shaping: minus this times the mean squared change of the (clipped)
     # action between steps. Without it PPO settles on a bang-bang controller that shakes
     # the tray and the ball (and loses task reward the policy cannot attribute to noise).
     action_rate_penalty: float = 0.1
-    init_log_std: float = -0.5
-    hidden: list[int] = field(default_factory=lambda: [64, 64])
-    critic_hidden: list[int] = field(default_factory=lambda: [128, 128])
-    obs_clip: float = 10.0
+    init_log_std: float = -0.5  # initial log std of the Gaussian policy
+    hidden: list[int] = field(default_factory=lambda: [64, 64])  # actor MLP (tanh)
+    critic_hidden: list[int] = field(default_factory=lambda: [128, 128])  # value MLP
+    obs_clip: float = 10.0  # normalised observations are clipped to +-this
     seed: int = 0
-    device: str = "cpu"
-    torch_threads: int = 1  # physics takes the cores; the nets are small
+    # --- how the run executes, not what it learns (free to change on --resume) ---
+    device: str = "cpu"  # torch device of the nets
+    torch_threads: int = 1  # CPU threads of the nets; physics takes the cores
     physics_threads: int | None = None  # MuJoCo threads; None: all cores
     log_every: int = 10  # iterations
     checkpoint_every: int = 50  # iterations
+    time_limit_s: float | None = None  # stop after the iteration that passes it (this call)
+    stop_after: int | None = None  # stop after this many iterations (this call)
+
+
+# Fields a resumed run may change: where and how it runs, how long, how often it reports.
+RUN_FIELDS = frozenset({"total_steps", "device", "torch_threads", "physics_threads",
+                        "log_every", "checkpoint_every", "time_limit_s",
+                        "stop_after"})
+
+# Per-task overrides of PPOConfig's defaults (ball_balance uses the defaults).
+TASK_PPO: dict[str, dict[str, Any]] = {
+    "ball_balance": {},
+    # Isaac Gym's HumanoidPPO (rl_games): gamma 0.99, GAE 0.95, horizon 32, 5 epochs of 4
+    # minibatches, clip 0.2, grad norm 1, no entropy, rewards x 0.01, initial sigma 1;
+    # nets 256-128 instead of 400-200-100 (the issue's budget); lr 3e-4 with linear decay
+    # instead of its KL-adaptive 5e-4.
+    "humanoid": {
+        "total_steps": 40_000_000, "n_envs": 2048, "horizon": 32, "epochs": 5,
+        "minibatches": 4, "lr": 3e-4, "gamma": 0.99, "gae_lambda": 0.95, "clip": 0.2,
+        "vf_coef": 0.5, "ent_coef": 0.0, "max_grad_norm": 1.0, "reward_scale": 0.01,
+        "action_rate_penalty": 0.0, "init_log_std": 0.0, "hidden": [256, 128],
+        "critic_hidden": [256, 128],
+    },
+}
+
+
+def ppo_config(task: str, **overrides: Any) -> PPOConfig:
+    """PPOConfig for `task`: the defaults, the task's TASK_PPO entry, then `overrides`
+    (None values are ignored, so CLI options left unset keep the task's values)."""
+    unknown = sorted(set(overrides) - set(PPOConfig.__dataclass_fields__))
+    if unknown:
+        raise ValueError(f"unknown PPO fields {unknown}")
+    values = {**TASK_PPO.get(task, {}), **{k: v for k, v in overrides.items()
+                                           if v is not None}}
+    return PPOConfig(**values)
+
+
+def checkpoint_path(weights: Path) -> Path:
+    """The training checkpoint beside a weights file: TASK.pt -> TASK.ckpt.pt."""
+    weights = Path(weights)
+    return weights.with_name(weights.stem + ".ckpt.pt")
+
+
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """A training checkpoint's dict (weights_only: plain tensors, numbers and strings)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no training checkpoint at {path} to resume from")
+    blob = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a fleetpipe PPO checkpoint")
+    return blob
+
+
+CHECKPOINT_FORMAT = "fleetpipe-ppo-checkpoint/1"
 
 
 class RunningMeanStd:
@@ -100,11 +160,33 @@ class ActorCritic(nn.Module):
 
 
 def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | None = None,
-              task_config: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Train an expert for `task_name`; writes the expert to `out_path` (checkpoints on the
-    way) and JSON lines to `log_path`. Returns the training summary."""
+              task_config: dict[str, Any] | None = None,
+              resume: bool = False) -> dict[str, Any]:
+    """Train an expert for `task_name`; writes the expert to `out_path` and the training
+    checkpoint beside it (`checkpoint_path(out_path)`, every `checkpoint_every`
+    iterations, at the end and at `time_limit_s`), JSON lines to `log_path`. Returns the
+    training summary; `summary["finished"]` is False when the time limit stopped it.
+
+    resume: continue the run saved in the checkpoint (agent, optimiser, normaliser, env
+    state, RNG states, episode statistics). Its learning fields must equal `cfg`'s
+    (RUN_FIELDS may differ); on the CPU with the same device, the resumed run's weights
+    are bit for bit those of an uninterrupted one.
+    """
     from tasks.base import task_class
     from tasks.env import TaskEnv
+
+    ckpt_path = checkpoint_path(out_path)
+    ckpt = read_checkpoint(ckpt_path) if resume else None
+    if ckpt is not None:
+        saved = PPOConfig(**ckpt["config"])
+        differ = sorted(k for k in PPOConfig.__dataclass_fields__
+                        if k not in RUN_FIELDS and getattr(saved, k) != getattr(cfg, k))
+        if differ:
+            raise ValueError(f"--resume: the checkpoint {ckpt_path} was trained with other "
+                             f"values of {differ} (saved: "
+                             f"{ {k: getattr(saved, k) for k in differ} })")
+        if ckpt["task"] != task_name:
+            raise ValueError(f"{ckpt_path} is a checkpoint of {ckpt['task']!r}")
 
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
@@ -124,8 +206,11 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         return torch.as_tensor(z, dtype=torch.float32, device=device)
 
     def export() -> Expert:
-        expert = Expert(d, a, cfg.hidden, obs_rms.mean, obs_rms.std, cfg.obs_clip,
-                        env.action_low, env.action_high, task=task_name)
+        # Building the Expert initialises fresh layers from the torch generator; a forked
+        # generator keeps the run's random stream independent of when weights are saved.
+        with torch.random.fork_rng(devices=[]):
+            expert = Expert(d, a, cfg.hidden, obs_rms.mean, obs_rms.std, cfg.obs_clip,
+                            env.action_low, env.action_high, task=task_name)
         expert.net.load_state_dict(agent.actor.state_dict())
         return expert
 
@@ -136,20 +221,64 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     rew_buf = torch.zeros((horizon, n), device=device)
     term_buf = torch.zeros((horizon, n), device=device)  # episode ended after this step
 
+    if ckpt is None:
+        obs = env.reset(None)
+        obs_rms.update(obs)
+        prev_action = np.zeros((n, a))  # clipped action of the previous step (0 at a reset)
+        episodes: list[tuple[float, bool, bool]] = []  # (return, violation, success)
+        n_episodes, done_iterations, wall_before = 0, 0, 0.0
+        history: list[dict[str, Any]] = []
+        timing = {"physics_s": 0.0, "policy_s": 0.0, "update_s": 0.0}
+    else:
+        agent.load_state_dict(ckpt["agent"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        obs_rms.mean = ckpt["obs_rms"]["mean"].numpy().copy()
+        obs_rms.var = ckpt["obs_rms"]["var"].numpy().copy()
+        obs_rms.count = float(ckpt["obs_rms"]["count"])
+        env.load_state_dict(ckpt["env"])
+        obs = ckpt["obs"].numpy().copy()
+        prev_action = ckpt["prev_action"].numpy().copy()
+        episodes = [tuple(e) for e in ckpt["episodes"]["recent"].tolist()]
+        episodes = [(float(r), bool(v), bool(s)) for r, v, s in episodes]
+        n_episodes = int(ckpt["episodes"]["count"])
+        done_iterations, wall_before = int(ckpt["iteration"]), float(ckpt["wall_s"])
+        history = list(ckpt["history"])
+        timing = dict(ckpt["timing"])
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        if device.type == "cuda" and ckpt["rng"].get("cuda") is not None:
+            torch.cuda.set_rng_state(ckpt["rng"]["cuda"], device)
+
+    def save_checkpoint(it: int, wall_s: float) -> None:
+        rng = {"torch": torch.get_rng_state(),
+               "cuda": torch.cuda.get_rng_state(device) if device.type == "cuda" else None}
+        recent = torch.tensor(episodes[-EPISODE_WINDOW:], dtype=torch.float64).reshape(-1, 3)
+        blob = {
+            "format": CHECKPOINT_FORMAT, "task": task_name, "config": asdict(cfg),
+            "iteration": it, "steps": it * batch, "wall_s": wall_s,
+            "agent": {k: v.detach().cpu() for k, v in agent.state_dict().items()},
+            "optimizer": _to_cpu(optimizer.state_dict()),
+            "obs_rms": {"mean": torch.from_numpy(obs_rms.mean.copy()),
+                        "var": torch.from_numpy(obs_rms.var.copy()),
+                        "count": float(obs_rms.count)},
+            "env": env.state_dict(), "obs": torch.from_numpy(obs.copy()),
+            "prev_action": torch.from_numpy(np.array(prev_action)),  # its dtype too
+            "episodes": {"count": n_episodes, "recent": recent},
+            "history": history, "timing": timing, "rng": rng,
+        }
+        write_atomic(ckpt_path, lambda f: torch.save(blob, f))
+
     if log_path is not None:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
     log_file = open(log_path, "a") if log_path is not None else None
-    obs = env.reset(None)
-    obs_rms.update(obs)
-    prev_action = np.zeros((n, a))  # clipped action of the previous step (0 at a reset)
-    episodes: list[tuple[float, bool, bool]] = []  # (return, violation, success)
     started = time.perf_counter()
-    history: list[dict[str, Any]] = []
-    for it in range(1, iterations + 1):
+    finished = True
+    it = done_iterations
+    for it in range(done_iterations + 1, iterations + 1):
         for group in optimizer.param_groups:
             group["lr"] = cfg.lr * (1.0 - (it - 1) / iterations)
         # Rollout.
         for t in range(horizon):
+            t0 = time.perf_counter()
             obs_buf[t] = obs
             with torch.no_grad():
                 z = normalise(obs)
@@ -159,7 +288,9 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 val_buf[t] = agent.value(z)
             act_buf[t] = action
             applied = action.cpu().numpy().clip(env.action_low, env.action_high)
+            t1 = time.perf_counter()
             step = env.step(applied)
+            t2 = time.perf_counter()
             rate = ((applied - prev_action) ** 2).mean(1)
             reward = (step.reward - cfg.action_rate_penalty * rate) * cfg.reward_scale
             truncated = step.done  # timeout or success, never a violation
@@ -174,8 +305,16 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
             for i in np.flatnonzero(ended):
                 episodes.append((float(env.episode_return[i]), bool(step.violation[i]),
                                  bool(step.success[i])))
+            n_episodes += int(ended.sum())
+            if len(episodes) > 2 * EPISODE_WINDOW:
+                del episodes[:-EPISODE_WINDOW]
             prev_action = np.where(ended[:, None], 0.0, applied)
+            t3 = time.perf_counter()
             obs = env.reset(ended) if ended.any() else step.obs
+            t4 = time.perf_counter()
+            timing["physics_s"] += (t2 - t1) + (t4 - t3)
+            timing["policy_s"] += (t1 - t0) + (t3 - t2)
+        t_update = time.perf_counter()
         obs_rms.update(obs_buf.reshape(-1, d))
 
         # GAE over the rollout (term_buf[t] cuts the recursion at episode ends).
@@ -216,33 +355,62 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
                 optimizer.step()
                 with torch.no_grad():
-                    kls.append(float(((ratio - 1) - (logp - b_logp[idx])).mean()))
-                    clipfracs.append(float(((ratio - 1).abs() > cfg.clip).float().mean()))
+                    kls.append(((ratio - 1) - (logp - b_logp[idx])).mean())
+                    clipfracs.append(((ratio - 1).abs() > cfg.clip).float().mean())
+        kl, clipfrac = float(torch.stack(kls).mean()), float(torch.stack(clipfracs).mean())
+        timing["update_s"] += time.perf_counter() - t_update
 
-        if it % cfg.log_every == 0 or it == iterations:
-            recent = episodes[-500:]
+        wall_s = wall_before + time.perf_counter() - started
+        out_of_time = (cfg.time_limit_s is not None and (
+            time.perf_counter() - started >= cfg.time_limit_s)) or (
+            cfg.stop_after is not None and it - done_iterations >= cfg.stop_after)
+        if it % cfg.log_every == 0 or it == iterations or out_of_time:
+            recent = episodes[-EPISODE_WINDOW:]
             record = {
-                "iteration": it, "steps": it * batch,
-                "wall_s": round(time.perf_counter() - started, 1),
-                "steps_per_s": round(it * batch / (time.perf_counter() - started)),
-                "episodes": len(episodes),
+                "iteration": it, "steps": it * batch, "wall_s": round(wall_s, 1),
+                "steps_per_s": round((it - done_iterations) * batch
+                                     / (time.perf_counter() - started)),
+                "episodes": n_episodes,
                 "mean_return": float(np.mean([e[0] for e in recent])) if recent else None,
                 "violation_rate": float(np.mean([e[1] for e in recent])) if recent else None,
                 "success_rate": float(np.mean([e[2] for e in recent])) if recent else None,
-                "value_loss": float(v_loss.detach()), "approx_kl": float(np.mean(kls)),
-                "clipfrac": float(np.mean(clipfracs)),
+                "value_loss": float(v_loss.detach()), "approx_kl": kl, "clipfrac": clipfrac,
                 "std": [round(float(s), 4) for s in agent.log_std.detach().exp()],
+                **{k: round(v, 1) for k, v in timing.items()},
             }
             history.append(record)
             if log_file is not None:
                 log_file.write(json.dumps(record) + "\n")
                 log_file.flush()
-        if it % cfg.checkpoint_every == 0 or it == iterations:
-            save_expert(export(), out_path, {"config": asdict(cfg), "iterations": it,
-                                             "steps": it * batch, "last": history[-1:]})
+        if it % cfg.checkpoint_every == 0 or it == iterations or out_of_time:
+            info = {"config": asdict(cfg), "iterations": it, "steps": it * batch,
+                    "wall_s": wall_s, "last": history[-1:]}
+            save_expert(export(), out_path, info)
+            save_checkpoint(it, wall_s)
+        if out_of_time and it < iterations:
+            finished = False
+            break
     if log_file is not None:
         log_file.close()
-    summary = {"config": asdict(cfg), "iterations": iterations, "steps": iterations * batch,
-               "wall_s": time.perf_counter() - started, "last": history[-1:]}
-    save_expert(export(), out_path, summary)
+    wall_s = wall_before + time.perf_counter() - started
+    summary = {"config": asdict(cfg), "iterations": it, "steps": it * batch,
+               "wall_s": wall_s, "timing": timing, "last": history[-1:],
+               "finished": finished}
+    save_expert(export(), out_path, {k: v for k, v in summary.items() if k != "finished"})
+    if it > done_iterations:
+        save_checkpoint(it, wall_s)
     return summary
+
+
+EPISODE_WINDOW = 500  # episodes the logged statistics average over
+
+
+def _to_cpu(x: Any) -> Any:
+    """A state dict's tensors moved to the CPU (nested dicts and lists kept)."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu()
+    if isinstance(x, dict):
+        return {k: _to_cpu(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return type(x)(_to_cpu(v) for v in x)
+    return x
