@@ -220,17 +220,19 @@ def _tiny_ppo(**kw) -> PPOConfig:
                      hidden=[8], critic_hidden=[8], log_every=1, physics_threads=1, **kw)
 
 
-def test_ppo_resume_continues_the_same_run_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("schedule", ["linear", "adaptive"])
+def test_ppo_resume_continues_the_same_run_bit_for_bit(tmp_path, schedule):
     from tasks.experts.ppo import checkpoint_path, read_checkpoint
 
-    straight = train_ppo("ball_balance", _tiny_ppo(), tmp_path / "a.pt", tmp_path / "a.jsonl")
-    first = train_ppo("ball_balance", _tiny_ppo(stop_after=2), tmp_path / "b.pt",
-                      tmp_path / "b.jsonl")
+    straight = train_ppo("ball_balance", _tiny_ppo(lr_schedule=schedule), tmp_path / "a.pt",
+                         tmp_path / "a.jsonl")
+    first = train_ppo("ball_balance", _tiny_ppo(stop_after=2, lr_schedule=schedule),
+                      tmp_path / "b.pt", tmp_path / "b.jsonl")
     assert not first["finished"] and first["iterations"] == 2
     ckpt = read_checkpoint(checkpoint_path(tmp_path / "b.pt"))  # weights_only load
     assert ckpt["iteration"] == 2 and set(ckpt["rng"]) == {"torch", "cuda"}
-    second = train_ppo("ball_balance", _tiny_ppo(), tmp_path / "b.pt", tmp_path / "b.jsonl",
-                       resume=True)
+    second = train_ppo("ball_balance", _tiny_ppo(lr_schedule=schedule), tmp_path / "b.pt",
+                       tmp_path / "b.jsonl", resume=True)
     assert straight["finished"] and second["finished"] and second["iterations"] == 4
     a = read_expert_file(tmp_path / "a.pt")["state_dict"]
     b = read_expert_file(tmp_path / "b.pt")["state_dict"]
@@ -248,7 +250,8 @@ def test_ppo_resume_continues_the_same_run_bit_for_bit(tmp_path):
 
     assert lines("a.jsonl") == lines("b.jsonl")
     with pytest.raises(ValueError, match=r"other values of \['lr'\]"):
-        train_ppo("ball_balance", _tiny_ppo(lr=1e-3), tmp_path / "b.pt", resume=True)
+        train_ppo("ball_balance", _tiny_ppo(lr=1e-3, lr_schedule=schedule), tmp_path / "b.pt",
+                  resume=True)
     with pytest.raises(FileNotFoundError, match="no training checkpoint"):
         train_ppo("ball_balance", _tiny_ppo(), tmp_path / "c.pt", resume=True)
 

@@ -36,7 +36,12 @@ class PPOConfig:
     horizon: int = 32  # steps per env per rollout
     epochs: int = 5  # passes over each rollout
     minibatches: int = 4  # per epoch
-    lr: float = 3e-4  # Adam; decays linearly to 0 over total_steps
+    lr: float = 3e-4  # Adam: the initial learning rate
+    # "linear": lr decays linearly to 0 over total_steps. "adaptive" (rl_games'): after each
+    # epoch, lr / 1.5 if the epoch's mean approximate KL exceeds 2 * kl_target, x 1.5 if it
+    # is below kl_target / 2, kept in [1e-6, 1e-2].
+    lr_schedule: str = "linear"
+    kl_target: float = 0.008  # for lr_schedule "adaptive"
     gamma: float = 0.995  # ~2 s horizon: catching a fast ball pays off seconds later
     gae_lambda: float = 0.95
     clip: float = 0.2  # surrogate ratio clip
@@ -72,12 +77,13 @@ RUN_FIELDS = frozenset({"total_steps", "device", "torch_threads", "physics_threa
 TASK_PPO: dict[str, dict[str, Any]] = {
     "ball_balance": {},
     # Isaac Gym's HumanoidPPO (rl_games): gamma 0.99, GAE 0.95, horizon 32, 5 epochs of 4
-    # minibatches, clip 0.2, grad norm 1, no entropy, rewards x 0.01, initial sigma 1;
-    # nets 256-128 instead of 400-200-100 (the issue's budget); lr 3e-4 with linear decay
-    # instead of its KL-adaptive 5e-4.
+    # minibatches, clip 0.2, grad norm 1, no entropy, rewards x 0.01, initial sigma 1,
+    # KL-adaptive lr from 5e-4 (target 0.008); nets 256-128 instead of 400-200-100 (the
+    # issue's budget), tanh instead of ELU (the expert file's MLP).
     "humanoid": {
         "total_steps": 40_000_000, "n_envs": 2048, "horizon": 32, "epochs": 5,
-        "minibatches": 4, "lr": 3e-4, "gamma": 0.99, "gae_lambda": 0.95, "clip": 0.2,
+        "minibatches": 4, "lr": 5e-4, "lr_schedule": "adaptive", "kl_target": 0.008,
+        "gamma": 0.99, "gae_lambda": 0.95, "clip": 0.2,
         "vf_coef": 0.5, "ent_coef": 0.0, "max_grad_norm": 1.0, "reward_scale": 0.01,
         "action_rate_penalty": 0.0, "init_log_std": 0.0, "hidden": [256, 128],
         "critic_hidden": [256, 128],
@@ -214,6 +220,14 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         expert.net.load_state_dict(agent.actor.state_dict())
         return expert
 
+    if cfg.lr_schedule not in ("linear", "adaptive"):
+        raise ValueError(f"lr_schedule must be 'linear' or 'adaptive', got "
+                         f"{cfg.lr_schedule!r}")
+
+    def set_lr(lr: float) -> None:
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+
     obs_buf = np.zeros((horizon, n, d), dtype=np.float32)
     act_buf = torch.zeros((horizon, n, a), device=device)
     logp_buf = torch.zeros((horizon, n), device=device)
@@ -274,8 +288,8 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     finished = True
     it = done_iterations
     for it in range(done_iterations + 1, iterations + 1):
-        for group in optimizer.param_groups:
-            group["lr"] = cfg.lr * (1.0 - (it - 1) / iterations)
+        if cfg.lr_schedule == "linear":
+            set_lr(cfg.lr * (1.0 - (it - 1) / iterations))
         # Rollout.
         for t in range(horizon):
             t0 = time.perf_counter()
@@ -337,6 +351,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         b_adv, b_ret = advantages.reshape(-1), returns.reshape(-1)
         clipfracs, kls = [], []
         for _ in range(cfg.epochs):
+            epoch_kls = []
             perm = torch.randperm(batch, device=device)
             for start in range(0, batch, minibatch):
                 idx = perm[start:start + minibatch]
@@ -355,8 +370,16 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
                 optimizer.step()
                 with torch.no_grad():
-                    kls.append(((ratio - 1) - (logp - b_logp[idx])).mean())
+                    epoch_kls.append(((ratio - 1) - (logp - b_logp[idx])).mean())
                     clipfracs.append(((ratio - 1).abs() > cfg.clip).float().mean())
+            kls += epoch_kls
+            if cfg.lr_schedule == "adaptive":
+                epoch_kl = float(torch.stack(epoch_kls).mean())
+                lr_now = optimizer.param_groups[0]["lr"]
+                if epoch_kl > 2 * cfg.kl_target:
+                    set_lr(max(lr_now / 1.5, 1e-6))
+                elif epoch_kl < cfg.kl_target / 2:
+                    set_lr(min(lr_now * 1.5, 1e-2))
         kl, clipfrac = float(torch.stack(kls).mean()), float(torch.stack(clipfracs).mean())
         timing["update_s"] += time.perf_counter() - t_update
 
@@ -375,6 +398,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 "violation_rate": float(np.mean([e[1] for e in recent])) if recent else None,
                 "success_rate": float(np.mean([e[2] for e in recent])) if recent else None,
                 "value_loss": float(v_loss.detach()), "approx_kl": kl, "clipfrac": clipfrac,
+                "lr": optimizer.param_groups[0]["lr"],
                 "std": [round(float(s), 4) for s in agent.log_std.detach().exp()],
                 **{k: round(v, 1) for k, v in timing.items()},
             }
