@@ -16,12 +16,20 @@ reference for bit-identical results.
 
 from __future__ import annotations
 
+import warnings
+
 import mujoco
 import numpy as np
 
 from tasks.records import Physics, ResetState
 
 _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
+
+
+class PhysicsOverflowWarning(RuntimeWarning):
+    """A world needed more contacts or constraint rows than its buffers hold: MuJoCo Warp
+    dropped them that step, so its physics was wrong. Raise the task's `nconmax` / `njmax`
+    (its default_config) and rerun."""
 
 
 def warp_available() -> bool:
@@ -35,9 +43,16 @@ class GpuBackend:
     """MuJoCo Warp: `physics()` host copies, `step(ctrl, nstep)`, `reset(ids, state)`.
 
     n: worlds; device: a Warp device ("cuda", "cuda:1", "cpu"; None: CUDA if present).
+    nconmax: contacts per world (pooled over the worlds: one world may take more while
+    others take fewer); njmax: constraint rows per world (a hard cap). None: MuJoCo Warp's
+    heuristic for the model; tasks set them from measured maxima (their default_config).
+    Overflow is never silent: after every step the per-world overflow flags are read; a
+    flagged step warns (`PhysicsOverflowWarning`, once per kind) and is counted in
+    `overflow_steps` {kind: world-steps}.
     """
 
-    def __init__(self, model: mujoco.MjModel, n: int, device: str | None = None) -> None:
+    def __init__(self, model: mujoco.MjModel, n: int, device: str | None = None,
+                 nconmax: int | None = None, njmax: int | None = None) -> None:
         if n < 1:
             raise ValueError(f"n (worlds) must be >= 1, got {n}")
         if not warp_available():
@@ -56,8 +71,12 @@ class GpuBackend:
             # warn.
             self._m.opt.warn_overflow &= ~int(mjw.OverflowType.ITERATIONS) & ~int(
                 mjw.OverflowType.LS_ITERATIONS)
-            self._d = mjw.make_data(model, nworld=self.n)
+            self._d = mjw.make_data(model, nworld=self.n, nconmax=nconmax, njmax=njmax)
             self._reset_mask = wp.zeros(self.n, dtype=bool)
+        # Buffer overflows (dropped contacts or rows); the iteration caps are not ones.
+        self._overflow_bits = int(mjw.OverflowType.ALL) & ~int(
+            mjw.OverflowType.ITERATIONS) & ~int(mjw.OverflowType.LS_ITERATIONS)
+        self.overflow_steps: dict[str, int] = {}
         self._graphs: dict[int, object | None] = {}
         self._host: dict[str, np.ndarray] = {}
         with wp.ScopedDevice(self.device):
@@ -109,6 +128,27 @@ class GpuBackend:
             else:
                 self._substeps(nstep)
         self._pull()
+        self._check_overflow()
+
+    def _check_overflow(self) -> None:
+        """Count and report worlds whose buffers overflowed since the last check."""
+        flags = self._d.overflow.numpy() & self._overflow_bits
+        if not flags.any():
+            return
+        for kind in self._mjw.OverflowType:
+            if kind.value & self._overflow_bits and kind.value.bit_count() == 1:
+                hit = int(((flags & kind.value) != 0).sum())
+                if hit:
+                    name = kind.name.lower()
+                    if name not in self.overflow_steps:
+                        warnings.warn(
+                            f"MuJoCo Warp {name} overflow in {hit} of {self.n} worlds "
+                            f"(nconmax {self._d.naconmax // self.n}, njmax {self._d.njmax}):"
+                            f" raise the task's nconmax/njmax", PhysicsOverflowWarning,
+                            stacklevel=3)
+                    self.overflow_steps[name] = self.overflow_steps.get(name, 0) + hit
+        with self._wp.ScopedDevice(self.device):
+            self._d.overflow.zero_()
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Every world's qpos, qvel, ctrl (host copies), for checkpoints. The solver's

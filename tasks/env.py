@@ -39,7 +39,10 @@ class TaskEnv:
         if backend == "gpu":
             from tasks.backend_gpu import GpuBackend
 
-            self.backend = GpuBackend(task.model, self.n, device=device)
+            # Contact / constraint buffers sized per model (the task's measured maxima).
+            self.backend = GpuBackend(task.model, self.n, device=device,
+                                      nconmax=task.config.get("nconmax"),
+                                      njmax=task.config.get("njmax"))
         else:
             from tasks.backend_cpu import CpuBackend
 
