@@ -26,8 +26,9 @@ BASELINES = ("zero",)  # extra rows of the report: zero actions (hold the target
 
 
 def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes: int,
-                 seed: int) -> dict[str, float]:
-    """One episode in each of `episodes` worlds; success_rate, mean_return, violation_rate."""
+                 seed: int, keep_returns: bool = False) -> dict[str, Any]:
+    """One episode in each of `episodes` worlds; success_rate, mean_return, violation_rate
+    (and with keep_returns, `returns` and `violated`: each episode's, in world order)."""
     from tasks.base import make_task
 
     if episodes < 1:
@@ -47,8 +48,20 @@ def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes
         obs = step.obs
         if not running.any():
             break
-    return {"success_rate": float(succeeded.mean()), "mean_return": float(returns.mean()),
-            "violation_rate": float(violated.mean())}
+    result: dict[str, Any] = {"success_rate": float(succeeded.mean()),
+                              "mean_return": float(returns.mean()),
+                              "violation_rate": float(violated.mean())}
+    if keep_returns:
+        result["returns"] = [round(float(r), 2) for r in returns]
+        result["violated"] = [bool(v) for v in violated]
+    return result
+
+
+def return_quantiles(returns: list[float]) -> dict[str, float]:
+    """min, 5%, 10%, 25%, 50% and max of episode returns."""
+    q = np.quantile(np.asarray(returns), [0.0, 0.05, 0.1, 0.25, 0.5, 1.0])
+    return {k: round(float(v), 1) for k, v in zip(("min", "q05", "q10", "q25", "median",
+                                                    "max"), q, strict=True)}
 
 
 def random_policy(task: str, seed: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -90,8 +103,14 @@ def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     expert = load_expert(task, device=device)
+    expert_run = run_episodes(task, expert, episodes, seed, keep_returns=True)
+    # The expert's return distribution (non-violating episodes): what the success threshold
+    # is chosen from.
+    kept = [r for r, v in zip(expert_run.pop("returns"), expert_run.pop("violated"),
+                              strict=True) if not v]
     results: dict[str, Any] = {
-        "expert": run_episodes(task, expert, episodes, seed),
+        "expert": expert_run,
+        "expert_returns": return_quantiles(kept) if kept else None,
         "random": run_episodes(task, random_policy(task, seed), episodes, seed),
     }
     results["pretrained"] = run_episodes(task, pretrained_policy(task, seed, device),
@@ -124,6 +143,28 @@ def _git_commit() -> str:
         return "unknown"
 
 
+def _training_line(task: str, train: dict[str, Any], cfg: dict[str, Any],
+                   last: dict[str, Any]) -> str:
+    """The report's training paragraph: command, compute, time and the last log line."""
+    command = (f"fleetpipe expert train {task} --steps {cfg.get('total_steps')} --envs "
+               f"{cfg.get('n_envs')}")
+    hardware = train.get("hardware")
+    if hardware:
+        command += f" --threads {hardware['physics_threads']} --device {cfg.get('device')}"
+        where = (f"{hardware['cpus']} CPU cores ({hardware['physics_threads']} MuJoCo "
+                 f"threads), nets on {hardware['nets']}")
+    else:
+        where = "the shared 2-core machine"
+    timing = train.get("timing")
+    split = (f" (physics {timing['physics_s']:.0f} s, policy {timing['policy_s']:.0f} s, "
+             f"PPO updates {timing['update_s']:.0f} s)" if timing else "")
+    return (f"PPO (`{command}`), seed {cfg.get('seed')}: {train.get('steps')} robot-steps "
+            f"in {train.get('wall_s', 0):.0f} s{split} on {where}. Last log line "
+            f"(stochastic policy, last 500 episodes): mean return "
+            f"{last.get('mean_return', float('nan')):.1f}, violation rate "
+            f"{last.get('violation_rate', float('nan')):.3f}. Log: `{task}.train.jsonl`.")
+
+
 def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -> Path:
     """artifacts/experts/<task>.json and <task>.md: the three rows, the command, the
     expert's training summary and weight hash."""
@@ -150,12 +191,7 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "",
         "## Training",
         "",
-        f"PPO (`fleetpipe expert train {task} --steps {cfg.get('total_steps')} --envs "
-        f"{cfg.get('n_envs')}`), seed {cfg.get('seed')}, device {cfg.get('device')}: "
-        f"{train.get('steps')} robot-steps in {train.get('wall_s', 0):.0f} s on the shared "
-        f"2-core machine. Last log line (stochastic policy, last 500 episodes): mean "
-        f"return {last.get('mean_return', float('nan')):.1f}, violation rate "
-        f"{last.get('violation_rate', float('nan')):.3f}. Log: `{task}.train.jsonl`.",
+        _training_line(task, train, cfg, last),
         "",
         "## Evaluation",
         "",
@@ -164,6 +200,10 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         f"{results['success_return']}. pretrained: `workers.learner.Learner` (SPEC section 5 "
         f"defaults) after `pretrain` on the 5000 expert pairs of `tasks.demos`; zero: all "
         f"actions 0 (a reference, not one of the three required rows).",
+        *([] if not results.get("expert_returns") else [
+            "", "Expert returns of its non-violating episodes: "
+            + ", ".join(f"{k} {v:.0f}" for k, v in results["expert_returns"].items())
+            + "."]),
         "",
         "| policy | success rate | mean return | violation rate |",
         "| --- | --- | --- | --- |",

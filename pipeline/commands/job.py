@@ -29,6 +29,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         t_B: int = typer.Option(D["t_B"], "--t-B", help="Failed-connection penalty (steps)."),
         device: str = typer.Option(D["device"], "--device", help="Learner device: cpu | cuda | auto."),
         backend: str = typer.Option(D["backend"], "--backend", help="Physics backend: cpu | gpu."),
+        threads: int = typer.Option(1, "--threads", help="torch and MuJoCo threads (1 lets "
+                                    "jobs share a machine's cores)."),
         data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
         overrides: str = typer.Option("{}", "--overrides", help="JSON object of overrides."),
         signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "
@@ -60,6 +62,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             "task": task, "network": network, "policy": policy, "seed": seed,
             "out_dir": str(out), "n_robots": robots, "n_humans": humans, "steps": steps,
             "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
+            "threads": threads,
             "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
             "signals": signals, "signals_at": at or None,
         }

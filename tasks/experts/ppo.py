@@ -13,6 +13,8 @@ normaliser becomes the expert (tasks/experts/policy.py).
 from __future__ import annotations
 
 import json
+import os
+import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -281,6 +283,11 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         }
         write_atomic(ckpt_path, lambda f: torch.save(blob, f))
 
+    hardware = {  # of this call (a resumed run records its last call's)
+        "cpus": os.cpu_count(), "physics_threads": env.backend.nthread,
+        "nets": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "platform": platform.platform(terse=True),
+    }
     if log_path is not None:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
     log_file = open(log_path, "a") if log_path is not None else None
@@ -408,7 +415,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 log_file.flush()
         if it % cfg.checkpoint_every == 0 or it == iterations or out_of_time:
             info = {"config": asdict(cfg), "iterations": it, "steps": it * batch,
-                    "wall_s": wall_s, "last": history[-1:]}
+                    "wall_s": wall_s, "hardware": hardware, "last": history[-1:]}
             save_expert(export(), out_path, info)
             save_checkpoint(it, wall_s)
         if out_of_time and it < iterations:
@@ -418,7 +425,8 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         log_file.close()
     wall_s = wall_before + time.perf_counter() - started
     summary = {"config": asdict(cfg), "iterations": it, "steps": it * batch,
-               "wall_s": wall_s, "timing": timing, "last": history[-1:],
+               "wall_s": wall_s, "hardware": hardware, "timing": timing,
+               "last": history[-1:],
                "finished": finished}
     save_expert(export(), out_path, {k: v for k, v in summary.items() if k != "finished"})
     if it > done_iterations:
