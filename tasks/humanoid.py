@@ -81,20 +81,28 @@ class Humanoid(Task):
             "ls_iterations": 10,
             "solver": "Newton",
             "integrator": "implicitfast",
+            # Only the floor touches the robot. Parts touching each other (nv_humanoid's
+            # frictionless self-contacts) cost 3% of the physics time (2048 worlds, 16
+            # threads: 180,700 vs 185,600 robot-steps/s); the shipped expert was trained
+            # without them.
             "self_collision": False,
             # Reset (Isaac Gym's): joints at 0 + U(+-0.2) rad clipped to their limits,
             # joint velocities U(+-0.1) rad/s, torso at rest at 1.34 m, upright, facing +x.
             "joint_noise": 0.2,
             "velocity_noise": 0.1,
-            # MuJoCo Warp buffers per world (tasks/backend_gpu.py). Measured with MuJoCo C
-            # over random-action episodes that run into the floor (tests/test_humanoid.py
-            # checks the bound): at most 12 contacts and 60 constraint rows; the buffers
-            # hold twice that, and an overflow warns.
+            # MuJoCo Warp buffers per world (tasks/backend_gpu.py). With MuJoCo C over
+            # random-action episodes that fall and lie on the floor, at most 8 contacts and
+            # 33 constraint rows (tests/test_humanoid.py checks 12 and 64); the buffers hold
+            # twice and four times that, and an overflow warns.
             "nconmax": 24,
             "njmax": 128,
-            # Success: return of a 1000-step episode above this
-            # (artifacts/experts/humanoid.md).
-            "success_return": 3000.0,
+            # Success: return of a 1000-step episode above this. The expert's returns over
+            # 100 evaluation episodes span 7781-8034 (median 7947); standing upright and still
+            # earns at most 2.6 a step (alive 2, upright 0.1, heading 0.5), 2600 an episode.
+            # 5000 lies between: success means staying up and running toward the target
+            # (about 2.4 m/s on average beyond standing), and the expert clears it by 2781
+            # (artifacts/experts/humanoid.md lists expert / pretrained / random rates).
+            "success_return": 5000.0,
         }
 
     def build_model(self) -> mujoco.MjModel:

@@ -109,8 +109,8 @@ def build_humanoid(timestep: float = 1 / 120, iterations: int = 10, ls_iteration
 
     timestep: physics substep (s); iterations / ls_iterations: constraint solver budget.
     self_collision: let body parts collide with each other (nv_humanoid does, frictionless:
-    condim 1); off by default, so that only the floor touches the robot, which costs a
-    third of the physics time (docs in tasks/humanoid.py's default_config).
+    condim 1); off by default, so that only the floor touches the robot (measured cost in
+    tasks/humanoid.py's default_config).
     """
     spec = mujoco.MjSpec()
     spec.modelname = "humanoid"
