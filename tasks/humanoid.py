@@ -97,10 +97,10 @@ class Humanoid(Task):
             "nconmax": 24,
             "njmax": 128,
             # Success: return of a 1000-step episode above this. The expert's returns over
-            # 100 evaluation episodes span 7781-8034 (median 7947); standing upright and still
+            # 100 evaluation episodes span 7750-8045 (median 7944); standing upright and still
             # earns at most 2.6 a step (alive 2, upright 0.1, heading 0.5), 2600 an episode.
             # 5000 lies between: success means staying up and running toward the target
-            # (about 2.4 m/s on average beyond standing), and the expert clears it by 2781
+            # (about 2.4 m/s on average beyond standing), and the expert clears it by 2750
             # (artifacts/experts/humanoid.md lists expert / pretrained / random rates).
             "success_return": 5000.0,
         }

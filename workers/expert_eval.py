@@ -151,6 +151,8 @@ def _training_line(task: str, train: dict[str, Any], cfg: dict[str, Any],
     hardware = train.get("hardware")
     if hardware:
         command += f" --threads {hardware['physics_threads']} --device {cfg.get('device')}"
+    if cfg.get("time_limit_s"):
+        command += f" --time-limit {cfg['time_limit_s']:g}"
         where = (f"{hardware['cpus']} CPU cores ({hardware['physics_threads']} MuJoCo "
                  f"threads), nets on {hardware['nets']}")
     else:
