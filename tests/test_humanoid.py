@@ -235,8 +235,8 @@ def shipped():
 
 
 def test_shipped_expert_loads_and_beats_random(shipped):
-    from tasks.experts.evaluate import random_policy
     from tasks.experts.policy import read_expert_file
+    from workers.expert_eval import random_policy
 
     blob = read_expert_file(SHIPPED)
     assert blob["obs_dim"] == 108 and blob["act_dim"] == 21 and blob["hidden"] == [256, 128]

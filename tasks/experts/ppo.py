@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.atomic import write_atomic
+from tasks.atomic import write_atomic
 from tasks.experts.policy import Expert, mlp, save_expert
 
 
