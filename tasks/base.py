@@ -121,7 +121,7 @@ _REGISTRY: dict[str, TaskInfo] = {
     "ball_balance": TaskInfo("ball_balance", 24, 3, 500, True,
                              "tasks.ball_balance:BallBalance"),
     "humanoid": TaskInfo("humanoid", 108, 21, 1000, False, "tasks.humanoid:Humanoid"),
-    "anymal": TaskInfo("anymal", 48, 12, 2500, False, None),
+    "anymal": TaskInfo("anymal", 48, 12, 2500, False, "tasks.anymal:Anymal"),
     "allegro_hand": TaskInfo("allegro_hand", 88, 16, 600, True, None),
 }
 TASKS: tuple[str, ...] = tuple(_REGISTRY)
