@@ -136,6 +136,12 @@ def format_table(task: str, results: dict[str, Any]) -> str:
 
 
 def _git_commit() -> str:
+    """HEAD of this checkout, or $FLEETPIPE_COMMIT where the code runs from an exported
+    tree without git (a GPU machine's copy)."""
+    import os
+
+    if os.environ.get("FLEETPIPE_COMMIT"):
+        return os.environ["FLEETPIPE_COMMIT"]
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, check=True).stdout.strip()

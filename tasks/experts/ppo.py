@@ -90,6 +90,19 @@ TASK_PPO: dict[str, dict[str, Any]] = {
         "action_rate_penalty": 0.0, "init_log_std": 0.0, "hidden": [256, 128],
         "critic_hidden": [256, 128],
     },
+    # Isaac Gym's AnymalPPO (rl_games): nets 256-128-64, gamma 0.99, GAE 0.95, horizon 24,
+    # 5 epochs, clip 0.2, grad norm 1, no entropy, initial sigma 1, 4096 worlds; 4
+    # minibatches of 24576 instead of its 3 of 32768, lr 5e-4 with linear decay instead of
+    # its KL-adaptive 3e-4, rewards unscaled (they are <= 0.03 a step, values <= 3).
+    # Training-only shaping: the action-rate penalty at legged_gym's weight (0.01 x dt x
+    # sum over 12 joints = 0.0024 x the mean over joints).
+    "anymal": {
+        "total_steps": 30_000_000, "n_envs": 4096, "horizon": 24, "epochs": 5,
+        "minibatches": 4, "lr": 5e-4, "gamma": 0.99, "gae_lambda": 0.95, "clip": 0.2,
+        "vf_coef": 0.5, "ent_coef": 0.0, "max_grad_norm": 1.0, "reward_scale": 1.0,
+        "action_rate_penalty": 0.0024, "init_log_std": 0.0, "hidden": [256, 128, 64],
+        "critic_hidden": [256, 128, 64],
+    },
 }
 
 
@@ -435,6 +448,27 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
 
 
 EPISODE_WINDOW = 500  # episodes the logged statistics average over
+
+
+def hardware(device: torch.device) -> str:
+    """Where a run trains, for its report: CPU cores this process may use (and the CPU's
+    model where Linux says), and the GPU of the nets if any."""
+    import os
+    import platform
+
+    from tasks.backend_cpu import default_threads
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    text = f"{default_threads()} of {os.cpu_count()} CPU cores ({cpu})"
+    if device.type == "cuda":
+        text += f", nets on {torch.cuda.get_device_name(device)}"
+    return text
 
 
 def _to_cpu(x: Any) -> Any:
