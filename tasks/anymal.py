@@ -170,6 +170,7 @@ class Anymal(Task):
         c = self.config
         spec = mujoco.MjSpec()
         spec.modelname = "anymal"
+        spec.compiler.degree = False  # joint ranges in radians
         spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
         opt = spec.option
         opt.timestep = c["timestep"]

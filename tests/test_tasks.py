@@ -43,7 +43,7 @@ def test_registry_declares_all_four_tasks():
     assert [task_info(t).episode_length for t in TASKS] == [500, 1000, 2500, 600]
 
 
-@pytest.mark.parametrize("name", ["anymal", "allegro_hand"])
+@pytest.mark.parametrize("name", ["allegro_hand"])
 def test_unbuilt_tasks_raise_clearly(name):
     with pytest.raises(TaskNotBuiltError, match="not built yet"):
         make_task(name, 2, seed=0)
