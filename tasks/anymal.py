@@ -154,9 +154,12 @@ class Anymal(Task):
             "command_yaw_range": (-1.0, 1.0),  # rad/s
             "joint_scale_range": (0.5, 1.5),  # joint angle = default * U(range)
             "joint_speed": 0.1,  # joint velocity U(-v, v), rad/s
-            # Success: return over a 2500-step episode (at most 75); set from the expert's
-            # returns (artifacts/experts/anymal.md).
-            "success_return": 50.0,
+            # Success: return over a 2500-step episode (at most 75). 60 is the reference's
+            # threshold, and our reward is Isaac Gym's term for term (same scales, same dt,
+            # same maximum); it lies below the expert's 5th percentile of returns and far
+            # above random's and zero actions' best (artifacts/experts/anymal.md, which
+            # also gives the rates at the 50 first used).
+            "success_return": 60.0,
         }
 
     # --- model ---------------------------------------------------------------------------

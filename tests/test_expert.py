@@ -98,7 +98,10 @@ def test_shipped_expert_loads_and_beats_random():
 def test_run_episodes_counts_each_episode_once():
     # Random actions violate within the episode almost always; zero actions sometimes.
     result = run_episodes("ball_balance", lambda o: np.zeros((o.shape[0], 3)), 20, seed=0)
-    assert set(result) == {"success_rate", "mean_return", "violation_rate"}
+    assert set(result) == {"success_rate", "mean_return", "violation_rate",
+                           "return_quantiles"}
+    q = list(result["return_quantiles"].values())
+    assert q == sorted(q) and q[0] >= 0 and q[-1] <= 500
     assert 0 <= result["success_rate"] <= 1 - result["violation_rate"] + 1e-12
     assert 0 < result["mean_return"] <= 500
 

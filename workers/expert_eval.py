@@ -22,7 +22,10 @@ import numpy as np
 from tasks.atomic import write_text_atomic
 
 POLICIES = ("expert", "random", "pretrained")
-BASELINES = ("zero",)  # extra rows of the report: zero actions (hold the targets still)
+BASELINES = ("zero",)
+# Percentiles of the episode returns in the report: where a success threshold on the
+# return falls in each policy's distribution.
+RETURN_QUANTILES = (0, 5, 25, 50, 75, 95, 100)
 
 
 def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes: int,
@@ -50,7 +53,9 @@ def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes
             break
     result: dict[str, Any] = {"success_rate": float(succeeded.mean()),
                               "mean_return": float(returns.mean()),
-                              "violation_rate": float(violated.mean())}
+                              "violation_rate": float(violated.mean()),
+                              "return_quantiles": {f"{q:g}": float(np.quantile(returns, q / 100))
+                                                   for q in RETURN_QUANTILES}}
     if keep_returns:
         result["returns"] = [round(float(r), 2) for r in returns]
         result["violated"] = [bool(v) for v in violated]
@@ -218,6 +223,15 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
     ]
     md += [f"| {name} | {row['success_rate']:.2f} | {row['mean_return']:.1f} | "
            f"{row['violation_rate']:.2f} |" for name, row in _rows(results)]
+    rows_q = [(name, row["return_quantiles"]) for name, row in _rows(results)
+              if "return_quantiles" in row]
+    if rows_q:
+        md += ["", "Episode returns (a violating episode counts up to its violation), "
+               "percentiles over the episodes:", "",
+               "| policy | " + " | ".join(f"{q}%" for q in RETURN_QUANTILES) + " |",
+               "| --- |" + " --- |" * len(RETURN_QUANTILES)]
+        md += [f"| {name} | " + " | ".join(f"{q[f'{p:g}']:.1f}" for p in RETURN_QUANTILES)
+               + " |" for name, q in rows_q]
     expert_row, pre_row = results["expert"], results["pretrained"]
     if expert_row["mean_return"] > 0:
         share = pre_row["mean_return"] / expert_row["mean_return"]
