@@ -23,7 +23,7 @@ from tasks.anymal import (
 from tasks.base import Physics, ResetState
 from tasks.env import TaskEnv
 from tasks.experts import expert_path, load_expert
-from tasks.experts.evaluate import random_policy
+from workers.expert_eval import random_policy
 
 SHIPPED = expert_path("anymal")
 

@@ -79,7 +79,8 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
         per_seed = [run_episodes(task, pretrained_policy(task, seed, "cpu", (obs, act),
                                                          **design.learner), episodes, 0)
                     for seed in seeds]
-        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]
+                if k != "return_quantiles"}  # rates and mean return average; quantiles do not
         result["rows"].append({"design": design.name, "why": design.why,
                                "per_seed": per_seed, "mean": mean})
     return result
