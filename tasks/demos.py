@@ -32,6 +32,7 @@ DEMO_PAIRS = 5000
 NOISY_TRANSITIONS = 20_000
 NOISE = 0.25
 DEMO_WORLDS = 100  # the paper's fleet size
+DEMO_STEPS = DEMO_PAIRS // DEMO_WORLDS  # steps per world from a fresh reset: 50 (drops, catches)
 _NOISY_WORLDS = 40
 # Demo envs draw from seed streams apart from evaluation's and the fleet's seeds.
 _DEMO_STREAM, _NOISY_STREAM = 71, 72
@@ -163,3 +164,21 @@ def noisy_transitions(task: str, n: int = NOISY_TRANSITIONS, noise: float = NOIS
     if cache:
         _save_npz_atomic(file, data._asdict())
     return data
+
+
+def demo_worlds(n_pairs: int) -> int:
+    """Worlds for `n_pairs` pretraining pairs at DEMO_STEPS steps each: ceil(n / 50), so that
+    fewer pairs mean fewer episodes of the same kind (500 pairs: 10 worlds x 50 steps, the
+    BC study's "500 pairs"), not shorter ones; 5000 pairs are the 100 worlds of SPEC."""
+    if int(n_pairs) != n_pairs or n_pairs < 1:
+        raise ValueError(f"n_pairs must be an integer >= 1, got {n_pairs!r}")
+    return -(-int(n_pairs) // DEMO_STEPS)
+
+
+def pretraining_pairs(task: str, n_pairs: int = DEMO_PAIRS, seed: int = 0,
+                      expert_file: Path | None = None, cache: bool = True
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The learner's BC pretraining pairs (obs (k, D), act (k, A)) float32: `n_pairs` expert
+    pairs from `demo_worlds(n_pairs)` fresh worlds (cached as `expert_demonstrations`)."""
+    return expert_demonstrations(task, n_pairs, seed, expert_file, cache,
+                                 worlds=demo_worlds(n_pairs))

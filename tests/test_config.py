@@ -74,7 +74,12 @@ MALFORMED = {
                        ["grid.policies", "'ft'", "humanoid", "allegro_hand, ball_balance",
                         "skip_ft_without_goals"]),
     "unknown stage": (with_("stages", {"n_humans": [1, 2]}),
-                      ["stages.n_humans", "'n_human'", "'t_T'", "'t_R'"]),
+                      ["stages.n_humans", "'n_human'", "'t_T'", "'t_R'", "'pretrain_pairs'"]),
+    "too few pretraining pairs": (with_("stages", {"pretrain_pairs": [10, 500]}),
+                                  ["stages.pretrain_pairs", "pretrain_pairs",
+                                   "greater than or equal to 50", "(got 10)"]),
+    "pretraining pairs as float": (with_("defaults.learner", {"pretrain_pairs": 500.5}),
+                                   ["defaults.learner", "pretrain_pairs", "(got 500.5)"]),
     "zero ablation value": (with_("stages", {"t_T": [0, 5]}), ["stages.t_T[0]", "(got 0)"]),
     "negative ablation value": (with_("stages", {"t_R": [5, -1]}), ["stages.t_R[1]", "(got -1)"]),
     "repeated ablation value": (with_("stages", {"t_T": [1, 5, 5]}), ["stages", "'t_T'", "repeated"]),
@@ -183,12 +188,50 @@ def test_ablation_stages() -> None:
         assert all(j.settings[k] == 5 for j in jobs for k in others)
         assert all(j.stages[stage] == j.settings[setting] for j in jobs)
     everything = expand(loaded)
-    # The three stages share their default cell (5, 5, 5): 4 tasks x 3 seeds run once.
-    assert len(everything) == 3 * 60 - 2 * 12
-    shared = [j for j in everything if len(j.stages) == 3]
-    assert len(shared) == 12 and all(j.stages == {"n_human": 5, "t_T": 5, "t_R": 5} for j in shared)
+    # The four stages share their default cell (5, 5, 5, 5000 pairs): 4 tasks x 3 seeds
+    # run once.
+    assert len(everything) == 3 * 60 + 36 - 3 * 12
+    shared = [j for j in everything if len(j.stages) == 4]
+    assert len(shared) == 12 and all(j.stages == {"n_human": 5, "t_T": 5, "t_R": 5,
+                                                  "pretrain_pairs": 5000} for j in shared)
     with pytest.raises(ConfigError, match="no such stage"):
         expand(load_config("paper"), "t_T")
+
+
+def test_pretrain_pairs_stage_keeps_the_default_cell_and_its_id() -> None:
+    """The pair count is a learner setting; at its default (5000) it is left out of the
+    settings, so the default cell keeps the id it had before the stage existed."""
+    loaded = load_config("ablations")
+    jobs = expand(loaded, "pretrain_pairs")
+    assert len(jobs) == 3 * 4 * 3
+    pairs = {j.job_id: j.settings["learner"].get("pretrain_pairs", 5000) for j in jobs}
+    assert sorted(set(pairs.values())) == [500, 1000, 5000]
+    default = [j for j in jobs if pairs[j.job_id] == 5000]
+    assert all(j.settings["learner"] == {} for j in default)
+    # The same jobs (same ids) as the other stages' default cell.
+    n_human_default = {j.job_id for j in expand(loaded, "n_human") if j.settings["n_humans"] == 5}
+    assert {j.job_id for j in default} == n_human_default
+    assert len(expand(loaded)) == 3 * 60 + 36 - 3 * 12
+    # Written out explicitly at the default, the setting changes no id either.
+    explicit = with_("defaults.learner", {"pretrain_pairs": 5000})
+    assert [j.job_id for j in expand(parse_config(explicit))] == \
+        [j.job_id for j in expand(parse_config(BASE))]
+    fewer = with_("defaults.learner", {"pretrain_pairs": 500})
+    ids = [j.job_id for j in expand(parse_config(fewer))]
+    assert not set(ids) & {j.job_id for j in expand(parse_config(BASE))}
+    spec = expand(parse_config(fewer))[0].spec("/out")
+    assert spec["overrides"]["learner"] == {"pretrain_pairs": 500}
+    assert cfg.job_id_of_spec(spec) == ids[0]
+    assert cfg.job_id_of_spec(dict(spec, overrides={"learner": {"pretrain_pairs": 5000}})) == \
+        expand(parse_config(BASE))[0].job_id
+
+
+def test_learning_config_is_quick_with_500_pairs() -> None:
+    quick, learning = expand(load_config("quick")), expand(load_config("learning"))
+    assert len(learning) == len(quick)
+    for q, g in zip(quick, learning, strict=True):
+        assert g.settings["learner"] == {**q.settings["learner"], "pretrain_pairs": 500}
+        assert g.job_id != q.job_id
 
 
 def test_quick_config() -> None:

@@ -213,3 +213,21 @@ def test_report_cites_a_study_only_of_the_same_weights(tmp_path, monkeypatch):
     (tmp_path / "ball_balance.bc_study.json").write_text(json.dumps(study))
     md = evaluate.write_report("ball_balance", results, episodes=3, seed=0).read_text()
     assert "designs" not in md
+
+
+def test_pretraining_pairs_keep_50_steps_per_world(tiny_expert_file, tmp_path, monkeypatch):
+    """Fewer pretraining pairs mean fewer worlds of the same 50-step episodes (500 pairs:
+    10 worlds, the BC study's design); 5000 pairs are SPEC's 100 worlds."""
+    from tasks import demos
+
+    assert [demos.demo_worlds(n) for n in (50, 51, 500, 1000, 5000)] == [1, 2, 10, 20, 100]
+    with pytest.raises(ValueError, match="n_pairs"):
+        demos.demo_worlds(0)
+    monkeypatch.setattr(demos, "cache_dir", lambda: tmp_path)
+    obs, act = demos.pretraining_pairs("ball_balance", 500, expert_file=tiny_expert_file)
+    want = generate_expert_demonstrations("ball_balance", 500, expert_file=tiny_expert_file,
+                                          worlds=10)
+    assert obs.shape == (500, 24) and act.shape == (500, 3)
+    np.testing.assert_array_equal(obs, want[0])
+    np.testing.assert_array_equal(act, want[1])
+    assert [p.name.split("-w")[1].split("-")[0] for p in tmp_path.glob("*pairs*.npz")] == ["10"]

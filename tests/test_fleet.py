@@ -238,6 +238,9 @@ def test_short_job_twice_identical_parquet(tmp_path):
     ({"policy": "greedy"}, "policy"), ({"task": "humanoid", "policy": "ft"}, "policy"),
     ({"n_humans": 30}, "n_humans"), ({"steps": 0}, "steps"), ({"t_T": -1}, "t_T"),
     ({"seed": 1.5}, "seed"),
+    ({"overrides": {"learner": {"pretrain_pairs": 10}}}, "overrides.learner.pretrain_pairs"),
+    ({"overrides": {"learner": {"pretrain_pairs": 500.5}}}, "overrides.learner.pretrain_pairs"),
+    ({"overrides": {"learner": {"batchh": 5}}}, "overrides.learner.batchh"),
 ])
 def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
     from workers.fleet import resolve_spec

@@ -65,16 +65,17 @@ def pretrained_policy(task: str, seed: int, device: str,
                       demos: tuple[np.ndarray, np.ndarray] | None = None,
                       **learner_overrides: Any) -> Callable[[np.ndarray], np.ndarray]:
     """The learner's ensemble mean after BC pretraining on `demos` (obs, act), by default
-    the cached expert demonstrations; `learner_overrides` go to `LearnerConfig.for_task`."""
+    the job's pretraining pairs (`pretrain_pairs` of the config); `learner_overrides` go to
+    `LearnerConfig.for_task`."""
     from tasks.base import task_class
-    from tasks.demos import expert_demonstrations
+    from tasks.demos import pretraining_pairs
     from workers.learner import Learner, LearnerConfig
 
     t = task_class(task)()
     cfg = LearnerConfig.for_task(task, **learner_overrides)
     learner = Learner(t.obs_dim, t.act_dim, t.action_low, t.action_high, cfg,
                       device=device, seed=seed)
-    learner.pretrain(*(demos if demos is not None else expert_demonstrations(task)))
+    learner.pretrain(*(demos if demos is not None else pretraining_pairs(task, cfg.pretrain_pairs)))
     return lambda obs: learner.act(obs)[0]
 
 

@@ -74,6 +74,18 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
                                 settings, table):
         raise ValueError(f"job spec field {SPEC_FIELD_OF[problem.field]!r}: {problem.message}"
                          + (f"; {problem.hint}" if problem.hint else ""))
+    if settings["learner"]:  # before any work: a bad learner setting is an input error
+        from workers.learner import LearnerConfig
+
+        try:
+            LearnerConfig.for_task(resolved["task"], **settings["learner"])
+        except ValidationError as e:
+            first = e.errors()[0]
+            field = ".".join(str(part) for part in first["loc"])
+            text = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
+            raise ValueError(f"job spec field 'overrides.learner.{field}': {text} (got "
+                             f"{first.get('input')!r}); valid learner keys: "
+                             f"{', '.join(LearnerConfig.model_fields)}") from None
     return resolved
 
 
@@ -271,7 +283,7 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
 
     from tasks import make_task
     from tasks.atomic import write_json_atomic, write_parquet_atomic
-    from tasks.demos import expert_demonstrations, noisy_transitions
+    from tasks.demos import noisy_transitions, pretraining_pairs
     from tasks.experts import load_expert
     from workers.allocation import make_policy, policy_info
     from workers.assignment import HumanAssignment
@@ -316,7 +328,7 @@ def run_job(spec: dict[str, Any]) -> dict[str, Any]:
                       LearnerConfig.for_task(spec["task"], **overrides.get("learner", {})),
                       device=device,
                       seed=learner_seed, goal_critic=uses_goal)
-    demo_obs, demo_act = expert_demonstrations(spec["task"])
+    demo_obs, demo_act = pretraining_pairs(spec["task"], learner.config.pretrain_pairs)
     learner.pretrain(demo_obs, demo_act)
     if learner.config.critic_pretrain_steps > 0:
         learner.pretrain_critic(*noisy_transitions(spec["task"]))

@@ -33,6 +33,7 @@ from pydantic import (
     model_validator,
 )
 
+from tasks.demos import DEMO_PAIRS
 from tasks.env import BACKENDS
 
 
@@ -83,6 +84,18 @@ class Fault(Strict):
     delay_s: NonNegativeFloat = Field(0.0, description="sleep this long before the job")
 
 
+# Learner settings added after job ids were first published: at their default value they
+# are left out of a job's settings (and so of its id), so existing sweep folders keep
+# their ids and `learner: {pretrain_pairs: 5000}` is the default job.
+ID_NEUTRAL_LEARNER_DEFAULTS: dict[str, Any] = {"pretrain_pairs": DEMO_PAIRS}
+
+
+def without_id_neutral_defaults(learner: dict[str, Any] | None) -> dict[str, Any]:
+    """`learner` without the keys of ID_NEUTRAL_LEARNER_DEFAULTS that sit at their default."""
+    return {k: v for k, v in (learner or {}).items()
+            if not (k in ID_NEUTRAL_LEARNER_DEFAULTS and v == ID_NEUTRAL_LEARNER_DEFAULTS[k])}
+
+
 class JobSettings(Strict):
     """One job's parameters (SPEC section 1 defaults). Times are in fleet steps."""
 
@@ -101,6 +114,11 @@ class JobSettings(Strict):
     fault: Fault | None = None
 
     check_json = field_validator("learner", "network_options", "policy_params")(json_ready)
+
+    @field_validator("learner")
+    @classmethod
+    def _id_neutral_defaults(cls, learner: dict[str, Any]) -> dict[str, Any]:
+        return without_id_neutral_defaults(learner)
 
 
 # Settings a job spec carries as top-level fields.

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from tasks.demos import DEMO_PAIRS, DEMO_STEPS
 from workers.critics import CriticHead, TransitionReplay, TwinQCritics, adam_kernel_options
 from workers.ensemble import BatchedMLP, BootstrapDataset
 
@@ -77,6 +78,10 @@ class LearnerConfig(BaseModel):
     batch: int = Field(512, ge=1, description="minibatch per member / per critic step")
     iters_per_step: int = Field(2, ge=0, description="update() iterations per fleet step")
     pretrain_steps: int = Field(1000, ge=0, description="BC gradient steps in pretrain()")
+    pretrain_pairs: int = Field(
+        DEMO_PAIRS, ge=DEMO_STEPS, description="expert (state, action) pairs a job pretrains "
+        "on (SPEC: 5000), from ceil(pairs / 50) fresh worlds x 50 steps "
+        "(tasks.demos.pretraining_pairs); fewer pairs, a weaker robot policy")
     pretrain_data_in_dataset: bool = Field(
         True, description="the pretraining pairs stay in the human dataset (DAgger aggregates)")
     bootstrap: Literal["poisson", "bernoulli", "none"] = Field(

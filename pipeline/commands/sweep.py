@@ -6,8 +6,6 @@ from pathlib import Path
 
 import typer
 
-STAGES = ("n_human", "t_T", "t_R")
-
 
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @app.command("sweep")
@@ -19,7 +17,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         address: str | None = typer.Option(None, "--address", help="Ray cluster address "
                                            "(host:port); default: a local Ray on 127.0.0.1."),
         stage: str | None = typer.Option(None, "--stage", help="Run one ablation stage: "
-                                         "n_human | t_T | t_R."),
+                                         "n_human | t_T | t_R | pretrain_pairs."),
         max_parallel: int | None = typer.Option(None, "--max-parallel", min=1, help="Jobs in "
                                                 "flight at once [default: CPUs / cpus-per-job]."),
         cpus_per_job: float = typer.Option(1.0, "--cpus-per-job", min=0.0, help="Ray CPUs per job."),
@@ -41,12 +39,12 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
 
-        from pipeline.config import ConfigError
+        from pipeline.config import STAGE_FIELDS, ConfigError
         from pipeline.manifest import SweepBusyError, state_on_disk
 
         err = Console(stderr=True)
-        if stage is not None and stage not in STAGES:
-            raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
+        if stage is not None and stage not in STAGE_FIELDS:
+            raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGE_FIELDS)}",
                                      param_hint="--stage")
         try:
             if dry_run:

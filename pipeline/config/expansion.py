@@ -37,6 +37,7 @@ from workers.job_spec import (
     Problem,
     job_problems,
     settings_of_spec,
+    without_id_neutral_defaults,
 )
 
 POLICY_DIR = CONFIGS / "policies"
@@ -150,8 +151,10 @@ def _resolve(config: SweepConfig, task: str, network: str, policy: str, seed: in
             source[key] = f"overrides[{i}].set.{key}"
     if stage is not None:
         name, value = stage
-        settings[STAGE_FIELDS[name]] = value
-        source[STAGE_FIELDS[name]] = f"stages.{name}"
+        group, _, key = STAGE_FIELDS[name].partition(".")
+        settings[group] = {**(settings[group] or {}), key: value} if key else value
+        source[group] = f"stages.{name}"
+    settings["learner"] = without_id_neutral_defaults(settings["learner"])
     if settings["fault"] is not None:
         settings["fault"] = Fault(**settings["fault"]).model_dump()
     return settings, source

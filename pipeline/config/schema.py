@@ -35,8 +35,9 @@ __all__ = ["GOAL_CONDITIONED_TASKS", "GOAL_POLICIES", "NETWORKS", "POLICIES", "S
 
 GOAL_CONDITIONED_TASKS: tuple[str, ...] = tuple(sorted(t for t in TASKS
                                                        if task_info(t).goal_conditioned))
-# Ablation stage name -> the job setting it varies.
-STAGE_FIELDS: dict[str, str] = {"n_human": "n_humans", "t_T": "t_T", "t_R": "t_R"}
+# Ablation stage name -> the job setting it varies ("learner.<field>": a LearnerConfig field).
+STAGE_FIELDS: dict[str, str] = {"n_human": "n_humans", "t_T": "t_T", "t_R": "t_R",
+                                "pretrain_pairs": "learner.pretrain_pairs"}
 
 TaskName = Literal[TASKS]  # type: ignore[valid-type]
 NetworkName = Literal[NETWORKS]  # type: ignore[valid-type]
