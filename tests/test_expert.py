@@ -294,3 +294,21 @@ def test_cli_train_resumes_from_the_checkpoint(tmp_path):
     assert last["iteration"] == 4 and last["finished"] and last["config"]["n_envs"] == 16
     log = out.with_suffix(".train.jsonl").read_text().splitlines()
     assert [json.loads(x)["iteration"] for x in log] == [2, 4]
+
+
+def test_pretraining_pairs_keep_50_steps_per_world(tiny_expert_file, tmp_path, monkeypatch):
+    """Fewer pretraining pairs mean fewer worlds of the same 50-step episodes (500 pairs:
+    10 worlds, the BC study's design); 5000 pairs are SPEC's 100 worlds."""
+    from tasks import demos
+
+    assert [demos.demo_worlds(n) for n in (50, 51, 500, 1000, 5000)] == [1, 2, 10, 20, 100]
+    with pytest.raises(ValueError, match="n_pairs"):
+        demos.demo_worlds(0)
+    monkeypatch.setattr(demos, "cache_dir", lambda: tmp_path)
+    obs, act = demos.pretraining_pairs("ball_balance", 500, expert_file=tiny_expert_file)
+    want = generate_expert_demonstrations("ball_balance", 500, expert_file=tiny_expert_file,
+                                          worlds=10)
+    assert obs.shape == (500, 24) and act.shape == (500, 3)
+    np.testing.assert_array_equal(obs, want[0])
+    np.testing.assert_array_equal(act, want[1])
+    assert [p.name.split("-w")[1].split("-")[0] for p in tmp_path.glob("*pairs*.npz")] == ["10"]

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import typer
 
-STAGES = ("n_human", "t_T", "t_R")
 DEFAULT_JOB_FN = "workers.fleet:run_job"
 
 
@@ -20,7 +19,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         address: str | None = typer.Option(None, "--address", help="Ray cluster address "
                                            "(host:port); default: a local Ray on 127.0.0.1."),
         stage: str | None = typer.Option(None, "--stage", help="Run one ablation stage: "
-                                         "n_human | t_T | t_R."),
+                                         "n_human | t_T | t_R | pretrain_pairs."),
         max_parallel: int | None = typer.Option(None, "--max-parallel", min=1, help="Jobs in "
                                                 "flight at once [default: CPUs / cpus-per-job]."),
         cpus_per_job: float = typer.Option(1.0, "--cpus-per-job", min=0.0, help="Ray CPUs per job."),
@@ -47,7 +46,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
 
-        from pipeline.config import ConfigError
+        from pipeline.config import STAGE_FIELDS, ConfigError
         from pipeline.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
 
         err = Console(stderr=True)
@@ -61,8 +60,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 config, out=out / "calibration" if out is not None else None,
                 job_fn=None if job_fn == DEFAULT_JOB_FN else job_fn,
                 command=shlex.join(["fleetpipe", *sys.argv[1:]])))
-        if stage is not None and stage not in STAGES:
-            raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
+        if stage is not None and stage not in STAGE_FIELDS:
+            raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGE_FIELDS)}",
                                      param_hint="--stage")
         try:
             if dry_run:
