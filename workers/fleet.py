@@ -264,87 +264,111 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
     return recorder.to_frame()
 
 
+class JobParts:
+    """What one job is made of besides its physics and learner: the resolved spec, its seed
+    streams, network, link generator, allocation policy and learner config, shared by
+    `run_job` and the pack worker `workers.pack`."""
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        from workers.allocation import make_policy, policy_info
+        from workers.learner import LearnerConfig
+        from workers.networks import make_network
+
+        self.started = time.perf_counter()
+        spec = resolve_spec(spec)
+        spec.setdefault("job_id", job_label(spec))
+        self.spec = spec
+        self.out_dir = Path(spec["out_dir"])
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        overrides = spec["overrides"] or {}
+        n, steps = spec["n_robots"], spec["steps"]
+        self.seeds = job_seeds(spec["seed"])
+        self.network = make_network(spec["network"], n, seed=self.seeds["network"],
+                                    total_steps=steps, data_dir=spec["data_dir"],
+                                    **overrides.get("network", {}))
+        self.link_rng = np.random.default_rng(self.seeds["links"])
+        self.hyper = policy_hyperparams(spec["task"], spec["policy"], overrides.get("policy"))
+        policy = make_policy(spec["policy"], self.hyper, n_robots=n,
+                             n_humans=spec["n_humans"], initial_p=self.network.initial_p,
+                             rng=np.random.default_rng(self.seeds["policy"]),
+                             total_steps=steps)
+        if spec["signals"]:
+            from workers.signal_log import SignalRecorder
+
+            policy = SignalRecorder(policy, steps, n)
+        self.policy = policy
+        self.uses_goal = policy_info(spec["policy"]).needs_goal_risk
+        self.learner_config = LearnerConfig.for_task(spec["task"],
+                                                     **overrides.get("learner", {}))
+
+    def write_outputs(self, frame: pd.DataFrame, learner_config: dict, setup_s: float,
+                      timing: dict[str, float]) -> dict[str, Any]:
+        """Write timeseries.parquet (and signals.json) and summary.json atomically; returns
+        the summary."""
+        from tasks.atomic import write_json_atomic, write_parquet_atomic
+        from workers.metrics import final_metrics
+
+        spec = self.spec
+        write_parquet_atomic(frame, self.out_dir / "timeseries.parquet")
+        wall = time.perf_counter() - self.started
+        summary = {
+            "job_id": spec["job_id"],
+            "spec": {k: v for k, v in spec.items() if k != "progress"},
+            "policy_hyperparams": self.hyper,
+            "learner_config": learner_config,
+            "final": final_metrics(frame),
+            "versions": library_versions(),
+            "host": platform.node(),
+            "pid": os.getpid(),
+            "setup_s": setup_s,
+            "wall_time_s": wall,
+            "timing_s": timing,
+        }
+        if spec["signals"]:
+            write_json_atomic(self.policy.summary(self.hyper), self.out_dir / "signals.json")
+        write_json_atomic(summary, self.out_dir / "summary.json")
+        return summary
+
+
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one (task, network, policy, seed) job; returns the summary written to disk."""
     import torch
 
     from tasks import make_task
-    from tasks.atomic import write_json_atomic, write_parquet_atomic
     from tasks.demos import expert_demonstrations, noisy_transitions
     from tasks.experts import load_expert
-    from workers.allocation import make_policy, policy_info
     from workers.assignment import HumanAssignment
-    from workers.learner import Learner, LearnerConfig
-    from workers.metrics import final_metrics
-    from workers.networks import make_network
+    from workers.learner import Learner
 
-    started = time.perf_counter()
-    spec = resolve_spec(spec)
-    spec.setdefault("job_id", job_label(spec))
-    out_dir = Path(spec["out_dir"])
-    out_dir.mkdir(parents=True, exist_ok=True)
-    overrides = spec["overrides"] or {}
-    n, n_humans, steps = spec["n_robots"], spec["n_humans"], spec["steps"]
+    parts = JobParts(spec)
+    spec = parts.spec
+    n, steps = spec["n_robots"], spec["steps"]
     if spec["threads"]:
         torch.set_num_threads(int(spec["threads"]))
     device = spec["device"]
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
 
-    seeds = job_seeds(spec["seed"])
-    task_seed, net_seed, link_seed = seeds["task"], seeds["network"], seeds["links"]
-    policy_seed, learner_seed = seeds["policy"], seeds["learner"]
-    env = make_task(spec["task"], n, seed=task_seed, backend=spec["backend"],
+    env = make_task(spec["task"], n, seed=parts.seeds["task"], backend=spec["backend"],
                     nthread=spec["threads"])
     expert = load_expert(spec["task"], device=device)
-    network = make_network(spec["network"], n, seed=net_seed, total_steps=steps,
-                           data_dir=spec["data_dir"], **overrides.get("network", {}))
-    link_rng = np.random.default_rng(link_seed)
-    hyper = policy_hyperparams(spec["task"], spec["policy"], overrides.get("policy"))
-    policy = make_policy(spec["policy"], hyper, n_robots=n, n_humans=n_humans,
-                         initial_p=network.initial_p, rng=np.random.default_rng(policy_seed),
-                         total_steps=steps)
-    if spec["signals"]:
-        from workers.signal_log import SignalRecorder
-
-        policy = SignalRecorder(policy, steps, n)
-    uses_goal = policy_info(spec["policy"]).needs_goal_risk
     learner = Learner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
-                      LearnerConfig.for_task(spec["task"], **overrides.get("learner", {})),
-                      device=device,
-                      seed=learner_seed, goal_critic=uses_goal)
+                      parts.learner_config, device=device, seed=parts.seeds["learner"],
+                      goal_critic=parts.uses_goal)
     demo_obs, demo_act = expert_demonstrations(spec["task"])
     learner.pretrain(demo_obs, demo_act)
     if learner.config.critic_pretrain_steps > 0:
         learner.pretrain_critic(*noisy_transitions(spec["task"]))
 
-    assignment = HumanAssignment(n_humans, n, spec["t_T"], spec["t_B"])
-    setup_s = time.perf_counter() - started
+    assignment = HumanAssignment(spec["n_humans"], n, spec["t_T"], spec["t_B"])
+    setup_s = time.perf_counter() - parts.started
     bar, advance = _progress(spec["progress"], steps, spec["job_id"])
     timer = _Timer()
     try:
-        frame = run_fleet(env, expert, learner, network, policy, assignment, steps=steps,
-                          t_R=spec["t_R"], link_rng=link_rng, uses_goal=uses_goal,
-                          timer=timer, on_step=advance)
+        frame = run_fleet(env, expert, learner, parts.network, parts.policy, assignment,
+                          steps=steps, t_R=spec["t_R"], link_rng=parts.link_rng,
+                          uses_goal=parts.uses_goal, timer=timer, on_step=advance)
     finally:
         if bar is not None:
             bar.stop()
-    write_parquet_atomic(frame, out_dir / "timeseries.parquet")
-    wall = time.perf_counter() - started
-    summary = {
-        "job_id": spec["job_id"],
-        "spec": {k: v for k, v in spec.items() if k != "progress"},
-        "policy_hyperparams": hyper,
-        "learner_config": learner.config_dict(),
-        "final": final_metrics(frame),
-        "versions": library_versions(),
-        "host": platform.node(),
-        "pid": os.getpid(),
-        "setup_s": setup_s,
-        "wall_time_s": wall,
-        "timing_s": timer.totals,
-    }
-    if spec["signals"]:
-        write_json_atomic(policy.summary(hyper), out_dir / "signals.json")
-    write_json_atomic(summary, out_dir / "summary.json")
-    return summary
+    return parts.write_outputs(frame, learner.config_dict(), setup_s, timer.totals)

@@ -1,0 +1,282 @@
+"""The pack worker: K jobs of one task in one process, in lockstep.
+
+`run_pack(specs) -> [result per job]` runs SPEC section 2's fleet step for K jobs at once.
+Each job stays a job: its spec is what `workers.fleet.run_job` takes, it keeps its own seed
+streams (task resets, network, links, policy, learner), its own humans, allocation policy
+and metrics, and it writes its own `timeseries.parquet` and `summary.json` exactly as
+`run_job` writes them (`JobParts.write_outputs`). What the pack shares is the arithmetic:
+
+  1. policy and signals: `PackedLearner.act` / `signals`, one forward over all K x E members
+     and K x 2 (x 2) critics for all K x N robots;
+  2-4. allocation: job by job (each job's `HumanAssignment` and policy; numpy, fast next to
+     the rest: docs/benchmarks.md, "Allocation");
+  5. expert labels of every job's held robots in one forward;
+  6. physics of all K x N worlds in one backend call (`tasks.packed_env.PackedTaskEnv`: MuJoCo
+     C over the threads given, or MuJoCo Warp with nworld = K x N);
+  7. learning: every job past SPEC's gate in one batched step (`workers.pack_learner`);
+  8. metrics: each job's `MetricsRecorder`.
+
+On the CPU backend and CPU learner a job's files are the same bit for bit whether it runs
+alone or in a pack (tests/test_pack.py). A job whose own part fails (its spec, its policy,
+non-finite observations of its worlds) is recorded failed and dropped from the pack; its
+pack-mates go on. An error in the shared parts fails every job still running.
+
+`pack_group(spec)` says which jobs may share a pack: same task, robots, steps, backend,
+device and threads, and the same learner shapes (`workers.pack_learner.pack_key`).
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from workers.fleet import JobParts, _progress, _Timer, resolve_spec
+
+# Spec fields all jobs of a pack share (besides the learner shapes).
+SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "device", "threads")
+
+
+def pack_group(spec: dict[str, Any]) -> str:
+    """The key of the packs `spec` may join: jobs with equal keys can run in one pack."""
+    import json
+
+    from workers.learner import LearnerConfig
+    from workers.pack_learner import pack_key
+
+    resolved = resolve_spec(spec)
+    learner = LearnerConfig.for_task(resolved["task"],
+                                     **(resolved["overrides"] or {}).get("learner", {}))
+    shared = {k: resolved[k] for k in SHARED_FIELDS}
+    return json.dumps({**shared, "learner": pack_key(learner)}, sort_keys=True)
+
+
+def _failure(job_id: str, error: str) -> dict[str, Any]:
+    return {"job_id": job_id, "ok": False, "traceback": error, "summary": None}
+
+
+def run_pack(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Run the jobs `specs` (each a `run_job` spec) as one pack; returns, per spec in order,
+    {job_id, ok, traceback, summary}. Never raises for a job's own failure."""
+    import torch
+
+    from tasks.demos import expert_demonstrations, noisy_transitions
+    from tasks.experts import load_expert
+    from tasks.packed_env import make_packed_task
+    from workers.pack_learner import PackedLearner
+
+    started = time.perf_counter()
+    results: list[dict[str, Any] | None] = [None] * len(specs)
+    parts: list[JobParts] = []
+    index: list[int] = []  # position in `specs` of parts[k]
+    for i, spec in enumerate(specs):
+        try:
+            parts.append(JobParts(spec))
+            index.append(i)
+        except Exception:  # noqa: BLE001 - a bad job fails alone
+            results[i] = _failure(str(spec.get("job_id", i)), traceback.format_exc())
+    if parts:
+        groups = {pack_group(p.spec) for p in parts}
+        if len(groups) > 1:
+            raise ValueError("jobs of one pack must share " + ", ".join(SHARED_FIELDS)
+                             + " and the learner shapes (workers.pack.pack_group)")
+        first = parts[0].spec
+        try:
+            outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
+                                     load_expert, expert_demonstrations, noisy_transitions,
+                                     PackedLearner)
+        except Exception:  # noqa: BLE001 - a shared part failed: every job fails
+            error = traceback.format_exc()
+            outcomes = [_failure(p.spec["job_id"], error) for p in parts]
+        for i, outcome in zip(index, outcomes, strict=True):
+            results[i] = outcome
+    return [r for r in results if r is not None]
+
+
+def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, make_packed_task,
+                  load_expert, expert_demonstrations, noisy_transitions, PackedLearner
+                  ) -> list[dict[str, Any]]:
+    from workers.allocation import StepSignals
+    from workers.assignment import HumanAssignment
+    from workers.metrics import MetricsRecorder
+    from workers.networks import connect
+
+    k = len(parts)
+    task, n, steps = first["task"], first["n_robots"], first["steps"]
+    if first["threads"]:
+        torch.set_num_threads(int(first["threads"]))
+    device = first["device"]
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    env = make_packed_task(task, n, [p.seeds["task"] for p in parts],
+                           backend=first["backend"], nthread=first["threads"])
+    expert = load_expert(task, device=device)
+    learner = PackedLearner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
+                            [p.learner_config for p in parts],
+                            [p.seeds["learner"] for p in parts],
+                            [p.uses_goal for p in parts], device=device)
+    learner.pretrain(*expert_demonstrations(task))
+    if learner.config.critic_pretrain_steps > 0:
+        learner.pretrain_critic(*noisy_transitions(task))
+    assignments = [HumanAssignment(p.spec["n_humans"], n, p.spec["t_T"], p.spec["t_B"])
+                   for p in parts]
+    recorders = [MetricsRecorder(steps, n_humans=p.spec["n_humans"], n_robots=n)
+                 for p in parts]
+    t_R = np.repeat([p.spec["t_R"] for p in parts], n).astype(np.int64)
+    setup_s = time.perf_counter() - started
+    errors: dict[int, str] = {}
+    alive = np.ones(k, dtype=bool)
+
+    def fail(j: int, error: str) -> None:
+        errors[j] = error
+        alive[j] = False
+        learner.active[j] = False
+
+    bar, advance = _progress(first["progress"], steps, f"pack of {k}")
+    timer = _Timer()
+    try:
+        _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, alive,
+              fail, timer, advance, StepSignals, connect)
+    finally:
+        if bar is not None:
+            bar.stop()
+    outcomes = []
+    for j, p in enumerate(parts):
+        job_id = p.spec["job_id"]
+        if not alive[j]:
+            outcomes.append(_failure(job_id, errors[j]))
+            continue
+        try:
+            summary = p.write_outputs(recorders[j].to_frame(), learner.config_dict(j), setup_s,
+                                      timer.totals)
+            outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
+                             "summary": summary})
+        except Exception:  # noqa: BLE001
+            outcomes.append(_failure(job_id, traceback.format_exc()))
+    return outcomes
+
+
+def _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, alive, fail,
+          timer, advance, StepSignals, connect) -> None:
+    """SPEC section 2's fleet step for all jobs, `steps` times (`run_fleet`, job-major flat
+    arrays of K x N robots; rows j*N .. (j+1)*N - 1 are job j's)."""
+    k = len(parts)
+    total = k * n
+    # On the CPU each job's labels come from its own expert call, so that they are the
+    # numbers it gets alone (BLAS picks its kernel by the row count); on CUDA one call.
+    label_per_job = learner.device.type == "cpu"
+    job_of_robot = np.repeat(np.arange(k), n)
+    obs = env.reset(None)
+    violating = np.zeros(total, dtype=bool)
+    reset_countdown = np.zeros(total, dtype=np.int64)
+    timer.lap("setup")
+    for t in range(steps):
+        # Worlds whose observations are not finite fail their job (run_job's learner
+        # would raise on them); the learner sees zeros there instead.
+        finite = np.isfinite(obs).reshape(k, -1).all(axis=1)
+        for j in np.flatnonzero(alive & ~finite):
+            fail(int(j), f"job {parts[j].spec['job_id']}: observations contain NaN or inf "
+                         f"at step {t}\n")
+        dead = ~alive[job_of_robot]
+        clean = np.where(dead[:, None], np.float32(0), obs) if dead.any() else obs
+
+        # 1. Robot policy and allocation signals of every job.
+        actions, uncertainty, actions_t = learner.act(clean)
+        risk, goal_risk = learner.signals(clean, actions_t)
+        timer.lap("policy")
+
+        # 2-4. Keep rule, assignment of released humans, blocked countdowns: per job.
+        in_hard_reset = reset_countdown > 0
+        held = np.zeros(total, dtype=bool)
+        efforts: dict[int, Any] = {}
+        for j in np.flatnonzero(alive):
+            rows = slice(j * n, (j + 1) * n)
+            p = parts[j]
+            try:
+                assignment = assignments[j]
+                assignment.begin_step(in_hard_reset[rows])
+                p_now = p.network.p(t)
+                signals = StepSignals(t=t, uncertainty=uncertainty[rows], risk=risk[rows],
+                                      goal_risk=goal_risk.get(j) if p.uses_goal else None,
+                                      violating=violating[rows], states=obs[rows],
+                                      actions=actions[rows], p_now=p_now)
+                p.policy.allocate(signals, assignment,
+                                  lambda i, p_now=p_now, rng=p.link_rng: bool(
+                                      connect(rng, p_now[i])))
+                held[rows] = assignment.robot_held()
+                efforts[j] = assignment.end_step()
+            except Exception:  # noqa: BLE001 - this job fails, the pack goes on
+                fail(int(j), traceback.format_exc())
+        dead = ~alive[job_of_robot]
+        timer.lap("allocation")
+
+        # 5. What each robot does this step (every job at once).
+        new_hard_reset = held & violating & ~in_hard_reset
+        reset_countdown[new_hard_reset] = t_R[new_hard_reset]
+        waiting = violating & ~held
+        idle = (reset_countdown > 0) | new_hard_reset | waiting
+        human = held & ~violating & ~in_hard_reset
+        if human.any():
+            counts = np.bincount(job_of_robot[human], minlength=k)
+            jobs = np.flatnonzero(counts)
+            if label_per_job:  # a matrix product's rows depend on its row count on the CPU
+                human_actions = np.concatenate([expert(obs[j * n:(j + 1) * n][human[j * n:(
+                    j + 1) * n]]) for j in jobs])
+            else:
+                human_actions = expert(obs[human])
+            actions[human] = human_actions
+            learner.add_human_data(jobs, counts[jobs], obs[human], human_actions)
+        actions[idle | dead] = 0.0
+        timer.lap("expert")
+
+        # 6. Physics of all worlds; a robot whose hard reset is over resets now.
+        result = env.step(actions)
+        timer.lap("physics")
+        acting = ~violating & ~idle & ~dead
+        new_violation = result.violation & ~violating
+        if acting.any():
+            counts = np.bincount(job_of_robot[acting], minlength=k)
+            jobs = np.flatnonzero(counts)
+            learner.add_transitions(jobs, counts[jobs], obs[acting], actions[acting],
+                                    new_violation[acting], result.obs[acting],
+                                    result.done[acting], result.success[acting])
+        violating = violating | result.violation
+        reset_countdown[reset_countdown > 0] -= 1
+        finished_hard_reset = new_hard_reset | in_hard_reset
+        finished_hard_reset &= reset_countdown == 0
+        auto_reset = result.done & ~violating
+        to_reset = finished_hard_reset | auto_reset
+        obs = result.obs
+        if to_reset.any():
+            obs = env.reset(to_reset)
+            violating[to_reset] = False
+        timer.lap("physics")
+
+        # 7. Learning: every job past the gate, in one batched step.
+        learner.update()
+        timer.lap("learning")
+
+        # 8. Each job's record.
+        per_job = lambda x: x.reshape(k, n).sum(axis=1)  # noqa: E731
+        successes, violations = per_job(result.success), per_job(new_violation)
+        hard_resets, idles = per_job(new_hard_reset), per_job(idle)
+        for j in np.flatnonzero(alive):
+            rows = slice(j * n, (j + 1) * n)
+            effort = efforts[j]
+            try:
+                recorders[j].record(
+                    t, successes=int(successes[j]), violations=int(violations[j]),
+                    hard_resets=int(hard_resets[j]), idle=int(idles[j]),
+                    human_effort=effort.effort, attempts=effort.attempts,
+                    failed_attempts=effort.failures,
+                    reward=float(result.reward[rows][~idle[rows]].sum()),
+                    switches=effort.switches)
+            except Exception:  # noqa: BLE001
+                fail(int(j), traceback.format_exc())
+        advance()
+        timer.lap("metrics")
+        if not alive.any():
+            return

@@ -1,0 +1,635 @@
+"""K jobs' learners in one: every member and critic of a pack trained by one batched step.
+
+`PackedLearner` is K `workers.learner.Learner`s of one task side by side. Each job keeps
+exactly what its own learner would have: its networks (drawn from its own init generator,
+in the same order), its sampling generator, its normaliser, its human dataset with its
+bootstrap lists, its critic replay. What is shared is the arithmetic:
+
+- the K x E actor members of all jobs run as one stacked `torch.baddbmm` per layer
+  (weights concatenated along the member axis), forward and backward; the same for the
+  K x 2C twin-Q networks of all jobs' critics (C = 1, or 2 for Fleet-ThriftyDAgger);
+- one fused Adam over all jobs' parameter tensors, one foreach Polyak update;
+- `act`, `risk`, `goal_risk` of all K x N robots in one forward each;
+- the human datasets live in one (K, rows, D) store with one (K x E, slots) index of the
+  bootstrap lists, the replays in (K, rows, width) rings: adding and sampling is a handful
+  of batched gathers and scatters whatever K is. Only the random draws stay per job (one
+  `torch.rand` / `torch.poisson` per job and call, from that job's generator), so each
+  job draws exactly the numbers its own learner would.
+
+The parameters of each job stay separate leaf tensors of exactly the single learner's
+shapes (they are concatenated for each forward; autograd splits the gradient back), so
+Adam updates each of them exactly as the single learner's Adam does, and a job that is
+not training yet (SPEC section 5's gate: more than `batch` fleet samples) is simply left
+out of the step: its parameters get no gradient and Adam skips them.
+
+Exactness: on the CPU a pack computes, job by job, the same numbers as the jobs' own
+`Learner`s (tests/test_pack.py checks K = 1 bit for bit and K > 1 on every output);
+elsewhere (CUDA) up to floating-point reassociation in the batched kernels.
+
+Jobs of a pack must share the learner's shapes and optimiser settings (`pack_key`); the
+discounts and the event fractions may differ per job.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from workers.critics import CriticHead, TwinQCritics, adam_kernel_options
+from workers.ensemble import BatchedMLP
+from workers.learner import Learner, LearnerConfig, resolve_precision
+
+# Learner settings a pack's jobs may differ in (everything else must be equal).
+PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
+                                   "success_fraction")
+
+
+def pack_key(config: LearnerConfig) -> str:
+    """The learner settings jobs must share to run in one pack, as a canonical string."""
+    import json
+
+    values = {k: v for k, v in config.model_dump().items() if k not in PER_JOB_FIELDS}
+    return json.dumps(values, sort_keys=True)
+
+
+def _stacked(mlps: Sequence[BatchedMLP], members: slice | None = None
+             ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """Weights and biases of `mlps` (optionally each one's `members` slice) concatenated
+    along the member axis, layer by layer."""
+    weights, biases = [], []
+    for layer in range(mlps[0].n_layers):
+        w = [m.weights[layer] if members is None else m.weights[layer][members] for m in mlps]
+        b = [m.biases[layer] if members is None else m.biases[layer][members] for m in mlps]
+        weights.append(w[0] if len(w) == 1 else torch.cat(w))
+        biases.append(b[0] if len(b) == 1 else torch.cat(b))
+    return weights, biases
+
+
+def _forward(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.Tensor,
+             dtype: torch.dtype) -> torch.Tensor:
+    """`BatchedMLP.forward`'s arithmetic on stacked weights: x (M, B, in) -> (M, B, out)."""
+    h = x.to(dtype)
+    last = len(weights) - 1
+    for layer, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        h = torch.baddbmm(b.to(dtype), h, w.to(dtype))
+        if layer < last:
+            h = torch.relu_(h)
+    return h.float()
+
+
+def _per_member(x: torch.Tensor, members: int) -> torch.Tensor:
+    """(J, B, D) one batch per job -> (J * members, B, D), each job's batch to each of its
+    members (contiguous: stacked weights need one input matrix per member)."""
+    j, b, d = x.shape
+    return x.unsqueeze(1).expand(j, members, b, d).reshape(j * members, b, d)
+
+
+def _mean_var(members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """`Learner._mean_var` over axis 1 of (J, E, B, A)."""
+    dev = members - members[:, :1]
+    mean_dev = dev.mean(dim=1)
+    return members[:, 0] + mean_dev, (dev - mean_dev.unsqueeze(1)).square().mean(dim=1)
+
+
+def _grown(t: torch.Tensor, rows: int, dim: int) -> torch.Tensor:
+    """t with at least `rows` entries along `dim` (doubling), the old entries copied."""
+    if t.shape[dim] >= rows:
+        return t
+    shape = list(t.shape)
+    shape[dim] = max(rows, 2 * t.shape[dim])
+    out = torch.empty(shape, dtype=t.dtype, device=t.device)
+    out.narrow(dim, 0, t.shape[dim]).copy_(t)
+    return out
+
+
+class PackedBootstrap:
+    """K jobs' `workers.ensemble.BootstrapDataset`s in one store.
+
+    obs (K, rows, D), act (K, rows, A); job j's rows 0 .. size[j]-1 are its samples. The
+    bootstrap lists of all K x E members are rows of one (K x E, slots) index, each with its
+    count; job j's list e holds what its own dataset's list e would, in the same order.
+    """
+
+    def __init__(self, jobs: int, members: int, obs_dim: int, act_dim: int, scheme: str,
+                 generators: Sequence[torch.Generator], device: torch.device,
+                 capacity: int) -> None:
+        self.jobs, self.members = int(jobs), int(members)
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.scheme, self.generators, self.device = scheme, list(generators), device
+        capacity = max(int(capacity), 1)
+        self.obs = torch.empty(jobs, capacity, obs_dim, device=device)
+        self.act = torch.empty(jobs, capacity, act_dim, device=device)
+        self.size = np.zeros(jobs, dtype=np.int64)  # host copy: no device round trip
+        self.member_index = torch.empty(jobs * members, capacity, dtype=torch.long,
+                                        device=device)
+        self.member_count = torch.zeros(jobs * members, dtype=torch.long, device=device)
+
+    def add(self, jobs: Sequence[int], obs: torch.Tensor, act: torch.Tensor,
+            counts: Sequence[int]) -> None:
+        """Append counts[i] pairs to job jobs[i]: obs (sum counts, D), act (sum counts, A)
+        job after job (jobs ascending, each with counts > 0)."""
+        if not len(jobs):
+            return
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        counts_np = np.asarray(counts, dtype=np.int64)
+        starts = self.size[jobs_np]
+        stops = starts + counts_np
+        capacity = int(stops.max())
+        if capacity > self.obs.shape[1]:
+            self.obs = _grown(self.obs, capacity, 1)
+            self.act = _grown(self.act, capacity, 1)
+        rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
+        job_of_row = np.repeat(jobs_np, counts_np)
+        flat = torch.from_numpy(job_of_row * self.obs.shape[1] + rows).to(self.device)
+        self.obs.view(-1, self.obs_dim)[flat] = obs
+        self.act.view(-1, self.act_dim)[flat] = act
+        self.size[jobs_np] = stops
+        if self.scheme == "none":
+            return
+        e = self.members
+        # Each job's multiplicities from its own generator, the call its dataset makes.
+        mult = []
+        for j, k in zip(jobs_np, counts_np, strict=True):
+            rates = torch.ones(e, int(k), device=self.device)
+            if self.scheme == "poisson":
+                mult.append(torch.poisson(rates, generator=self.generators[j]).long())
+            else:
+                mult.append(torch.bernoulli(rates * 0.5, generator=self.generators[j]).long())
+        mult_flat = torch.cat([m.reshape(-1) for m in mult])
+        # Entries in (job, member, sample) order: their row and their list (job * E + e).
+        entry_row = np.concatenate([np.tile(np.arange(a, b), e)
+                                    for a, b in zip(starts, stops, strict=True)])
+        entry_list = np.concatenate([np.repeat(j * e + np.arange(e), k)
+                                     for j, k in zip(jobs_np, counts_np, strict=True)])
+        entry_list_t = torch.from_numpy(entry_list).to(self.device)
+        new_rows = torch.repeat_interleave(torch.from_numpy(entry_row).to(self.device),
+                                           mult_flat)
+        new_list = torch.repeat_interleave(entry_list_t, mult_flat)
+        added = torch.zeros(self.jobs * e, dtype=torch.long, device=self.device)
+        added.index_add_(0, entry_list_t, mult_flat)
+        self.member_index = _grown(self.member_index,
+                                   int((self.member_count + added).max()), 1)
+        first = torch.cumsum(added, dim=0) - added
+        slot = (torch.arange(new_rows.shape[0], device=self.device) - first[new_list]
+                + self.member_count[new_list])
+        self.member_index[new_list, slot] = new_rows
+        self.member_count += added
+
+    def sample(self, jobs: Sequence[int], batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(obs (J, E, batch, D), act (J, E, batch, A)) for jobs (J of them): each member's
+        batch from its own list, drawn as `BootstrapDataset.sample` draws it."""
+        e = self.members
+        u = torch.stack([torch.rand(e, batch, generator=self.generators[j],
+                                    device=self.device, dtype=torch.float64) for j in jobs])
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        if np.any(self.size[jobs_np] == 0):
+            raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
+        size = torch.from_numpy(self.size[jobs_np]).to(self.device)[:, None, None]
+        if self.scheme == "none":
+            rows = torch.minimum((u * size).long(), size - 1)
+        else:
+            lists = (torch.from_numpy(jobs_np).to(self.device)[:, None] * e
+                     + torch.arange(e, device=self.device))  # (J, E)
+            count = self.member_count[lists].unsqueeze(2)
+            has_own = count > 0
+            limit = torch.where(has_own, count, size)
+            pos = torch.minimum((u * limit).long(), limit - 1)
+            slots = self.member_index.shape[1]
+            own = self.member_index.view(-1)[lists.unsqueeze(2) * slots
+                                             + torch.where(has_own, pos, 0)]
+            rows = torch.where(has_own, own, pos)
+        flat = torch.from_numpy(jobs_np).to(self.device)[:, None, None] * self.obs.shape[1] + rows
+        return self.obs.view(-1, self.obs_dim)[flat], self.act.view(-1, self.act_dim)[flat]
+
+
+class PackedRings:
+    """K jobs' `_Ring`s of packed rows in one (K, capacity, width) tensor; sizes and write
+    positions on the host."""
+
+    def __init__(self, jobs: int, capacity: int, width: int, device: torch.device) -> None:
+        self.capacity, self.width, self.device = int(capacity), int(width), device
+        self.data = torch.empty(jobs, self.capacity, width, device=device)
+        self.size = np.zeros(jobs, dtype=np.int64)
+        self.next = np.zeros(jobs, dtype=np.int64)
+
+    def add(self, jobs: np.ndarray, counts: np.ndarray, rows: torch.Tensor) -> None:
+        """Append counts[i] rows (of `rows`, job after job) to job jobs[i]'s ring."""
+        cap = self.capacity
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        keep_src, dest = [], []
+        for i, (j, k) in enumerate(zip(jobs, counts, strict=True)):
+            if k == 0:
+                continue
+            src = np.arange(offsets[i], offsets[i + 1])
+            if k > cap:  # only the newest `capacity` rows survive anyway
+                src, k = src[-cap:], cap
+            keep_src.append(src)
+            dest.append(j * cap + (self.next[j] + np.arange(k)) % cap)
+            self.next[j] = (self.next[j] + k) % cap
+            self.size[j] = min(self.size[j] + k, cap)
+        if not dest:
+            return
+        src_t = torch.from_numpy(np.concatenate(keep_src)).to(self.device)
+        dest_t = torch.from_numpy(np.concatenate(dest)).to(self.device)
+        self.data.view(-1, self.width)[dest_t] = rows[src_t]
+
+    def indices(self, u: torch.Tensor, jobs: np.ndarray, counts: np.ndarray) -> torch.Tensor:
+        """Flat row indices of draws u (sum counts,), counts[i] of them for job jobs[i], as
+        `_Ring.sample` maps a draw to a row."""
+        size = torch.from_numpy(np.repeat(self.size[jobs], counts)).to(self.device)
+        base = torch.from_numpy(np.repeat(jobs * self.capacity, counts)).to(self.device)
+        return base + torch.minimum((u * size).long(), size - 1)
+
+
+class PackedReplay:
+    """K jobs' `workers.critics.TransitionReplay`s: all transitions, and the violating and
+    the successful ones, each in `PackedRings`."""
+
+    def __init__(self, jobs: int, obs_dim: int, act_dim: int, capacity: int,
+                 event_capacity: int, device: torch.device) -> None:
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.width = 2 * obs_dim + act_dim + 3
+        self.device = device
+        self.all = PackedRings(jobs, capacity, self.width, device)
+        self.events = {"violation": PackedRings(jobs, event_capacity, self.width, device),
+                       "success": PackedRings(jobs, event_capacity, self.width, device)}
+
+    def add(self, jobs: np.ndarray, counts: np.ndarray, obs: torch.Tensor, act: torch.Tensor,
+            violation: np.ndarray, next_obs: torch.Tensor, done: np.ndarray,
+            success: np.ndarray) -> None:
+        """Rows (sum counts) job after job; the flags as host arrays (events are counted on
+        the host, so adding never waits for the device)."""
+        flags = torch.from_numpy(np.stack([violation, done, success], axis=1).astype(
+            np.float32)).to(self.device)
+        rows = torch.cat([obs, act, next_obs, flags[:, 0:1], flags[:, 1:2], flags[:, 2:3]],
+                         dim=1)
+        self.all.add(jobs, counts, rows)
+        owner = np.repeat(np.arange(len(jobs)), counts)
+        for name, flag in (("violation", violation), ("success", success)):
+            flagged = np.flatnonzero(np.asarray(flag) > 0.5)
+            if flagged.size:
+                per = np.bincount(owner[flagged], minlength=len(jobs))
+                self.events[name].add(jobs, per, rows[torch.from_numpy(flagged).to(self.device)])
+
+    def sample(self, jobs: Sequence[int], events: Sequence[str], fractions: Sequence[float],
+               batch: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
+        """One batch per (job, event) pair, (P, batch, width): for pair i, round(fraction *
+        batch) rows from job jobs[i]'s `events[i]` ring (when it holds any) then the rest
+        from all its transitions; drawn as `TransitionReplay.sample` draws them (all rows'
+        numbers first, then the event rows')."""
+        n_pairs = len(jobs)
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        n_event = np.array([round(f * batch) if self.events[ev].size[j] > 0 else 0
+                            for j, ev, f in zip(jobs_np, events, fractions, strict=True)],
+                           dtype=np.int64)
+        if np.any(self.all.size[jobs_np] == 0):
+            raise RuntimeError("PackedReplay.sample: a job has no transitions stored")
+        u_all, u_event = [], {"violation": [], "success": []}
+        event_pairs: dict[str, list[int]] = {"violation": [], "success": []}
+        for i, (j, ev) in enumerate(zip(jobs_np, events, strict=True)):
+            gen = generators[j]
+            u_all.append(torch.rand(batch - int(n_event[i]), generator=gen, device=self.device,
+                                    dtype=torch.float64))
+            if n_event[i]:
+                u_event[ev].append(torch.rand(int(n_event[i]), generator=gen,
+                                              device=self.device, dtype=torch.float64))
+                event_pairs[ev].append(i)
+        out = torch.empty(n_pairs * batch, self.width, device=self.device)
+        pair = np.arange(n_pairs)
+        # Destination of each pair's draws: its event rows first, then its other rows.
+        dest_all = np.concatenate([i * batch + np.arange(n_event[i], batch) for i in pair])
+        idx = self.all.indices(torch.cat(u_all), jobs_np, batch - n_event)
+        out[torch.from_numpy(dest_all).to(self.device)] = self.all.data.view(-1, self.width)[idx]
+        for ev, pairs in event_pairs.items():
+            if not pairs:
+                continue
+            p = np.asarray(pairs)
+            ring = self.events[ev]
+            idx = ring.indices(torch.cat(u_event[ev]), jobs_np[p], n_event[p])
+            dest = np.concatenate([i * batch + np.arange(n_event[i]) for i in p])
+            out[torch.from_numpy(dest).to(self.device)] = ring.data.view(-1, self.width)[idx]
+        return out.view(n_pairs, batch, self.width)
+
+
+class PackedLearner:
+    """The learners of K jobs of one task (obs_dim D, act_dim A, bounds (A,)).
+
+    configs[j], seeds[j], goal_critics[j]: what job j's own `Learner` would be given.
+    Per-job calls take and return arrays over all K x N robots, job-major: rows
+    j * N .. (j + 1) * N - 1 are job j's.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, act_low: np.ndarray, act_high: np.ndarray,
+                 configs: Sequence[LearnerConfig], seeds: Sequence[int],
+                 goal_critics: Sequence[bool], device: str | torch.device = "cpu") -> None:
+        k = len(configs)
+        if k < 1 or len(seeds) != k or len(goal_critics) != k:
+            raise ValueError("PackedLearner needs one config, seed and goal flag per job")
+        keys = {pack_key(c) for c in configs}
+        if len(keys) != 1:
+            raise ValueError("jobs of a pack must share the learner settings other than "
+                             f"{', '.join(PER_JOB_FIELDS)}")
+        self.jobs = k
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.configs = list(configs)
+        cfg = self.config = configs[0]
+        self.device = dev = torch.device(device)
+        low = np.asarray(act_low, dtype=np.float64).reshape(-1)
+        high = np.asarray(act_high, dtype=np.float64).reshape(-1)
+        half = (high - low) / 2
+        self.max_var = float(np.mean(half**2))
+        self._act_low = torch.as_tensor(low.astype(np.float32), device=dev)
+        self._act_high = torch.as_tensor(high.astype(np.float32), device=dev)
+        self._centre = torch.as_tensor((high + low) / 2, dtype=torch.float32, device=dev)
+        self._half = torch.as_tensor(half, dtype=torch.float32, device=dev)
+        self.dtype = resolve_precision(cfg.precision, dev)
+        self.precision = "bfloat16" if self.dtype == torch.bfloat16 else "float32"
+        self.goal = [bool(g) for g in goal_critics]
+
+        # Job by job, exactly what Learner.__init__ draws: generators, actor, critics.
+        self.generators: list[torch.Generator] = []
+        self.actors: list[BatchedMLP] = []
+        self.critics: list[TwinQCritics] = []
+        critic_in = self.obs_dim + self.act_dim
+        for config, seed, goal in zip(configs, seeds, self.goal, strict=True):
+            init_seed, sample_seed = np.random.SeedSequence(int(seed)).generate_state(2)
+            init_gen = torch.Generator().manual_seed(int(init_seed))
+            self.generators.append(torch.Generator(device=dev).manual_seed(int(sample_seed)))
+            self.actors.append(BatchedMLP(cfg.members, [self.obs_dim, cfg.hidden, cfg.hidden,
+                                                        self.act_dim], init_gen,
+                                          self.dtype).to(dev))
+            heads = [CriticHead("safety", config.gamma_risk, "max")]
+            if goal:
+                heads.append(CriticHead("goal", config.gamma_goal, "min"))
+            self.critics.append(TwinQCritics(heads, critic_in, cfg.critic_hidden,
+                                             cfg.critic_lr, cfg.polyak, init_gen, dev,
+                                             self.dtype, cfg.fused_adam))
+        options = adam_kernel_options(dev, cfg.fused_adam)
+        self.actor_optimizer = torch.optim.Adam(
+            [p for a in self.actors for p in a.parameters()], lr=cfg.lr, **options)
+        self.critic_optimizer = torch.optim.Adam(
+            [p for c in self.critics for p in c.online.parameters()], lr=cfg.critic_lr,
+            **options)
+        self.human = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
+                                     cfg.bootstrap, self.generators, dev, cfg.human_capacity)
+        self.replay = PackedReplay(k, self.obs_dim, self.act_dim, cfg.replay_capacity,
+                                   cfg.event_capacity, dev)
+        self._obs_mean = torch.zeros(k, 1, self.obs_dim, device=dev)
+        self._obs_inv_std = torch.ones(k, 1, self.obs_dim, device=dev)
+        self.normalizer_fitted = np.zeros(k, dtype=bool)
+        self.fleet_samples = np.zeros(k, dtype=np.int64)
+        self.updates_done = np.zeros(k, dtype=np.int64)
+        self.active = np.ones(k, dtype=bool)  # False: the job failed, leave it out
+
+    # ------------------------------------------------------------------ helpers
+    def _to_device(self, x: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(self.device)
+
+    def _norm_obs(self, obs: torch.Tensor, jobs: torch.Tensor | slice = slice(None)
+                  ) -> torch.Tensor:
+        """Job-wise `Learner._norm_obs` of obs (J, ..., D) (rows of `jobs`)."""
+        mean, inv_std = self._obs_mean[jobs], self._obs_inv_std[jobs]
+        shape = (mean.shape[0],) + (1,) * (obs.dim() - 2) + (self.obs_dim,)
+        clip = self.config.obs_clip
+        return ((obs - mean.view(shape)) * inv_std.view(shape)).clamp_(-clip, clip)
+
+    def _norm_act(self, act: torch.Tensor) -> torch.Tensor:
+        return (act - self._centre) / self._half
+
+    def fit_normalizer(self, obs: np.ndarray, jobs: Sequence[int]) -> None:
+        """`Learner.fit_normalizer` on obs (k, D) for each of `jobs` not fitted yet."""
+        if not self.config.normalize_obs:
+            return
+        o64 = self._to_device(obs).double()
+        if o64.shape[0] < 2:
+            raise ValueError(f"fit_normalizer needs >= 2 observations, got {o64.shape[0]}")
+        mean = o64.mean(dim=0).float()
+        inv_std = (1.0 / o64.std(dim=0, unbiased=False).clamp(min=self.config.std_floor)
+                   ).float()
+        for j in jobs:
+            if not self.normalizer_fitted[j]:
+                self._obs_mean[j, 0] = mean
+                self._obs_inv_std[j, 0] = inv_std
+                self.normalizer_fitted[j] = True
+
+    # ---------------------------------------------------------------- the policy
+    def _member_actions_n(self, jobs: Sequence[int], obs_n: torch.Tensor) -> torch.Tensor:
+        """(J, E, B, A) members' actions in [-1, 1] units of jobs at obs_n (J, B, D)."""
+        e = self.config.members
+        w, b = _stacked([self.actors[j] for j in jobs])
+        out = _forward(w, b, _per_member(obs_n, e), self.dtype)
+        return torch.tanh(out).view(len(jobs), e, obs_n.shape[1], self.act_dim)
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
+        """obs (K*N, D) -> (actions (K*N, A) float32, uncertainty (K*N,) float64, the
+        actions as a device tensor (K, N, A) for `signals`), each job as `Learner.act`."""
+        k = self.jobs
+        with torch.inference_mode():
+            o = self._norm_obs(self._to_device(obs).view(k, -1, self.obs_dim))
+            mean_n, var_n = _mean_var(self._member_actions_n(range(k), o))
+            actions = torch.clamp(self._centre + self._half * mean_n, self._act_low,
+                                  self._act_high)
+            uncertainty = (var_n * self._half.square()).mean(dim=2) / self.max_var
+            return (actions.reshape(-1, self.act_dim).cpu().numpy(),
+                    uncertainty.reshape(-1).double().cpu().numpy(), actions)
+
+    def signals(self, obs: np.ndarray, actions: torch.Tensor
+                ) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        """Risk (K*N,) of every job (max of its safety twins, `Learner.risk`) and, for the
+        jobs with a goal critic, goal risk (N,) (`Learner.goal_risk`), at obs (K*N, D) and
+        actions (K, N, A) from `act`."""
+        k = self.jobs
+        with torch.inference_mode():
+            o = self._norm_obs(self._to_device(obs).view(k, -1, self.obs_dim))
+            x = torch.cat([o, self._norm_act(actions)], dim=2)  # (K, N, in)
+            w, b = _stacked([c.online for c in self.critics], slice(0, 2))
+            q = torch.sigmoid(_forward(w, b, _per_member(x, 2), self.dtype).squeeze(-1))
+            risk = q.view(k, 2, -1).amax(dim=1).reshape(-1).double().cpu().numpy()
+            goals = [j for j in range(k) if self.goal[j]]
+            goal_risk: dict[int, np.ndarray] = {}
+            if goals:
+                w, b = _stacked([self.critics[j].online for j in goals], slice(2, 4))
+                xg = x[torch.as_tensor(goals, device=self.device)]
+                q = torch.sigmoid(_forward(w, b, _per_member(xg, 2), self.dtype).squeeze(-1))
+                g = (1.0 - q.view(len(goals), 2, -1).amin(dim=1)).double().cpu().numpy()
+                goal_risk = {j: g[i] for i, j in enumerate(goals)}
+            return risk, goal_risk
+
+    # ---------------------------------------------------------------------- data
+    def add_human_data(self, jobs: Sequence[int], counts: Sequence[int], obs: np.ndarray,
+                       act: np.ndarray) -> None:
+        """Append counts[i] expert labels to job jobs[i] (rows job after job)."""
+        self.human.add(jobs, self._to_device(obs), self._to_device(act), counts)
+        self.fleet_samples[np.asarray(jobs, dtype=np.int64)] += np.asarray(counts)
+
+    def add_transitions(self, jobs: np.ndarray, counts: np.ndarray, obs: np.ndarray,
+                        act: np.ndarray, violation: np.ndarray, next_obs: np.ndarray,
+                        done: np.ndarray, success: np.ndarray) -> None:
+        """Append counts[i] critic transitions to job jobs[i] (rows job after job; the
+        flags as in `Learner.add_transitions`)."""
+        self.replay.add(np.asarray(jobs, dtype=np.int64), np.asarray(counts, dtype=np.int64),
+                        self._to_device(obs), self._to_device(act),
+                        np.asarray(violation, dtype=np.float32), self._to_device(next_obs),
+                        np.asarray(done, dtype=np.float32),
+                        np.asarray(success, dtype=np.float32))
+
+    # ------------------------------------------------------------------ training
+    def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None) -> None:
+        """One BC step of every member of `jobs` (`Learner._actor_step`), in one batch."""
+        dataset = dataset or self.human
+        obs, act = dataset.sample(jobs, self.config.batch)  # (J, E, B, D), (J, E, B, A)
+        j, e, b, _ = obs.shape
+        index = torch.as_tensor(list(jobs), device=self.device)
+        o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
+        w, bias = _stacked([self.actors[i] for i in jobs])
+        pred = torch.tanh(_forward(w, bias, o, self.dtype))
+        target = self._norm_act(act.view(j * e, b, self.act_dim)).clamp_(-1.0, 1.0)
+        loss = (pred - target).square().mean(dim=(1, 2)).sum()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+
+    def critics_step(self, jobs: Sequence[int]) -> None:
+        """One step of every critic of `jobs` (`Learner.critics_step`), in one batch."""
+        cfg, batch = self.config, self.config.batch
+        pair_job, pair_goal = [], []
+        for j in jobs:
+            for goal in ([False, True] if self.goal[j] else [False]):
+                pair_job.append(j)
+                pair_goal.append(goal)
+        events = ["success" if g else "violation" for g in pair_goal]
+        fractions = [self.configs[j].success_fraction if g else
+                     self.configs[j].violating_fraction for j, g in zip(pair_job, pair_goal,
+                                                                        strict=True)]
+        rows = self.replay.sample(pair_job, events, fractions, batch, self.generators)
+        d, a = self.obs_dim, self.act_dim
+        pair_index = torch.as_tensor(pair_job, device=self.device)
+        obs_n = self._norm_obs(rows[:, :, :d], pair_index)
+        next_obs_n = self._norm_obs(rows[:, :, d + a:2 * d + a], pair_index)
+        # pi(s') of each job on all its batches at once (as the single learner does):
+        # jobs with one critic and jobs with two in separate stacked forwards.
+        next_act = torch.empty(len(pair_job), batch, a, device=self.device)
+        with torch.no_grad():
+            for heads in (1, 2):
+                group = [j for j in jobs if 1 + self.goal[j] == heads]
+                if not group:
+                    continue
+                where = [i for i, j in enumerate(pair_job) if j in set(group)]
+                x = next_obs_n[torch.as_tensor(where, device=self.device)].view(
+                    len(group), heads * batch, d)
+                mean_n = _mean_var(self._member_actions_n(group, x))[0]
+                next_act[torch.as_tensor(where, device=self.device)] = mean_n.view(
+                    len(group) * heads, batch, a)
+        x = torch.cat([obs_n, self._norm_act(rows[:, :, d:d + a])], dim=2)
+        next_x = torch.cat([next_obs_n, next_act], dim=2)
+        violation, done, success = rows[:, :, -3], rows[:, :, -2], rows[:, :, -1]
+        goal = torch.as_tensor(pair_goal, device=self.device)[:, None]
+        mask = 1.0 - done
+        if cfg.violation_terminal:
+            mask = mask * (1.0 - violation)
+        else:
+            mask = torch.where(goal, mask * (1.0 - violation), mask)
+        mask = torch.where(goal, mask * (1.0 - success), mask)
+        signal = torch.where(goal, success, violation)
+        self._critic_update([self.critics[j] for j in jobs], x, signal, next_x, mask)
+
+    def _critic_update(self, banks: list[TwinQCritics], x: torch.Tensor, signal: torch.Tensor,
+                       next_x: torch.Tensor, mask: torch.Tensor) -> None:
+        """`TwinQCritics.step` over the stacked banks (their heads in order)."""
+        pairs, b = signal.shape
+        gamma = torch.cat([c._gamma for c in banks])
+        use_max = torch.cat([c._use_max for c in banks])
+        with torch.no_grad():
+            w, bias = _stacked([c.target for c in banks])
+            next_q = torch.sigmoid(_forward(w, bias, _per_member(next_x, 2),
+                                            self.dtype).squeeze(-1))
+            q2 = next_q.view(pairs, 2, -1)
+            merged = torch.where(use_max, q2.amax(dim=1), q2.amin(dim=1))
+            y = signal + mask * gamma * merged
+        w, bias = _stacked([c.online for c in banks])
+        q = torch.sigmoid(_forward(w, bias, _per_member(x, 2), self.dtype).squeeze(-1)
+                          ).view(pairs, 2, b)
+        loss = (q - y[:, None, :]).square().mean(dim=2).sum()
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_([p for c in banks for p in c.target.parameters()],
+                                 [p for c in banks for p in c.online.parameters()],
+                                 self.config.polyak)
+
+    def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> None:
+        """`Learner.pretrain` of every job on the same expert pairs obs (k, D), act (k, A)."""
+        cfg, k = self.config, self.jobs
+        jobs = list(range(k))
+        if obs.shape[0] >= 2:
+            self.fit_normalizer(obs, jobs)
+        if cfg.pretrain_data_in_dataset:
+            dataset = self.human
+        else:
+            dataset = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
+                                      cfg.bootstrap, self.generators, self.device, obs.shape[0])
+        n = obs.shape[0]
+        dataset.add(jobs, self._to_device(np.tile(obs, (k, 1))),
+                    self._to_device(np.tile(act, (k, 1))), [n] * k)
+        for _ in range(cfg.pretrain_steps if steps is None else int(steps)):
+            self.policy_step(jobs, dataset)
+
+    def pretrain_critic(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
+                        next_obs: np.ndarray, done: np.ndarray,
+                        success: np.ndarray | None = None, steps: int | None = None) -> None:
+        """`Learner.pretrain_critic` of every job on the same transitions."""
+        k = self.jobs
+        jobs = list(range(k))
+        self.fit_normalizer(obs, jobs)
+        n = obs.shape[0]
+
+        def tile(x: np.ndarray) -> np.ndarray:  # the same rows for every job
+            x = np.asarray(x)
+            return np.tile(x, (k, 1)) if x.ndim == 2 else np.tile(x.reshape(-1), k)
+
+        if success is None:
+            success = np.zeros(n)
+        self.add_transitions(np.arange(k), np.full(k, n), tile(obs), tile(act),
+                             tile(violation), tile(next_obs), tile(done), tile(success))
+        for _ in range(self.config.critic_pretrain_steps if steps is None else int(steps)):
+            self.critics_step(jobs)
+
+    def update(self) -> np.ndarray:
+        """`Learner.update` of every active job: those past the gate train, in one batch.
+        Returns (K,) bool, which jobs trained."""
+        cfg = self.config
+        trains = self.active & (self.fleet_samples > cfg.batch)
+        jobs = [int(j) for j in np.flatnonzero(trains)]
+        if not jobs:
+            return trains
+        critic_jobs = [j for j in jobs if self.replay.all.size[j] >= cfg.batch]
+        for _ in range(cfg.iters_per_step):
+            self.policy_step(jobs)
+            if critic_jobs:
+                self.critics_step(critic_jobs)
+        self.updates_done[trains] += cfg.iters_per_step
+        return trains
+
+    # ------------------------------------------------------------ one job's learner
+    def config_dict(self, job: int) -> dict:
+        """What `Learner.config_dict` gives for job `job`."""
+        return {**self.configs[job].model_dump(), "precision_resolved": self.precision}
+
+
+def single_learner_like(packed: PackedLearner, job: int) -> Learner:
+    """A `Learner` with job `job`'s current networks (tests, diagnostics; the data and
+    optimiser state are not copied)."""
+    cfg = packed.configs[job]
+    learner = Learner(packed.obs_dim, packed.act_dim, packed._act_low.cpu().numpy(),
+                      packed._act_high.cpu().numpy(), cfg, device=packed.device,
+                      goal_critic=packed.goal[job])
+    learner.actor.load_state_dict(packed.actors[job].state_dict())
+    learner.critics.online.load_state_dict(packed.critics[job].online.state_dict())
+    learner.critics.target.load_state_dict(packed.critics[job].target.state_dict())
+    learner._obs_mean = packed._obs_mean[job, 0].clone()
+    learner._obs_inv_std = packed._obs_inv_std[job, 0].clone()
+    learner.normalizer_fitted = bool(packed.normalizer_fitted[job])
+    return learner
