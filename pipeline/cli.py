@@ -14,6 +14,7 @@ from pipeline.commands import (
     bench_fleet,
     bench_learner,
     bench_physics,
+    bench_sweep,
     expert,
     job,
     networks,
@@ -23,7 +24,7 @@ from pipeline.commands import (
 
 app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
                   no_args_is_help=True, pretty_exceptions_show_locals=False)
-bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics.",
+bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics, sweep.",
                         no_args_is_help=True)
 expert_app = typer.Typer(help="Train and evaluate the expert supervisors.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
@@ -31,7 +32,7 @@ app.add_typer(expert_app, name="expert")
 
 # One entry per module in pipeline/commands/.
 COMMAND_MODULES = (bench_allocation, expert, job, bench_fleet, networks, bench_learner,
-                   bench_physics, results, sweep)
+                   bench_physics, bench_sweep, results, sweep)
 
 for _module in COMMAND_MODULES:
     _module.register(app, bench_app, expert_app)

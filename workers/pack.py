@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -58,9 +58,12 @@ def _failure(job_id: str, error: str) -> dict[str, Any]:
     return {"job_id": job_id, "ok": False, "traceback": error, "summary": None}
 
 
-def run_pack(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def run_pack(specs: Sequence[dict[str, Any]],
+             on_step: Callable[[int, dict[str, float]], None] | None = None
+             ) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a `run_job` spec) as one pack; returns, per spec in order,
-    {job_id, ok, traceback, summary}. Never raises for a job's own failure."""
+    {job_id, ok, traceback, summary}. Never raises for a job's own failure. `on_step(t,
+    seconds per part so far)` is called after every step (benchmarks)."""
     import torch
 
     from tasks.demos import expert_demonstrations, noisy_transitions
@@ -87,7 +90,7 @@ def run_pack(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         try:
             outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
                                      load_expert, expert_demonstrations, noisy_transitions,
-                                     PackedLearner)
+                                     PackedLearner, on_step)
         except Exception:  # noqa: BLE001 - a shared part failed: every job fails
             error = traceback.format_exc()
             outcomes = [_failure(p.spec["job_id"], error) for p in parts]
@@ -97,8 +100,8 @@ def run_pack(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, make_packed_task,
-                  load_expert, expert_demonstrations, noisy_transitions, PackedLearner
-                  ) -> list[dict[str, Any]]:
+                  load_expert, expert_demonstrations, noisy_transitions, PackedLearner,
+                  on_step) -> list[dict[str, Any]]:
     from workers.allocation import StepSignals
     from workers.assignment import HumanAssignment
     from workers.metrics import MetricsRecorder
@@ -114,13 +117,16 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     env = make_packed_task(task, n, [p.seeds["task"] for p in parts],
                            backend=first["backend"], nthread=first["threads"])
     expert = load_expert(task, device=device)
+    critic_pretrain = parts[0].learner_config.critic_pretrain_steps > 0
+    noisy = noisy_transitions(task) if critic_pretrain else None
     learner = PackedLearner(env.obs_dim, env.act_dim, env.action_low, env.action_high,
                             [p.learner_config for p in parts],
                             [p.seeds["learner"] for p in parts],
-                            [p.uses_goal for p in parts], device=device)
+                            [p.uses_goal for p in parts], device=device,
+                            max_transitions=n * steps + (len(noisy[0]) if noisy else 0))
     learner.pretrain(*expert_demonstrations(task))
-    if learner.config.critic_pretrain_steps > 0:
-        learner.pretrain_critic(*noisy_transitions(task))
+    if noisy is not None:
+        learner.pretrain_critic(*noisy)
     assignments = [HumanAssignment(p.spec["n_humans"], n, p.spec["t_T"], p.spec["t_B"])
                    for p in parts]
     recorders = [MetricsRecorder(steps, n_humans=p.spec["n_humans"], n_robots=n)
@@ -135,8 +141,14 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
         alive[j] = False
         learner.active[j] = False
 
-    bar, advance = _progress(first["progress"], steps, f"pack of {k}")
+    bar, bar_advance = _progress(first["progress"], steps, f"pack of {k}")
     timer = _Timer()
+
+    def advance(t: int) -> None:
+        bar_advance()
+        if on_step is not None:
+            on_step(t, timer.totals)
+
     try:
         _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, alive,
               fail, timer, advance, StepSignals, connect)
@@ -276,7 +288,7 @@ def _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, al
                     switches=effort.switches)
             except Exception:  # noqa: BLE001
                 fail(int(j), traceback.format_exc())
-        advance()
         timer.lap("metrics")
+        advance(t)
         if not alive.any():
             return

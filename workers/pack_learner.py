@@ -318,12 +318,15 @@ class PackedLearner:
 
     configs[j], seeds[j], goal_critics[j]: what job j's own `Learner` would be given.
     Per-job calls take and return arrays over all K x N robots, job-major: rows
-    j * N .. (j + 1) * N - 1 are job j's.
+    j * N .. (j + 1) * N - 1 are job j's. `max_transitions`: the most critic transitions a
+    job will add (N x T plus the pretraining ones); the rings are cut to it when it is below
+    their capacity, which changes nothing (a ring that never wraps holds the same rows).
     """
 
     def __init__(self, obs_dim: int, act_dim: int, act_low: np.ndarray, act_high: np.ndarray,
                  configs: Sequence[LearnerConfig], seeds: Sequence[int],
-                 goal_critics: Sequence[bool], device: str | torch.device = "cpu") -> None:
+                 goal_critics: Sequence[bool], device: str | torch.device = "cpu",
+                 max_transitions: int | None = None) -> None:
         k = len(configs)
         if k < 1 or len(seeds) != k or len(goal_critics) != k:
             raise ValueError("PackedLearner needs one config, seed and goal flag per job")
@@ -374,8 +377,10 @@ class PackedLearner:
             **options)
         self.human = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
                                      cfg.bootstrap, self.generators, dev, cfg.human_capacity)
-        self.replay = PackedReplay(k, self.obs_dim, self.act_dim, cfg.replay_capacity,
-                                   cfg.event_capacity, dev)
+        rows = cfg.replay_capacity, cfg.event_capacity
+        if max_transitions is not None:
+            rows = tuple(min(r, max(int(max_transitions), 1)) for r in rows)
+        self.replay = PackedReplay(k, self.obs_dim, self.act_dim, rows[0], rows[1], dev)
         self._obs_mean = torch.zeros(k, 1, self.obs_dim, device=dev)
         self._obs_inv_std = torch.ones(k, 1, self.obs_dim, device=dev)
         self.normalizer_fitted = np.zeros(k, dtype=bool)

@@ -1,0 +1,256 @@
+"""`fleetpipe bench sweep`: robot-steps per second of packed jobs against independent jobs.
+
+For each pack size K: one pack (`workers.pack.run_pack`) of the first K jobs of the sweep
+config's `task` jobs (their own networks, policies, seeds and settings; steps cut to
+`--steps`, in a temporary folder), timed by the pack's own per-part timer. Reported:
+robot-steps/s over all steps (learning included) and over the steps after SPEC's learner
+gate has opened in every job (`steady`: what most of a 10,000-step job runs at), the
+setup time (models, expert, demonstrations, batched pretraining), the share of time per
+part, and the GPU memory the pack held. In the same run, the baseline: `--processes` P
+independent `run_job` processes at once (each one thread, physics and learner on the CPU,
+as `fleetpipe sweep --cpus-per-job 1` runs them), robot-steps/s over the window in which
+all of their fleet loops ran.
+
+Projection: the config's jobs of tasks that exist, in packs of the best K (fewer where the
+task has fewer jobs), run one pack after another: setup + T x the steady per-step time of
+that pack size (interpolated between measured sizes), summed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def config_specs(config: str, task: str, steps: int, out: Path, backend: str, device: str,
+                 threads: int) -> list[dict[str, Any]]:
+    """The config's job specs of `task`, steps cut to `steps`, outputs under `out`."""
+    from pipeline.config import expand, load_config
+    from pipeline.paths import data_dir
+
+    jobs = [j for j in expand(load_config(config)) if j.task == task]
+    if not jobs:
+        raise ValueError(f"config {config!r} has no job of task {task!r}")
+    specs = []
+    for job in jobs:
+        spec = job.spec(out / job.job_id, str(data_dir()), threads)
+        spec.update(steps=steps, backend=backend, device=device, progress=False)
+        specs.append(spec)
+    return specs
+
+
+def _gate_step(specs: list[dict]) -> int:
+    """A step by which every job's learner trains (SPEC section 5's gate), conservatively:
+    3 x batch / humans (a human labels at most one robot a step), at least 1."""
+    from workers.learner import LearnerConfig
+
+    worst = 1
+    for spec in specs:
+        overrides = (spec.get("overrides") or {}).get("learner", {})
+        batch = LearnerConfig.for_task(spec["task"], **overrides).batch
+        worst = max(worst, math.ceil(3 * batch / max(spec.get("n_humans", 5), 1)))
+    return worst
+
+
+def measure_pack(specs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Run one pack and time it (robot-steps/s overall and after the gate, parts)."""
+    import torch
+
+    from workers.pack import run_pack
+
+    steps, n = specs[0]["steps"], specs[0]["n_robots"]
+    gate = min(_gate_step(specs), steps // 2)
+    marks: dict[str, Any] = {}
+
+    def on_step(t: int, totals: dict[str, float]) -> None:
+        if t == gate - 1:
+            marks["at_gate"] = dict(totals)
+
+    cuda = torch.cuda.is_available() and str(specs[0].get("device", "cpu")).startswith("cuda")
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
+    started = time.perf_counter()
+    results = run_pack(specs, on_step=on_step)
+    wall = time.perf_counter() - started
+    failed = [r for r in results if not r["ok"]]
+    if failed:
+        raise RuntimeError(f"{len(failed)} job(s) of the pack failed; first:\n"
+                           f"{failed[0]['traceback']}")
+    timing = results[0]["summary"]["timing_s"]
+    setup = results[0]["summary"]["setup_s"] + timing.get("setup", 0.0)
+    loop = {k: v for k, v in timing.items() if k != "setup"}
+    loop_s = sum(loop.values())
+    at_gate = {k: v for k, v in marks.get("at_gate", {}).items() if k != "setup"}
+    steady = {k: loop[k] - at_gate.get(k, 0.0) for k in loop}
+    steady_s = sum(steady.values())
+    k = len(specs)
+    return {
+        "jobs": k, "robots": n, "steps": steps, "gate_step": gate,
+        "robot_steps_per_s": k * n * steps / loop_s,
+        "steady_robot_steps_per_s": k * n * (steps - gate) / steady_s,
+        "steady_ms_per_step": 1e3 * steady_s / (steps - gate),
+        "setup_s": setup, "wall_s": wall,
+        "share": {part: v / steady_s for part, v in steady.items()},
+        "gpu_peak_gib": torch.cuda.max_memory_allocated() / 2**30 if cuda else None,
+    }
+
+
+def _baseline_job(spec: dict[str, Any]) -> tuple[float, float, float]:
+    from workers.fleet import run_job
+
+    start = time.time()
+    summary = run_job(spec)
+    setup = summary["setup_s"] + summary["timing_s"].get("setup", 0.0)
+    return start + setup, start + summary["wall_time_s"], summary["wall_time_s"]
+
+
+def measure_processes(specs: list[dict[str, Any]]) -> dict[str, Any]:
+    """P independent single-job processes at once; robot-steps/s over the window from the
+    first loop start to the last loop end."""
+    context = multiprocessing.get_context("spawn")
+    started = time.perf_counter()
+    with context.Pool(len(specs)) as pool:
+        windows = pool.map(_baseline_job, specs)
+    wall = time.perf_counter() - started
+    first, last = min(w[0] for w in windows), max(w[1] for w in windows)
+    n, steps = specs[0]["n_robots"], specs[0]["steps"]
+    return {"processes": len(specs), "robot_steps_per_s": len(specs) * n * steps / (last - first),
+            "wall_s": wall, "job_wall_s_median": sorted(w[2] for w in windows)[len(windows) // 2]}
+
+
+def raw_physics(task: str, worlds: int, steps: int, backend: str, threads: int) -> float:
+    from pipeline.bench.fleet import raw_physics_rate
+
+    return raw_physics_rate(task, worlds, steps, backend=backend, threads=threads)
+
+
+def project(config: str, results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Wall time of the config's jobs of built tasks in packs of the best measured K."""
+    from pipeline.config import expand, load_config
+    from tasks.base import task_info
+
+    jobs = expand(load_config(config))
+    built = [j for j in jobs if task_info(j.task).module is not None]
+    sizes = sorted(results, key=lambda r: r["jobs"])
+    best = max(sizes, key=lambda r: r["steady_robot_steps_per_s"])
+
+    def per_step_ms(k: int) -> float:  # interpolate between measured sizes
+        below = [r for r in sizes if r["jobs"] <= k] or sizes[:1]
+        above = [r for r in sizes if r["jobs"] >= k] or sizes[-1:]
+        lo, hi = below[-1], above[0]
+        if hi["jobs"] == lo["jobs"]:
+            return lo["steady_ms_per_step"] * k / lo["jobs"]
+        w = (k - lo["jobs"]) / (hi["jobs"] - lo["jobs"])
+        return lo["steady_ms_per_step"] * (1 - w) + hi["steady_ms_per_step"] * w
+
+    def setup_s(k: int) -> float:
+        return min(sizes, key=lambda r: abs(r["jobs"] - k))["setup_s"]
+
+    by_task: dict[str, int] = {}
+    for j in built:
+        by_task[j.task] = by_task.get(j.task, 0) + 1
+    total = 0.0
+    packs = []
+    for task, count in by_task.items():
+        n_packs = math.ceil(count / best["jobs"])
+        size = math.ceil(count / n_packs)  # equal packs: the last one is not a straggler
+        steps = max(j.settings["steps"] for j in built if j.task == task)
+        seconds = n_packs * (setup_s(size) + steps * per_step_ms(size) / 1e3)
+        total += seconds
+        packs.append({"task": task, "jobs": count, "packs": n_packs, "pack_size": size,
+                      "steps": steps, "seconds": seconds})
+    return {"jobs_total": len(jobs), "jobs_built": len(built), "best_pack": best["jobs"],
+            "packs": packs, "wall_s": total,
+            "missing_tasks": sorted({j.task for j in jobs} - set(by_task))}
+
+
+def run(config: str, task: str, packs: list[int], steps: int, backend: str, device: str,
+        threads: int | None, processes: int, process_steps: int | None, physics_worlds: list[int],
+        json_out: bool, out_json: Path | None = None) -> dict[str, Any]:
+    import platform
+
+    import torch
+
+    threads = threads or len(os.sched_getaffinity(0))
+    card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    result: dict[str, Any] = {
+        "config": config, "task": task, "backend": backend, "device": device, "steps": steps,
+        "threads": threads, "cpus": len(os.sched_getaffinity(0)), "card": card,
+        "host": platform.node(), "torch": torch.__version__, "packs": [], "physics": [],
+    }
+
+    def save() -> None:
+        if out_json is not None:
+            out_json.write_text(json.dumps(result, indent=1))
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if processes:
+            specs = config_specs(config, task, process_steps or steps, Path(tmp) / "alone",
+                                 "cpu", "cpu", 1)
+            specs = (specs * math.ceil(processes / len(specs)))[:processes]
+            specs = [{**s, "out_dir": f"{s['out_dir']}-{i}"} for i, s in enumerate(specs)]
+            result["baseline"] = measure_processes(specs)
+            save()
+            print(json.dumps({"baseline": result["baseline"]}), flush=True)
+        all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend, device,
+                                 threads)
+        for k in packs:
+            specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
+            specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}"}
+                     for i, s in enumerate(specs)]
+            entry = measure_pack(specs)
+            result["packs"].append(entry)
+            save()
+            print(json.dumps({"pack": entry}), flush=True)
+    for worlds in physics_worlds:
+        rate = raw_physics(task, worlds, 200, backend, threads)
+        result["physics"].append({"worlds": worlds, "robot_steps_per_s": rate})
+        save()
+    if result["packs"]:
+        result["projection"] = project(config, result["packs"])
+    save()
+    if json_out:
+        print(json.dumps(result))
+        return result
+    _print(result)
+    return result
+
+
+def _print(result: dict[str, Any]) -> None:
+    from pipeline.bench import print_table
+
+    base = result.get("baseline")
+    rows = []
+    for r in result["packs"]:
+        ratio = (f"{r['steady_robot_steps_per_s'] / base['robot_steps_per_s']:.2f}x"
+                 if base else "-")
+        top = sorted(r["share"].items(), key=lambda kv: -kv[1])[:4]
+        rows.append((str(r["jobs"]), f"{r['robot_steps_per_s']:,.0f}",
+                     f"{r['steady_robot_steps_per_s']:,.0f}", f"{r['steady_ms_per_step']:.1f}",
+                     f"{r['setup_s']:.1f}", ratio,
+                     ", ".join(f"{p} {100 * s:.0f}%" for p, s in top),
+                     "-" if r["gpu_peak_gib"] is None else f"{r['gpu_peak_gib']:.1f}"))
+    notes = []
+    if base:
+        notes.append(f"baseline: {base['processes']} independent jobs (CPU, one thread each): "
+                     f"{base['robot_steps_per_s']:,.0f} robot-steps/s")
+    for p in result["physics"]:
+        notes.append(f"raw physics ({result['backend']}) at {p['worlds']} worlds: "
+                     f"{p['robot_steps_per_s']:,.0f} robot-steps/s")
+    proj = result.get("projection")
+    if proj:
+        notes.append(f"projected {result['config']}: {proj['wall_s'] / 60:.1f} min for the "
+                     f"{proj['jobs_built']} of {proj['jobs_total']} jobs whose tasks exist "
+                     f"(packs of <= {proj['best_pack']}; missing: "
+                     f"{', '.join(proj['missing_tasks']) or 'none'})")
+    print_table(f"packed jobs, {result['task']}, {result['backend']} physics, "
+                f"{result['device']} learner, {result['card'] or 'no GPU'}, "
+                f"{result['cpus']} CPUs, {result['steps']} steps",
+                ("K", "robot-steps/s", "steady", "ms/step", "setup s", "vs baseline",
+                 "time per part (steady)", "GPU GiB"), rows, notes=notes, min_width=150)

@@ -1,0 +1,56 @@
+"""`fleetpipe bench sweep`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def _ints(text: str, option: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise typer.BadParameter(f"{text!r} is not a comma-separated list of integers",
+                                 param_hint=option) from None
+    if any(v < 1 for v in values):
+        raise typer.BadParameter("values must be >= 1", param_hint=option)
+    return values
+
+
+def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
+    @bench_app.command("sweep")
+    def bench_sweep(
+        config: str = typer.Option("paper", "--config", help="Sweep config whose jobs are "
+                                   "packed and projected."),
+        task: str = typer.Option("ball_balance", "--task", help="The config's jobs of this "
+                                 "task are packed."),
+        packs: str = typer.Option("1,8,32,64,128", "--packs", help="Pack sizes K to time."),
+        steps: int = typer.Option(400, "--steps", min=2, help="Fleet steps per pack."),
+        backend: str = typer.Option("cpu", "--backend", help="Physics of the packs: cpu "
+                                    "(MuJoCo C on --threads) | gpu (MuJoCo Warp)."),
+        device: str = typer.Option("cpu", "--device", help="Learner device of the packs: "
+                                   "cpu | cuda."),
+        threads: int | None = typer.Option(None, "--threads", min=1, help="Threads of a "
+                                           "pack [default: all CPUs]."),
+        processes: int = typer.Option(0, "--processes", min=0, help="Baseline: this many "
+                                      "independent single-job processes at once (0: none)."),
+        process_steps: int | None = typer.Option(None, "--process-steps", min=2,
+                                                 help="Steps of each baseline job "
+                                                 "[default: --steps]."),
+        physics: str = typer.Option("", "--physics", help="Also time raw physics at these "
+                                    "world counts (comma-separated)."),
+        json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
+        out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
+                                             "to this JSON file (rewritten as they come)."),
+    ) -> None:
+        """Robot-steps/s of K jobs packed in one process (K = 1, 8, 32, ...) against
+        independent job processes, time per part, and the config's projected wall time."""
+        from pipeline.bench.sweep import run
+
+        if backend not in ("cpu", "gpu"):
+            raise typer.BadParameter(f"{backend!r} is not cpu or gpu", param_hint="--backend")
+        run(config=config, task=task, packs=_ints(packs, "--packs"), steps=steps,
+            backend=backend, device=device, threads=threads, processes=processes,
+            process_steps=process_steps, physics_worlds=_ints(physics, "--physics"),
+            json_out=json_out, out_json=out_json)
