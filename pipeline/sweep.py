@@ -302,7 +302,7 @@ def _manifest_entry(job: Job, spec: dict, state: str) -> dict[str, Any]:
     return {"task": job.task, "network": job.network, "policy": job.policy, "seed": job.seed,
             "stages": dict(job.stages), "state": state, "attempts": 0, "error": None,
             "started_at": None, "finished_at": None, "job_s": None, "overhead_s": None,
-            "node": None, "spec": spec}
+            "node": None, "pack": None, "spec": spec}
 
 
 def _last_line(text: str) -> str:
@@ -316,10 +316,18 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               gpus_per_job: float = 0.0, force: bool = False,
               tracking_uri: str | None = None, tracking: bool = True, aggregate: bool = True,
               max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str = DEFAULT_JOB_FN,
-              console: Any = None, live: bool | None = None) -> SweepReport:
+              console: Any = None, live: bool | None = None, pack: int | str = "auto",
+              cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
+              pack_fn: str | None = None) -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
     unless `force`. Raises ConfigError before anything runs if the config is invalid, and
-    SweepBusyError if another driver holds the folder."""
+    SweepBusyError if another driver holds the folder.
+
+    `pack`: "auto" (CUDA jobs in packs as large as the GPU's memory allows, the rest as
+    single jobs), "off" / 0 / 1 (single jobs), or K (packs of at most K jobs, on any device;
+    pipeline/packing.py). A pack holds `gpus_per_pack` GPUs (default: 1 if its jobs learn on
+    CUDA) and `cpus_per_pack` CPUs (default: the cluster's CPUs per GPU), and its jobs run
+    on that many threads."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
@@ -374,9 +382,11 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
                          "jobs": len(plan.selected)})
-            _drive(plan, to_run, specs, manifest, report, hooks, console, live,
-                   max_parallel or default_parallelism(cpus_per_job, gpus_per_job),
-                   cpus_per_job, gpus_per_job, max_retries, job_fn)
+            units = _plan_packs(to_run, specs, pack, cpus_per_pack, gpus_per_pack, header,
+                                entries, console)
+            _drive(plan, units, specs, manifest, report, hooks, console, live,
+                   max_parallel or _default_parallel(units, cpus_per_job, gpus_per_job),
+                   cpus_per_job, gpus_per_job, max_retries, job_fn, pack_fn)
         finally:
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
@@ -391,6 +401,79 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
         report.aggregate = hooks.aggregate()
     return report
+
+
+@dataclass
+class Unit:
+    """What one Ray task runs: one job, or a pack of jobs (`pack_id` set) with its Ray
+    resources."""
+
+    jobs: list[Job]
+    pack_id: str | None = None
+    cpus: float = 0.0
+    gpus: float = 0.0
+
+
+def _plan_packs(to_run: list[Job], specs: dict[str, dict], pack: int | str,
+                cpus_per_pack: float | None, gpus_per_pack: float | None,
+                header: dict[str, Any], entries: dict[str, dict], console: Any) -> list[Unit]:
+    """Cut the jobs to run into packs (pipeline/packing.py) or leave them single; records
+    each pack in the manifest (`header["packs"]`, each job's `pack`)."""
+    from pipeline.packing import auto_pack_size, gpu_free_bytes, split_packs, uses_cuda
+    from workers.pack import pack_group
+
+    singles = [Unit([job]) for job in to_run]
+    if pack in (None, "off", 0, 1, "0", "1"):
+        return singles
+    resources = ray.cluster_resources()
+    cluster_gpus, cluster_cpus = resources.get("GPU", 0.0), resources.get("CPU", 1.0)
+    if pack == "auto":
+        packable = [j for j in to_run if uses_cuda(specs[j.job_id], cluster_gpus)]
+        free = gpu_free_bytes() if packable and cluster_gpus >= 1 else None
+        if free is None:
+            return singles  # no GPU: independent jobs use the cores as well as a pack
+        size = auto_pack_size([specs[j.job_id] for j in packable], free)
+    else:
+        packable, size = list(to_run), int(pack)
+    if not packable or size < 2:
+        return singles
+    cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus // max(cluster_gpus, 1.0))))
+    by_id = {j.job_id: j for j in packable}
+    groups = {}
+    for job in packable:
+        specs[job.job_id]["threads"] = max(1, int(cpus))
+        groups[job.job_id] = pack_group(specs[job.job_id])
+    units = [Unit([job]) for job in to_run if job.job_id not in by_id]
+    packs = header.setdefault("packs", {})
+    first = len(packs)
+    for i, ids in enumerate(split_packs(list(by_id), groups, size)):
+        pack_id = f"pack-{first + i:03d}"
+        jobs = [by_id[job_id] for job_id in ids]
+        gpus = gpus_per_pack if gpus_per_pack is not None else (
+            1.0 if uses_cuda(specs[ids[0]], cluster_gpus) else 0.0)
+        units.append(Unit(jobs, pack_id, cpus, gpus))
+        packs[pack_id] = {"jobs": ids, "state": "pending", "node": None, "gpus": None,
+                          "started_at": None, "finished_at": None, "pack_s": None}
+        for job_id in ids:
+            entries[job_id]["pack"] = pack_id
+    console.print(f"{len(packable)} jobs in {len(units) - (len(to_run) - len(packable))} "
+                  f"packs of <= {size} ({cpus:g} CPUs, "
+                  f"{units[-1].gpus:g} GPUs each)", highlight=False)
+    return units
+
+
+def _default_parallel(units: list[Unit], cpus_per_job: float, gpus_per_job: float) -> int:
+    """Units in flight at once: what the cluster's CPUs (and GPUs) hold."""
+    resources = ray.cluster_resources()
+    slots = 0
+    for unit in units:
+        cpus = unit.cpus if unit.pack_id else cpus_per_job
+        gpus = unit.gpus if unit.pack_id else gpus_per_job
+        fit = int(resources.get("CPU", 1) // cpus) if cpus > 0 else 10**6
+        if gpus > 0:
+            fit = min(fit, int(resources.get("GPU", 0) // gpus))
+        slots = max(slots, fit)
+    return max(1, slots)
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -408,28 +491,27 @@ def _timing(report: SweepReport) -> dict[str, Any]:
             "overhead_fraction": report.overhead_fraction, "sweep_wall_s": report.wall_s}
 
 
-def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest: Manifest,
+def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest: Manifest,
            report: SweepReport, hooks: Hooks, console: Any, live: bool | None,
            max_parallel: int, cpus_per_job: float, gpus_per_job: float, max_retries: int,
-           job_fn: str) -> None:
-    """Submit, wait, record: the scheduling loop."""
+           job_fn: str, pack_fn: str | None) -> None:
+    """Submit, wait, record: the scheduling loop (a unit is one job or one pack)."""
+    from pipeline.packing import DEFAULT_PACK_FN, execute_pack
+
+    pack_fn = pack_fn or DEFAULT_PACK_FN
     folder = plan.folder
-    queue = deque(to_run)
-    in_flight: dict[ray.ObjectRef, tuple[Job, float]] = {}
+    queue = deque(units)
+    in_flight: dict[ray.ObjectRef, tuple[Unit, float]] = {}
     task = _execute_remote.options(num_cpus=cpus_per_job, num_gpus=gpus_per_job,
                                    max_retries=max_retries, retry_exceptions=False)
-    progress = _Progress(console, len(to_run), plan.loaded.name + (
+    pack_task = ray.remote(execute_pack).options(max_retries=max_retries,
+                                                 retry_exceptions=False)
+    packs = manifest.header.get("packs", {})
+    progress = _Progress(console, sum(len(u.jobs) for u in units), plan.loaded.name + (
         f" [{plan.stage}]" if plan.stage else ""), live)
 
-    def finish(ref: ray.ObjectRef) -> None:
-        job, submitted = in_flight.pop(ref)
-        latency = time.perf_counter() - submitted
+    def record(job: Job, result: dict[str, Any], latency: float) -> None:
         job_dir = folder.job_dir(job.job_id)
-        try:
-            result = ray.get(ref)
-        except ray.exceptions.RayError as e:  # the worker or its node died past the retries
-            result = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
-                      "node": None, "attempt": None}
         error = result["traceback"]
         if result["ok"]:
             reason = check_job_outputs(job_dir, job.job_id, job.settings["steps"])
@@ -452,20 +534,52 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
                         node=result["node"], attempts=len(read_starts(job_dir)))
         message = (f"[green]done[/] {job.job_id} ({latency:.1f} s)" if error is None
                    else f"[red]failed[/] {job.job_id}: {_last_line(error)}")
-        progress.update(len(report.done), len(report.failed), len(in_flight), message)
+        progress.update(len(report.done), len(report.failed), running(), message)
         hooks.job_finished(job.job_id, specs[job.job_id], summary, None if summary else error)
+
+    def running() -> int:
+        return sum(len(unit.jobs) for unit, _ in in_flight.values())
+
+    def finish(ref: ray.ObjectRef) -> None:
+        unit, submitted = in_flight.pop(ref)
+        latency = time.perf_counter() - submitted
+        try:
+            results = ray.get(ref)
+        except ray.exceptions.RayError as e:  # the worker or its node died past the retries
+            lost = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
+                    "node": None, "attempt": None, "gpus": None}
+            results = [lost] * len(unit.jobs) if unit.pack_id else lost
+        if unit.pack_id is None:
+            record(unit.jobs[0], results, latency)
+            return
+        packs[unit.pack_id].update(
+            state="done" if all(r["ok"] for r in results) else "failed",
+            node=results[0]["node"], gpus=results[0]["gpus"], finished_at=now_iso(),
+            pack_s=results[0]["job_s"])
+        for job, result in zip(unit.jobs, results, strict=True):
+            record(job, result, latency)
+
+    def submit(unit: Unit) -> None:
+        for job in unit.jobs:
+            clear_job_outputs(folder.job_dir(job.job_id))
+            folder.job_dir(job.job_id).mkdir(parents=True, exist_ok=True)
+        if unit.pack_id is None:
+            ref = task.remote(specs[unit.jobs[0].job_id], job_fn)
+        else:
+            ref = pack_task.options(num_cpus=unit.cpus, num_gpus=unit.gpus).remote(
+                [specs[j.job_id] for j in unit.jobs], unit.pack_id, pack_fn)
+            packs[unit.pack_id].update(state="running", started_at=now_iso(),
+                                       finished_at=None)
+        in_flight[ref] = (unit, time.perf_counter())
+        for job in unit.jobs:
+            manifest.update(job.job_id, state="running", started_at=now_iso(),
+                            finished_at=None, error=None)
 
     try:
         while queue or in_flight:
             while queue and len(in_flight) < max_parallel:
-                job = queue.popleft()
-                clear_job_outputs(folder.job_dir(job.job_id))
-                folder.job_dir(job.job_id).mkdir(parents=True, exist_ok=True)
-                ref = task.remote(specs[job.job_id], job_fn)
-                in_flight[ref] = (job, time.perf_counter())
-                manifest.update(job.job_id, state="running", started_at=now_iso(),
-                                finished_at=None, error=None)
-            progress.update(len(report.done), len(report.failed), len(in_flight))
+                submit(queue.popleft())
+            progress.update(len(report.done), len(report.failed), running())
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
             if ready:  # take everything that is ready, not one per wake-up
                 ready, _ = ray.wait(list(in_flight), num_returns=len(in_flight), timeout=0)
@@ -473,9 +587,12 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
                 finish(ref)
     except KeyboardInterrupt:  # Ctrl-C: stop the running jobs, keep what is done
         report.interrupted = True
-        for ref, (job, _) in list(in_flight.items()):
+        for ref, (unit, _) in list(in_flight.items()):
             ray.cancel(ref, force=True)
-            manifest.update(job.job_id, state="pending")
+            for job in unit.jobs:
+                manifest.update(job.job_id, state="pending")
+            if unit.pack_id is not None:
+                packs[unit.pack_id].update(state="pending")
         console.print("interrupted: rerun the same command to resume", highlight=False)
     finally:
         progress.stop()

@@ -1,0 +1,165 @@
+"""Packs for `fleetpipe sweep --pack`: which pending jobs share a pack, how many, and the
+worker side of one pack.
+
+A pack is K jobs that `workers.pack.run_pack` runs in one process (one GPU): jobs of one
+`workers.pack.pack_group` (same task, robots, steps, backend, device and learner shapes).
+The driver splits each group's pending jobs into near-equal packs of at most K (so that no
+pack is a small straggler), submits each pack as one Ray task holding one GPU
+(`num_gpus=1` when its jobs learn on CUDA), and records every job of a finished pack as a
+single job's result would be recorded. Sizes: `--pack K`, or `auto` (the default): on CUDA
+jobs, as many jobs as fit in the GPU's memory (`job_device_bytes`, at most
+`MAX_AUTO_PACK`); jobs on the CPU are not packed (independent processes use the cores as
+well, docs/benchmarks.md), unless `--pack K` asks for it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import socket
+import time
+import traceback
+from collections.abc import Sequence
+from typing import Any
+
+DEFAULT_PACK_FN = "workers.pack:run_pack"
+# Largest pack `auto` forms: the largest size measured (docs/benchmarks.md, "Packed jobs").
+MAX_AUTO_PACK = 128
+GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for
+
+
+def uses_cuda(spec: dict[str, Any], cluster_gpus: float) -> bool:
+    """Whether the job learns on a CUDA device (device cuda, or auto with GPUs around)."""
+    device = str(spec.get("device", "cpu"))
+    return device.startswith("cuda") or (device == "auto" and cluster_gpus > 0)
+
+
+def job_device_bytes(spec: dict[str, Any]) -> int:
+    """Device memory one job of a pack needs (bytes, an upper estimate): its critic replay
+    (all of its transitions), the event rings, the human dataset and bootstrap index at
+    their doubled size, the networks with gradients and Adam state, and the update's
+    activations."""
+    from tasks.base import task_info
+    from workers.learner import LearnerConfig
+
+    info = task_info(spec["task"])
+    d, a = info.obs_dim, info.act_dim
+    cfg = LearnerConfig.for_task(spec["task"], **(spec.get("overrides") or {}).get("learner", {}))
+    n, steps, humans = spec.get("n_robots", 100), spec.get("steps", 10_000), spec.get("n_humans", 5)
+    transitions = min(cfg.replay_capacity, n * steps + 20_000)
+    width = 2 * d + a + 3
+    replay = 4 * width * (transitions + 2 * min(cfg.event_capacity, transitions))
+    samples = 2 * max(cfg.human_capacity, 5000 + humans * steps)  # doubling
+    human = samples * (4 * (d + a) + 8 * cfg.members * 2)
+    actor = cfg.members * (d * cfg.hidden + cfg.hidden ** 2 + cfg.hidden * a + 2 * cfg.hidden + a)
+    critic = 4 * ((d + a) * cfg.critic_hidden + cfg.critic_hidden ** 2 + 3 * cfg.critic_hidden)
+    networks = 4 * 5 * (actor + critic)  # weights, gradients, 2 Adam moments, targets
+    activations = 4 * cfg.batch * 6 * (cfg.members * cfg.hidden + 4 * cfg.critic_hidden)
+    return int(replay + human + networks + 2 * activations)
+
+
+def auto_pack_size(specs: Sequence[dict[str, Any]], free_bytes: int) -> int:
+    """The largest pack of these jobs that fits in `free_bytes` of GPU memory."""
+    need = max(job_device_bytes(s) for s in specs)
+    return max(1, min(MAX_AUTO_PACK, int(GPU_MEMORY_SHARE * free_bytes // need)))
+
+
+def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int) -> list[list[str]]:
+    """Job ids (in order) cut into packs: each group's jobs into ceil(n / size) packs of
+    near-equal size, groups in order of their first job."""
+    by_group: dict[str, list[str]] = {}
+    for job_id in job_ids:
+        by_group.setdefault(groups[job_id], []).append(job_id)
+    packs = []
+    for members in by_group.values():
+        count = math.ceil(len(members) / size)
+        base, extra = divmod(len(members), count)
+        start = 0
+        for i in range(count):
+            stop = start + base + (1 if i < extra else 0)
+            packs.append(members[start:stop])
+            start = stop
+    return packs
+
+
+def gpu_free_bytes() -> int | None:
+    """Free memory of a GPU the packs will run on: this machine's first GPU, else one
+    probed through Ray (None when no GPU answers)."""
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            return int(torch.cuda.mem_get_info()[0])
+    except Exception:  # noqa: BLE001 - no usable CUDA here
+        pass
+    import ray
+
+    if not ray.is_initialized() or ray.cluster_resources().get("GPU", 0) < 1:
+        return None
+
+    @ray.remote(num_gpus=1, num_cpus=0)
+    def probe() -> int | None:
+        import torch
+
+        return int(torch.cuda.mem_get_info()[0]) if torch.cuda.is_available() else None
+
+    try:
+        return ray.get(probe.remote(), timeout=120)
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def execute_pack(specs: list[dict[str, Any]], pack_id: str,
+                 pack_fn: str = DEFAULT_PACK_FN) -> list[dict[str, Any]]:
+    """Run one pack in this (worker) process; never raises. Records the start in each job's
+    `runs.log` (with the pack and the GPU), applies each job's `fault` as
+    `pipeline.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
+    an injected error fails that job only), then runs the rest as one pack. Returns one
+    {job_id, ok, traceback, job_s, attempt, node, pid, gpus} per spec, in order."""
+    import ray
+
+    from pipeline.manifest import record_start
+    from pipeline.sweep import CRASH_EXIT_CODE, InjectedFault, load_job_fn
+
+    node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
+    gpus = [str(g) for g in ray.get_gpu_ids()] if ray.is_initialized() else []
+    pid = os.getpid()
+    attempts = [record_start(_out_dir(s), {"time": time.time(), "pid": pid, "node": node,
+                                           "host": platform.node(), "pack": pack_id,
+                                           "gpus": gpus}) for s in specs]
+    faults = [s.get("fault") or {} for s in specs]
+    if any(a <= f.get("crash_process", 0) for a, f in zip(attempts, faults, strict=True)):
+        os._exit(CRASH_EXIT_CODE)
+    started = time.perf_counter()
+    delay = max((f.get("delay_s") or 0.0) for f in faults)
+    if delay:
+        time.sleep(delay)
+    errors: dict[int, str] = {}
+    for i, fault in enumerate(faults):
+        if fault.get("raise_error"):
+            try:
+                raise InjectedFault(fault["raise_error"])
+            except InjectedFault:
+                errors[i] = traceback.format_exc()
+    run = [i for i in range(len(specs)) if i not in errors]
+    if run:
+        try:
+            outcomes = load_job_fn(pack_fn)([specs[i] for i in run])
+            for i, outcome in zip(run, outcomes, strict=True):
+                if not outcome["ok"]:
+                    errors[i] = outcome["traceback"]
+        except Exception:  # noqa: BLE001 - the pack failed: each of its jobs failed
+            error = traceback.format_exc()
+            for i in run:
+                errors[i] = error
+    job_s = time.perf_counter() - started
+    return [{"job_id": s["job_id"], "ok": i not in errors, "traceback": errors.get(i),
+             "job_s": job_s, "attempt": attempts[i], "node": node, "pid": pid, "gpus": gpus}
+            for i, s in enumerate(specs)]
+
+
+def _out_dir(spec: dict[str, Any]):
+    from pathlib import Path
+
+    return Path(spec["out_dir"])

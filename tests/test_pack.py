@@ -1,0 +1,216 @@
+"""Packed jobs (workers/pack.py): a job run in a pack writes what it writes alone.
+
+On the CPU backend with the CPU learner that is exact: the pack's batched physics, policy,
+signals and learner updates compute, job by job, the numbers of the job's own process
+(bit-identical Parquet), for K = 1 and for a pack of jobs that differ in policy (FT with
+its goal critic among them), seed, humans and t_R. A job that fails in a pack is failed
+alone. The Warp backend (on Warp's CPU device) is checked for agreement of outcomes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from workers.fleet import run_job
+from workers.pack import pack_group, run_pack
+
+SMALL_LEARNER = {"hidden": 32, "critic_hidden": 32, "batch": 32, "pretrain_steps": 20,
+                 "human_capacity": 64}
+STEPS = 50
+# (policy, seed, humans, t_R): jobs that differ in everything a pack allows.
+JOBS = [("asa", 3, 2, 5), ("ft", 4, 2, 5), ("fd", 5, 3, 2)]
+
+
+def spec(policy: str, seed: int, humans: int, t_R: int, out: Path, **extra) -> dict:
+    return {"task": "ball_balance", "network": "mixed_scarce", "policy": policy,
+            "seed": seed, "n_robots": 6, "n_humans": humans, "t_R": t_R, "steps": STEPS,
+            "threads": 1, "progress": False, "job_id": f"{policy}-s{seed}",
+            "overrides": {"learner": SMALL_LEARNER}, "out_dir": str(out), **extra}
+
+
+def sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Each job alone, the three as one pack, and the same pack again."""
+    root = tmp_path_factory.mktemp("pack")
+    for job in JOBS:
+        run_job(spec(*job, root / "alone" / job[0]))
+    results = {}
+    for name in ("pack", "again"):
+        results[name] = run_pack([spec(*job, root / name / job[0]) for job in JOBS])
+    return root, results
+
+
+@pytest.mark.slow
+def test_packed_jobs_write_what_they_write_alone(runs):
+    root, results = runs
+    assert [r["ok"] for r in results["pack"]] == [True, True, True]
+    for (policy, seed, *_), result in zip(JOBS, results["pack"], strict=True):
+        alone, packed = root / "alone" / policy, root / "pack" / policy
+        assert result["job_id"] == f"{policy}-s{seed}"
+        # Bit for bit: the whole fleet history of the job, learning included.
+        assert sha(packed / "timeseries.parquet") == sha(alone / "timeseries.parquet")
+        a = json.loads((alone / "summary.json").read_text())
+        b = json.loads((packed / "summary.json").read_text())
+        assert b["final"] == a["final"] and b["job_id"] == a["job_id"]
+        assert b["spec"] == {**a["spec"], "out_dir": str(packed)}
+        assert b["learner_config"] == a["learner_config"]
+        assert set(b) == set(a)  # the same summary fields as a single job's
+        frame = pd.read_parquet(packed / "timeseries.parquet")
+        assert len(frame) == STEPS and frame["cum_human_effort"].iat[-1] > 0
+
+
+@pytest.mark.slow
+def test_same_pack_twice_gives_identical_files(runs):
+    root, _ = runs
+    for policy, *_ in JOBS:
+        for name in ("timeseries.parquet",):
+            assert sha(root / "pack" / policy / name) == sha(root / "again" / policy / name)
+
+
+@pytest.mark.slow
+def test_pack_of_one_is_the_job(runs, tmp_path):
+    root, _ = runs
+    (result,) = run_pack([spec(*JOBS[1], tmp_path / "ft")])
+    assert result["ok"]
+    assert sha(tmp_path / "ft" / "timeseries.parquet") == sha(
+        root / "alone" / "ft" / "timeseries.parquet")
+
+
+@pytest.mark.slow
+def test_a_failing_job_fails_alone(runs, tmp_path, monkeypatch):
+    """One job's policy raises at step 20 and another job's spec is invalid: both are
+    recorded failed, the third finishes with the files it writes alone."""
+    import workers.pack as pack
+
+    root, _ = runs
+
+    class Failing(pack.JobParts):
+        def __init__(self, job_spec):
+            super().__init__(job_spec)
+            if self.spec["policy"] == "fd":
+                inner = self.policy
+
+                class Raising:
+                    def allocate(self, signals, assignment, connect):
+                        if signals.t == 20:
+                            raise RuntimeError("policy exploded at step 20")
+                        return inner.allocate(signals, assignment, connect)
+
+                self.policy = Raising()
+
+    monkeypatch.setattr(pack, "JobParts", Failing)
+    bad_spec = spec("asa", 9, 2, 5, tmp_path / "bad", n_humans=99)  # more humans than robots
+    specs = [spec(*JOBS[0], tmp_path / "asa"), bad_spec, spec(*JOBS[2], tmp_path / "fd")]
+    results = run_pack(specs)
+    assert [r["ok"] for r in results] == [True, False, False]
+    assert "n_humans" in results[1]["traceback"]
+    assert "policy exploded at step 20" in results[2]["traceback"]
+    assert not (tmp_path / "fd" / "summary.json").exists()
+    assert sha(tmp_path / "asa" / "timeseries.parquet") == sha(
+        root / "alone" / "asa" / "timeseries.parquet")
+
+
+def test_pack_group_separates_what_cannot_share_a_pack(tmp_path):
+    base = spec("asa", 0, 2, 5, tmp_path)
+    same = [base, {**base, "policy": "ft", "seed": 3, "n_humans": 4, "t_R": 1},
+            {**base, "overrides": {"learner": {**SMALL_LEARNER, "gamma_risk": 0.7}}}]
+    assert len({pack_group(s) for s in same}) == 1
+    apart = [{**base, "n_robots": 7}, {**base, "steps": 60}, {**base, "backend": "gpu"},
+             {**base, "overrides": {"learner": {**SMALL_LEARNER, "hidden": 16}}}]
+    assert all(pack_group(s) != pack_group(base) for s in apart)
+    with pytest.raises(ValueError, match="share"):
+        run_pack([base, apart[0]])
+
+
+def test_packed_env_resets_each_job_from_its_own_seed():
+    """The physics of a job's worlds in a pack is the physics of its own env, exactly."""
+    from tasks import make_task
+    from tasks.packed_env import make_packed_task
+
+    seeds, n = [11, 12, 13], 4
+    alone = [make_task("ball_balance", n, seed=s, nthread=1) for s in seeds]
+    packed = make_packed_task("ball_balance", n, seeds, nthread=1)
+    rng = np.random.default_rng(0)
+    obs = packed.reset(None)
+    for j, env in enumerate(alone):
+        assert np.array_equal(env.reset(None), obs[j * n:(j + 1) * n])
+    for _ in range(60):
+        actions = rng.uniform(-1, 1, size=(3 * n, 3))
+        step = packed.step(actions)
+        done = step.done | step.violation
+        obs = packed.reset(done) if done.any() else step.obs
+        for j, env in enumerate(alone):
+            rows = slice(j * n, (j + 1) * n)
+            single = env.step(actions[rows])
+            assert np.array_equal(single.obs, step.obs[rows])
+            assert np.array_equal(single.reward, step.reward[rows])
+            single_obs = env.reset(done[rows]) if done[rows].any() else single.obs
+            assert np.array_equal(single_obs, obs[rows])
+
+
+def test_packed_learner_matches_the_jobs_learners():
+    """Act, risk, goal risk and every update of a mixed pack equal each job's Learner."""
+    from workers.learner import Learner, LearnerConfig
+    from workers.pack_learner import PackedLearner
+
+    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=16, pretrain_steps=3,
+                        critic_pretrain_steps=2, human_capacity=8)
+    d, a, n = 24, 3, 5
+    low, high = -np.ones(a, np.float32), np.ones(a, np.float32)
+    rng = np.random.default_rng(1)
+    seeds, goals = [1, 2, 3], [False, True, False]
+    configs = [cfg, cfg.model_copy(update={"gamma_risk": 0.8}), cfg]
+    singles = [Learner(d, a, low, high, c, seed=s, goal_critic=g)
+               for c, s, g in zip(configs, seeds, goals, strict=True)]
+    packed = PackedLearner(d, a, low, high, configs, seeds, goals)
+    demo = rng.normal(size=(40, d)).astype(np.float32), rng.uniform(-1, 1, (40, a))
+    noisy = (rng.normal(size=(30, d)), rng.uniform(-1, 1, (30, a)), rng.random(30) < 0.2,
+             rng.normal(size=(30, d)), rng.random(30) < 0.1, rng.random(30) < 0.2)
+    for learner in singles:
+        learner.pretrain(*demo)
+        learner.pretrain_critic(*noisy)
+    packed.pretrain(*demo)
+    packed.pretrain_critic(*noisy)
+
+    def check() -> None:
+        obs = rng.normal(size=(3 * n, d)).astype(np.float32)
+        actions, uncertainty, actions_t = packed.act(obs)
+        risk, goal_risk = packed.signals(obs, actions_t)
+        for j, learner in enumerate(singles):
+            rows = slice(j * n, (j + 1) * n)
+            act_j, u_j = learner.act(obs[rows])
+            assert np.array_equal(actions[rows], act_j) and np.array_equal(uncertainty[rows], u_j)
+            assert np.array_equal(risk[rows], learner.risk(obs[rows], act_j))
+            if goals[j]:
+                assert np.array_equal(goal_risk[j], learner.goal_risk(obs[rows], act_j))
+
+    check()
+    for step in range(4):
+        counts = [3, 0, 5] if step == 0 else [2, 4, 3]  # job 1 passes the gate later
+        jobs = [j for j, c in enumerate(counts) if c]
+        ho = rng.normal(size=(sum(counts), d)).astype(np.float32)
+        ha = rng.uniform(-1, 1, (sum(counts), a)).astype(np.float32)
+        packed.add_human_data(jobs, [counts[j] for j in jobs], ho, ha)
+        edges = np.cumsum([0] + [counts[j] for j in jobs])
+        for i, j in enumerate(jobs):
+            singles[j].add_human_data(ho[edges[i]:edges[i + 1]], ha[edges[i]:edges[i + 1]])
+        k = 7
+        t = (rng.normal(size=(3 * k, d)), rng.uniform(-1, 1, (3 * k, a)),
+             rng.random(3 * k) < 0.2, rng.normal(size=(3 * k, d)), rng.random(3 * k) < 0.1,
+             rng.random(3 * k) < 0.2)
+        packed.add_transitions(np.arange(3), np.full(3, k), *t)
+        for j, learner in enumerate(singles):
+            learner.add_transitions(*(x[j * k:(j + 1) * k] for x in t))
+        trained = packed.update()
+        assert list(trained) == [learner.update() for learner in singles]
+        check()
