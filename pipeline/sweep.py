@@ -116,8 +116,10 @@ _execute_remote = ray.remote(execute_job)
 # ----------------------------------------------------------------------------- Ray
 
 
-def connect_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
-    """Join the cluster at `address`, or start a local Ray kept wholly on 127.0.0.1.
+def connect_ray(address: str | None = None, num_cpus: int | None = None,
+                num_gpus: int | None = None) -> bool:
+    """Join the cluster at `address`, or start a local Ray kept wholly on 127.0.0.1
+    (`num_gpus`: GPUs it declares, default: those it finds; tests declare fake ones).
     Returns True when this call started Ray (the caller shuts it down); does nothing when
     Ray is already initialised in this process."""
     if ray.is_initialized():
@@ -136,7 +138,8 @@ def connect_ray(address: str | None = None, num_cpus: int | None = None) -> bool
         os.environ.pop(ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR, None)
     ray_constants.ENABLE_RAY_CLUSTER = not local and sys.platform not in ("darwin", "win32")
     if local:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+        ray.init(num_cpus=num_cpus or os.cpu_count(), num_gpus=num_gpus,
+                 include_dashboard=False,
                  log_to_driver=False, logging_level="WARNING")
         addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
         if addresses != {"127.0.0.1"}:

@@ -58,7 +58,7 @@ class GpuBackend:
                 mjw.OverflowType.LS_ITERATIONS)
             self._d = mjw.make_data(model, nworld=self.n)
             self._reset_mask = wp.zeros(self.n, dtype=bool)
-        self._graphs: dict[int, object | None] = {}
+        self._graphs: dict[int | str, object | None] = {}
         self._host: dict[str, np.ndarray] = {}
         with wp.ScopedDevice(self.device):
             mjw.forward(self._m, self._d)
@@ -96,6 +96,27 @@ class GpuBackend:
                 self._graphs[nstep] = None
         return self._graphs[nstep]
 
+    def _forward(self) -> None:
+        """mjw.forward of every world; on CUDA replayed from a graph captured on first use
+        (uncaptured, forward is hundreds of kernel launches: a fixed cost per reset that
+        dominated the step of large fleets)."""
+        wp = self._wp
+        if not wp.get_device(self.device).is_cuda:
+            self._mjw.forward(self._m, self._d)
+            return
+        if "forward" not in self._graphs:
+            try:
+                with wp.ScopedCapture() as capture:
+                    self._mjw.forward(self._m, self._d)
+                self._graphs["forward"] = capture.graph
+            except Exception:  # noqa: BLE001 - any capture failure: run uncaptured
+                self._graphs["forward"] = None
+        graph = self._graphs["forward"]
+        if graph is None:
+            self._mjw.forward(self._m, self._d)
+        else:
+            wp.capture_launch(graph)
+
     def step(self, ctrl: np.ndarray, nstep: int) -> None:
         """Apply ctrl (N, nu) and advance every world by nstep physics substeps."""
         wp = self._wp
@@ -132,7 +153,7 @@ class GpuBackend:
                 getattr(d, name).assign(self._host[name].astype(np.float32))
             # forward recomputes every world's sensors at its current state; the solver's
             # warmstart is only written by step, so the other worlds' next step is unchanged.
-            mjw.forward(self._m, d)
+            self._forward()
         self._pull()
         keep = ~mask
         self._host["sensordata"][keep] = sensors_before[keep]

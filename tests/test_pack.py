@@ -214,3 +214,21 @@ def test_packed_learner_matches_the_jobs_learners():
         trained = packed.update()
         assert list(trained) == [learner.update() for learner in singles]
         check()
+
+
+@pytest.mark.slow
+def test_warp_backend_pack_agrees_with_jobs_alone(tmp_path):
+    """The GPU path (MuJoCo Warp, here on Warp's CPU device, as CI runs it): the pack's
+    K x N worlds in one Warp data give each job its own outcome. On Warp's CPU device that
+    is exact; on CUDA, contact order and the batched kernels leave float32 rounding."""
+    pytest.importorskip("mujoco_warp")
+    jobs = JOBS[:2]
+    for job in jobs:
+        run_job(spec(*job, tmp_path / "alone" / job[0], backend="gpu", steps=20))
+    results = run_pack([spec(*job, tmp_path / "pack" / job[0], backend="gpu", steps=20)
+                        for job in jobs])
+    assert all(r["ok"] for r in results)
+    for policy, *_ in jobs:
+        alone = pd.read_parquet(tmp_path / "alone" / policy / "timeseries.parquet")
+        packed = pd.read_parquet(tmp_path / "pack" / policy / "timeseries.parquet")
+        pd.testing.assert_frame_equal(packed, alone)

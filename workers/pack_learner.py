@@ -93,6 +93,16 @@ def _mean_var(members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return members[:, 0] + mean_dev, (dev - mean_dev.unsqueeze(1)).square().mean(dim=1)
 
 
+def to_device(x: np.ndarray, device: torch.device) -> torch.Tensor:
+    """A host array on `device`. To CUDA through pinned memory without waiting: a plain
+    `.to("cuda")` of a host tensor synchronises the stream, which would stall the CPU on
+    every index array while the GPU still works on the last update."""
+    t = torch.from_numpy(np.ascontiguousarray(x))
+    if device.type != "cuda":
+        return t
+    return t.pin_memory().to(device, non_blocking=True)
+
+
 def _grown(t: torch.Tensor, rows: int, dim: int) -> torch.Tensor:
     """t with at least `rows` entries along `dim` (doubling), the old entries copied."""
     if t.shape[dim] >= rows:
@@ -142,7 +152,7 @@ class PackedBootstrap:
             self.act = _grown(self.act, capacity, 1)
         rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
         job_of_row = np.repeat(jobs_np, counts_np)
-        flat = torch.from_numpy(job_of_row * self.obs.shape[1] + rows).to(self.device)
+        flat = to_device(job_of_row * self.obs.shape[1] + rows, self.device)
         self.obs.view(-1, self.obs_dim)[flat] = obs
         self.act.view(-1, self.act_dim)[flat] = act
         self.size[jobs_np] = stops
@@ -163,8 +173,8 @@ class PackedBootstrap:
                                     for a, b in zip(starts, stops, strict=True)])
         entry_list = np.concatenate([np.repeat(j * e + np.arange(e), k)
                                      for j, k in zip(jobs_np, counts_np, strict=True)])
-        entry_list_t = torch.from_numpy(entry_list).to(self.device)
-        new_rows = torch.repeat_interleave(torch.from_numpy(entry_row).to(self.device),
+        entry_list_t = to_device(entry_list, self.device)
+        new_rows = torch.repeat_interleave(to_device(entry_row, self.device),
                                            mult_flat)
         new_list = torch.repeat_interleave(entry_list_t, mult_flat)
         added = torch.zeros(self.jobs * e, dtype=torch.long, device=self.device)
@@ -186,11 +196,11 @@ class PackedBootstrap:
         jobs_np = np.asarray(jobs, dtype=np.int64)
         if np.any(self.size[jobs_np] == 0):
             raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
-        size = torch.from_numpy(self.size[jobs_np]).to(self.device)[:, None, None]
+        size = to_device(self.size[jobs_np], self.device)[:, None, None]
         if self.scheme == "none":
             rows = torch.minimum((u * size).long(), size - 1)
         else:
-            lists = (torch.from_numpy(jobs_np).to(self.device)[:, None] * e
+            lists = (to_device(jobs_np, self.device)[:, None] * e
                      + torch.arange(e, device=self.device))  # (J, E)
             count = self.member_count[lists].unsqueeze(2)
             has_own = count > 0
@@ -200,7 +210,7 @@ class PackedBootstrap:
             own = self.member_index.view(-1)[lists.unsqueeze(2) * slots
                                              + torch.where(has_own, pos, 0)]
             rows = torch.where(has_own, own, pos)
-        flat = torch.from_numpy(jobs_np).to(self.device)[:, None, None] * self.obs.shape[1] + rows
+        flat = to_device(jobs_np, self.device)[:, None, None] * self.obs.shape[1] + rows
         return self.obs.view(-1, self.obs_dim)[flat], self.act.view(-1, self.act_dim)[flat]
 
 
@@ -231,15 +241,15 @@ class PackedRings:
             self.size[j] = min(self.size[j] + k, cap)
         if not dest:
             return
-        src_t = torch.from_numpy(np.concatenate(keep_src)).to(self.device)
-        dest_t = torch.from_numpy(np.concatenate(dest)).to(self.device)
+        src_t = to_device(np.concatenate(keep_src), self.device)
+        dest_t = to_device(np.concatenate(dest), self.device)
         self.data.view(-1, self.width)[dest_t] = rows[src_t]
 
     def indices(self, u: torch.Tensor, jobs: np.ndarray, counts: np.ndarray) -> torch.Tensor:
         """Flat row indices of draws u (sum counts,), counts[i] of them for job jobs[i], as
         `_Ring.sample` maps a draw to a row."""
-        size = torch.from_numpy(np.repeat(self.size[jobs], counts)).to(self.device)
-        base = torch.from_numpy(np.repeat(jobs * self.capacity, counts)).to(self.device)
+        size = to_device(np.repeat(self.size[jobs], counts), self.device)
+        base = to_device(np.repeat(jobs * self.capacity, counts), self.device)
         return base + torch.minimum((u * size).long(), size - 1)
 
 
@@ -261,8 +271,8 @@ class PackedReplay:
             success: np.ndarray) -> None:
         """Rows (sum counts) job after job; the flags as host arrays (events are counted on
         the host, so adding never waits for the device)."""
-        flags = torch.from_numpy(np.stack([violation, done, success], axis=1).astype(
-            np.float32)).to(self.device)
+        flags = to_device(np.stack([violation, done, success], axis=1).astype(
+            np.float32), self.device)
         rows = torch.cat([obs, act, next_obs, flags[:, 0:1], flags[:, 1:2], flags[:, 2:3]],
                          dim=1)
         self.all.add(jobs, counts, rows)
@@ -271,7 +281,7 @@ class PackedReplay:
             flagged = np.flatnonzero(np.asarray(flag) > 0.5)
             if flagged.size:
                 per = np.bincount(owner[flagged], minlength=len(jobs))
-                self.events[name].add(jobs, per, rows[torch.from_numpy(flagged).to(self.device)])
+                self.events[name].add(jobs, per, rows[to_device(flagged, self.device)])
 
     def sample(self, jobs: Sequence[int], events: Sequence[str], fractions: Sequence[float],
                batch: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
@@ -301,7 +311,7 @@ class PackedReplay:
         # Destination of each pair's draws: its event rows first, then its other rows.
         dest_all = np.concatenate([i * batch + np.arange(n_event[i], batch) for i in pair])
         idx = self.all.indices(torch.cat(u_all), jobs_np, batch - n_event)
-        out[torch.from_numpy(dest_all).to(self.device)] = self.all.data.view(-1, self.width)[idx]
+        out[to_device(dest_all, self.device)] = self.all.data.view(-1, self.width)[idx]
         for ev, pairs in event_pairs.items():
             if not pairs:
                 continue
@@ -309,7 +319,7 @@ class PackedReplay:
             ring = self.events[ev]
             idx = ring.indices(torch.cat(u_event[ev]), jobs_np[p], n_event[p])
             dest = np.concatenate([i * batch + np.arange(n_event[i]) for i in p])
-            out[torch.from_numpy(dest).to(self.device)] = ring.data.view(-1, self.width)[idx]
+            out[to_device(dest, self.device)] = ring.data.view(-1, self.width)[idx]
         return out.view(n_pairs, batch, self.width)
 
 
@@ -390,7 +400,7 @@ class PackedLearner:
 
     # ------------------------------------------------------------------ helpers
     def _to_device(self, x: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)).to(self.device)
+        return to_device(np.asarray(x, dtype=np.float32), self.device)
 
     def _norm_obs(self, obs: torch.Tensor, jobs: torch.Tensor | slice = slice(None)
                   ) -> torch.Tensor:
@@ -456,7 +466,7 @@ class PackedLearner:
             goal_risk: dict[int, np.ndarray] = {}
             if goals:
                 w, b = _stacked([self.critics[j].online for j in goals], slice(2, 4))
-                xg = x[torch.as_tensor(goals, device=self.device)]
+                xg = x[to_device(np.asarray(goals, dtype=np.int64), self.device)]
                 q = torch.sigmoid(_forward(w, b, _per_member(xg, 2), self.dtype).squeeze(-1))
                 g = (1.0 - q.view(len(goals), 2, -1).amin(dim=1)).double().cpu().numpy()
                 goal_risk = {j: g[i] for i, j in enumerate(goals)}
@@ -486,7 +496,7 @@ class PackedLearner:
         dataset = dataset or self.human
         obs, act = dataset.sample(jobs, self.config.batch)  # (J, E, B, D), (J, E, B, A)
         j, e, b, _ = obs.shape
-        index = torch.as_tensor(list(jobs), device=self.device)
+        index = to_device(np.asarray(jobs, dtype=np.int64), self.device)
         o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
         w, bias = _stacked([self.actors[i] for i in jobs])
         pred = torch.tanh(_forward(w, bias, o, self.dtype))
@@ -510,7 +520,7 @@ class PackedLearner:
                                                                         strict=True)]
         rows = self.replay.sample(pair_job, events, fractions, batch, self.generators)
         d, a = self.obs_dim, self.act_dim
-        pair_index = torch.as_tensor(pair_job, device=self.device)
+        pair_index = to_device(np.asarray(pair_job, dtype=np.int64), self.device)
         obs_n = self._norm_obs(rows[:, :, :d], pair_index)
         next_obs_n = self._norm_obs(rows[:, :, d + a:2 * d + a], pair_index)
         # pi(s') of each job on all its batches at once (as the single learner does):
@@ -522,15 +532,16 @@ class PackedLearner:
                 if not group:
                     continue
                 where = [i for i, j in enumerate(pair_job) if j in set(group)]
-                x = next_obs_n[torch.as_tensor(where, device=self.device)].view(
+                where_t = to_device(np.asarray(where, dtype=np.int64), self.device)
+                x = next_obs_n[where_t].view(
                     len(group), heads * batch, d)
                 mean_n = _mean_var(self._member_actions_n(group, x))[0]
-                next_act[torch.as_tensor(where, device=self.device)] = mean_n.view(
+                next_act[where_t] = mean_n.view(
                     len(group) * heads, batch, a)
         x = torch.cat([obs_n, self._norm_act(rows[:, :, d:d + a])], dim=2)
         next_x = torch.cat([next_obs_n, next_act], dim=2)
         violation, done, success = rows[:, :, -3], rows[:, :, -2], rows[:, :, -1]
-        goal = torch.as_tensor(pair_goal, device=self.device)[:, None]
+        goal = to_device(np.asarray(pair_goal, dtype=bool), self.device)[:, None]
         mask = 1.0 - done
         if cfg.violation_terminal:
             mask = mask * (1.0 - violation)

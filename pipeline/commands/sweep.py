@@ -37,6 +37,18 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                         "whose worker process or node died."),
         job_fn: str = typer.Option("workers.fleet:run_job", "--job-fn", hidden=True,
                                    help="The job function (tests)."),
+        pack: str = typer.Option("auto", "--pack", help="Jobs per pack (one process, one "
+                                 "GPU: batched physics and learners): K, 'auto' (CUDA jobs "
+                                 "as many as fit the GPU's memory; CPU jobs unpacked) or "
+                                 "'off'."),
+        cpus_per_pack: float | None = typer.Option(None, "--cpus-per-pack", min=1.0,
+                                                   help="Ray CPUs (and threads) per pack "
+                                                   "[default: the cluster's CPUs per GPU]."),
+        gpus_per_pack: float | None = typer.Option(None, "--gpus-per-pack", min=0.0,
+                                                   help="Ray GPUs per pack [default: 1 for "
+                                                   "CUDA jobs, else 0]."),
+        pack_fn: str | None = typer.Option(None, "--pack-fn", hidden=True,
+                                           help="The pack function (tests)."),
     ) -> None:
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
@@ -45,6 +57,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.manifest import SweepBusyError, state_on_disk
 
         err = Console(stderr=True)
+        if pack not in ("auto", "off") and not (pack.isdigit() and int(pack) >= 1):
+            raise typer.BadParameter(f"{pack!r} is not a pack size >= 1, 'auto' or 'off'",
+                                     param_hint="--pack")
         if stage is not None and stage not in STAGES:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
                                      param_hint="--stage")
@@ -68,7 +83,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                gpus_per_job=gpus_per_job, force=force,
                                tracking_uri=tracking_uri, tracking=not no_tracking,
                                aggregate=not no_aggregate, max_retries=max_retries,
-                               job_fn=job_fn, console=err)
+                               job_fn=job_fn, console=err,
+                               pack=pack if pack in ("auto", "off") else int(pack),
+                               cpus_per_pack=cpus_per_pack, gpus_per_pack=gpus_per_pack,
+                               pack_fn=pack_fn)
         except (ConfigError, SweepBusyError) as e:
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
@@ -130,6 +148,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             console.print(f"  last run: {timing['jobs']} jobs, median job {timing['job_s_median']:.1f} s, "
                           f"scheduling overhead {timing['overhead_s_median']:.3f} s per job "
                           f"({100 * timing['overhead_fraction']:.2f}% of job time)", highlight=False)
+        _print_packs(console, info, folder)
         for job_id, error in info["failed"].items():
             tail = error.rstrip().splitlines()[-lines:] if lines else []
             console.print(f"[red]failed[/] {job_id}  ({folder / 'jobs' / job_id / 'error.txt'})",
@@ -138,3 +157,27 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 console.print(f"    {text}", highlight=False, markup=False, soft_wrap=True)
         if counts["failed"]:
             raise typer.Exit(1)
+
+
+def _print_packs(console, info: dict, folder: Path) -> None:
+    """The last run's packs: where each ran (node, GPU) and its jobs' states; the jobs of
+    packs not done are listed."""
+    packs = info["manifest"].get("packs") or {}
+    if not packs:
+        return
+    states = info["jobs"]
+    console.print(f"  packs (last run): {len(packs)}", highlight=False)
+    for pack_id, pack in packs.items():
+        found: dict[str, int] = {}
+        for job_id in pack["jobs"]:
+            state = states.get(job_id, "pending")
+            found[state] = found.get(state, 0) + 1
+        where = (f"node {pack['node']}" + (f", GPU {','.join(pack['gpus'])}" if pack.get("gpus")
+                                           else "")) if pack.get("node") else "not started"
+        took = f", {pack['pack_s']:.0f} s" if pack.get("pack_s") else ""
+        console.print(f"  {pack_id}: {len(pack['jobs'])} jobs ({where}{took}): "
+                      + ", ".join(f"{s} {n}" for s, n in sorted(found.items())),
+                      highlight=False)
+        if found.get("done", 0) < len(pack["jobs"]):
+            for job_id in pack["jobs"]:
+                console.print(f"    {job_id}  {states.get(job_id, 'pending')}", highlight=False)

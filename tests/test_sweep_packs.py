@@ -1,0 +1,117 @@
+"""`fleetpipe sweep --pack` on Ray with fake GPUs (a local node declaring num_gpus=2):
+pending jobs are cut into packs, one pack holds one GPU at a time, each job of a pack is
+recorded as a job, a pack killed mid-run is rerun (only its jobs) by the next sweep, and
+`fleetpipe status` shows the packs. Packs are tests/sweep_fake_pack.py (fake jobs)."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import pytest
+import ray
+import yaml
+from rich.console import Console
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.manifest import read_manifest, read_starts
+from pipeline.sweep import connect_ray, run_sweep
+
+HERE = Path(__file__).resolve().parent
+FAKE_JOB = f"{HERE / 'sweep_fake_job.py'}:run_job"
+FAKE_PACK = f"{HERE / 'sweep_fake_pack.py'}:run_pack"
+
+
+@pytest.fixture(scope="module")
+def fake_gpu_ray():
+    if ray.is_initialized():
+        ray.shutdown()
+    assert connect_ray(None, num_cpus=4, num_gpus=2)
+    yield
+    ray.shutdown()
+
+
+def write_config(folder: Path, overrides: list | None = None) -> Path:
+    raw = {"name": "packs", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 30},
+           "grid": {"tasks": ["ball_balance"], "networks": ["always", "mixed_scarce"],
+                    "policies": ["random", "fd", "asa"], "seeds": [0, 1]},
+           "overrides": overrides or []}
+    path = folder / "packs.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def sweep(cfg: Path, out: Path, **kwargs):
+    return run_sweep(cfg, out=out, tracking=False, aggregate=False, job_fn=FAKE_JOB,
+                     pack_fn=FAKE_PACK, gpus_per_pack=1, cpus_per_pack=2,
+                     console=Console(file=io.StringIO()), **kwargs)
+
+
+def pack_lines(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "packs.log").read_text().splitlines()]
+
+
+def test_packs_split_run_one_per_gpu_and_show_in_status(fake_gpu_ray, tmp_path):
+    out = tmp_path / "out"
+    report = sweep(write_config(tmp_path), out, pack=3)
+    assert report.ok and len(report.done) == 12
+    manifest = read_manifest(out)
+    packs = manifest["packs"]
+    assert len(packs) == 4 and all(len(p["jobs"]) == 3 for p in packs.values())
+    assert sorted(j for p in packs.values() for j in p["jobs"]) == sorted(manifest["jobs"])
+    for pack_id, pack in packs.items():
+        assert pack["state"] == "done" and len(pack["gpus"]) == 1
+        for job_id in pack["jobs"]:
+            assert manifest["jobs"][job_id]["pack"] == pack_id
+            (start,) = read_starts(out / "jobs" / job_id)
+            assert start["pack"] == pack_id and start["gpus"] == pack["gpus"]
+    lines = pack_lines(out)
+    assert len(lines) == 4 and all(line["threads"] == 2 for line in lines)
+    # Never more packs at once than GPUs, never two on one GPU at once.
+    for a in lines:
+        overlapping = [b for b in lines if b["start"] < a["end"] and a["start"] < b["end"]]
+        assert len(overlapping) <= 2
+        assert len({tuple(b["gpus"]) for b in overlapping}) == len(overlapping)
+    assert max(len([b for b in lines if b["start"] < a["end"] and a["start"] < b["end"]])
+               for a in lines) == 2  # both GPUs were used at once
+    result = CliRunner().invoke(app, ["status", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "packs (last run): 4" in result.output
+    assert all(f"{p}: 3 jobs" in result.output for p in packs)
+
+
+def test_killed_pack_is_rerun_alone_and_failed_job_alone(fake_gpu_ray, tmp_path):
+    """A job whose process crashes takes its pack down (no Ray retry here): the pack's jobs
+    are failed, the other packs done; the next sweep reruns only that pack's jobs. A job
+    that raises fails alone: its pack-mates are done."""
+    out = tmp_path / "out"
+    cfg = write_config(tmp_path, [
+        {"match": {"policy": "random", "network": "always", "seed": 0},
+         "set": {"fault": {"crash_process": 1}}},
+        {"match": {"policy": "asa", "network": "mixed_scarce", "seed": 1},
+         "set": {"fault": {"raise_error": "boom"}}}])
+    first = sweep(cfg, out, pack=3, max_retries=0)
+    manifest = read_manifest(out)
+    crashed = next(p for p in manifest["packs"].values()
+                   if any("random" in j and "always" in j and "-s0-" in j for j in p["jobs"]))
+    raising = next(j for j in manifest["jobs"] if "mixed_scarce-asa-s1" in j)
+    assert set(first.failed) == set(crashed["jobs"]) | {raising}
+    assert len(first.done) == 12 - 3 - 1
+    raising_pack = manifest["packs"][manifest["jobs"][raising]["pack"]]
+    assert all(manifest["jobs"][j]["state"] == "done" for j in raising_pack["jobs"]
+               if j != raising)
+    second = sweep(cfg, out, pack=3, max_retries=0)
+    rerun = set(crashed["jobs"]) | {raising}
+    assert second.skipped == 12 - len(rerun)
+    assert set(second.done) == set(crashed["jobs"]) and set(second.failed) == {raising}
+    for job_id in manifest["jobs"]:
+        starts = len(read_starts(out / "jobs" / job_id))
+        assert starts == (2 if job_id in rerun else 1), job_id
+
+
+def test_auto_does_not_pack_cpu_jobs(fake_gpu_ray, tmp_path):
+    out = tmp_path / "out"
+    report = sweep(write_config(tmp_path), out, pack="auto", gpus_per_pack=None)
+    assert report.ok and "packs" not in read_manifest(out)
