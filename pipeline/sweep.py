@@ -507,8 +507,7 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
     in_flight: dict[ray.ObjectRef, tuple[Unit, float]] = {}
     task = _execute_remote.options(num_cpus=cpus_per_job, num_gpus=gpus_per_job,
                                    max_retries=max_retries, retry_exceptions=False)
-    pack_task = ray.remote(execute_pack).options(max_retries=max_retries,
-                                                 retry_exceptions=False)
+    pack_task = ray.remote(execute_pack)
     packs = manifest.header.get("packs", {})
     progress = _Progress(console, sum(len(u.jobs) for u in units), plan.loaded.name + (
         f" [{plan.stage}]" if plan.stage else ""), live)
@@ -569,7 +568,8 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
         if unit.pack_id is None:
             ref = task.remote(specs[unit.jobs[0].job_id], job_fn)
         else:
-            ref = pack_task.options(num_cpus=unit.cpus, num_gpus=unit.gpus).remote(
+            ref = pack_task.options(num_cpus=unit.cpus, num_gpus=unit.gpus,
+                                    max_retries=max_retries, retry_exceptions=False).remote(
                 [specs[j.job_id] for j in unit.jobs], unit.pack_id, pack_fn)
             packs[unit.pack_id].update(state="running", started_at=now_iso(),
                                        finished_at=None)

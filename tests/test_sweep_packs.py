@@ -44,9 +44,9 @@ def write_config(folder: Path, overrides: list | None = None) -> Path:
 
 
 def sweep(cfg: Path, out: Path, **kwargs):
+    options = {"gpus_per_pack": 1, "cpus_per_pack": 2, **kwargs}
     return run_sweep(cfg, out=out, tracking=False, aggregate=False, job_fn=FAKE_JOB,
-                     pack_fn=FAKE_PACK, gpus_per_pack=1, cpus_per_pack=2,
-                     console=Console(file=io.StringIO()), **kwargs)
+                     pack_fn=FAKE_PACK, console=Console(file=io.StringIO()), **options)
 
 
 def pack_lines(out: Path) -> list[dict]:
@@ -69,13 +69,13 @@ def test_packs_split_run_one_per_gpu_and_show_in_status(fake_gpu_ray, tmp_path):
             assert start["pack"] == pack_id and start["gpus"] == pack["gpus"]
     lines = pack_lines(out)
     assert len(lines) == 4 and all(line["threads"] == 2 for line in lines)
-    # Never more packs at once than GPUs, never two on one GPU at once.
+    # Never more packs at once than GPUs, never two on one GPU at once; both GPUs used.
+    at_once = [sum(b["start"] <= a["start"] < b["end"] for b in lines) for a in lines]
+    assert max(at_once) == 2
     for a in lines:
-        overlapping = [b for b in lines if b["start"] < a["end"] and a["start"] < b["end"]]
-        assert len(overlapping) <= 2
-        assert len({tuple(b["gpus"]) for b in overlapping}) == len(overlapping)
-    assert max(len([b for b in lines if b["start"] < a["end"] and a["start"] < b["end"]])
-               for a in lines) == 2  # both GPUs were used at once
+        for b in lines:
+            if a is not b and a["gpus"] == b["gpus"]:
+                assert a["end"] <= b["start"] or b["end"] <= a["start"]
     result = CliRunner().invoke(app, ["status", str(out)])
     assert result.exit_code == 0, result.output
     assert "packs (last run): 4" in result.output
