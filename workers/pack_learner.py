@@ -39,7 +39,7 @@ import torch
 
 from workers.critics import CriticHead, TwinQCritics, adam_kernel_options
 from workers.ensemble import BatchedMLP
-from workers.learner import Learner, LearnerConfig, resolve_precision
+from workers.learner import LearnerConfig, resolve_precision
 
 # Learner settings a pack's jobs may differ in (everything else must be equal).
 PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
@@ -54,17 +54,100 @@ def pack_key(config: LearnerConfig) -> str:
     return json.dumps(values, sort_keys=True)
 
 
-def _stacked(mlps: Sequence[BatchedMLP], members: slice | None = None
-             ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """Weights and biases of `mlps` (optionally each one's `members` slice) concatenated
-    along the member axis, layer by layer."""
-    weights, biases = [], []
-    for layer in range(mlps[0].n_layers):
-        w = [m.weights[layer] if members is None else m.weights[layer][members] for m in mlps]
-        b = [m.biases[layer] if members is None else m.biases[layer][members] for m in mlps]
-        weights.append(w[0] if len(w) == 1 else torch.cat(w))
-        biases.append(b[0] if len(b) == 1 else torch.cat(b))
-    return weights, biases
+class StackedMembers:
+    """The members of several jobs' `BatchedMLP`s (same layer sizes) in one set of stacked
+    tensors: layer l's weights of all members are one (M, in, out) leaf, job j's members
+    the rows offsets[j] .. offsets[j+1] - 1. A forward over all members uses the stacked
+    tensors as they are; one over some jobs gathers their rows (`rows`). `job_tensors[j]`
+    are views of job j's rows, in `BatchedMLP.parameters()` order and of exactly its
+    shapes, which is what the optimiser and the Polyak update act on."""
+
+    def __init__(self, mlps: Sequence[BatchedMLP], dtype: torch.dtype) -> None:
+        self.dtype = dtype
+        counts = [m.members for m in mlps]
+        self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        with torch.no_grad():
+            self.weights = [torch.cat([m.weights[layer].detach() for m in mlps])
+                            for layer in range(mlps[0].n_layers)]
+            self.biases = [torch.cat([m.biases[layer].detach() for m in mlps])
+                           for layer in range(mlps[0].n_layers)]
+        self.tensors = [*self.weights, *self.biases]
+        for t in self.tensors:
+            t.requires_grad_(True)
+        self.job_tensors = [self.views(t_list=self.tensors, job=j) for j in range(len(mlps))]
+        self._rows: dict[tuple, torch.Tensor] = {}
+
+    def views(self, t_list: Sequence[torch.Tensor], job: int) -> list[torch.Tensor]:
+        """Job `job`'s rows of each stacked tensor in t_list (views)."""
+        a, b = int(self.offsets[job]), int(self.offsets[job + 1])
+        return [t[a:b] for t in t_list]
+
+    def rows(self, jobs: Sequence[int], members: slice | None = None) -> torch.Tensor | None:
+        """Device index of the member rows of `jobs` (each job's `members` slice of its own
+        members, default all), or None when that is every row in order."""
+        key = (tuple(int(j) for j in jobs), None if members is None else
+               (members.start, members.stop))
+        if key not in self._rows:
+            parts = []
+            for j in key[0]:
+                own = np.arange(self.offsets[j], self.offsets[j + 1])
+                parts.append(own if members is None else own[members])
+            index = np.concatenate(parts)
+            total = int(self.offsets[-1])
+            self._rows[key] = (None if index.size == total and np.array_equal(
+                index, np.arange(total)) else to_device(index, self.weights[0].device))
+        return self._rows[key]
+
+    def forward(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """x (M', B, in) through the members `rows` (all by default) -> (M', B, out)."""
+        if rows is None:
+            return _forward(self.weights, self.biases, x, self.dtype)
+        return _forward([w.index_select(0, rows) for w in self.weights],
+                        [b.index_select(0, rows) for b in self.biases], x, self.dtype)
+
+    def copy_(self, other: StackedMembers) -> None:
+        """These tensors <- other's (targets start as copies of the online networks)."""
+        with torch.no_grad():
+            for mine, theirs in zip(self.tensors, other.tensors, strict=True):
+                mine.copy_(theirs)
+
+
+class StackedAdam:
+    """Adam over `StackedMembers`, job by job: each job's tensors keep their own moments and
+    step count, and a step updates only the jobs given, through the functional Adam that
+    `torch.optim.Adam` runs (fused or foreach, its default betas and eps) on views of
+    exactly the single learner's parameter shapes, so every job gets the numbers its own
+    optimiser would give."""
+
+    def __init__(self, bank: StackedMembers, lr: float, options: dict) -> None:
+        self.bank, self.lr = bank, float(lr)
+        self.fused = bool(options.get("fused", False))
+        with torch.no_grad():
+            self.exp_avg = [torch.zeros_like(t) for t in bank.tensors]
+            self.exp_avg_sq = [torch.zeros_like(t) for t in bank.tensors]
+        jobs = len(bank.offsets) - 1
+        self.job_exp_avg = [bank.views(self.exp_avg, j) for j in range(jobs)]
+        self.job_exp_avg_sq = [bank.views(self.exp_avg_sq, j) for j in range(jobs)]
+        device = bank.weights[0].device
+        step_device = device if self.fused else torch.device("cpu")
+        self.steps = [[torch.zeros((), dtype=torch.float32, device=step_device)
+                       for _ in bank.tensors] for _ in range(jobs)]
+
+    def step(self, jobs: Sequence[int], grads: Sequence[torch.Tensor]) -> None:
+        """One Adam step of `jobs` with the gradients of the stacked tensors `grads`."""
+        from torch.optim.adam import adam
+
+        params, job_grads, avg, avg_sq, steps = [], [], [], [], []
+        for j in jobs:
+            params += self.bank.job_tensors[j]
+            job_grads += self.bank.views(grads, j)
+            avg += self.job_exp_avg[j]
+            avg_sq += self.job_exp_avg_sq[j]
+            steps += self.steps[j]
+        with torch.no_grad():
+            adam(params, job_grads, avg, avg_sq, [], steps, foreach=not self.fused,
+                 fused=self.fused or None, amsgrad=False, beta1=0.9, beta2=0.999,
+                 lr=self.lr, weight_decay=0.0, eps=1e-8, maximize=False)
 
 
 def _forward(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.Tensor,
@@ -364,7 +447,7 @@ class PackedLearner:
         # Job by job, exactly what Learner.__init__ draws: generators, actor, critics.
         self.generators: list[torch.Generator] = []
         self.actors: list[BatchedMLP] = []
-        self.critics: list[TwinQCritics] = []
+        self.critics: list[TwinQCritics] = []  # (only to draw the initial weights)
         critic_in = self.obs_dim + self.act_dim
         for config, seed, goal in zip(configs, seeds, self.goal, strict=True):
             init_seed, sample_seed = np.random.SeedSequence(int(seed)).generate_state(2)
@@ -380,11 +463,19 @@ class PackedLearner:
                                              cfg.critic_lr, cfg.polyak, init_gen, dev,
                                              self.dtype, cfg.fused_adam))
         options = adam_kernel_options(dev, cfg.fused_adam)
-        self.actor_optimizer = torch.optim.Adam(
-            [p for a in self.actors for p in a.parameters()], lr=cfg.lr, **options)
-        self.critic_optimizer = torch.optim.Adam(
-            [p for c in self.critics for p in c.online.parameters()], lr=cfg.critic_lr,
-            **options)
+        # One stacked set of tensors per network kind; the per-job modules only drew them.
+        self.actor = StackedMembers(self.actors, self.dtype)
+        self.online = StackedMembers([c.online for c in self.critics], self.dtype)
+        self.target = StackedMembers([c.target for c in self.critics], self.dtype)
+        self.target.copy_(self.online)
+        for t in self.target.tensors:
+            t.requires_grad_(False)
+        self.gamma = torch.cat([c._gamma for c in self.critics])  # (heads, 1)
+        self.use_max = torch.cat([c._use_max for c in self.critics])
+        self.head_offsets = np.concatenate([[0], np.cumsum([len(c) for c in self.critics])])
+        del self.actors, self.critics
+        self.actor_adam = StackedAdam(self.actor, cfg.lr, options)
+        self.critic_adam = StackedAdam(self.online, cfg.critic_lr, options)
         self.human = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
                                      cfg.bootstrap, self.generators, dev, cfg.human_capacity)
         rows = cfg.replay_capacity, cfg.event_capacity
@@ -433,8 +524,7 @@ class PackedLearner:
     def _member_actions_n(self, jobs: Sequence[int], obs_n: torch.Tensor) -> torch.Tensor:
         """(J, E, B, A) members' actions in [-1, 1] units of jobs at obs_n (J, B, D)."""
         e = self.config.members
-        w, b = _stacked([self.actors[j] for j in jobs])
-        out = _forward(w, b, _per_member(obs_n, e), self.dtype)
+        out = self.actor.forward(_per_member(obs_n, e), self.actor.rows(jobs))
         return torch.tanh(out).view(len(jobs), e, obs_n.shape[1], self.act_dim)
 
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
@@ -459,15 +549,15 @@ class PackedLearner:
         with torch.inference_mode():
             o = self._norm_obs(self._to_device(obs).view(k, -1, self.obs_dim))
             x = torch.cat([o, self._norm_act(actions)], dim=2)  # (K, N, in)
-            w, b = _stacked([c.online for c in self.critics], slice(0, 2))
-            q = torch.sigmoid(_forward(w, b, _per_member(x, 2), self.dtype).squeeze(-1))
+            rows = self.online.rows(range(k), slice(0, 2))
+            q = torch.sigmoid(self.online.forward(_per_member(x, 2), rows).squeeze(-1))
             risk = q.view(k, 2, -1).amax(dim=1).reshape(-1).double().cpu().numpy()
             goals = [j for j in range(k) if self.goal[j]]
             goal_risk: dict[int, np.ndarray] = {}
             if goals:
-                w, b = _stacked([self.critics[j].online for j in goals], slice(2, 4))
                 xg = x[to_device(np.asarray(goals, dtype=np.int64), self.device)]
-                q = torch.sigmoid(_forward(w, b, _per_member(xg, 2), self.dtype).squeeze(-1))
+                rows = self.online.rows(goals, slice(2, 4))
+                q = torch.sigmoid(self.online.forward(_per_member(xg, 2), rows).squeeze(-1))
                 g = (1.0 - q.view(len(goals), 2, -1).amin(dim=1)).double().cpu().numpy()
                 goal_risk = {j: g[i] for i, j in enumerate(goals)}
             return risk, goal_risk
@@ -498,13 +588,10 @@ class PackedLearner:
         j, e, b, _ = obs.shape
         index = to_device(np.asarray(jobs, dtype=np.int64), self.device)
         o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
-        w, bias = _stacked([self.actors[i] for i in jobs])
-        pred = torch.tanh(_forward(w, bias, o, self.dtype))
+        pred = torch.tanh(self.actor.forward(o, self.actor.rows(jobs)))
         target = self._norm_act(act.view(j * e, b, self.act_dim)).clamp_(-1.0, 1.0)
         loss = (pred - target).square().mean(dim=(1, 2)).sum()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
+        self.actor_adam.step(jobs, torch.autograd.grad(loss, self.actor.tensors))
 
     def critics_step(self, jobs: Sequence[int]) -> None:
         """One step of every critic of `jobs` (`Learner.critics_step`), in one batch."""
@@ -549,31 +636,32 @@ class PackedLearner:
             mask = torch.where(goal, mask * (1.0 - violation), mask)
         mask = torch.where(goal, mask * (1.0 - success), mask)
         signal = torch.where(goal, success, violation)
-        self._critic_update([self.critics[j] for j in jobs], x, signal, next_x, mask)
+        self._critic_update(list(jobs), x, signal, next_x, mask)
 
-    def _critic_update(self, banks: list[TwinQCritics], x: torch.Tensor, signal: torch.Tensor,
+    def _critic_update(self, jobs: list[int], x: torch.Tensor, signal: torch.Tensor,
                        next_x: torch.Tensor, mask: torch.Tensor) -> None:
-        """`TwinQCritics.step` over the stacked banks (their heads in order)."""
+        """`TwinQCritics.step` over the banks of `jobs` (their heads in order)."""
         pairs, b = signal.shape
-        gamma = torch.cat([c._gamma for c in banks])
-        use_max = torch.cat([c._use_max for c in banks])
+        heads = np.concatenate([np.arange(self.head_offsets[j], self.head_offsets[j + 1])
+                                for j in jobs])
+        if heads.size == len(self.gamma):
+            gamma, use_max = self.gamma, self.use_max
+        else:
+            index = to_device(heads, self.device)
+            gamma, use_max = self.gamma[index], self.use_max[index]
+        rows = self.online.rows(jobs)
         with torch.no_grad():
-            w, bias = _stacked([c.target for c in banks])
-            next_q = torch.sigmoid(_forward(w, bias, _per_member(next_x, 2),
-                                            self.dtype).squeeze(-1))
+            next_q = torch.sigmoid(self.target.forward(_per_member(next_x, 2), rows).squeeze(-1))
             q2 = next_q.view(pairs, 2, -1)
             merged = torch.where(use_max, q2.amax(dim=1), q2.amin(dim=1))
             y = signal + mask * gamma * merged
-        w, bias = _stacked([c.online for c in banks])
-        q = torch.sigmoid(_forward(w, bias, _per_member(x, 2), self.dtype).squeeze(-1)
+        q = torch.sigmoid(self.online.forward(_per_member(x, 2), rows).squeeze(-1)
                           ).view(pairs, 2, b)
         loss = (q - y[:, None, :]).square().mean(dim=2).sum()
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.critic_optimizer.step()
+        self.critic_adam.step(jobs, torch.autograd.grad(loss, self.online.tensors))
         with torch.no_grad():
-            torch._foreach_lerp_([p for c in banks for p in c.target.parameters()],
-                                 [p for c in banks for p in c.online.parameters()],
+            torch._foreach_lerp_([t for j in jobs for t in self.target.job_tensors[j]],
+                                 [t for j in jobs for t in self.online.job_tensors[j]],
                                  self.config.polyak)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> None:
@@ -633,19 +721,3 @@ class PackedLearner:
     def config_dict(self, job: int) -> dict:
         """What `Learner.config_dict` gives for job `job`."""
         return {**self.configs[job].model_dump(), "precision_resolved": self.precision}
-
-
-def single_learner_like(packed: PackedLearner, job: int) -> Learner:
-    """A `Learner` with job `job`'s current networks (tests, diagnostics; the data and
-    optimiser state are not copied)."""
-    cfg = packed.configs[job]
-    learner = Learner(packed.obs_dim, packed.act_dim, packed._act_low.cpu().numpy(),
-                      packed._act_high.cpu().numpy(), cfg, device=packed.device,
-                      goal_critic=packed.goal[job])
-    learner.actor.load_state_dict(packed.actors[job].state_dict())
-    learner.critics.online.load_state_dict(packed.critics[job].online.state_dict())
-    learner.critics.target.load_state_dict(packed.critics[job].target.state_dict())
-    learner._obs_mean = packed._obs_mean[job, 0].clone()
-    learner._obs_inv_std = packed._obs_inv_std[job, 0].clone()
-    learner.normalizer_fitted = bool(packed.normalizer_fitted[job])
-    return learner
