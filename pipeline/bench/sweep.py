@@ -204,7 +204,14 @@ def run(config: str, task: str, packs: list[int], steps: int, backend: str, devi
             specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
             specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}"}
                      for i, s in enumerate(specs)]
-            entry = measure_pack(specs)
+            try:
+                entry = measure_pack(specs)
+            except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
+                import traceback
+
+                result.setdefault("errors", {})[str(k)] = traceback.format_exc()
+                print(f"pack of {k} failed: {type(e).__name__}: {e}", flush=True)
+                continue
             result["packs"].append(entry)
             save()
             print(json.dumps({"pack": entry}), flush=True)
