@@ -115,3 +115,27 @@ def test_auto_does_not_pack_cpu_jobs(fake_gpu_ray, tmp_path):
     out = tmp_path / "out"
     report = sweep(write_config(tmp_path), out, pack="auto", gpus_per_pack=None)
     assert report.ok and "packs" not in read_manifest(out)
+
+
+def test_split_packs_are_near_equal_and_never_mix_groups():
+    from pipeline.packing import split_packs
+
+    ids = [f"j{i}" for i in range(11)]
+    groups = {j: ("a" if i < 8 else "b") for i, j in enumerate(ids)}
+    packs = split_packs(ids, groups, 3)
+    assert [len(p) for p in packs] == [3, 3, 2, 3]  # 8 -> 3+3+2, not 3+3+... +2 stragglers
+    assert sum(packs, []) == ids
+    assert all(len({groups[j] for j in p}) == 1 for p in packs)
+    assert split_packs(ids[:8], groups, 100) == [ids[:8]]
+
+
+def test_auto_pack_size_follows_gpu_memory():
+    from pipeline.packing import MAX_AUTO_PACK, auto_pack_size, job_device_bytes
+
+    paper = {"task": "ball_balance", "n_robots": 100, "steps": 10_000, "n_humans": 5}
+    short = {**paper, "steps": 1000}
+    assert job_device_bytes(short) < job_device_bytes(paper)
+    assert auto_pack_size([paper], 10 * 2**30) == int(0.8 * 10 * 2**30
+                                                        // job_device_bytes(paper))
+    assert auto_pack_size([paper], 1) == 1
+    assert auto_pack_size([short], 10**15) == MAX_AUTO_PACK
