@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from tasks.base import ResetState
 from tasks.env import TaskEnv
+from tasks.records import ResetState
 
 
 class PackedTaskEnv(TaskEnv):

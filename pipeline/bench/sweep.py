@@ -32,7 +32,7 @@ def config_specs(config: str, task: str, steps: int, out: Path, backend: str, de
                  threads: int) -> list[dict[str, Any]]:
     """The config's job specs of `task`, steps cut to `steps`, outputs under `out`."""
     from pipeline.config import expand, load_config
-    from pipeline.paths import data_dir
+    from tasks.paths import data_dir
 
     jobs = [j for j in expand(load_config(config)) if j.task == task]
     if not jobs:
