@@ -3,8 +3,9 @@ worker side of one pack.
 
 A pack is K jobs that `workers.pack.run_pack` runs in one process (one GPU): jobs of one
 `workers.pack.pack_group` (same task, robots, steps, backend, device and learner shapes).
-The driver splits each group's pending jobs into near-equal packs of at most K (so that no
-pack is a small straggler), submits each pack as one Ray task holding one GPU
+The driver splits each group's pending jobs into near-equal packs of at most K, as many as a
+multiple of the GPUs (so that no GPU idles while another runs a pack and no pack is a small
+straggler: the packs of a group finish together), submits each pack as one Ray task holding one GPU
 (`num_gpus=1` when its jobs learn on CUDA), and records every job of a finished pack as a
 single job's result would be recorded. Sizes: `--pack K`, or `auto` (the default): on CUDA
 jobs, as many jobs as fit in the GPU's memory (`job_device_bytes`, at most
@@ -65,15 +66,19 @@ def auto_pack_size(specs: Sequence[dict[str, Any]], free_bytes: int) -> int:
     return max(1, min(MAX_AUTO_PACK, int(GPU_MEMORY_SHARE * free_bytes // need)))
 
 
-def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int) -> list[list[str]]:
+def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int,
+                slots: int = 1) -> list[list[str]]:
     """Job ids (in order) cut into packs: each group's jobs into ceil(n / size) packs of
-    near-equal size, groups in order of their first job."""
+    near-equal size, that count rounded up to a multiple of `slots` (the packs that run at
+    once: the GPUs), so that every GPU gets a pack and the last ones finish together;
+    groups in order of their first job."""
     by_group: dict[str, list[str]] = {}
     for job_id in job_ids:
         by_group.setdefault(groups[job_id], []).append(job_id)
     packs = []
     for members in by_group.values():
         count = math.ceil(len(members) / size)
+        count = min(len(members), math.ceil(count / max(slots, 1)) * max(slots, 1))
         base, extra = divmod(len(members), count)
         start = 0
         for i in range(count):

@@ -449,7 +449,10 @@ def _plan_packs(to_run: list[Job], specs: dict[str, dict], pack: int | str,
     units = [Unit([job]) for job in to_run if job.job_id not in by_id]
     packs = header.setdefault("packs", {})
     first = len(packs)
-    for i, ids in enumerate(split_packs(list(by_id), groups, size)):
+    gpus_each = gpus_per_pack if gpus_per_pack is not None else (
+        1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0)
+    slots = int(cluster_gpus // gpus_each) if gpus_each > 0 else 1
+    for i, ids in enumerate(split_packs(list(by_id), groups, size, max(slots, 1))):
         pack_id = f"pack-{first + i:03d}"
         jobs = [by_id[job_id] for job_id in ids]
         gpus = gpus_per_pack if gpus_per_pack is not None else (

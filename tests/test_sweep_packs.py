@@ -111,6 +111,14 @@ def test_killed_pack_is_rerun_alone_and_failed_job_alone(fake_gpu_ray, tmp_path)
         assert starts == (2 if job_id in rerun else 1), job_id
 
 
+def test_a_big_pack_size_still_uses_every_gpu(fake_gpu_ray, tmp_path):
+    out = tmp_path / "out"
+    assert sweep(write_config(tmp_path), out, pack=100).ok
+    packs = read_manifest(out)["packs"]
+    assert sorted(len(p["jobs"]) for p in packs.values()) == [6, 6]
+    assert {tuple(p["gpus"]) for p in packs.values()} == {("0",), ("1",)}
+
+
 def test_auto_does_not_pack_cpu_jobs(fake_gpu_ray, tmp_path):
     out = tmp_path / "out"
     report = sweep(write_config(tmp_path), out, pack="auto", gpus_per_pack=None)
@@ -127,6 +135,9 @@ def test_split_packs_are_near_equal_and_never_mix_groups():
     assert sum(packs, []) == ids
     assert all(len({groups[j] for j in p}) == 1 for p in packs)
     assert split_packs(ids[:8], groups, 100) == [ids[:8]]
+    # Two GPUs: never one pack for one of them and nothing for the other.
+    assert [len(p) for p in split_packs(ids[:8], groups, 100, slots=2)] == [4, 4]
+    assert [len(p) for p in split_packs(ids[:8], groups, 3, slots=2)] == [2, 2, 2, 2]
 
 
 def test_auto_pack_size_follows_gpu_memory():
