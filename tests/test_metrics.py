@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import atomic
+from tasks import atomic
 from tasks.atomic import write_json_atomic, write_parquet_atomic
 from workers import metrics
 from workers.metrics import (
