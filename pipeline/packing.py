@@ -16,15 +16,10 @@ well, docs/benchmarks.md), unless `--pack K` asks for it.
 from __future__ import annotations
 
 import math
-import os
-import platform
-import socket
-import time
-import traceback
 from collections.abc import Sequence
 from typing import Any
 
-DEFAULT_PACK_FN = "workers.pack:run_pack"
+DEFAULT_PACK_FN = "workers.pack:run_pack"  # run by pipeline.sweep.execute_pack
 # Largest pack `auto` forms: the largest size measured (docs/benchmarks.md, "Packed jobs").
 MAX_AUTO_PACK = 128
 GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for
@@ -113,58 +108,3 @@ def gpu_free_bytes() -> int | None:
         return ray.get(probe.remote(), timeout=120)
     except Exception:  # noqa: BLE001
         return None
-
-
-def execute_pack(specs: list[dict[str, Any]], pack_id: str,
-                 pack_fn: str = DEFAULT_PACK_FN) -> list[dict[str, Any]]:
-    """Run one pack in this (worker) process; never raises. Records the start in each job's
-    `runs.log` (with the pack and the GPU), applies each job's `fault` as
-    `pipeline.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
-    an injected error fails that job only), then runs the rest as one pack. Returns one
-    {job_id, ok, traceback, job_s, attempt, node, pid, gpus} per spec, in order."""
-    import ray
-
-    from pipeline.manifest import record_start
-    from pipeline.sweep import CRASH_EXIT_CODE, InjectedFault, load_job_fn
-
-    node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
-    gpus = [str(g) for g in ray.get_gpu_ids()] if ray.is_initialized() else []
-    pid = os.getpid()
-    attempts = [record_start(_out_dir(s), {"time": time.time(), "pid": pid, "node": node,
-                                           "host": platform.node(), "pack": pack_id,
-                                           "gpus": gpus}) for s in specs]
-    faults = [s.get("fault") or {} for s in specs]
-    if any(a <= f.get("crash_process", 0) for a, f in zip(attempts, faults, strict=True)):
-        os._exit(CRASH_EXIT_CODE)
-    started = time.perf_counter()
-    delay = max((f.get("delay_s") or 0.0) for f in faults)
-    if delay:
-        time.sleep(delay)
-    errors: dict[int, str] = {}
-    for i, fault in enumerate(faults):
-        if fault.get("raise_error"):
-            try:
-                raise InjectedFault(fault["raise_error"])
-            except InjectedFault:
-                errors[i] = traceback.format_exc()
-    run = [i for i in range(len(specs)) if i not in errors]
-    if run:
-        try:
-            outcomes = load_job_fn(pack_fn)([specs[i] for i in run])
-            for i, outcome in zip(run, outcomes, strict=True):
-                if not outcome["ok"]:
-                    errors[i] = outcome["traceback"]
-        except Exception:  # noqa: BLE001 - the pack failed: each of its jobs failed
-            error = traceback.format_exc()
-            for i in run:
-                errors[i] = error
-    job_s = time.perf_counter() - started
-    return [{"job_id": s["job_id"], "ok": i not in errors, "traceback": errors.get(i),
-             "job_s": job_s, "attempt": attempts[i], "node": node, "pid": pid, "gpus": gpus}
-            for i, s in enumerate(specs)]
-
-
-def _out_dir(spec: dict[str, Any]):
-    from pathlib import Path
-
-    return Path(spec["out_dir"])

@@ -113,6 +113,50 @@ def execute_job(spec: dict[str, Any], job_fn: str = DEFAULT_JOB_FN) -> dict[str,
 _execute_remote = ray.remote(execute_job)
 
 
+def execute_pack(specs: list[dict[str, Any]], pack_id: str,
+                 pack_fn: str = "workers.pack:run_pack") -> list[dict[str, Any]]:
+    """Run one pack in this (worker) process; never raises. Records the start in each job's
+    `runs.log` (with the pack and the GPU), applies each job's `fault` as
+    `pipeline.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
+    an injected error fails that job only), then runs the rest as one pack. Returns one
+    {job_id, ok, traceback, job_s, attempt, node, pid, gpus} per spec, in order."""
+    node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
+    gpus = [str(g) for g in ray.get_gpu_ids()] if ray.is_initialized() else []
+    pid = os.getpid()
+    attempts = [record_start(Path(s["out_dir"]), {"time": time.time(), "pid": pid, "node": node,
+                                           "host": platform.node(), "pack": pack_id,
+                                           "gpus": gpus}) for s in specs]
+    faults = [s.get("fault") or {} for s in specs]
+    if any(a <= f.get("crash_process", 0) for a, f in zip(attempts, faults, strict=True)):
+        os._exit(CRASH_EXIT_CODE)
+    started = time.perf_counter()
+    delay = max((f.get("delay_s") or 0.0) for f in faults)
+    if delay:
+        time.sleep(delay)
+    errors: dict[int, str] = {}
+    for i, fault in enumerate(faults):
+        if fault.get("raise_error"):
+            try:
+                raise InjectedFault(fault["raise_error"])
+            except InjectedFault:
+                errors[i] = traceback.format_exc()
+    run = [i for i in range(len(specs)) if i not in errors]
+    if run:
+        try:
+            outcomes = load_job_fn(pack_fn)([specs[i] for i in run])
+            for i, outcome in zip(run, outcomes, strict=True):
+                if not outcome["ok"]:
+                    errors[i] = outcome["traceback"]
+        except Exception:  # noqa: BLE001 - the pack failed: each of its jobs failed
+            error = traceback.format_exc()
+            for i in run:
+                errors[i] = error
+    job_s = time.perf_counter() - started
+    return [{"job_id": s["job_id"], "ok": i not in errors, "traceback": errors.get(i),
+             "job_s": job_s, "attempt": attempts[i], "node": node, "pid": pid, "gpus": gpus}
+            for i, s in enumerate(specs)]
+
+
 # ----------------------------------------------------------------------------- Ray
 
 
@@ -502,7 +546,7 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
            max_parallel: int, cpus_per_job: float, gpus_per_job: float, max_retries: int,
            job_fn: str, pack_fn: str | None) -> None:
     """Submit, wait, record: the scheduling loop (a unit is one job or one pack)."""
-    from pipeline.packing import DEFAULT_PACK_FN, execute_pack
+    from pipeline.packing import DEFAULT_PACK_FN
 
     pack_fn = pack_fn or DEFAULT_PACK_FN
     folder = plan.folder
