@@ -7,8 +7,10 @@ Driver loop: expand the config, take the driver lock, read each job's state from
 folder (done = valid outputs, pipeline/manifest.py), submit the jobs that are not done as
 Ray tasks (at most `max_parallel` in flight, each with its CPU/GPU share and Ray's retries
 for a crashed worker or a lost node), and record every result in the manifest as it comes.
-A job that raises is failed with its traceback; the others go on. At the end: tracking's
-`finish_sweep`, then `aggregate_sweep`.
+A job that raises is failed with its traceback; the others go on. Tracking reconciles
+the store with the folder before the first job and after the last (a killed driver's
+unlogged jobs), then `finish_sweep`, then `aggregate_sweep`. A folder that cannot be
+written (disk full, read-only) stops the sweep: SweepFolderUnwritable.
 """
 
 from __future__ import annotations
@@ -37,19 +39,23 @@ import ray
 from pipeline import aggregate as aggregate_hooks
 from pipeline import tracking as tracking_hooks
 from pipeline.config import Job, LoadedConfig, expand, load_config
+from pipeline.faults import fault_point
 from pipeline.manifest import (
     MANIFEST_FORMAT,
     DriverLock,
     Manifest,
+    StopWhenUnwritable,
     SweepFolder,
+    SweepFolderUnwritable,
     check_job_outputs,
     clear_job_outputs,
     now_iso,
     read_starts,
     record_start,
     state_on_disk,
+    storage_error,
 )
-from tasks.atomic import write_text_atomic
+from tasks.atomic import remove_temp_files, write_text_atomic
 from tasks.paths import ARTIFACTS
 from tasks.paths import data_dir as resolve_data_dir
 
@@ -88,26 +94,35 @@ def execute_job(spec: dict[str, Any], job_fn: str = DEFAULT_JOB_FN) -> dict[str,
 
     Records the start in `runs.log`, applies `spec["fault"]` (crash this process on the
     first k starts, sleep, raise), then calls the job. Returns {ok, traceback, job_s,
-    attempt, node, pid}; job_s is the wall time of the job itself (seconds)."""
+    attempt, node, pid, storage_error}; job_s is the wall time of the job itself (seconds),
+    storage_error what said the job's folder cannot be written (disk full, read-only), else
+    None."""
     out_dir = Path(spec["out_dir"])
     node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
-    attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(), "node": node,
-                                     "host": platform.node()})
+    try:
+        attempt = record_start(out_dir, {"time": time.time(), "pid": os.getpid(),
+                                         "node": node, "host": platform.node()})
+    except OSError as e:
+        if storage_error(e, out_dir) is None:
+            raise
+        return {"ok": False, "traceback": traceback.format_exc(), "job_s": None,
+                "attempt": None, "node": node, "pid": os.getpid(),
+                "storage_error": storage_error(e, out_dir)}
     fault = spec.get("fault") or {}
     if attempt <= fault.get("crash_process", 0):
         os._exit(CRASH_EXIT_CODE)  # a hard crash: no cleanup, no exception, like a segfault
     started = time.perf_counter()
-    error = None
+    error = storage = None
     try:
         if fault.get("delay_s"):
             time.sleep(fault["delay_s"])
         if fault.get("raise_error"):
             raise InjectedFault(fault["raise_error"])
         load_job_fn(job_fn)(spec)
-    except Exception:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
-        error = traceback.format_exc()
+    except Exception as e:  # noqa: BLE001 - any job error is a failed job, not a dead sweep
+        error, storage = traceback.format_exc(), storage_error(e, out_dir)
     return {"ok": error is None, "traceback": error, "job_s": time.perf_counter() - started,
-            "attempt": attempt, "node": node, "pid": os.getpid()}
+            "attempt": attempt, "node": node, "pid": os.getpid(), "storage_error": storage}
 
 
 _execute_remote = ray.remote(execute_job)
@@ -119,13 +134,24 @@ def execute_pack(specs: list[dict[str, Any]], pack_id: str,
     `runs.log` (with the pack and the GPU), applies each job's `fault` as
     `pipeline.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
     an injected error fails that job only), then runs the rest as one pack. Returns one
-    {job_id, ok, traceback, job_s, attempt, node, pid, gpus} per spec, in order."""
+    {job_id, ok, traceback, job_s, attempt, node, pid, gpus, storage_error} per spec, in
+    order (storage_error: as `execute_job`'s)."""
     node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
     gpus = [str(g) for g in ray.get_gpu_ids()] if ray.is_initialized() else []
     pid = os.getpid()
-    attempts = [record_start(Path(s["out_dir"]), {"time": time.time(), "pid": pid, "node": node,
-                                           "host": platform.node(), "pack": pack_id,
-                                           "gpus": gpus}) for s in specs]
+    try:
+        attempts = [record_start(Path(s["out_dir"]), {"time": time.time(), "pid": pid,
+                                                      "node": node, "host": platform.node(),
+                                                      "pack": pack_id, "gpus": gpus})
+                    for s in specs]
+    except OSError as e:
+        storage = storage_error(e, Path(specs[0]["out_dir"]).parent)
+        if storage is None:
+            raise
+        error = traceback.format_exc()
+        return [{"job_id": s["job_id"], "ok": False, "traceback": error, "job_s": None,
+                 "attempt": None, "node": node, "pid": pid, "gpus": gpus,
+                 "storage_error": storage} for s in specs]
     faults = [s.get("fault") or {} for s in specs]
     if any(a <= f.get("crash_process", 0) for a, f in zip(attempts, faults, strict=True)):
         os._exit(CRASH_EXIT_CODE)
@@ -134,6 +160,7 @@ def execute_pack(specs: list[dict[str, Any]], pack_id: str,
     if delay:
         time.sleep(delay)
     errors: dict[int, str] = {}
+    storage: dict[int, str | None] = {}  # what said a job's folder cannot be written
     for i, fault in enumerate(faults):
         if fault.get("raise_error"):
             try:
@@ -147,14 +174,17 @@ def execute_pack(specs: list[dict[str, Any]], pack_id: str,
             for i, outcome in zip(run, outcomes, strict=True):
                 if not outcome["ok"]:
                     errors[i] = outcome["traceback"]
-        except Exception:  # noqa: BLE001 - the pack failed: each of its jobs failed
+                    storage[i] = storage_error(outcome.get("exception"),
+                                               Path(specs[i]["out_dir"]))
+        except Exception as e:  # noqa: BLE001 - the pack failed: each of its jobs failed
             error = traceback.format_exc()
             for i in run:
                 errors[i] = error
+                storage[i] = storage_error(e, Path(specs[i]["out_dir"]))
     job_s = time.perf_counter() - started
     return [{"job_id": s["job_id"], "ok": i not in errors, "traceback": errors.get(i),
-             "job_s": job_s, "attempt": attempts[i], "node": node, "pid": pid, "gpus": gpus}
-            for i, s in enumerate(specs)]
+             "job_s": job_s, "attempt": attempts[i], "node": node, "pid": pid, "gpus": gpus,
+             "storage_error": storage.get(i)} for i, s in enumerate(specs)]
 
 
 # ----------------------------------------------------------------------------- Ray
@@ -211,11 +241,13 @@ class Hooks:
     and hooks"); each call is guarded: tracking or aggregation never fails a job."""
 
     def __init__(self, folder: SweepFolder, name: str, tracking_uri: str | None,
-                 tracking: bool, aggregate: bool, warn: Callable[[str], None]) -> None:
-        self.folder, self.uri, self.warn = folder, tracking_uri, warn
+                 tracking: bool, aggregate: bool, warn: Callable[[str], None],
+                 note: Callable[[str], None] = print) -> None:
+        self.folder, self.uri, self.warn, self.note = folder, tracking_uri, warn, note
         self._start, self._log, self._finish = ((tracking_hooks.start_sweep, tracking_hooks.log_job,
                                                  tracking_hooks.finish_sweep) if tracking
                                                 else (None, None, None))
+        self._reconcile = tracking_hooks.reconcile_sweep if tracking else None
         self._aggregate = aggregate_hooks.aggregate_sweep if aggregate else None
         self.run_id: str | None = None
         self.name = name
@@ -236,6 +268,17 @@ class Hooks:
 
     def start(self, params: dict[str, Any]) -> None:
         self.run_id = self._call(self._start, self.uri, self.folder.root, self.name, params)
+
+    def reconcile(self, retry: bool = False) -> None:
+        """Log what the store lacks of the jobs on disk (a driver killed before logging
+        them); adopts the parent run when start() could not reach the store."""
+        report = self._call(self._reconcile, self.uri, self.run_id, self.folder.root,
+                            self.name, retry=retry)
+        if report:
+            self.run_id = report["parent_run_id"]
+            if report["logged"]:
+                self.note(f"tracking: logged {len(report['logged'])} job(s) that "
+                          f"{report['tracking_uri']} lacked")
 
     def job_finished(self, job_id: str, spec: dict, summary: dict | None,
                      error: str | None) -> None:
@@ -367,8 +410,9 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
               pack_fn: str | None = None) -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
-    unless `force`. Raises ConfigError before anything runs if the config is invalid, and
-    SweepBusyError if another driver holds the folder.
+    unless `force`. Raises ConfigError before anything runs if the config is invalid,
+    SweepBusyError if another driver holds the folder, and SweepFolderUnwritable when the
+    folder cannot be written (running jobs and packs are cancelled, finished ones kept).
 
     `pack`: "auto" (CUDA jobs in packs as large as the GPU's memory allows, the rest as
     single jobs), "off" / 0 / 1 (single jobs), or K (packs of at most K jobs, on any device;
@@ -388,8 +432,14 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     def warn(message: str) -> None:
         console.print(f"[yellow]warning:[/] {message}", highlight=False)
 
-    folder.create()
-    with DriverLock(folder):
+    def note(message: str) -> None:
+        console.print(message, highlight=False)
+
+    # Disk full or read-only: stop at the first failed write with a message naming the
+    # folder (the CLI prints it); what is finished stays, a rerun resumes.
+    with StopWhenUnwritable(folder), DriverLock(folder):
+        folder.create()
+        remove_temp_files(folder.root)  # of writers killed mid-write; none runs now
         entries = {j.job_id: _manifest_entry(
             j, specs[j.job_id],
             state_on_disk(folder.job_dir(j.job_id), j.job_id, j.settings["steps"]))
@@ -414,21 +464,29 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         if report.skipped:
             console.print(f"{report.skipped} of {len(plan.selected)} jobs already done in "
                           f"{folder.root}; running {len(to_run)}", highlight=False)
-        if not to_run:
+        if not to_run:  # a resume of a finished sweep still completes the store
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
+            hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
+                         "jobs": len(plan.selected)})
+            hooks.reconcile()
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             manifest.write()
-            report.aggregate = Hooks(folder, loaded.name, tracking_uri, False, aggregate,
-                                     warn).aggregate()
+            hooks.finish("FINISHED", {"jobs_done": 0, "jobs_failed": 0,
+                                      "jobs_skipped": report.skipped, "wall_s": report.wall_s})
+            report.aggregate = hooks.aggregate()
             return report
 
         started_ray = connect_ray(address)
         stop_on_sigterm = threading.current_thread() is threading.main_thread()
         previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
+        last_write: OSError | None = None
         try:
-            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
+            hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
                          "jobs": len(plan.selected)})
+            if hooks.run_id is not None:
+                hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
             units = _plan_packs(to_run, specs, pack, cpus_per_pack, gpus_per_pack, header,
                                 entries, console)
             _drive(plan, units, specs, manifest, report, hooks, console, live,
@@ -438,12 +496,20 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             header["timing"] = _timing(report)
-            manifest.write()
+            try:
+                manifest.write()
+            except OSError as e:  # kept for below: the error on its way (if any) goes first
+                if storage_error(e, folder.root) is None:
+                    raise
+                last_write = e
             if stop_on_sigterm:
                 signal.signal(signal.SIGTERM, previous_handler)
             if started_ray:
                 ray.shutdown()
+        if last_write is not None:
+            raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
+        hooks.reconcile(retry=True)  # what a locked or down store missed during the run
         hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
         report.aggregate = hooks.aggregate()
@@ -561,6 +627,11 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
 
     def record(job: Job, result: dict[str, Any], latency: float) -> None:
         job_dir = folder.job_dir(job.job_id)
+        remove_temp_files(job_dir)  # a worker killed mid-write left them; none writes now
+        if result.get("storage_error"):  # not the job's fault: stop, rerun it on resume
+            manifest.jobs[job.job_id]["state"] = "pending"
+            raise SweepFolderUnwritable(folder.root, f"{result['storage_error']}, while "
+                                        f"job {job.job_id} wrote its outputs")
         error = result["traceback"]
         if result["ok"]:
             reason = check_job_outputs(job_dir, job.job_id, job.settings["steps"])
@@ -584,6 +655,7 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
         message = (f"[green]done[/] {job.job_id} ({latency:.1f} s)" if error is None
                    else f"[red]failed[/] {job.job_id}: {_last_line(error)}")
         progress.update(len(report.done), len(report.failed), running(), message)
+        fault_point("die_after_job_outputs")  # the window: on disk, done, not logged yet
         hooks.job_finished(job.job_id, specs[job.job_id], summary, None if summary else error)
 
     def running() -> int:
@@ -601,12 +673,20 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
         if unit.pack_id is None:
             record(unit.jobs[0], results, latency)
             return
+        unwritable = [(job, result) for job, result in zip(unit.jobs, results, strict=True)
+                      if result.get("storage_error")]
         packs[unit.pack_id].update(
-            state="done" if all(r["ok"] for r in results) else "failed",
+            state="done" if all(r["ok"] for r in results) else
+            "pending" if unwritable else "failed",
             node=results[0]["node"], gpus=results[0]["gpus"], finished_at=now_iso(),
             pack_s=results[0]["job_s"])
         for job, result in zip(unit.jobs, results, strict=True):
-            record(job, result, latency)
+            if not result.get("storage_error"):
+                record(job, result, latency)
+        for job, _ in unwritable:  # rerun on resume; the first of them stops the sweep
+            manifest.jobs[job.job_id]["state"] = "pending"
+        if unwritable:
+            record(*unwritable[0], latency)
 
     def submit(unit: Unit) -> None:
         for job in unit.jobs:
@@ -644,5 +724,15 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
             if unit.pack_id is not None:
                 packs[unit.pack_id].update(state="pending")
         console.print("interrupted: rerun the same command to resume", highlight=False)
+    except (OSError, SweepFolderUnwritable) as e:  # the folder may be full: no more writes
+        if not isinstance(e, SweepFolderUnwritable) and storage_error(e, folder.root) is None:
+            raise
+        for ref, (unit, _) in list(in_flight.items()):
+            ray.cancel(ref, force=True)
+            for job in unit.jobs:
+                manifest.jobs[job.job_id]["state"] = "pending"  # the caller's last write tries
+            if unit.pack_id is not None:
+                packs[unit.pack_id]["state"] = "pending"
+        raise
     finally:
         progress.stop()

@@ -255,7 +255,8 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
             human_effort=effort.effort,
             attempts=effort.attempts,
             failed_attempts=effort.failures,
-            reward=float(result.reward[~idle].sum()),
+            # SPEC 2.8: Eq. 3's reward sums over all robots, idle ones included.
+            reward=float(result.reward.sum()),
             switches=effort.switches,
         )
         if on_step is not None:
@@ -292,11 +293,12 @@ class JobParts:
                              n_humans=spec["n_humans"], initial_p=self.network.initial_p,
                              rng=np.random.default_rng(self.seeds["policy"]),
                              total_steps=steps)
-        if spec["signals"]:
-            from workers.signal_log import SignalRecorder
+        from workers.signal_log import SignalRecorder, ThresholdShares
 
-            policy = SignalRecorder(policy, steps, n)
-        self.policy = policy
+        # Every job counts how often its signals pass its thresholds (summary.json); with
+        # `signals`, the full distributions are recorded too (signals.json).
+        self.shares = ThresholdShares(policy, self.hyper)
+        self.policy = SignalRecorder(self.shares, steps, n) if spec["signals"] else self.shares
         self.uses_goal = policy_info(spec["policy"]).needs_goal_risk
         self.learner_config = LearnerConfig.for_task(spec["task"],
                                                      **overrides.get("learner", {}))
@@ -317,6 +319,7 @@ class JobParts:
             "policy_hyperparams": self.hyper,
             "learner_config": learner_config,
             "final": final_metrics(frame),
+            "signal_shares": self.shares.summary(),
             "versions": library_versions(),
             "host": platform.node(),
             "pid": os.getpid(),
@@ -325,7 +328,8 @@ class JobParts:
             "timing_s": timing,
         }
         if spec["signals"]:
-            write_json_atomic(self.policy.summary(self.hyper), self.out_dir / "signals.json")
+            write_json_atomic(self.policy.summary(self.hyper, spec["signals_at"]),
+                              self.out_dir / "signals.json")
         write_json_atomic(summary, self.out_dir / "summary.json")
         return summary
 

@@ -54,15 +54,18 @@ def pack_group(spec: dict[str, Any]) -> str:
     return json.dumps({**shared, "learner": pack_key(learner)}, sort_keys=True)
 
 
-def _failure(job_id: str, error: str) -> dict[str, Any]:
-    return {"job_id": job_id, "ok": False, "traceback": error, "summary": None}
+def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[str, Any]:
+    """A failed job's outcome; `exception` is what was raised where it is known (the caller
+    tells a full or read-only disk from the job's own fault by it)."""
+    return {"job_id": job_id, "ok": False, "traceback": error, "summary": None,
+            "exception": exc}
 
 
 def run_pack(specs: Sequence[dict[str, Any]],
              on_step: Callable[[int, dict[str, float]], None] | None = None
              ) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a `run_job` spec) as one pack; returns, per spec in order,
-    {job_id, ok, traceback, summary}. Never raises for a job's own failure. `on_step(t,
+    {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
     seconds per part so far)` is called after every step (benchmarks)."""
     import torch
 
@@ -79,8 +82,8 @@ def run_pack(specs: Sequence[dict[str, Any]],
         try:
             parts.append(JobParts(spec))
             index.append(i)
-        except Exception:  # noqa: BLE001 - a bad job fails alone
-            results[i] = _failure(str(spec.get("job_id", i)), traceback.format_exc())
+        except Exception as e:  # noqa: BLE001 - a bad job fails alone
+            results[i] = _failure(str(spec.get("job_id", i)), traceback.format_exc(), e)
     if parts:
         groups = {pack_group(p.spec) for p in parts}
         if len(groups) > 1:
@@ -91,9 +94,9 @@ def run_pack(specs: Sequence[dict[str, Any]],
             outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
                                      load_expert, expert_demonstrations, noisy_transitions,
                                      PackedLearner, on_step)
-        except Exception:  # noqa: BLE001 - a shared part failed: every job fails
+        except Exception as e:  # noqa: BLE001 - a shared part failed: every job fails
             error = traceback.format_exc()
-            outcomes = [_failure(p.spec["job_id"], error) for p in parts]
+            outcomes = [_failure(p.spec["job_id"], error, e) for p in parts]
         for i, outcome in zip(index, outcomes, strict=True):
             results[i] = outcome
     return [r for r in results if r is not None]
@@ -165,9 +168,9 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
             summary = p.write_outputs(recorders[j].to_frame(), learner.config_dict(j), setup_s,
                                       timer.totals)
             outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
-                             "summary": summary})
-        except Exception:  # noqa: BLE001
-            outcomes.append(_failure(job_id, traceback.format_exc()))
+                             "summary": summary, "exception": None})
+        except Exception as e:  # noqa: BLE001
+            outcomes.append(_failure(job_id, traceback.format_exc(), e))
     return outcomes
 
 
@@ -284,7 +287,8 @@ def _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, al
                     hard_resets=int(hard_resets[j]), idle=int(idles[j]),
                     human_effort=effort.effort, attempts=effort.attempts,
                     failed_attempts=effort.failures,
-                    reward=float(result.reward[rows][~idle[rows]].sum()),
+                    # SPEC 2.8: Eq. 3's reward sums over all robots, idle ones included.
+                    reward=float(result.reward[rows].sum()),
                     switches=effort.switches)
             except Exception:  # noqa: BLE001
                 fail(int(j), traceback.format_exc())

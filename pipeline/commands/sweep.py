@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 STAGES = ("n_human", "t_T", "t_R")
+DEFAULT_JOB_FN = "workers.fleet:run_job"
 
 
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
@@ -49,17 +50,32 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                                    "CUDA jobs, else 0]."),
         pack_fn: str | None = typer.Option(None, "--pack-fn", hidden=True,
                                            help="The pack function (tests)."),
+        calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "
+                                       "thresholds to the tasks' effort budgets (`fleetpipe "
+                                       "calibrate` with its defaults), then run the "
+                                       "calibrated sweep it writes (<config>_effort.yaml); with "
+                                       "--out, its runs go to OUT/calibration."),
     ) -> None:
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
 
         from pipeline.config import ConfigError
-        from pipeline.manifest import SweepBusyError, state_on_disk
+        from pipeline.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
 
         err = Console(stderr=True)
         if pack not in ("auto", "off") and not (pack.isdigit() and int(pack) >= 1):
             raise typer.BadParameter(f"{pack!r} is not a pack size >= 1, 'auto' or 'off'",
                                      param_hint="--pack")
+        if calibrate:
+            import shlex
+            import sys
+
+            from pipeline.calibrate import calibrate_command
+
+            config = str(calibrate_command(
+                config, out=out / "calibration" if out is not None else None,
+                job_fn=None if job_fn == DEFAULT_JOB_FN else job_fn,
+                command=shlex.join(["fleetpipe", *sys.argv[1:]])))
         if stage is not None and stage not in STAGES:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
                                      param_hint="--stage")
@@ -90,6 +106,17 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         except (ConfigError, SweepBusyError) as e:
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
+        except SweepFolderUnwritable as e:
+            from pipeline.sweep import plan_sweep
+
+            plan = plan_sweep(config, out, stage)
+            done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
+                                     j.settings["steps"]) == "done" for j in plan.selected)
+            err.print(f"[red]error:[/] {e}\nThe sweep stopped; {done} of {len(plan.selected)} "
+                      f"jobs are finished and kept in {e.folder}. Free space there (or make "
+                      "it writable), then rerun the same command to resume.",
+                      highlight=False, soft_wrap=True)
+            raise typer.Exit(3) from None
         ran = len(report.done) + len(report.failed)
         line = (f"{report.sweep_dir}: {len(report.done)} done, {len(report.failed)} failed, "
                 f"{report.skipped} skipped (already done) of {report.selected} in "
