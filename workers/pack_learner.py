@@ -440,6 +440,7 @@ class PackedLearner:
         self._act_high = torch.as_tensor(high.astype(np.float32), device=dev)
         self._centre = torch.as_tensor((high + low) / 2, dtype=torch.float32, device=dev)
         self._half = torch.as_tensor(half, dtype=torch.float32, device=dev)
+        self._polyak = cfg.polyak  # the targets' rate; pretrain_critic may set another
         self.dtype = resolve_precision(cfg.precision, dev)
         self.precision = "bfloat16" if self.dtype == torch.bfloat16 else "float32"
         self.goal = [bool(g) for g in goal_critics]
@@ -662,7 +663,7 @@ class PackedLearner:
         with torch.no_grad():
             torch._foreach_lerp_([t for j in jobs for t in self.target.job_tensors[j]],
                                  [t for j in jobs for t in self.online.job_tensors[j]],
-                                 self.config.polyak)
+                                 self._polyak)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> None:
         """`Learner.pretrain` of every job on the same expert pairs obs (k, D), act (k, A)."""
@@ -684,7 +685,8 @@ class PackedLearner:
     def pretrain_critic(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
                         next_obs: np.ndarray, done: np.ndarray,
                         success: np.ndarray | None = None, steps: int | None = None) -> None:
-        """`Learner.pretrain_critic` of every job on the same transitions."""
+        """`Learner.pretrain_critic` of every job on the same transitions (the targets
+        tracking at `critic_pretrain_polyak` when set)."""
         k = self.jobs
         jobs = list(range(k))
         self.fit_normalizer(obs, jobs)
@@ -698,8 +700,13 @@ class PackedLearner:
             success = np.zeros(n)
         self.add_transitions(np.arange(k), np.full(k, n), tile(obs), tile(act),
                              tile(violation), tile(next_obs), tile(done), tile(success))
-        for _ in range(self.config.critic_pretrain_steps if steps is None else int(steps)):
-            self.critics_step(jobs)
+        if self.config.critic_pretrain_polyak is not None:
+            self._polyak = self.config.critic_pretrain_polyak
+        try:
+            for _ in range(self.config.critic_pretrain_steps if steps is None else int(steps)):
+                self.critics_step(jobs)
+        finally:
+            self._polyak = self.config.polyak
 
     def update(self) -> np.ndarray:
         """`Learner.update` of every active job: those past the gate train, in one batch.
