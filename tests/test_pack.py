@@ -64,6 +64,7 @@ def test_packed_jobs_write_what_they_write_alone(runs):
         assert b["final"] == a["final"] and b["job_id"] == a["job_id"]
         assert b["spec"] == {**a["spec"], "out_dir": str(packed)}
         assert b["learner_config"] == a["learner_config"]
+        assert b["signal_shares"] == a["signal_shares"] and b["signal_shares"]
         assert set(b) == set(a)  # the same summary fields as a single job's
         frame = pd.read_parquet(packed / "timeseries.parquet")
         assert len(frame) == STEPS and frame["cum_human_effort"].iat[-1] > 0

@@ -150,3 +150,24 @@ def test_auto_pack_size_follows_gpu_memory():
                                                         // job_device_bytes(paper))
     assert auto_pack_size([paper], 1) == 1
     assert auto_pack_size([short], 10**15) == MAX_AUTO_PACK
+
+
+def test_pack_job_that_finds_the_disk_full_says_so(tmp_path):
+    """A job of a pack whose outputs hit a full disk is reported as a storage error (the
+    driver stops and reruns it on resume), its pack mates as they ended."""
+    from pipeline.sweep import execute_pack
+
+    (tmp_path / "full_pack.py").write_text(
+        "import errno\n"
+        "def run_pack(specs):\n"
+        "    full = OSError(errno.ENOSPC, 'No space left on device', specs[1]['out_dir'])\n"
+        "    return [{'job_id': specs[0]['job_id'], 'ok': True, 'traceback': None},\n"
+        "            {'job_id': specs[1]['job_id'], 'ok': False, 'traceback': 'full',\n"
+        "             'exception': full}]\n")
+    specs = [{"job_id": name, "out_dir": str(tmp_path / "jobs" / name)} for name in "ab"]
+    for spec in specs:
+        Path(spec["out_dir"]).mkdir(parents=True)
+    ok, full = execute_pack(specs, "pack-0", f"{tmp_path / 'full_pack.py'}:run_pack")
+    assert ok["ok"] and ok["storage_error"] is None
+    assert not full["ok"] and "No space left on device" in full["storage_error"]
+    assert [len(read_starts(Path(s["out_dir"]))) for s in specs] == [1, 1]
