@@ -128,11 +128,72 @@ def execute_job(spec: dict[str, Any], job_fn: str = DEFAULT_JOB_FN) -> dict[str,
 _execute_remote = ray.remote(execute_job)
 
 
+def execute_pack(specs: list[dict[str, Any]], pack_id: str,
+                 pack_fn: str = "workers.pack:run_pack") -> list[dict[str, Any]]:
+    """Run one pack in this (worker) process; never raises. Records the start in each job's
+    `runs.log` (with the pack and the GPU), applies each job's `fault` as
+    `pipeline.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
+    an injected error fails that job only), then runs the rest as one pack. Returns one
+    {job_id, ok, traceback, job_s, attempt, node, pid, gpus, storage_error} per spec, in
+    order (storage_error: as `execute_job`'s)."""
+    node = ray.util.get_node_ip_address() if ray.is_initialized() else socket.gethostname()
+    gpus = [str(g) for g in ray.get_gpu_ids()] if ray.is_initialized() else []
+    pid = os.getpid()
+    try:
+        attempts = [record_start(Path(s["out_dir"]), {"time": time.time(), "pid": pid,
+                                                      "node": node, "host": platform.node(),
+                                                      "pack": pack_id, "gpus": gpus})
+                    for s in specs]
+    except OSError as e:
+        storage = storage_error(e, Path(specs[0]["out_dir"]).parent)
+        if storage is None:
+            raise
+        error = traceback.format_exc()
+        return [{"job_id": s["job_id"], "ok": False, "traceback": error, "job_s": None,
+                 "attempt": None, "node": node, "pid": pid, "gpus": gpus,
+                 "storage_error": storage} for s in specs]
+    faults = [s.get("fault") or {} for s in specs]
+    if any(a <= f.get("crash_process", 0) for a, f in zip(attempts, faults, strict=True)):
+        os._exit(CRASH_EXIT_CODE)
+    started = time.perf_counter()
+    delay = max((f.get("delay_s") or 0.0) for f in faults)
+    if delay:
+        time.sleep(delay)
+    errors: dict[int, str] = {}
+    storage: dict[int, str | None] = {}  # what said a job's folder cannot be written
+    for i, fault in enumerate(faults):
+        if fault.get("raise_error"):
+            try:
+                raise InjectedFault(fault["raise_error"])
+            except InjectedFault:
+                errors[i] = traceback.format_exc()
+    run = [i for i in range(len(specs)) if i not in errors]
+    if run:
+        try:
+            outcomes = load_job_fn(pack_fn)([specs[i] for i in run])
+            for i, outcome in zip(run, outcomes, strict=True):
+                if not outcome["ok"]:
+                    errors[i] = outcome["traceback"]
+                    storage[i] = storage_error(outcome.get("exception"),
+                                               Path(specs[i]["out_dir"]))
+        except Exception as e:  # noqa: BLE001 - the pack failed: each of its jobs failed
+            error = traceback.format_exc()
+            for i in run:
+                errors[i] = error
+                storage[i] = storage_error(e, Path(specs[i]["out_dir"]))
+    job_s = time.perf_counter() - started
+    return [{"job_id": s["job_id"], "ok": i not in errors, "traceback": errors.get(i),
+             "job_s": job_s, "attempt": attempts[i], "node": node, "pid": pid, "gpus": gpus,
+             "storage_error": storage.get(i)} for i, s in enumerate(specs)]
+
+
 # ----------------------------------------------------------------------------- Ray
 
 
-def connect_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
-    """Join the cluster at `address`, or start a local Ray kept wholly on 127.0.0.1.
+def connect_ray(address: str | None = None, num_cpus: int | None = None,
+                num_gpus: int | None = None) -> bool:
+    """Join the cluster at `address`, or start a local Ray kept wholly on 127.0.0.1
+    (`num_gpus`: GPUs it declares, default: those it finds; tests declare fake ones).
     Returns True when this call started Ray (the caller shuts it down); does nothing when
     Ray is already initialised in this process."""
     if ray.is_initialized():
@@ -151,7 +212,8 @@ def connect_ray(address: str | None = None, num_cpus: int | None = None) -> bool
         os.environ.pop(ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR, None)
     ray_constants.ENABLE_RAY_CLUSTER = not local and sys.platform not in ("darwin", "win32")
     if local:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+        ray.init(num_cpus=num_cpus or os.cpu_count(), num_gpus=num_gpus,
+                 include_dashboard=False,
                  log_to_driver=False, logging_level="WARNING")
         addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
         if addresses != {"127.0.0.1"}:
@@ -330,7 +392,7 @@ def _manifest_entry(job: Job, spec: dict, state: str) -> dict[str, Any]:
     return {"task": job.task, "network": job.network, "policy": job.policy, "seed": job.seed,
             "stages": dict(job.stages), "state": state, "attempts": 0, "error": None,
             "started_at": None, "finished_at": None, "job_s": None, "overhead_s": None,
-            "node": None, "spec": spec}
+            "node": None, "pack": None, "spec": spec}
 
 
 def _last_line(text: str) -> str:
@@ -344,11 +406,19 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               gpus_per_job: float = 0.0, force: bool = False,
               tracking_uri: str | None = None, tracking: bool = True, aggregate: bool = True,
               max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str = DEFAULT_JOB_FN,
-              console: Any = None, live: bool | None = None) -> SweepReport:
+              console: Any = None, live: bool | None = None, pack: int | str = "auto",
+              cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
+              pack_fn: str | None = None) -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
     unless `force`. Raises ConfigError before anything runs if the config is invalid,
     SweepBusyError if another driver holds the folder, and SweepFolderUnwritable when the
-    folder cannot be written (running jobs are cancelled, finished ones kept)."""
+    folder cannot be written (running jobs and packs are cancelled, finished ones kept).
+
+    `pack`: "auto" (CUDA jobs in packs as large as the GPU's memory allows, the rest as
+    single jobs), "off" / 0 / 1 (single jobs), or K (packs of at most K jobs, on any device;
+    pipeline/packing.py). A pack holds `gpus_per_pack` GPUs (default: 1 if its jobs learn on
+    CUDA) and `cpus_per_pack` CPUs (default: the cluster's CPUs per GPU), and its jobs run
+    on that many threads."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
@@ -417,9 +487,11 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                          "jobs": len(plan.selected)})
             if hooks.run_id is not None:
                 hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
-            _drive(plan, to_run, specs, manifest, report, hooks, console, live,
-                   max_parallel or default_parallelism(cpus_per_job, gpus_per_job),
-                   cpus_per_job, gpus_per_job, max_retries, job_fn)
+            units = _plan_packs(to_run, specs, pack, cpus_per_pack, gpus_per_pack, header,
+                                entries, console)
+            _drive(plan, units, specs, manifest, report, hooks, console, live,
+                   max_parallel or _default_parallel(units, cpus_per_job, gpus_per_job),
+                   cpus_per_job, gpus_per_job, max_retries, job_fn, pack_fn)
         finally:
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
@@ -444,6 +516,82 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     return report
 
 
+@dataclass
+class Unit:
+    """What one Ray task runs: one job, or a pack of jobs (`pack_id` set) with its Ray
+    resources."""
+
+    jobs: list[Job]
+    pack_id: str | None = None
+    cpus: float = 0.0
+    gpus: float = 0.0
+
+
+def _plan_packs(to_run: list[Job], specs: dict[str, dict], pack: int | str,
+                cpus_per_pack: float | None, gpus_per_pack: float | None,
+                header: dict[str, Any], entries: dict[str, dict], console: Any) -> list[Unit]:
+    """Cut the jobs to run into packs (pipeline/packing.py) or leave them single; records
+    each pack in the manifest (`header["packs"]`, each job's `pack`)."""
+    from pipeline.packing import auto_pack_size, gpu_free_bytes, split_packs, uses_cuda
+    from workers.pack import pack_group
+
+    singles = [Unit([job]) for job in to_run]
+    if pack in (None, "off", 0, 1, "0", "1"):
+        return singles
+    resources = ray.cluster_resources()
+    cluster_gpus, cluster_cpus = resources.get("GPU", 0.0), resources.get("CPU", 1.0)
+    if pack == "auto":
+        packable = [j for j in to_run if uses_cuda(specs[j.job_id], cluster_gpus)]
+        free = gpu_free_bytes() if packable and cluster_gpus >= 1 else None
+        if free is None:
+            return singles  # no GPU: independent jobs use the cores as well as a pack
+        size = auto_pack_size([specs[j.job_id] for j in packable], free)
+    else:
+        packable, size = list(to_run), int(pack)
+    if not packable or size < 2:
+        return singles
+    cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus // max(cluster_gpus, 1.0))))
+    by_id = {j.job_id: j for j in packable}
+    groups = {}
+    for job in packable:
+        specs[job.job_id]["threads"] = max(1, int(cpus))
+        groups[job.job_id] = pack_group(specs[job.job_id])
+    units = [Unit([job]) for job in to_run if job.job_id not in by_id]
+    packs = header.setdefault("packs", {})
+    first = len(packs)
+    gpus_each = gpus_per_pack if gpus_per_pack is not None else (
+        1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0)
+    slots = int(cluster_gpus // gpus_each) if gpus_each > 0 else 1
+    for i, ids in enumerate(split_packs(list(by_id), groups, size, max(slots, 1))):
+        pack_id = f"pack-{first + i:03d}"
+        jobs = [by_id[job_id] for job_id in ids]
+        gpus = gpus_per_pack if gpus_per_pack is not None else (
+            1.0 if uses_cuda(specs[ids[0]], cluster_gpus) else 0.0)
+        units.append(Unit(jobs, pack_id, cpus, gpus))
+        packs[pack_id] = {"jobs": ids, "state": "pending", "node": None, "gpus": None,
+                          "started_at": None, "finished_at": None, "pack_s": None}
+        for job_id in ids:
+            entries[job_id]["pack"] = pack_id
+    console.print(f"{len(packable)} jobs in {len(units) - (len(to_run) - len(packable))} "
+                  f"packs of <= {size} ({cpus:g} CPUs, "
+                  f"{units[-1].gpus:g} GPUs each)", highlight=False)
+    return units
+
+
+def _default_parallel(units: list[Unit], cpus_per_job: float, gpus_per_job: float) -> int:
+    """Units in flight at once: what the cluster's CPUs (and GPUs) hold."""
+    resources = ray.cluster_resources()
+    slots = 0
+    for unit in units:
+        cpus = unit.cpus if unit.pack_id else cpus_per_job
+        gpus = unit.gpus if unit.pack_id else gpus_per_job
+        fit = int(resources.get("CPU", 1) // cpus) if cpus > 0 else 10**6
+        if gpus > 0:
+            fit = min(fit, int(resources.get("GPU", 0) // gpus))
+        slots = max(slots, fit)
+    return max(1, slots)
+
+
 def _interrupt(signum: int, frame: Any) -> None:
     """SIGTERM stops the sweep like Ctrl-C: running jobs are cancelled, the manifest kept."""
     raise KeyboardInterrupt
@@ -459,28 +607,26 @@ def _timing(report: SweepReport) -> dict[str, Any]:
             "overhead_fraction": report.overhead_fraction, "sweep_wall_s": report.wall_s}
 
 
-def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest: Manifest,
+def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest: Manifest,
            report: SweepReport, hooks: Hooks, console: Any, live: bool | None,
            max_parallel: int, cpus_per_job: float, gpus_per_job: float, max_retries: int,
-           job_fn: str) -> None:
-    """Submit, wait, record: the scheduling loop."""
+           job_fn: str, pack_fn: str | None) -> None:
+    """Submit, wait, record: the scheduling loop (a unit is one job or one pack)."""
+    from pipeline.packing import DEFAULT_PACK_FN
+
+    pack_fn = pack_fn or DEFAULT_PACK_FN
     folder = plan.folder
-    queue = deque(to_run)
-    in_flight: dict[ray.ObjectRef, tuple[Job, float]] = {}
+    queue = deque(units)
+    in_flight: dict[ray.ObjectRef, tuple[Unit, float]] = {}
     task = _execute_remote.options(num_cpus=cpus_per_job, num_gpus=gpus_per_job,
                                    max_retries=max_retries, retry_exceptions=False)
-    progress = _Progress(console, len(to_run), plan.loaded.name + (
+    pack_task = ray.remote(execute_pack)
+    packs = manifest.header.get("packs", {})
+    progress = _Progress(console, sum(len(u.jobs) for u in units), plan.loaded.name + (
         f" [{plan.stage}]" if plan.stage else ""), live)
 
-    def finish(ref: ray.ObjectRef) -> None:
-        job, submitted = in_flight.pop(ref)
-        latency = time.perf_counter() - submitted
+    def record(job: Job, result: dict[str, Any], latency: float) -> None:
         job_dir = folder.job_dir(job.job_id)
-        try:
-            result = ray.get(ref)
-        except ray.exceptions.RayError as e:  # the worker or its node died past the retries
-            result = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
-                      "node": None, "attempt": None}
         remove_temp_files(job_dir)  # a worker killed mid-write left them; none writes now
         if result.get("storage_error"):  # not the job's fault: stop, rerun it on resume
             manifest.jobs[job.job_id]["state"] = "pending"
@@ -508,21 +654,62 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
                         node=result["node"], attempts=len(read_starts(job_dir)))
         message = (f"[green]done[/] {job.job_id} ({latency:.1f} s)" if error is None
                    else f"[red]failed[/] {job.job_id}: {_last_line(error)}")
-        progress.update(len(report.done), len(report.failed), len(in_flight), message)
+        progress.update(len(report.done), len(report.failed), running(), message)
         fault_point("die_after_job_outputs")  # the window: on disk, done, not logged yet
         hooks.job_finished(job.job_id, specs[job.job_id], summary, None if summary else error)
+
+    def running() -> int:
+        return sum(len(unit.jobs) for unit, _ in in_flight.values())
+
+    def finish(ref: ray.ObjectRef) -> None:
+        unit, submitted = in_flight.pop(ref)
+        latency = time.perf_counter() - submitted
+        try:
+            results = ray.get(ref)
+        except ray.exceptions.RayError as e:  # the worker or its node died past the retries
+            lost = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
+                    "node": None, "attempt": None, "gpus": None}
+            results = [lost] * len(unit.jobs) if unit.pack_id else lost
+        if unit.pack_id is None:
+            record(unit.jobs[0], results, latency)
+            return
+        unwritable = [(job, result) for job, result in zip(unit.jobs, results, strict=True)
+                      if result.get("storage_error")]
+        packs[unit.pack_id].update(
+            state="done" if all(r["ok"] for r in results) else
+            "pending" if unwritable else "failed",
+            node=results[0]["node"], gpus=results[0]["gpus"], finished_at=now_iso(),
+            pack_s=results[0]["job_s"])
+        for job, result in zip(unit.jobs, results, strict=True):
+            if not result.get("storage_error"):
+                record(job, result, latency)
+        for job, _ in unwritable:  # rerun on resume; the first of them stops the sweep
+            manifest.jobs[job.job_id]["state"] = "pending"
+        if unwritable:
+            record(*unwritable[0], latency)
+
+    def submit(unit: Unit) -> None:
+        for job in unit.jobs:
+            clear_job_outputs(folder.job_dir(job.job_id))
+            folder.job_dir(job.job_id).mkdir(parents=True, exist_ok=True)
+        if unit.pack_id is None:
+            ref = task.remote(specs[unit.jobs[0].job_id], job_fn)
+        else:
+            ref = pack_task.options(num_cpus=unit.cpus, num_gpus=unit.gpus,
+                                    max_retries=max_retries, retry_exceptions=False).remote(
+                [specs[j.job_id] for j in unit.jobs], unit.pack_id, pack_fn)
+            packs[unit.pack_id].update(state="running", started_at=now_iso(),
+                                       finished_at=None)
+        in_flight[ref] = (unit, time.perf_counter())
+        for job in unit.jobs:
+            manifest.update(job.job_id, state="running", started_at=now_iso(),
+                            finished_at=None, error=None)
 
     try:
         while queue or in_flight:
             while queue and len(in_flight) < max_parallel:
-                job = queue.popleft()
-                clear_job_outputs(folder.job_dir(job.job_id))
-                folder.job_dir(job.job_id).mkdir(parents=True, exist_ok=True)
-                ref = task.remote(specs[job.job_id], job_fn)
-                in_flight[ref] = (job, time.perf_counter())
-                manifest.update(job.job_id, state="running", started_at=now_iso(),
-                                finished_at=None, error=None)
-            progress.update(len(report.done), len(report.failed), len(in_flight))
+                submit(queue.popleft())
+            progress.update(len(report.done), len(report.failed), running())
             ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
             if ready:  # take everything that is ready, not one per wake-up
                 ready, _ = ray.wait(list(in_flight), num_returns=len(in_flight), timeout=0)
@@ -530,16 +717,22 @@ def _drive(plan: SweepPlan, to_run: list[Job], specs: dict[str, dict], manifest:
                 finish(ref)
     except KeyboardInterrupt:  # Ctrl-C: stop the running jobs, keep what is done
         report.interrupted = True
-        for ref, (job, _) in list(in_flight.items()):
+        for ref, (unit, _) in list(in_flight.items()):
             ray.cancel(ref, force=True)
-            manifest.update(job.job_id, state="pending")
+            for job in unit.jobs:
+                manifest.update(job.job_id, state="pending")
+            if unit.pack_id is not None:
+                packs[unit.pack_id].update(state="pending")
         console.print("interrupted: rerun the same command to resume", highlight=False)
     except (OSError, SweepFolderUnwritable) as e:  # the folder may be full: no more writes
         if not isinstance(e, SweepFolderUnwritable) and storage_error(e, folder.root) is None:
             raise
-        for ref, (job, _) in list(in_flight.items()):
+        for ref, (unit, _) in list(in_flight.items()):
             ray.cancel(ref, force=True)
-            manifest.jobs[job.job_id]["state"] = "pending"  # the caller's last write tries
+            for job in unit.jobs:
+                manifest.jobs[job.job_id]["state"] = "pending"  # the caller's last write tries
+            if unit.pack_id is not None:
+                packs[unit.pack_id]["state"] = "pending"
         raise
     finally:
         progress.stop()
