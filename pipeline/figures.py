@@ -58,17 +58,29 @@ ABLATIONS = ((11, "fig11_ablation_n_humans", "n_humans", "N_human"),
 ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
                     ("cum_hard_resets", "Cumulative hard resets"),
                     ("cum_idle", "Cumulative idle time"))
-POLICY_COLORS = {"random": "#7f7f7f", "ft": "#8c564b", "fe": "#2ca02c", "fd": "#1f77b4",
-                 "n_fd": "#17becf", "n_asa": "#ff7f0e", "asa": "#d62728"}
-DPI = 110
+# Policy -> (colour, line style, marker, line width). ASA and n-ASA often coincide (n-ASA is
+# ASA with p = 1 on a perfect network): ASA is drawn wide and solid first, n-ASA narrow and
+# dashed on top, with markers at offset steps, so both stay visible where they are equal.
+POLICY_STYLES: dict[str, tuple[str, str, str | None, float]] = {
+    "random": ("#7f7f7f", ":", None, 1.4), "ft": ("#8c564b", "-.", None, 1.3),
+    "fe": ("#2ca02c", "--", None, 1.3), "fd": ("#1f77b4", "-", None, 1.3),
+    "n_fd": ("#17becf", (0, (5, 1.5, 1, 1.5)), None, 1.3),
+    "asa": ("#d62728", "-", "o", 2.6), "n_asa": ("#ff7f0e", (0, (4, 2)), "s", 1.3)}
+POLICY_COLORS = {p: style[0] for p, style in POLICY_STYLES.items()}
+DRAW_ORDER = ("random", "ft", "fe", "fd", "n_fd", "asa", "n_asa")  # later on top
+MARKERS_PER_CURVE = 8
+DPI = 150  # PNG resolution; with MIN_WIDTH_IN every PNG is >= 960 px wide
+MIN_WIDTH_IN = 6.4
+LEGEND_ENTRY_IN = 1.05  # width one legend entry needs at the default font size (inches)
 
 
 def new_figure(width: float, height: float) -> Any:
-    """A Figure on the Agg canvas (no pyplot, no global state)."""
+    """A Figure on the Agg canvas (no pyplot, no global state), at least MIN_WIDTH_IN
+    inches wide (a title and a legend need the room even for one panel)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(max(width, MIN_WIDTH_IN), height), layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
@@ -90,6 +102,15 @@ def _label(name: str) -> str:
     return LABELS.get(name, name)
 
 
+def legend_columns(fig: Any, n_entries: int) -> int:
+    """Legend columns that fit the figure's width: one row if it fits, else balanced rows."""
+    fits = max(1, int(fig.get_figwidth() // LEGEND_ENTRY_IN))
+    if n_entries <= fits:
+        return n_entries
+    rows = -(-n_entries // fits)
+    return -(-n_entries // rows)
+
+
 def mean_band(jobs: list[JobResult], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(steps (k,), mean (k,), std (k,)) of `column` over the jobs (one per seed), on the
     steps all of them share; std is NaN for a single job."""
@@ -101,9 +122,24 @@ def mean_band(jobs: list[JobResult], column: str) -> tuple[np.ndarray, np.ndarra
     return common, stack.mean(axis=0), std
 
 
+def _policy_style(policy: str, n_points: int = 0) -> dict[str, Any]:
+    """Line2D keyword arguments of a policy's curve (markers spread over `n_points`, each
+    policy's offset so that two equal curves do not put their markers on one another)."""
+    color, linestyle, marker, width = POLICY_STYLES.get(policy, ("k", "-", None, 1.3))
+    style: dict[str, Any] = {"color": color, "linestyle": linestyle, "lw": width}
+    if marker is not None:
+        style.update(marker=marker, markersize=4.5 if width < 2 else 5.5,
+                     markerfacecolor="white" if width < 2 else color)
+        if n_points:
+            every = max(1, n_points // MARKERS_PER_CURVE)
+            style["markevery"] = ((DRAW_ORDER.index(policy) * every // 3) % every
+                                  if policy in DRAW_ORDER else 0, every)
+    return style
+
+
 def _plot_band(ax: Any, steps: np.ndarray, mean: np.ndarray, std: np.ndarray, color: str,
-               label: str) -> None:
-    ax.plot(steps, mean, color=color, lw=1.3, label=label)
+               label: str, style: dict[str, Any] | None = None) -> None:
+    ax.plot(steps, mean, label=label, **(style or {"color": color, "lw": 1.3}))
     if np.isfinite(std).any():
         ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
 
@@ -146,11 +182,12 @@ def curve_grid(jobs: list[JobResult], column: str, ylabel: str, title: str) -> A
     for r, network in enumerate(networks):
         for c, task in enumerate(tasks):
             ax = axes[r, c]
-            for policy in policies:
+            for policy in _order(policies, DRAW_ORDER):
                 cell = sorted(cells.get((network, task, policy), []), key=lambda j: j.job_id)
                 if cell:
-                    _plot_band(ax, *mean_band(cell, column), POLICY_COLORS.get(policy, "k"),
-                               _label(policy))
+                    band = mean_band(cell, column)
+                    _plot_band(ax, *band, POLICY_COLORS.get(policy, "k"), _label(policy),
+                               _policy_style(policy, len(band[0])))
             if column == "rohe":
                 _clip_warmup(ax, [cells.get((network, task, p), []) for p in policies], column)
             if r == 0:
@@ -160,17 +197,17 @@ def curve_grid(jobs: list[JobResult], column: str, ylabel: str, title: str) -> A
             if r == len(networks) - 1:
                 ax.set_xlabel("step")
             ax.grid(alpha=0.3)
-    handles = [_legend_handle(POLICY_COLORS.get(p, "k")) for p in policies]
+    handles = [_legend_handle(POLICY_COLORS.get(p, "k"), _policy_style(p)) for p in policies]
     fig.legend(handles, [_label(p) for p in policies], loc="outside lower center",
-               ncols=len(policies), frameon=False)
+               ncols=legend_columns(fig, len(policies)), frameon=False)
     fig.suptitle(title)
     return fig
 
 
-def _legend_handle(color: str) -> Any:
+def _legend_handle(color: str, style: dict[str, Any] | None = None) -> Any:
     from matplotlib.lines import Line2D
 
-    return Line2D([], [], color=color, lw=2)
+    return Line2D([], [], **(style or {"color": color, "lw": 2}))
 
 
 def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | None, list[str]]:
@@ -280,7 +317,7 @@ def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int)
             ax.grid(alpha=0.3)
     handles = [_legend_handle(colors[v]) for v in values]
     fig.legend(handles, [f"{symbol} = {v}" for v in values], loc="outside lower center",
-               ncols=len(values), frameon=False)
+               ncols=legend_columns(fig, len(values)), frameon=False)
     fig.suptitle(f"Figure {number}: {_label(group['policy'])} on {_label(group['network'])}, "
                  f"{symbol} varied")
     return fig
