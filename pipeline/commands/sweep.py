@@ -43,6 +43,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         from pipeline.config import ConfigError
         from pipeline.manifest import SweepBusyError, state_on_disk
+        from pipeline.sweep import RayConnectError, run_sweep
 
         err = Console(stderr=True)
         if stage is not None and stage not in STAGES:
@@ -61,15 +62,19 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 for job in plan.selected:
                     typer.echo(job.job_id)
                 return
-            from pipeline.sweep import run_sweep
-
             report = run_sweep(config, out=out, address=address, stage=stage,
                                max_parallel=max_parallel, cpus_per_job=cpus_per_job,
                                gpus_per_job=gpus_per_job, force=force,
                                tracking_uri=tracking_uri, tracking=not no_tracking,
                                aggregate=not no_aggregate, max_retries=max_retries,
                                job_fn=job_fn, console=err)
+        except KeyboardInterrupt:  # before the jobs started (e.g. while joining Ray)
+            err.print("interrupted before any job ran", highlight=False)
+            raise typer.Exit(130) from None
         except (ConfigError, SweepBusyError) as e:
+            err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+        except RayConnectError as e:
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         ran = len(report.done) + len(report.failed)
