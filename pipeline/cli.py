@@ -10,6 +10,27 @@ from __future__ import annotations
 import importlib
 
 import typer
+import typer.core
+
+
+def _flag_type_hidden() -> None:
+    """typer 0.29's rich help prints `<bool>` beside every on/off flag, which takes no
+    value; show no type for flags (options with values keep theirs)."""
+    option = getattr(typer.core, "TyperOption", None)
+    display = getattr(option, "display_type_rich", None)
+    if display is None or getattr(display, "_fleetpipe", False):
+        return
+
+    def display_type_rich(self, ctx):  # noqa: ANN001, ANN202 - typer's signature
+        if getattr(self, "is_flag", False) and self.metavar is None:
+            return None
+        return display(self, ctx)
+
+    display_type_rich._fleetpipe = True
+    option.display_type_rich = display_type_rich
+
+
+_flag_type_hidden()
 
 app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
                   no_args_is_help=True, pretty_exceptions_show_locals=False)

@@ -337,9 +337,17 @@ def format_validation_error(err: ValidationError, source: str) -> str:
 
 
 def _read_yaml(path: Path) -> Any:
+    what = "a sweep config is a YAML file such as configs/quick.yaml"
+    if path.is_dir():
+        raise ConfigError(f"{path} is a folder, not a sweep config ({what})")
     try:
-        with open(path) as f:
-            return yaml.load(f, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path} is not a text file ({what})") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read it: {e.strerror or e}") from None
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
 
@@ -485,7 +493,10 @@ def job_id_of_spec(spec: dict[str, Any]) -> str:
         raise ConfigError(format_validation_error(e, "job spec").replace(
             "invalid sweep config", "invalid job settings")) from None
     task, policy = spec["task"], spec["policy"]
-    section = _policy_section(_policy_table(task), policy)
+    table = _policy_table(task)
+    source = {k: f"overrides.{k}" if k in by_spec_key.values() else k for k in settings}
+    _check_job(task, spec["network"], policy, settings, source, "this job", table)
+    section = _policy_section(table, policy)
     return job_id_for(task, spec["network"], policy, int(spec["seed"]), settings, section)
 
 

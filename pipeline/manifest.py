@@ -74,6 +74,42 @@ class SweepFolder:
             folder.mkdir(parents=True, exist_ok=True)
 
 
+class NotASweepFolder(ValueError):
+    """A path given as a sweep folder that holds no sweep."""
+
+
+def sweep_folder_of(arg: str | os.PathLike) -> Path:
+    """The sweep folder a command argument names: a folder that holds a sweep (its
+    manifest.json, or jobs/<id>/ folders with a job's files), or a sweep name, read as
+    artifacts/sweeps/<name>. Raises NotASweepFolder saying what was there instead, so that
+    no command writes tables into, or logs runs for, an arbitrary folder."""
+    from pipeline.paths import ARTIFACTS
+
+    path = Path(arg)
+    if _holds_sweep(path):
+        return path
+    named = ARTIFACTS / "sweeps" / str(arg)
+    if not path.exists() and "/" not in str(arg) and _holds_sweep(named):
+        return named
+    what = ("does not exist" if not path.exists() else "is a file" if not path.is_dir()
+            else "holds no sweep (no manifest.json, no jobs/<id>/ with a job's files)")
+    raise NotASweepFolder(f"{arg} {what}; give a folder that `fleetpipe sweep` wrote "
+                          f"(--out, default artifacts/sweeps/<config name>) or a sweep name")
+
+
+JOB_FILES = ("summary.json", "timeseries.parquet", "error.txt", "runs.log")
+
+
+def _holds_sweep(path: Path) -> bool:
+    if not path.is_dir():
+        return False
+    if (path / "manifest.json").is_file():
+        return True
+    jobs = path / "jobs"
+    return jobs.is_dir() and any(
+        (job / name).is_file() for job in jobs.iterdir() if job.is_dir() for name in JOB_FILES)
+
+
 # ----------------------------------------------------------------------------- job state
 
 
@@ -202,28 +238,33 @@ def driver_alive(driver: dict[str, Any]) -> bool:
 
 def sweep_status(sweep_dir: Path) -> dict[str, Any]:
     """States from the job folders (the truth), with a dead driver's `running` jobs shown as
-    `interrupted`. Returns {name, counts, jobs: {id: state}, failed: {id: error text},
-    driver_alive}."""
+    `interrupted`, and a job whose summary.json (a job's last write) is there but whose
+    outputs do not read as a result as `unreadable` (the next run reruns it). Returns {name, counts, jobs: {id: state},
+    failed: {id: error text}, unreadable: {id: why}, driver_alive, timing, manifest}."""
     manifest = read_manifest(sweep_dir)
     folder = SweepFolder(Path(sweep_dir))
     alive = driver_alive(manifest.get("driver", {}))
     states: dict[str, str] = {}
     failed: dict[str, str] = {}
+    unreadable: dict[str, str] = {}
     for job_id, entry in manifest["jobs"].items():
         job_dir = folder.job_dir(job_id)
         state = state_on_disk(job_dir, job_id, entry["spec"]["steps"])
         if state == "pending" and entry.get("state") == "running":
             state = "running" if alive else "interrupted"
+        elif state == "pending" and (job_dir / "summary.json").exists():  # written last
+            state = "unreadable"
+            unreadable[job_id] = check_job_outputs(job_dir, job_id, entry["spec"]["steps"]) or ""
         if state == "failed":
             try:
                 failed[job_id] = (job_dir / "error.txt").read_text()
             except OSError as e:
                 failed[job_id] = f"(error.txt unreadable: {e})"
         states[job_id] = state
-    order = ("done", "failed", "running", "interrupted", "pending")
+    order = ("done", "failed", "running", "interrupted", "unreadable", "pending")
     found = Counter(states.values())
     return {"name": manifest.get("name"), "counts": {s: found.get(s, 0) for s in order},
-            "jobs": states, "failed": failed, "driver_alive": alive,
+            "jobs": states, "failed": failed, "unreadable": unreadable, "driver_alive": alive,
             "timing": manifest.get("timing", {}), "manifest": manifest}
 
 
@@ -235,7 +276,10 @@ class SweepBusyError(RuntimeError):
 
 
 class DriverLock:
-    """An exclusive flock on SWEEP/.driver.lock for the driver's lifetime."""
+    """An exclusive flock on SWEEP/.driver.lock for the driver's lifetime; the file is
+    removed when the driver exits normally (a killed driver leaves it, harmlessly: the
+    kernel dropped its lock). A driver that locked a file another one was removing finds
+    its inode no longer at the path and locks the new file instead."""
 
     def __init__(self, folder: SweepFolder) -> None:
         self.path = folder.lock
@@ -243,16 +287,24 @@ class DriverLock:
 
     def __enter__(self) -> DriverLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
-            holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
-            os.close(fd)
-            if e.errno in (errno.EAGAIN, errno.EACCES):
-                raise SweepBusyError(f"another sweep driver ({holder or 'unknown pid'}) is "
-                                     f"running on {self.path.parent}") from None
-            raise
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as e:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+                os.close(fd)
+                if e.errno in (errno.EAGAIN, errno.EACCES):
+                    raise SweepBusyError(f"another sweep driver ({holder or 'unknown pid'}) "
+                                         f"is running on {self.path.parent}") from None
+                raise
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)  # unlinked by the driver that just finished: lock the new file
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
         self.fd = fd
@@ -260,6 +312,7 @@ class DriverLock:
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
+            self.path.unlink(missing_ok=True)  # while still locked: no one holds a stale copy
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None

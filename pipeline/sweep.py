@@ -207,8 +207,14 @@ def connect_ray(address: str | None = None, num_cpus: int | None = None,
         os.environ.pop(ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR, None)
     ray_constants.ENABLE_RAY_CLUSTER = not local and sys.platform not in ("darwin", "win32")
     if local:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
-                 log_to_driver=False, logging_level="WARNING")
+        try:
+            ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False,
+                     log_to_driver=False, logging_level="WARNING")
+        except Exception as exc:  # noqa: BLE001 - Ray's own error, said plainly
+            raise RayConnectError(f"could not start a local Ray: {type(exc).__name__}: "
+                                  f"{str(exc).strip()[:500]} (an overloaded machine can "
+                                  "make Ray's start time out; try again, or run one job "
+                                  "with `fleetpipe job`)") from None
         addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
         if addresses != {"127.0.0.1"}:
             ray.shutdown()
@@ -250,7 +256,9 @@ class Hooks:
         self.folder, self.uri, self.warn = folder, tracking_uri, warn
         get = (lambda n: _hook("pipeline.tracking", n, warn)) if tracking else (lambda n: None)
         self._start, self._log, self._finish = get("start_sweep"), get("log_job"), get("finish_sweep")
-        self._aggregate = _hook("pipeline.aggregate", "aggregate_sweep", warn) if aggregate else None
+        self._outputs = get("log_sweep_outputs")
+        self._aggregate = (_hook("pipeline.report", "aggregate_with_report", warn) if aggregate
+                           else None)
         self.run_id: str | None = None
         self.name = name
 
@@ -277,6 +285,8 @@ class Hooks:
         self._call(self._log, self.uri, self.run_id, job_id, spec, summary, parquet, error=error)
 
     def finish(self, status: str, metrics: dict[str, float]) -> None:
+        """Attach the tables, figures and report page to the parent run, then close it."""
+        self._call(self._outputs, self.uri, self.run_id, self.folder.root)
         self._call(self._finish, self.uri, self.run_id, status, metrics)
 
     def aggregate(self) -> dict | None:
@@ -307,6 +317,7 @@ class SweepReport:
     overhead_s: list[float] = field(default_factory=list)
     interrupted: bool = False
     aggregate: dict | None = None
+    tracking_run_id: str | None = None  # the sweep's MLflow parent run, if logged
 
     @property
     def ok(self) -> bool:
@@ -439,9 +450,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         for job in to_run:
             entries[job.job_id].update(state="pending")
         manifest.write()
-        if report.skipped:
-            console.print(f"{report.skipped} of {len(plan.selected)} jobs already done in "
-                          f"{folder.root}; running {len(to_run)}", highlight=False)
+        _print_header(console, plan, report, to_run, address, tracking_uri, tracking)
         if not to_run:
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
@@ -450,15 +459,20 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                                      warn).aggregate()
             return report
 
+        console.print("starting Ray ..." if address is None else f"joining Ray at {address} ...",
+                      highlight=False)
         started_ray = connect_ray(address)
+        parallel = max_parallel or default_parallelism(cpus_per_job, gpus_per_job)
+        console.print(f"Ray ready ({ray.cluster_resources().get('CPU', 0):g} CPUs); running "
+                      f"{min(parallel, len(to_run))} job(s) at a time", highlight=False)
         stop_on_sigterm = threading.current_thread() is threading.main_thread()
         previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
         try:
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
                          "jobs": len(plan.selected)})
-            _drive(plan, to_run, specs, manifest, report, hooks, console, live,
-                   max_parallel or default_parallelism(cpus_per_job, gpus_per_job),
+            report.tracking_run_id = hooks.run_id
+            _drive(plan, to_run, specs, manifest, report, hooks, console, live, parallel,
                    cpus_per_job, gpus_per_job, max_retries, job_fn)
         finally:
             report.wall_s = time.perf_counter() - started
@@ -470,10 +484,25 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             if started_ray:
                 ray.shutdown()
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
+        report.aggregate = hooks.aggregate()
         hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
-        report.aggregate = hooks.aggregate()
     return report
+
+
+def _print_header(console: Any, plan: SweepPlan, report: SweepReport, to_run: list[Job],
+                  address: str | None, tracking_uri: str | None, tracking: bool) -> None:
+    """What the sweep is about to do, where its outputs go and where it logs."""
+    from pipeline.tracking import redact, resolve_tracking_uri
+
+    name = plan.loaded.name + (f" stage {plan.stage}" if plan.stage else "")
+    store = redact(resolve_tracking_uri(tracking_uri)) if tracking else "off (--no-tracking)"
+    where = "a local Ray on 127.0.0.1" if address is None else f"the Ray cluster at {address}"
+    console.print(f"[bold]sweep {name}[/]: {report.selected} jobs, {report.skipped} already "
+                  f"done, {len(to_run)} to run", highlight=False, soft_wrap=True)
+    for label, value in (("folder", plan.folder.root.resolve()), ("MLflow", store),
+                         ("runs on", where)):
+        console.print(f"  {label:8} {value}", highlight=False, soft_wrap=True)
 
 
 def _interrupt(signum: int, frame: Any) -> None:

@@ -37,6 +37,12 @@ import numpy as np
 from pipeline.paths import ARTIFACTS
 
 EXPERIMENT_NAME = "fleetpipe"
+# MLflow 3's UI asks what an untagged experiment is and may open it on its GenAI pages
+# (traces, onboarding); this tag marks it a machine-learning experiment, whose default tab
+# is the runs table. MLflow 3.18's UI also follows a workflow switch kept in the browser,
+# so `ui_url` adds workflowType=machine_learning to the link it prints.
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
+UI_WORKFLOW = "machine_learning"
 CURVE_POINTS = 100  # points per logged curve
 CURVES = ("rohe", "cum_successes")  # Parquet columns logged as curves
 SPEC_PARAMS = ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
@@ -113,29 +119,40 @@ def _client(uri: str) -> Any:
         if db is not None and not db.parent.is_dir():
             # SQLAlchemy would say only "unable to open database file".
             raise FileNotFoundError(f"folder of the sqlite tracking store does not exist: {db}")
+        # MLflow's INFO lines ("Creating initial MLflow database tables...") and alembic's
+        # migration chatter are the library's business, not the sweep's output.
+        os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "WARNING")
+        import logging
+
         from mlflow.tracking import MlflowClient
 
+        for name in ("mlflow", "alembic"):
+            logging.getLogger(name).setLevel(logging.WARNING)
         _clients[uri] = MlflowClient(tracking_uri=uri)
     return _clients[uri]
 
 
 def _experiment_id(client: Any, uri: str) -> str:
-    """The id of the `fleetpipe` experiment, created on first use. For a sqlite store the
-    artifacts go to mlruns/ beside the database (MLflow would otherwise use ./mlruns of the
-    current folder)."""
+    """The id of the `fleetpipe` experiment, created on first use and tagged as a
+    machine-learning experiment (EXPERIMENT_TAGS). For a sqlite store the artifacts go to
+    mlruns/ beside the database (MLflow would otherwise use ./mlruns of the current
+    folder)."""
     experiment = client.get_experiment_by_name(EXPERIMENT_NAME)
-    if experiment is not None:
-        return experiment.experiment_id
-    db = _sqlite_path(uri)
-    location = (db.parent / "mlruns").resolve().as_uri() if db is not None else None
-    try:
-        return client.create_experiment(EXPERIMENT_NAME, artifact_location=location)
-    except Exception:
-        # Another process may have created it between our two calls.
+    if experiment is None:
+        db = _sqlite_path(uri)
+        location = (db.parent / "mlruns").resolve().as_uri() if db is not None else None
+        try:
+            client.create_experiment(EXPERIMENT_NAME, artifact_location=location,
+                                     tags=EXPERIMENT_TAGS)
+        except Exception:
+            pass  # another process may have created it between our two calls
         experiment = client.get_experiment_by_name(EXPERIMENT_NAME)
         if experiment is None:
-            raise
-        return experiment.experiment_id
+            raise RuntimeError(f"could not create the MLflow experiment {EXPERIMENT_NAME!r}")
+    for key, value in EXPERIMENT_TAGS.items():  # an experiment made before the tags existed
+        if experiment.tags.get(key) != value:
+            client.set_experiment_tag(experiment.experiment_id, key, value)
+    return experiment.experiment_id
 
 
 def _search_all(client: Any, experiment_id: str, filter_string: str) -> Iterator[Any]:
@@ -291,7 +308,8 @@ def _log_job_strict(uri: str, parent_run_id: str, job_id: str, spec: Mapping[str
         client.delete_run(old.info.run_id)
     status = "finished" if summary is not None else "failed"
     versions = (summary or {}).get("versions") or {}
-    run = client.create_run(experiment_id, run_name=job_id, tags={
+    start_ms, end_ms = job_times_ms(_job_dir(parquet_path), summary)
+    run = client.create_run(experiment_id, run_name=job_id, start_time=start_ms, tags={
         "mlflow.parentRunId": parent_run_id, "kind": "job", "job_id": job_id,
         "sweep": sweep_name, "status": status})
     run_id = run.info.run_id
@@ -315,8 +333,35 @@ def _log_job_strict(uri: str, parent_run_id: str, job_id: str, spec: Mapping[str
     for name in ("timeseries.parquet", "summary.json"):
         if (job_dir / name).is_file():
             client.log_artifact(run_id, str(job_dir / name))
-    client.set_terminated(run_id, "FINISHED" if summary is not None else "FAILED")
+    client.set_terminated(run_id, "FINISHED" if summary is not None else "FAILED",
+                          end_time=end_ms)
     return run_id
+
+
+def job_times_ms(job_dir: Path, summary: Mapping[str, Any] | None) -> tuple[int | None, int | None]:
+    """(start, end) of the job itself in ms since the epoch, for the run's duration in
+    MLflow (not the time of logging): the end is when the job wrote summary.json (or the
+    driver its error.txt), the start its last recorded start in runs.log, else the end
+    minus the job's wall time. (None, None) when the folder tells nothing."""
+    end = None
+    for name in ("summary.json", "error.txt"):
+        try:
+            end = (job_dir / name).stat().st_mtime
+            break
+        except OSError:
+            continue
+    from pipeline.manifest import read_starts
+
+    times = [s.get("time") for s in read_starts(job_dir) if isinstance(s, dict)]
+    times = [t for t in times if isinstance(t, int | float)]
+    start = times[-1] if times else None
+    wall = (summary or {}).get("wall_time_s")
+    if start is None and end is not None and isinstance(wall, int | float):
+        start = end - float(wall)
+    if start is not None and end is not None and start > end:
+        start = None  # a start recorded after the outputs: not this result's
+    to_ms = lambda t: None if t is None else int(round(t * 1000))  # noqa: E731
+    return to_ms(start), to_ms(end)
 
 
 def _curve_metrics(parquet_path: Path, now_ms: int) -> list:
@@ -349,15 +394,81 @@ def _skipping(uri: str) -> bool:
     return time.monotonic() < _down_until.get(uri, 0.0)
 
 
+class StoreUnavailable(ConnectionError):
+    """The tracking store cannot be written (found by `probe_store` before MLflow retries)."""
+
+
+PROBE_TIMEOUT_S = 3.0
+
+
+def probe_store(tracking_uri: str | None) -> str | None:
+    """Why the store cannot be written, found in at most PROBE_TIMEOUT_S (MLflow itself
+    retries an unwritable sqlite file for about two minutes); None when it looks usable or
+    is of a kind this cannot probe (a database server: MLflow's own error then counts).
+    sqlite: the file opens for writing, or its folder takes a new file; http(s): the server
+    answers /health."""
+    uri = resolve_tracking_uri(tracking_uri)
+    db = _sqlite_path(uri)
+    if db is not None:
+        if db.is_dir():
+            return f"{db} is a folder, not a sqlite database file"
+        if db.exists():
+            try:
+                with open(db, "r+b"):
+                    pass
+            except OSError as exc:
+                return f"cannot write {db}: {exc.strerror or exc}"
+            return None
+        if not db.parent.is_dir():
+            return f"folder of the sqlite tracking store does not exist: {db.parent}"
+        import tempfile
+
+        try:
+            with tempfile.NamedTemporaryFile(dir=db.parent, prefix=".fleetpipe-probe-"):
+                pass
+        except OSError as exc:
+            return f"cannot create {db} (folder not writable: {exc.strerror or exc})"
+        return None
+    if uri.startswith(("http://", "https://")):
+        import urllib.error
+        import urllib.request
+
+        try:
+            with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=PROBE_TIMEOUT_S):
+                pass
+        except urllib.error.HTTPError:
+            return None  # it answers; MLflow's own calls will say more if it refuses
+        except (urllib.error.URLError, OSError) as exc:
+            reason = getattr(exc, "reason", exc)
+            return f"no MLflow server answers at {redact(uri)} ({reason})"
+    return None
+
+
+def _store_unusable(uri: str, reason: str) -> None:
+    """Skip the store for the rest of this process, and say so once."""
+    _down_until[uri] = math.inf
+    if uri not in _warned:
+        _warned.add(uri)
+        warnings.warn(f"MLflow tracking store {redact(uri)} cannot be written ({reason}): "
+                      "this sweep logs nothing to MLflow; its results stay in the sweep "
+                      f"folder and `fleetpipe sync SWEEP --tracking-uri {redact(uri)}` logs "
+                      "them once the store works", TrackingWarning, stacklevel=3)
+
+
 def start_sweep(tracking_uri: str | None, sweep_dir: str | os.PathLike, sweep_name: str,
                 params: Mapping[str, Any] | None = None) -> str | None:
     """Find or create the sweep's parent run (one per sweep folder) and mark it RUNNING.
 
     `params` (e.g. the config path and job count; nested dicts are flattened) are logged
     when the run is created. Returns the parent run id, or None when the store is
-    unreachable (warned once; never raises)."""
+    unreachable (warned once; never raises). The store is probed first (`probe_store`):
+    one that cannot be written is skipped for the whole sweep at once."""
     uri = resolve_tracking_uri(tracking_uri)
     if _skipping(uri):
+        return None
+    reason = probe_store(uri)
+    if reason is not None:
+        _store_unusable(uri, reason)
         return None
     try:
         with _library_warnings_silenced():
@@ -433,6 +544,42 @@ def finish_sweep(tracking_uri: str | None, sweep_run_id: str | None,
         _store_down(uri, exc)
 
 
+OUTPUT_FOLDERS = ("tables", "figures")  # of a sweep folder, logged on its parent run
+
+
+def _log_outputs(client: Any, run_id: str, sweep_dir: Path) -> list[str]:
+    """The sweep's tables/ and figures/ as artifacts of its parent run, and the report page
+    (tables/report.html) also at the top, where the run's Artifacts tab shows it first."""
+    logged = []
+    for name in OUTPUT_FOLDERS:
+        folder = sweep_dir / name
+        if folder.is_dir() and any(p.is_file() for p in folder.iterdir()):
+            client.log_artifacts(run_id, str(folder), artifact_path=name)
+            logged.append(name)
+    report = sweep_dir / "tables" / "report.html"
+    if report.is_file():
+        client.log_artifact(run_id, str(report))
+        logged.append("report.html")
+    return logged
+
+
+def log_sweep_outputs(tracking_uri: str | None, sweep_run_id: str | None,
+                      sweep_dir: str | os.PathLike) -> list[str]:
+    """Attach the sweep's tables, figures and report page to its parent run (replacing
+    earlier copies); returns what was logged. Never raises; nothing for a None run id."""
+    if sweep_run_id is None:
+        return []
+    uri = resolve_tracking_uri(tracking_uri)
+    if _skipping(uri):
+        return []
+    try:
+        with _library_warnings_silenced():
+            return _log_outputs(_client(uri), sweep_run_id, Path(sweep_dir))
+    except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
+        _store_down(uri, exc)
+        return []
+
+
 def finished_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any]]]:
     """(job_id, parquet path, summary) of every finished job in SWEEP/jobs, sorted by id.
     A job is finished when its summary.json parses and its timeseries.parquet exists."""
@@ -491,8 +638,12 @@ def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep folder not found: {sweep_dir}")
+    uri = resolve_tracking_uri(tracking_uri)
+    reason = probe_store(uri)
+    if reason is not None:
+        raise StoreUnavailable(reason)
     with _library_warnings_silenced():
-        return _sync(resolve_tracking_uri(tracking_uri), sweep_dir, sweep_name)
+        return _sync(uri, sweep_dir, sweep_name)
 
 
 def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
@@ -526,10 +677,11 @@ def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
         _mark_logged(parquet.parent, uri, run_id, parent)
         logged.append(job_id)
     _down_until.pop(uri, None)  # the store works again
+    outputs = _log_outputs(client, parent, sweep_dir)
     if created:  # a parent made by sync closes; one of a running sweep stays as it is
         client.set_terminated(parent, "FINISHED")
     return {"tracking_uri": redact(uri), "parent_run_id": parent, "logged": logged,
-            "already": already}
+            "already": already, "outputs": outputs}
 
 
 def ui_command(tracking_uri: str | None, host: str = "127.0.0.1", port: int = 5000) -> list[str]:
@@ -539,6 +691,29 @@ def ui_command(tracking_uri: str | None, host: str = "127.0.0.1", port: int = 50
     uri = resolve_tracking_uri(tracking_uri)
     return [sys.executable, "-m", "mlflow", "ui", "--backend-store-uri", uri,
             "--host", host, "--port", str(int(port))]
+
+
+def ui_url(tracking_uri: str | None, host: str = "127.0.0.1", port: int = 5000) -> str:
+    """The UI's address of the fleetpipe experiment's runs table (the UI's home page when
+    the store has no such experiment yet or cannot be read). `workflowType` makes MLflow
+    3.18's UI show the machine-learning pages instead of its GenAI onboarding."""
+    base = f"http://{host}:{int(port)}/"
+    query = f"?workflowType={UI_WORKFLOW}"
+    uri = resolve_tracking_uri(tracking_uri)
+    if probe_store(uri) is not None or (_sqlite_path(uri) and not _sqlite_path(uri).exists()):
+        return base + "#/" + query
+    try:
+        with _library_warnings_silenced():
+            client = _client(uri)
+            experiment = client.get_experiment_by_name(EXPERIMENT_NAME)
+            if experiment is None:
+                return base + "#/" + query
+            for key, value in EXPERIMENT_TAGS.items():  # stores made by older versions
+                if experiment.tags.get(key) != value:
+                    client.set_experiment_tag(experiment.experiment_id, key, value)
+    except Exception:  # noqa: BLE001 - the link is a convenience; the UI reports errors
+        return base + "#/" + query
+    return f"{base}#/experiments/{experiment.experiment_id}/runs{query}"
 
 
 def _reset_for_tests() -> None:

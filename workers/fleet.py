@@ -60,8 +60,9 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
         value = resolved[key]
         if not isinstance(value, int) or isinstance(value, bool):
             raise ValueError(f"job spec field {key!r} must be an integer, got {value!r}")
-    if resolved["n_robots"] < 1 or resolved["steps"] < 1:
-        raise ValueError("job spec fields 'n_robots' and 'steps' must be >= 1")
+    for key in ("n_robots", "steps"):
+        if resolved[key] < 1:
+            raise ValueError(f"job spec field {key!r} must be >= 1, got {resolved[key]}")
     if not 0 <= resolved["n_humans"] <= resolved["n_robots"]:
         raise ValueError(
             f"job spec field 'n_humans' must be in [0, n_robots={resolved['n_robots']}], "

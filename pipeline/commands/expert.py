@@ -5,6 +5,17 @@ from __future__ import annotations
 import typer
 
 
+def check_task(task: str) -> None:
+    """Exit 2 with one line for an unknown or not-built task (before any work)."""
+    from tasks.base import TaskNotBuiltError, task_class
+
+    try:
+        task_class(task)
+    except (TaskNotBuiltError, ValueError) as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+
+
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @expert_app.command("train")
     def expert_train(
@@ -26,11 +37,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         import torch
 
-        from tasks.base import task_class
         from tasks.experts.policy import expert_path
         from tasks.experts.ppo import PPOConfig, train_ppo
 
-        task_class(task)  # clear error for unknown or not-built tasks before any work
+        check_task(task)  # clear error for unknown or not-built tasks before any work
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
         out_path = Path(out) if out else expert_path(task)
@@ -56,6 +66,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         from tasks.experts.evaluate import evaluate_all, format_table, write_report
 
+        check_task(task)
         results = evaluate_all(task, episodes=episodes, seed=seed, device=device)
         if report:
             write_report(task, results, episodes=episodes, seed=seed)
@@ -78,11 +89,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         learner settings: how close the pretrained robot policy gets to its supervisor."""
         import json
 
-        from tasks.base import task_class
         from tasks.experts.bc_study import format_study, run_study, write_study
         from tasks.experts.policy import expert_path
 
-        task_class(task)
+        check_task(task)
         if episodes < 1 or seeds < 1:
             raise typer.BadParameter("--episodes and --seeds must be >= 1")
         result = run_study(task, episodes=episodes, seeds=tuple(range(seeds)))

@@ -7,36 +7,71 @@ from pathlib import Path
 
 import typer
 
+from pipeline.config import NETWORKS, POLICIES, SPEC_OVERRIDE_KEYS, TASKS
+
+
+def at_least(low: int):
+    """A typer callback refusing values below `low`, naming the value given."""
+
+    def check(value: int) -> int:
+        if value < low:
+            raise typer.BadParameter(f"got {value}; must be >= {low}")
+        return value
+
+    return check
+
 
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @app.command("job")
     def job(
-        task: str = typer.Option(..., "--task", help="ball_balance | humanoid | anymal | allegro_hand"),
-        network: str = typer.Option(..., "--network", help="always | mixed_scarce | changing_scarce | ookla | 5g"),
-        policy: str = typer.Option(..., "--policy", help="random | fd | fe | ft | n_fd | n_asa | asa"),
-        seed: int = typer.Option(0, "--seed"),
-        out: Path = typer.Option(..., "--out", help="Folder for timeseries.parquet and summary.json."),
-        robots: int = typer.Option(100, "--robots", help="N robots."),
-        humans: int = typer.Option(5, "--humans", help="H humans."),
-        steps: int = typer.Option(10_000, "--steps", help="T fleet steps."),
-        t_T: int = typer.Option(5, "--t-T", help="Minimum intervention time (steps)."),
-        t_R: int = typer.Option(5, "--t-R", help="Hard-reset time (steps)."),
-        t_B: int = typer.Option(5, "--t-B", help="Failed-connection penalty (steps)."),
+        task: str = typer.Option(..., "--task", help=" | ".join(TASKS), show_default=False),
+        network: str = typer.Option(..., "--network", help=" | ".join(NETWORKS),
+                                    show_default=False),
+        policy: str = typer.Option(..., "--policy", help=" | ".join(POLICIES),
+                                   show_default=False),
+        seed: int = typer.Option(0, "--seed", callback=at_least(0)),
+        out: Path = typer.Option(..., "--out", help="Folder for timeseries.parquet and "
+                                 "summary.json.", show_default=False),
+        robots: int = typer.Option(100, "--robots", callback=at_least(1), help="N robots."),
+        humans: int = typer.Option(5, "--humans", callback=at_least(0), help="H humans (at most N)."),
+        steps: int = typer.Option(10_000, "--steps", callback=at_least(1), help="T fleet steps."),
+        t_T: int = typer.Option(5, "--t-T", callback=at_least(0), help="Minimum intervention time (steps)."),
+        t_R: int = typer.Option(5, "--t-R", callback=at_least(0), help="Hard-reset time (steps)."),
+        t_B: int = typer.Option(5, "--t-B", callback=at_least(0), help="Failed-connection penalty (steps)."),
         device: str = typer.Option("cpu", "--device", help="Learner device: cpu | cuda | auto."),
         backend: str = typer.Option("cpu", "--backend", help="Physics backend: cpu | gpu."),
         data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
-        overrides: str = typer.Option("{}", "--overrides", help="JSON object of overrides."),
+        overrides: str = typer.Option("{}", "--overrides", help="JSON object with the sweep "
+                                      "file's keys: " + ", ".join(SPEC_OVERRIDE_KEYS) + ", "
+                                      'e.g. \'{"policy_params": {"threshold": 0.2}}\'.'),
         signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "
                                      "and print the quantiles of the robots' u, r (and g) "
                                      "next to the job's thresholds."),
     ) -> None:
         """Run one (task, network, policy, seed) job and print its final metrics."""
+        from tasks.base import TaskNotBuiltError, task_class
         from workers.fleet import run_job
 
+        def refuse(message: str) -> None:  # bad input: say so before any work, no traceback
+            typer.echo(f"error: {message}", err=True)
+            raise typer.Exit(2)
+
         try:
-            extra = json.loads(overrides)
+            given = json.loads(overrides)
         except json.JSONDecodeError as e:
-            raise typer.BadParameter(f"--overrides is not valid JSON: {e}") from e
+            refuse(f"--overrides is not valid JSON: {e}")
+        if not isinstance(given, dict):
+            refuse(f"--overrides must be a JSON object, got {type(given).__name__}")
+        extra = {}
+        for key, value in given.items():
+            if key not in SPEC_OVERRIDE_KEYS:
+                refuse(f"--overrides: unknown key {key!r}; valid keys (as in sweep files' "
+                       f"defaults): {', '.join(SPEC_OVERRIDE_KEYS)}")
+            extra[SPEC_OVERRIDE_KEYS[key]] = value
+        try:
+            task_class(task)
+        except (TaskNotBuiltError, ValueError) as e:
+            refuse(f"--task: {e}")
         spec = {
             "task": task, "network": network, "policy": policy, "seed": seed,
             "out_dir": str(out), "n_robots": robots, "n_humans": humans, "steps": steps,
@@ -50,9 +85,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         try:
             resolve_spec(spec)
             spec["job_id"] = job_id_of_spec(spec)  # the id a sweep gives this job
-        except ValueError as e:  # bad input: say so before any work, no traceback
-            typer.echo(f"error: {e}", err=True)
-            raise typer.Exit(2) from None
+        except ValueError as e:
+            refuse(str(e))
         summary = run_job(spec)
         typer.echo(json.dumps({"job_id": summary["job_id"], **summary["final"],
                                "wall_time_s": round(summary["wall_time_s"], 2)}, indent=2))

@@ -9,26 +9,71 @@ import typer
 STAGES = ("n_human", "t_T", "t_R")
 
 
+def _cannot_run(jobs) -> dict[str, str]:
+    """Task -> why its jobs cannot run here (a task declared but not built)."""
+    from tasks.base import TaskNotBuiltError, task_class
+
+    reasons = {}
+    for task in sorted({job.task for job in jobs}):
+        try:
+            task_class(task)
+        except TaskNotBuiltError as e:
+            reasons[task] = str(e)
+    return reasons
+
+
+def _dry_run_details(job, blocked: str | None) -> str:
+    """What tells a job apart beyond its id: the value each ablation stage gives it, and
+    whether it cannot run."""
+    from pipeline.config import STAGE_FIELDS
+
+    parts = [f"{STAGE_FIELDS[stage]}={value}" for stage, value in sorted(job.stages.items())]
+    if blocked:
+        parts.append("cannot run: task not built")
+    return ("  " + ", ".join(parts)) if parts else ""
+
+
+def _print_where(err, report, tracking_uri: str | None, tracking: bool) -> None:
+    """Where the sweep's tables, figures, report page and MLflow runs are."""
+    root = report.sweep_dir.resolve()
+    result = report.aggregate or {}
+    if result.get("report"):
+        err.print(f"tables   {root / 'tables'}\nfigures  {root / 'figures'}\nreport   "
+                  f"{result['report']}  (`fleetpipe report {report.sweep_dir} --open`)",
+                  highlight=False, soft_wrap=True)
+    else:
+        err.print(f"no tables or figures written; `fleetpipe aggregate {report.sweep_dir}` "
+                  "builds them", highlight=False, soft_wrap=True)
+    if tracking and report.tracking_run_id:
+        from pipeline.tracking import redact, resolve_tracking_uri
+
+        err.print(f"MLflow   sweep run {report.tracking_run_id} in "
+                  f"{redact(resolve_tracking_uri(tracking_uri))}  (`fleetpipe ui"
+                  + (f" --tracking-uri {redact(tracking_uri)}" if tracking_uri else "")
+                  + "` to browse)",
+                  highlight=False, soft_wrap=True)
+
+
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @app.command("sweep")
     def sweep(
         config: str = typer.Argument("quick", help="Sweep file, or a name in configs/ "
                                      "(quick, paper, ablations)."),
         out: Path | None = typer.Option(None, "--out", help="Sweep folder "
-                                        "[default: artifacts/sweeps/<config name>]."),
+                                        "(default: artifacts/sweeps/<config name>)."),
         address: str | None = typer.Option(None, "--address", help="Ray cluster address "
                                            "(host:port); default: a local Ray on 127.0.0.1."),
         stage: str | None = typer.Option(None, "--stage", help="Run one ablation stage: "
                                          "n_human | t_T | t_R."),
         max_parallel: int | None = typer.Option(None, "--max-parallel", min=1, help="Jobs in "
-                                                "flight at once [default: CPUs / cpus-per-job]."),
+                                                "flight at once (default: the cluster's CPUs / --cpus-per-job)."),
         cpus_per_job: float = typer.Option(1.0, "--cpus-per-job", min=0.0, help="Ray CPUs per job."),
         gpus_per_job: float = typer.Option(0.0, "--gpus-per-job", min=0.0, help="Ray GPUs per job."),
         dry_run: bool = typer.Option(False, "--dry-run", help="Validate, print the job count "
                                      "and ids, run nothing."),
         force: bool = typer.Option(False, "--force", help="Rerun every job, finished or not."),
         tracking_uri: str | None = typer.Option(None, "--tracking-uri", help="MLflow store "
-                                                "[default: sqlite artifacts/mlflow.db]."),
+                                                "(default: sqlite:///<repo>/artifacts/mlflow.db)."),
         no_tracking: bool = typer.Option(False, "--no-tracking", help="Do not log to MLflow "
                                          "(`fleetpipe sync` can log later)."),
         no_aggregate: bool = typer.Option(False, "--no-aggregate", help="Skip the tables and "
@@ -59,8 +104,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 typer.echo(f"{len(plan.selected)} jobs in {plan.loaded.name}"
                            + (f" stage {stage}" if stage else "")
                            + f" ({done} already done in {plan.folder.root})")
+                blocked = _cannot_run(plan.selected)
                 for job in plan.selected:
-                    typer.echo(job.job_id)
+                    typer.echo(job.job_id + _dry_run_details(job, blocked.get(job.task)))
+                for task, reason in blocked.items():
+                    n = sum(job.task == task for job in plan.selected)
+                    err.print(f"[yellow]note:[/] {n} of {len(plan.selected)} jobs cannot run "
+                              f"here: {reason}; they fail at once and the others go on",
+                              highlight=False, soft_wrap=True)
                 return
             report = run_sweep(config, out=out, address=address, stage=stage,
                                max_parallel=max_parallel, cpus_per_job=cpus_per_job,
@@ -90,6 +141,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         for job_id, error in report.failed.items():
             err.print(f"[red]failed[/] {job_id}: {error.strip().splitlines()[-1]}",
                       highlight=False, soft_wrap=True)
+        _print_where(err, report, tracking_uri, not no_tracking)
         if report.interrupted:
             raise typer.Exit(130)
         if report.failed or ran < report.selected - report.skipped:
@@ -106,18 +158,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         their errors (exit code 1 if any job failed)."""
         from rich.console import Console
 
-        from pipeline.manifest import sweep_status
-        from pipeline.sweep import default_out_dir
+        from pipeline.manifest import NotASweepFolder, sweep_folder_of, sweep_status
 
         console = Console()
-        folder = sweep_dir
-        if not (folder / "manifest.json").is_file() and (default_out_dir(str(sweep_dir))
-                                                           / "manifest.json").is_file():
-            folder = default_out_dir(str(sweep_dir))
         try:
+            folder = sweep_folder_of(sweep_dir)
             info = sweep_status(folder)
-        except FileNotFoundError as e:
-            console.print(f"[red]error:[/] {e}", highlight=False)
+        except (NotASweepFolder, FileNotFoundError) as e:
+            console.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         counts = info["counts"]
         total = sum(counts.values())
@@ -135,6 +183,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             console.print(f"  last run: {timing['jobs']} jobs, median job {timing['job_s_median']:.1f} s, "
                           f"scheduling overhead {timing['overhead_s_median']:.3f} s per job "
                           f"({100 * timing['overhead_fraction']:.2f}% of job time)", highlight=False)
+        for job_id, reason in info["unreadable"].items():
+            console.print(f"[yellow]outputs unreadable, will rerun[/] {job_id}: {reason} "
+                          f"({folder / 'jobs' / job_id})", highlight=False, soft_wrap=True)
         for job_id, error in info["failed"].items():
             tail = error.rstrip().splitlines()[-lines:] if lines else []
             console.print(f"[red]failed[/] {job_id}  ({folder / 'jobs' / job_id / 'error.txt'})",
