@@ -7,8 +7,6 @@ body so that `fleetpipe --help` stays fast.
 
 from __future__ import annotations
 
-import importlib
-
 import typer
 import typer.core
 
@@ -32,27 +30,34 @@ def _flag_type_hidden() -> None:
 
 _flag_type_hidden()
 
+from pipeline.commands import (  # noqa: E402 - after the help patch above
+    bench_allocation,
+    bench_faults,
+    bench_fleet,
+    bench_learner,
+    bench_physics,
+    calibrate,
+    expert,
+    job,
+    networks,
+    results,
+    sweep,
+)
+
 app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
                   no_args_is_help=True, pretty_exceptions_show_locals=False)
-bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics, faults.",
+                        no_args_is_help=True)
 expert_app = typer.Typer(help="Train and evaluate the expert supervisors.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 app.add_typer(expert_app, name="expert")
 
 # One entry per module in pipeline/commands/.
-COMMAND_MODULES: list[str] = [
-    "bench_allocation",
-    "expert",
-    "job",
-    "bench_fleet",
-    "networks",
-    "bench_learner",
-    "results",
-    "sweep",
-]
+COMMAND_MODULES = (bench_allocation, bench_faults, calibrate, expert, job, bench_fleet, networks,
+                   bench_learner, bench_physics, results, sweep)
 
-for _name in COMMAND_MODULES:
-    importlib.import_module(f"pipeline.commands.{_name}").register(app, bench_app, expert_app)
+for _module in COMMAND_MODULES:
+    _module.register(app, bench_app, expert_app)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,9 @@
 - Figure 4: connection probabilities of each network of the sweep, robots in 10 consecutive
   groups (`workers.networks.group_means`), at t = 0 and, for time-varying networks, at the
   last step; drawn with `workers.networks.make_network` for the sweep's first seed.
+- effort_matched: cumulative success against cumulative human effort per policy, networks x
+  tasks (each job's curve and the mean over seeds of the success within each budget,
+  `pipeline.effort`).
 - Figure 5: percentage gain of ASA and n-ASA over the best baseline per network and task,
   and for the mean over networks (the numbers are in tables/gain_over_best_baseline.csv).
 - Figures 11-13 (ablation sweeps): ASA on one network with n_humans, t_T or t_R varied, the
@@ -20,15 +23,16 @@ state, no display) and saved without timestamps, so the same sweep gives the sam
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from pipeline.aggregate import (
-    LABELS,
+from pipeline.effort import curve, panels, success_at_effort
+from pipeline.labels import label as _label
+from pipeline.plotting import new_figure, save_figure
+from pipeline.results import (
     NETWORKS,
     OURS,
     POLICIES,
@@ -40,7 +44,6 @@ from pipeline.aggregate import (
     gain_over_best_baseline,
     variant_of,
 )
-from pipeline.atomic import write_bytes_atomic
 
 # Figure number, stem, Parquet column, y label.
 CURVE_FIGURES = (
@@ -58,6 +61,7 @@ ABLATIONS = ((11, "fig11_ablation_n_humans", "n_humans", "N_human"),
 ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
                     ("cum_hard_resets", "Cumulative hard resets"),
                     ("cum_idle", "Cumulative idle time"))
+EFFORT_GRID_POINTS = 200  # budgets per mean curve of the effort-matched figure
 # Policy -> (colour, line style, marker, line width). ASA and n-ASA often coincide (n-ASA is
 # ASA with p = 1 on a perfect network): ASA is drawn wide and solid first, n-ASA narrow and
 # dashed on top, with markers at offset steps, so both stay visible where they are equal.
@@ -69,37 +73,7 @@ POLICY_STYLES: dict[str, tuple[str, str, str | None, float]] = {
 POLICY_COLORS = {p: style[0] for p, style in POLICY_STYLES.items()}
 DRAW_ORDER = ("random", "ft", "fe", "fd", "n_fd", "asa", "n_asa")  # later on top
 MARKERS_PER_CURVE = 8
-DPI = 150  # PNG resolution; with MIN_WIDTH_IN every PNG is >= 960 px wide
-MIN_WIDTH_IN = 6.4
 LEGEND_ENTRY_IN = 1.05  # width one legend entry needs at the default font size (inches)
-
-
-def new_figure(width: float, height: float) -> Any:
-    """A Figure on the Agg canvas (no pyplot, no global state), at least MIN_WIDTH_IN
-    inches wide (a title and a legend need the room even for one panel)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(max(width, MIN_WIDTH_IN), height), layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def save_figure(fig: Any, stem: Path) -> list[Path]:
-    """Write stem.png and stem.pdf atomically, without timestamps (deterministic bytes)."""
-    paths = []
-    for fmt, metadata in (("png", {"Software": None}),
-                          ("pdf", {"CreationDate": None, "ModDate": None, "Producer": None})):
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format=fmt, dpi=DPI, metadata=metadata)
-        path = stem.with_suffix(f".{fmt}")
-        write_bytes_atomic(path, buffer.getvalue())
-        paths.append(path)
-    return paths
-
-
-def _label(name: str) -> str:
-    return LABELS.get(name, name)
 
 
 def legend_columns(fig: Any, n_entries: int) -> int:
@@ -190,18 +164,32 @@ def curve_grid(jobs: list[JobResult], column: str, ylabel: str, title: str) -> A
                                _policy_style(policy, len(band[0])))
             if column == "rohe":
                 _clip_warmup(ax, [cells.get((network, task, p), []) for p in policies], column)
+    label_grid(axes, networks, tasks, ylabel, "step")
+    policy_legend(fig, policies, title)
+    return fig
+
+
+def label_grid(axes: np.ndarray, networks: list[str], tasks: list[str], ylabel: str,
+               xlabel: str) -> None:
+    """Titles (tasks) on the top row, network + `ylabel` on the left, `xlabel` at the bottom."""
+    for r, network in enumerate(networks):
+        for c, task in enumerate(tasks):
+            ax = axes[r, c]
             if r == 0:
                 ax.set_title(_label(task))
             if c == 0:
                 ax.set_ylabel(f"{_label(network)}\n{ylabel}")
             if r == len(networks) - 1:
-                ax.set_xlabel("step")
+                ax.set_xlabel(xlabel)
             ax.grid(alpha=0.3)
+
+
+def policy_legend(fig: Any, policies: list[str], title: str) -> None:
+    """One legend entry per policy below the panels, and the figure's title."""
     handles = [_legend_handle(POLICY_COLORS.get(p, "k"), _policy_style(p)) for p in policies]
     fig.legend(handles, [_label(p) for p in policies], loc="outside lower center",
                ncols=legend_columns(fig, len(policies)), frameon=False)
     fig.suptitle(title)
-    return fig
 
 
 def _legend_handle(color: str, style: dict[str, Any] | None = None) -> Any:
@@ -323,6 +311,44 @@ def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int)
     return fig
 
 
+def effort_figure(jobs: list[Any], title: str) -> Any:
+    """Cumulative success against cumulative human effort: networks (rows) x tasks
+    (columns); per policy each job's curve (thin) and the mean over seeds of S_e (thick)
+    up to its seeds' smallest final effort (`pipeline.effort.success_at_effort`); a dotted
+    line at the panel's base budget (the effort-matched table's largest budget)."""
+    by_panel = panels(jobs)
+    networks = _order({n for _, n in by_panel}, NETWORKS)
+    tasks = _order({t for t, _ in by_panel}, TASKS)
+    policies = _order({j.spec["policy"] for j in jobs}, POLICIES)
+    fig = new_figure(max(3.1 * len(tasks) + 0.6, 5.0), 2.4 * len(networks) + 0.9)
+    axes = np.asarray(fig.subplots(len(networks), len(tasks), squeeze=False))
+    for r, network in enumerate(networks):
+        for c, task in enumerate(tasks):
+            ax = axes[r, c]
+            panel = by_panel.get((task, network), [])
+            finals = [float(curve(j)[0][-1]) for j in panel]
+            for policy in policies:
+                seeds = [j for j in panel if j.spec["policy"] == policy]
+                if not seeds:
+                    continue
+                color = POLICY_COLORS.get(policy, "k")
+                for job in seeds:
+                    effort, success, _ = curve(job)
+                    ax.plot(effort, success, color=color, lw=0.6, alpha=0.35)
+                top = min(float(curve(j)[0][-1]) for j in seeds)
+                if top > 0:
+                    grid = np.linspace(0.0, top, EFFORT_GRID_POINTS)
+                    mean = np.mean([success_at_effort(*curve(j), grid).success
+                                    for j in seeds], axis=0)
+                    ax.plot(grid, mean, color=color, lw=1.6)
+            positive = [f for f in finals if f > 0]
+            if positive:
+                ax.axvline(min(positive), color="k", ls=":", lw=0.8)
+    label_grid(axes, networks, tasks, "cumulative success", "cumulative human effort")
+    policy_legend(fig, policies, title)
+    return fig
+
+
 def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
                   t1: pd.DataFrame | None, t3: pd.DataFrame | None,
                   out_dir: Path) -> tuple[list[Path], list[str]]:
@@ -333,7 +359,7 @@ def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
     notes: list[str] = []
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    def draw(number: int, stem: str, build: Any) -> None:
+    def draw(number: int | str, stem: str, build: Any) -> None:
         try:
             fig = build()
         except Exception as exc:  # noqa: BLE001 - one figure must not cost the others
@@ -366,6 +392,8 @@ def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
             return fig
 
         draw(4, "fig04_connection_probabilities", probabilities)
+        draw("effort-matched", "effort_matched", lambda: effort_figure(
+            main, "Cumulative success against cumulative human effort"))
     else:
         notes.append("Figures 3, 4 and 6-10 not drawn: no finished job.")
     if t1 is not None and t3 is not None:

@@ -14,7 +14,15 @@ What survives a SIGKILL of the driver at any moment:
   write per line), which counts attempts and shows that a finished job was never rerun.
 - `.driver.lock`: an flock held by the running driver; the kernel drops it when the
   driver dies, however it dies, so a second driver on the same folder is refused while
-  the first lives and allowed at once after.
+  the first lives and allowed at once after. It is held on a read-only descriptor, so the
+  driver keeps no file in the folder open for writing.
+- A temp file of a writer killed mid-write (`.<name>.<random>.tmp`) is deleted by the next
+  driver at its start, and in a job's folder when the job ends.
+
+When the folder cannot be written (disk full, quota, read-only, permission denied) the
+driver stops at the first failed write (`SweepFolderUnwritable`, a clear message, no
+traceback): running jobs are cancelled and left to rerun, finished jobs stay as they are,
+and rerunning the command once space is back resumes.
 """
 
 from __future__ import annotations
@@ -30,7 +38,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pipeline.atomic import write_json_atomic
+import numpy as np
+
+from tasks.atomic import write_json_atomic
 
 MANIFEST_FORMAT = 1
 STATES = ("pending", "running", "done", "failed")
@@ -83,7 +93,7 @@ def sweep_folder_of(arg: str | os.PathLike) -> Path:
     manifest.json, or jobs/<id>/ folders with a job's files), or a sweep name, read as
     artifacts/sweeps/<name>. Raises NotASweepFolder saying what was there instead, so that
     no command writes tables into, or logs runs for, an arbitrary folder."""
-    from pipeline.paths import ARTIFACTS
+    from tasks.paths import ARTIFACTS
 
     path = Path(arg)
     if _holds_sweep(path):
@@ -236,35 +246,120 @@ def driver_alive(driver: dict[str, Any]) -> bool:
     return True
 
 
-def sweep_status(sweep_dir: Path) -> dict[str, Any]:
-    """States from the job folders (the truth), with a dead driver's `running` jobs shown as
-    `interrupted`, and a job whose summary.json (a job's last write) is there but whose
-    outputs do not read as a result as `unreadable` (the next run reruns it). Returns {name, counts, jobs: {id: state},
-    failed: {id: error text}, unreadable: {id: why}, driver_alive, timing, manifest}."""
-    manifest = read_manifest(sweep_dir)
+# Manifest words for a job whose last attempt failed (older manifests used the others).
+FAILED_STATES = ("failed", "error", "crashed")
+
+
+@dataclass(frozen=True)
+class JobRecord:
+    """What a sweep folder holds about one job.
+
+    state: `done` (its outputs are a finished result: `check_job_outputs`, the one
+    definition), `failed` (error.txt of the last attempt, or the manifest says so),
+    `invalid` (a summary.json that is not a finished result), `running` / `interrupted`
+    (the manifest says running and its driver lives / is gone), else `pending`.
+    spec: the manifest's spec of the job, else the one in its summary ({} if neither).
+    summary: the parsed summary.json when done. error: the error text when failed, why
+    the outputs are not a result when invalid, else None."""
+
+    job_id: str
+    state: str
+    spec: dict[str, Any]
+    summary: dict[str, Any] | None
+    error: str | None
+    path: Path
+    in_manifest: bool
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def read_jobs(sweep_dir: str | os.PathLike) -> list[JobRecord]:
+    """Every job of a sweep folder, sorted by id: those manifest.json lists and every
+    folder under jobs/ (a folder without a manifest entry is read from its own files).
+    The one reader of a sweep folder: status, aggregation, tracking and sync use it."""
     folder = SweepFolder(Path(sweep_dir))
-    alive = driver_alive(manifest.get("driver", {}))
+    manifest = _read_json(folder.manifest) if folder.manifest.is_file() else None
+    manifest = manifest if isinstance(manifest, dict) else {}
+    entries = manifest.get("jobs") or {}
+    if isinstance(entries, list):  # an older layout: a list of entries with job_id
+        entries = {str(e.get("job_id")): e for e in entries if isinstance(e, dict)}
+    alive = driver_alive(manifest.get("driver") or {})
+    on_disk = {p.name for p in folder.jobs.iterdir() if p.is_dir()} if folder.jobs.is_dir() \
+        else set()
+    records = []
+    for job_id in sorted(set(map(str, entries)) | on_disk):
+        entry = entries.get(job_id)
+        entry = entry if isinstance(entry, dict) else {"state": entry} if entry else {}
+        job_dir = folder.job_dir(job_id)
+        summary = _read_json(job_dir / "summary.json") if (job_dir / "summary.json").is_file() \
+            else None
+        spec = entry.get("spec") or (summary.get("spec") if isinstance(summary, dict) else None)
+        spec = spec if isinstance(spec, dict) else {}
+        steps = spec.get("steps")
+        why = (check_job_outputs(job_dir, job_id, steps) if isinstance(steps, int)
+               else "no step count in the job's spec")
+        listed_state = str(entry.get("state") or entry.get("status") or "").lower()
+        error: str | None = None
+        if why is None:
+            state = "done"
+        elif (job_dir / "error.txt").is_file():
+            state = "failed"
+            try:
+                error = (job_dir / "error.txt").read_text()
+            except OSError as e:
+                error = f"(error.txt unreadable: {e})"
+        elif listed_state in FAILED_STATES:
+            state = "failed"
+            error = str(entry.get("error") or entry.get("traceback") or "") \
+                or "(no error recorded)"
+        elif (job_dir / "summary.json").is_file():
+            state, error = "invalid", why
+        elif listed_state == "running":
+            state = "running" if alive else "interrupted"
+        else:
+            state = "pending"
+        records.append(JobRecord(job_id, state, spec, summary if state == "done" else None,
+                                 error, job_dir, job_id in entries))
+    return records
+
+
+def downsample_indices(n_rows: int, points: int) -> np.ndarray:
+    """Up to `points` row indices spread evenly over 0 .. n_rows-1, always including the
+    last row (so a curve ends on the final value). Shape (k,), k <= points, increasing."""
+    if n_rows <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.unique(np.linspace(0, n_rows - 1, min(points, n_rows)).round().astype(np.int64))
+
+
+def sweep_status(sweep_dir: Path) -> dict[str, Any]:
+    """States of the manifest's jobs from the job folders (the truth), with a dead driver's
+    `running` jobs shown as `interrupted`. Returns {name, counts, jobs: {id: state},
+    failed: {id: error text}, driver_alive, timing, manifest}."""
+    manifest = read_manifest(sweep_dir)
     states: dict[str, str] = {}
     failed: dict[str, str] = {}
     unreadable: dict[str, str] = {}
-    for job_id, entry in manifest["jobs"].items():
-        job_dir = folder.job_dir(job_id)
-        state = state_on_disk(job_dir, job_id, entry["spec"]["steps"])
-        if state == "pending" and entry.get("state") == "running":
-            state = "running" if alive else "interrupted"
-        elif state == "pending" and (job_dir / "summary.json").exists():  # written last
+    for record in read_jobs(sweep_dir):
+        if not record.in_manifest:
+            continue
+        state = record.state
+        if state == "invalid":  # a summary.json (a job's last write) but no result
             state = "unreadable"
-            unreadable[job_id] = check_job_outputs(job_dir, job_id, entry["spec"]["steps"]) or ""
+            unreadable[record.job_id] = record.error or ""
         if state == "failed":
-            try:
-                failed[job_id] = (job_dir / "error.txt").read_text()
-            except OSError as e:
-                failed[job_id] = f"(error.txt unreadable: {e})"
-        states[job_id] = state
+            failed[record.job_id] = record.error or ""
+        states[record.job_id] = state
+    states = {job_id: states[job_id] for job_id in manifest["jobs"]}  # the manifest's order
     order = ("done", "failed", "running", "interrupted", "unreadable", "pending")
     found = Counter(states.values())
     return {"name": manifest.get("name"), "counts": {s: found.get(s, 0) for s in order},
-            "jobs": states, "failed": failed, "unreadable": unreadable, "driver_alive": alive,
+            "jobs": states, "failed": failed, "unreadable": unreadable,
+            "driver_alive": driver_alive(manifest.get("driver", {})),
             "timing": manifest.get("timing", {}), "manifest": manifest}
 
 
@@ -276,10 +371,15 @@ class SweepBusyError(RuntimeError):
 
 
 class DriverLock:
-    """An exclusive flock on SWEEP/.driver.lock for the driver's lifetime; the file is
-    removed when the driver exits normally (a killed driver leaves it, harmlessly: the
-    kernel dropped its lock). A driver that locked a file another one was removing finds
-    its inode no longer at the path and locks the new file instead."""
+    """An exclusive flock on SWEEP/.driver.lock for the driver's lifetime.
+
+    The flock is taken on a read-only descriptor (flock needs no write access) and the
+    holder's pid written through a second, short-lived one: a driver waiting on its jobs
+    holds no file open for writing, so the folder's file system can be remounted
+    read-only under it. The file is removed when the driver exits normally (a killed
+    driver leaves it, harmlessly: the kernel dropped its lock). A driver that locked a file
+    another one was removing finds its inode no longer at the path and locks the new file
+    instead."""
 
     def __init__(self, folder: SweepFolder) -> None:
         self.path = folder.lock
@@ -288,7 +388,12 @@ class DriverLock:
     def __enter__(self) -> DriverLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            if not self.path.exists():
+                os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644))
+            try:
+                fd = os.open(self.path, os.O_RDONLY)
+            except FileNotFoundError:  # removed by a driver finishing just now
+                continue
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as e:
@@ -305,14 +410,84 @@ class DriverLock:
             if same:
                 break
             os.close(fd)  # unlinked by the driver that just finished: lock the new file
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+        try:
+            writer = os.open(self.path, os.O_WRONLY | os.O_TRUNC)
+            try:
+                os.write(writer, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+            finally:
+                os.close(writer)
+        except BaseException:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+            raise
         self.fd = fd
         return self
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
-            self.path.unlink(missing_ok=True)  # while still locked: no one holds a stale copy
+            try:  # while still locked: no one holds a stale copy
+                self.path.unlink(missing_ok=True)
+            except OSError:  # a folder remounted read-only: the stale file is harmless
+                pass
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None
+
+
+# ----------------------------------------------------------------------------- unwritable folder
+
+# Errors that mean "this folder cannot take more writes" whatever the path; a permission
+# error counts only for a path inside the sweep folder (a job may fail to read elsewhere).
+_NO_ROOM = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)
+_NOT_PERMITTED = (errno.EACCES, errno.EPERM)
+
+
+class SweepFolderUnwritable(RuntimeError):
+    """The sweep folder cannot be written (disk full, quota, read-only, no permission);
+    `folder` is the sweep folder, `reason` what failed where."""
+
+    def __init__(self, folder: Path, reason: str) -> None:
+        self.folder, self.reason = Path(folder), reason
+        super().__init__(f"cannot write the sweep folder {folder}: {reason}")
+
+
+def _describe(exc: OSError) -> str:
+    text = exc.strerror or str(exc)
+    return f"{text} ({exc.filename})" if exc.filename else text
+
+
+def storage_error(exc: BaseException | None, folder: Path) -> str | None:
+    """What says `folder` cannot be written in `exc` or its causes: "No space left on
+    device (<path>)"; None when the error is something else."""
+    folder = Path(folder).resolve()
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        if isinstance(exc, OSError):
+            if exc.errno in _NO_ROOM:
+                return _describe(exc)
+            if exc.errno in _NOT_PERMITTED and exc.filename:
+                path = Path(os.fsdecode(exc.filename)).resolve()
+                if path == folder or folder in path.parents:
+                    return _describe(exc)
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+class StopWhenUnwritable:
+    """Context manager: a storage error from writing `folder` leaves as
+    SweepFolderUnwritable (message, no traceback), any other error as it is."""
+
+    def __init__(self, folder: SweepFolder) -> None:
+        self.folder = folder
+
+    def __enter__(self) -> StopWhenUnwritable:
+        return self
+
+    def __exit__(self, kind: type | None, exc: BaseException | None, tb: object) -> bool:
+        if exc is None or isinstance(exc, SweepFolderUnwritable):
+            return False
+        reason = storage_error(exc, self.folder.root) if isinstance(exc, Exception) else None
+        if reason is None:
+            return False
+        raise SweepFolderUnwritable(self.folder.root, reason) from None

@@ -248,7 +248,7 @@ def build_report(sweep_dir: str | os.PathLike) -> str:
 
 def write_report(sweep_dir: str | os.PathLike) -> Path:
     """Write SWEEP/tables/report.html (atomically); returns its path."""
-    from pipeline.atomic import write_text_atomic
+    from tasks.atomic import write_text_atomic
 
     path = report_path(sweep_dir)
     path.parent.mkdir(parents=True, exist_ok=True)

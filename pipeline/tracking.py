@@ -34,7 +34,9 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
-from pipeline.paths import ARTIFACTS
+from pipeline.faults import fault_point
+from pipeline.manifest import downsample_indices, read_jobs
+from tasks.paths import ARTIFACTS
 
 EXPERIMENT_NAME = "fleetpipe"
 # MLflow 3's UI asks what an untagged experiment is and may open it on its GenAI pages
@@ -48,6 +50,7 @@ CURVES = ("rohe", "cum_successes")  # Parquet columns logged as curves
 SPEC_PARAMS = ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
                "t_R", "t_B", "backend")
 DONE_MARKER = "tracking.json"
+DIGEST_TAG = "summary_sha256"  # which result a run holds: a rerun's new summary differs
 PENDING_MARKER = "tracking_pending.json"
 RETRY_AFTER_S = 60.0  # after a failure, skip the store for this long (no stall per job)
 # MLflow's per-request limits for log_batch.
@@ -201,14 +204,6 @@ def _param_value(value: Any) -> str:
     return text[:6000]  # MLflow's limit on a param value
 
 
-def downsample_indices(n_rows: int, points: int = CURVE_POINTS) -> np.ndarray:
-    """Up to `points` row indices spread evenly over 0 .. n_rows-1, always including the
-    last row (so the curve ends on the final value). Shape (k,), k <= points, increasing."""
-    if n_rows <= 0:
-        return np.zeros(0, dtype=np.int64)
-    return np.unique(np.linspace(0, n_rows - 1, min(points, n_rows)).round().astype(np.int64))
-
-
 def _final_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
     metrics: dict[str, float] = {}
     for key, value in (summary.get("final") or {}).items():
@@ -240,9 +235,19 @@ def _sweep_dir_of(parquet_path: str | os.PathLike) -> Path:
 
 def _write_marker(path: Path, payload: dict[str, Any]) -> None:
     """Atomic JSON write (temp file + rename) of a tracking marker."""
-    from pipeline.atomic import write_json_atomic
+    from tasks.atomic import write_json_atomic
 
     write_json_atomic(payload, path)
+
+
+def summary_digest(job_dir: Path) -> str | None:
+    """sha256 (hex) of the job's summary.json bytes; None when it cannot be read."""
+    import hashlib
+
+    try:
+        return hashlib.sha256((Path(job_dir) / "summary.json").read_bytes()).hexdigest()
+    except OSError:
+        return None
 
 
 def _find_parent(client: Any, experiment_id: str, sweep_dir: Path) -> Any | None:
@@ -322,12 +327,16 @@ def _log_job_strict(uri: str, parent_run_id: str, job_id: str, spec: Mapping[str
                    for k, v in sorted(_final_metrics(summary).items())]
         metrics += _curve_metrics(Path(parquet_path), now_ms)
     tags = [RunTag("sweep_dir", str(_sweep_dir_of(parquet_path)))]
+    digest = summary_digest(_job_dir(parquet_path)) if summary is not None else None
+    if digest:
+        tags.append(RunTag(DIGEST_TAG, digest))
     if versions.get("git_commit"):
         tags.append(RunTag("git_commit", str(versions["git_commit"])))
     if error:
         tags.append(RunTag("error", error[-5000:]))
     params = [Param(k, v) for k, v in sorted(job_params(spec).items())]
     _log_batches(client, run_id, params, metrics, tags)
+    fault_point("die_mid_job_log")
 
     job_dir = _job_dir(parquet_path)
     for name in ("timeseries.parquet", "summary.json"):
@@ -371,7 +380,7 @@ def _curve_metrics(parquet_path: Path, now_ms: int) -> list:
 
     table = pq.read_table(parquet_path, columns=["step", *CURVES])
     steps = table.column("step").to_numpy()
-    rows = downsample_indices(len(steps))
+    rows = downsample_indices(len(steps), CURVE_POINTS)
     metrics = []
     for column in CURVES:
         values = table.column(column).to_numpy().astype(np.float64)
@@ -581,45 +590,16 @@ def log_sweep_outputs(tracking_uri: str | None, sweep_run_id: str | None,
 
 
 def finished_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any]]]:
-    """(job_id, parquet path, summary) of every finished job in SWEEP/jobs, sorted by id.
-    A job is finished when its summary.json parses and its timeseries.parquet exists."""
-    out = []
-    jobs = Path(sweep_dir, "jobs")
-    for job_dir in sorted(p for p in jobs.iterdir() if p.is_dir()) if jobs.is_dir() else ():
-        parquet, summary_path = job_dir / "timeseries.parquet", job_dir / "summary.json"
-        if not (parquet.is_file() and summary_path.is_file()):
-            continue
-        try:
-            summary = json.loads(summary_path.read_text())
-        except (OSError, ValueError):
-            continue
-        out.append((str(summary.get("job_id", job_dir.name)), parquet, summary))
-    return out
+    """(job_id, parquet path, summary) of every done job of SWEEP (`read_jobs`), by id."""
+    return [(r.job_id, r.path / "timeseries.parquet", r.summary or {})
+            for r in read_jobs(sweep_dir) if r.state == "done"]
 
 
 def failed_jobs(sweep_dir: str | os.PathLike) -> list[tuple[str, Path, dict[str, Any], str]]:
-    """(job_id, parquet path, spec, error) of every job folder with an error.txt (the
-    driver's record of a failed attempt) and no finished result, sorted by id; the spec
-    comes from manifest.json ({} when the manifest lacks the job)."""
-    sweep_dir = Path(sweep_dir)
-    try:
-        entries = json.loads((sweep_dir / "manifest.json").read_text()).get("jobs") or {}
-    except (OSError, ValueError, AttributeError):
-        entries = {}
-    finished = {job_id for job_id, _, _ in finished_jobs(sweep_dir)}
-    out = []
-    for error_file in sorted(sweep_dir.glob("jobs/*/error.txt")):
-        job_id = error_file.parent.name
-        if job_id in finished:
-            continue
-        entry = entries.get(job_id) if isinstance(entries, dict) else None
-        spec = (entry.get("spec") or {}) if isinstance(entry, dict) else {}
-        try:
-            error = error_file.read_text()
-        except OSError as exc:
-            error = f"(error.txt unreadable: {exc})"
-        out.append((job_id, error_file.parent / "timeseries.parquet", spec, error))
-    return out
+    """(job_id, parquet path, spec, error) of every failed job of SWEEP (`read_jobs`: the
+    driver's error.txt of the last attempt, no finished result), sorted by id."""
+    return [(r.job_id, r.path / "timeseries.parquet", r.spec if r.in_manifest else {},
+             r.error or "") for r in read_jobs(sweep_dir) if r.state == "failed"]
 
 
 def pending_jobs(sweep_dir: str | os.PathLike) -> list[str]:
@@ -646,18 +626,61 @@ def sync_sweep(sweep_dir: str | os.PathLike, tracking_uri: str | None = None,
         return _sync(uri, sweep_dir, sweep_name)
 
 
-def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
-    parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
+def reconcile_sweep(tracking_uri: str | None, sweep_run_id: str | None,
+                    sweep_dir: str | os.PathLike, sweep_name: str | None = None,
+                    retry: bool = False) -> dict[str, Any] | None:
+    """Complete the store from the sweep folder; what the driver calls at its start and end.
+
+    Logs under the sweep's parent run (`sweep_run_id`, or the folder's, found or created)
+    every job on disk that the store lacks, holds only half (a RUNNING run of a killed
+    driver), holds twice, or holds with another result (`summary_sha256` differs: a rerun),
+    replacing the old runs: so whatever moment an earlier driver died at, the store ends
+    with one run per job, and a job it already holds is not logged again. Never raises; a
+    store error warns once (`TrackingWarning`) and returns None. `retry` tries a store that
+    failed recently anyway (the sweep's last chance to log). Returns sync_sweep's report."""
+    uri = resolve_tracking_uri(tracking_uri)
+    if retry:
+        _down_until.pop(uri, None)
+    if _skipping(uri):
+        return None
+    sweep_dir = Path(sweep_dir)
+    try:
+        with _library_warnings_silenced():
+            if sweep_run_id is None:
+                sweep_run_id = _ensure_parent(uri, sweep_dir, sweep_name)[0]
+            return _sync(uri, sweep_dir, sweep_name, parent=sweep_run_id)
+    except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
+        _store_down(uri, exc)
+        return None
+
+
+def _sync(uri: str, sweep_dir: Path, sweep_name: str | None,
+          parent: str | None = None) -> dict[str, Any]:
+    created = False
+    if parent is None:
+        parent, created = _ensure_parent(uri, sweep_dir, sweep_name, mark_running=False)
     client = _client(uri)
     experiment_id, _ = _parent_info(client, parent)
-    children = _children(client, experiment_id, parent)
-    done = {run.data.tags.get("job_id") for run in children
-            if run.info.status == "FINISHED" and run.data.tags.get("status") == "finished"}
-    failed_logged = {run.data.tags.get("job_id") for run in children
-                     if run.info.status == "FAILED" and run.data.tags.get("status") == "failed"}
+    runs_of: dict[str | None, list[Any]] = {}
+    for run in _children(client, experiment_id, parent):
+        runs_of.setdefault(run.data.tags.get("job_id"), []).append(run)
+
+    def held(job_id: str, status: str, digest: str | None = None) -> Any | None:
+        """The job's run if the store holds exactly one, closed as `status`, with this
+        result (runs logged before the digest tag existed count as holding it)."""
+        runs = runs_of.get(job_id, [])
+        if len(runs) != 1:
+            return None
+        run = runs[0]
+        if run.info.status != status.upper() or run.data.tags.get("status") != status:
+            return None
+        if digest is not None and run.data.tags.get(DIGEST_TAG, digest) != digest:
+            return None
+        return run
+
     logged, already = [], []
     for job_id, parquet, spec, error in failed_jobs(sweep_dir):
-        if job_id in failed_logged:
+        if held(job_id, "failed") is not None:
             already.append(job_id)
             (parquet.parent / PENDING_MARKER).unlink(missing_ok=True)
             continue
@@ -665,11 +688,11 @@ def _sync(uri: str, sweep_dir: Path, sweep_name: str | None) -> dict[str, Any]:
         _mark_logged(parquet.parent, uri, run_id, parent)
         logged.append(job_id)
     for job_id, parquet, summary in finished_jobs(sweep_dir):
-        if job_id in done:
+        run = held(job_id, "finished", summary_digest(parquet.parent))
+        if run is not None:
             already.append(job_id)
             if not (parquet.parent / DONE_MARKER).is_file() or (
                     parquet.parent / PENDING_MARKER).is_file():
-                run = _children(client, experiment_id, parent, job_id)[0]
                 _mark_logged(parquet.parent, uri, run.info.run_id, parent)
             continue
         spec = summary.get("spec") or {}

@@ -125,7 +125,8 @@ def test_figures_written(full_sweep):
     sweep, result = full_sweep
     stems = ["fig02_submodular_toy", "fig03_rohe", "fig04_connection_probabilities",
              "fig05_gain_over_best_baseline", "fig06_cum_human_actions", "fig07_cum_idle_time",
-             "fig08_cum_hard_resets", "fig09_cum_reward", "fig10_cum_successes"]
+             "fig08_cum_hard_resets", "fig09_cum_reward", "fig10_cum_successes",
+             "effort_matched"]
     for stem in stems:
         png, pdf = sweep / "figures" / f"{stem}.png", sweep / "figures" / f"{stem}.pdf"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
@@ -300,7 +301,7 @@ def test_ablations_config_jobs_fall_into_the_three_ablations(tmp_path):
     task, steps shortened alike) give the three ablation groups of Figures 11-13 and keep
     Tables 1 and 3 on the shared default point."""
     from pipeline.config import expand, load_config
-    from pipeline.paths import CONFIGS
+    from tasks.paths import CONFIGS
 
     sweep = tmp_path / "ablations"
     jobs = [j for j in expand(load_config(CONFIGS / "ablations.yaml"))
@@ -325,7 +326,7 @@ def test_paper_config_cells_match_the_reference_tables(tmp_path):
     """Seed 0 of configs/paper.yaml (130 jobs, shortened): every Table 1 and Table 3 cell
     has its paper value beside it (same task, network and policy names as the reference)."""
     from pipeline.config import expand, load_config
-    from pipeline.paths import CONFIGS
+    from tasks.paths import CONFIGS
 
     sweep = tmp_path / "paper"
     jobs = [j for j in expand(load_config(CONFIGS / "paper.yaml")) if j.seed == 0]

@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 from synthetic_sweep import make_spec, make_sweep, write_job
 
-from pipeline import figures
+from pipeline import figures, plotting
 from pipeline.aggregate import POLICIES, aggregate_sweep
 
 MIN_PNG_WIDTH = 900
@@ -144,7 +144,7 @@ def test_png_bytes_are_the_saved_canvas(drawn):
     root, captured = drawn
     fig = captured["quick/fig03_rohe"]
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=figures.DPI)
+    fig.savefig(buffer, format="png", dpi=plotting.DPI)
     with Image.open(buffer) as a, Image.open(root / "quick/figures/fig03_rohe.png") as b:
         assert a.size == b.size
         assert np.array_equal(np.asarray(a), np.asarray(b))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 
 import numpy as np
 import pandas as pd
@@ -25,8 +26,10 @@ class ScriptedEnv:
     Records the actions each step received, so tests can see idle (zero) and expert actions.
     """
 
-    def __init__(self, n: int, violate_at: dict[int, int] | None = None) -> None:
+    def __init__(self, n: int, violate_at: dict[int, int] | None = None,
+                 reward: np.ndarray | None = None) -> None:
         self.n, self.obs_dim, self.act_dim = n, OBS, ACT
+        self.reward = np.ones(n) if reward is None else np.asarray(reward, dtype=np.float64)
         self.action_low, self.action_high = -np.ones(ACT, np.float32), np.ones(ACT, np.float32)
         self.violate_at = violate_at or {}
         self.t = 0
@@ -52,7 +55,7 @@ class ScriptedEnv:
                 self.violation[robot] = True
         self.t += 1
         zeros = np.zeros(self.n, dtype=bool)
-        return TaskStep(self._obs(), np.ones(self.n), self.violation.copy(), zeros, zeros)
+        return TaskStep(self._obs(), self.reward.copy(), self.violation.copy(), zeros, zeros)
 
 
 class CountingExpert:
@@ -112,6 +115,30 @@ def test_violating_robot_waits_idle_until_a_human_comes():
     assert frame["idle"].tolist() == [0, 1, 1, 1, 1, 1]
     assert all(np.all(a[1] == 0) for a in env.actions[1:])
     assert frame["cum_hard_resets"].iat[-1] == 0
+
+
+def test_reward_sums_over_all_robots_idle_ones_included():
+    """SPEC 2.8 / Eq. 3: rohe_reward's reward is the sum over all robots, also those idling
+    (robots 1 and 2 violate at steps 0 and 2; the one human keeps failing on robot 1's
+    dead link, so both wait idle)."""
+    from workers.metrics import rohe_reward
+
+    n, steps = 4, 10
+    env = ScriptedEnv(n, violate_at={1: 0, 2: 2}, reward=[1.0, 10.0, 100.0, 1000.0])
+    policy = make_policy("fd", {"u_thresh": 1e9, "r_thresh": 1e9, "t_W": 0}, n, 1,
+                         np.array([1.0, 0.0, 1.0, 1.0]), np.random.default_rng(0), steps)
+    # Robot 1's link never connects (p = 0); fd's first-H rule keeps the human on it.
+    network = make_network("always", n, seed=0, total_steps=steps)
+    network.p = lambda t: np.array([1.0, 0.0, 1.0, 1.0])
+    frame, _ = run(env, tiny_learner(), policy, humans=1, steps=steps, t_R=3, t_B=1,
+                   network=network)
+    assert frame["idle"].tolist() == [0, 1, 1] + [2] * 7
+    assert frame["failed_attempts"].tolist() == [0] + [1] * 9
+    assert frame["reward"].tolist() == [1111.0] * steps
+    assert frame["cum_reward"].iat[-1] == 11110.0
+    effort = frame["cum_human_effort"].to_numpy()
+    np.testing.assert_array_equal(frame["rohe_reward"].to_numpy(),
+                                  rohe_reward(1111.0 * np.arange(1, steps + 1), effort, 1 / n))
 
 
 def test_human_data_only_from_held_non_violating_robots():
@@ -193,6 +220,14 @@ def test_short_job_twice_identical_parquet(tmp_path):
     pd.testing.assert_frame_equal(pd.read_parquet(fa), pd.read_parquet(fb))
     assert _sha(fa) == _sha(fb)
     assert a["final"] == b["final"] and a["job_id"] == b["job_id"]
+    # Every job's summary carries the share of robot-steps passing each threshold, counted
+    # from the job itself; signals.json's shares (float32 copies) agree.
+    assert a["signal_shares"] == b["signal_shares"]
+    assert set(a["signal_shares"]) == {"u_thresh", "r_thresh"}
+    for key, entry in a["signal_shares"].items():
+        assert entry["robot_steps"] == signals["signals"]["risk"]["count"]
+        assert entry["share"] == pytest.approx(signals["thresholds"][key]["share_above"],
+                                               abs=2 / entry["robot_steps"])
     frame = pd.read_parquet(fa)
     assert len(frame) == 200 and frame["cum_human_effort"].iat[-1] > 0
     assert (frame["rohe"] >= 0).all()
@@ -212,3 +247,41 @@ def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
     with pytest.raises(ValueError, match=f"'{field}'"):
         resolve_spec(spec)
     assert not any(tmp_path.iterdir())
+
+
+# A short float32 CPU job whose output is pinned: a change in the numbers (code, MuJoCo,
+# torch, numpy) or in the file encoding (pandas, pyarrow) fails here. Regenerate after a
+# deliberate change with: PIN_PRINT=1 python -m pytest tests/test_fleet.py -k pinned -s
+PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa", "seed": 3,
+               "n_robots": 10, "n_humans": 2, "steps": 300, "threads": 1, "progress": False,
+               "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
+                                         "pretrain_steps": 50, "critic_pretrain_steps": 50,
+                                         "precision": "float32"},
+                             "policy": {"t_W": 30, "u_thresh": 0.0003, "r_thresh": 0.1,
+                                        "threshold": 0.01}}}
+PINNED_CONTENT_SHA256 = "f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375"
+PINNED_FILE_SHA256 = "e2e527bbde762cceda2a839aadf3294213e28663ef8e15b64ef511e6d6b6592d"
+
+
+def frame_content_sha256(frame: pd.DataFrame) -> str:
+    """sha256 over the column names, dtypes and values of a frame (not the file encoding)."""
+    digest = hashlib.sha256()
+    for name in frame.columns:
+        values = np.ascontiguousarray(frame[name].to_numpy())
+        digest.update(f"{name}:{values.dtype.str}:".encode())
+        digest.update(values.tobytes())
+    return digest.hexdigest()
+
+
+@pytest.mark.slow
+def test_pinned_job_parquet_sha256(tmp_path):
+    summary = run_job({**PINNED_SPEC, "out_dir": str(tmp_path)})
+    path = tmp_path / "timeseries.parquet"
+    content, file = frame_content_sha256(pd.read_parquet(path)), _sha(path)
+    if os.environ.get("PIN_PRINT"):
+        print(f"\nPINNED_CONTENT_SHA256 = {content!r}\nPINNED_FILE_SHA256 = {file!r}")
+    assert summary["learner_config"]["precision_resolved"] == "float32"
+    assert summary["final"]["cumulative_human_effort"] > 0  # the pin covers allocation too
+    # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
+    assert content == PINNED_CONTENT_SHA256, "the job's numbers changed (see requirements.lock)"
+    assert file == PINNED_FILE_SHA256, "same numbers, other Parquet bytes (pandas/pyarrow)"

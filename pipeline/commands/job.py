@@ -7,7 +7,11 @@ from pathlib import Path
 
 import typer
 
-from pipeline.config import NETWORKS, POLICIES, SPEC_OVERRIDE_KEYS, TASKS
+from tasks.base import TASKS
+from workers.allocation import POLICIES
+from workers.job_spec import SETTING_DEFAULTS as D
+from workers.job_spec import SPEC_OVERRIDE_KEYS
+from workers.networks import NETWORK_NAMES
 
 
 def at_least(low: int):
@@ -25,21 +29,30 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     @app.command("job")
     def job(
         task: str = typer.Option(..., "--task", help=" | ".join(TASKS), show_default=False),
-        network: str = typer.Option(..., "--network", help=" | ".join(NETWORKS),
+        network: str = typer.Option(..., "--network", help=" | ".join(NETWORK_NAMES),
                                     show_default=False),
         policy: str = typer.Option(..., "--policy", help=" | ".join(POLICIES),
                                    show_default=False),
         seed: int = typer.Option(0, "--seed", callback=at_least(0)),
         out: Path = typer.Option(..., "--out", help="Folder for timeseries.parquet and "
                                  "summary.json.", show_default=False),
-        robots: int = typer.Option(100, "--robots", callback=at_least(1), help="N robots."),
-        humans: int = typer.Option(5, "--humans", callback=at_least(0), help="H humans (at most N)."),
-        steps: int = typer.Option(10_000, "--steps", callback=at_least(1), help="T fleet steps."),
-        t_T: int = typer.Option(5, "--t-T", callback=at_least(0), help="Minimum intervention time (steps)."),
-        t_R: int = typer.Option(5, "--t-R", callback=at_least(0), help="Hard-reset time (steps)."),
-        t_B: int = typer.Option(5, "--t-B", callback=at_least(0), help="Failed-connection penalty (steps)."),
-        device: str = typer.Option("cpu", "--device", help="Learner device: cpu | cuda | auto."),
-        backend: str = typer.Option("cpu", "--backend", help="Physics backend: cpu | gpu."),
+        robots: int = typer.Option(D["n_robots"], "--robots", callback=at_least(1),
+                                   help="N robots."),
+        humans: int = typer.Option(D["n_humans"], "--humans", callback=at_least(0),
+                                   help="H humans (at most N)."),
+        steps: int = typer.Option(D["steps"], "--steps", callback=at_least(1),
+                                  help="T fleet steps."),
+        t_T: int = typer.Option(D["t_T"], "--t-T", callback=at_least(0),
+                                help="Minimum intervention time (steps)."),
+        t_R: int = typer.Option(D["t_R"], "--t-R", callback=at_least(0),
+                                help="Hard-reset time (steps)."),
+        t_B: int = typer.Option(D["t_B"], "--t-B", callback=at_least(0),
+                                help="Failed-connection penalty (steps)."),
+        device: str = typer.Option(D["device"], "--device", help="Learner device: cpu | cuda | auto."),
+        backend: str = typer.Option(D["backend"], "--backend", help="Physics backend: cpu | gpu."),
+        threads: int = typer.Option(1, "--threads", callback=at_least(1),
+                                    help="torch and MuJoCo threads (1 lets jobs share a "
+                                    "machine's cores)."),
         data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
         overrides: str = typer.Option("{}", "--overrides", help="JSON object with the sweep "
                                       "file's keys: " + ", ".join(SPEC_OVERRIDE_KEYS) + ", "
@@ -47,6 +60,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "
                                      "and print the quantiles of the robots' u, r (and g) "
                                      "next to the job's thresholds."),
+        signals_at: str = typer.Option("", "--signals-at", help="With --signals: also the "
+                                       "shares at these values, e.g. 'risk=0.21,0.5;"
+                                       "uncertainty=0.0003' (other configs' thresholds)."),
     ) -> None:
         """Run one (task, network, policy, seed) job and print its final metrics."""
         from tasks.base import TaskNotBuiltError, task_class
@@ -72,12 +88,24 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             task_class(task)
         except (TaskNotBuiltError, ValueError) as e:
             refuse(f"--task: {e}")
+        at: dict[str, list[float]] = {}
+        try:
+            for part in filter(None, (p.strip() for p in signals_at.split(";"))):
+                name, _, values = part.partition("=")
+                at[name.strip()] = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError as e:
+            refuse(f"--signals-at: expected 'signal=v1,v2;...': {e}")
+        unknown = sorted(set(at) - {"uncertainty", "risk", "goal_risk"})
+        if unknown:
+            refuse(f"--signals-at: unknown signal(s) {unknown}; valid: uncertainty, risk, "
+                   "goal_risk")
         spec = {
             "task": task, "network": network, "policy": policy, "seed": seed,
             "out_dir": str(out), "n_robots": robots, "n_humans": humans, "steps": steps,
             "t_T": t_T, "t_R": t_R, "t_B": t_B, "device": device, "backend": backend,
+            "threads": threads,
             "data_dir": str(data_dir) if data_dir else None, "overrides": extra,
-            "signals": signals,
+            "signals": signals, "signals_at": at or None,
         }
         from pipeline.config import job_id_of_spec
         from workers.fleet import resolve_spec

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 STAGES = ("n_human", "t_T", "t_R")
+DEFAULT_JOB_FN = "workers.fleet:run_job"
 
 
 def _cannot_run(jobs) -> dict[str, str]:
@@ -82,15 +83,30 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                         "whose worker process or node died."),
         job_fn: str = typer.Option("workers.fleet:run_job", "--job-fn", hidden=True,
                                    help="The job function (tests)."),
+        calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "
+                                       "thresholds to the tasks' effort budgets (`fleetpipe "
+                                       "calibrate` with its defaults), then run the "
+                                       "calibrated sweep it writes (<config>_effort.yaml); with "
+                                       "--out, its runs go to OUT/calibration."),
     ) -> None:
         """Run every job of a sweep config on Ray; rerun to resume (finished jobs are kept)."""
         from rich.console import Console
 
         from pipeline.config import ConfigError
-        from pipeline.manifest import SweepBusyError, state_on_disk
+        from pipeline.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
         from pipeline.sweep import RayConnectError, run_sweep
 
         err = Console(stderr=True)
+        if calibrate:
+            import shlex
+            import sys
+
+            from pipeline.calibrate import calibrate_command
+
+            config = str(calibrate_command(
+                config, out=out / "calibration" if out is not None else None,
+                job_fn=None if job_fn == DEFAULT_JOB_FN else job_fn,
+                command=shlex.join(["fleetpipe", *sys.argv[1:]])))
         if stage is not None and stage not in STAGES:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGES)}",
                                      param_hint="--stage")
@@ -125,6 +141,17 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         except (ConfigError, SweepBusyError) as e:
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
+        except SweepFolderUnwritable as e:
+            from pipeline.sweep import plan_sweep
+
+            plan = plan_sweep(config, out, stage)
+            done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
+                                     j.settings["steps"]) == "done" for j in plan.selected)
+            err.print(f"[red]error:[/] {e}\nThe sweep stopped; {done} of {len(plan.selected)} "
+                      f"jobs are finished and kept in {e.folder}. Free space there (or make "
+                      "it writable), then rerun the same command to resume.",
+                      highlight=False, soft_wrap=True)
+            raise typer.Exit(3) from None
         except RayConnectError as e:
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None

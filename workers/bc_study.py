@@ -7,7 +7,7 @@ reasonable choice leaves the pretrained policy clearly below the expert (issue 3
 that). Each design is (demo pairs, demo worlds, task-config overrides of the demo envs,
 learner-config overrides); demo worlds x (pairs / worlds) steps from fresh resets, episodes
 that end reset at once (as `tasks.demos`). Every row is evaluated with
-`tasks.experts.evaluate.run_episodes` on the same seeded initial states as the expert.
+`workers.expert_eval.run_episodes` on the same seeded initial states as the expert.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.atomic import write_text_atomic
+from tasks.atomic import write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -61,8 +61,8 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
     """{expert: numbers, rows: [{design, why, seeds: [numbers per learner seed], mean}]};
     numbers = {success_rate, mean_return, violation_rate}."""
     from tasks.demos import generate_expert_demonstrations
-    from tasks.experts.evaluate import pretrained_policy, run_episodes
     from tasks.experts.policy import expert_path, load_expert
+    from workers.expert_eval import pretrained_policy, run_episodes
 
     path = Path(expert_file) if expert_file is not None else expert_path(task)
     expert = load_expert(task, device="cpu", path=path)
@@ -79,7 +79,8 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
         per_seed = [run_episodes(task, pretrained_policy(task, seed, "cpu", (obs, act),
                                                          **design.learner), episodes, 0)
                     for seed in seeds]
-        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]}
+        mean = {k: float(np.mean([r[k] for r in per_seed])) for k in per_seed[0]
+                if k != "return_quantiles"}  # rates and mean return average; quantiles do not
         result["rows"].append({"design": design.name, "why": design.why,
                                "per_seed": per_seed, "mean": mean})
     return result
