@@ -13,7 +13,8 @@ from PIL import Image
 from synthetic_sweep import make_spec, make_sweep, write_job
 
 from pipeline import figures, plotting
-from pipeline.aggregate import POLICIES, aggregate_sweep
+from pipeline.aggregate import aggregate_sweep
+from pipeline.results import POLICIES
 
 MIN_PNG_WIDTH = 900
 
