@@ -8,8 +8,29 @@ body so that `fleetpipe --help` stays fast.
 from __future__ import annotations
 
 import typer
+import typer.core
 
-from pipeline.commands import (
+
+def _flag_type_hidden() -> None:
+    """typer 0.29's rich help prints `<bool>` beside every on/off flag, which takes no
+    value; show no type for flags (options with values keep theirs)."""
+    option = getattr(typer.core, "TyperOption", None)
+    display = getattr(option, "display_type_rich", None)
+    if display is None or getattr(display, "_fleetpipe", False):
+        return
+
+    def display_type_rich(self, ctx):  # noqa: ANN001, ANN202 - typer's signature
+        if getattr(self, "is_flag", False) and self.metavar is None:
+            return None
+        return display(self, ctx)
+
+    display_type_rich._fleetpipe = True
+    option.display_type_rich = display_type_rich
+
+
+_flag_type_hidden()
+
+from pipeline.commands import (  # noqa: E402 - after the help patch above
     bench_allocation,
     bench_faults,
     bench_fleet,

@@ -84,6 +84,42 @@ class SweepFolder:
             folder.mkdir(parents=True, exist_ok=True)
 
 
+class NotASweepFolder(ValueError):
+    """A path given as a sweep folder that holds no sweep."""
+
+
+def sweep_folder_of(arg: str | os.PathLike) -> Path:
+    """The sweep folder a command argument names: a folder that holds a sweep (its
+    manifest.json, or jobs/<id>/ folders with a job's files), or a sweep name, read as
+    artifacts/sweeps/<name>. Raises NotASweepFolder saying what was there instead, so that
+    no command writes tables into, or logs runs for, an arbitrary folder."""
+    from tasks.paths import ARTIFACTS
+
+    path = Path(arg)
+    if _holds_sweep(path):
+        return path
+    named = ARTIFACTS / "sweeps" / str(arg)
+    if not path.exists() and "/" not in str(arg) and _holds_sweep(named):
+        return named
+    what = ("does not exist" if not path.exists() else "is a file" if not path.is_dir()
+            else "holds no sweep (no manifest.json, no jobs/<id>/ with a job's files)")
+    raise NotASweepFolder(f"{arg} {what}; give a folder that `fleetpipe sweep` wrote "
+                          f"(--out, default artifacts/sweeps/<config name>) or a sweep name")
+
+
+JOB_FILES = ("summary.json", "timeseries.parquet", "error.txt", "runs.log")
+
+
+def _holds_sweep(path: Path) -> bool:
+    if not path.is_dir():
+        return False
+    if (path / "manifest.json").is_file():
+        return True
+    jobs = path / "jobs"
+    return jobs.is_dir() and any(
+        (job / name).is_file() for job in jobs.iterdir() if job.is_dir() for name in JOB_FILES)
+
+
 # ----------------------------------------------------------------------------- job state
 
 
@@ -307,20 +343,24 @@ def sweep_status(sweep_dir: Path) -> dict[str, Any]:
     manifest = read_manifest(sweep_dir)
     states: dict[str, str] = {}
     failed: dict[str, str] = {}
+    unreadable: dict[str, str] = {}
     for record in read_jobs(sweep_dir):
         if not record.in_manifest:
             continue
-        state = "pending" if record.state == "invalid" else record.state
+        state = record.state
+        if state == "invalid":  # a summary.json (a job's last write) but no result
+            state = "unreadable"
+            unreadable[record.job_id] = record.error or ""
         if state == "failed":
             failed[record.job_id] = record.error or ""
         states[record.job_id] = state
     states = {job_id: states[job_id] for job_id in manifest["jobs"]}  # the manifest's order
-    order = ("done", "failed", "running", "interrupted", "pending")
+    order = ("done", "failed", "running", "interrupted", "unreadable", "pending")
     found = Counter(states.values())
     return {"name": manifest.get("name"), "counts": {s: found.get(s, 0) for s in order},
-            "jobs": states, "failed": failed, "driver_alive": driver_alive(
-                manifest.get("driver", {})), "timing": manifest.get("timing", {}),
-            "manifest": manifest}
+            "jobs": states, "failed": failed, "unreadable": unreadable,
+            "driver_alive": driver_alive(manifest.get("driver", {})),
+            "timing": manifest.get("timing", {}), "manifest": manifest}
 
 
 # ----------------------------------------------------------------------------- driver lock
@@ -336,7 +376,10 @@ class DriverLock:
     The flock is taken on a read-only descriptor (flock needs no write access) and the
     holder's pid written through a second, short-lived one: a driver waiting on its jobs
     holds no file open for writing, so the folder's file system can be remounted
-    read-only under it."""
+    read-only under it. The file is removed when the driver exits normally (a killed
+    driver leaves it, harmlessly: the kernel dropped its lock). A driver that locked a file
+    another one was removing finds its inode no longer at the path and locks the new file
+    instead."""
 
     def __init__(self, folder: SweepFolder) -> None:
         self.path = folder.lock
@@ -344,18 +387,29 @@ class DriverLock:
 
     def __enter__(self) -> DriverLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        if not self.path.exists():
-            os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644))
-        fd = os.open(self.path, os.O_RDONLY)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
-            holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
-            os.close(fd)
-            if e.errno in (errno.EAGAIN, errno.EACCES):
-                raise SweepBusyError(f"another sweep driver ({holder or 'unknown pid'}) is "
-                                     f"running on {self.path.parent}") from None
-            raise
+        while True:
+            if not self.path.exists():
+                os.close(os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644))
+            try:
+                fd = os.open(self.path, os.O_RDONLY)
+            except FileNotFoundError:  # removed by a driver finishing just now
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as e:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip()
+                os.close(fd)
+                if e.errno in (errno.EAGAIN, errno.EACCES):
+                    raise SweepBusyError(f"another sweep driver ({holder or 'unknown pid'}) "
+                                         f"is running on {self.path.parent}") from None
+                raise
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)  # unlinked by the driver that just finished: lock the new file
         try:
             writer = os.open(self.path, os.O_WRONLY | os.O_TRUNC)
             try:
@@ -371,6 +425,10 @@ class DriverLock:
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
+            try:  # while still locked: no one holds a stale copy
+                self.path.unlink(missing_ok=True)
+            except OSError:  # a folder remounted read-only: the stale file is harmless
+                pass
             fcntl.flock(self.fd, fcntl.LOCK_UN)
             os.close(self.fd)
             self.fd = None

@@ -8,15 +8,17 @@ from typing import Any
 
 from tasks.atomic import write_bytes_atomic
 
-DPI = 110
+DPI = 150  # PNG resolution; with MIN_WIDTH_IN every PNG is >= 960 px wide
+MIN_WIDTH_IN = 6.4
 
 
 def new_figure(width: float, height: float) -> Any:
-    """A Figure on the Agg canvas (no pyplot, no global state)."""
+    """A Figure on the Agg canvas (no pyplot, no global state), at least MIN_WIDTH_IN
+    inches wide (a title and a legend need the room even for one panel)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width, height), layout="constrained")
+    fig = Figure(figsize=(max(width, MIN_WIDTH_IN), height), layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 

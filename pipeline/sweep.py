@@ -36,7 +36,7 @@ from typing import Any
 
 import ray
 
-from pipeline import aggregate as aggregate_hooks
+from pipeline import report as report_hooks
 from pipeline import tracking as tracking_hooks
 from pipeline.config import Job, LoadedConfig, expand, load_config
 from pipeline.faults import fault_point
@@ -190,17 +190,90 @@ def execute_pack(specs: list[dict[str, Any]], pack_id: str,
 # ----------------------------------------------------------------------------- Ray
 
 
+RAY_TCP_TIMEOUT_S = 3.0  # the TCP probe of --address before Ray is asked to join
+RAY_CONNECT_TIMEOUT_S = 60.0  # the most ray.init may take to join a cluster
+
+
+class RayConnectError(RuntimeError):
+    """--address is malformed, unreachable, or not a Ray cluster that answers in time."""
+
+
+def parse_ray_address(address: str) -> tuple[str, int] | None:
+    """(host, port) of a `HOST:PORT` (or `ray://HOST:PORT`) address; None for Ray's own
+    `auto` and `local`. Raises RayConnectError naming the address and what is wrong."""
+    if address in ("auto", "local"):
+        return None
+    text = address.removeprefix("ray://")
+    host, sep, port = text.rpartition(":")
+    host = host.strip("[]")  # [::1]:6379
+    example = "e.g. 127.0.0.1:6379 (the head's `ray start --head --port`)"
+    if not sep or not host:
+        raise RayConnectError(f"--address {address!r} is not HOST:PORT; {example}")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise RayConnectError(f"--address {address!r}: port {port!r} is not a number in "
+                              f"1-65535; expected HOST:PORT, {example}")
+    return host, int(port)
+
+
+def check_ray_address(address: str, timeout_s: float = RAY_TCP_TIMEOUT_S) -> None:
+    """A short TCP connect to the cluster's address before Ray is asked to join it (Ray
+    itself retries a dead address for minutes). Raises RayConnectError naming it."""
+    parsed = parse_ray_address(address)
+    if parsed is None:
+        return
+    host, port = parsed
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        reason = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or str(exc))
+        raise RayConnectError(
+            f"cannot reach the Ray cluster at {address}: {reason} (TCP connect to {host} "
+            f"port {port}, {timeout_s:g} s); start it with `ray start --head --port={port}` "
+            f"on that host, or leave out --address for a local Ray") from None
+
+
+def _init_bounded(address: str, timeout_s: float) -> None:
+    """ray.init(address) in a helper thread, waited for in this one: Ray's connection
+    retries block in C++ for tens of seconds, during which neither Ctrl-C nor a timeout
+    would reach a ray.init running here. A KeyboardInterrupt stops the wait at once."""
+    outcome: dict[str, BaseException | None] = {}
+
+    def join() -> None:
+        try:
+            ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+            outcome["error"] = None
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=join, name="ray-init", daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    if thread.is_alive():
+        raise RayConnectError(f"the Ray cluster at {address} did not answer within "
+                              f"{timeout_s:g} s (something listens there, but it is not "
+                              f"a Ray head that lets this driver join)")
+    if outcome["error"] is not None:
+        exc = outcome["error"]
+        raise RayConnectError(f"cannot join the Ray cluster at {address}: "
+                              f"{type(exc).__name__}: {exc}") from None
+
+
 def connect_ray(address: str | None = None, num_cpus: int | None = None,
-                num_gpus: int | None = None) -> bool:
+                num_gpus: int | None = None,
+                timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> bool:
     """Join the cluster at `address`, or start a local Ray kept wholly on 127.0.0.1
     (`num_gpus`: GPUs it declares, default: those it finds; tests declare fake ones).
     Returns True when this call started Ray (the caller shuts it down); does nothing when
-    Ray is already initialised in this process."""
+    Ray is already initialised in this process. A cluster that is unreachable or does not
+    answer within `timeout_s` seconds raises RayConnectError."""
     if ray.is_initialized():
         return False
     from ray._private import ray_constants
 
     local = address is None
+    if not local:
+        check_ray_address(address)
     # RAY.md: on Linux Ray swaps 127.0.0.1 for the interface address and binds it (even
     # with _node_ip_address="127.0.0.1"); RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 keeps a
     # single-node Ray on loopback but refuses other nodes, so it is for local mode only.
@@ -212,15 +285,21 @@ def connect_ray(address: str | None = None, num_cpus: int | None = None,
         os.environ.pop(ray_constants.ENABLE_RAY_CLUSTERS_ENV_VAR, None)
     ray_constants.ENABLE_RAY_CLUSTER = not local and sys.platform not in ("darwin", "win32")
     if local:
-        ray.init(num_cpus=num_cpus or os.cpu_count(), num_gpus=num_gpus,
-                 include_dashboard=False,
-                 log_to_driver=False, logging_level="WARNING")
+        try:
+            ray.init(num_cpus=num_cpus or os.cpu_count(), num_gpus=num_gpus,
+                     include_dashboard=False,
+                     log_to_driver=False, logging_level="WARNING")
+        except Exception as exc:  # noqa: BLE001 - Ray's own error, said plainly
+            raise RayConnectError(f"could not start a local Ray: {type(exc).__name__}: "
+                                  f"{str(exc).strip()[:500]} (an overloaded machine can "
+                                  "make Ray's start time out; try again, or run one job "
+                                  "with `fleetpipe job`)") from None
         addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
         if addresses != {"127.0.0.1"}:
             ray.shutdown()
             raise RuntimeError(f"local Ray is not on loopback (nodes at {sorted(addresses)})")
     else:
-        ray.init(address=address, log_to_driver=False, logging_level="WARNING")
+        _init_bounded(address, timeout_s)
     return True
 
 
@@ -248,7 +327,8 @@ class Hooks:
                                                  tracking_hooks.finish_sweep) if tracking
                                                 else (None, None, None))
         self._reconcile = tracking_hooks.reconcile_sweep if tracking else None
-        self._aggregate = aggregate_hooks.aggregate_sweep if aggregate else None
+        self._outputs = tracking_hooks.log_sweep_outputs if tracking else None
+        self._aggregate = report_hooks.aggregate_with_report if aggregate else None
         self.run_id: str | None = None
         self.name = name
 
@@ -286,6 +366,8 @@ class Hooks:
         self._call(self._log, self.uri, self.run_id, job_id, spec, summary, parquet, error=error)
 
     def finish(self, status: str, metrics: dict[str, float]) -> None:
+        """Attach the tables, figures and report page to the parent run, then close it."""
+        self._call(self._outputs, self.uri, self.run_id, self.folder.root)
         self._call(self._finish, self.uri, self.run_id, status, metrics)
 
     def aggregate(self) -> dict | None:
@@ -316,6 +398,7 @@ class SweepReport:
     overhead_s: list[float] = field(default_factory=list)
     interrupted: bool = False
     aggregate: dict | None = None
+    tracking_run_id: str | None = None  # the sweep's MLflow parent run, if logged
 
     @property
     def ok(self) -> bool:
@@ -423,6 +506,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
 
     console = console or Console(stderr=True)
     plan = plan_sweep(config, out, stage)
+    if address is not None:
+        check_ray_address(address)  # before any work: a dead address is an error at once
     folder, loaded = plan.folder, plan.loaded
     threads = max(1, int(cpus_per_job)) if cpus_per_job >= 1 else 1
     data_dir = str(resolve_data_dir())
@@ -461,23 +546,27 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         for job in to_run:
             entries[job.job_id].update(state="pending")
         manifest.write()
-        if report.skipped:
-            console.print(f"{report.skipped} of {len(plan.selected)} jobs already done in "
-                          f"{folder.root}; running {len(to_run)}", highlight=False)
+        _print_header(console, plan, report, to_run, address, tracking_uri, tracking)
         if not to_run:  # a resume of a finished sweep still completes the store
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
             hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
                          "jobs": len(plan.selected)})
             hooks.reconcile()
+            report.tracking_run_id = hooks.run_id
             report.wall_s = time.perf_counter() - started
             header["driver"]["finished_at"] = now_iso()
             manifest.write()
+            report.aggregate = hooks.aggregate()  # before finish: the parent run gets its outputs
             hooks.finish("FINISHED", {"jobs_done": 0, "jobs_failed": 0,
                                       "jobs_skipped": report.skipped, "wall_s": report.wall_s})
-            report.aggregate = hooks.aggregate()
             return report
 
+        console.print("starting Ray ..." if address is None else f"joining Ray at {address} ...",
+                      highlight=False)
         started_ray = connect_ray(address)
+        parallel = max_parallel or default_parallelism(cpus_per_job, gpus_per_job)
+        console.print(f"Ray ready ({ray.cluster_resources().get('CPU', 0):g} CPUs); running "
+                      f"{min(parallel, len(to_run))} job(s) at a time", highlight=False)
         stop_on_sigterm = threading.current_thread() is threading.main_thread()
         previous_handler = signal.signal(signal.SIGTERM, _interrupt) if stop_on_sigterm else None
         last_write: OSError | None = None
@@ -487,6 +576,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                          "jobs": len(plan.selected)})
             if hooks.run_id is not None:
                 hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
+            report.tracking_run_id = hooks.run_id
             units = _plan_packs(to_run, specs, pack, cpus_per_pack, gpus_per_pack, header,
                                 entries, console)
             _drive(plan, units, specs, manifest, report, hooks, console, live,
@@ -510,9 +600,10 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
         hooks.reconcile(retry=True)  # what a locked or down store missed during the run
+        report.tracking_run_id = hooks.run_id
+        report.aggregate = hooks.aggregate()  # before finish: the parent run gets its outputs
         hooks.finish(status, {"jobs_done": len(report.done), "jobs_failed": len(report.failed),
                               "jobs_skipped": report.skipped, "wall_s": report.wall_s})
-        report.aggregate = hooks.aggregate()
     return report
 
 
@@ -590,6 +681,21 @@ def _default_parallel(units: list[Unit], cpus_per_job: float, gpus_per_job: floa
             fit = min(fit, int(resources.get("GPU", 0) // gpus))
         slots = max(slots, fit)
     return max(1, slots)
+
+
+def _print_header(console: Any, plan: SweepPlan, report: SweepReport, to_run: list[Job],
+                  address: str | None, tracking_uri: str | None, tracking: bool) -> None:
+    """What the sweep is about to do, where its outputs go and where it logs."""
+    from pipeline.tracking import redact, resolve_tracking_uri
+
+    name = plan.loaded.name + (f" stage {plan.stage}" if plan.stage else "")
+    store = redact(resolve_tracking_uri(tracking_uri)) if tracking else "off (--no-tracking)"
+    where = "a local Ray on 127.0.0.1" if address is None else f"the Ray cluster at {address}"
+    console.print(f"[bold]sweep {name}[/]: {report.selected} jobs, {report.skipped} already "
+                  f"done, {len(to_run)} to run", highlight=False, soft_wrap=True)
+    for label, value in (("folder", plan.folder.root.resolve()), ("MLflow", store),
+                         ("runs on", where)):
+        console.print(f"  {label:8} {value}", highlight=False, soft_wrap=True)
 
 
 def _interrupt(signum: int, frame: Any) -> None:

@@ -5,6 +5,17 @@ from __future__ import annotations
 import typer
 
 
+def check_task(task: str) -> None:
+    """Exit 2 with one line for an unknown or not-built task (before any work)."""
+    from tasks.base import TaskNotBuiltError, task_class
+
+    try:
+        task_class(task)
+    except (TaskNotBuiltError, ValueError) as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from None
+
+
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @expert_app.command("train")
     def expert_train(
@@ -37,7 +48,6 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         import torch
 
-        from tasks.base import task_class
         from tasks.experts.policy import expert_path
         from tasks.experts.ppo import (
             PPOConfig,
@@ -47,7 +57,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             train_ppo,
         )
 
-        task_class(task)  # clear error for unknown or not-built tasks before any work
+        check_task(task)  # clear error for unknown or not-built tasks before any work
         for name, value in (("--steps", steps), ("--envs", envs), ("--threads", threads),
                             ("--torch-threads", torch_threads)):
             if value is not None and value < 1:
@@ -98,6 +108,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         from workers.expert_eval import evaluate_all, format_table, write_report
 
+        check_task(task)
         results = evaluate_all(task, episodes=episodes, seed=seed, device=device)
         if report:
             write_report(task, results, episodes=episodes, seed=seed)
@@ -120,11 +131,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         learner settings: how close the pretrained robot policy gets to its supervisor."""
         import json
 
-        from tasks.base import task_class
         from tasks.experts.policy import expert_path
         from workers.bc_study import format_study, run_study, write_study
 
-        task_class(task)
+        check_task(task)
         if episodes < 1 or seeds < 1:
             raise typer.BadParameter("--episodes and --seeds must be >= 1")
         result = run_study(task, episodes=episodes, seeds=tuple(range(seeds)))

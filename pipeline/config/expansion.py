@@ -132,7 +132,10 @@ def job_id_of_spec(spec: dict[str, Any]) -> str:
     except ValueError as e:
         raise ConfigError(str(e)) from None
     task, policy = spec["task"], spec["policy"]
-    section = _policy_section(_policy_table(task), policy)
+    table = _policy_table(task)
+    source = {k: f"overrides.{k}" if k in SPEC_OVERRIDE_KEYS else k for k in settings}
+    _check_job(task, spec["network"], policy, settings, source, "this job", table)
+    section = _policy_section(table, policy)
     return job_id_for(task, spec["network"], policy, int(spec["seed"]), settings, section)
 
 
