@@ -58,4 +58,6 @@ def test_one_trial_per_fault_kind_then_checks_catch_damage(tmp_path: Path) -> No
     assert f"{job_id} ran " in text and "runs.log records" in text
     assert f"0 runs of {job_id}" in text
     assert f"{job_id} was finished before the fault and ran again" in text
-    assert rerun >= 1
+    # `rerun` counts jobs whose runs.log has several starts; the spoiling above wrote only
+    # to the harness's ledger, so the rerun shows up as a problem, not in that count.
+    assert rerun == 0
