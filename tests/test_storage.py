@@ -17,7 +17,6 @@ import uuid
 from pathlib import Path
 
 import pytest
-import ray
 import yaml
 from typer.testing import CliRunner
 
@@ -32,7 +31,6 @@ from pipeline.manifest import (
     read_starts,
     storage_error,
 )
-from pipeline.sweep import connect_ray
 from tasks.atomic import is_temp_name, remove_temp_files, write_atomic
 
 STORAGE_JOB = f"{Path(__file__).with_name('sweep_storage_job.py')}:run_job"
@@ -107,15 +105,6 @@ def test_stale_temp_files_are_removed_and_only_they(tmp_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- a real small disk
-
-
-@pytest.fixture(scope="module")
-def local_ray():
-    if ray.is_initialized():
-        ray.shutdown()
-    assert connect_ray(None, num_cpus=2)
-    yield
-    ray.shutdown()
 
 
 @pytest.fixture
