@@ -35,14 +35,7 @@ class PackedTaskEnv(TaskEnv):
 
     def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Reset the masked worlds (all when None), each job's from its own generator."""
-        if mask is None:
-            ids = np.arange(self.n)
-        else:
-            mask = np.asarray(mask)
-            if mask.shape != (self.n,) or mask.dtype != bool:
-                raise ValueError(f"reset mask must be a ({self.n},) bool array, got "
-                                 f"shape {mask.shape} dtype {mask.dtype}")
-            ids = np.flatnonzero(mask)
+        ids = self.reset_ids(mask)
         if ids.size:
             owner = ids // self.n_per_job
             counts = np.bincount(owner, minlength=self.jobs)
@@ -50,10 +43,7 @@ class PackedTaskEnv(TaskEnv):
                      for j, c in enumerate(counts) if c]
             state = ResetState(*(np.concatenate(column) for column in zip(*parts,
                                                                           strict=True)))
-            self.backend.reset(ids, state)
-            self.elapsed[ids] = 0
-            self.episode_return[ids] = 0.0
-            self.violation[ids] = False
+            self.restart(ids, state)
         return self.observe()
 
 

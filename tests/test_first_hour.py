@@ -259,11 +259,27 @@ def test_a_png_or_a_folder_as_config_is_refused(tmp_path):
                    f"{tmp_path} is a folder, not a sweep config")
 
 
+def _tasks_by_build() -> tuple[list[str], list[str]]:
+    """(built, declared but not built) task names, from the one registry."""
+    from tasks.base import TASKS, task_info
+
+    built = [t for t in TASKS if task_info(t).module is not None]
+    return built, [t for t in TASKS if t not in built]
+
+
+def _an_unbuilt_task() -> str:
+    unbuilt = _tasks_by_build()[1]
+    if not unbuilt:
+        pytest.skip("every declared task is built: no task to refuse as not built")
+    return unbuilt[0]
+
+
 def test_job_on_a_task_not_built_is_refused_before_any_work(tmp_path):
-    result = cli("job", "--task", "humanoid", "--network", "always", "--policy", "asa",
+    task, built = _an_unbuilt_task(), _tasks_by_build()[0]
+    result = cli("job", "--task", task, "--network", "always", "--policy", "asa",
                  "--out", tmp_path / "j")
-    assert_message(result, 2, "--task: task 'humanoid' is not built yet",
-                   "built tasks: ['ball_balance']")
+    assert_message(result, 2, f"--task: task '{task}' is not built yet",
+                   f"built tasks: {built}")
     assert not (tmp_path / "j").exists()
     assert_message(cli("job", "--task", "nosuch", "--network", "always", "--policy", "asa",
                        "--out", tmp_path / "j"), 2, "unknown task 'nosuch'")
@@ -273,7 +289,8 @@ def test_expert_commands_refuse_an_unknown_task():
     for command in (["expert", "eval", "nosuchtask"], ["expert", "train", "nosuchtask"],
                     ["expert", "study", "nosuchtask"]):
         assert_message(cli(*command), 2, "unknown task 'nosuchtask'; valid tasks:")
-    assert_message(cli("expert", "eval", "anymal"), 2, "task 'anymal' is not built yet")
+    task = _an_unbuilt_task()
+    assert_message(cli("expert", "eval", task), 2, f"task '{task}' is not built yet")
 
 
 @pytest.mark.parametrize("flag, value, fragment", [
@@ -292,9 +309,9 @@ def test_job_spec_errors_name_the_field_and_value():
 
     spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
             "out_dir": "/tmp/x"}
-    with pytest.raises(ValueError, match=r"field 'steps' must be >= 1, got 0"):
+    with pytest.raises(ValueError, match=r"field 'steps': Input should be greater than 0 \(got 0\)"):
         resolve_spec({**spec, "steps": 0})
-    with pytest.raises(ValueError, match=r"field 'n_robots' must be >= 1, got -2"):
+    with pytest.raises(ValueError, match=r"field 'n_robots': Input should be greater than 0 \(got -2\)"):
         resolve_spec({**spec, "n_robots": -2})
 
 
@@ -403,10 +420,16 @@ def test_dry_run_shows_the_varied_value_and_what_cannot_run(tmp_path):
     result = cli("sweep", "paper", "--dry-run", "--out", tmp_path / "p")
     assert result.exit_code == 0 and result.output.startswith("390 jobs in paper")
     text = " ".join(result.output.split())
-    for task, n in (("allegro_hand", 105), ("anymal", 90), ("humanoid", 90)):
+    from tasks.base import task_info
+
+    unbuilt = _tasks_by_build()[1]
+    # paper.yaml: 5 networks x 3 seeds x 6 policies, 7 on goal-conditioned tasks (FT)
+    jobs = {t: 15 * (7 if task_info(t).goal_conditioned else 6) for t in unbuilt}
+    for task, n in jobs.items():
         assert f"note: {n} of 390 jobs cannot run here: task '{task}' is not built yet" in text
     blocked = [line for line in result.output.splitlines() if "cannot run: task not built" in line]
-    assert len(blocked) == 285 and all(not line.startswith("ball_balance") for line in blocked)
+    assert len(blocked) == sum(jobs.values())
+    assert all(line.startswith(tuple(unbuilt)) for line in blocked)
 
 
 # ----------------------------------------------------------------------------- item 8: store

@@ -161,7 +161,7 @@ def _stopped_cleanly(result, out: Path, order: list[str], reason: str) -> None:
 
 def _resumed(result, out: Path, order: list[str]) -> None:
     assert result.exit_code == 0, result.output
-    assert "2 of 4 jobs already done" in result.output
+    assert "4 jobs, 2 already done" in result.output
     for job_id in order:
         assert check_job_outputs(out / "jobs" / job_id, job_id, 40) is None
     starts = [len(read_starts(out / "jobs" / j)) for j in order]
@@ -176,7 +176,8 @@ def test_disk_full_stops_cleanly_then_resumes(tmp_path: Path, small_disk: Path,
     (small_disk / "storage_fault.json").write_text(
         json.dumps({"job_id": order[2], "action": "fill"}))
     _stopped_cleanly(_sweep(cfg, out), out, order, "No space left on device")
-    assert os.statvfs(small_disk).f_bavail == 0  # it really was full
+    # It really was full (the temp file the failed write left, removed, may free a block).
+    assert os.statvfs(small_disk).f_bavail <= 1
     # Still full: a rerun stops again, at once, and changes nothing.
     _stopped_cleanly(_sweep(cfg, out), out, order, "No space left on device")
 

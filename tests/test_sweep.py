@@ -160,7 +160,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
                         lambda uri, run_id, status="FINISHED", metrics=None:
                         calls["finish"].append((run_id, status, metrics)))
 
-    def broken_aggregate(sweep_dir):
+    def broken_aggregate(sweep_dir, figures=True):
         calls["aggregate"].append(Path(sweep_dir))
         raise RuntimeError("aggregation broke")
 
@@ -204,11 +204,12 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     # The store is reconciled with the folder before the first job and after the last.
     assert calls["reconcile"] == [("parent-1", 0, False), ("parent-1", 6, True)]
     assert calls["finish"][0][2]["jobs_done"] == 5 and calls["finish"][0][2]["jobs_failed"] == 1
-    assert calls["aggregate"] == [out] and "aggregation broke" in result.output
+    assert calls["aggregate"] == [out]
+    assert "aggregation broke" in " ".join(result.output.split()), result.output  # rich wraps
 
     status = CliRunner().invoke(app, ["status", str(out)])
     assert status.exit_code == 1
-    assert "done 5, failed 1, running 0, interrupted 0, pending 0" in status.output
+    assert "done 5, failed 1, running 0, interrupted 0, unreadable 0, pending 0" in status.output
     assert failed[0] in status.output and "InjectedFault: on purpose" in status.output
 
     # Fixed config (same ids: fault is not part of a job's identity): only the failed job reruns.
@@ -216,7 +217,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     cfg = write_config(tmp_path, overrides=faults[1:])
     result = sweep_cli(cfg, "--out", out)
     assert result.exit_code == 0, result.output
-    assert "5 of 6 jobs already done" in result.output
+    assert "6 jobs, 5 already done" in result.output
     after = {i: len(read_starts(f)) for i, f in jobs.items()}
     assert after == {i: n + (i in failed) for i, n in before.items()}
     assert not (jobs[failed[0]] / "error.txt").exists()
@@ -319,7 +320,7 @@ def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, loca
     time.sleep(0.02)  # a rerun would leave a newer mtime
     result = sweep_cli(cfg, "--out", out)
     assert result.exit_code == 0, result.output
-    assert f"{len(finished)} of {n_jobs} jobs already done" in result.output
+    assert f"{n_jobs} jobs, {len(finished)} already done" in result.output
 
     jobs, ref_jobs = job_dirs(out), job_dirs(tmp_path / "reference")
     assert set(jobs) == set(ref_jobs)

@@ -87,7 +87,7 @@ def test_driver_killed_in_each_tracking_window_then_resumed(tmp_path: Path) -> N
     # it (run created, RUNNING).
     second = _sweep(cfg, out, uri, "die_mid_job_log@2")
     assert second.returncode == FAULT_EXIT_CODE, second.stderr
-    assert "2 of 5 jobs already done" in second.stderr
+    assert "5 jobs, 2 already done" in second.stderr
     assert done_on_disk() == order[:3]
     assert _logged(uri) == {order[0]: ["FINISHED"], order[1]: ["FINISHED"],
                             order[2]: ["RUNNING"]}
@@ -101,7 +101,7 @@ def test_driver_killed_in_each_tracking_window_then_resumed(tmp_path: Path) -> N
     # 4. Nothing is left to run, and the resume still logs job 5.
     last = _sweep(cfg, out, uri, None)
     assert last.returncode == 0, last.stderr
-    assert "5 of 5 jobs already done" in last.stderr
+    assert "5 jobs, 5 already done" in last.stderr
     assert "tracking: logged 1 job(s)" in last.stderr
     assert _logged(uri) == {j: ["FINISHED"] for j in order}  # runs == jobs, each once
     parents = [r for r in _runs(uri) if r.data.tags.get("kind") == "sweep"]

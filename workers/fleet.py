@@ -72,7 +72,7 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
         table = None
     for problem in job_problems(resolved["task"], resolved["network"], resolved["policy"],
                                 settings, table):
-        raise ValueError(f"job spec field {SPEC_FIELD_OF[problem.field]!r}: {problem.message}"
+        raise ValueError(f"job spec field {_spec_field_name(problem.field)}: {problem.message}"
                          + (f"; {problem.hint}" if problem.hint else ""))
     if settings["learner"]:  # before any work: a bad learner setting is an input error
         from workers.learner import LearnerConfig
@@ -89,9 +89,33 @@ def resolve_spec(spec: dict[str, Any]) -> dict[str, Any]:
     return resolved
 
 
+def end_of_step_resets(env, result, violating: np.ndarray, reset_countdown: np.ndarray,
+                       hard_resetting: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """After a physics step: count hard resets down (`reset_countdown` (N,), in place) and
+    reset the worlds whose hard reset (`hard_resetting` (N,): begun or under way this step)
+    is over or whose episode ended without a violation. Returns the observation (N, D) the
+    next step starts from and the new `violating` (N,) flags (a violation stays flagged
+    until its hard reset is over)."""
+    violating = violating | result.violation
+    reset_countdown[reset_countdown > 0] -= 1
+    to_reset = (hard_resetting & (reset_countdown == 0)) | (result.done & ~violating)
+    obs = result.obs
+    if to_reset.any():
+        obs = env.reset(to_reset)
+        violating[to_reset] = False
+    return obs, violating
+
+
 # Where a job spec keeps each setting (a dict setting lives under `overrides`).
 SPEC_FIELD_OF: dict[str, str] = {**{k: k for k in SPEC_FIELDS}, "policy": "policy",
                                  **{k: f"overrides.{v}" for k, v in SPEC_OVERRIDE_KEYS.items()}}
+
+
+def _spec_field_name(setting: str) -> str:
+    """The spec field of `setting`, quoted, with the sweep file's key where they differ
+    (a user who wrote `policy_params` sees that name)."""
+    field = SPEC_FIELD_OF[setting]
+    return repr(field) if field == setting else f"{field!r} ({setting!r} in sweep files)"
 
 
 def job_label(spec: dict[str, Any]) -> str:
@@ -241,16 +265,8 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
                                     new_violation[acting], result.obs[acting],
                                     result.done[acting],  # the learner ends on violations
                                     result.success[acting])
-        violating = violating | result.violation
-        reset_countdown[reset_countdown > 0] -= 1
-        finished_hard_reset = new_hard_reset | in_hard_reset
-        finished_hard_reset &= reset_countdown == 0
-        auto_reset = result.done & ~violating
-        to_reset = finished_hard_reset | auto_reset
-        obs = result.obs
-        if to_reset.any():
-            obs = env.reset(to_reset)
-            violating[to_reset] = False
+        obs, violating = end_of_step_resets(env, result, violating, reset_countdown,
+                                            new_hard_reset | in_hard_reset)
         timer.lap("physics")
 
         # 7. Learning.

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from workers.fleet import JobParts, _progress, _Timer, resolve_spec
+from workers.fleet import JobParts, _progress, _Timer, end_of_step_resets, resolve_spec
 
 # Spec fields all jobs of a pack share (besides the learner shapes).
 SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "device", "threads")
@@ -258,16 +258,8 @@ def _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, al
             learner.add_transitions(jobs, counts[jobs], obs[acting], actions[acting],
                                     new_violation[acting], result.obs[acting],
                                     result.done[acting], result.success[acting])
-        violating = violating | result.violation
-        reset_countdown[reset_countdown > 0] -= 1
-        finished_hard_reset = new_hard_reset | in_hard_reset
-        finished_hard_reset &= reset_countdown == 0
-        auto_reset = result.done & ~violating
-        to_reset = finished_hard_reset | auto_reset
-        obs = result.obs
-        if to_reset.any():
-            obs = env.reset(to_reset)
-            violating[to_reset] = False
+        obs, violating = end_of_step_resets(env, result, violating, reset_countdown,
+                                            new_hard_reset | in_hard_reset)
         timer.lap("physics")
 
         # 7. Learning: every job past the gate, in one batched step.
