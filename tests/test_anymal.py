@@ -7,6 +7,7 @@ import json
 import mujoco
 import numpy as np
 import pytest
+from task_checks import assert_deterministic_per_seed, rollout
 
 from tasks import make_task, task_info
 from tasks.anymal import (
@@ -255,25 +256,8 @@ def test_success_on_a_hand_built_episode(task):
     np.testing.assert_array_equal(step.done, [True, True, False, False])
 
 
-def _trajectory(seed: int, steps: int = 60) -> list[np.ndarray]:
-    env = make_task("anymal", 4, seed=seed, nthread=1)
-    rng = np.random.default_rng(7)
-    out = [env.reset(None)]
-    for _ in range(steps):
-        step = env.step(rng.uniform(-1, 1, (4, 12)))
-        out += [step.obs, step.reward, step.violation]
-        ended = step.done | step.violation
-        if ended.any():
-            out.append(env.reset(ended))
-    return out
-
-
 def test_determinism_per_seed():
-    a, b, c = _trajectory(0), _trajectory(0), _trajectory(1)
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_array_equal(x, y)
-    assert not np.array_equal(a[0], c[0])
+    assert_deterministic_per_seed("anymal", n=4, steps=60)
 
 
 # --- the GPU backend, on Warp's CPU device ---------------------------------------------------
@@ -313,18 +297,8 @@ def test_shipped_expert_walks_and_beats_random():
     assert expert.obs_dim == 48 and expert.act_dim == 12
     assert SHIPPED.stat().st_size < 300_000  # small
 
-    def run(policy, steps=250, n=8):
-        env = make_task("anymal", n, seed=11, nthread=1)
-        obs, violated, ret = env.reset(None), np.zeros(n, bool), np.zeros(n)
-        for _ in range(steps):
-            step = env.step(policy(obs))
-            ret += np.where(violated, 0.0, step.reward)
-            violated |= step.violation
-            obs = step.obs
-        return violated.mean(), ret.mean()
-
-    expert_viol, expert_ret = run(expert)
-    random_viol, random_ret = run(random_policy("anymal", 0))
+    expert_viol, expert_ret, _ = rollout("anymal", expert, n=8, steps=250)
+    random_viol, random_ret, _ = rollout("anymal", random_policy("anymal", 0), n=8, steps=250)
     # 5 s: random actions topple half of the robots (measured 4 of 8), the expert none;
     # the expert earns most of the 7.5 available, random a sliver.
     assert expert_viol == 0 and random_viol >= 0.25

@@ -7,6 +7,7 @@ import hashlib
 import numpy as np
 import pytest
 import torch
+from task_checks import rollout
 
 from tasks.demos import (
     NoisyTransitions,
@@ -77,20 +78,10 @@ def test_shipped_expert_loads_and_beats_random():
     # 16 short episodes (200 of 500 steps) from the same initial states.
     short = 16
 
-    def run(policy):
-        from tasks import make_task
-
-        env = make_task("ball_balance", short, seed=11)
-        obs, violated, ret = env.reset(None), np.zeros(short, bool), np.zeros(short)
-        for _ in range(200):
-            step = env.step(policy(obs))
-            ret += np.where(violated, 0.0, step.reward)
-            violated |= step.violation
-            obs = step.obs
-        return violated.mean(), ret.mean()
-
-    expert_viol, expert_ret = run(expert)
-    random_viol, random_ret = run(random_policy("ball_balance", 0))
+    expert_viol, expert_ret, _ = rollout("ball_balance", expert, n=short, steps=200,
+                                         nthread=None)
+    random_viol, random_ret, _ = rollout("ball_balance", random_policy("ball_balance", 0),
+                                         n=short, steps=200, nthread=None)
     assert expert_viol <= 0.125 and random_viol >= 0.75
     assert expert_ret > 2 * random_ret
 

@@ -8,6 +8,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from task_checks import assert_deterministic_per_seed, rollout
 
 from tasks import make_task, task_info
 from tasks.base import Physics
@@ -186,25 +187,8 @@ def test_violation_and_success_on_hand_built_states(task):
     assert step.reward[0] == -1.0 and not step.done.any()
 
 
-def _trajectory(seed: int, steps: int = 40) -> list[np.ndarray]:
-    env = make_task("humanoid", 3, seed=seed, nthread=1)
-    rng = np.random.default_rng(7)
-    out = [env.reset(None)]
-    for _ in range(steps):
-        step = env.step(rng.uniform(-1, 1, (3, 21)))
-        out += [step.obs, step.reward, step.violation]
-        ended = step.done | step.violation
-        if ended.any():
-            out.append(env.reset(ended))
-    return out
-
-
 def test_determinism_per_seed():
-    a, b, c = _trajectory(0), _trajectory(0), _trajectory(1)
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_array_equal(x, y)
-    assert not np.array_equal(a[0], c[0])
+    assert_deterministic_per_seed("humanoid", n=3, steps=40)
 
 
 def test_contacts_stay_within_the_gpu_buffers(task):
@@ -242,18 +226,10 @@ def test_shipped_expert_loads_and_beats_random(shipped):
     assert blob["obs_dim"] == 108 and blob["act_dim"] == 21 and blob["hidden"] == [256, 128]
     assert SHIPPED.stat().st_size < 400_000
 
-    def run(policy, steps=150, n=6):
-        env = make_task("humanoid", n, seed=11, nthread=1)
-        obs, violated, ret = env.reset(None), np.zeros(n, bool), np.zeros(n)
-        for _ in range(steps):
-            step = env.step(policy(obs))
-            ret += np.where(violated, 0.0, step.reward)
-            violated |= step.violation
-            obs = step.obs
-        return violated.mean(), ret.mean(), env.backend.physics().qpos[:, 0].mean()
-
-    expert_viol, expert_ret, expert_x = run(shipped)
-    random_viol, random_ret, _ = run(random_policy("humanoid", 0))
+    expert_viol, expert_ret, env = rollout("humanoid", shipped, n=6, steps=150)
+    expert_x = env.backend.physics().qpos[:, 0].mean()
+    random_viol, random_ret, _ = rollout("humanoid", random_policy("humanoid", 0), n=6,
+                                         steps=150)
     assert expert_viol == 0 and random_viol == 1
     assert expert_ret > 5 * random_ret
     assert expert_x > 3.0  # 2.5 s: it ran toward the target

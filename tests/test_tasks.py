@@ -5,6 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from task_checks import assert_deterministic_per_seed
 
 from tasks import TASKS, TaskNotBuiltError, make_task, task_info
 from tasks.ball_balance import BallBalance
@@ -190,25 +191,8 @@ def test_masked_reset_touches_only_masked_worlds():
     np.testing.assert_array_equal(obs[mask][:, 11], -5.0)  # fresh drops
 
 
-def _trajectory(seed: int, steps: int = 120) -> list[np.ndarray]:
-    env = make_task("ball_balance", 5, seed=seed)
-    rng = np.random.default_rng(7)
-    out = [env.reset(None)]
-    for _ in range(steps):
-        step = env.step(rng.uniform(-1, 1, (5, 3)))
-        out += [step.obs, step.reward, step.violation]
-        ended = step.done | step.violation
-        if ended.any():
-            out.append(env.reset(ended))
-    return out
-
-
 def test_determinism_per_seed():
-    a, b, c = _trajectory(0), _trajectory(0), _trajectory(1)
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_array_equal(x, y)
-    assert not np.array_equal(a[0], c[0])
+    assert_deterministic_per_seed("ball_balance", n=5, steps=120, nthread=None)
 
 
 def test_batch_engine_matches_a_plain_mjdata_loop(task):
