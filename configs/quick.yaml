@@ -27,9 +27,14 @@ overrides:
   # --network always --policy fd --robots 20 --humans 2 --steps 1000 --overrides
   # '{"learner": {"batch": 256, "pretrain_steps": 200}}' --out DIR --signals`): the
   # ensemble's normalised uncertainty has quantiles 50/90/99% = 0.0001/0.0003/0.0024 (max
-  # 0.06) and the safety critic's risk 0.24/0.50/0.52, so FD's u_thresh 0.738 and ASA's 0.47
-  # are never passed. Here: u_thresh at the 90% quantile, risk counted only above 0.5, ASA's
-  # marginal-gain threshold scaled down with U (gains are sums of S x U over robots).
+  # 0.06), so FD's u_thresh 0.738 and ASA's 0.47 are never passed. Here: u_thresh at the 90%
+  # quantile, risk counted only above 0.5, ASA's marginal-gain threshold scaled down with U
+  # (gains are sums of S x U over robots). The risk threshold was set when the safety
+  # critic was not pretrained (risk 0.24/0.50/0.52). With its pretraining (the default
+  # since commit 76b2f5b), the fd job of this sweep measures risk 0.023/0.031/0.059 (max
+  # 0.36; commit dff61f8, 2026-12-16). So r_thresh 0.5 is never passed and these jobs
+  # allocate on uncertainty alone. `fleetpipe calibrate configs/quick.yaml` sets the
+  # thresholds to an effort budget instead (docs/reporting.md).
   - match: {policy: [fd, n_fd]}
     set: {policy_params: {t_W: 175, u_thresh: 0.0003, r_thresh: 0.5}}
   - match: {policy: fe}

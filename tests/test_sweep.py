@@ -144,6 +144,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     import pipeline.aggregate
     import pipeline.tracking
 
+    monkeypatch.chdir(tmp_path)  # the relative store below (probed at the start) lands here
     calls: dict[str, list] = {"start": [], "log": [], "finish": [], "aggregate": [],
                               "reconcile": []}
     monkeypatch.setattr(pipeline.tracking, "start_sweep",
