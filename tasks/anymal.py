@@ -39,6 +39,8 @@ import mujoco
 import numpy as np
 
 from tasks.base import Physics, ResetState, Task
+from tasks.quaternions import cat as _cat
+from tasks.quaternions import quat_rotate_inverse
 
 LEGS = ("LF", "LH", "RF", "RH")  # left/right, front/hind; Isaac Gym's joint order
 JOINTS = ("HAA", "HFE", "KFE")
@@ -86,31 +88,8 @@ def default_pose() -> np.ndarray:
     return np.array(pose)
 
 
-def _cat(parts: list[Any]) -> Any:
-    """Concatenate (N, k) blocks along axis 1 (numpy and torch alike)."""
-    if isinstance(parts[0], np.ndarray):
-        return np.concatenate(parts, axis=1)
-    import torch  # a GPU backend's tensors
-
-    return torch.cat(parts, dim=1)
-
-
 def _exp(x: Any) -> Any:
     return x.exp() if hasattr(x, "exp") else np.exp(x)
-
-
-def quat_rotate_inverse(q: Any, v: Any) -> Any:
-    """v (N, 3) expressed in the frame of unit quaternions q (N, 4) (w, x, y, z): R^T v."""
-    w, x, y, z = q[:, 0:1], q[:, 1:2], q[:, 2:3], q[:, 3:4]
-    vx, vy, vz = v[:, 0:1], v[:, 1:2], v[:, 2:3]
-    # R^T v = v (2w^2 - 1) - 2w (u x v) + 2u (u . v), u = (x, y, z)
-    a = 2.0 * w * w - 1.0
-    dot = x * vx + y * vy + z * vz
-    return _cat([
-        vx * a - 2.0 * w * (y * vz - z * vy) + 2.0 * x * dot,
-        vy * a - 2.0 * w * (z * vx - x * vz) + 2.0 * y * dot,
-        vz * a - 2.0 * w * (x * vy - y * vx) + 2.0 * z * dot,
-    ])
 
 
 class Anymal(Task):

@@ -54,6 +54,9 @@ class BatchEngine:
         self._ctrl[:] = ctrl
         self._batch.step(nstep=nstep)
 
+    def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
+        self._ctrl[ids] = ctrl
+
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
         # Back to the model defaults (zero warmstart, time, act), then the drawn state;
         # forward() computes the sensors (force/torque need the constraint forces).
@@ -109,6 +112,9 @@ class RolloutEngine:
         self._state = np.ascontiguousarray(states[:, -1])
         self._sensordata = np.ascontiguousarray(sensors[:, -1])
 
+    def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
+        self._ctrl[ids] = ctrl
+
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
         data = self._datas[0]
         for k, i in enumerate(ids):  # resets only: never per substep
@@ -132,7 +138,8 @@ class RolloutEngine:
 
 
 class CpuBackend:
-    """MuJoCo C on the CPU: `physics()` views, `step(ctrl, nstep)`, `reset(ids, state)`.
+    """MuJoCo C on the CPU: `physics()` views, `step(ctrl, nstep)`, `reset(ids, state)`,
+    `set_ctrl(ids, ctrl)`.
 
     n: worlds; nthread: pool threads (None: all cores); engine: "batch" or "rollout".
     """
@@ -159,6 +166,13 @@ class CpuBackend:
     def step(self, ctrl: np.ndarray, nstep: int) -> None:
         """Apply ctrl (N, nu) and advance every world by nstep physics substeps."""
         self._engine.step(np.asarray(ctrl, dtype=np.float64), int(nstep))
+
+    def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
+        """Overwrite the ctrl rows of worlds `ids` (k,) with `ctrl` (k, nu), state otherwise
+        untouched (a task's new goal riding in inert actuators' ctrl)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.size:
+            self._engine.set_ctrl(ids, np.asarray(ctrl, dtype=np.float64))
 
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
         """Put worlds `ids` (k,) into `state` (k rows each) with fresh solver warmstarts."""

@@ -1,7 +1,7 @@
 """The GPU backend: N worlds of one MuJoCo model stepped by MuJoCo Warp.
 
 Same interface as `tasks.backend_cpu.CpuBackend` (`physics()`, `step(ctrl, nstep)`,
-`reset(ids, state)`), so every task function runs unchanged: the worlds live on the device
+`reset(ids, state)`, `set_ctrl(ids, ctrl)`), so every task function runs unchanged: the worlds live on the device
 (`mujoco_warp.Data` with `nworld = N`), and after each control step the four arrays the task
 functions read (qpos, qvel, ctrl, sensordata; a few hundred bytes a world) are copied to
 host numpy arrays. Substeps run on the device without a round trip; on CUDA they are
@@ -182,6 +182,16 @@ class GpuBackend:
         self.reset(np.arange(self.n), ResetState(np.asarray(state["qpos"]),
                                                  np.asarray(state["qvel"]),
                                                  np.asarray(state["ctrl"])))
+
+    def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
+        """Overwrite the ctrl rows of worlds `ids` (k,) with `ctrl` (k, nu), state otherwise
+        untouched (a task's new goal riding in inert actuators' ctrl)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if not ids.size:
+            return
+        self._host["ctrl"][ids] = np.asarray(ctrl, dtype=np.float32)  # as the device holds it
+        with self._wp.ScopedDevice(self.device):
+            self._d.ctrl.assign(self._host["ctrl"].astype(np.float32))
 
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
         """Put worlds `ids` (k,) into `state` (k rows each): model defaults (zero warmstart,

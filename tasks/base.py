@@ -43,6 +43,9 @@ class Task:
 
     The action space is the box [action_low, action_high]^A; `control_dt` (s) is the time
     one env step advances, in `n_substeps` physics substeps of the model's timestep.
+    `success_ends_episode`: True (default) when a success ends the episode; False for tasks
+    whose every reached goal is a success that draws a new goal (`sample_goals`,
+    `with_goals`) while the episode goes on.
     """
 
     name: ClassVar[str]
@@ -51,6 +54,7 @@ class Task:
     episode_length: ClassVar[int]
     goal_conditioned: ClassVar[bool]
     control_dt: ClassVar[float]
+    success_ends_episode: ClassVar[bool] = True
 
     @classmethod
     def default_config(cls) -> dict[str, Any]:
@@ -89,6 +93,14 @@ class Task:
         """Initial states of k worlds drawn from the reset distribution."""
         raise NotImplementedError
 
+    def sample_goals(self, rng: np.random.Generator, k: int) -> np.ndarray:
+        """New goals of k worlds (tasks with `success_ends_episode` False)."""
+        raise NotImplementedError
+
+    def with_goals(self, ctrl: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """ctrl rows (k, nu) carrying `goals` (k, ...) instead of their current goals."""
+        raise NotImplementedError
+
     def ctrl_from_action(self, action: Any, ctrl: Any) -> Any:
         """New ctrl (N, nu) from actions (N, A) in the action box and the current ctrl."""
         raise NotImplementedError
@@ -122,7 +134,8 @@ _REGISTRY: dict[str, TaskInfo] = {
                              "tasks.ball_balance:BallBalance"),
     "humanoid": TaskInfo("humanoid", 108, 21, 1000, False, "tasks.humanoid:Humanoid"),
     "anymal": TaskInfo("anymal", 48, 12, 2500, False, "tasks.anymal:Anymal"),
-    "allegro_hand": TaskInfo("allegro_hand", 88, 16, 600, True, None),
+    "allegro_hand": TaskInfo("allegro_hand", 88, 16, 600, True,
+                             "tasks.allegro_hand:AllegroHand"),
 }
 TASKS: tuple[str, ...] = tuple(_REGISTRY)
 

@@ -4,7 +4,10 @@
 observation; `step(actions)` applies actions, advances the physics one control step and
 returns a `TaskStep`. The env never resets a world by itself: the caller resets worlds
 that are done (timeout or success) or, after a hard reset, violating. Violation is sticky
-until the world resets. Deterministic per seed: one numpy Generator draws every reset.
+until the world resets. In a task whose success does not end the episode
+(`success_ends_episode` False, allegro_hand) a success draws the world a new goal within
+the same step instead. Deterministic per seed: one numpy Generator draws every reset and
+every new goal.
 """
 
 from __future__ import annotations
@@ -21,7 +24,9 @@ BACKENDS = ("cpu", "gpu")  # MuJoCo C; MuJoCo Warp (tasks/backend_gpu.py)
 class TaskEnv:
     """N worlds of `task` (a `tasks.base.Task`). Attributes: n, name, obs_dim, act_dim,
     episode_length, action_low / action_high (A,) float32, goal_conditioned; per world:
-    elapsed (N,) int64 steps since reset, episode_return (N,) float64, violation (N,) bool."""
+    elapsed (N,) int64 steps since reset, episode_return (N,) float64, violation (N,) bool,
+    episode_successes (N,) int64 success events since reset (goals reached, for tasks
+    whose success does not end the episode; else 0 or 1)."""
 
     def __init__(self, task: Any, n: int, seed: int, backend: str = "cpu",
                  nthread: int | None = None, engine: str = "batch",
@@ -51,6 +56,7 @@ class TaskEnv:
         self.elapsed = np.zeros(self.n, dtype=np.int64)
         self.episode_return = np.zeros(self.n, dtype=np.float64)
         self.violation = np.zeros(self.n, dtype=bool)
+        self.episode_successes = np.zeros(self.n, dtype=np.int64)
         self.reset(None)
 
     def observe(self) -> np.ndarray:
@@ -68,11 +74,17 @@ class TaskEnv:
                                  f"shape {mask.shape} dtype {mask.dtype}")
             ids = np.flatnonzero(mask)
         if ids.size:
-            self.backend.reset(ids, self.task.sample_reset(self.rng, ids.size))
+            self.backend.reset(ids, self._draw(ids, self.task.sample_reset))
             self.elapsed[ids] = 0
             self.episode_return[ids] = 0.0
             self.violation[ids] = False
+            self.episode_successes[ids] = 0
         return self.observe()
+
+    def _draw(self, ids: np.ndarray, sample: Any) -> Any:
+        """`sample(rng, k)` for worlds `ids` (k,), in world order (one generator here;
+        `tasks.packed_env` draws each job's worlds from its own)."""
+        return sample(self.rng, ids.size)
 
     def step(self, actions: np.ndarray) -> TaskStep:
         """Apply actions (N, A) (clipped to the action box) for one control step."""
@@ -95,7 +107,16 @@ class TaskEnv:
         timeout = self.elapsed == self.episode_length
         success = np.asarray(self.task.success(physics, self.episode_return, timeout,
                                                self.violation), dtype=bool)
-        done = (timeout | success) & ~self.violation
+        self.episode_successes += success
+        if self.task.success_ends_episode:
+            done = (timeout | success) & ~self.violation
+        else:  # a goal reached: the next goal, seen in this step's observation
+            done = timeout & ~self.violation
+            if success.any():
+                ids = np.flatnonzero(success)
+                goals = self._draw(ids, self.task.sample_goals)
+                self.backend.set_ctrl(ids, self.task.with_goals(physics.ctrl[ids], goals))
+                physics = self.backend.physics()
         obs = np.asarray(self.task.observation(physics), dtype=np.float32)
         return TaskStep(obs, reward, self.violation.copy(), success, done)
 
@@ -112,6 +133,7 @@ class TaskEnv:
             "elapsed": torch.from_numpy(self.elapsed.copy()),
             "episode_return": torch.from_numpy(self.episode_return.copy()),
             "violation": torch.from_numpy(self.violation.copy()),
+            "episode_successes": torch.from_numpy(self.episode_successes.copy()),
             "rng": _generator_state(self.rng),
         }
 
@@ -125,6 +147,8 @@ class TaskEnv:
         self.elapsed[:] = state["elapsed"].numpy()
         self.episode_return[:] = state["episode_return"].numpy()
         self.violation[:] = state["violation"].numpy()
+        if "episode_successes" in state:  # absent from checkpoints older than the count
+            self.episode_successes[:] = state["episode_successes"].numpy()
         self.rng.bit_generator.state = _generator_from_state(state["rng"])
 
 

@@ -2,8 +2,8 @@
 own worlds from its own generator.
 
 `PackedTaskEnv` is a `tasks.env.TaskEnv` of K x N worlds (job j owns worlds j*N ..
-(j+1)*N - 1) whose resets draw job by job: job j's reset worlds get their states from job
-j's generator, in the order a `TaskEnv` of N worlds with job j's seed draws them. Every
+(j+1)*N - 1) whose resets and new goals draw job by job: job j's worlds get their states
+from job j's generator, in the order a `TaskEnv` of N worlds with job j's seed draws them. Every
 world's physics is independent of the others (MuJoCo C steps each world's row on its own;
 MuJoCo Warp runs one world per thread block), so on the CPU backend each job's worlds
 follow exactly the trajectories they follow alone (tests/test_pack.py).
@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from tasks.env import TaskEnv
-from tasks.records import ResetState
 
 
 class PackedTaskEnv(TaskEnv):
@@ -33,28 +32,16 @@ class PackedTaskEnv(TaskEnv):
         super().__init__(task, self.jobs * self.n_per_job, seed=0, backend=backend,
                          nthread=nthread, device=device)
 
-    def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
-        """Reset the masked worlds (all when None), each job's from its own generator."""
-        if mask is None:
-            ids = np.arange(self.n)
-        else:
-            mask = np.asarray(mask)
-            if mask.shape != (self.n,) or mask.dtype != bool:
-                raise ValueError(f"reset mask must be a ({self.n},) bool array, got "
-                                 f"shape {mask.shape} dtype {mask.dtype}")
-            ids = np.flatnonzero(mask)
-        if ids.size:
-            owner = ids // self.n_per_job
-            counts = np.bincount(owner, minlength=self.jobs)
-            parts = [self.task.sample_reset(self.rngs[j], int(c))
-                     for j, c in enumerate(counts) if c]
-            state = ResetState(*(np.concatenate(column) for column in zip(*parts,
-                                                                          strict=True)))
-            self.backend.reset(ids, state)
-            self.elapsed[ids] = 0
-            self.episode_return[ids] = 0.0
-            self.violation[ids] = False
-        return self.observe()
+    def _draw(self, ids: np.ndarray, sample: Any) -> Any:
+        """`sample(rng, k)` for worlds `ids` (k,) in world order, each job's worlds from its
+        own generator (resets and new goals alike)."""
+        owner = ids // self.n_per_job
+        counts = np.bincount(owner, minlength=self.jobs)
+        parts = [sample(self.rngs[j], int(c)) for j, c in enumerate(counts) if c]
+        if isinstance(parts[0], tuple):  # a ResetState: concatenate field by field
+            return type(parts[0])(*(np.concatenate(column)
+                                    for column in zip(*parts, strict=True)))
+        return np.concatenate(parts)
 
 
 def make_packed_task(name: str, n_per_job: int, seeds: Sequence[int], backend: str = "cpu",

@@ -43,11 +43,17 @@ def test_registry_declares_all_four_tasks():
     assert [task_info(t).episode_length for t in TASKS] == [500, 1000, 2500, 600]
 
 
-@pytest.mark.parametrize("name", ["allegro_hand"])
-def test_unbuilt_tasks_raise_clearly(name):
-    with pytest.raises(TaskNotBuiltError, match="not built yet"):
-        make_task(name, 2, seed=0)
+def test_unbuilt_tasks_raise_clearly(monkeypatch):
+    # Every declared task is built now; a declared one without a module still refuses.
+    import tasks.base as base
+
+    monkeypatch.setitem(base._REGISTRY, "cartpole",
+                        base.TaskInfo("cartpole", 4, 1, 500, False, None))
+    with pytest.raises(TaskNotBuiltError, match="not built yet") as err:
+        make_task("cartpole", 2, seed=0)
+    assert "built tasks: ['ball_balance', 'humanoid', 'anymal', 'allegro_hand']" in str(err.value)
     assert issubclass(TaskNotBuiltError, NotImplementedError)
+    assert all(task_info(t).module is not None for t in TASKS)
 
 
 def test_bad_names_and_options_raise():
