@@ -3,7 +3,9 @@
 Each policy runs `episodes` worlds for one episode each, from the same seeded initial
 states. An episode ends at its first violation or at its end (timeout / success); its
 return is the reward summed until then. Reported per policy: success_rate (episodes with a
-success event), mean_return, violation_rate. The pretrained row is the learner
+success event), mean_return, violation_rate; for a task whose every reached goal is a
+success (allegro_hand: the episode goes on with a new goal) also successes_per_episode,
+the mean number of goals reached before the episode's end or first violation. The pretrained row is the learner
 (`workers.learner.Learner`, SPEC section 5 defaults) after `pretrain` on the 5000 expert
 pairs of `tasks.demos` (demo seed 0: states apart from the evaluation's).
 """
@@ -41,21 +43,23 @@ def run_episodes(task: str, policy: Callable[[np.ndarray], np.ndarray], episodes
     running = np.ones(env.n, dtype=bool)
     returns = np.zeros(env.n)
     violated = np.zeros(env.n, dtype=bool)
-    succeeded = np.zeros(env.n, dtype=bool)
+    successes = np.zeros(env.n, dtype=np.int64)
     for _ in range(env.episode_length):
         step = env.step(policy(obs))
         returns[running] = env.episode_return[running]
         violated |= running & step.violation
-        succeeded |= running & step.success
+        successes += running & step.success
         running &= ~(step.done | step.violation)
         obs = step.obs
         if not running.any():
             break
-    result: dict[str, Any] = {"success_rate": float(succeeded.mean()),
+    result: dict[str, Any] = {"success_rate": float((successes > 0).mean()),
                               "mean_return": float(returns.mean()),
                               "violation_rate": float(violated.mean()),
                               "return_quantiles": {f"{q:g}": float(np.quantile(returns, q / 100))
                                                    for q in RETURN_QUANTILES}}
+    if not env.task.success_ends_episode:
+        result["successes_per_episode"] = float(successes.mean())
     if keep_returns:
         result["returns"] = [round(float(r), 2) for r in returns]
         result["violated"] = [bool(v) for v in violated]
@@ -133,11 +137,28 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, dict[str, float]]]:
                                                              if b in results))]
 
 
+def success_rule(results: dict[str, Any]) -> str:
+    """What counts as a success in `results`' task, in words."""
+    if results.get("success_return") is None:
+        return ("each goal reached (rotation within 0.1 rad, no violation) is a success and "
+                "draws a new goal; the episode goes on")
+    return (f"the episode ends without violation with return > "
+            f"{results['success_return']}")
+
+
+def _per_goal(results: dict[str, Any]) -> bool:
+    return "successes_per_episode" in results["expert"]
+
+
 def format_table(task: str, results: dict[str, Any]) -> str:
-    lines = [f"{task}: success threshold on episode return {results['success_return']}",
-             f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"]
+    goals = _per_goal(results)
+    lines = [f"{task}: success = {success_rule(results)}",
+             f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"
+             + (f"{'goals/episode':>15}" if goals else "")]
     lines += [f"{name:<12}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
-              f"{row['violation_rate']:>16.2f}" for name, row in _rows(results)]
+              f"{row['violation_rate']:>16.2f}"
+              + (f"{row['successes_per_episode']:>15.2f}" if goals else "")
+              for name, row in _rows(results)]
     return "\n".join(lines)
 
 
@@ -210,8 +231,7 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "## Evaluation",
         "",
         f"`{command}` (code {payload['code_commit']}); {episodes} episodes per policy from "
-        f"the same initial states; success = episode ends without violation with return > "
-        f"{results['success_return']}. pretrained: `workers.learner.Learner` (SPEC section 5 "
+        f"the same initial states; success = {success_rule(results)}. pretrained: `workers.learner.Learner` (SPEC section 5 "
         f"defaults) after `pretrain` on the 5000 expert pairs of `tasks.demos`; zero: all "
         f"actions 0 (a reference, not one of the three required rows).",
         *([] if not results.get("expert_returns") else [
@@ -219,11 +239,14 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
             + ", ".join(f"{k} {v:.0f}" for k, v in results["expert_returns"].items())
             + "."]),
         "",
-        "| policy | success rate | mean return | violation rate |",
-        "| --- | --- | --- | --- |",
+        "| policy | success rate | mean return | violation rate |"
+        + (" goals per episode |" if _per_goal(results) else ""),
+        "| --- | --- | --- | --- |" + (" --- |" if _per_goal(results) else ""),
     ]
     md += [f"| {name} | {row['success_rate']:.2f} | {row['mean_return']:.1f} | "
-           f"{row['violation_rate']:.2f} |" for name, row in _rows(results)]
+           f"{row['violation_rate']:.2f} |"
+           + (f" {row['successes_per_episode']:.2f} |" if _per_goal(results) else "")
+           for name, row in _rows(results)]
     rows_q = [(name, row["return_quantiles"]) for name, row in _rows(results)
               if "return_quantiles" in row]
     if rows_q:

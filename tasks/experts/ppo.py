@@ -103,6 +103,19 @@ TASK_PPO: dict[str, dict[str, Any]] = {
         "action_rate_penalty": 0.0024, "init_log_std": 0.0, "hidden": [256, 128, 64],
         "critic_hidden": [256, 128, 64],
     },
+    # Isaac Gym's AllegroHandPPO (rl_games): gamma 0.99, GAE 0.95, 5 epochs, clip 0.2,
+    # grad norm 1, no entropy, rewards x 0.01, initial sigma 1, KL-adaptive lr from 5e-4
+    # (target 0.016), no action-rate term. Ours: 4096 worlds x 16 steps in 4 minibatches
+    # (its 16384 x 8 in minibatches of 32768), nets 512-256-128 as its but tanh instead of
+    # ELU (the expert file's MLP). total_steps: an estimate for the RotateZ goals (Isaac
+    # Gym's 655M are for full random orientations); runs are resumable (--resume).
+    "allegro_hand": {
+        "total_steps": 200_000_000, "n_envs": 4096, "horizon": 16, "epochs": 5,
+        "minibatches": 4, "lr": 5e-4, "lr_schedule": "adaptive", "kl_target": 0.016,
+        "gamma": 0.99, "gae_lambda": 0.95, "clip": 0.2, "vf_coef": 0.5, "ent_coef": 0.0,
+        "max_grad_norm": 1.0, "reward_scale": 0.01, "action_rate_penalty": 0.0,
+        "init_log_std": 0.0, "hidden": [512, 256, 128], "critic_hidden": [512, 256, 128],
+    },
 }
 
 
@@ -254,7 +267,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         obs = env.reset(None)
         obs_rms.update(obs)
         prev_action = np.zeros((n, a))  # clipped action of the previous step (0 at a reset)
-        episodes: list[tuple[float, bool, bool]] = []  # (return, violation, success)
+        episodes: list[tuple[float, bool, int]] = []  # (return, violation, successes)
         n_episodes, done_iterations, wall_before = 0, 0, 0.0
         history: list[dict[str, Any]] = []
         timing = {"physics_s": 0.0, "policy_s": 0.0, "update_s": 0.0}
@@ -268,7 +281,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         obs = ckpt["obs"].numpy().copy()
         prev_action = ckpt["prev_action"].numpy().copy()
         episodes = [tuple(e) for e in ckpt["episodes"]["recent"].tolist()]
-        episodes = [(float(r), bool(v), bool(s)) for r, v, s in episodes]
+        episodes = [(float(r), bool(v), int(s)) for r, v, s in episodes]
         n_episodes = int(ckpt["episodes"]["count"])
         done_iterations, wall_before = int(ckpt["iteration"]), float(ckpt["wall_s"])
         history = list(ckpt["history"])
@@ -336,9 +349,9 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 reward[truncated] += cfg.gamma * tail
             rew_buf[t] = torch.as_tensor(reward, dtype=torch.float32, device=device)
             term_buf[t] = torch.as_tensor(ended, dtype=torch.float32, device=device)
-            for i in np.flatnonzero(ended):
+            for i in np.flatnonzero(ended):  # successes: goals reached in the episode
                 episodes.append((float(env.episode_return[i]), bool(step.violation[i]),
-                                 bool(step.success[i])))
+                                 int(env.episode_successes[i])))
             n_episodes += int(ended.sum())
             if len(episodes) > 2 * EPISODE_WINDOW:
                 del episodes[:-EPISODE_WINDOW]
@@ -416,7 +429,10 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
                 "episodes": n_episodes,
                 "mean_return": float(np.mean([e[0] for e in recent])) if recent else None,
                 "violation_rate": float(np.mean([e[1] for e in recent])) if recent else None,
-                "success_rate": float(np.mean([e[2] for e in recent])) if recent else None,
+                "success_rate": float(np.mean([e[2] > 0 for e in recent])) if recent else None,
+                # Goals reached per episode (allegro_hand; 0 or 1 where a success ends it).
+                "successes_per_episode": (float(np.mean([e[2] for e in recent])) if recent
+                                          else None),
                 "value_loss": float(v_loss.detach()), "approx_kl": kl, "clipfrac": clipfrac,
                 "lr": optimizer.param_groups[0]["lr"],
                 "std": [round(float(s), 4) for s in agent.log_std.detach().exp()],
