@@ -429,3 +429,30 @@ def test_short_ft_fleet_job_end_to_end(tmp_path, monkeypatch):
     saved = json.loads((tmp_path / "job" / "summary.json").read_text())
     assert saved["final"] == summary["final"]
     assert saved["learner_config"]["critic_pretrain_steps"] == 5
+
+
+def test_cli_says_when_a_task_has_no_trained_expert(tmp_path, monkeypatch):
+    # `fleetpipe job` refuses before any work; a dry run notes the jobs that cannot run.
+    from typer.testing import CliRunner
+
+    import tasks.experts.policy as policy
+    from pipeline.cli import app
+
+    monkeypatch.setattr(policy, "experts_dir", lambda: tmp_path / "experts")  # none there
+
+    def cli(*args):
+        return CliRunner().invoke(app, [str(a) for a in args], env={"COLUMNS": "250"})
+
+    result = cli("job", "--task", "allegro_hand", "--network", "always", "--policy", "ft",
+                 "--out", tmp_path / "job")
+    text = " ".join(result.output.split())
+    assert result.exit_code == 2 and "Traceback" not in text, result.output
+    assert "--task: task 'allegro_hand' has no trained expert" in text
+    assert "fleetpipe expert train allegro_hand" in text and not (tmp_path / "job").exists()
+    result = cli("sweep", "paper", "--dry-run", "--out", tmp_path / "sweep")
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "note: 105 of 390 jobs cannot run here: task 'allegro_hand' has no trained" in text
+    flagged = [line for line in result.output.splitlines()
+               if line.startswith("allegro_hand") and "cannot run: no trained expert" in line]
+    assert len(flagged) == 105

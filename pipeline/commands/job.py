@@ -88,6 +88,11 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             task_class(task)
         except (TaskNotBuiltError, ValueError) as e:
             refuse(f"--task: {e}")
+        from tasks.experts.policy import expert_path
+
+        if not expert_path(task).exists():  # the humans' policy: needed from the first step
+            refuse(f"--task: task {task!r} has no trained expert at {expert_path(task)}; "
+                   f"train one with `fleetpipe expert train {task}`")
         at: dict[str, list[float]] = {}
         try:
             for part in filter(None, (p.strip() for p in signals_at.split(";"))):

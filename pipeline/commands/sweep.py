@@ -9,27 +9,34 @@ import typer
 DEFAULT_JOB_FN = "workers.fleet:run_job"
 
 
-def _cannot_run(jobs) -> dict[str, str]:
-    """Task -> why its jobs cannot run here (a task declared but not built)."""
+def _cannot_run(jobs) -> dict[str, tuple[str, str]]:
+    """Task -> (why its jobs cannot run here, in a few words) for a task declared but not
+    built, or built but without a trained expert (its jobs' supervisors)."""
     from tasks.base import TaskNotBuiltError, task_class
+    from tasks.experts.policy import expert_path
 
     reasons = {}
     for task in sorted({job.task for job in jobs}):
         try:
             task_class(task)
         except TaskNotBuiltError as e:
-            reasons[task] = str(e)
+            reasons[task] = (str(e), "task not built")
+            continue
+        path = expert_path(task)
+        if not path.exists():
+            reasons[task] = (f"task {task!r} has no trained expert at {path} (train one "
+                             f"with `fleetpipe expert train {task}`)", "no trained expert")
     return reasons
 
 
 def _dry_run_details(job, blocked: str | None) -> str:
     """What tells a job apart beyond its id: the value each ablation stage gives it, and
-    whether it cannot run."""
+    whether it cannot run (`blocked`: why, in a few words)."""
     from pipeline.config import STAGE_FIELDS
 
     parts = [f"{STAGE_FIELDS[stage]}={value}" for stage, value in sorted(job.stages.items())]
     if blocked:
-        parts.append("cannot run: task not built")
+        parts.append(f"cannot run: {blocked}")
     return ("  " + ", ".join(parts)) if parts else ""
 
 
@@ -136,8 +143,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                            + f" ({done} already done in {plan.folder.root})")
                 blocked = _cannot_run(plan.selected)
                 for job in plan.selected:
-                    typer.echo(job.job_id + _dry_run_details(job, blocked.get(job.task)))
-                for task, reason in blocked.items():
+                    short = blocked[job.task][1] if job.task in blocked else None
+                    typer.echo(job.job_id + _dry_run_details(job, short))
+                for task, (reason, _) in blocked.items():
                     n = sum(job.task == task for job in plan.selected)
                     err.print(f"[yellow]note:[/] {n} of {len(plan.selected)} jobs cannot run "
                               f"here: {reason}; they fail at once and the others go on",
