@@ -49,6 +49,7 @@ import numpy as np
 
 from tasks import allegro_hand_model as hm
 from tasks.base import Physics, ResetState, Task
+from tasks.quaternions import array_namespace as _xp
 from tasks.quaternions import cat, quat_conjugate, quat_mul, quat_rotate
 
 JOINT_VELOCITY_SCALE = 0.2
@@ -61,15 +62,6 @@ GOAL_BONUS = 250.0
 SUCCESS_TOLERANCE = 0.1  # rad
 FALL_DISTANCE = 0.24  # m from the goal position
 N_JOINTS, N_GOAL = hm.N_JOINTS, 4
-
-
-def _xp(x: Any):
-    """The array namespace of x: numpy, or torch for a backend's tensors."""
-    if isinstance(x, np.ndarray):
-        return np
-    import torch
-
-    return torch
 
 
 def yaw_quaternions(yaw: np.ndarray) -> np.ndarray:

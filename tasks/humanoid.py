@@ -40,6 +40,7 @@ import numpy as np
 
 from tasks import humanoid_model as hm
 from tasks.base import Physics, ResetState, Task
+from tasks.quaternions import array_namespace as _xp
 
 TARGET = (1000.0, 0.0)  # m, on the ground plane
 VIOLATION_HEIGHT = 0.8
@@ -53,15 +54,6 @@ ACTIONS_COST = 0.01
 ENERGY_COST = 0.05
 JOINT_LIMIT_COST, JOINT_LIMIT_MARGIN = 0.25, 0.98
 DEATH_REWARD = -1.0
-
-
-def _xp(x: Any):
-    """The array namespace of x: numpy, or torch for a backend's tensors."""
-    if isinstance(x, np.ndarray):
-        return np
-    import torch
-
-    return torch
 
 
 class Humanoid(Task):

@@ -1,4 +1,5 @@
-"""Batched unit-quaternion algebra for the task functions, numpy and torch alike.
+"""Batched unit-quaternion algebra (and array helpers) for the task functions, numpy and
+torch alike.
 
 Quaternions are MuJoCo's (w, x, y, z), arrays of shape (N, 4); vectors (N, 3). Only
 operators and methods that numpy arrays and torch tensors share are used, so a backend's
@@ -8,6 +9,17 @@ tensors pass through unchanged (tasks/base.py).
 from __future__ import annotations
 
 from typing import Any
+
+
+def array_namespace(x: Any):
+    """The array namespace of x: numpy, or torch for a backend's tensors."""
+    import numpy as np
+
+    if isinstance(x, np.ndarray):
+        return np
+    import torch
+
+    return torch
 
 
 def cat(parts: list[Any]) -> Any:
