@@ -456,3 +456,54 @@ def test_cli_says_when_a_task_has_no_trained_expert(tmp_path, monkeypatch):
     flagged = [line for line in result.output.splitlines()
                if line.startswith("allegro_hand") and "cannot run: no trained expert" in line]
     assert len(flagged) == 105
+
+
+# --- the shipped expert (once trained: artifacts/experts/allegro_hand.pt) ---------------
+def _shipped():
+    from tasks.experts import expert_path
+
+    path = expert_path("allegro_hand")
+    if not path.exists():
+        pytest.skip("no shipped allegro_hand expert yet (fleetpipe expert train allegro_hand)")
+    return path
+
+
+def test_shipped_expert_reaches_goals_and_beats_random():
+    from tasks.experts import load_expert
+    from workers.expert_eval import random_policy
+
+    path = _shipped()
+    assert path.stat().st_size < 2_000_000  # small
+    expert = load_expert("allegro_hand")
+
+    def run(policy, steps=300, n=8):
+        env = make_task("allegro_hand", n, seed=11, nthread=1)
+        obs, violated, goals = env.reset(None), np.zeros(n, bool), np.zeros(n)
+        for _ in range(steps):
+            step = env.step(policy(obs))
+            goals += step.success & ~violated
+            violated |= step.violation
+            obs = step.obs
+        return violated.mean(), goals.mean()
+
+    expert_viol, expert_goals = run(expert)
+    random_viol, random_goals = run(random_policy("allegro_hand", 0))
+    # 10 s: random actions drop the cube; the expert keeps it and turns it to goals.
+    assert random_viol >= 0.5 and expert_viol <= 0.25
+    assert expert_goals >= 1.0 and expert_goals > 5 * random_goals, (expert_goals, random_goals)
+
+
+def test_committed_report_matches_the_weights():
+    import hashlib
+    import json
+
+    path = _shipped()
+    report = json.loads(path.with_suffix(".json").read_text())
+    assert report["weights_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    rows = report["results"]
+    # The bar: several goals per episode (thousands of successes in a 10,000-step
+    # fleet run), the pretrained robot policy clearly worse, random almost none.
+    assert rows["expert"]["successes_per_episode"] >= 3.0
+    assert rows["pretrained"]["successes_per_episode"] <= 0.75 * rows["expert"][
+        "successes_per_episode"]
+    assert rows["random"]["successes_per_episode"] <= 0.5
