@@ -27,7 +27,8 @@ False, no moving average): target = low + (a + 1) / 2 * (high - low) over each j
 range, driven by position actuators (kp 3 N m/rad, damping 0.1 N m s/rad, +-0.5 N m).
 Control at 30 Hz: 4 physics substeps of 1/120 s (`default_config` says why).
 Reward per step (Isaac Gym's): -10 |cube - goal position| + 1 / (rotation distance + 0.1)
-- 2e-4 sum a^2, + 250 when the goal is reached; rotation distance = 2 asin(min(1,
+- 2e-4 sum a^2, + 250 when the goal is reached (and the cube is not dropped: no bonus for
+a cube on the floor that happens to match); rotation distance = 2 asin(min(1,
 |xyz of q_cube * conj(q_goal)|)) (rad, in [0, pi]).
 Success (per goal, not per episode): each step the rotation distance is <= 0.1 rad without
 a violation counts one success, and a new goal is drawn at once from the env's generator
