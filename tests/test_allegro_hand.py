@@ -6,6 +6,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from task_checks import assert_deterministic_per_seed, random_trajectory, rollout
 
 import tasks.allegro_hand as ah
 from tasks import allegro_hand_model as hm
@@ -288,31 +289,13 @@ def test_violation_on_a_dropped_cube(task):
     np.testing.assert_array_equal(task.violation(_physics(far, task)), [True, False])
 
 
-def _trajectory(seed: int, steps: int = 40) -> tuple[list[np.ndarray], int]:
-    """Everything the env returned over `steps` random-action steps, and the successes."""
-    env = make_task("allegro_hand", 4, seed=seed, nthread=1)
-    rng = np.random.default_rng(7)
-    out, successes = [env.reset(None)], 0
-    for _ in range(steps):
-        step = env.step(rng.uniform(-1, 1, (4, 16)))
-        out += [step.obs, step.reward, step.violation, step.success]
-        successes += int(step.success.sum())
-        ended = step.done | step.violation
-        if ended.any():
-            out.append(env.reset(ended))
-    return out, successes
-
-
 def test_determinism_per_seed(monkeypatch):
     # A wide tolerance (2.5 rad: 80% of goals) makes goals come often, so new-goal draws
     # are in the stream.
     monkeypatch.setattr(ah, "SUCCESS_TOLERANCE", 2.5)
-    (a, successes), (b, _), (c, _) = _trajectory(0), _trajectory(0), _trajectory(1)
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_array_equal(x, y)
-    assert not np.array_equal(a[0], c[0])
-    assert successes > 5  # new goals were drawn along the way
+    assert_deterministic_per_seed("allegro_hand", n=4, steps=40)
+    rewards = [x for x in random_trajectory("allegro_hand", 4, 0, 40) if x.dtype == np.float64]
+    assert sum(int((r > 200).sum()) for r in rewards) > 5  # goal bonuses: new goals drawn
 
 
 def test_packed_env_draws_each_jobs_goals_from_its_own_generator(task, monkeypatch):
@@ -476,15 +459,9 @@ def test_shipped_expert_reaches_goals_and_beats_random():
     assert path.stat().st_size < 2_000_000  # small
     expert = load_expert("allegro_hand")
 
-    def run(policy, steps=300, n=8):
-        env = make_task("allegro_hand", n, seed=11, nthread=1)
-        obs, violated, goals = env.reset(None), np.zeros(n, bool), np.zeros(n)
-        for _ in range(steps):
-            step = env.step(policy(obs))
-            goals += step.success & ~violated
-            violated |= step.violation
-            obs = step.obs
-        return violated.mean(), goals.mean()
+    def run(policy):  # 8 worlds, 10 s: share violated, goals reached per world
+        violated, _, env = rollout("allegro_hand", policy, n=8, steps=300)
+        return violated, env.episode_successes.mean()
 
     expert_viol, expert_goals = run(expert)
     random_viol, random_goals = run(random_policy("allegro_hand", 0))
