@@ -142,7 +142,7 @@ def success_rule(results: dict[str, Any]) -> str:
     if results.get("success_return") is None:
         return ("each goal reached (rotation within 0.1 rad, no violation) is a success and "
                 "draws a new goal; the episode goes on")
-    return (f"the episode ends without violation with return > "
+    return (f"episode ends without violation with return > "
             f"{results['success_return']}")
 
 
