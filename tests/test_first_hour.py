@@ -267,15 +267,22 @@ def _tasks_by_build() -> tuple[list[str], list[str]]:
     return built, [t for t in TASKS if t not in built]
 
 
-def _an_unbuilt_task() -> str:
+@pytest.fixture
+def unbuilt_task(monkeypatch) -> str:
+    """A task declared but not built: the registry's first, or (all built) one declared
+    for the test."""
+    from tasks import base
+
     unbuilt = _tasks_by_build()[1]
-    if not unbuilt:
-        pytest.skip("every declared task is built: no task to refuse as not built")
-    return unbuilt[0]
+    if unbuilt:
+        return unbuilt[0]
+    monkeypatch.setitem(base._REGISTRY, "planned_task",
+                        base.TaskInfo("planned_task", 10, 2, 100, False, None))
+    return "planned_task"
 
 
-def test_job_on_a_task_not_built_is_refused_before_any_work(tmp_path):
-    task, built = _an_unbuilt_task(), _tasks_by_build()[0]
+def test_job_on_a_task_not_built_is_refused_before_any_work(tmp_path, unbuilt_task):
+    task, built = unbuilt_task, _tasks_by_build()[0]
     result = cli("job", "--task", task, "--network", "always", "--policy", "asa",
                  "--out", tmp_path / "j")
     assert_message(result, 2, f"--task: task '{task}' is not built yet",
@@ -285,11 +292,11 @@ def test_job_on_a_task_not_built_is_refused_before_any_work(tmp_path):
                        "--out", tmp_path / "j"), 2, "unknown task 'nosuch'")
 
 
-def test_expert_commands_refuse_an_unknown_task():
+def test_expert_commands_refuse_an_unknown_task(unbuilt_task):
     for command in (["expert", "eval", "nosuchtask"], ["expert", "train", "nosuchtask"],
                     ["expert", "study", "nosuchtask"]):
         assert_message(cli(*command), 2, "unknown task 'nosuchtask'; valid tasks:")
-    task = _an_unbuilt_task()
+    task = unbuilt_task
     assert_message(cli("expert", "eval", task), 2, f"task '{task}' is not built yet")
 
 
