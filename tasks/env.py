@@ -63,31 +63,23 @@ class TaskEnv:
         """Every world's observation now, (N, D) float32."""
         return np.asarray(self.task.observation(self.backend.physics()), dtype=np.float32)
 
-    def reset_ids(self, mask: np.ndarray | None) -> np.ndarray:
-        """The world indices that reset `mask` (N,) bool selects (all when None)."""
-        if mask is None:
-            return np.arange(self.n)
-        mask = np.asarray(mask)
-        if mask.shape != (self.n,) or mask.dtype != bool:
-            raise ValueError(f"reset mask must be a ({self.n},) bool array, got "
-                             f"shape {mask.shape} dtype {mask.dtype}")
-        return np.flatnonzero(mask)
-
     def reset(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Reset the worlds where mask (N,) is True (all when None); returns obs (N, D)."""
-        ids = self.reset_ids(mask)
+        if mask is None:
+            ids = np.arange(self.n)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (self.n,) or mask.dtype != bool:
+                raise ValueError(f"reset mask must be a ({self.n},) bool array, got "
+                                 f"shape {mask.shape} dtype {mask.dtype}")
+            ids = np.flatnonzero(mask)
         if ids.size:
-            self.restart(ids, self._draw(ids, self.task.sample_reset))
+            self.backend.reset(ids, self._draw(ids, self.task.sample_reset))
+            self.elapsed[ids] = 0
+            self.episode_return[ids] = 0.0
+            self.violation[ids] = False
+            self.episode_successes[ids] = 0
         return self.observe()
-
-    def restart(self, ids: np.ndarray, state) -> None:
-        """Put worlds `ids` in reset `state` (a ResetState of len(ids) rows); clears their
-        episode counters."""
-        self.backend.reset(ids, state)
-        self.elapsed[ids] = 0
-        self.episode_return[ids] = 0.0
-        self.violation[ids] = False
-        self.episode_successes[ids] = 0
 
     def _draw(self, ids: np.ndarray, sample: Any) -> Any:
         """`sample(rng, k)` for worlds `ids` (k,), in world order (one generator here;
