@@ -65,7 +65,6 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "uncertainty=0.0003' (other configs' thresholds)."),
     ) -> None:
         """Run one (task, network, policy, seed) job and print its final metrics."""
-        from tasks.base import TaskNotBuiltError, task_class
         from workers.fleet import run_job
 
         def refuse(message: str) -> None:  # bad input: say so before any work, no traceback
@@ -84,15 +83,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 refuse(f"--overrides: unknown key {key!r}; valid keys (as in sweep files' "
                        f"defaults): {', '.join(SPEC_OVERRIDE_KEYS)}")
             extra[SPEC_OVERRIDE_KEYS[key]] = value
-        try:
-            task_class(task)
-        except (TaskNotBuiltError, ValueError) as e:
-            refuse(f"--task: {e}")
-        from tasks.experts.policy import expert_path
+        from pipeline.commands.sweep import why_task_cannot_run
 
-        if not expert_path(task).exists():  # the humans' policy: needed from the first step
-            refuse(f"--task: task {task!r} has no trained expert at {expert_path(task)}; "
-                   f"train one with `fleetpipe expert train {task}`")
+        try:  # the humans' policy (the expert) is needed from the first step
+            why = why_task_cannot_run(task)
+        except ValueError as e:
+            refuse(f"--task: {e}")
+        if why:
+            refuse(f"--task: {why[0]}")
         at: dict[str, list[float]] = {}
         try:
             for part in filter(None, (p.strip() for p in signals_at.split(";"))):

@@ -9,24 +9,28 @@ import typer
 DEFAULT_JOB_FN = "workers.fleet:run_job"
 
 
-def _cannot_run(jobs) -> dict[str, tuple[str, str]]:
-    """Task -> (why its jobs cannot run here, in a few words) for a task declared but not
-    built, or built but without a trained expert (its jobs' supervisors)."""
+def why_task_cannot_run(task: str) -> tuple[str, str] | None:
+    """(why jobs of `task` cannot run here, the same in a few words), or None when they
+    can: the task is declared but not built, or built but without a trained expert (its
+    jobs' supervisors). ValueError for a task the registry does not know."""
     from tasks.base import TaskNotBuiltError, task_class
     from tasks.experts.policy import expert_path
 
-    reasons = {}
-    for task in sorted({job.task for job in jobs}):
-        try:
-            task_class(task)
-        except TaskNotBuiltError as e:
-            reasons[task] = (str(e), "task not built")
-            continue
-        path = expert_path(task)
-        if not path.exists():
-            reasons[task] = (f"task {task!r} has no trained expert at {path} (train one "
-                             f"with `fleetpipe expert train {task}`)", "no trained expert")
-    return reasons
+    try:
+        task_class(task)
+    except TaskNotBuiltError as e:
+        return str(e), "task not built"
+    path = expert_path(task)
+    if not path.exists():
+        return (f"task {task!r} has no trained expert at {path} (train one with "
+                f"`fleetpipe expert train {task}`)", "no trained expert")
+    return None
+
+
+def _cannot_run(jobs) -> dict[str, tuple[str, str]]:
+    """Task -> `why_task_cannot_run` for the tasks of `jobs` that cannot run here."""
+    reasons = {task: why_task_cannot_run(task) for task in sorted({job.task for job in jobs})}
+    return {task: why for task, why in reasons.items() if why}
 
 
 def _dry_run_details(job, blocked: str | None) -> str:
