@@ -246,6 +246,10 @@ class AllegroHand(Task):
     def violation(self, physics: Physics) -> Any:
         return self.goal_distance(physics) >= FALL_DISTANCE
 
+    def success_rule(self) -> str:
+        return (f"each goal reached (rotation within {SUCCESS_TOLERANCE} rad, "
+                "no violation) is a success and draws a new goal; the episode goes on")
+
     def success(self, physics: Physics, episode_return: Any, timeout: Any,
                 violation: Any) -> Any:
         """Each goal reached is a success event (the env then draws a new goal); never in

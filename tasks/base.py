@@ -123,6 +123,11 @@ class Task:
         violation and its return exceeds config['success_return']."""
         return timeout & ~violation & (episode_return > self.config["success_return"])
 
+    def success_rule(self) -> str:
+        """What `success` counts, in words (expert reports)."""
+        return (f"episode ends without violation with return > "
+                f"{self.config['success_return']}")
+
 
 # --- registry ----------------------------------------------------------------------------
 # The one list of tasks: everything else (config types and checks, the worker's checks,

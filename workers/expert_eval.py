@@ -128,6 +128,7 @@ def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
     results["zero"] = run_episodes(task, lambda obs: np.zeros((obs.shape[0], expert.act_dim)),
                                    episodes, seed)
     results["success_return"] = task_class(task).default_config().get("success_return")
+    results["success_rule"] = task_class(task)().success_rule()
     return results
 
 
@@ -137,13 +138,12 @@ def _rows(results: dict[str, Any]) -> list[tuple[str, dict[str, float]]]:
                                                              if b in results))]
 
 
-def success_rule(results: dict[str, Any]) -> str:
-    """What counts as a success in `results`' task, in words."""
-    if results.get("success_return") is None:
-        return ("each goal reached (rotation within 0.1 rad, no violation) is a success and "
-                "draws a new goal; the episode goes on")
-    return (f"episode ends without violation with return > "
-            f"{results['success_return']}")
+def success_rule(task: str, results: dict[str, Any]) -> str:
+    """What counts as a success in `task`, in words (`Task.success_rule`, as `results`
+    recorded it, else from the task)."""
+    from tasks.base import task_class
+
+    return results.get("success_rule") or task_class(task)().success_rule()
 
 
 def _per_goal(results: dict[str, Any]) -> bool:
@@ -152,7 +152,7 @@ def _per_goal(results: dict[str, Any]) -> bool:
 
 def format_table(task: str, results: dict[str, Any]) -> str:
     goals = _per_goal(results)
-    lines = [f"{task}: success = {success_rule(results)}",
+    lines = [f"{task}: success = {success_rule(task, results)}",
              f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"
              + (f"{'goals/episode':>15}" if goals else "")]
     lines += [f"{name:<12}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
@@ -231,7 +231,7 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "## Evaluation",
         "",
         f"`{command}` (code {payload['code_commit']}); {episodes} episodes per policy from "
-        f"the same initial states; success = {success_rule(results)}. pretrained: `workers.learner.Learner` (SPEC section 5 "
+        f"the same initial states; success = {success_rule(task, results)}. pretrained: `workers.learner.Learner` (SPEC section 5 "
         f"defaults) after `pretrain` on the 5000 expert pairs of `tasks.demos`; zero: all "
         f"actions 0 (a reference, not one of the three required rows).",
         *([] if not results.get("expert_returns") else [
