@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from tasks.records import TaskStep
+from tasks.records import ResetState, TaskStep
 
 BACKENDS = ("cpu", "gpu")  # MuJoCo C; MuJoCo Warp (tasks/backend_gpu.py)
 
@@ -35,6 +35,7 @@ class TaskEnv:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
 
         self.task = task
+        self.backend_name = backend
         self.n = int(n)
         self.name = task.name
         self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
@@ -123,13 +124,18 @@ class TaskEnv:
     # --- checkpoints -----------------------------------------------------------------------
     def state_dict(self) -> dict:
         """The env's whole state as plain arrays and numbers (torch.save-able, loadable
-        with weights_only): physics, episode bookkeeping and the reset generator."""
+        with weights_only): physics, episode bookkeeping and the reset generator. The
+        physics is saved twice: in the backend's own form (exact) and as qpos, qvel,
+        ctrl (`portable`), from which the other backend goes on."""
         import torch
 
+        physics = self.backend.physics()
         return {
-            "n": self.n, "task": self.name,
+            "n": self.n, "task": self.name, "backend": self.backend_name,
             "physics": {k: torch.from_numpy(np.ascontiguousarray(v))
                         for k, v in self.backend.get_state().items()},
+            "portable": {k: torch.from_numpy(np.array(getattr(physics, k), dtype=np.float64))
+                         for k in ("qpos", "qvel", "ctrl")},
             "elapsed": torch.from_numpy(self.elapsed.copy()),
             "episode_return": torch.from_numpy(self.episode_return.copy()),
             "violation": torch.from_numpy(self.violation.copy()),
@@ -139,11 +145,18 @@ class TaskEnv:
 
     def load_state_dict(self, state: dict) -> None:
         """Continue from `state_dict()`'s output: on the CPU backend the next steps are bit
-        for bit those the saved env would have taken."""
+        for bit those the saved env would have taken. A state saved on the other backend
+        loads as every world reset into its qpos, qvel and ctrl (solver warmstart lost)."""
         if state["task"] != self.name or int(state["n"]) != self.n:
             raise ValueError(f"env state of {state['task']!r} x {state['n']} worlds cannot "
                              f"load into {self.name!r} x {self.n}")
-        self.backend.set_state({k: v.numpy() for k, v in state["physics"].items()})
+        saved_on = state.get("backend", "cpu")  # checkpoints older than the key: MuJoCo C
+        if saved_on == self.backend_name:
+            self.backend.set_state({k: v.numpy() for k, v in state["physics"].items()})
+        else:
+            p = state["portable"]
+            self.backend.reset(np.arange(self.n), ResetState(
+                p["qpos"].numpy(), p["qvel"].numpy(), p["ctrl"].numpy()))
         self.elapsed[:] = state["elapsed"].numpy()
         self.episode_return[:] = state["episode_return"].numpy()
         self.violation[:] = state["violation"].numpy()

@@ -287,6 +287,31 @@ def test_cli_train_resumes_from_the_checkpoint(tmp_path):
     assert [json.loads(x)["iteration"] for x in log] == [2, 4]
 
 
+def test_ppo_resume_may_switch_the_physics_backend(tmp_path):
+    """A run started on MuJoCo C goes on on MuJoCo Warp (here Warp's CPU device): the
+    checkpoint holds the worlds' state, not a backend's; the learning fields are kept."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    first = train_ppo("ball_balance", _tiny_ppo(stop_after=2), tmp_path / "b.pt",
+                      tmp_path / "b.jsonl")
+    assert not first["finished"]
+    second = train_ppo("ball_balance", _tiny_ppo(physics="gpu"), tmp_path / "b.pt",
+                       tmp_path / "b.jsonl", resume=True)
+    assert second["finished"] and second["iterations"] == 4
+    log = [json.loads(x) for x in (tmp_path / "b.jsonl").read_text().splitlines()]
+    assert [x["iteration"] for x in log] == [1, 2, 3, 4]
+    assert all(np.isfinite(x["mean_return"]) for x in log if x["episodes"])
+    with pytest.raises(ValueError, match="physics must be 'cpu' or 'gpu'"):
+        train_ppo("ball_balance", _tiny_ppo(physics="tpu"), tmp_path / "c.pt")
+    bad = CliRunner().invoke(app, ["expert", "train", "ball_balance", "--physics", "tpu",
+                                   "--out", str(tmp_path / "d.pt")])
+    assert bad.exit_code == 2 and "--physics must be cpu or gpu, got 'tpu'" in bad.output
+
+
 def test_pretraining_pairs_keep_50_steps_per_world(tiny_expert_file, tmp_path, monkeypatch):
     """Fewer pretraining pairs mean fewer worlds of the same 50-step episodes (500 pairs:
     10 worlds, the BC study's design); 5000 pairs are SPEC's 100 worlds."""

@@ -26,6 +26,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                  "task's)."),
         device: str = typer.Option("auto", "--device", help="Device of the nets: cpu, "
                                    "cuda or auto."),
+        physics: str = typer.Option(None, "--physics", help="Physics of the training "
+                                    "worlds: cpu (MuJoCo C, the default) or gpu (MuJoCo "
+                                    "Warp); a resumed run may switch."),
         seed: int = typer.Option(None, "--seed", help="Seed (default 0)."),
         threads: int = typer.Option(None, "--threads", help="MuJoCo threads (default: all "
                                     "cores)."),
@@ -41,7 +44,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         log: str = typer.Option(None, "--log", help="JSON-lines training log (default "
                                 "beside the weights, TASK.train.jsonl)."),
     ) -> None:
-        """Train the expert supervisor of TASK with PPO on the batched CPU physics."""
+        """Train the expert supervisor of TASK with PPO on batched physics (MuJoCo C
+        over the cores, or MuJoCo Warp with --physics gpu)."""
         import json
         from dataclasses import asdict
         from pathlib import Path
@@ -62,6 +66,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                             ("--torch-threads", torch_threads)):
             if value is not None and value < 1:
                 raise typer.BadParameter(f"{name} must be >= 1, got {value}")
+        if physics is not None and physics not in ("cpu", "gpu"):
+            raise typer.BadParameter(f"--physics must be cpu or gpu, got {physics!r}")
+        if physics == "gpu":
+            from tasks.backend_gpu import warp_available
+
+            if not warp_available():
+                raise typer.BadParameter("--physics gpu needs MuJoCo Warp: pip install "
+                                         "-e '.[gpu]'")
         if time_limit is not None and time_limit <= 0:
             raise typer.BadParameter(f"--time-limit must be > 0 s, got {time_limit}")
         if device == "auto":
@@ -69,8 +81,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         out_path = Path(out) if out else expert_path(task)
         log_path = Path(log) if log else out_path.with_suffix(".train.jsonl")
         given = {"total_steps": steps, "n_envs": envs, "seed": seed, "device": device,
-                 "physics_threads": threads, "torch_threads": torch_threads,
-                 "time_limit_s": time_limit}
+                 "physics": physics, "physics_threads": threads,
+                 "torch_threads": torch_threads, "time_limit_s": time_limit}
         if resume:  # the checkpoint's settings, then what was given on this command line
             ckpt = checkpoint_path(out_path)
             try:
@@ -89,7 +101,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         typer.echo(json.dumps({"weights": str(out_path), "finished": summary["finished"],
                                "checkpoint": str(checkpoint_path(out_path)),
                                "config": {k: v for k, v in asdict(cfg).items()
-                                          if k in ("total_steps", "n_envs", "device")},
+                                          if k in ("total_steps", "n_envs", "device",
+                                                   "physics")},
                                **last}))
 
     @expert_app.command("eval")

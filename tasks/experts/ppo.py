@@ -62,6 +62,10 @@ class PPOConfig:
     seed: int = 0
     # --- how the run executes, not what it learns (free to change on --resume) ---
     device: str = "cpu"  # torch device of the nets
+    # Physics backend of the training worlds: "cpu" (MuJoCo C over physics_threads) or
+    # "gpu" (MuJoCo Warp on CUDA, Warp's CPU device without one). A run may switch on
+    # --resume: the checkpoint holds the state of the worlds, not of a backend.
+    physics: str = "cpu"
     torch_threads: int = 1  # CPU threads of the nets; physics takes the cores
     physics_threads: int | None = None  # MuJoCo threads; None: all cores
     log_every: int = 10  # iterations
@@ -71,7 +75,8 @@ class PPOConfig:
 
 
 # Fields a resumed run may change: where and how it runs, how long, how often it reports.
-RUN_FIELDS = frozenset({"total_steps", "device", "torch_threads", "physics_threads",
+RUN_FIELDS = frozenset({"total_steps", "device", "physics", "torch_threads",
+                        "physics_threads",
                         "log_every", "checkpoint_every", "time_limit_s",
                         "stop_after"})
 
@@ -227,7 +232,10 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     torch.set_num_threads(cfg.torch_threads)
     device = torch.device(cfg.device)
     task = task_class(task_name)(task_config)
-    env = TaskEnv(task, n=cfg.n_envs, seed=cfg.seed, nthread=cfg.physics_threads)
+    if cfg.physics not in ("cpu", "gpu"):
+        raise ValueError(f"physics must be 'cpu' or 'gpu', got {cfg.physics!r}")
+    env = TaskEnv(task, n=cfg.n_envs, seed=cfg.seed, backend=cfg.physics,
+                  nthread=cfg.physics_threads)
     n, d, a, horizon = cfg.n_envs, env.obs_dim, env.act_dim, cfg.horizon
     agent = ActorCritic(d, a, cfg).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.lr, eps=1e-5)
@@ -311,7 +319,8 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
         write_atomic(ckpt_path, lambda f: torch.save(blob, f))
 
     hardware = {  # of this call (a resumed run records its last call's)
-        "cpus": os.cpu_count(), "physics_threads": env.backend.nthread,
+        "cpus": os.cpu_count(), "physics": cfg.physics,
+        "physics_threads": getattr(env.backend, "nthread", None),
         "nets": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "platform": platform.platform(terse=True),
     }
