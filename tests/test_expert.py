@@ -312,6 +312,34 @@ def test_ppo_resume_may_switch_the_physics_backend(tmp_path):
     assert bad.exit_code == 2 and "--physics must be cpu or gpu, got 'tpu'" in bad.output
 
 
+def test_cli_train_takes_ppo_fields_with_set(tmp_path):
+    """--set KEY=VALUE reaches PPOConfig (here horizon 8: 16 x 8 steps an iteration);
+    unknown fields, wrong types and malformed items exit 2 with the field named."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+    from tasks.experts.ppo import read_checkpoint
+
+    out = tmp_path / "bb.pt"
+    base = ["expert", "train", "ball_balance", "--envs", "16", "--threads", "1",
+            "--device", "cpu", "--steps", "256", "--out", str(out)]
+    ok = CliRunner().invoke(app, [*base, "--set", "horizon=8", "--set", "lr=1e-3",
+                                  "--set", "hidden=[16, 16]"])
+    assert ok.exit_code == 0, ok.output
+    assert json.loads(ok.output.splitlines()[-1])["iteration"] == 2  # 256 / (16 x 8)
+    saved = read_checkpoint(out.with_name("bb.ckpt.pt"))["config"]
+    assert (saved["horizon"], saved["lr"], saved["hidden"]) == (8, 1e-3, [16, 16])
+    for item, message in (("horizonx=8", "'horizonx' is not a PPO field"),
+                          ("horizon=abc", "horizon='abc': expected an integer"),
+                          ("lr=fast", "lr='fast': expected a number"),
+                          ("hidden=[0]", "expected a list of positive integers"),
+                          ("horizon", "expected KEY=VALUE, got 'horizon'")):
+        bad = CliRunner().invoke(app, [*base, "--set", item])
+        assert bad.exit_code == 2 and message in bad.output, (item, bad.output)
+
+
 def test_pretraining_pairs_keep_50_steps_per_world(tiny_expert_file, tmp_path, monkeypatch):
     """Fewer pretraining pairs mean fewer worlds of the same 50-step episodes (500 pairs:
     10 worlds, the BC study's design); 5000 pairs are SPEC's 100 worlds."""

@@ -48,13 +48,9 @@ def run(task: str, robots: int, steps: int, engine: str, threads: int | None,
     prints one line (or one JSON object) and returns the measurements."""
     import json
 
-    config: dict = {}
-    for item in settings:
-        key, _, value = item.partition("=")
-        try:
-            config[key] = int(value) if value.isdigit() else float(value)
-        except ValueError:
-            config[key] = value
+    from pipeline.commands.key_values import parse_key_values
+
+    config = parse_key_values(settings)
     result = bench(task, robots, steps, engine, threads, config)
     if json_out:
         print(json.dumps(result))

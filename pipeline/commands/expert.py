@@ -39,6 +39,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                          "checkpoint written (continue with --resume)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in the "
                                     "checkpoint beside the weights (TASK.ckpt.pt)."),
+        settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE", help="A "
+                                           "PPO hyperparameter (a PPOConfig field, "
+                                           "repeatable), e.g. --set horizon=8."),
         out: str = typer.Option(None, "--out", help="Weights file (default "
                                 "artifacts/experts/TASK.pt)."),
         log: str = typer.Option(None, "--log", help="JSON-lines training log (default "
@@ -52,11 +55,13 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         import torch
 
+        from pipeline.commands.key_values import parse_key_values
         from tasks.experts.policy import expert_path
         from tasks.experts.ppo import (
             PPOConfig,
             checkpoint_path,
             ppo_config,
+            ppo_fields,
             read_checkpoint,
             train_ppo,
         )
@@ -78,11 +83,15 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             raise typer.BadParameter(f"--time-limit must be > 0 s, got {time_limit}")
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
+        try:
+            hyper = ppo_fields(parse_key_values(settings))
+        except ValueError as err:
+            raise typer.BadParameter(str(err), param_hint="--set") from None
         out_path = Path(out) if out else expert_path(task)
         log_path = Path(log) if log else out_path.with_suffix(".train.jsonl")
         given = {"total_steps": steps, "n_envs": envs, "seed": seed, "device": device,
                  "physics": physics, "physics_threads": threads,
-                 "torch_threads": torch_threads, "time_limit_s": time_limit}
+                 "torch_threads": torch_threads, "time_limit_s": time_limit, **hyper}
         if resume:  # the checkpoint's settings, then what was given on this command line
             ckpt = checkpoint_path(out_path)
             try:

@@ -136,6 +136,34 @@ def ppo_config(task: str, **overrides: Any) -> PPOConfig:
     return PPOConfig(**values)
 
 
+def ppo_fields(values: dict[str, Any]) -> dict[str, Any]:
+    """`values` checked against PPOConfig's fields and their defaults' types (an int field
+    takes an int, a float field a number, a list field a list); ValueError names the field,
+    what was wrong and the valid fields."""
+    fields = PPOConfig.__dataclass_fields__
+    defaults = PPOConfig()
+    for key, value in values.items():
+        if key not in fields:
+            raise ValueError(f"{key!r} is not a PPO field (valid: {', '.join(fields)})")
+        default = getattr(defaults, key)
+        if default is None or isinstance(default, float):
+            ok = value is None or (isinstance(value, (int, float))
+                                   and not isinstance(value, bool))
+            want = "a number"
+        elif isinstance(default, bool):
+            ok, want = isinstance(value, bool), "true or false"
+        elif isinstance(default, int):
+            ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+        elif isinstance(default, list):
+            ok = isinstance(value, list) and all(isinstance(v, int) and v > 0 for v in value)
+            want = "a list of positive integers"
+        else:
+            ok, want = isinstance(value, str), "a word"
+        if not ok:
+            raise ValueError(f"{key}={value!r}: expected {want}")
+    return dict(values)
+
+
 def checkpoint_path(weights: Path) -> Path:
     """The training checkpoint beside a weights file: TASK.pt -> TASK.ckpt.pt."""
     weights = Path(weights)
