@@ -352,3 +352,30 @@ def test_per_policy_hyperparameter_overrides_stay_in_one_table(tmp_path):
     aggregate_sweep(sweep, figures=False)
     table = pd.read_csv(sweep / "tables" / "table3.csv")
     assert sorted(table["policy"].unique()) == ["asa", "fd", "random"]
+
+
+def test_quick_claim_configs_expand_as_their_headers_say():
+    """configs/quick_ablations.yaml: ASA on always, 3 seeds x (4 + 3 + 3) values = 30 jobs,
+    the stage default (2 humans, t_T = t_R = 5) once; configs/quick_changing.yaml: ASA and
+    n-ASA on changing_scarce, 3 seeds. Both keep quick_effort's calibrated thresholds."""
+    from pipeline.config import expand, load_config
+    from tasks.paths import CONFIGS
+
+    effort = {j.policy: j.settings["policy_params"]
+              for j in expand(load_config(CONFIGS / "quick_effort.yaml"))}
+    ablations = expand(load_config(CONFIGS / "quick_ablations.yaml"))
+    assert len(ablations) == 30 and {(j.policy, j.network) for j in ablations} == {
+        ("asa", "always")}
+    values = {s: sorted({j.stages[s] for j in ablations if s in j.stages})
+              for s in ("n_human", "t_T", "t_R")}
+    assert values == {"n_human": [1, 2, 4, 8], "t_T": [1, 5, 25, 100], "t_R": [1, 5, 10, 25]}
+    shared = [j for j in ablations if len(j.stages) == 3]
+    assert len(shared) == 3 and all(
+        (j.settings["n_humans"], j.settings["t_T"], j.settings["t_R"]) == (2, 5, 5)
+        for j in shared)
+    assert all(j.settings["policy_params"] == effort["asa"] for j in ablations)
+    changing = expand(load_config(CONFIGS / "quick_changing.yaml"))
+    assert sorted((j.policy, j.seed) for j in changing) == [
+        (p, s) for p in ("asa", "n_asa") for s in (0, 1, 2)]
+    assert {j.network for j in changing} == {"changing_scarce"}
+    assert all(j.settings["policy_params"] == effort[j.policy] for j in changing)

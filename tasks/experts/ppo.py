@@ -110,13 +110,12 @@ TASK_PPO: dict[str, dict[str, Any]] = {
     },
     # Isaac Gym's AllegroHandPPO (rl_games): gamma 0.99, GAE 0.95, 5 epochs, clip 0.2,
     # grad norm 1, no entropy, rewards x 0.01, initial sigma 1, KL-adaptive lr from 5e-4
-    # (target 0.016), no action-rate term. Ours: 4096 worlds x 16 steps in 4 minibatches
-    # (its 16384 x 8 in minibatches of 32768), nets 512-256-128 as its but tanh instead of
-    # ELU (the expert file's MLP). total_steps: our estimate for the RotateZ goals (Isaac
+    # (target 0.016), no action-rate term, 16384 worlds x 8 steps in minibatches of 32768;
+    # nets 512-256-128 as its but tanh instead of ELU (the expert file's MLP). total_steps: our estimate for the RotateZ goals (Isaac
     # Gym's 655M are for full random orientations); a run stops and goes on with
     # --time-limit / --resume, and --steps on a resume raises it.
     "allegro_hand": {
-        "total_steps": 100_000_000, "n_envs": 4096, "horizon": 16, "epochs": 5,
+        "total_steps": 100_000_000, "n_envs": 16384, "horizon": 8, "epochs": 5,
         "minibatches": 4, "lr": 5e-4, "lr_schedule": "adaptive", "kl_target": 0.016,
         "gamma": 0.99, "gae_lambda": 0.95, "clip": 0.2, "vf_coef": 0.5, "ent_coef": 0.0,
         "max_grad_norm": 1.0, "reward_scale": 0.01, "action_rate_penalty": 0.0,

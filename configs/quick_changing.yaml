@@ -1,0 +1,12 @@
+# Claim (b), ASA beats n-ASA under time-varying links (paper section 5), at the quick
+# sweep's scale: ball_balance on changing_scarce, 20 robots, 1,000 steps, 3 seeds, the
+# learner and calibrated thresholds of configs/quick_effort.yaml: 6 jobs, a few minutes on
+# a 2-core laptop. The paper-scale test is the changing_scarce cells of configs/paper.yaml.
+extends: quick_effort
+name: quick_changing
+description: "ASA vs n-ASA on changing_scarce at quick scale"
+grid:
+  tasks: [ball_balance]
+  networks: [changing_scarce]
+  policies: [n_asa, asa]
+  seeds: [0, 1, 2]
