@@ -183,18 +183,29 @@ def results_frame(sweep: Sweep) -> pd.DataFrame:
 
 
 def main_variant(variants: list[str]) -> str | None:
-    """The variant with the most jobs; ties go to the one matching SPEC's defaults in most
-    fields, then to the smallest canonical string."""
+    """The variant with the most jobs; ties go to the centre of the ablations (the variant
+    with the most jobs that differ from it in at most one ablation field: an ablation
+    sweep's shared default cell, whatever its values), then to the one matching SPEC's
+    defaults in most fields, then to the smallest canonical string."""
     if not variants:
         return None
     counts = Counter(variants)
+    parsed = {v: json.loads(v) for v in counts}
 
     def closeness(v: str) -> int:
-        fields = json.loads(v)
+        fields = parsed[v]
         return sum(json.dumps(fields[k], sort_keys=True) == json.dumps(SPEC_DEFAULTS[k])
                    for k in VARIANT_FIELDS)
 
-    return min(counts, key=lambda v: (-counts[v], -closeness(v), v))
+    def one_axis_apart(a: dict[str, Any], b: dict[str, Any]) -> bool:
+        if any(a[k] != b[k] for k in VARIANT_FIELDS if k not in ABLATION_FIELDS):
+            return False
+        return sum(a[k] != b[k] for k in ABLATION_FIELDS) <= 1
+
+    def centrality(v: str) -> int:
+        return sum(n for w, n in counts.items() if one_axis_apart(parsed[v], parsed[w]))
+
+    return min(counts, key=lambda v: (-counts[v], -centrality(v), -closeness(v), v))
 
 
 def _order(values, preferred: tuple[str, ...]) -> list[str]:

@@ -224,6 +224,25 @@ def test_without_manifest_missing_seeds_are_inferred(tmp_path):
     assert "inferred" in result["missing"]["expected_from"]
 
 
+def test_ablation_stages_off_spec_defaults_centre_on_their_shared_cell(tmp_path):
+    """Stages whose shared default is not SPEC's (2 humans, like configs/quick_ablations.yaml):
+    every variant has as many jobs, and the main variant is the cell the others differ from
+    in one field, so all three ablation groups are found (n_humans = 1 comes first in
+    canonical order and would leave t_T and t_R without a group)."""
+    sweep = tmp_path / "stages"
+    cells = [{"n_humans": h} for h in (1, 2, 4)] + [{"t_T": t} for t in (1, 25)] + [
+        {"t_R": r} for r in (1, 10)]
+    for cell in cells:
+        for seed in (0, 1):
+            write_job(sweep, make_spec("ball_balance", "always", "asa", seed, **cell))
+    result = aggregate_sweep(sweep, figures=False)
+    main = json.loads(result["variant"])
+    assert (main["n_humans"], main["t_T"], main["t_R"]) == (2, 5, 5)
+    table = pd.read_csv(sweep / "tables" / "ablations.csv")
+    values = {f: table[table.field == f].value.tolist() for f in ("n_humans", "t_T", "t_R")}
+    assert values == {"n_humans": [1, 2, 4], "t_T": [1, 5, 25], "t_R": [1, 5, 10]}
+
+
 def test_ablation_sweep_draws_figures_11_and_keeps_tables_on_the_main_variant(tmp_path):
     sweep = tmp_path / "ablation"
     for n_humans in (1, 2, 5):
