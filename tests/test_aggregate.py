@@ -376,7 +376,7 @@ def test_per_policy_hyperparameter_overrides_stay_in_one_table(tmp_path):
 def test_quick_claim_configs_expand_as_their_headers_say():
     """configs/quick_ablations.yaml: ASA on always, 3 seeds x (4 + 3 + 3) values = 30 jobs,
     the stage default (2 humans, t_T = t_R = 5) once; configs/quick_changing.yaml: ASA and
-    n-ASA on changing_scarce, 3 seeds. Both keep quick_effort's calibrated thresholds."""
+    n-ASA on changing_scarce, 10 seeds. Both keep quick_effort's calibrated thresholds."""
     from pipeline.config import expand, load_config
     from tasks.paths import CONFIGS
 
@@ -395,6 +395,6 @@ def test_quick_claim_configs_expand_as_their_headers_say():
     assert all(j.settings["policy_params"] == effort["asa"] for j in ablations)
     changing = expand(load_config(CONFIGS / "quick_changing.yaml"))
     assert sorted((j.policy, j.seed) for j in changing) == [
-        (p, s) for p in ("asa", "n_asa") for s in (0, 1, 2)]
+        (p, s) for p in ("asa", "n_asa") for s in range(10)]
     assert {j.network for j in changing} == {"changing_scarce"}
     assert all(j.settings["policy_params"] == effort[j.policy] for j in changing)
