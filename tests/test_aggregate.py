@@ -398,3 +398,17 @@ def test_quick_claim_configs_expand_as_their_headers_say():
         (p, s) for p in ("asa", "n_asa") for s in range(10)]
     assert {j.network for j in changing} == {"changing_scarce"}
     assert all(j.settings["policy_params"] == effort[j.policy] for j in changing)
+
+
+def test_every_shipped_sweep_file_loads_and_expands():
+    """Each configs/*.yaml (generated ones too) passes validation and yields jobs with
+    distinct ids."""
+    from pipeline.config import expand, load_config
+    from tasks.paths import CONFIGS
+
+    files = sorted(CONFIGS.glob("*.yaml"))
+    assert {"quick.yaml", "paper.yaml", "ablations.yaml"} <= {f.name for f in files}
+    for path in files:
+        jobs = expand(load_config(path))
+        ids = [j.job_id for j in jobs]
+        assert ids and len(set(ids)) == len(ids), path.name
