@@ -19,6 +19,7 @@ import numpy as np
 from tasks.records import ResetState, TaskStep
 
 BACKENDS = ("cpu", "gpu")  # MuJoCo C; MuJoCo Warp (tasks/backend_gpu.py)
+PORTABLE = ("qpos", "qvel", "ctrl")  # the physics state either backend can start from
 
 
 class TaskEnv:
@@ -125,17 +126,23 @@ class TaskEnv:
     def state_dict(self) -> dict:
         """The env's whole state as plain arrays and numbers (torch.save-able, loadable
         with weights_only): physics, episode bookkeeping and the reset generator. The
-        physics is saved twice: in the backend's own form (exact) and as qpos, qvel,
-        ctrl (`portable`), from which the other backend goes on."""
+        physics is the backend's own form (exact); where that form is not qpos, qvel and
+        ctrl (MuJoCo C's state rows), those are saved beside it (`portable`), so the
+        other backend can go on from either."""
         import torch
 
-        physics = self.backend.physics()
+        native = self.backend.get_state()
+        extra = {}
+        if not set(PORTABLE) <= set(native):
+            physics = self.backend.physics()
+            extra["portable"] = {k: torch.from_numpy(np.array(getattr(physics, k),
+                                                              dtype=np.float64))
+                                 for k in PORTABLE}
         return {
             "n": self.n, "task": self.name, "backend": self.backend_name,
             "physics": {k: torch.from_numpy(np.ascontiguousarray(v))
-                        for k, v in self.backend.get_state().items()},
-            "portable": {k: torch.from_numpy(np.array(getattr(physics, k), dtype=np.float64))
-                         for k in ("qpos", "qvel", "ctrl")},
+                        for k, v in native.items()},
+            **extra,
             "elapsed": torch.from_numpy(self.elapsed.copy()),
             "episode_return": torch.from_numpy(self.episode_return.copy()),
             "violation": torch.from_numpy(self.violation.copy()),
@@ -154,7 +161,7 @@ class TaskEnv:
         if saved_on == self.backend_name:
             self.backend.set_state({k: v.numpy() for k, v in state["physics"].items()})
         else:
-            p = state["portable"]
+            p = state.get("portable", state["physics"])
             self.backend.reset(np.arange(self.n), ResetState(
                 p["qpos"].numpy(), p["qvel"].numpy(), p["ctrl"].numpy()))
         self.elapsed[:] = state["elapsed"].numpy()

@@ -56,6 +56,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         import torch
 
         from pipeline.commands.key_values import parse_key_values
+        from tasks.env import BACKENDS
         from tasks.experts.policy import expert_path
         from tasks.experts.ppo import (
             PPOConfig,
@@ -71,8 +72,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                             ("--torch-threads", torch_threads)):
             if value is not None and value < 1:
                 raise typer.BadParameter(f"{name} must be >= 1, got {value}")
-        if physics is not None and physics not in ("cpu", "gpu"):
-            raise typer.BadParameter(f"--physics must be cpu or gpu, got {physics!r}")
+        if physics is not None and physics not in BACKENDS:
+            raise typer.BadParameter(f"--physics must be {' or '.join(BACKENDS)}, got "
+                                     f"{physics!r}")
         if physics == "gpu":
             from tasks.backend_gpu import warp_available
 

@@ -16,6 +16,8 @@ import json
 import os
 import platform
 import time
+import types
+import typing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -111,9 +113,10 @@ TASK_PPO: dict[str, dict[str, Any]] = {
     # Isaac Gym's AllegroHandPPO (rl_games): gamma 0.99, GAE 0.95, 5 epochs, clip 0.2,
     # grad norm 1, no entropy, rewards x 0.01, initial sigma 1, KL-adaptive lr from 5e-4
     # (target 0.016), no action-rate term, 16384 worlds x 8 steps in minibatches of 32768;
-    # nets 512-256-128 as its but tanh instead of ELU (the expert file's MLP). total_steps: our estimate for the RotateZ goals (Isaac
-    # Gym's 655M are for full random orientations); a run stops and goes on with
-    # --time-limit / --resume, and --steps on a resume raises it.
+    # nets 512-256-128 as its but tanh instead of ELU (the expert file's MLP).
+    # total_steps: our estimate for the RotateZ goals (Isaac Gym's 655M are for full random
+    # orientations); a run stops and goes on with --time-limit / --resume, and --steps on
+    # a resume raises it.
     "allegro_hand": {
         "total_steps": 100_000_000, "n_envs": 16384, "horizon": 8, "epochs": 5,
         "minibatches": 4, "lr": 5e-4, "lr_schedule": "adaptive", "kl_target": 0.016,
@@ -136,31 +139,42 @@ def ppo_config(task: str, **overrides: Any) -> PPOConfig:
 
 
 def ppo_fields(values: dict[str, Any]) -> dict[str, Any]:
-    """`values` checked against PPOConfig's fields and their defaults' types (an int field
-    takes an int, a float field a number, a list field a list); ValueError names the field,
-    what was wrong and the valid fields."""
-    fields = PPOConfig.__dataclass_fields__
-    defaults = PPOConfig()
+    """`values` checked against PPOConfig's fields and their annotated types (an int field
+    takes an int, a float field a number, `list[int]` positive integers, `X | None` also
+    null); ValueError names the field, what was wrong and the valid fields."""
+    hints = typing.get_type_hints(PPOConfig)
     for key, value in values.items():
-        if key not in fields:
-            raise ValueError(f"{key!r} is not a PPO field (valid: {', '.join(fields)})")
-        default = getattr(defaults, key)
-        if default is None or isinstance(default, float):
-            ok = value is None or (isinstance(value, (int, float))
-                                   and not isinstance(value, bool))
-            want = "a number"
-        elif isinstance(default, bool):
-            ok, want = isinstance(value, bool), "true or false"
-        elif isinstance(default, int):
-            ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
-        elif isinstance(default, list):
-            ok = isinstance(value, list) and all(isinstance(v, int) and v > 0 for v in value)
-            want = "a list of positive integers"
-        else:
-            ok, want = isinstance(value, str), "a word"
-        if not ok:
-            raise ValueError(f"{key}={value!r}: expected {want}")
+        if key not in hints:
+            raise ValueError(f"{key!r} is not a PPO field (valid: {', '.join(hints)})")
+        if not _accepts(hints[key], value):
+            raise ValueError(f"{key}={value!r}: expected {_describe(hints[key])}")
     return dict(values)
+
+
+def _accepts(hint: Any, value: Any) -> bool:
+    """Whether `value` (parsed from the command line) fits the annotation `hint`."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return any(_accepts(h, value) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if isinstance(value, bool) or hint is bool:
+        return hint is bool and isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float))
+    if typing.get_origin(hint) is list:
+        return isinstance(value, list) and all(
+            isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+    return isinstance(value, hint)
+
+
+def _describe(hint: Any) -> str:
+    words = {int: "an integer", float: "a number", bool: "true or false", str: "a word",
+             type(None): "null"}
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_describe(h) for h in typing.get_args(hint))
+    if typing.get_origin(hint) is list:
+        return "a list of positive integers"
+    return words[hint]
 
 
 def checkpoint_path(weights: Path) -> Path:
@@ -240,7 +254,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     are bit for bit those of an uninterrupted one.
     """
     from tasks.base import task_class
-    from tasks.env import TaskEnv
+    from tasks.env import BACKENDS, TaskEnv
 
     ckpt_path = checkpoint_path(out_path)
     ckpt = read_checkpoint(ckpt_path) if resume else None
@@ -259,7 +273,7 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     torch.set_num_threads(cfg.torch_threads)
     device = torch.device(cfg.device)
     task = task_class(task_name)(task_config)
-    if cfg.physics not in ("cpu", "gpu"):
+    if cfg.physics not in BACKENDS:
         raise ValueError(f"physics must be 'cpu' or 'gpu', got {cfg.physics!r}")
     env = TaskEnv(task, n=cfg.n_envs, seed=cfg.seed, backend=cfg.physics,
                   nthread=cfg.physics_threads)
