@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -306,8 +307,9 @@ def test_ppo_resume_may_switch_the_physics_backend(tmp_path):
     assert [x["iteration"] for x in log] == [1, 2, 3, 4]
     assert all(np.isfinite(x["mean_return"]) for x in log if x["episodes"])
     # And back: Warp's checkpoint holds qpos, qvel, ctrl as its own state.
-    third = train_ppo("ball_balance", _tiny_ppo(total_steps=5 * 16 * 8), tmp_path / "b.pt",
-                      tmp_path / "b.jsonl", resume=True)
+    longer = dataclasses.replace(_tiny_ppo(), total_steps=5 * 16 * 8)
+    third = train_ppo("ball_balance", longer, tmp_path / "b.pt", tmp_path / "b.jsonl",
+                      resume=True)
     assert third["finished"] and third["iterations"] == 5
     with pytest.raises(ValueError, match="physics must be 'cpu' or 'gpu'"):
         train_ppo("ball_balance", _tiny_ppo(physics="tpu"), tmp_path / "c.pt")
