@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.processes import pid_exists
 from tasks.atomic import write_json_atomic
 
 MANIFEST_FORMAT = 1
@@ -237,13 +238,7 @@ def driver_alive(driver: dict[str, Any]) -> bool:
     """Whether the driver recorded in a manifest still runs (same host only)."""
     if not driver or driver.get("finished_at") or driver.get("host") != socket.gethostname():
         return False
-    try:
-        os.kill(int(driver["pid"]), 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    return pid_exists(int(driver["pid"]))
 
 
 # Manifest words for a job whose last attempt failed (older manifests used the others).

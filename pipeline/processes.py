@@ -1,6 +1,7 @@
-"""Process helpers from /proc (no psutil in the environment), for the fault-trial harness
-and the Ray tests: the descendants or session of a process we started, their command
-lines and listening addresses, ending them by pid (never by name)."""
+"""Process helpers (no psutil in the environment): whether a pid exists (the manifest's
+driver check, the tracking store's creation); and, from /proc, for the fault-trial harness
+and the Ray tests, the descendants or session of a process we started, their command lines
+and listening addresses, ending them by pid (never by name)."""
 
 from __future__ import annotations
 
@@ -41,6 +42,17 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return state[state.rindex(")") + 2] != "Z"  # a zombie has exited
+
+
+def pid_exists(pid: int) -> bool:
+    """Whether a process `pid` exists on this host (any POSIX system; a zombie counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's process
+    return True
 
 
 def end(pids: list[int], sig: int = signal.SIGKILL, wait_s: float = 5.0) -> None:

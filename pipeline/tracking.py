@@ -131,8 +131,39 @@ def _client(uri: str) -> Any:
 
         for name in ("mlflow", "alembic"):
             logging.getLogger(name).setLevel(logging.WARNING)
+        if db is not None and not db.exists():
+            create_sqlite_store(db)
         _clients[uri] = MlflowClient(tracking_uri=uri)
     return _clients[uri]
+
+
+def create_sqlite_store(db: Path) -> None:
+    """Create a new MLflow sqlite store at `db` whole or not at all.
+
+    MLflow builds a new store by running its schema migrations one by one (about 5 s on
+    the 2-core machine). A process killed part way, such as a sweep driver under SIGKILL,
+    would leave a half-migrated file that every later open fails on ("table ... already
+    exists", "duplicate column name"); so the migrations run on a temp file beside `db`,
+    which is then hard-linked into place. Where another process got there first, its store
+    is kept. Temp files of creators that died are removed."""
+    from mlflow.tracking import MlflowClient
+
+    from pipeline.processes import pid_exists
+
+    for stale in db.parent.glob(f".{db.name}.*.tmp"):
+        pid = stale.name[len(db.name) + 2:-len(".tmp")]
+        if pid.isdigit() and not pid_exists(int(pid)):
+            stale.unlink(missing_ok=True)
+    tmp = db.parent / f".{db.name}.{os.getpid()}.tmp"
+    tmp.unlink(missing_ok=True)
+    try:
+        MlflowClient(tracking_uri=f"sqlite:///{tmp}").search_experiments(max_results=1)
+        try:
+            os.link(tmp, db)
+        except FileExistsError:
+            pass
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _experiment_id(client: Any, uri: str) -> str:

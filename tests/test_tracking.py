@@ -324,3 +324,37 @@ def test_real_sweep_logs_to_mlflow_and_survives_a_broken_store(tmp_path):
     report = tracking.sync_sweep(tmp_path / "down", good)
     assert sorted(report["logged"]) == sorted(down.done)
     assert len(_runs(good, "tags.kind = 'sweep'")) == 2  # one parent per sweep folder
+
+
+def test_a_store_creator_killed_mid_migration_leaves_no_half_made_store(tmp_path):
+    """MLflow creates a sqlite store by migrating it step by step (seconds); a driver
+    SIGKILLed part way once left a half-migrated file on which every later open failed
+    ("duplicate column name: step"). The store is now built in a temp file and linked
+    into place: the kill leaves no store, and the next opener builds a whole one and
+    removes the dead creator's temp file."""
+    import signal
+    import subprocess
+    import sys
+
+    db = tmp_path / "mlflow.db"
+    uri = f"sqlite:///{db}"
+    creator = subprocess.Popen(
+        [sys.executable, "-c",
+         f"from pipeline import tracking; tracking._client({uri!r}).search_experiments()"],
+        cwd=Path(__file__).resolve().parents[1], stderr=subprocess.DEVNULL)
+    temp = tmp_path / f".mlflow.db.{creator.pid}.tmp"
+    deadline = time.monotonic() + 120
+    while not temp.exists() and creator.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.5)  # into the migrations, which take seconds
+    assert creator.poll() is None, "the creator finished before it could be killed"
+    creator.send_signal(signal.SIGKILL)
+    creator.wait()
+    assert temp.exists() and not db.exists()  # killed mid-way: no store under its name
+
+    client = tracking._client(uri)
+    assert [e.name for e in client.search_experiments()] == ["Default"]
+    run = client.create_run(client.search_experiments()[0].experiment_id)
+    client.log_metric(run.info.run_id, "rohe", 1.5, step=3)
+    assert client.get_metric_history(run.info.run_id, "rohe")[0].step == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mlflow.db"]
