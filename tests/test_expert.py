@@ -362,3 +362,33 @@ def test_pretraining_pairs_keep_50_steps_per_world(tiny_expert_file, tmp_path, m
     np.testing.assert_array_equal(obs, want[0])
     np.testing.assert_array_equal(act, want[1])
     assert [p.name.split("-w")[1].split("-")[0] for p in tmp_path.glob("*pairs*.npz")] == ["10"]
+
+
+def test_report_command_reproduces_the_training_config():
+    """The training line of an expert report names every learning setting off the task's
+    defaults: parsed back as the CLI parses it, it gives the same PPOConfig (run fields
+    aside)."""
+    import shlex
+
+    from pipeline.commands.key_values import parse_key_values
+    from tasks.experts.ppo import RUN_FIELDS, ppo_config
+    from workers.expert_eval import train_command
+
+    cfg = dataclasses.asdict(ppo_config(
+        "allegro_hand", n_envs=1024, horizon=16, hidden=[256, 128], lr=1e-3,
+        lr_schedule="linear", log_every=5, torch_threads=2, physics="gpu"))
+    words = shlex.split(train_command("allegro_hand", cfg))
+    assert words[:4] == ["fleetpipe", "expert", "train", "allegro_hand"]
+    pairs = list(zip(words[4::2], words[5::2], strict=True))
+    options = dict(pairs)
+    assert options["--physics"] == "gpu"
+    sets = [w for k, w in pairs if k == "--set"]
+    assert sorted(s.split("=")[0] for s in sets) == ["hidden", "horizon", "lr", "lr_schedule"]
+    again = dataclasses.asdict(ppo_config(
+        "allegro_hand", total_steps=int(options["--steps"]), n_envs=int(options["--envs"]),
+        **parse_key_values(sets)))
+    assert {k: v for k, v in again.items() if k not in RUN_FIELDS} == {
+        k: v for k, v in cfg.items() if k not in RUN_FIELDS}
+    assert train_command("humanoid", dataclasses.asdict(ppo_config("humanoid"))) == (
+        f"fleetpipe expert train humanoid --steps {ppo_config('humanoid').total_steps} "
+        f"--envs {ppo_config('humanoid').n_envs}")

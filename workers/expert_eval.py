@@ -176,20 +176,43 @@ def _git_commit() -> str:
         return "unknown"
 
 
+def train_command(task: str, cfg: dict[str, Any]) -> str:
+    """The `fleetpipe expert train` command that trains `cfg` (a saved PPOConfig as a dict):
+    --steps and --envs, then --set for every learning field off the task's defaults
+    (`ppo_config(task)`), so the line reproduces the run; how it ran (threads, device,
+    time limits) is in the paragraph around it."""
+    from dataclasses import asdict
+
+    from tasks.experts.ppo import RUN_FIELDS, ppo_config
+
+    defaults = asdict(ppo_config(task))
+    parts = [f"fleetpipe expert train {task} --steps {cfg.get('total_steps')} --envs "
+             f"{cfg.get('n_envs')}"]
+    if cfg.get("physics", "cpu") != "cpu":
+        parts.append(f"--physics {cfg['physics']}")
+    for key in sorted(cfg):
+        if key in RUN_FIELDS or key in ("total_steps", "n_envs", "seed") or key not in defaults:
+            continue
+        if cfg[key] != defaults[key]:
+            value = (json.dumps(cfg[key], separators=(",", ":")) if isinstance(cfg[key], list)
+                     else cfg[key])
+            parts.append(f"--set {key}={value}")
+    return " ".join(parts)
+
+
 def _training_line(task: str, train: dict[str, Any], cfg: dict[str, Any],
                    last: dict[str, Any]) -> str:
     """The report's training paragraph: command, compute, time and the last log line."""
-    command = (f"fleetpipe expert train {task} --steps {cfg.get('total_steps')} --envs "
-               f"{cfg.get('n_envs')}")
+    command = train_command(task, cfg)
     hardware = train.get("hardware")
     if hardware:
         command += f" --threads {hardware['physics_threads']} --device {cfg.get('device')}"
-    if cfg.get("time_limit_s"):
-        command += f" --time-limit {cfg['time_limit_s']:g}"
         where = (f"{hardware['cpus']} CPU cores ({hardware['physics_threads']} MuJoCo "
                  f"threads), nets on {hardware['nets']}")
     else:
         where = "the shared 2-core machine"
+    if cfg.get("time_limit_s"):
+        command += f" --time-limit {cfg['time_limit_s']:g}"
     timing = train.get("timing")
     split = (f" (physics {timing['physics_s']:.0f} s, policy {timing['policy_s']:.0f} s, "
              f"PPO updates {timing['update_s']:.0f} s)" if timing else "")
