@@ -277,6 +277,10 @@ def test_cli_train_resumes_from_the_checkpoint(tmp_path):
     first = CliRunner().invoke(app, [*base, "--steps", "1024"])  # 2 iterations of 16 x 32
     assert first.exit_code == 0, first.output
     assert json.loads(first.output.splitlines()[-1])["iteration"] == 2
+    # A run killed after its checkpoint leaves log lines past it (and maybe a cut line):
+    # the resume drops them rather than log those iterations twice.
+    with open(out.with_suffix(".train.jsonl"), "a") as f:
+        f.write(json.dumps({"iteration": 3, "steps": 1536}) + "\n" + '{"iteration": 4, "st')
     # --resume takes the checkpoint's settings (--envs 16 need not be repeated) and a
     # longer total.
     more = CliRunner().invoke(app, ["expert", "train", "ball_balance", "--out", str(out),

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tasks.atomic import write_atomic
+from tasks.atomic import write_atomic, write_text_atomic
 from tasks.experts.policy import Expert, mlp, save_expert
 
 
@@ -240,6 +240,20 @@ class ActorCritic(nn.Module):
         return torch.distributions.Normal(self.actor(z), self.log_std.exp())
 
 
+def _trim_log(log_path: Path, iterations: int) -> None:
+    """Keep the training log's lines up to the checkpoint's iteration: a run killed after
+    its last checkpoint logged iterations that the resumed run does again (a line cut off
+    by the kill goes too)."""
+    kept = []
+    for line in log_path.read_text().splitlines():
+        try:
+            if json.loads(line).get("iteration", 0) <= iterations:
+                kept.append(line + "\n")
+        except json.JSONDecodeError:
+            continue
+    write_text_atomic(log_path, "".join(kept))
+
+
 def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | None = None,
               task_config: dict[str, Any] | None = None,
               resume: bool = False) -> dict[str, Any]:
@@ -367,6 +381,8 @@ def train_ppo(task_name: str, cfg: PPOConfig, out_path: Path, log_path: Path | N
     }
     if log_path is not None:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        if ckpt is not None and Path(log_path).exists():
+            _trim_log(Path(log_path), done_iterations)
     log_file = open(log_path, "a") if log_path is not None else None
     started = time.perf_counter()
     finished = True
