@@ -150,12 +150,15 @@ def create_sqlite_store(db: Path) -> None:
 
     from pipeline.processes import pid_exists
 
-    for stale in db.parent.glob(f".{db.name}.*.tmp"):
-        pid = stale.name[len(db.name) + 2:-len(".tmp")]
+    prefix = f".{db.name}."
+    for stale in db.parent.glob(f"{prefix}*.tmp*"):  # with sqlite's -journal, -wal, -shm
+        pid = stale.name[len(prefix):].partition(".tmp")[0]
         if pid.isdigit() and not pid_exists(int(pid)):
             stale.unlink(missing_ok=True)
-    tmp = db.parent / f".{db.name}.{os.getpid()}.tmp"
-    tmp.unlink(missing_ok=True)
+    tmp = db.parent / f"{prefix}{os.getpid()}.tmp"
+    sqlite_files = [tmp.with_name(tmp.name + s) for s in ("", "-journal", "-wal", "-shm")]
+    for path in sqlite_files:
+        path.unlink(missing_ok=True)
     try:
         MlflowClient(tracking_uri=f"sqlite:///{tmp}").search_experiments(max_results=1)
         try:
@@ -163,7 +166,8 @@ def create_sqlite_store(db: Path) -> None:
         except FileExistsError:
             pass
     finally:
-        tmp.unlink(missing_ok=True)
+        for path in sqlite_files:
+            path.unlink(missing_ok=True)
 
 
 def _experiment_id(client: Any, uri: str) -> str:

@@ -351,6 +351,8 @@ def test_a_store_creator_killed_mid_migration_leaves_no_half_made_store(tmp_path
     creator.send_signal(signal.SIGKILL)
     creator.wait()
     assert temp.exists() and not db.exists()  # killed mid-way: no store under its name
+    # sqlite's rollback journal of the killed transaction, where the kill did not leave one
+    temp.with_name(temp.name + "-journal").touch()
 
     client = tracking._client(uri)
     assert [e.name for e in client.search_experiments()] == ["Default"]
