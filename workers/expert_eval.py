@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shlex
 import subprocess
 from collections.abc import Callable
 from pathlib import Path
@@ -196,7 +197,7 @@ def train_command(task: str, cfg: dict[str, Any]) -> str:
         if cfg[key] != defaults[key]:
             value = (json.dumps(cfg[key], separators=(",", ":")) if isinstance(cfg[key], list)
                      else cfg[key])
-            parts.append(f"--set {key}={value}")
+            parts.append(f"--set {shlex.quote(f'{key}={value}')}")  # [ ] unquoted: a glob
     return " ".join(parts)
 
 
