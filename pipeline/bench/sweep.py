@@ -1,19 +1,21 @@
 """`fleetpipe bench sweep`: robot-steps per second of packed jobs against independent jobs.
 
-For each pack size K: one pack (`workers.pack.run_pack`) of the first K jobs of the sweep
-config's `task` jobs (their own networks, policies, seeds and settings; steps cut to
-`--steps`, in a temporary folder), timed by the pack's own per-part timer. Reported:
-robot-steps/s over all steps (learning included) and over the steps after SPEC's learner
-gate has opened in every job (`steady`: what most of a 10,000-step job runs at), the
-setup time (models, expert, demonstrations, batched pretraining), the share of time per
-part, and the GPU memory the pack held. In the same run, the baseline: `--processes` P
-independent `run_job` processes at once (each one thread, physics and learner on the CPU,
-as `fleetpipe sweep --cpus-per-job 1` runs them), robot-steps/s over the window in which
-all of their fleet loops ran.
+For each task asked for and each pack size K: one pack (`workers.pack.run_pack`) of the
+first K jobs of the sweep config's jobs of that task (their own networks, policies, seeds
+and settings; steps cut to `--steps`, in a temporary folder), timed by the pack's own
+per-part timer. Reported: robot-steps/s over all steps (learning included) and over the
+steps after SPEC's learner gate has opened in every job (`steady`: what most of a
+10,000-step job runs at), the setup time (models, expert, demonstrations, batched
+pretraining), the share of time per part, and the GPU memory the pack held. In the same
+run, per task, the baseline: `--processes` P independent `run_job` processes at once (each
+one thread, physics and learner on the CPU, as `fleetpipe sweep --cpus-per-job 1` runs
+them), robot-steps/s over the window in which all of their fleet loops ran.
 
-Projection: the config's jobs of tasks that exist, in packs of the best K (fewer where the
-task has fewer jobs), run one pack after another: setup + T x the steady per-step time of
-that pack size (interpolated between measured sizes), summed.
+Projection: each measured task's jobs of the config in packs of that task's best K (fewer
+where the task has fewer jobs), run one pack after another: setup + T x the steady per-step
+time of that pack size (interpolated between that task's measured sizes), summed. A task
+with no measurement is not projected (its tasks' physics and networks differ too much for
+another task's rate to stand in): the projection lists it with its job count.
 """
 
 from __future__ import annotations
@@ -130,49 +132,54 @@ def raw_physics(task: str, worlds: int, steps: int, backend: str, threads: int) 
     return raw_physics_rate(task, worlds, steps, backend=backend, threads=threads)
 
 
-def project(config: str, results: list[dict[str, Any]]) -> dict[str, Any]:
-    """Wall time of the config's jobs of built tasks in packs of the best measured K."""
+def project(config: str, measured: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """Wall time of the config's jobs of the measured tasks, each task in packs of its best
+    measured K; `measured` maps a task to its pack entries (`measure_pack`)."""
     from pipeline.config import expand, load_config
-    from tasks.base import task_info
 
     jobs = expand(load_config(config))
-    built = [j for j in jobs if task_info(j.task).module is not None]
-    sizes = sorted(results, key=lambda r: r["jobs"])
-    best = max(sizes, key=lambda r: r["steady_robot_steps_per_s"])
-
-    def per_step_ms(k: int) -> float:  # interpolate between measured sizes
-        below = [r for r in sizes if r["jobs"] <= k] or sizes[:1]
-        above = [r for r in sizes if r["jobs"] >= k] or sizes[-1:]
-        lo, hi = below[-1], above[0]
-        if hi["jobs"] == lo["jobs"]:
-            return lo["steady_ms_per_step"] * k / lo["jobs"]
-        w = (k - lo["jobs"]) / (hi["jobs"] - lo["jobs"])
-        return lo["steady_ms_per_step"] * (1 - w) + hi["steady_ms_per_step"] * w
-
-    def setup_s(k: int) -> float:
-        return min(sizes, key=lambda r: abs(r["jobs"] - k))["setup_s"]
-
-    by_task: dict[str, int] = {}
-    for j in built:
-        by_task[j.task] = by_task.get(j.task, 0) + 1
-    total = 0.0
-    packs = []
-    for task, count in by_task.items():
-        n_packs = math.ceil(count / best["jobs"])
-        size = math.ceil(count / n_packs)  # equal packs: the last one is not a straggler
-        steps = max(j.settings["steps"] for j in built if j.task == task)
-        seconds = n_packs * (setup_s(size) + steps * per_step_ms(size) / 1e3)
+    counts: dict[str, int] = {}
+    for j in jobs:
+        counts[j.task] = counts.get(j.task, 0) + 1
+    packs, total = [], 0.0
+    for task, entries in measured.items():
+        if task not in counts or not entries:
+            continue
+        sizes = sorted(entries, key=lambda r: r["jobs"])
+        best = max(sizes, key=lambda r: r["steady_robot_steps_per_s"])
+        n_packs = math.ceil(counts[task] / best["jobs"])
+        size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler
+        steps = max(j.settings["steps"] for j in jobs if j.task == task)
+        setup = min(sizes, key=lambda r: abs(r["jobs"] - size))["setup_s"]
+        seconds = n_packs * (setup + steps * _per_step_ms(sizes, size) / 1e3)
         total += seconds
-        packs.append({"task": task, "jobs": count, "packs": n_packs, "pack_size": size,
-                      "steps": steps, "seconds": seconds})
-    return {"jobs_total": len(jobs), "jobs_built": len(built), "best_pack": best["jobs"],
+        packs.append({"task": task, "jobs": counts[task], "packs": n_packs, "pack_size": size,
+                      "best_pack": best["jobs"], "steps": steps, "seconds": seconds})
+    projected = {p["task"] for p in packs}
+    return {"jobs_total": len(jobs), "jobs_projected": sum(p["jobs"] for p in packs),
             "packs": packs, "wall_s": total,
-            "missing_tasks": sorted({j.task for j in jobs} - set(by_task))}
+            "unmeasured_tasks": {t: c for t, c in sorted(counts.items()) if t not in projected}}
 
 
-def run(config: str, task: str, packs: list[int], steps: int, backend: str, device: str,
-        threads: int | None, processes: int, process_steps: int | None, physics_worlds: list[int],
-        json_out: bool, out_json: Path | None = None) -> dict[str, Any]:
+def _per_step_ms(sizes: list[dict[str, Any]], k: int) -> float:
+    """Steady ms per step of a pack of k jobs, linear between the measured sizes around k
+    (`sizes` sorted by K); beyond the largest (or below the smallest) measured size, that
+    size's time per job scaled to k."""
+    below = [r for r in sizes if r["jobs"] <= k] or sizes[:1]
+    above = [r for r in sizes if r["jobs"] >= k] or sizes[-1:]
+    lo, hi = below[-1], above[0]
+    if hi["jobs"] == lo["jobs"]:
+        return lo["steady_ms_per_step"] * k / lo["jobs"]
+    w = (k - lo["jobs"]) / (hi["jobs"] - lo["jobs"])
+    return lo["steady_ms_per_step"] * (1 - w) + hi["steady_ms_per_step"] * w
+
+
+def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: str,
+        device: str, threads: int | None, processes: int, process_steps: int | None,
+        physics_worlds: list[int], json_out: bool,
+        out_json: Path | None = None) -> dict[str, Any]:
+    """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
+    every measurement so that a run cut short keeps what it measured."""
     import platform
 
     import torch
@@ -180,47 +187,50 @@ def run(config: str, task: str, packs: list[int], steps: int, backend: str, devi
     threads = threads or len(os.sched_getaffinity(0))
     card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
     result: dict[str, Any] = {
-        "config": config, "task": task, "backend": backend, "device": device, "steps": steps,
-        "threads": threads, "cpus": len(os.sched_getaffinity(0)), "card": card,
-        "host": platform.node(), "torch": torch.__version__, "packs": [], "physics": [],
+        "config": config, "tasks": tasks, "backend": backend, "device": device,
+        "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
+        "card": card, "host": platform.node(), "torch": torch.__version__, "by_task": {},
     }
 
     def save() -> None:
         if out_json is not None:
             out_json.write_text(json.dumps(result, indent=1))
 
-    with tempfile.TemporaryDirectory() as tmp:
-        if processes:
-            specs = config_specs(config, task, process_steps or steps, Path(tmp) / "alone",
-                                 "cpu", "cpu", 1)
-            specs = (specs * math.ceil(processes / len(specs)))[:processes]
-            specs = [{**s, "out_dir": f"{s['out_dir']}-{i}"} for i, s in enumerate(specs)]
-            result["baseline"] = measure_processes(specs)
-            save()
-            print(json.dumps({"baseline": result["baseline"]}), flush=True)
-        all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend, device,
-                                 threads)
-        for k in packs:
-            specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
-            specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}"}
-                     for i, s in enumerate(specs)]
-            try:
-                entry = measure_pack(specs)
-            except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
-                import traceback
+    for task in tasks:
+        entry: dict[str, Any] = {"packs": [], "physics": []}
+        result["by_task"][task] = entry
+        with tempfile.TemporaryDirectory() as tmp:
+            if processes:
+                specs = config_specs(config, task, process_steps or steps,
+                                     Path(tmp) / "alone", "cpu", "cpu", 1)
+                specs = (specs * math.ceil(processes / len(specs)))[:processes]
+                specs = [{**s, "out_dir": f"{s['out_dir']}-{i}"} for i, s in enumerate(specs)]
+                entry["baseline"] = measure_processes(specs)
+                save()
+                print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
+            all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend,
+                                     device, threads)
+            for k in packs:
+                specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
+                specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}"}
+                         for i, s in enumerate(specs)]
+                try:
+                    pack = measure_pack(specs)
+                except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
+                    import traceback
 
-                result.setdefault("errors", {})[str(k)] = traceback.format_exc()
-                print(f"pack of {k} failed: {type(e).__name__}: {e}", flush=True)
-                continue
-            result["packs"].append(entry)
+                    entry.setdefault("errors", {})[str(k)] = traceback.format_exc()
+                    print(f"{task}: pack of {k} failed: {type(e).__name__}: {e}", flush=True)
+                    continue
+                entry["packs"].append(pack)
+                result["projection"] = project(config, {t: e["packs"]
+                                                        for t, e in result["by_task"].items()})
+                save()
+                print(json.dumps({"task": task, "pack": pack}), flush=True)
+        for worlds in physics_worlds:
+            rate = raw_physics(task, worlds, 200, backend, threads)
+            entry["physics"].append({"worlds": worlds, "robot_steps_per_s": rate})
             save()
-            print(json.dumps({"pack": entry}), flush=True)
-    for worlds in physics_worlds:
-        rate = raw_physics(task, worlds, 200, backend, threads)
-        result["physics"].append({"worlds": worlds, "robot_steps_per_s": rate})
-        save()
-    if result["packs"]:
-        result["projection"] = project(config, result["packs"])
     save()
     if json_out:
         print(json.dumps(result))
@@ -232,32 +242,37 @@ def run(config: str, task: str, packs: list[int], steps: int, backend: str, devi
 def _print(result: dict[str, Any]) -> None:
     from pipeline.bench import print_table
 
-    base = result.get("baseline")
-    rows = []
-    for r in result["packs"]:
-        ratio = (f"{r['steady_robot_steps_per_s'] / base['robot_steps_per_s']:.2f}x"
-                 if base else "-")
-        top = sorted(r["share"].items(), key=lambda kv: -kv[1])[:4]
-        rows.append((str(r["jobs"]), f"{r['robot_steps_per_s']:,.0f}",
-                     f"{r['steady_robot_steps_per_s']:,.0f}", f"{r['steady_ms_per_step']:.1f}",
-                     f"{r['setup_s']:.1f}", ratio,
-                     ", ".join(f"{p} {100 * s:.0f}%" for p, s in top),
-                     "-" if r["gpu_peak_gib"] is None else f"{r['gpu_peak_gib']:.1f}"))
-    notes = []
-    if base:
-        notes.append(f"baseline: {base['processes']} independent jobs (CPU, one thread each): "
-                     f"{base['robot_steps_per_s']:,.0f} robot-steps/s")
-    for p in result["physics"]:
-        notes.append(f"raw physics ({result['backend']}) at {p['worlds']} worlds: "
-                     f"{p['robot_steps_per_s']:,.0f} robot-steps/s")
+    for task, entry in result["by_task"].items():
+        base = entry.get("baseline")
+        rows = []
+        for r in entry["packs"]:
+            ratio = (f"{r['steady_robot_steps_per_s'] / base['robot_steps_per_s']:.2f}x"
+                     if base else "-")
+            top = sorted(r["share"].items(), key=lambda kv: -kv[1])[:4]
+            rows.append((str(r["jobs"]), f"{r['robot_steps_per_s']:,.0f}",
+                         f"{r['steady_robot_steps_per_s']:,.0f}",
+                         f"{r['steady_ms_per_step']:.1f}", f"{r['setup_s']:.1f}", ratio,
+                         ", ".join(f"{p} {100 * s:.0f}%" for p, s in top),
+                         "-" if r["gpu_peak_gib"] is None else f"{r['gpu_peak_gib']:.1f}"))
+        notes = []
+        if base:
+            notes.append(f"baseline: {base['processes']} independent jobs (CPU, one thread "
+                         f"each): {base['robot_steps_per_s']:,.0f} robot-steps/s")
+        for p in entry["physics"]:
+            notes.append(f"raw physics ({result['backend']}) at {p['worlds']} worlds: "
+                         f"{p['robot_steps_per_s']:,.0f} robot-steps/s")
+        for k, error in entry.get("errors", {}).items():
+            notes.append(f"pack of {k} failed: {error.strip().splitlines()[-1]}")
+        print_table(f"packed jobs, {task}, {result['backend']} physics, "
+                    f"{result['device']} learner, {result['card'] or 'no GPU'}, "
+                    f"{result['cpus']} CPUs, {result['steps']} steps",
+                    ("K", "robot-steps/s", "steady", "ms/step", "setup s", "vs baseline",
+                     "time per part (steady)", "GPU GiB"), rows, notes=notes, min_width=150)
     proj = result.get("projection")
     if proj:
-        notes.append(f"projected {result['config']}: {proj['wall_s'] / 60:.1f} min for the "
-                     f"{proj['jobs_built']} of {proj['jobs_total']} jobs whose tasks exist "
-                     f"(packs of <= {proj['best_pack']}; missing: "
-                     f"{', '.join(proj['missing_tasks']) or 'none'})")
-    print_table(f"packed jobs, {result['task']}, {result['backend']} physics, "
-                f"{result['device']} learner, {result['card'] or 'no GPU'}, "
-                f"{result['cpus']} CPUs, {result['steps']} steps",
-                ("K", "robot-steps/s", "steady", "ms/step", "setup s", "vs baseline",
-                 "time per part (steady)", "GPU GiB"), rows, notes=notes, min_width=150)
+        parts = ", ".join(f"{p['task']} {p['jobs']} jobs in {p['packs']} x {p['pack_size']}: "
+                          f"{p['seconds'] / 60:.1f} min" for p in proj["packs"])
+        missing = ", ".join(f"{t} ({c} jobs)" for t, c in proj["unmeasured_tasks"].items())
+        print(f"projected {result['config']}: {proj['wall_s'] / 60:.1f} min for "
+              f"{proj['jobs_projected']} of {proj['jobs_total']} jobs ({parts}); "
+              f"not measured: {missing or 'none'}")

@@ -18,13 +18,33 @@ def _ints(text: str, option: str) -> list[int]:
     return values
 
 
+def _tasks(config: str, text: str) -> list[str]:
+    """The tasks of `--task` (a comma-separated list, or all), each one with jobs in the
+    config; a clear error before any work otherwise."""
+    from pipeline.config import ConfigError, expand, load_config
+
+    try:
+        in_config = list(dict.fromkeys(j.task for j in expand(load_config(config))))
+    except ConfigError as e:
+        raise typer.BadParameter(str(e), param_hint="--config") from None
+    names = in_config if text.strip() == "all" else [t.strip() for t in text.split(",")
+                                                      if t.strip()]
+    wrong = [t for t in names if t not in in_config]
+    if wrong or not names:
+        raise typer.BadParameter(f"{', '.join(map(repr, wrong)) or 'no task'}: not a task with "
+                                 f"jobs in {config!r}; valid: {', '.join(in_config)} or all",
+                                 param_hint="--task")
+    return list(dict.fromkeys(names))
+
+
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @bench_app.command("sweep")
     def bench_sweep(
         config: str = typer.Option("paper", "--config", help="Sweep config whose jobs are "
                                    "packed and projected."),
-        task: str = typer.Option("ball_balance", "--task", help="The config's jobs of this "
-                                 "task are packed."),
+        task: str = typer.Option("ball_balance", "--task", help="The config's jobs of these "
+                                 "tasks are packed, one task after another (comma-separated, "
+                                 "or all: every task of the config)."),
         packs: str = typer.Option("1,8,32,64,128", "--packs", help="Pack sizes K to time."),
         steps: int = typer.Option(400, "--steps", min=2, help="Fleet steps per pack."),
         backend: str = typer.Option("cpu", "--backend", help="Physics of the packs: cpu "
@@ -50,7 +70,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         if backend not in ("cpu", "gpu"):
             raise typer.BadParameter(f"{backend!r} is not cpu or gpu", param_hint="--backend")
-        run(config=config, task=task, packs=_ints(packs, "--packs"), steps=steps,
+        tasks = _tasks(config, task)
+        run(config=config, tasks=tasks, packs=_ints(packs, "--packs"), steps=steps,
             backend=backend, device=device, threads=threads, processes=processes,
             process_steps=process_steps, physics_worlds=_ints(physics, "--physics"),
             json_out=json_out, out_json=out_json)

@@ -1,0 +1,56 @@
+"""`fleetpipe bench sweep`: the projection's arithmetic and the --task list's validation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.bench.sweep import project
+from pipeline.cli import app
+
+
+def _pack(jobs: int, ms: float, rate: float, setup: float = 10.0) -> dict:
+    return {"jobs": jobs, "steady_ms_per_step": ms, "steady_robot_steps_per_s": rate,
+            "setup_s": setup}
+
+
+def test_projection_uses_each_tasks_own_measurements():
+    # paper.yaml: 105 ball_balance, 105 allegro_hand, 90 humanoid, 90 anymal jobs, 10,000 steps.
+    measured = {
+        "ball_balance": [_pack(32, 40.0, 80e3, setup=5.0), _pack(128, 100.0, 128e3, setup=12.0)],
+        "allegro_hand": [_pack(8, 50.0, 16e3, setup=30.0), _pack(64, 200.0, 32e3, setup=60.0)],
+    }
+    proj = project("paper", measured)
+    by_task = {p["task"]: p for p in proj["packs"]}
+    # ball_balance: best K = 128 >= 105, so one pack of 105; ms/step interpolated 32..128.
+    bb = by_task["ball_balance"]
+    ms = 40.0 + (100.0 - 40.0) * (105 - 32) / (128 - 32)
+    assert (bb["packs"], bb["pack_size"], bb["best_pack"]) == (1, 105, 128)
+    assert bb["seconds"] == pytest.approx(12.0 + 10_000 * ms / 1e3)
+    # allegro_hand: best K = 64, so two equal packs of 53; beyond 64 the time per job scales.
+    ah = by_task["allegro_hand"]
+    ms = 50.0 + (200.0 - 50.0) * (53 - 8) / (64 - 8)
+    assert (ah["packs"], ah["pack_size"], ah["best_pack"]) == (2, 53, 64)
+    assert ah["seconds"] == pytest.approx(2 * (60.0 + 10_000 * ms / 1e3))
+    assert proj["wall_s"] == pytest.approx(bb["seconds"] + ah["seconds"])
+    # Unmeasured tasks are listed with their job counts, never projected at another's rate.
+    assert proj["jobs_total"] == 390 and proj["jobs_projected"] == 210
+    assert proj["unmeasured_tasks"] == {"anymal": 90, "humanoid": 90}
+
+
+def test_projection_beyond_the_largest_pack_scales_per_job():
+    proj = project("paper", {"humanoid": [_pack(16, 80.0, 20e3, setup=7.0)]})
+    (hu,) = proj["packs"]
+    assert (hu["packs"], hu["pack_size"]) == (math.ceil(90 / 16), 15)
+    assert hu["seconds"] == pytest.approx(6 * (7.0 + 10_000 * 80.0 * 15 / 16 / 1e3))
+
+
+@pytest.mark.parametrize("tasks, wrong", [("ball_balance,cartpole", "'cartpole'"),
+                                          ("", "no task")])
+def test_bench_sweep_refuses_a_task_without_jobs_before_any_work(tasks, wrong):
+    result = CliRunner().invoke(app, ["bench", "sweep", "--task", tasks, "--packs", "1"])
+    assert result.exit_code == 2, result.output
+    assert wrong in result.output and "valid: ball_balance" in result.output
+    assert "Traceback" not in result.output
