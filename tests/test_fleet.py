@@ -288,3 +288,36 @@ def test_pinned_job_parquet_sha256(tmp_path):
     # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
     assert content == PINNED_CONTENT_SHA256, "the job's numbers changed (see requirements.lock)"
     assert file == PINNED_FILE_SHA256, "same numbers, other Parquet bytes (pandas/pyarrow)"
+
+
+def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch):
+    import subprocess
+
+    from workers import fleet
+
+    real_run, real_fleet = subprocess.run, fleet.run_fleet
+    head = {"commit": "a" * 40}
+
+    def git(args, **kwargs):
+        if args[0] == "git" and "rev-parse" in args:
+            return subprocess.CompletedProcess(args, 0, stdout=head["commit"], stderr="")
+        if args[0] == "git" and "status" in args:
+            return subprocess.CompletedProcess(args, 0, stdout="", stderr="")
+        return real_run(args, **kwargs)
+
+    def fleet_loop_while_head_moves(*args, **kwargs):
+        head["commit"] = "b" * 40  # e.g. a `git pull` while a sweep runs
+        return real_fleet(*args, **kwargs)
+
+    monkeypatch.setattr(fleet.subprocess, "run", git)
+    monkeypatch.setattr(fleet, "run_fleet", fleet_loop_while_head_moves)
+    spec = {"task": "ball_balance", "network": "always", "policy": "random", "seed": 0,
+            "n_robots": 4, "n_humans": 1, "steps": 3, "threads": 1, "progress": False,
+            "out_dir": str(tmp_path),
+            "overrides": {"learner": {"hidden": 16, "critic_hidden": 16, "batch": 16,
+                                      "pretrain_pairs": 100, "pretrain_steps": 2,
+                                      "critic_pretrain_steps": 2}}}
+    summary = run_job(spec)
+    assert head["commit"] == "b" * 40  # the loop ran
+    assert summary["versions"]["git_commit"] == "a" * 40
+    assert json.loads((tmp_path / "summary.json").read_text())["versions"] == summary["versions"]

@@ -305,6 +305,9 @@ class JobParts:
 
         self.started = time.perf_counter()
         spec = resolve_spec(spec)
+        # Read at the start: a long job must record the code it started with, not the commit
+        # checked out when it ends (a sweep runs for hours while its repository moves on).
+        self.versions = library_versions()
         spec.setdefault("job_id", job_label(spec))
         self.spec = spec
         self.out_dir = Path(spec["out_dir"])
@@ -348,7 +351,7 @@ class JobParts:
             "learner_config": learner_config,
             "final": final_metrics(frame),
             "signal_shares": self.shares.summary(),
-            "versions": library_versions(),
+            "versions": self.versions,
             "host": platform.node(),
             "pid": os.getpid(),
             "setup_s": setup_s,
