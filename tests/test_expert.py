@@ -396,3 +396,21 @@ def test_report_command_reproduces_the_training_config():
     assert train_command("humanoid", dataclasses.asdict(ppo_config("humanoid"))) == (
         f"fleetpipe expert train humanoid --steps {ppo_config('humanoid').total_steps} "
         f"--envs {ppo_config('humanoid').n_envs}")
+
+
+def test_bc_study_table_counts_goals_where_the_task_does():
+    from workers import bc_study
+
+    row = {"success_rate": 0.9, "mean_return": 2000.0, "violation_rate": 0.25}
+    plain = {"seeds": [0], "episodes": 4, "expert": row,
+             "rows": [{"design": "d", "why": "w", "mean": row}]}
+    assert "goals per episode" not in bc_study.format_study(plain)
+    goal = {**row, "successes_per_episode": 7.5}
+    counted = {**plain, "expert": goal,
+               "rows": [{"design": "d", "why": "w", "mean": {**goal,
+                                                              "successes_per_episode": 4.25}}]}
+    lines = bc_study.format_study(counted).splitlines()
+    assert lines[0].endswith("| goals per episode | design |")
+    assert lines[2] == "| expert | 0.900 | 2000.0 | 0.250 | 7.50 | the supervisor itself |"
+    assert lines[3] == "| BC: d | 0.900 | 2000.0 | 0.250 | 4.25 | w |"
+    assert all(line.count("|") == 7 for line in lines[:4])

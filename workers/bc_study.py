@@ -87,17 +87,21 @@ def run_study(task: str, episodes: int = 200, seeds: tuple[int, ...] = (0, 1),
 
 
 def format_study(result: dict[str, Any]) -> str:
-    """A Markdown table: one row per design (means over learner seeds), the expert first."""
+    """A Markdown table: one row per design (means over learner seeds), the expert first;
+    tasks that count every goal reached (allegro_hand) get a goals-per-episode column."""
     seeds = len(result["seeds"])
-    lines = ["| policy | success rate | mean return | violation rate | design |",
-             "| --- | --- | --- | --- | --- |"]
-    e = result["expert"]
-    lines.append(f"| expert | {e['success_rate']:.3f} | {e['mean_return']:.1f} | "
-                 f"{e['violation_rate']:.3f} | the supervisor itself |")
-    for row in result["rows"]:
-        m = row["mean"]
-        lines.append(f"| BC: {row['design']} | {m['success_rate']:.3f} | "
-                     f"{m['mean_return']:.1f} | {m['violation_rate']:.3f} | {row['why']} |")
+    goals = "successes_per_episode" in result["expert"]
+
+    def cells(m: dict[str, Any]) -> str:
+        return (f"{m['success_rate']:.3f} | {m['mean_return']:.1f} | {m['violation_rate']:.3f} |"
+                + (f" {m['successes_per_episode']:.2f} |" if goals else ""))
+
+    lines = ["| policy | success rate | mean return | violation rate |"
+             + (" goals per episode |" if goals else "") + " design |",
+             "| --- | --- | --- | --- |" + (" --- |" if goals else "") + " --- |",
+             f"| expert | {cells(result['expert'])} the supervisor itself |"]
+    lines += [f"| BC: {row['design']} | {cells(row['mean'])} {row['why']} |"
+              for row in result["rows"]]
     lines.append("")
     lines.append(f"{result['episodes']} episodes per row from the same initial states; BC "
                  f"rows average {seeds} learner seeds.")
