@@ -290,10 +290,13 @@ def test_pinned_job_parquet_sha256(tmp_path):
     assert file == PINNED_FILE_SHA256, "same numbers, other Parquet bytes (pandas/pyarrow)"
 
 
-def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch):
+def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch, request):
     import subprocess
 
     from workers import fleet
+
+    fleet.library_versions.cache_clear()  # read once per process: this test fakes git
+    request.addfinalizer(fleet.library_versions.cache_clear)
 
     real_run, real_fleet = subprocess.run, fleet.run_fleet
     head = {"commit": "a" * 40}

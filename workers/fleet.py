@@ -16,6 +16,7 @@ Per step t (SPEC section 2):
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import subprocess
@@ -142,8 +143,11 @@ def policy_hyperparams(task: str, policy: str, overrides: dict[str, Any] | None)
     return {**table[policy], **(overrides or {})}
 
 
+@functools.cache
 def library_versions() -> dict[str, str]:
-    """Versions of the code and of the libraries that decide the numbers."""
+    """Versions of the code and of the libraries that decide the numbers, read once per
+    process: what a process runs is the code it imported (and a pack's K jobs would
+    otherwise each spend two git calls, about 16 ms, on the same answer)."""
     import mujoco
     import torch
 
@@ -307,7 +311,7 @@ class JobParts:
         spec = resolve_spec(spec)
         # Read at the start: a long job must record the code it started with, not the commit
         # checked out when it ends (a sweep runs for hours while its repository moves on).
-        self.versions = library_versions()
+        self.versions = dict(library_versions())
         spec.setdefault("job_id", job_label(spec))
         self.spec = spec
         self.out_dir = Path(spec["out_dir"])

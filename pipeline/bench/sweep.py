@@ -26,6 +26,7 @@ import multiprocessing
 import os
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -138,9 +139,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]]) -> dict[str,
     from pipeline.config import expand, load_config
 
     jobs = expand(load_config(config))
-    counts: dict[str, int] = {}
-    for j in jobs:
-        counts[j.task] = counts.get(j.task, 0) + 1
+    counts = Counter(j.task for j in jobs)
     packs, total = [], 0.0
     for task, entries in measured.items():
         if task not in counts or not entries:
