@@ -28,10 +28,12 @@ JOBS = [("asa", 3, 2, 5), ("ft", 4, 2, 5), ("fd", 5, 3, 2)]
 
 
 def spec(policy: str, seed: int, humans: int, t_R: int, out: Path, **extra) -> dict:
+    # FT's job also writes signals.json (its recorder runs where its policy runs).
     return {"task": "ball_balance", "network": "mixed_scarce", "policy": policy,
             "seed": seed, "n_robots": 6, "n_humans": humans, "t_R": t_R, "steps": STEPS,
             "threads": 1, "progress": False, "job_id": f"{policy}-s{seed}",
-            "overrides": {"learner": SMALL_LEARNER}, "out_dir": str(out), **extra}
+            "overrides": {"learner": SMALL_LEARNER}, "out_dir": str(out),
+            "signals": policy == "ft", **extra}
 
 
 def sha(path: Path) -> str:
@@ -40,22 +42,25 @@ def sha(path: Path) -> str:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Each job alone, the three as one pack, and the same pack again."""
+    """Each job alone, the three as one pack, the same pack again, and the pack with its
+    allocation on two worker processes."""
     root = tmp_path_factory.mktemp("pack")
     for job in JOBS:
         run_job(spec(*job, root / "alone" / job[0]))
     results = {}
-    for name in ("pack", "again"):
-        results[name] = run_pack([spec(*job, root / name / job[0]) for job in JOBS])
+    for name, workers in (("pack", 0), ("again", 0), ("pooled", 2)):
+        results[name] = run_pack([spec(*job, root / name / job[0]) for job in JOBS],
+                                 allocation_workers=workers)
     return root, results
 
 
 @pytest.mark.slow
-def test_packed_jobs_write_what_they_write_alone(runs):
+@pytest.mark.parametrize("name", ["pack", "pooled"])
+def test_packed_jobs_write_what_they_write_alone(runs, name):
     root, results = runs
-    assert [r["ok"] for r in results["pack"]] == [True, True, True]
-    for (policy, seed, *_), result in zip(JOBS, results["pack"], strict=True):
-        alone, packed = root / "alone" / policy, root / "pack" / policy
+    assert [r["ok"] for r in results[name]] == [True, True, True]
+    for (policy, seed, *_), result in zip(JOBS, results[name], strict=True):
+        alone, packed = root / "alone" / policy, root / name / policy
         assert result["job_id"] == f"{policy}-s{seed}"
         # Bit for bit: the whole fleet history of the job, learning included.
         assert sha(packed / "timeseries.parquet") == sha(alone / "timeseries.parquet")
@@ -66,6 +71,8 @@ def test_packed_jobs_write_what_they_write_alone(runs):
         assert b["learner_config"] == a["learner_config"]
         assert b["signal_shares"] == a["signal_shares"] and b["signal_shares"]
         assert set(b) == set(a)  # the same summary fields as a single job's
+        if policy == "ft":
+            assert sha(packed / "signals.json") == sha(alone / "signals.json")
         frame = pd.read_parquet(packed / "timeseries.parquet")
         assert len(frame) == STEPS and frame["cum_human_effort"].iat[-1] > 0
 
@@ -88,9 +95,11 @@ def test_pack_of_one_is_the_job(runs, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_failing_job_fails_alone(runs, tmp_path, monkeypatch):
+@pytest.mark.parametrize("workers", [0, 2])
+def test_a_failing_job_fails_alone(runs, tmp_path, monkeypatch, workers):
     """One job's policy raises at step 20 and another job's spec is invalid: both are
-    recorded failed, the third finishes with the files it writes alone."""
+    recorded failed, the third finishes with the files it writes alone (allocation in the
+    pack's process, or on two workers)."""
     import workers.pack as pack
 
     root, _ = runs
@@ -112,13 +121,57 @@ def test_a_failing_job_fails_alone(runs, tmp_path, monkeypatch):
     monkeypatch.setattr(pack, "JobParts", Failing)
     bad_spec = spec("asa", 9, 2, 5, tmp_path / "bad", n_humans=99)  # more humans than robots
     specs = [spec(*JOBS[0], tmp_path / "asa"), bad_spec, spec(*JOBS[2], tmp_path / "fd")]
-    results = run_pack(specs)
+    results = run_pack(specs, allocation_workers=workers)
     assert [r["ok"] for r in results] == [True, False, False]
     assert "n_humans" in results[1]["traceback"]
     assert "policy exploded at step 20" in results[2]["traceback"]
     assert not (tmp_path / "fd" / "summary.json").exists()
     assert sha(tmp_path / "asa" / "timeseries.parquet") == sha(
         root / "alone" / "asa" / "timeseries.parquet")
+
+
+@pytest.mark.slow
+def test_a_dead_allocation_worker_fails_only_its_jobs(runs, tmp_path, monkeypatch):
+    """The worker allocating job 2 exits at step 20 (as a crash or the OOM killer would end
+    it): job 2 is recorded failed with the worker's exit code; jobs 0 and 1, on the other
+    worker, finish with the files they write alone."""
+    import os
+
+    import workers.pack as pack
+
+    root, _ = runs
+
+    class Dying(pack.JobParts):
+        def __init__(self, job_spec):
+            super().__init__(job_spec)
+            if self.spec["policy"] == "fd":
+                inner = self.policy
+
+                class Exiting:
+                    def allocate(self, signals, assignment, connect):
+                        if signals.t == 20:
+                            os._exit(3)
+                        return inner.allocate(signals, assignment, connect)
+
+                self.policy = Exiting()
+
+    monkeypatch.setattr(pack, "JobParts", Dying)
+    results = run_pack([spec(*job, tmp_path / job[0]) for job in JOBS], allocation_workers=2)
+    assert [r["ok"] for r in results] == [True, True, False]
+    assert "exited (code 3)" in results[2]["traceback"]
+    for policy in ("asa", "ft"):
+        assert sha(tmp_path / policy / "timeseries.parquet") == sha(
+            root / "alone" / policy / "timeseries.parquet")
+
+
+def test_allocation_workers_pay_only_with_enough_jobs_and_cores():
+    from workers.pack_allocation import MIN_JOBS_PER_WORKER, allocation_workers
+
+    assert allocation_workers(128, cpus=16) == 8
+    assert allocation_workers(128, cpus=3) == 3
+    assert allocation_workers(2 * MIN_JOBS_PER_WORKER, cpus=16) == 2
+    assert allocation_workers(2 * MIN_JOBS_PER_WORKER - 1, cpus=16) == 0  # one worker: no gain
+    assert allocation_workers(128, cpus=1) == 0
 
 
 def test_pack_group_separates_what_cannot_share_a_pack(tmp_path):
@@ -215,6 +268,37 @@ def test_packed_learner_matches_the_jobs_learners():
         trained = packed.update()
         assert list(trained) == [learner.update() for learner in singles]
         check()
+
+
+@pytest.mark.parametrize("robots", [5, 6, 7])
+def test_packed_signals_match_the_jobs_learners_at_any_robot_count(robots):
+    """Risk and goal risk are sigmoids, actions tanhs: on the CPU an elementwise kernel can
+    give an element 1 ulp more or less by where it falls in the tensor, so the pack applies
+    them job by job. 100 random states per robot count; before that, 1 ulp differed in 41% of
+    risk calls at 6 robots."""
+    from workers.learner import Learner, LearnerConfig
+    from workers.pack_learner import PackedLearner
+
+    cfg = LearnerConfig(hidden=32, critic_hidden=32)
+    d, a = 24, 3
+    low, high = -np.ones(a, np.float32), np.ones(a, np.float32)
+    seeds, goals = [1, 2, 3], [False, True, False]
+    singles = [Learner(d, a, low, high, cfg, seed=s, goal_critic=g)
+               for s, g in zip(seeds, goals, strict=True)]
+    packed = PackedLearner(d, a, low, high, [cfg] * 3, seeds, goals)
+    rng = np.random.default_rng(robots)
+    n = robots
+    for _ in range(100):
+        obs = rng.normal(size=(3 * n, d)).astype(np.float32)
+        actions, uncertainty, actions_t = packed.act(obs)
+        risk, goal_risk = packed.signals(obs, actions_t)
+        for j, learner in enumerate(singles):
+            rows = slice(j * n, (j + 1) * n)
+            act_j, u_j = learner.act(obs[rows])
+            assert np.array_equal(actions[rows], act_j) and np.array_equal(uncertainty[rows], u_j)
+            assert np.array_equal(risk[rows], learner.risk(obs[rows], act_j))
+            if goals[j]:
+                assert np.array_equal(goal_risk[j], learner.goal_risk(obs[rows], act_j))
 
 
 @pytest.mark.slow

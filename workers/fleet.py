@@ -215,9 +215,8 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
     learner: `workers.learner.Learner`; network: `Network` (p(t)); policy: an allocation
     `Policy`; assignment: a fresh `HumanAssignment`. All state lives in local arrays.
     """
-    from workers.allocation import StepSignals
     from workers.metrics import MetricsRecorder
-    from workers.networks import connect
+    from workers.pack_allocation import allocate_step
 
     timer = timer or _Timer()
     n = env.n
@@ -235,15 +234,8 @@ def run_fleet(env, expert, learner, network, policy, assignment, *, steps: int, 
 
         # 2-4. Keep rule, assignment of released humans, blocked countdowns.
         in_hard_reset = reset_countdown > 0
-        assignment.begin_step(in_hard_reset)
-        p_now = network.p(t)
-        signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk,
-                              goal_risk=goal_risk, violating=violating, states=obs,
-                              actions=actions, p_now=p_now)
-        policy.allocate(signals, assignment,
-                        lambda j, p=p_now: bool(connect(link_rng, p[j])))
-        held = assignment.robot_held()
-        effort = assignment.end_step()
+        held, effort = allocate_step(policy, assignment, network, link_rng, t, in_hard_reset,
+                                     uncertainty, risk, goal_risk, violating, obs, actions)
         timer.lap("allocation")
 
         # 5. What each robot does this step.
@@ -339,9 +331,11 @@ class JobParts:
                                                      **overrides.get("learner", {}))
 
     def write_outputs(self, frame: pd.DataFrame, learner_config: dict, setup_s: float,
-                      timing: dict[str, float]) -> dict[str, Any]:
+                      timing: dict[str, float], shares: dict | None = None,
+                      signals: dict | None = None) -> dict[str, Any]:
         """Write timeseries.parquet (and signals.json) and summary.json atomically; returns
-        the summary."""
+        the summary. `shares` and `signals`: the threshold shares and the signals.json
+        payload where the job's policy ran in another process (default: this one's)."""
         from tasks.atomic import write_json_atomic, write_parquet_atomic
         from workers.metrics import final_metrics
 
@@ -354,7 +348,7 @@ class JobParts:
             "policy_hyperparams": self.hyper,
             "learner_config": learner_config,
             "final": final_metrics(frame),
-            "signal_shares": self.shares.summary(),
+            "signal_shares": self.shares.summary() if shares is None else shares,
             "versions": self.versions,
             "host": platform.node(),
             "pid": os.getpid(),
@@ -363,8 +357,9 @@ class JobParts:
             "timing_s": timing,
         }
         if spec["signals"]:
-            write_json_atomic(self.policy.summary(self.hyper, spec["signals_at"]),
-                              self.out_dir / "signals.json")
+            if signals is None:
+                signals = self.policy.summary(self.hyper, spec["signals_at"])
+            write_json_atomic(signals, self.out_dir / "signals.json")
         write_json_atomic(summary, self.out_dir / "summary.json")
         return summary
 

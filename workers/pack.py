@@ -8,8 +8,8 @@ and metrics, and it writes its own `timeseries.parquet` and `summary.json` exact
 
   1. policy and signals: `PackedLearner.act` / `signals`, one forward over all K x E members
      and K x 2 (x 2) critics for all K x N robots;
-  2-4. allocation: job by job (each job's `HumanAssignment` and policy; numpy, fast next to
-     the rest: docs/benchmarks.md, "Allocation");
+  2-4. allocation: each job's `HumanAssignment` and policy, job by job, in this process or
+     split over forked worker processes (`workers.pack_allocation`; `allocation_workers`);
   5. expert labels of every job's held robots in one forward;
   6. physics of all K x N worlds in one backend call (`tasks.packed_env.PackedTaskEnv`: MuJoCo
      C over the threads given, or MuJoCo Warp with nworld = K x N);
@@ -62,11 +62,13 @@ def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[
 
 
 def run_pack(specs: Sequence[dict[str, Any]],
-             on_step: Callable[[int, dict[str, float]], None] | None = None
-             ) -> list[dict[str, Any]]:
+             on_step: Callable[[int, dict[str, float]], None] | None = None,
+             allocation_workers: int | None = None) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a `run_job` spec) as one pack; returns, per spec in order,
     {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
-    seconds per part so far)` is called after every step (benchmarks)."""
+    seconds per part so far)` is called after every step (benchmarks). `allocation_workers`:
+    processes for the jobs' allocation (0: this one; None: `pack_allocation.allocation_workers`
+    for K jobs on the spec's threads, or this process's cores when threads is unset)."""
     import torch
 
     from tasks.demos import noisy_transitions, pretraining_pairs
@@ -91,9 +93,13 @@ def run_pack(specs: Sequence[dict[str, Any]],
                              + " and the learner shapes (workers.pack.pack_group)")
         first = parts[0].spec
         try:
+            if allocation_workers is None:
+                from workers.pack_allocation import allocation_workers as auto_workers
+
+                allocation_workers = auto_workers(len(parts), first["threads"] or None)
             outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
                                      load_expert, pretraining_pairs, noisy_transitions,
-                                     PackedLearner, on_step)
+                                     PackedLearner, on_step, allocation_workers)
         except Exception as e:  # noqa: BLE001 - a shared part failed: every job fails
             error = traceback.format_exc()
             outcomes = [_failure(p.spec["job_id"], error, e) for p in parts]
@@ -104,11 +110,9 @@ def run_pack(specs: Sequence[dict[str, Any]],
 
 def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, make_packed_task,
                   load_expert, pretraining_pairs, noisy_transitions, PackedLearner,
-                  on_step) -> list[dict[str, Any]]:
-    from workers.allocation import StepSignals
-    from workers.assignment import HumanAssignment
+                  on_step, workers: int) -> list[dict[str, Any]]:
     from workers.metrics import MetricsRecorder
-    from workers.networks import connect
+    from workers.pack_allocation import make_allocation
 
     k = len(parts)
     task, n, steps = first["task"], first["n_robots"], first["steps"]
@@ -130,8 +134,6 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     learner.pretrain(*pretraining_pairs(task, parts[0].learner_config.pretrain_pairs))
     if noisy is not None:
         learner.pretrain_critic(*noisy)
-    assignments = [HumanAssignment(p.spec["n_humans"], n, p.spec["t_T"], p.spec["t_B"])
-                   for p in parts]
     recorders = [MetricsRecorder(steps, n_humans=p.spec["n_humans"], n_robots=n)
                  for p in parts]
     t_R = np.repeat([p.spec["t_R"] for p in parts], n).astype(np.int64)
@@ -152,39 +154,46 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
         if on_step is not None:
             on_step(t, timer.totals)
 
+    obs = env.reset(None)
+    allocation = make_allocation(parts, n, workers, obs, env.act_dim)
     try:
-        _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, alive,
-              fail, timer, advance, StepSignals, connect)
-    finally:
-        if bar is not None:
-            bar.stop()
-    outcomes = []
-    for j, p in enumerate(parts):
-        job_id = p.spec["job_id"]
-        if not alive[j]:
-            outcomes.append(_failure(job_id, errors[j]))
-            continue
         try:
-            summary = p.write_outputs(recorders[j].to_frame(), learner.config_dict(j), setup_s,
-                                      timer.totals)
-            outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
-                             "summary": summary, "exception": None})
-        except Exception as e:  # noqa: BLE001
-            outcomes.append(_failure(job_id, traceback.format_exc(), e))
+            _loop(env, obs, expert, learner, parts, allocation, recorders, t_R, steps, n,
+                  alive, fail, timer, advance)
+        finally:
+            if bar is not None:
+                bar.stop()
+        outcomes = []
+        for j, p in enumerate(parts):
+            job_id = p.spec["job_id"]
+            if not alive[j]:
+                outcomes.append(_failure(job_id, errors[j]))
+                continue
+            try:
+                shares, signals = allocation.summaries(j)
+                summary = p.write_outputs(recorders[j].to_frame(), learner.config_dict(j),
+                                          setup_s, timer.totals, shares=shares,
+                                          signals=signals)
+                outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
+                                 "summary": summary, "exception": None})
+            except Exception as e:  # noqa: BLE001
+                outcomes.append(_failure(job_id, traceback.format_exc(), e))
+    finally:
+        allocation.close()
     return outcomes
 
 
-def _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, alive, fail,
-          timer, advance, StepSignals, connect) -> None:
+def _loop(env, obs, expert, learner, parts, allocation, recorders, t_R, steps, n, alive,
+          fail, timer, advance) -> None:
     """SPEC section 2's fleet step for all jobs, `steps` times (`run_fleet`, job-major flat
-    arrays of K x N robots; rows j*N .. (j+1)*N - 1 are job j's)."""
+    arrays of K x N robots; rows j*N .. (j+1)*N - 1 are job j's), from the first
+    observations `obs`."""
     k = len(parts)
     total = k * n
     # On the CPU each job's labels come from its own expert call, so that they are the
     # numbers it gets alone (BLAS picks its kernel by the row count); on CUDA one call.
     label_per_job = learner.device.type == "cpu"
     job_of_robot = np.repeat(np.arange(k), n)
-    obs = env.reset(None)
     violating = np.zeros(total, dtype=bool)
     reset_countdown = np.zeros(total, dtype=np.int64)
     timer.lap("setup")
@@ -203,28 +212,13 @@ def _loop(env, expert, learner, parts, assignments, recorders, t_R, steps, n, al
         risk, goal_risk = learner.signals(clean, actions_t)
         timer.lap("policy")
 
-        # 2-4. Keep rule, assignment of released humans, blocked countdowns: per job.
+        # 2-4. Keep rule, assignment of released humans, blocked countdowns: each job's own
+        # (a job whose allocation raises fails, the pack goes on).
         in_hard_reset = reset_countdown > 0
-        held = np.zeros(total, dtype=bool)
-        efforts: dict[int, Any] = {}
-        for j in np.flatnonzero(alive):
-            rows = slice(j * n, (j + 1) * n)
-            p = parts[j]
-            try:
-                assignment = assignments[j]
-                assignment.begin_step(in_hard_reset[rows])
-                p_now = p.network.p(t)
-                signals = StepSignals(t=t, uncertainty=uncertainty[rows], risk=risk[rows],
-                                      goal_risk=goal_risk.get(j) if p.uses_goal else None,
-                                      violating=violating[rows], states=obs[rows],
-                                      actions=actions[rows], p_now=p_now)
-                p.policy.allocate(signals, assignment,
-                                  lambda i, p_now=p_now, rng=p.link_rng: bool(
-                                      connect(rng, p_now[i])))
-                held[rows] = assignment.robot_held()
-                efforts[j] = assignment.end_step()
-            except Exception:  # noqa: BLE001 - this job fails, the pack goes on
-                fail(int(j), traceback.format_exc())
+        held, efforts, failures = allocation.step(t, alive, in_hard_reset, uncertainty, risk,
+                                                  goal_risk, violating, obs, actions)
+        for j, error in failures.items():
+            fail(j, error)
         dead = ~alive[job_of_robot]
         timer.lap("allocation")
 

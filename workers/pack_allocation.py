@@ -1,0 +1,288 @@
+"""Allocation of a pack's jobs (SPEC section 2, steps 2-4), in the pack's process or on
+worker processes.
+
+Each job's allocation is its own: its human assignment, its policy (with the generator it
+draws from), its network and its link generator. Nothing in one job's allocation reads
+another's, so the K jobs can be split over W worker processes, each running its block of
+jobs one after another, and every job draws and decides exactly what it would in the
+pack's own process (tests/test_pack.py checks the files bit for bit).
+
+- `InProcessAllocation`: job after job in this process (K small, or no spare cores).
+- `PooledAllocation`: W forked workers; the step's signals go to them through shared
+  memory (anonymous shared mappings made before the fork), the held robots and the effort
+  counts come back the same way, and a pipe per worker carries only the step number and
+  the jobs that failed. Workers are forked, not spawned: they inherit the jobs' fresh
+  allocation state (nothing is pickled) and touch no GPU.
+
+`allocation_workers(k)` picks W: the pool pays where the K jobs' allocation costs more
+than a pipe round trip per worker (docs/benchmarks.md, "Packed jobs").
+"""
+
+from __future__ import annotations
+
+import mmap
+import multiprocessing
+import os
+import traceback
+from collections.abc import Sequence
+
+import numpy as np
+
+from workers.assignment import HumanAssignment, StepEffort
+
+# Jobs per worker below which a worker's share of the allocation is too small to pay for
+# its pipe round trip (about 50 us; one job's allocation is 30-200 us at N = 100).
+MIN_JOBS_PER_WORKER = 8
+MAX_WORKERS = 8
+_EFFORT_FIELDS = ("effort", "holding", "attempts", "failures", "blocked_at_start", "switches")
+
+
+def allocation_workers(k: int, cpus: int | None = None) -> int:
+    """Worker processes for a pack of k jobs on `cpus` cores (default: this process's):
+    0 (allocate in the pack's process) unless at least two workers get
+    `MIN_JOBS_PER_WORKER` jobs each."""
+    if cpus is None:
+        try:
+            cpus = len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            cpus = os.cpu_count() or 1
+    workers = min(MAX_WORKERS, int(cpus), k // MIN_JOBS_PER_WORKER)
+    return workers if workers >= 2 else 0
+
+
+def allocate_step(policy, assignment: HumanAssignment, network, link_rng, t: int,
+                  in_hard_reset: np.ndarray, uncertainty: np.ndarray, risk: np.ndarray,
+                  goal_risk: np.ndarray | None, violating: np.ndarray, states: np.ndarray,
+                  actions: np.ndarray) -> tuple[np.ndarray, StepEffort]:
+    """Steps 2-4 of one job's fleet step: the keep rule, the policy's attempts (each link
+    drawn from `link_rng` at the network's current p), the blocked countdowns. Returns
+    (held (N,) bool, the step's effort)."""
+    from workers.allocation import StepSignals
+    from workers.networks import connect
+
+    assignment.begin_step(in_hard_reset)
+    p_now = network.p(t)
+    signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk, goal_risk=goal_risk,
+                          violating=violating, states=states, actions=actions, p_now=p_now)
+    policy.allocate(signals, assignment, lambda i: bool(connect(link_rng, p_now[i])))
+    return assignment.robot_held(), assignment.end_step()
+
+
+class _JobState:
+    """One job's allocation state (what `allocate_step` needs) from its `JobParts`."""
+
+    def __init__(self, parts, n: int) -> None:
+        spec = parts.spec
+        self.parts = parts
+        self.assignment = HumanAssignment(spec["n_humans"], n, spec["t_T"], spec["t_B"])
+
+    def step(self, t: int, rows: slice, in_hard_reset, uncertainty, risk, goal_risk,
+             violating, states, actions) -> tuple[np.ndarray, StepEffort]:
+        p = self.parts
+        return allocate_step(p.policy, self.assignment, p.network, p.link_rng, t,
+                             in_hard_reset[rows], uncertainty[rows], risk[rows],
+                             goal_risk if p.uses_goal else None, violating[rows],
+                             states[rows], actions[rows])
+
+    def summaries(self) -> tuple[dict, dict | None]:
+        """(threshold shares for summary.json, the signals.json payload or None)."""
+        p = self.parts
+        signals = (p.policy.summary(p.hyper, p.spec["signals_at"]) if p.spec["signals"]
+                   else None)
+        return p.shares.summary(), signals
+
+
+class InProcessAllocation:
+    """The K jobs' allocation, job after job, in this process."""
+
+    def __init__(self, parts: Sequence, n: int) -> None:
+        self.n = n
+        self.jobs = [_JobState(p, n) for p in parts]
+
+    def step(self, t: int, alive: np.ndarray, in_hard_reset: np.ndarray,
+             uncertainty: np.ndarray, risk: np.ndarray, goal_risk: dict[int, np.ndarray],
+             violating: np.ndarray, states: np.ndarray, actions: np.ndarray
+             ) -> tuple[np.ndarray, dict[int, StepEffort], dict[int, str]]:
+        """Steps 2-4 of every alive job; arrays over all K x N robots, job-major, and
+        goal_risk {job: (N,)}. Returns (held (K*N,) bool, {job: effort}, {job: traceback}
+        for the jobs whose allocation raised)."""
+        n = self.n
+        held = np.zeros(len(self.jobs) * n, dtype=bool)
+        efforts: dict[int, StepEffort] = {}
+        failures: dict[int, str] = {}
+        for j in np.flatnonzero(alive):
+            j = int(j)
+            rows = slice(j * n, (j + 1) * n)
+            try:
+                held[rows], efforts[j] = self.jobs[j].step(
+                    t, rows, in_hard_reset, uncertainty, risk, goal_risk.get(j), violating,
+                    states, actions)
+            except Exception:  # noqa: BLE001 - this job fails, the pack goes on
+                failures[j] = traceback.format_exc()
+        return held, efforts, failures
+
+    def summaries(self, job: int) -> tuple[dict, dict | None]:
+        return self.jobs[job].summaries()
+
+    def close(self) -> None:
+        return None
+
+
+def _shared(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """A zeroed array in an anonymous shared mapping (shared with processes forked later)."""
+    dtype = np.dtype(dtype)
+    size = max(int(np.prod(shape)) * dtype.itemsize, 1)
+    return np.frombuffer(mmap.mmap(-1, size), dtype=dtype, count=int(np.prod(shape))
+                         ).reshape(shape)
+
+
+class PooledAllocation:
+    """The K jobs' allocation on `workers` forked processes, worker w running the jobs
+    `blocks[w]` (contiguous, as even as possible). Same interface as
+    `InProcessAllocation`; the obs dtype and the dimensions are fixed at construction."""
+
+    def __init__(self, parts: Sequence, n: int, workers: int, obs_dim: int, act_dim: int,
+                 obs_dtype, act_dtype=np.float32) -> None:
+        k = len(parts)
+        self.n, self.k = n, k
+        kn = k * n
+        self.buf = {
+            "alive": _shared((k,), bool), "in_hard_reset": _shared((kn,), bool),
+            "uncertainty": _shared((kn,), np.float64), "risk": _shared((kn,), np.float64),
+            "goal_risk": _shared((kn,), np.float64), "violating": _shared((kn,), bool),
+            "states": _shared((kn, obs_dim), obs_dtype),
+            "actions": _shared((kn, act_dim), act_dtype),
+            "held": _shared((kn,), bool), "efforts": _shared((k, len(_EFFORT_FIELDS)), np.int64),
+        }
+        edges = np.linspace(0, k, workers + 1).round().astype(int)
+        self.blocks = [range(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:],
+                                                              strict=True) if b > a]
+        context = multiprocessing.get_context("fork")
+        self.conns, self.procs = [], []
+        for block in self.blocks:
+            mine, theirs = context.Pipe()
+            proc = context.Process(target=_serve, args=(theirs, parts, block, n, self.buf),
+                                   daemon=True, name=f"fleetpipe-allocation-{block.start}")
+            proc.start()
+            theirs.close()
+            self.conns.append(mine)
+            self.procs.append(proc)
+        self.lost: set[int] = set()  # workers that died
+
+    def step(self, t, alive, in_hard_reset, uncertainty, risk, goal_risk, violating,
+             states, actions):
+        """As `InProcessAllocation.step`."""
+        buf, n = self.buf, self.n
+        for name, x in (("states", states), ("actions", actions)):
+            if x.dtype != buf[name].dtype:  # a cast would change what the policies see
+                raise TypeError(f"PooledAllocation: {name} are {x.dtype}, the buffers "
+                                f"{buf[name].dtype}")
+        buf["alive"][:] = alive
+        buf["in_hard_reset"][:] = in_hard_reset
+        buf["uncertainty"][:] = uncertainty
+        buf["risk"][:] = risk
+        for j, g in goal_risk.items():
+            buf["goal_risk"][j * n:(j + 1) * n] = g
+        buf["violating"][:] = violating
+        buf["states"][:] = states
+        buf["actions"][:] = actions
+        live = [w for w in range(len(self.blocks)) if w not in self.lost]
+        for w in live:
+            self._send(w, ("step", t))
+        failures: dict[int, str] = {}
+        for w in live:
+            failures.update(self._recv(w, alive))
+        held = buf["held"].copy()
+        efforts = {}
+        for j in np.flatnonzero(alive):
+            j = int(j)
+            if j not in failures:
+                efforts[j] = StepEffort(*(int(x) for x in buf["efforts"][j]))
+        return held, efforts, failures
+
+    def _send(self, w: int, message) -> None:
+        try:
+            self.conns[w].send(message)
+        except (BrokenPipeError, OSError):
+            pass  # the reply's EOF reports it
+
+    def _recv(self, w: int, alive: np.ndarray) -> dict[int, str]:
+        try:
+            return self.conns[w].recv()
+        except (EOFError, OSError):
+            self.lost.add(w)
+            code = self.procs[w].exitcode
+            return {j: f"allocation worker {w} (jobs {self.blocks[w].start}.."
+                       f"{self.blocks[w].stop - 1}) exited (code {code})\n"
+                    for j in self.blocks[w] if alive[j]}
+
+    def summaries(self, job: int) -> tuple[dict, dict | None]:
+        w = next(i for i, block in enumerate(self.blocks) if job in block)
+        self._send(w, ("summaries", job))
+        reply = self.conns[w].recv()
+        if isinstance(reply, str):
+            raise RuntimeError(reply)
+        return reply
+
+    def close(self) -> None:
+        for w in range(len(self.blocks)):
+            self._send(w, ("stop",))
+        for proc in self.procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        for conn in self.conns:
+            conn.close()
+
+
+def _serve(conn, parts: Sequence, block: range, n: int, buf: dict[str, np.ndarray]) -> None:
+    """A worker: allocate the jobs of `block` at every ("step", t), write their held robots
+    and effort counts into the shared buffers, reply with {job: traceback} of the jobs that
+    failed; ("summaries", j) -> job j's summaries; ("stop",) ends it."""
+    jobs = {j: _JobState(parts[j], n) for j in block}
+    failed: set[int] = set()
+    while True:
+        try:
+            message = conn.recv()
+        except EOFError:
+            return
+        if message[0] == "stop":
+            return
+        if message[0] == "summaries":
+            try:
+                conn.send(jobs[message[1]].summaries())
+            except Exception:  # noqa: BLE001 - reported to the pack
+                conn.send(traceback.format_exc())
+            continue
+        t = message[1]
+        failures: dict[int, str] = {}
+        for j, job in jobs.items():
+            if j in failed or not buf["alive"][j]:
+                continue
+            rows = slice(j * n, (j + 1) * n)
+            try:
+                # Copies: a policy may keep what it was given; the buffers change next step.
+                goal = buf["goal_risk"][rows].copy() if job.parts.uses_goal else None
+                held, effort = job.step(t, slice(None), buf["in_hard_reset"][rows].copy(),
+                                        buf["uncertainty"][rows].copy(),
+                                        buf["risk"][rows].copy(), goal,
+                                        buf["violating"][rows].copy(),
+                                        buf["states"][rows].copy(),
+                                        buf["actions"][rows].copy())
+                buf["held"][rows] = held
+                buf["efforts"][j] = [getattr(effort, f) for f in _EFFORT_FIELDS]
+            except Exception:  # noqa: BLE001 - this job fails, the pack goes on
+                failures[j] = traceback.format_exc()
+                failed.add(j)
+        conn.send(failures)
+
+
+def make_allocation(parts: Sequence, n: int, workers: int, states: np.ndarray,
+                    act_dim: int, act_dtype=np.float32
+                    ) -> InProcessAllocation | PooledAllocation:
+    """`PooledAllocation` with `workers` processes (where fork exists), else in process;
+    `states` (K*N, D): the first observations (their dtype sizes the buffers)."""
+    if workers >= 2 and "fork" in multiprocessing.get_all_start_methods():
+        return PooledAllocation(parts, n, workers, states.shape[1], act_dim, states.dtype,
+                                act_dtype)
+    return InProcessAllocation(parts, n)
