@@ -54,3 +54,20 @@ def test_bench_sweep_refuses_a_task_without_jobs_before_any_work(tasks, wrong):
     assert result.exit_code == 2, result.output
     assert wrong in result.output and "valid: ball_balance" in result.output
     assert "Traceback" not in result.output
+
+
+def test_projection_takes_each_pack_sizes_fastest_allocation_setting():
+    # The same K timed with its allocation in the pack's process and on 8 workers.
+    slow, fast = _pack(128, 120.0, 107e3, setup=12.0), _pack(128, 100.0, 128e3, setup=12.0)
+    fast["allocation_workers"] = 8
+    (bb,) = project("paper", {"ball_balance": [slow, fast]})["packs"]
+    assert bb["allocation_workers"] == 8
+    assert bb["seconds"] == pytest.approx(12.0 + 10_000 * 100.0 * 105 / 128 / 1e3)
+
+
+@pytest.mark.parametrize("workers", ["1", "0,1", "-2", "x"])
+def test_bench_sweep_refuses_allocation_workers_of_one_or_less(workers):
+    result = CliRunner().invoke(app, ["bench", "sweep", "--allocation-workers", workers,
+                                      "--packs", "1"])
+    assert result.exit_code == 2, result.output
+    assert "--allocation-workers" in result.output and "Traceback" not in result.output

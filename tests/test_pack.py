@@ -164,16 +164,6 @@ def test_a_dead_allocation_worker_fails_only_its_jobs(runs, tmp_path, monkeypatc
             root / "alone" / policy / "timeseries.parquet")
 
 
-def test_allocation_workers_pay_only_with_enough_jobs_and_cores():
-    from workers.pack_allocation import MIN_JOBS_PER_WORKER, allocation_workers
-
-    assert allocation_workers(128, cpus=16) == 8
-    assert allocation_workers(128, cpus=3) == 3
-    assert allocation_workers(2 * MIN_JOBS_PER_WORKER, cpus=16) == 2
-    assert allocation_workers(2 * MIN_JOBS_PER_WORKER - 1, cpus=16) == 0  # one worker: no gain
-    assert allocation_workers(128, cpus=1) == 0
-
-
 def test_pack_group_separates_what_cannot_share_a_pack(tmp_path):
     base = spec("asa", 0, 2, 5, tmp_path)
     same = [base, {**base, "policy": "ft", "seed": 3, "n_humans": 4, "t_R": 1},

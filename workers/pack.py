@@ -63,12 +63,11 @@ def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[
 
 def run_pack(specs: Sequence[dict[str, Any]],
              on_step: Callable[[int, dict[str, float]], None] | None = None,
-             allocation_workers: int | None = None) -> list[dict[str, Any]]:
+             allocation_workers: int = 0) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a `run_job` spec) as one pack; returns, per spec in order,
     {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
     seconds per part so far)` is called after every step (benchmarks). `allocation_workers`:
-    processes for the jobs' allocation (0: this one; None: `pack_allocation.allocation_workers`
-    for K jobs on the spec's threads, or this process's cores when threads is unset)."""
+    forked processes for the jobs' allocation (0: this one; `workers.pack_allocation`)."""
     import torch
 
     from tasks.demos import noisy_transitions, pretraining_pairs
@@ -93,10 +92,6 @@ def run_pack(specs: Sequence[dict[str, Any]],
                              + " and the learner shapes (workers.pack.pack_group)")
         first = parts[0].spec
         try:
-            if allocation_workers is None:
-                from workers.pack_allocation import allocation_workers as auto_workers
-
-                allocation_workers = auto_workers(len(parts), first["threads"] or None)
             outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
                                      load_expert, pretraining_pairs, noisy_transitions,
                                      PackedLearner, on_step, allocation_workers)

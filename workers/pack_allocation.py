@@ -14,15 +14,17 @@ pack's own process (tests/test_pack.py checks the files bit for bit).
   the jobs that failed. Workers are forked, not spawned: they inherit the jobs' fresh
   allocation state (nothing is pickled) and touch no GPU.
 
-`allocation_workers(k)` picks W: the pool pays where the K jobs' allocation costs more
-than a pipe round trip per worker (docs/benchmarks.md, "Packed jobs").
+W is the caller's (`run_pack(..., allocation_workers=W)`, `fleetpipe bench sweep
+--allocation-workers 0,8`); the default is 0. On the 2-core machine a pool gains nothing
+(docs/benchmarks.md, "Packed jobs"): each worker's share of the jobs ran about 25% slower
+than in the pack's process (it wakes on an idle core every step), which ate what the
+second core gave.
 """
 
 from __future__ import annotations
 
 import mmap
 import multiprocessing
-import os
 import traceback
 from collections.abc import Sequence
 
@@ -30,24 +32,7 @@ import numpy as np
 
 from workers.assignment import HumanAssignment, StepEffort
 
-# Jobs per worker below which a worker's share of the allocation is too small to pay for
-# its pipe round trip (about 50 us; one job's allocation is 30-200 us at N = 100).
-MIN_JOBS_PER_WORKER = 8
-MAX_WORKERS = 8
 _EFFORT_FIELDS = ("effort", "holding", "attempts", "failures", "blocked_at_start", "switches")
-
-
-def allocation_workers(k: int, cpus: int | None = None) -> int:
-    """Worker processes for a pack of k jobs on `cpus` cores (default: this process's):
-    0 (allocate in the pack's process) unless at least two workers get
-    `MIN_JOBS_PER_WORKER` jobs each."""
-    if cpus is None:
-        try:
-            cpus = len(os.sched_getaffinity(0))
-        except AttributeError:  # not Linux
-            cpus = os.cpu_count() or 1
-    workers = min(MAX_WORKERS, int(cpus), k // MIN_JOBS_PER_WORKER)
-    return workers if workers >= 2 else 0
 
 
 def allocate_step(policy, assignment: HumanAssignment, network, link_rng, t: int,

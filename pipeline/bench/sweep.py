@@ -61,8 +61,9 @@ def _gate_step(specs: list[dict]) -> int:
     return worst
 
 
-def measure_pack(specs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Run one pack and time it (robot-steps/s overall and after the gate, parts)."""
+def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> dict[str, Any]:
+    """Run one pack and time it (robot-steps/s overall and after the gate, parts), its
+    allocation on `allocation_workers` processes (0: the pack's own)."""
     import torch
 
     from workers.pack import run_pack
@@ -79,7 +80,7 @@ def measure_pack(specs: list[dict[str, Any]]) -> dict[str, Any]:
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     started = time.perf_counter()
-    results = run_pack(specs, on_step=on_step)
+    results = run_pack(specs, on_step=on_step, allocation_workers=allocation_workers)
     wall = time.perf_counter() - started
     failed = [r for r in results if not r["ok"]]
     if failed:
@@ -94,7 +95,8 @@ def measure_pack(specs: list[dict[str, Any]]) -> dict[str, Any]:
     steady_s = sum(steady.values())
     k = len(specs)
     return {
-        "jobs": k, "robots": n, "steps": steps, "gate_step": gate,
+        "jobs": k, "allocation_workers": allocation_workers, "robots": n, "steps": steps,
+        "gate_step": gate,
         "robot_steps_per_s": k * n * steps / loop_s,
         "steady_robot_steps_per_s": k * n * (steps - gate) / steady_s,
         "steady_ms_per_step": 1e3 * steady_s / (steps - gate),
@@ -144,7 +146,12 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]]) -> dict[str,
     for task, entries in measured.items():
         if task not in counts or not entries:
             continue
-        sizes = sorted(entries, key=lambda r: r["jobs"])
+        fastest: dict[int, dict[str, Any]] = {}  # per K, its fastest allocation setting
+        for r in entries:
+            if (r["jobs"] not in fastest or r["steady_ms_per_step"]
+                    < fastest[r["jobs"]]["steady_ms_per_step"]):
+                fastest[r["jobs"]] = r
+        sizes = sorted(fastest.values(), key=lambda r: r["jobs"])
         best = max(sizes, key=lambda r: r["steady_robot_steps_per_s"])
         n_packs = math.ceil(counts[task] / best["jobs"])
         size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler
@@ -153,7 +160,9 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]]) -> dict[str,
         seconds = n_packs * (setup + steps * _per_step_ms(sizes, size) / 1e3)
         total += seconds
         packs.append({"task": task, "jobs": counts[task], "packs": n_packs, "pack_size": size,
-                      "best_pack": best["jobs"], "steps": steps, "seconds": seconds})
+                      "best_pack": best["jobs"],
+                      "allocation_workers": best.get("allocation_workers", 0), "steps": steps,
+                      "seconds": seconds})
     projected = {p["task"] for p in packs}
     return {"jobs_total": len(jobs), "jobs_projected": sum(p["jobs"] for p in packs),
             "packs": packs, "wall_s": total,
@@ -176,7 +185,8 @@ def _per_step_ms(sizes: list[dict[str, Any]], k: int) -> float:
 def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: str,
         device: str, threads: int | None, processes: int, process_steps: int | None,
         physics_worlds: list[int], json_out: bool,
-        out_json: Path | None = None) -> dict[str, Any]:
+        out_json: Path | None = None,
+        allocation_workers: list[int] | None = None) -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured."""
     import platform
@@ -188,6 +198,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
     result: dict[str, Any] = {
         "config": config, "tasks": tasks, "backend": backend, "device": device,
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
+        "allocation_workers": list(allocation_workers or [0]),
         "card": card, "host": platform.node(), "torch": torch.__version__, "by_task": {},
     }
 
@@ -209,17 +220,20 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
             all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend,
                                      device, threads)
-            for k in packs:
+            for k, workers in ((k, w) for k in packs for w in allocation_workers or [0]):
                 specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
-                specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}"}
+                specs = [{**s, "job_id": f"{s['job_id']}-{i}",
+                          "out_dir": f"{s['out_dir']}-{i}-w{workers}"}
                          for i, s in enumerate(specs)]
                 try:
-                    pack = measure_pack(specs)
+                    pack = measure_pack(specs, workers)
                 except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
                     import traceback
 
-                    entry.setdefault("errors", {})[str(k)] = traceback.format_exc()
-                    print(f"{task}: pack of {k} failed: {type(e).__name__}: {e}", flush=True)
+                    label = f"{k}" if not workers else f"{k} (allocation on {workers})"
+                    entry.setdefault("errors", {})[label] = traceback.format_exc()
+                    print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
+                          flush=True)
                     continue
                 entry["packs"].append(pack)
                 result["projection"] = project(config, {t: e["packs"]
@@ -248,7 +262,9 @@ def _print(result: dict[str, Any]) -> None:
             ratio = (f"{r['steady_robot_steps_per_s'] / base['robot_steps_per_s']:.2f}x"
                      if base else "-")
             top = sorted(r["share"].items(), key=lambda kv: -kv[1])[:4]
-            rows.append((str(r["jobs"]), f"{r['robot_steps_per_s']:,.0f}",
+            workers = r.get("allocation_workers", 0)
+            rows.append((str(r["jobs"]), str(workers) if workers else "-",
+                         f"{r['robot_steps_per_s']:,.0f}",
                          f"{r['steady_robot_steps_per_s']:,.0f}",
                          f"{r['steady_ms_per_step']:.1f}", f"{r['setup_s']:.1f}", ratio,
                          ", ".join(f"{p} {100 * s:.0f}%" for p, s in top),
@@ -265,7 +281,8 @@ def _print(result: dict[str, Any]) -> None:
         print_table(f"packed jobs, {task}, {result['backend']} physics, "
                     f"{result['device']} learner, {result['card'] or 'no GPU'}, "
                     f"{result['cpus']} CPUs, {result['steps']} steps",
-                    ("K", "robot-steps/s", "steady", "ms/step", "setup s", "vs baseline",
+                    ("K", "alloc. workers", "robot-steps/s", "steady", "ms/step", "setup s",
+                     "vs baseline",
                      "time per part (steady)", "GPU GiB"), rows, notes=notes, min_width=150)
     proj = result.get("projection")
     if proj:

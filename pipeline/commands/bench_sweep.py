@@ -18,6 +18,19 @@ def _ints(text: str, option: str) -> list[int]:
     return values
 
 
+def _counts(text: str, option: str) -> list[int]:
+    """Comma-separated process counts: 0 (none) or at least 2 (one worker would only add
+    its round trip)."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values or any(v < 0 or v == 1 for v in values):
+        raise typer.BadParameter(f"{text!r}: give 0 or counts >= 2, comma-separated",
+                                 param_hint=option)
+    return list(dict.fromkeys(values))
+
+
 def _tasks(config: str, text: str) -> list[str]:
     """The tasks of `--task` (a comma-separated list, or all), each one with jobs in the
     config; a clear error before any work otherwise."""
@@ -60,6 +73,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                                  "[default: --steps]."),
         physics: str = typer.Option("", "--physics", help="Also time raw physics at these "
                                     "world counts (comma-separated)."),
+        allocation_workers: str = typer.Option("0", "--allocation-workers", help="Each "
+                                               "pack's allocation on this many forked "
+                                               "processes (0: the pack's own); several, "
+                                               "comma-separated, are timed side by side."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
@@ -71,7 +88,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         if backend not in ("cpu", "gpu"):
             raise typer.BadParameter(f"{backend!r} is not cpu or gpu", param_hint="--backend")
         tasks = _tasks(config, task)
+        workers = _counts(allocation_workers, "--allocation-workers")
         run(config=config, tasks=tasks, packs=_ints(packs, "--packs"), steps=steps,
             backend=backend, device=device, threads=threads, processes=processes,
             process_steps=process_steps, physics_worlds=_ints(physics, "--physics"),
-            json_out=json_out, out_json=out_json)
+            json_out=json_out, out_json=out_json, allocation_workers=workers)
