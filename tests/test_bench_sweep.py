@@ -1,4 +1,5 @@
-"""`fleetpipe bench sweep`: the projection's arithmetic and the --task list's validation."""
+"""`fleetpipe bench sweep` (the projection's arithmetic, the options' validation) and
+`fleetpipe bench allocation --pack`."""
 
 from __future__ import annotations
 
@@ -71,3 +72,14 @@ def test_bench_sweep_refuses_allocation_workers_of_one_or_less(workers):
                                       "--packs", "1"])
     assert result.exit_code == 2, result.output
     assert "--allocation-workers" in result.output and "Traceback" not in result.output
+
+
+def test_bench_allocation_times_a_packs_allocation_in_process_and_on_workers():
+    import json
+
+    result = CliRunner().invoke(app, ["bench", "allocation", "--pack", "3", "--workers", "0,2",
+                                      "--repeat", "4", "--json"])
+    assert result.exit_code == 0, result.output
+    timings = json.loads(result.output.strip().splitlines()[-1])
+    assert set(timings) == {"0", "2"}
+    assert all(t["median_ms"] > 0 and t["mean_ms"] > 0 for t in timings.values())

@@ -179,3 +179,50 @@ def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = 
                 "burst = all H humans free; share = fraction of decision steps",
         min_width=100)
     return headline
+
+
+def time_pack_allocation(config: str, task: str, jobs: int, workers: list[int], steps: int,
+                         seed: int = 0) -> dict[int, dict[str, float]]:
+    """A pack's allocation alone (`workers.pack_allocation`): the first `jobs` jobs of the
+    config's `task` jobs (their policies, networks and humans; the list repeats when short),
+    N = 100, fed the same synthetic signal stream (`signal_pool`, about 2% of robots
+    violating) for `steps` steps from t = 3000, once per worker count (0: the pack's own
+    process). Returns {workers: {median_ms, mean_ms}} per step (all K jobs)."""
+    import tempfile
+    from pathlib import Path
+
+    from pipeline.bench.sweep import config_specs
+    from workers.fleet import JobParts
+    from workers.pack_allocation import make_allocation
+
+    n, start = 100, 3000
+    out: dict[int, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        specs = config_specs(config, task, start + steps, Path(tmp), "cpu", "cpu", 1)
+        specs = (specs * -(-jobs // len(specs)))[:jobs]
+        for w in workers:
+            rng = np.random.default_rng(seed)
+            pool = signal_pool(n * jobs, rng)
+            parts = [JobParts({**s, "out_dir": f"{s['out_dir']}-{i}-w{w}"})
+                     for i, s in enumerate(specs)]
+            states = pool[0]["states"].astype(np.float32)
+            allocation = make_allocation(parts, n, w, states, pool[0]["actions"].shape[1])
+            alive, times = np.ones(jobs, dtype=bool), []
+            try:
+                for t in range(steps):
+                    snap = pool[t % len(pool)]
+                    goal = {j: snap["goal_risk"][j * n:(j + 1) * n] for j in range(jobs)}
+                    violating = rng.random(n * jobs) < 0.02
+                    started = time.perf_counter()
+                    _, _, failures = allocation.step(
+                        start + t, alive, np.zeros(n * jobs, dtype=bool), snap["uncertainty"],
+                        snap["risk"], goal, violating, snap["states"].astype(np.float32),
+                        snap["actions"].astype(np.float32))
+                    times.append(time.perf_counter() - started)
+                    if failures:
+                        raise RuntimeError(next(iter(failures.values())))
+            finally:
+                allocation.close()
+            out[w] = {"median_ms": 1e3 * float(np.median(times)),
+                      "mean_ms": 1e3 * float(np.mean(times))}
+    return out

@@ -12,8 +12,35 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         humans: int = typer.Option(5, "--humans", help="H humans."),
         repeat: int = typer.Option(200, "--repeat", help="Timed fleet steps per policy."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object {policy: ms}."),
+        pack: int = typer.Option(0, "--pack", min=0, help="Instead: the allocation of a pack "
+                                 "of this many jobs of --config's --task (N = 100), in the "
+                                 "pack's process and on --workers processes."),
+        workers: str = typer.Option("0,2", "--workers", help="With --pack: process counts "
+                                    "to time side by side (0: the pack's own process)."),
+        config: str = typer.Option("paper", "--config", help="With --pack: the jobs' config."),
+        task: str = typer.Option("ball_balance", "--task", help="With --pack: their task."),
     ) -> None:
-        """Milliseconds per fleet step of every allocation policy (median over repeats)."""
-        from pipeline.bench.allocation import run
+        """Milliseconds per fleet step of every allocation policy (median over repeats), or
+        with --pack, of a pack's allocation on worker processes against its own."""
+        import json
 
-        run(robots=robots, humans=humans, repeat=repeat, json_out=json_out)
+        from pipeline.bench.allocation import run, time_pack_allocation
+        from pipeline.commands.bench_sweep import _counts, _tasks
+
+        if not pack:
+            run(robots=robots, humans=humans, repeat=repeat, json_out=json_out)
+            return
+        tasks = _tasks(config, task)
+        if len(tasks) != 1:
+            raise typer.BadParameter("--pack times one task's jobs", param_hint="--task")
+        task_name = tasks[0]
+        counts = _counts(workers, "--workers")
+        result = time_pack_allocation(config, task_name, pack, counts, repeat)
+        if json_out:
+            print(json.dumps(result))
+            return
+        base = result.get(0)
+        for w, r in result.items():
+            ratio = f", {base['median_ms'] / r['median_ms']:.2f}x the pack's own" if base and w else ""
+            print(f"{pack} {task_name} jobs, allocation on {w or 'no'} worker processes: "
+                  f"{r['median_ms']:.2f} ms per step (median; mean {r['mean_ms']:.2f}){ratio}")
