@@ -94,31 +94,39 @@ def test_pack_of_one_is_the_job(runs, tmp_path):
         root / "alone" / "ft" / "timeseries.parquet")
 
 
+def break_fd_at_step_20(monkeypatch, action) -> None:
+    """Make the fd job's policy call `action()` (raise, exit) when it allocates step 20."""
+    import workers.pack as pack
+
+    class Breaking(pack.JobParts):
+        def __init__(self, job_spec):
+            super().__init__(job_spec)
+            if self.spec["policy"] == "fd":
+                inner = self.policy
+
+                class Broken:
+                    def allocate(self, signals, assignment, connect):
+                        if signals.t == 20:
+                            action()
+                        return inner.allocate(signals, assignment, connect)
+
+                self.policy = Broken()
+
+    monkeypatch.setattr(pack, "JobParts", Breaking)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("workers", [0, 2])
 def test_a_failing_job_fails_alone(runs, tmp_path, monkeypatch, workers):
     """One job's policy raises at step 20 and another job's spec is invalid: both are
     recorded failed, the third finishes with the files it writes alone (allocation in the
     pack's process, or on two workers)."""
-    import workers.pack as pack
-
     root, _ = runs
 
-    class Failing(pack.JobParts):
-        def __init__(self, job_spec):
-            super().__init__(job_spec)
-            if self.spec["policy"] == "fd":
-                inner = self.policy
+    def explode():
+        raise RuntimeError("policy exploded at step 20")
 
-                class Raising:
-                    def allocate(self, signals, assignment, connect):
-                        if signals.t == 20:
-                            raise RuntimeError("policy exploded at step 20")
-                        return inner.allocate(signals, assignment, connect)
-
-                self.policy = Raising()
-
-    monkeypatch.setattr(pack, "JobParts", Failing)
+    break_fd_at_step_20(monkeypatch, explode)
     bad_spec = spec("asa", 9, 2, 5, tmp_path / "bad", n_humans=99)  # more humans than robots
     specs = [spec(*JOBS[0], tmp_path / "asa"), bad_spec, spec(*JOBS[2], tmp_path / "fd")]
     results = run_pack(specs, allocation_workers=workers)
@@ -137,25 +145,8 @@ def test_a_dead_allocation_worker_fails_only_its_jobs(runs, tmp_path, monkeypatc
     worker, finish with the files they write alone."""
     import os
 
-    import workers.pack as pack
-
     root, _ = runs
-
-    class Dying(pack.JobParts):
-        def __init__(self, job_spec):
-            super().__init__(job_spec)
-            if self.spec["policy"] == "fd":
-                inner = self.policy
-
-                class Exiting:
-                    def allocate(self, signals, assignment, connect):
-                        if signals.t == 20:
-                            os._exit(3)
-                        return inner.allocate(signals, assignment, connect)
-
-                self.policy = Exiting()
-
-    monkeypatch.setattr(pack, "JobParts", Dying)
+    break_fd_at_step_20(monkeypatch, lambda: os._exit(3))
     results = run_pack([spec(*job, tmp_path / job[0]) for job in JOBS], allocation_workers=2)
     assert [r["ok"] for r in results] == [True, True, False]
     assert "exited (code 3)" in results[2]["traceback"]
@@ -202,6 +193,21 @@ def test_packed_env_resets_each_job_from_its_own_seed():
             assert np.array_equal(single_obs, obs[rows])
 
 
+def assert_signals_match(packed, singles, goals, obs: np.ndarray, n: int) -> None:
+    """The pack's actions, uncertainty, risk and goal risk at obs (K*N, D) equal, bit for
+    bit, what each job's own learner gives at its N rows."""
+    obs = obs.astype(np.float32)
+    actions, uncertainty, actions_t = packed.act(obs)
+    risk, goal_risk = packed.signals(obs, actions_t)
+    for j, learner in enumerate(singles):
+        rows = slice(j * n, (j + 1) * n)
+        act_j, u_j = learner.act(obs[rows])
+        assert np.array_equal(actions[rows], act_j) and np.array_equal(uncertainty[rows], u_j)
+        assert np.array_equal(risk[rows], learner.risk(obs[rows], act_j))
+        if goals[j]:
+            assert np.array_equal(goal_risk[j], learner.goal_risk(obs[rows], act_j))
+
+
 def test_packed_learner_matches_the_jobs_learners():
     """Act, risk, goal risk and every update of a mixed pack equal each job's Learner."""
     from workers.learner import Learner, LearnerConfig
@@ -227,16 +233,7 @@ def test_packed_learner_matches_the_jobs_learners():
     packed.pretrain_critic(*noisy)
 
     def check() -> None:
-        obs = rng.normal(size=(3 * n, d)).astype(np.float32)
-        actions, uncertainty, actions_t = packed.act(obs)
-        risk, goal_risk = packed.signals(obs, actions_t)
-        for j, learner in enumerate(singles):
-            rows = slice(j * n, (j + 1) * n)
-            act_j, u_j = learner.act(obs[rows])
-            assert np.array_equal(actions[rows], act_j) and np.array_equal(uncertainty[rows], u_j)
-            assert np.array_equal(risk[rows], learner.risk(obs[rows], act_j))
-            if goals[j]:
-                assert np.array_equal(goal_risk[j], learner.goal_risk(obs[rows], act_j))
+        assert_signals_match(packed, singles, goals, rng.normal(size=(3 * n, d)), n)
 
     check()
     for step in range(4):
@@ -279,16 +276,7 @@ def test_packed_signals_match_the_jobs_learners_at_any_robot_count(robots):
     rng = np.random.default_rng(robots)
     n = robots
     for _ in range(100):
-        obs = rng.normal(size=(3 * n, d)).astype(np.float32)
-        actions, uncertainty, actions_t = packed.act(obs)
-        risk, goal_risk = packed.signals(obs, actions_t)
-        for j, learner in enumerate(singles):
-            rows = slice(j * n, (j + 1) * n)
-            act_j, u_j = learner.act(obs[rows])
-            assert np.array_equal(actions[rows], act_j) and np.array_equal(uncertainty[rows], u_j)
-            assert np.array_equal(risk[rows], learner.risk(obs[rows], act_j))
-            if goals[j]:
-                assert np.array_equal(goal_risk[j], learner.goal_risk(obs[rows], act_j))
+        assert_signals_match(packed, singles, goals, rng.normal(size=(3 * n, d)), n)
 
 
 @pytest.mark.slow
