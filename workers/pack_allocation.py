@@ -23,6 +23,7 @@ second core gave.
 
 from __future__ import annotations
 
+import dataclasses
 import mmap
 import multiprocessing
 import traceback
@@ -32,7 +33,9 @@ import numpy as np
 
 from workers.assignment import HumanAssignment, StepEffort
 
-_EFFORT_FIELDS = ("effort", "holding", "attempts", "failures", "blocked_at_start", "switches")
+# The per-robot inputs of a step, as the workers read them from the shared buffers.
+_SIGNALS = ("in_hard_reset", "uncertainty", "risk", "goal_risk", "violating", "states",
+            "actions")
 
 
 def allocate_step(policy, assignment: HumanAssignment, network, link_rng, t: int,
@@ -137,7 +140,8 @@ class PooledAllocation:
             "goal_risk": _shared((kn,), np.float64), "violating": _shared((kn,), bool),
             "states": _shared((kn, obs_dim), obs_dtype),
             "actions": _shared((kn, act_dim), act_dtype),
-            "held": _shared((kn,), bool), "efforts": _shared((k, len(_EFFORT_FIELDS)), np.int64),
+            "held": _shared((kn,), bool),
+            "efforts": _shared((k, len(dataclasses.fields(StepEffort))), np.int64),
         }
         edges = np.linspace(0, k, workers + 1).round().astype(int)
         self.blocks = [range(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:],
@@ -221,11 +225,13 @@ class PooledAllocation:
 
 
 def _serve(conn, parts: Sequence, block: range, n: int, buf: dict[str, np.ndarray]) -> None:
-    """A worker: allocate the jobs of `block` at every ("step", t), write their held robots
-    and effort counts into the shared buffers, reply with {job: traceback} of the jobs that
-    failed; ("summaries", j) -> job j's summaries; ("stop",) ends it."""
-    jobs = {j: _JobState(parts[j], n) for j in block}
-    failed: set[int] = set()
+    """A worker: at every ("step", t), an `InProcessAllocation` of the jobs of `block` on
+    copies of their rows (a policy may keep what it was given; the buffers change next
+    step); their held robots and effort counts go into the shared buffers, the reply is
+    {job: traceback} of the jobs that failed. ("summaries", j) -> job j's summaries;
+    ("stop",) ends it."""
+    local = InProcessAllocation([parts[j] for j in block], n)
+    first, rows = block.start, slice(block.start * n, block.stop * n)
     while True:
         try:
             message = conn.recv()
@@ -235,31 +241,20 @@ def _serve(conn, parts: Sequence, block: range, n: int, buf: dict[str, np.ndarra
             return
         if message[0] == "summaries":
             try:
-                conn.send(jobs[message[1]].summaries())
+                conn.send(local.summaries(message[1] - first))
             except Exception:  # noqa: BLE001 - reported to the pack
                 conn.send(traceback.format_exc())
             continue
-        t = message[1]
-        failures: dict[int, str] = {}
-        for j, job in jobs.items():
-            if j in failed or not buf["alive"][j]:
-                continue
-            rows = slice(j * n, (j + 1) * n)
-            try:
-                # Copies: a policy may keep what it was given; the buffers change next step.
-                goal = buf["goal_risk"][rows].copy() if job.parts.uses_goal else None
-                held, effort = job.step(t, slice(None), buf["in_hard_reset"][rows].copy(),
-                                        buf["uncertainty"][rows].copy(),
-                                        buf["risk"][rows].copy(), goal,
-                                        buf["violating"][rows].copy(),
-                                        buf["states"][rows].copy(),
-                                        buf["actions"][rows].copy())
-                buf["held"][rows] = held
-                buf["efforts"][j] = [getattr(effort, f) for f in _EFFORT_FIELDS]
-            except Exception:  # noqa: BLE001 - this job fails, the pack goes on
-                failures[j] = traceback.format_exc()
-                failed.add(j)
-        conn.send(failures)
+        mine = {name: buf[name][rows].copy() for name in _SIGNALS}
+        goal = {i: mine["goal_risk"][i * n:(i + 1) * n] for i in range(len(block))}
+        held, efforts, failures = local.step(
+            message[1], buf["alive"][first:block.stop].copy(), mine["in_hard_reset"],
+            mine["uncertainty"], mine["risk"], goal, mine["violating"], mine["states"],
+            mine["actions"])
+        buf["held"][rows] = held
+        for i, effort in efforts.items():
+            buf["efforts"][first + i] = dataclasses.astuple(effort)
+        conn.send({first + i: error for i, error in failures.items()})
 
 
 def make_allocation(parts: Sequence, n: int, workers: int, states: np.ndarray,

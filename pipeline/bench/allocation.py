@@ -203,11 +203,15 @@ def time_pack_allocation(config: str, task: str, jobs: int, workers: list[int], 
         for w in workers:
             rng = np.random.default_rng(seed)
             pool = signal_pool(n * jobs, rng)
+            for snap in pool:  # the dtypes a pack passes, converted before any timing
+                snap["states"] = snap["states"].astype(np.float32)
+                snap["actions"] = snap["actions"].astype(np.float32)
             parts = [JobParts({**s, "out_dir": f"{s['out_dir']}-{i}-w{w}"})
                      for i, s in enumerate(specs)]
-            states = pool[0]["states"].astype(np.float32)
-            allocation = make_allocation(parts, n, w, states, pool[0]["actions"].shape[1])
+            allocation = make_allocation(parts, n, w, pool[0]["states"],
+                                         pool[0]["actions"].shape[1])
             alive, times = np.ones(jobs, dtype=bool), []
+            no_resets = np.zeros(n * jobs, dtype=bool)
             try:
                 for t in range(steps):
                     snap = pool[t % len(pool)]
@@ -215,9 +219,8 @@ def time_pack_allocation(config: str, task: str, jobs: int, workers: list[int], 
                     violating = rng.random(n * jobs) < 0.02
                     started = time.perf_counter()
                     _, _, failures = allocation.step(
-                        start + t, alive, np.zeros(n * jobs, dtype=bool), snap["uncertainty"],
-                        snap["risk"], goal, violating, snap["states"].astype(np.float32),
-                        snap["actions"].astype(np.float32))
+                        start + t, alive, no_resets, snap["uncertainty"], snap["risk"], goal,
+                        violating, snap["states"], snap["actions"])
                     times.append(time.perf_counter() - started)
                     if failures:
                         raise RuntimeError(next(iter(failures.values())))

@@ -20,6 +20,7 @@ another task's rate to stand in): the projection lists it with its job count.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import multiprocessing
@@ -220,7 +221,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
             all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend,
                                      device, threads)
-            for k, workers in ((k, w) for k in packs for w in allocation_workers or [0]):
+            for k, workers in itertools.product(packs, allocation_workers or [0]):
                 specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
                 specs = [{**s, "job_id": f"{s['job_id']}-{i}",
                           "out_dir": f"{s['out_dir']}-{i}-w{workers}"}
