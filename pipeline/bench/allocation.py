@@ -197,15 +197,17 @@ def time_pack_allocation(config: str, task: str, jobs: int, workers: list[int], 
 
     n, start = 100, 3000
     out: dict[int, dict[str, float]] = {}
+    rng = np.random.default_rng(seed)
+    pool = signal_pool(n * jobs, rng)
+    for snap in pool:  # the dtypes a pack passes, converted before any timing
+        snap["states"] = snap["states"].astype(np.float32)
+        snap["actions"] = snap["actions"].astype(np.float32)
+    after_pool = rng.bit_generator.state  # each worker count gets the same violating draws
     with tempfile.TemporaryDirectory() as tmp:
         specs = config_specs(config, task, start + steps, Path(tmp), "cpu", "cpu", 1)
         specs = (specs * -(-jobs // len(specs)))[:jobs]
         for w in workers:
-            rng = np.random.default_rng(seed)
-            pool = signal_pool(n * jobs, rng)
-            for snap in pool:  # the dtypes a pack passes, converted before any timing
-                snap["states"] = snap["states"].astype(np.float32)
-                snap["actions"] = snap["actions"].astype(np.float32)
+            rng.bit_generator.state = after_pool
             parts = [JobParts({**s, "out_dir": f"{s['out_dir']}-{i}-w{w}"})
                      for i, s in enumerate(specs)]
             allocation = make_allocation(parts, n, w, pool[0]["states"],

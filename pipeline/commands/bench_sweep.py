@@ -7,25 +7,23 @@ from pathlib import Path
 import typer
 
 
-def _ints(text: str, option: str) -> list[int]:
+def _ints(text: str, option: str, low: int = 1) -> list[int]:
+    """Comma-separated integers, each >= `low`."""
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise typer.BadParameter(f"{text!r} is not a comma-separated list of integers",
                                  param_hint=option) from None
-    if any(v < 1 for v in values):
-        raise typer.BadParameter("values must be >= 1", param_hint=option)
+    if any(v < low for v in values):
+        raise typer.BadParameter(f"values must be >= {low}", param_hint=option)
     return values
 
 
 def _counts(text: str, option: str) -> list[int]:
     """Comma-separated process counts: 0 (none) or at least 2 (one worker would only add
     its round trip)."""
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        values = []
-    if not values or any(v < 0 or v == 1 for v in values):
+    values = _ints(text, option, low=0)
+    if not values or 1 in values:
         raise typer.BadParameter(f"{text!r}: give 0 or counts >= 2, comma-separated",
                                  param_hint=option)
     return list(dict.fromkeys(values))
