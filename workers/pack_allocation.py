@@ -200,7 +200,14 @@ class PooledAllocation:
             return self.conns[w].recv()
         except (EOFError, OSError):
             self.lost.add(w)
-            code = self.procs[w].exitcode
+            # The pipe's EOF comes as the worker's descriptors close, before the kernel
+            # lets its parent reap it: exitcode is None until the process is joined.
+            proc = self.procs[w]
+            proc.join(timeout=10)
+            if proc.is_alive():  # the pipe closed but the process lives on: end it
+                proc.kill()
+                proc.join(timeout=5)
+            code = proc.exitcode
             return {j: f"allocation worker {w} (jobs {self.blocks[w].start}.."
                        f"{self.blocks[w].stop - 1}) exited (code {code})\n"
                     for j in self.blocks[w] if alive[j]}
