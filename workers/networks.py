@@ -31,6 +31,8 @@ import hashlib
 import json
 import os
 import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,19 +45,6 @@ OOKLA_CSV = "ookla_region_stats.csv"
 FIVEG_CSV = "att_5g_teleop_trace.csv"
 SHIPPED_DIR = ARTIFACTS / "networks"
 SHIPPED_ROBOTS = 100  # the shipped 5g vector is derived for this many robots (groups)
-
-# The options each network accepts, with their defaults (SPEC section 4 and the reference).
-OPTIONS: dict[str, dict[str, Any]] = {
-    "always": {},
-    "mixed_scarce": {"high_fraction": 0.7, "p_high": 0.9, "p_low": 0.1},
-    "changing_scarce": {"high_fraction": 0.7, "p_high": 0.9, "p_low": 0.1,
-                        "ramp_start": 0.2, "ramp_end": 0.8},
-    "ookla": {"region_order": "index"},
-    "5g": {"outage_rule": "or", "shuffle": True},
-    "gilbert_elliott": {"p_good": 0.9, "p_bad": 0.1, "good_to_bad": 0.01,
-                        "bad_to_good": 0.1, "n_cells": None},
-}
-NETWORK_NAMES: tuple[str, ...] = tuple(OPTIONS)  # the network registry: OPTIONS' keys
 
 # SPEC section 4 constants.
 OOKLA_FLOOR = 0.5  # p = 0.5 + 0.5 * minmax(log(1 + download))
@@ -194,10 +183,9 @@ def group_means(p: np.ndarray, n_groups: int = 10) -> np.ndarray:
 def make_network(name: str, n_robots: int, seed: int, total_steps: int,
                  data_dir: str | os.PathLike | None = None, **options: Any) -> Network:
     """Build network `name` for `n_robots` robots, seed `seed` (int >= 0) and a run of
-    `total_steps` steps. `options` override the defaults in `OPTIONS[name]`; `data_dir`
-    overrides the data folder for `ookla` and `5g`."""
-    if name not in OPTIONS:
-        raise ValueError(f"unknown network {name!r}; valid networks: {', '.join(NETWORK_NAMES)}")
+    `total_steps` steps, through its `REGISTRY` entry. `options` override the defaults in
+    `OPTIONS[name]`; `data_dir` overrides the data folder for `ookla` and `5g`."""
+    network_info(name)  # an unknown name is an error, never another network
     if isinstance(n_robots, bool) or int(n_robots) != n_robots or n_robots < 1:
         raise ValueError(f"n_robots must be a positive integer, got {n_robots!r}")
     if isinstance(total_steps, bool) or int(total_steps) != total_steps or total_steps < 1:
@@ -208,22 +196,10 @@ def make_network(name: str, n_robots: int, seed: int, total_steps: int,
     if unknown:
         valid = ", ".join(OPTIONS[name]) or "(none)"
         raise ValueError(f"unknown option(s) {unknown} for network {name!r}; valid options: {valid}")
-    opts = {**OPTIONS[name], **options}
-    n, steps = int(n_robots), int(total_steps)
-    stream = "mixed_scarce" if name == "changing_scarce" else name
-    rng = np.random.default_rng([stream_tag(stream), int(seed)])
-
-    if name == "always":
-        return Network(name, np.ones(n), steps, opts)
-    if name == "mixed_scarce":
-        return Network(name, _mixed_scarce_p(n, rng, opts), steps, opts)
-    if name == "changing_scarce":
-        return _changing_scarce(n, rng, steps, opts)
-    if name == "ookla":
-        return _ookla(n, rng, steps, opts, resolve_data_dir(data_dir))
-    if name == "5g":
-        return _fiveg(n, rng, steps, opts, resolve_data_dir(data_dir))
-    return _gilbert_elliott(n, rng, steps, opts)
+    info = REGISTRY[name]
+    rng = np.random.default_rng([stream_tag(info.stream or name), int(seed)])
+    return info.build(int(n_robots), rng, int(total_steps), {**info.options, **options},
+                      data_dir)
 
 
 # --- always / mixed_scarce / changing_scarce -------------------------------------------------
@@ -509,8 +485,67 @@ def _require_columns(table: Any, columns: tuple[str, ...], path: Any) -> None:
         raise ValueError(f"{path} lacks columns {missing}; it has {list(table.columns)}")
 
 
+# --- the registry ---------------------------------------------------------------------------
+
+def _always(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
+            data_dir: str | os.PathLike | None) -> Network:
+    """always: every link connects (p = 1)."""
+    return Network("always", np.ones(n), steps, opts)
+
+
+def _mixed_scarce(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
+                  data_dir: str | os.PathLike | None) -> Network:
+    """mixed_scarce: a constant p vector (`_mixed_scarce_p`)."""
+    return Network("mixed_scarce", _mixed_scarce_p(n, rng, opts), steps, opts)
+
+
+@dataclass(frozen=True)
+class NetworkInfo:
+    """A network's name, option defaults and builder.
+
+    build(n_robots, rng, total_steps, options (defaults filled), data_dir) -> Network, with
+    rng = default_rng([stream_tag(stream or name), seed]); `stream` names another network
+    whose random stream this one shares (changing_scarce starts from mixed_scarce's draw)."""
+
+    name: str
+    options: dict[str, Any]
+    build: Callable[..., Network]
+    stream: str | None = None
+
+
+# The one list of networks: options with their defaults (SPEC section 4 and the reference)
+# and the builder each name dispatches to.
+REGISTRY: dict[str, NetworkInfo] = {info.name: info for info in (
+    NetworkInfo("always", {}, _always),
+    NetworkInfo("mixed_scarce", {"high_fraction": 0.7, "p_high": 0.9, "p_low": 0.1},
+                _mixed_scarce),
+    NetworkInfo("changing_scarce", {"high_fraction": 0.7, "p_high": 0.9, "p_low": 0.1,
+                                    "ramp_start": 0.2, "ramp_end": 0.8},
+                lambda n, rng, steps, opts, data_dir: _changing_scarce(n, rng, steps, opts),
+                stream="mixed_scarce"),
+    NetworkInfo("ookla", {"region_order": "index"},
+                lambda n, rng, steps, opts, data_dir: _ookla(n, rng, steps, opts,
+                                                             resolve_data_dir(data_dir))),
+    NetworkInfo("5g", {"outage_rule": "or", "shuffle": True},
+                lambda n, rng, steps, opts, data_dir: _fiveg(n, rng, steps, opts,
+                                                             resolve_data_dir(data_dir))),
+    NetworkInfo("gilbert_elliott", {"p_good": 0.9, "p_bad": 0.1, "good_to_bad": 0.01,
+                                    "bad_to_good": 0.1, "n_cells": None},
+                lambda n, rng, steps, opts, data_dir: _gilbert_elliott(n, rng, steps, opts)),
+)}
+OPTIONS: dict[str, dict[str, Any]] = {name: info.options for name, info in REGISTRY.items()}
+NETWORK_NAMES: tuple[str, ...] = tuple(REGISTRY)
+
+
+def network_info(name: str) -> NetworkInfo:
+    """The registry entry of network `name`; ValueError naming the valid ones otherwise."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown network {name!r}; valid networks: {', '.join(NETWORK_NAMES)}")
+    return REGISTRY[name]
+
+
 __all__ = [
-    "NETWORK_NAMES", "OPTIONS", "Network", "RampNetwork", "MarkovNetwork", "NetworkDataError",
+    "NETWORK_NAMES", "OPTIONS", "REGISTRY", "NetworkInfo", "network_info", "Network", "RampNetwork", "MarkovNetwork", "NetworkDataError",
     "make_network", "connect", "group_means", "ookla_region_p", "fiveg_link_quality", "fiveg_p",
     "export_network_vectors", "load_shipped", "stream_tag", "sha256_of",
 ]

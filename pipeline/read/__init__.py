@@ -1,0 +1,2 @@
+"""Reading a sweep: results, tables, claims, effort-matched comparisons, figures and the
+report page."""
