@@ -1,4 +1,4 @@
-# learning with thresholds calibrated to a declared human-effort budget (pipeline/calibrate.py).
+# learning with thresholds calibrated to a declared human-effort budget (pipeline/run/calibrate.py).
 # Generated 2026-12-16 at commit a9d829b by: fleetpipe calibrate configs/learning.yaml --steps 500 --seeds 0 --budget paper --max-rounds 5
 # Budget 'paper' per 10,000 steps and 5 humans: ball_balance 20,079.
 # Calibration runs: 500 steps, seeds [0], network always, tolerance 10%, at most 5 bisection rounds.

@@ -13,8 +13,8 @@ import pytest
 from synthetic_sweep import make_spec, make_sweep, write_job
 from typer.testing import CliRunner
 
-from pipeline import aggregate
-from pipeline.aggregate import aggregate_sweep
+from pipeline.read import aggregate
+from pipeline.read.aggregate import aggregate_sweep
 
 
 def _by_hand(sweep: Path) -> pd.DataFrame:
@@ -161,7 +161,7 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
                        policies=("fd", "asa"), seeds=(0, 1, 2), skip=skip)
     failed = next(s for s in specs if (s["network"], s["policy"], s["seed"]) == ("always", "asa", 1))
     running = next(s for s in specs if (s["network"], s["policy"], s["seed"]) == ("always", "asa", 2))
-    # The manifest as pipeline/manifest.py writes it; the failed job's traceback sits in its
+    # The manifest as pipeline/run/manifest.py writes it; the failed job's traceback sits in its
     # error.txt (the manifest keeps only the last line).
     states = {s["job_id"]: {"task": s["task"], "network": s["network"], "policy": s["policy"],
                             "seed": s["seed"], "state": "done", "error": None, "spec": s}
@@ -282,7 +282,7 @@ def test_ablation_sweep_draws_figures_11_and_keeps_tables_on_the_main_variant(tm
 
 
 def test_toy_picks_come_from_the_allocators():
-    from pipeline import toy2d
+    from pipeline.read import toy2d
     from workers.allocation import cosine_similarity
 
     picks = toy2d.toy_picks(n_robots=40, n_picks=5, seed=3)

@@ -12,8 +12,8 @@ import pytest
 import yaml
 from calibration_fake_job import busy_fraction
 
-from pipeline.calibrate import KNOBS, Search, Settings, run_calibration, search, target_effort
 from pipeline.config import load_config
+from pipeline.run.calibrate import KNOBS, Search, Settings, run_calibration, search, target_effort
 
 FAKE_JOB = str(Path(__file__).with_name("calibration_fake_job.py")) + ":run_job"
 

@@ -10,10 +10,10 @@ import pandas as pd
 import pytest
 from synthetic_sweep import make_spec, make_sweep
 
-from pipeline.aggregate import aggregate_sweep
-from pipeline.claims import combine, evaluate_claims, evidence_of
-from pipeline.intervals import Interval, bootstrap, log2_slope, mean_interval
-from pipeline.results import main_variant, variant_of
+from pipeline.read.aggregate import aggregate_sweep
+from pipeline.read.claims import combine, evaluate_claims, evidence_of
+from pipeline.read.intervals import Interval, bootstrap, log2_slope, mean_interval
+from pipeline.read.results import main_variant, variant_of
 
 
 def frame_of(cells: dict[tuple, list[float]], metric_pairs: bool = False,

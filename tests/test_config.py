@@ -143,7 +143,7 @@ def test_rejected_before_any_job_runs(tmp_path: Path) -> None:
     """A bad config stops run_sweep before it makes the sweep folder or starts Ray."""
     import ray
 
-    from pipeline.sweep import run_sweep
+    from pipeline.run.sweep import run_sweep
 
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(with_("defaults.n_humans", 99)))

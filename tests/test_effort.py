@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from synthetic_sweep import make_sweep
 
-from pipeline.aggregate import aggregate_sweep
-from pipeline.effort import effort_matched_table, success_at_effort
-from pipeline.results import JobResult
+from pipeline.read.aggregate import aggregate_sweep
+from pipeline.read.effort import effort_matched_table, success_at_effort
+from pipeline.read.results import JobResult
 
 
 def test_linear_curve():

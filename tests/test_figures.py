@@ -12,9 +12,9 @@ import pytest
 from PIL import Image
 from synthetic_sweep import make_spec, make_sweep, write_job
 
-from pipeline import figures, plotting
-from pipeline.aggregate import aggregate_sweep
-from pipeline.results import POLICIES
+from pipeline.read import figures, plotting
+from pipeline.read.aggregate import aggregate_sweep
+from pipeline.read.results import POLICIES
 
 MIN_PNG_WIDTH = 900
 

@@ -94,7 +94,7 @@ def test_a_listener_that_is_not_ray_times_out_naming_the_address():
         server.bind(("127.0.0.1", 0))
         server.listen(8)
         address = f"127.0.0.1:{server.getsockname()[1]}"
-        code = ("import sys\nfrom pipeline.sweep import RayConnectError, connect_ray\n"
+        code = ("import sys\nfrom pipeline.run.sweep import RayConnectError, connect_ray\n"
                 f"try:\n    connect_ray({address!r}, timeout_s=4)\n"
                 "except RayConnectError as e:\n    print(e)\n    sys.exit(3)\n")
         started = time.monotonic()
@@ -160,7 +160,7 @@ def finished_sweep(tmp_path: Path, name: str = "t") -> tuple[Path, Path]:
 
 @pytest.fixture()
 def store(tmp_path):
-    from pipeline import tracking
+    from pipeline.run import tracking
 
     tracking._reset_for_tests()
     yield f"sqlite:///{tmp_path / 'mlflow.db'}"
@@ -176,7 +176,7 @@ def _client(uri):
 def test_experiment_is_a_machine_learning_one_and_the_ui_link_opens_its_runs(tmp_path, store):
     from synthetic_sweep import make_sweep
 
-    from pipeline import tracking
+    from pipeline.run import tracking
 
     make_sweep(tmp_path / "s", tasks=("ball_balance",), networks=("always",),
                policies=("fd", "asa"), seeds=(0,))
@@ -197,8 +197,8 @@ def test_experiment_is_a_machine_learning_one_and_the_ui_link_opens_its_runs(tmp
 def test_a_job_runs_duration_is_the_jobs_wall_time(tmp_path, store):
     from synthetic_sweep import make_spec, write_job
 
-    from pipeline import tracking
-    from pipeline.manifest import record_start
+    from pipeline.run import tracking
+    from pipeline.run.manifest import record_start
 
     job_dir = write_job(tmp_path / "s", make_spec("ball_balance", "always", "asa", 0))
     started = 1_790_000_000.25
@@ -219,8 +219,8 @@ def test_a_job_runs_duration_is_the_jobs_wall_time(tmp_path, store):
 def test_the_sweeps_run_holds_its_tables_figures_and_report(tmp_path, store):
     from synthetic_sweep import make_sweep
 
-    from pipeline import tracking
-    from pipeline.report import aggregate_with_report
+    from pipeline.read.report import aggregate_with_report
+    from pipeline.run import tracking
 
     sweep = tmp_path / "s"
     make_sweep(sweep, tasks=("ball_balance",), networks=("always", "mixed_scarce"),
@@ -361,7 +361,7 @@ def test_aggregate_and_sync_refuse_a_folder_without_a_sweep(tmp_path, store):
 
 
 def test_a_sweep_name_still_finds_its_folder(tmp_path, monkeypatch):
-    from pipeline import manifest
+    from pipeline.run import manifest
 
     monkeypatch.chdir(tmp_path)
     with pytest.raises(manifest.NotASweepFolder, match="no_such_sweep_name does not exist"):
@@ -389,7 +389,7 @@ def test_a_sweep_says_what_it_does_and_where_its_outputs_went(tmp_path):
 def test_the_header_names_the_tracking_store(tmp_path):
     from rich.console import Console
 
-    from pipeline.sweep import run_sweep
+    from pipeline.run.sweep import run_sweep
 
     cfg, out = finished_sweep(tmp_path)
     buffer = __import__("io").StringIO()
@@ -399,7 +399,7 @@ def test_the_header_names_the_tracking_store(tmp_path):
 
 
 def test_driver_lock_file_is_removed_and_relocked(tmp_path):
-    from pipeline.manifest import DriverLock, SweepBusyError, SweepFolder
+    from pipeline.run.manifest import DriverLock, SweepBusyError, SweepFolder
 
     folder = SweepFolder(tmp_path)
     with DriverLock(folder):
@@ -445,7 +445,7 @@ def test_dry_run_shows_the_varied_value_and_what_cannot_run(tmp_path):
 def test_an_unwritable_store_is_found_at_once_and_said(tmp_path, store):
     from synthetic_sweep import make_spec, write_job
 
-    from pipeline import tracking
+    from pipeline.run import tracking
 
     uri = "sqlite:////sys/mlflow.db"
     if tracking.probe_store(uri) is None:
@@ -468,7 +468,7 @@ def test_an_unwritable_store_is_found_at_once_and_said(tmp_path, store):
 
 
 def test_probe_store_reasons(tmp_path):
-    from pipeline.tracking import probe_store
+    from pipeline.run.tracking import probe_store
 
     assert probe_store(f"sqlite:///{tmp_path / 'ok.db'}") is None
     assert not list(tmp_path.iterdir())  # the probe leaves nothing behind

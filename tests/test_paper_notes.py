@@ -1,4 +1,4 @@
-"""docs/paper_notes.md quotes what pipeline.reference.consistency computes from the
+"""docs/paper_notes.md quotes what pipeline.read.reference.consistency computes from the
 paper's tables, and the inconsistencies it names are the ones the CSVs hold."""
 
 from __future__ import annotations
@@ -7,14 +7,19 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.reference.consistency import headline_ratios, repeated_rows, report, table1_vs_table3
+from pipeline.read.reference.consistency import (
+    headline_ratios,
+    repeated_rows,
+    report,
+    table1_vs_table3,
+)
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "paper_notes.md"
 
 
 def test_doc_quotes_the_generated_report():
     text = DOC.read_text()
-    start = text.index("<!-- generated: python -m pipeline.reference.consistency -->\n")
+    start = text.index("<!-- generated: python -m pipeline.read.reference.consistency -->\n")
     end = text.index("<!-- end generated -->")
     block = text[start:end].split("\n", 1)[1]
     assert block == report()

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.manifest import read_manifest, read_starts, state_on_disk
-from pipeline.processes import alive, descendants, end
+from pipeline.run.manifest import read_manifest, read_starts, state_on_disk
+from pipeline.run.processes import alive, descendants, end
 
 REPO = Path(__file__).resolve().parents[1]
 RAY = str(Path(sys.executable).with_name("ray"))

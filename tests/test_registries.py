@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.config import expand, load_config
-from pipeline.labels import LABELS, PAPER_ORDER
+from pipeline.read.labels import LABELS, PAPER_ORDER
 from tasks.base import _REGISTRY, TASKS, task_class, task_info
 from workers.allocation import POLICIES, REGISTRY, load_task_hyperparams, policy_info
 from workers.networks import NETWORK_NAMES, OPTIONS

@@ -16,8 +16,8 @@ from synthetic_sweep import make_sweep
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.report import aggregate_with_report, build_report, report_path, write_report
-from pipeline.results import POLICIES
+from pipeline.read.report import aggregate_with_report, build_report, report_path, write_report
+from pipeline.read.results import POLICIES
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",

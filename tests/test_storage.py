@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.config import expand, load_config
-from pipeline.manifest import (
+from pipeline.run.manifest import (
     StopWhenUnwritable,
     SweepFolder,
     SweepFolderUnwritable,

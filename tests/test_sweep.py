@@ -27,7 +27,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.config import expand, load_config
-from pipeline.manifest import (
+from pipeline.run.manifest import (
     DriverLock,
     SweepBusyError,
     SweepFolder,
@@ -36,8 +36,8 @@ from pipeline.manifest import (
     read_starts,
     state_on_disk,
 )
-from pipeline.processes import descendants, end, listening_addresses
-from pipeline.sweep import run_sweep
+from pipeline.run.processes import descendants, end, listening_addresses
+from pipeline.run.sweep import run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE_JOB = f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job"
@@ -74,7 +74,7 @@ def quiet_console() -> Console:
 
 
 def test_partial_or_foreign_outputs_are_not_results(tmp_path: Path) -> None:
-    from pipeline.sweep import load_job_fn
+    from pipeline.run.sweep import load_job_fn
 
     job_dir = tmp_path / "j"
     spec = expand(load_config(write_config(tmp_path)))[0].spec(job_dir)
@@ -141,23 +141,23 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     worker process dies on its first start (Ray retries it); tracking and aggregation
     hooks see every finished job; fixing the config and rerunning reruns only the failed
     job; --force reruns all."""
-    import pipeline.aggregate
-    import pipeline.tracking
+    import pipeline.read.aggregate
+    import pipeline.run.tracking
 
     monkeypatch.chdir(tmp_path)  # the relative store below (probed at the start) lands here
     calls: dict[str, list] = {"start": [], "log": [], "finish": [], "aggregate": [],
                               "reconcile": []}
-    monkeypatch.setattr(pipeline.tracking, "start_sweep",
+    monkeypatch.setattr(pipeline.run.tracking, "start_sweep",
                         lambda uri, sweep_dir, name, params=None: calls["start"].append(
                             (uri, Path(sweep_dir), name)) or "parent-1")
-    monkeypatch.setattr(pipeline.tracking, "reconcile_sweep",
+    monkeypatch.setattr(pipeline.run.tracking, "reconcile_sweep",
                         lambda uri, run_id, sweep_dir, name=None, retry=False:
                         calls["reconcile"].append((run_id, len(calls["log"]), retry)))
-    monkeypatch.setattr(pipeline.tracking, "log_job",
+    monkeypatch.setattr(pipeline.run.tracking, "log_job",
                         lambda uri, run_id, job_id, spec, summary, parquet, error=None:
                         calls["log"].append((run_id, job_id, spec["job_id"], summary, error,
                                              Path(parquet))))
-    monkeypatch.setattr(pipeline.tracking, "finish_sweep",
+    monkeypatch.setattr(pipeline.run.tracking, "finish_sweep",
                         lambda uri, run_id, status="FINISHED", metrics=None:
                         calls["finish"].append((run_id, status, metrics)))
 
@@ -165,7 +165,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
         calls["aggregate"].append(Path(sweep_dir))
         raise RuntimeError("aggregation broke")
 
-    monkeypatch.setattr(pipeline.aggregate, "aggregate_sweep", broken_aggregate)
+    monkeypatch.setattr(pipeline.read.aggregate, "aggregate_sweep", broken_aggregate)
 
     faults = [{"match": {"policy": "fd", "seed": 1}, "set": {"fault": {"raise_error": "on purpose"}}},
               {"match": {"policy": "random", "seed": 1}, "set": {"fault": {"crash_process": 1}}}]
@@ -180,7 +180,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     assert len(jobs) == 6 and len(failed) == 1 and len(crashed) == 1
     error = (jobs[failed[0]] / "error.txt").read_text()
     assert "Traceback (most recent call last)" in error
-    assert "pipeline.sweep.InjectedFault: on purpose" in error
+    assert "pipeline.run.sweep.InjectedFault: on purpose" in error
     for job_id, folder in jobs.items():
         state = "failed" if job_id in failed else "done"
         assert state_on_disk(folder, job_id, 40) == state
@@ -189,7 +189,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     assert all(s["node"] == "127.0.0.1" for f in jobs.values() for s in read_starts(f))
     manifest = read_manifest(out)
     assert manifest["counts"] == {"pending": 0, "running": 0, "done": 5, "failed": 1}
-    assert manifest["jobs"][failed[0]]["error"] == "pipeline.sweep.InjectedFault: on purpose"
+    assert manifest["jobs"][failed[0]]["error"] == "pipeline.run.sweep.InjectedFault: on purpose"
     assert manifest["jobs"][crashed[0]]["attempts"] == 2
     # Hooks: one parent run, one log per finished job (failed ones with the error), closed
     # as FAILED, aggregation called once (its error only warned).

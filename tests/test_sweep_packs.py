@@ -16,8 +16,8 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.manifest import read_manifest, read_starts
-from pipeline.sweep import connect_ray, run_sweep
+from pipeline.run.manifest import read_manifest, read_starts
+from pipeline.run.sweep import connect_ray, run_sweep
 
 HERE = Path(__file__).resolve().parent
 FAKE_JOB = f"{HERE / 'sweep_fake_job.py'}:run_job"
@@ -126,7 +126,7 @@ def test_auto_does_not_pack_cpu_jobs(fake_gpu_ray, tmp_path):
 
 
 def test_split_packs_are_near_equal_and_never_mix_groups():
-    from pipeline.packing import split_packs
+    from pipeline.run.packing import split_packs
 
     ids = [f"j{i}" for i in range(11)]
     groups = {j: ("a" if i < 8 else "b") for i, j in enumerate(ids)}
@@ -141,7 +141,7 @@ def test_split_packs_are_near_equal_and_never_mix_groups():
 
 
 def test_auto_pack_size_follows_gpu_memory():
-    from pipeline.packing import MAX_AUTO_PACK, auto_pack_size, job_device_bytes
+    from pipeline.run.packing import MAX_AUTO_PACK, auto_pack_size, job_device_bytes
 
     paper = {"task": "ball_balance", "n_robots": 100, "steps": 10_000, "n_humans": 5}
     short = {**paper, "steps": 1000}
@@ -155,7 +155,7 @@ def test_auto_pack_size_follows_gpu_memory():
 def test_pack_job_that_finds_the_disk_full_says_so(tmp_path):
     """A job of a pack whose outputs hit a full disk is reported as a storage error (the
     driver stops and reruns it on resume), its pack mates as they ended."""
-    from pipeline.sweep import execute_pack
+    from pipeline.run.sweep import execute_pack
 
     (tmp_path / "full_pack.py").write_text(
         "import errno\n"

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from synthetic_sweep import make_sweep, write_job
 
-from pipeline import tracking
+from pipeline.run import tracking
 
 
 @pytest.fixture(autouse=True)
@@ -131,7 +131,7 @@ def test_downsampled_curve_has_100_points_and_the_last_step(tmp_path):
 
 
 def test_downsample_indices_exact():
-    from pipeline.manifest import downsample_indices
+    from pipeline.run.manifest import downsample_indices
 
     points = tracking.CURVE_POINTS
     assert downsample_indices(0, points).tolist() == []
@@ -276,7 +276,7 @@ def test_failed_jobs_are_logged_as_failed_runs_once(tmp_path):
 
 @pytest.mark.slow
 def test_real_sweep_logs_to_mlflow_and_survives_a_broken_store(tmp_path):
-    """The driver (pipeline.sweep.run_sweep on a local Ray, fake millisecond jobs) calls the
+    """The driver (pipeline.run.sweep.run_sweep on a local Ray, fake millisecond jobs) calls the
     hooks: with a working store every job is a nested run queryable through MlflowClient;
     with a broken one the sweep still succeeds, leaves pending markers, and sync fills in."""
     import io
@@ -285,7 +285,7 @@ def test_real_sweep_logs_to_mlflow_and_survives_a_broken_store(tmp_path):
     import yaml
     from rich.console import Console
 
-    from pipeline.sweep import connect_ray, run_sweep
+    from pipeline.run.sweep import connect_ray, run_sweep
 
     raw = {"name": "e2e", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 30},
            "grid": {"tasks": ["ball_balance"], "networks": ["always"],
@@ -340,7 +340,7 @@ def test_a_store_creator_killed_mid_migration_leaves_no_half_made_store(tmp_path
     uri = f"sqlite:///{db}"
     creator = subprocess.Popen(
         [sys.executable, "-c",
-         f"from pipeline import tracking; tracking._client({uri!r}).search_experiments()"],
+         f"from pipeline.run import tracking; tracking._client({uri!r}).search_experiments()"],
         cwd=Path(__file__).resolve().parents[1], stderr=subprocess.DEVNULL)
     temp = tmp_path / f".mlflow.db.{creator.pid}.tmp"
     deadline = time.monotonic() + 120

@@ -1,6 +1,6 @@
 """A resumed sweep completes the MLflow store, whatever moment the driver died at.
 
-The driver is killed on purpose inside each window (pipeline/faults.py fault points, not a
+The driver is killed on purpose inside each window (pipeline/run/faults.py fault points, not a
 timed kill): after a job's outputs are on disk but before its run is logged, half way
 through logging a run, and after the last job (so the resume has nothing left to run).
 After the last resume the store holds one FINISHED run per job and one parent, and no job
@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.faults import FAULT_ENV, FAULT_EXIT_CODE, parse_faults
-from pipeline.manifest import read_starts, state_on_disk
+from pipeline.run.faults import FAULT_ENV, FAULT_EXIT_CODE, parse_faults
+from pipeline.run.manifest import read_starts, state_on_disk
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE_JOB = f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job"

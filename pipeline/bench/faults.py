@@ -47,7 +47,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pipeline.processes import alive, cmdline, descendants, kill, session_members
+from pipeline.run.processes import alive, cmdline, descendants, kill, session_members
 from tasks.paths import REPO_ROOT
 
 FAULTS = ("driver", "worker", "ray_head", "mlflow_lock")
@@ -67,7 +67,7 @@ LOCK_S = (2.0, 8.0)  # how long the mlflow_lock fault holds the store
 def ledger_job(spec: dict[str, Any]) -> dict[str, Any]:
     """The job, with one line {job_id, pid, time} appended to $FLEETPIPE_LEDGER first: an
     execution count kept apart from the sweep's own runs.log."""
-    from pipeline.sweep import load_job_fn
+    from pipeline.run.sweep import load_job_fn
 
     line = json.dumps({"job_id": spec["job_id"], "pid": os.getpid(), "time": time.time()})
     fd = os.open(os.environ[LEDGER_ENV], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
@@ -213,7 +213,7 @@ def run_plain(sweep: Sweep) -> Run:
 
 def _running_job_pid(sweep: Sweep) -> tuple[str, int] | None:
     """(job id, worker pid) of a job started in a worker and not finished yet."""
-    from pipeline.manifest import read_starts
+    from pipeline.run.manifest import read_starts
 
     jobs = sweep.out / "jobs"
     for job_dir in sorted(jobs.iterdir()) if jobs.is_dir() else ():
@@ -294,7 +294,7 @@ def faulted_run(sweep: Sweep, fault: str, moment_s: float,
 
 
 def _pending(sweep: Sweep) -> list[str]:
-    from pipeline.tracking import pending_jobs
+    from pipeline.run.tracking import pending_jobs
 
     return pending_jobs(sweep.out) if (sweep.out / "jobs").is_dir() else []
 
@@ -302,7 +302,7 @@ def _pending(sweep: Sweep) -> list[str]:
 def _store_problems(sweep: Sweep, job_ids: list[str]) -> list[str]:
     from mlflow.tracking import MlflowClient
 
-    from pipeline.tracking import EXPERIMENT_NAME
+    from pipeline.run.tracking import EXPERIMENT_NAME
 
     problems = []
     client = MlflowClient(tracking_uri=sweep.uri)
@@ -334,7 +334,7 @@ def _store_problems(sweep: Sweep, job_ids: list[str]) -> list[str]:
 
 
 def _table_files(sweep_dir: Path) -> dict[str, bytes]:
-    from pipeline.aggregate import aggregate_sweep
+    from pipeline.read.aggregate import aggregate_sweep
 
     aggregate_sweep(sweep_dir, figures=False)
     return {p.name: p.read_bytes() for p in sorted((sweep_dir / "tables").iterdir())
@@ -347,7 +347,7 @@ def check(sweep: Sweep, reference: Sweep, reference_tables: dict[str, bytes],
     started more than once (runs.log)."""
     import pandas as pd
 
-    from pipeline.manifest import check_job_outputs, read_manifest, read_starts
+    from pipeline.run.manifest import check_job_outputs, read_manifest, read_starts
     from tasks.atomic import is_temp_name
 
     problems = []

@@ -34,7 +34,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         """Set each policy's thresholds so that its mean human effort over short runs
         matches a budget per task; writes a sweep file that extends CONFIG with them.
         Rerun to resume: finished calibration runs are reused."""
-        from pipeline.calibrate import calibrate_command
+        from pipeline.run.calibrate import calibrate_command
 
         calibrate_command(config, steps=steps, seeds=seeds, network=network, budget=budget,
                           tolerance=tolerance, max_rounds=max_rounds, policies=policies,

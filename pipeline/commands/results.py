@@ -13,7 +13,7 @@ SWEEP_HELP = "Sweep folder (what `fleetpipe sweep` wrote), or a sweep name (arti
 
 def _sweep_folder(sweep: Path) -> Path:
     """The sweep folder SWEEP names, or exit 2 with what was wrong (no traceback)."""
-    from pipeline.manifest import NotASweepFolder, sweep_folder_of
+    from pipeline.run.manifest import NotASweepFolder, sweep_folder_of
 
     try:
         return sweep_folder_of(sweep)
@@ -23,7 +23,7 @@ def _sweep_folder(sweep: Path) -> Path:
 
 
 def _print_outputs(sweep: Path, result: dict) -> None:
-    from pipeline.report import report_path
+    from pipeline.read.report import report_path
 
     typer.echo(f"wrote {len(result['tables'])} table files to {sweep / 'tables'} and "
                f"{len(result['figures'])} figure files to {sweep / 'figures'}")
@@ -42,7 +42,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         Tables 1 and 3, the comparison with the paper, Figures 2-13, tables/report.html;
         works on a partial sweep and says what is missing."""
-        from pipeline.report import aggregate_with_report
+        from pipeline.read.report import aggregate_with_report
 
         sweep = _sweep_folder(sweep)
         result = aggregate_with_report(sweep, figures=not no_figures)
@@ -61,7 +61,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         """The sweep's report page (tables/report.html): tables, figures and the
         comparison with the paper on one self-contained page. Builds the tables first when
         the sweep has none yet."""
-        from pipeline.report import aggregate_with_report, report_path, write_report
+        from pipeline.read.report import aggregate_with_report, report_path, write_report
 
         sweep = _sweep_folder(sweep)
         if rebuild or not list((sweep / "tables").glob("*.md")):
@@ -88,7 +88,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         its tables, figures and report page to the sweep's run.
 
         Idempotent: runs are matched by job id, nothing is logged twice."""
-        from pipeline.tracking import pending_jobs, sync_sweep
+        from pipeline.run.tracking import pending_jobs, sync_sweep
 
         sweep = _sweep_folder(sweep)
         try:
@@ -116,7 +116,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         import os
         import sys
 
-        from pipeline.tracking import redact, ui_command, ui_url
+        from pipeline.run.tracking import redact, ui_command, ui_url
 
         command = ui_command(tracking_uri, host=host, port=port)
         store = command[command.index("--backend-store-uri") + 1]

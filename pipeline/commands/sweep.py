@@ -56,7 +56,7 @@ def _print_where(err, report, tracking_uri: str | None, tracking: bool) -> None:
         err.print(f"no tables or figures written; `fleetpipe aggregate {report.sweep_dir}` "
                   "builds them", highlight=False, soft_wrap=True)
     if tracking and report.tracking_run_id:
-        from pipeline.tracking import redact, resolve_tracking_uri
+        from pipeline.run.tracking import redact, resolve_tracking_uri
 
         err.print(f"MLflow   sweep run {report.tracking_run_id} in "
                   f"{redact(resolve_tracking_uri(tracking_uri))}  (`fleetpipe ui"
@@ -115,8 +115,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from rich.console import Console
 
         from pipeline.config import STAGE_FIELDS, ConfigError
-        from pipeline.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
-        from pipeline.sweep import RayConnectError, run_sweep
+        from pipeline.run.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
+        from pipeline.run.sweep import RayConnectError, run_sweep
 
         err = Console(stderr=True)
         if pack not in ("auto", "off") and not (pack.isdigit() and int(pack) >= 1):
@@ -126,7 +126,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             import shlex
             import sys
 
-            from pipeline.calibrate import calibrate_command
+            from pipeline.run.calibrate import calibrate_command
 
             config = str(calibrate_command(
                 config, out=out / "calibration" if out is not None else None,
@@ -137,7 +137,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                      param_hint="--stage")
         try:
             if dry_run:
-                from pipeline.sweep import plan_sweep
+                from pipeline.run.sweep import plan_sweep
 
                 plan = plan_sweep(config, out, stage)
                 done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
@@ -171,7 +171,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except SweepFolderUnwritable as e:
-            from pipeline.sweep import plan_sweep
+            from pipeline.run.sweep import plan_sweep
 
             plan = plan_sweep(config, out, stage)
             done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
@@ -214,7 +214,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         their errors (exit code 1 if any job failed)."""
         from rich.console import Console
 
-        from pipeline.manifest import NotASweepFolder, sweep_folder_of, sweep_status
+        from pipeline.run.manifest import NotASweepFolder, sweep_folder_of, sweep_status
 
         console = Console()
         try:

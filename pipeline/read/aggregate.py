@@ -1,7 +1,7 @@
 """Aggregation, the stage: the paper's tables and figures from a sweep folder.
 
-Reading and statistics are in `pipeline.results`, table rendering in `pipeline.render`,
-figures in `pipeline.figures`; this module runs them and writes the notes.
+Reading and statistics are in `pipeline.read.results`, table rendering in `pipeline.read.render`,
+figures in `pipeline.read.figures`; this module runs them and writes the notes.
 
 `aggregate_sweep(SWEEP)` reads every finished job (`SWEEP/jobs/<job_id>/summary.json` and
 `timeseries.parquet`, docs/DESIGN.md "Job output") and writes
@@ -11,8 +11,8 @@ figures in `pipeline.figures`; this module runs them and writes the notes.
     SWEEP/tables/paper_comparison.{md,csv,tex}   our numbers beside the paper's
     SWEEP/tables/asa_vs_best_baseline.{md,csv,tex}  ASA (and n-ASA) / best baseline, both
     SWEEP/tables/gain_over_best_baseline.csv     the numbers behind Figure 5
-    SWEEP/tables/claims.{md,json}         the paper's four claims tested (pipeline.claims)
-    SWEEP/tables/effort_matched.{md,csv}  success at equal human effort (pipeline.effort)
+    SWEEP/tables/claims.{md,json}         the paper's four claims tested (pipeline.read.claims)
+    SWEEP/tables/effort_matched.{md,csv}  success at equal human effort (pipeline.read.effort)
     SWEEP/tables/NOTES.md, report.json    what is missing, failed or left out
     SWEEP/figures/fig02 .. fig13, effort_matched (.png and .pdf)
 
@@ -43,10 +43,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.claims import claims_outputs
-from pipeline.effort import effort_outputs
-from pipeline.labels import label as _label
-from pipeline.render import (
+from pipeline.read.claims import claims_outputs
+from pipeline.read.effort import effort_outputs
+from pipeline.read.labels import label as _label
+from pipeline.read.render import (
     _comparison_rows,
     _fmt,
     _ratio_rows,
@@ -55,7 +55,7 @@ from pipeline.render import (
     _write_table,
     _write_text,
 )
-from pipeline.results import (
+from pipeline.read.results import (
     REFERENCE_DIR,
     SPEC_DEFAULTS,
     Sweep,
@@ -74,7 +74,7 @@ from pipeline.results import (
     table3,
     variant_of,
 )
-from pipeline.scope import scope
+from pipeline.read.scope import scope
 
 __all__ = ["REFERENCE_DIR", "aggregate_sweep", "best_baseline_ratios", "load_sweep",
            "reference_tables"]
@@ -198,7 +198,7 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
     written += [_write_text(tables_dir / name, text) for name, text in reports.items()]
     figure_paths: list[Path] = []
     if figures:
-        from pipeline.figures import write_figures
+        from pipeline.read.figures import write_figures
 
         figure_paths, figure_notes = write_figures(sweep, frame, variant, t1, t3,
                                                    sweep.path / "figures")

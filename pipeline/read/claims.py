@@ -8,7 +8,7 @@ tables/claims.md and tables/claims.json).
 
 The rule. Each claim splits into parts (a task; for (c) and (d) also a metric and a
 field). A part is a difference in the paper's direction with a 95% seed-level interval
-(`pipeline.intervals.bootstrap`: seeds resampled with a fixed generator seed):
+(`pipeline.read.intervals.bootstrap`: seeds resampled with a fixed generator seed):
 - (a) best of {ASA, n-ASA} minus best baseline, RoHE per seed averaged over the networks
   every policy of the task has (Table 1's procedure on a common set of networks);
 - (b) ASA minus n-ASA, RoHE on changing_scarce;
@@ -38,11 +38,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.intervals import CONFIDENCE, N_RESAMPLES, SEED, Interval, bootstrap, log2_slope
-from pipeline.labels import label as _label
-from pipeline.labels import ordered
-from pipeline.results import OURS, POLICIES, TASKS, reference_tables
-from pipeline.scope import scope
+from pipeline.read.intervals import CONFIDENCE, N_RESAMPLES, SEED, Interval, bootstrap, log2_slope
+from pipeline.read.labels import label as _label
+from pipeline.read.labels import ordered
+from pipeline.read.results import OURS, POLICIES, TASKS, reference_tables
+from pipeline.read.scope import scope
 
 MIN_SEEDS = 2
 VERDICTS = ("holds", "does not hold", "not testable")
@@ -329,7 +329,7 @@ def _part_name(part: dict[str, Any]) -> str:
 
 def evaluate_claims(frame: pd.DataFrame, variant: str | None) -> dict[str, Any]:
     """Every claim on a sweep's jobs. `frame`: one row per finished job, as
-    `pipeline.aggregate.results_frame` builds it (task, network, policy, seed, variant,
+    `pipeline.read.aggregate.results_frame` builds it (task, network, policy, seed, variant,
     the variant fields, rohe, cumulative_success); `variant`: the main variant (Tables 1
     and 3). Returns {claims: [4 dicts, ids a-d], scope: {...}, rule: {...}}."""
     main = frame[frame["variant"] == variant] if variant is not None else frame.iloc[0:0]

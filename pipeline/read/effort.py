@@ -5,7 +5,7 @@ Success within an effort budget. A job's run is the curve t -> (E(t), S(t)) of c
 human effort and cumulative success (both non-decreasing). Its success at budget e is the
 most success it had while its effort was at most e:
     S_e = max { S(t) : E(t) <= e },
-linear between the recorded rows (`curve` points of the job, pipeline.aggregate keeps
+linear between the recorded rows (`curve` points of the job, pipeline.read.aggregate keeps
 CURVE_POINTS evenly spaced rows). `step_e` is when that happened (steps elapsed); a job whose
 final effort is below e never spent the budget and keeps its final success (flagged
 `reached = False`: it had the whole run, the others less).
@@ -14,9 +14,9 @@ Budgets. Per task x network panel: the base budget is the smallest final effort 
 of the panel that called a human at all (jobs with zero final effort are flagged), and the
 budgets are FRACTIONS of it, so every other job of the panel reaches every budget. Per
 policy and budget: the mean of S_e over seeds with a 95% bootstrap interval
-(`pipeline.intervals`), the mean step at which it was reached, and how many seeds never
+(`pipeline.read.intervals`), the mean step at which it was reached, and how many seeds never
 reached it. Written by `fleetpipe aggregate` as tables/effort_matched.{md,csv}; the figure
-(figures/effort_matched.{png,pdf}) is `pipeline.figures.effort_figure`.
+(figures/effort_matched.{png,pdf}) is `pipeline.read.figures.effort_figure`.
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.intervals import bootstrap
-from pipeline.labels import label as _label
-from pipeline.labels import ordered
+from pipeline.read.intervals import bootstrap
+from pipeline.read.labels import label as _label
+from pipeline.read.labels import ordered
 
 FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
@@ -90,7 +90,7 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
     step_mean (steps elapsed when the budget was reached, mean over seeds), n_not_reached,
     final_effort_mean, final_success_mean. `jobs` (one variant): objects with job_id,
     spec {task, network, policy, seed}, steps and curves {cum_human_effort,
-    cum_successes} (pipeline.aggregate.JobResult)."""
+    cum_successes} (pipeline.read.aggregate.JobResult)."""
     rows = []
     for (task, network), panel in panels(jobs).items():
         finals = np.array([curve(j)[0][-1] for j in panel])

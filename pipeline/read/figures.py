@@ -9,13 +9,13 @@
   last step; drawn with `workers.networks.make_network` for the sweep's first seed.
 - effort_matched: cumulative success against cumulative human effort per policy, networks x
   tasks (each job's curve and the mean over seeds of the success within each budget,
-  `pipeline.effort`).
+  `pipeline.read.effort`).
 - Figure 5: percentage gain of ASA and n-ASA over the best baseline per network and task,
   and for the mean over networks (the numbers are in tables/gain_over_best_baseline.csv).
 - Figures 11-13 (ablation sweeps): ASA on one network with n_humans, t_T or t_R varied, the
   other fields at the main variant's values; rows tasks, columns cumulative success, RoHE,
   cumulative hard resets, cumulative idle time; one curve per value.
-- Figure 2: the 2D toy (`pipeline.toy2d`).
+- Figure 2: the 2D toy (`pipeline.read.toy2d`).
 
 Figures are drawn on `matplotlib.figure.Figure` objects with the Agg canvas (no pyplot
 state, no display) and saved without timestamps, so the same sweep gives the same bytes.
@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.effort import curve, panels, success_at_effort
-from pipeline.labels import label as _label
-from pipeline.plotting import new_figure, save_figure
-from pipeline.results import (
+from pipeline.read.effort import curve, panels, success_at_effort
+from pipeline.read.labels import label as _label
+from pipeline.read.plotting import new_figure, save_figure
+from pipeline.read.results import (
     NETWORKS,
     OURS,
     POLICIES,
@@ -314,7 +314,7 @@ def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int)
 def effort_figure(jobs: list[Any], title: str) -> Any:
     """Cumulative success against cumulative human effort: networks (rows) x tasks
     (columns); per policy each job's curve (thin) and the mean over seeds of S_e (thick)
-    up to its seeds' smallest final effort (`pipeline.effort.success_at_effort`); a dotted
+    up to its seeds' smallest final effort (`pipeline.read.effort.success_at_effort`); a dotted
     line at the panel's base budget (the effort-matched table's largest budget)."""
     by_panel = panels(jobs)
     networks = _order({n for _, n in by_panel}, NETWORKS)
@@ -369,7 +369,7 @@ def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
             paths.extend(save_figure(fig, out_dir / stem))
 
     def toy() -> Any:
-        from pipeline.toy2d import toy_figure
+        from pipeline.read.toy2d import toy_figure
 
         return toy_figure()
 

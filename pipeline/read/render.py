@@ -1,6 +1,6 @@
 """Rendering tables: Markdown, LaTeX (booktabs) and CSV, written atomically.
 
-The numbers come from `pipeline.results`; names are shown through `pipeline.labels`.
+The numbers come from `pipeline.read.results`; names are shown through `pipeline.read.labels`.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from pipeline.labels import label as _label
-from pipeline.results import METRICS, TASKS, _order
+from pipeline.read.labels import label as _label
+from pipeline.read.results import METRICS, TASKS, _order
 from tasks.atomic import write_text_atomic
 
 

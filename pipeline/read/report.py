@@ -256,9 +256,9 @@ def write_report(sweep_dir: str | os.PathLike) -> Path:
 
 
 def aggregate_with_report(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[str, Any]:
-    """`pipeline.aggregate.aggregate_sweep`, then the report page over what it wrote;
+    """`pipeline.read.aggregate.aggregate_sweep`, then the report page over what it wrote;
     the result gains `report` (the page's path)."""
-    from pipeline.aggregate import aggregate_sweep
+    from pipeline.read.aggregate import aggregate_sweep
 
     result = aggregate_sweep(sweep_dir, figures=figures)
     result["report"] = str(write_report(sweep_dir))

@@ -1,9 +1,9 @@
 """Reading a sweep's results and their statistics: the numbers behind the tables and figures.
 
-`load_sweep(SWEEP)` reads every finished job (`pipeline.manifest.read_jobs` decides which
+`load_sweep(SWEEP)` reads every finished job (`pipeline.run.manifest.read_jobs` decides which
 are), keeping its final values and downsampled curves; the functions below turn them into
-the paper's tables as DataFrames (`pipeline.render` writes them, `pipeline.figures` draws
-them, `pipeline.aggregate` runs the stage). Definitions: `pipeline/aggregate.py`'s
+the paper's tables as DataFrames (`pipeline.read.render` writes them, `pipeline.read.figures` draws
+them, `pipeline.read.aggregate` runs the stage). Definitions: `pipeline/read/aggregate.py`'s
 docstring.
 """
 
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.labels import PAPER_ORDER
-from pipeline.manifest import downsample_indices, read_jobs
+from pipeline.read.labels import PAPER_ORDER
+from pipeline.run.manifest import downsample_indices, read_jobs
 from workers.allocation import PROPOSED
 from workers.job_spec import SETTING_DEFAULTS
 
@@ -117,7 +117,7 @@ def read_job(job_dir: Path, curve_points: int = CURVE_POINTS) -> JobResult:
 
 def load_sweep(sweep_dir: str | os.PathLike, curve_points: int = CURVE_POINTS) -> Sweep:
     """Every finished job of the sweep folder (sorted by job id) with its curves, and what
-    the folder says about the others (`pipeline.manifest.read_jobs`)."""
+    the folder says about the others (`pipeline.run.manifest.read_jobs`)."""
     sweep_dir = Path(sweep_dir)
     if not sweep_dir.is_dir():
         raise FileNotFoundError(f"sweep folder not found: {sweep_dir}")
@@ -348,7 +348,7 @@ def ablation_table(groups: dict[str, dict[str, Any]]) -> pd.DataFrame:
 
 
 def reference_tables() -> tuple[pd.DataFrame, pd.DataFrame]:
-    """The paper's Table 1 and Table 3 (pipeline/reference/*.csv) in our column names."""
+    """The paper's Table 1 and Table 3 (pipeline/read/reference/*.csv) in our column names."""
     t1 = pd.read_csv(REFERENCE_DIR / "table1.csv")
     t3 = pd.read_csv(REFERENCE_DIR / "table3.csv")
     rename = {"rohe": "rohe_mean", "cumulative_success": "cumulative_success_mean"}

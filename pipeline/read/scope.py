@@ -33,7 +33,7 @@ def seeds_text(counts: pd.Series) -> str:
 
 def scope(frame: pd.DataFrame) -> dict[str, object]:
     """The subset and settings of the jobs in `frame` (one row per job: task, network,
-    policy, seed and the setting columns of `pipeline.aggregate.results_frame`):
+    policy, seed and the setting columns of `pipeline.read.aggregate.results_frame`):
     {tasks, networks, seeds_per_cell: [min, max], settings: {field: value(s)}, line}."""
     tasks = sorted(set(frame["task"]))
     networks = sorted(set(frame["network"]))

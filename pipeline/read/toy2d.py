@@ -80,7 +80,7 @@ def toy_picks(n_robots: int = N_ROBOTS, n_picks: int = N_PICKS, seed: int = SEED
 
 def toy_figure() -> Any:
     """Figure 2 on an Agg canvas."""
-    from pipeline.plotting import new_figure
+    from pipeline.read.plotting import new_figure
 
     picks = toy_picks()
     fig = new_figure(5.6, 5.6)

@@ -26,7 +26,7 @@ thresholds; it keeps the sweep's values). Otherwise bisection on x, one round pe
 round in one sweep, until the mean effort over the calibration seeds is within
 `tolerance` of the target or `max_rounds` is reached; the evaluated x closest to the
 target wins (ties: the one nearest the sweep's own value, x = 0). Calibration jobs are the sweep's own jobs on the calibration network with
-`steps` shortened and the knob's thresholds set, run by `pipeline.sweep.run_sweep` into
+`steps` shortened and the knob's thresholds set, run by `pipeline.run.sweep.run_sweep` into
 one folder: a rerun finds every finished job there and replays the same search without
 running anything again (resumable, cached).
 
@@ -157,7 +157,7 @@ def declared_budgets(kind: str, tasks: list[str]) -> dict[str, float]:
     if kind == "spec":
         return {t: float(load_task_hyperparams(t, POLICY_DIR)["random"]["budget"]) for t in tasks}
     if kind == "paper":
-        from pipeline.results import reference_tables
+        from pipeline.read.results import reference_tables
 
         t1 = reference_tables()[0].set_index(["policy", "task"])
         out = {}
@@ -256,8 +256,8 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     calibrated sweep file and calibration.json and returns {results, path, folder}."""
     from rich.console import Console
 
-    from pipeline.manifest import read_jobs
-    from pipeline.sweep import DEFAULT_JOB_FN, connect_ray, run_sweep
+    from pipeline.run.manifest import read_jobs
+    from pipeline.run.sweep import DEFAULT_JOB_FN, connect_ray, run_sweep
 
     console = console or Console(stderr=True)
 
@@ -365,7 +365,7 @@ def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any]) -> str:
     `extends` the calibrated config with one override per (task, policy)."""
     s = info["settings"]
     lines = [f"# {loaded.name} with thresholds calibrated to a declared human-effort budget "
-             "(pipeline/calibrate.py).",
+             "(pipeline/run/calibrate.py).",
              f"# Generated {info['date']} at commit {info['commit']} by: {info['command']}",
              f"# Budget '{s['budget']}' per 10,000 steps and 5 humans: " + ", ".join(
                  f"{t} {b:,.0f}" for t, b in info["budgets"].items()) + ".",

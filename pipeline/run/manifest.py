@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.processes import pid_exists
+from pipeline.run.processes import pid_exists
 from tasks.atomic import write_json_atomic
 
 MANIFEST_FORMAT = 1

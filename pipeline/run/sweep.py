@@ -4,7 +4,7 @@ Read top to bottom: the worker side (one job in a Ray worker, with fault injecti
 tests), Ray connection, hooks into tracking and aggregation, then the driver loop.
 
 Driver loop: expand the config, take the driver lock, read each job's state from its
-folder (done = valid outputs, pipeline/manifest.py), submit the jobs that are not done as
+folder (done = valid outputs, pipeline/run/manifest.py), submit the jobs that are not done as
 Ray tasks (at most `max_parallel` in flight, each with its CPU/GPU share and Ray's retries
 for a crashed worker or a lost node), and record every result in the manifest as it comes.
 A job that raises is failed with its traceback; the others go on. Tracking reconciles
@@ -36,11 +36,11 @@ from typing import Any
 
 import ray
 
-from pipeline import report as report_hooks
-from pipeline import tracking as tracking_hooks
 from pipeline.config import Job, LoadedConfig, expand, load_config
-from pipeline.faults import fault_point
-from pipeline.manifest import (
+from pipeline.read import report as report_hooks
+from pipeline.run import tracking as tracking_hooks
+from pipeline.run.faults import fault_point
+from pipeline.run.manifest import (
     MANIFEST_FORMAT,
     DriverLock,
     Manifest,
@@ -132,7 +132,7 @@ def execute_pack(specs: list[dict[str, Any]], pack_id: str,
                  pack_fn: str = "workers.pack:run_pack") -> list[dict[str, Any]]:
     """Run one pack in this (worker) process; never raises. Records the start in each job's
     `runs.log` (with the pack and the GPU), applies each job's `fault` as
-    `pipeline.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
+    `pipeline.run.sweep.execute_job` does (a crash kills the whole pack, like a segfault would;
     an injected error fails that job only), then runs the rest as one pack. Returns one
     {job_id, ok, traceback, job_s, attempt, node, pid, gpus, storage_error} per spec, in
     order (storage_error: as `execute_job`'s)."""
@@ -316,7 +316,7 @@ def default_parallelism(cpus_per_job: float, gpus_per_job: float) -> int:
 
 
 class Hooks:
-    """Calls into pipeline.tracking and pipeline.aggregate (docs/DESIGN.md, "Sweep folder
+    """Calls into pipeline.run.tracking and pipeline.read.aggregate (docs/DESIGN.md, "Sweep folder
     and hooks"); each call is guarded: tracking or aggregation never fails a job."""
 
     def __init__(self, folder: SweepFolder, name: str, tracking_uri: str | None,
@@ -499,7 +499,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
 
     `pack`: "auto" (CUDA jobs in packs as large as the GPU's memory allows, the rest as
     single jobs), "off" / 0 / 1 (single jobs), or K (packs of at most K jobs, on any device;
-    pipeline/packing.py). A pack holds `gpus_per_pack` GPUs (default: 1 if its jobs learn on
+    pipeline/run/packing.py). A pack holds `gpus_per_pack` GPUs (default: 1 if its jobs learn on
     CUDA) and `cpus_per_pack` CPUs (default: the cluster's CPUs per GPU), and its jobs run
     on that many threads."""
     from rich.console import Console
@@ -621,9 +621,9 @@ class Unit:
 def _plan_packs(to_run: list[Job], specs: dict[str, dict], pack: int | str,
                 cpus_per_pack: float | None, gpus_per_pack: float | None,
                 header: dict[str, Any], entries: dict[str, dict], console: Any) -> list[Unit]:
-    """Cut the jobs to run into packs (pipeline/packing.py) or leave them single; records
+    """Cut the jobs to run into packs (pipeline/run/packing.py) or leave them single; records
     each pack in the manifest (`header["packs"]`, each job's `pack`)."""
-    from pipeline.packing import auto_pack_size, gpu_free_bytes, split_packs, uses_cuda
+    from pipeline.run.packing import auto_pack_size, gpu_free_bytes, split_packs, uses_cuda
     from workers.pack import pack_group
 
     singles = [Unit([job]) for job in to_run]
@@ -686,7 +686,7 @@ def _default_parallel(units: list[Unit], cpus_per_job: float, gpus_per_job: floa
 def _print_header(console: Any, plan: SweepPlan, report: SweepReport, to_run: list[Job],
                   address: str | None, tracking_uri: str | None, tracking: bool) -> None:
     """What the sweep is about to do, where its outputs go and where it logs."""
-    from pipeline.tracking import redact, resolve_tracking_uri
+    from pipeline.run.tracking import redact, resolve_tracking_uri
 
     name = plan.loaded.name + (f" stage {plan.stage}" if plan.stage else "")
     store = redact(resolve_tracking_uri(tracking_uri)) if tracking else "off (--no-tracking)"
@@ -718,7 +718,7 @@ def _drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest:
            max_parallel: int, cpus_per_job: float, gpus_per_job: float, max_retries: int,
            job_fn: str, pack_fn: str | None) -> None:
     """Submit, wait, record: the scheduling loop (a unit is one job or one pack)."""
-    from pipeline.packing import DEFAULT_PACK_FN
+    from pipeline.run.packing import DEFAULT_PACK_FN
 
     pack_fn = pack_fn or DEFAULT_PACK_FN
     folder = plan.folder

@@ -34,8 +34,8 @@ from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 
-from pipeline.faults import fault_point
-from pipeline.manifest import downsample_indices, read_jobs
+from pipeline.run.faults import fault_point
+from pipeline.run.manifest import downsample_indices, read_jobs
 from tasks.paths import ARTIFACTS
 
 EXPERIMENT_NAME = "fleetpipe"
@@ -148,7 +148,7 @@ def create_sqlite_store(db: Path) -> None:
     is kept. Temp files of creators that died are removed."""
     from mlflow.tracking import MlflowClient
 
-    from pipeline.processes import pid_exists
+    from pipeline.run.processes import pid_exists
 
     prefix = f".{db.name}."
     for stale in db.parent.glob(f"{prefix}*.tmp*"):  # with sqlite's -journal, -wal, -shm
@@ -394,7 +394,7 @@ def job_times_ms(job_dir: Path, summary: Mapping[str, Any] | None) -> tuple[int 
             break
         except OSError:
             continue
-    from pipeline.manifest import read_starts
+    from pipeline.run.manifest import read_starts
 
     times = [s.get("time") for s in read_starts(job_dir) if isinstance(s, dict)]
     times = [t for t in times if isinstance(t, int | float)]

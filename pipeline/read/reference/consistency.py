@@ -9,7 +9,7 @@ not. This module computes, from table1.csv and table3.csv alone:
   n-ASA over the best baseline, RoHE per task) from Table 1 and from Table 3's means;
 - Table 3 rows that repeat another policy's numbers exactly.
 
-`python -m pipeline.reference.consistency` prints the Markdown that docs/paper_notes.md
+`python -m pipeline.read.reference.consistency` prints the Markdown that docs/paper_notes.md
 quotes (a test checks that the document holds it verbatim).
 """
 
