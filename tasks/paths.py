@@ -11,14 +11,16 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO_ROOT / "artifacts"
 CONFIGS = REPO_ROOT / "configs"
 DATA_ENV_VAR = "FLEETPIPE_DATA_DIR"
+DATA_DIR = REPO_ROOT / "data" / "networks"  # the repository's own network data
 
 
 def data_dir(explicit: str | os.PathLike | None = None) -> Path:
-    """The folder holding the network CSVs: the argument, else $FLEETPIPE_DATA_DIR, else
-    ../shared/data beside the checkout (where tests and CI find it)."""
+    """The folder holding the network CSVs: the argument, else $FLEETPIPE_DATA_DIR, else the
+    repository's own `data/networks/` (files, sources, licences and checksums in its
+    README.md)."""
     if explicit is not None:
         return Path(explicit)
     env = os.environ.get(DATA_ENV_VAR)
     if env:
         return Path(env)
-    return REPO_ROOT.parent / "shared" / "data"
+    return DATA_DIR

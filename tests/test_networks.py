@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from tasks.paths import DATA_ENV_VAR, data_dir
+from tasks.paths import DATA_DIR, DATA_ENV_VAR, data_dir
 from workers import networks
 from workers.networks import (
     NETWORK_NAMES,
@@ -23,11 +24,9 @@ from workers.networks import (
     sha256_of,
 )
 
-DATA = data_dir(None)
+DATA = DATA_DIR  # the repository's own data/networks/ (never skipped: the CSVs are tracked)
 OOKLA = DATA / networks.OOKLA_CSV
 FIVEG = DATA / networks.FIVEG_CSV
-needs_data = pytest.mark.skipif(not (OOKLA.is_file() and FIVEG.is_file()),
-                                reason=f"network CSVs not in {DATA} (set {DATA_ENV_VAR})")
 T = 10_000
 FIVEG_MIN_LIVE = 0.48 + 0.52 * 0.4  # the lowest p outside an outage
 
@@ -157,7 +156,6 @@ def test_changing_scarce_configurable_ramp():
 
 # --- ookla ---------------------------------------------------------------------------------
 
-@needs_data
 def test_ookla_bounds_and_formula():
     net = make_network("ookla", 100, 0, T)
     p = net.initial_p
@@ -167,7 +165,6 @@ def test_ookla_bounds_and_formula():
     assert net.source == str(OOKLA)
 
 
-@needs_data
 def test_ookla_region_rules_for_other_sizes():
     regions = ookla_by_hand()
     np.testing.assert_allclose(make_network("ookla", 30, 0, T).initial_p, regions[:30], atol=1e-14)
@@ -185,7 +182,6 @@ def test_ookla_region_rules_for_other_sizes():
 
 # --- 5g --------------------------------------------------------------------------------------
 
-@needs_data
 def test_5g_values_floor_and_formula():
     p = make_network("5g", 100, 0, T).initial_p
     outage = p == 0.015
@@ -197,7 +193,6 @@ def test_5g_values_floor_and_formula():
                                expected, rtol=0, atol=1e-13)
 
 
-@needs_data
 def test_5g_other_sizes_and_the_paper_outage_rule():
     for n in (37, 100, 1000):
         np.testing.assert_allclose(make_network("5g", n, 1, T, shuffle=False).initial_p,
@@ -212,7 +207,6 @@ def test_5g_other_sizes_and_the_paper_outage_rule():
 
 # --- shipped vectors and missing data -------------------------------------------------------
 
-@needs_data
 def test_shipped_vectors_equal_what_the_code_derives():
     ookla = load_shipped("ookla")
     np.testing.assert_array_equal(np.array(ookla["p"]), ookla_region_p(OOKLA))
@@ -229,7 +223,6 @@ def test_shipped_vectors_equal_what_the_code_derives():
             assert shipped[key]
 
 
-@needs_data
 def test_export_reproduces_the_shipped_files(tmp_path):
     paths = export_network_vectors(out_dir=tmp_path)
     assert sorted(p.name for p in paths) == ["5g.json", "ookla.json"]
@@ -239,7 +232,6 @@ def test_export_reproduces_the_shipped_files(tmp_path):
                {k: v for k, v in shipped.items() if k != "generated"}
 
 
-@needs_data
 def test_without_csvs_n100_uses_the_shipped_vectors(tmp_path, monkeypatch):
     monkeypatch.setenv(DATA_ENV_VAR, str(tmp_path))  # an empty data folder
     for name in ("ookla", "5g"):
@@ -273,6 +265,38 @@ def test_missing_data_error_names_the_file_and_the_setting(tmp_path, monkeypatch
         export_network_vectors(data_dir=tmp_path, out_dir=tmp_path / "out")
 
 
+def test_the_default_data_folder_is_the_repositorys_own(tmp_path, monkeypatch):
+    monkeypatch.delenv(DATA_ENV_VAR, raising=False)
+    assert data_dir() == DATA_DIR and DATA_DIR.parts[-2:] == ("data", "networks")
+    assert make_network("5g", 100, 0, T).source == str(FIVEG)
+    monkeypatch.setenv(DATA_ENV_VAR, str(tmp_path))  # the variable overrides the default
+    assert data_dir() == tmp_path and data_dir("/elsewhere") == Path("/elsewhere")
+
+
+def test_data_files_match_their_pinned_checksums_and_the_readme():
+    readme = (DATA / "README.md").read_text()
+    assert sorted(networks.DATA_SHA256) == sorted([networks.OOKLA_CSV, networks.FIVEG_CSV])
+    for name, digest in networks.DATA_SHA256.items():
+        assert sha256_of(DATA / name) == digest
+        assert name in readme and digest in readme
+        assert networks.verify_data_file(DATA / name) == DATA / name
+
+
+@pytest.mark.parametrize("name, csv_name", [("ookla", networks.OOKLA_CSV),
+                                            ("5g", networks.FIVEG_CSV)])
+def test_a_changed_data_file_is_refused_with_both_digests(tmp_path, name, csv_name):
+    changed = tmp_path / csv_name
+    changed.write_bytes((DATA / csv_name).read_bytes().replace(b"\n1,", b"\n1,9", 1))
+    with pytest.raises(networks.DataChecksumError) as err:
+        make_network(name, 100, 0, T, data_dir=tmp_path)
+    message = str(err.value)
+    assert str(changed) in message and networks.DATA_SHA256[csv_name] in message
+    assert sha256_of(changed) in message
+    if name == "ookla":  # the export checks its inputs too (ookla's comes first)
+        with pytest.raises(networks.DataChecksumError):
+            export_network_vectors(data_dir=tmp_path, out_dir=tmp_path / "out")
+
+
 # --- seeds ---------------------------------------------------------------------------------
 
 SEEDED = [("mixed_scarce", {}), ("changing_scarce", {}), ("gilbert_elliott", {}),
@@ -281,8 +305,6 @@ SEEDED = [("mixed_scarce", {}), ("changing_scarce", {}), ("gilbert_elliott", {})
 
 @pytest.mark.parametrize("name, options", SEEDED)
 def test_same_seed_same_vectors_other_seed_differs(name, options):
-    if name in ("5g", "ookla") and not (OOKLA.is_file() and FIVEG.is_file()):
-        pytest.skip("network CSVs absent; the shipped vectors give N = 100 anyway")
     steps = (0, 3000, 5000, 9999)
     a, b = (make_network(name, 100, 11, T, **options) for _ in range(2))
     other = make_network(name, 100, 12, T, **options)

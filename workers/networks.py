@@ -14,11 +14,14 @@ the job. `changing_scarce` uses the `mixed_scarce` stream: for the same seed it 
 exactly the `mixed_scarce` vector.
 
 The two data-driven networks read `ookla_region_stats.csv` and `att_5g_teleop_trace.csv` from
-the data folder (`data_dir` argument, else $FLEETPIPE_DATA_DIR, else ../shared/data beside the
-repo: `tasks.paths.data_dir`). The project ships the 100-robot vectors this module derives
-from them, before any per-seed permutation, in `artifacts/networks/{ookla,5g}.json` with their
-provenance (`export_network_vectors`, CLI `fleetpipe networks export`); they are used when the
-CSVs are absent.
+the data folder (`data_dir` argument, else $FLEETPIPE_DATA_DIR, else the repository's own
+`data/networks/`: `tasks.paths.data_dir`). Each file is checked against its SHA-256 in
+`DATA_SHA256` before it is read (`verify_data_file`; `data/networks/README.md` gives the files'
+sources, licences and columns), so every N is derived from the same bytes. The 100-robot
+vectors this module derives from them, before any per-seed permutation, also ship in
+`artifacts/networks/{ookla,5g}.json` with their provenance (`export_network_vectors`, CLI
+`fleetpipe networks export`): only a data folder overridden to one without the CSVs falls back
+on them (then `ookla` works for any N and `5g` for N = 100 only).
 
 Beyond the paper: `gilbert_elliott`, bursty two-state links (optionally shared per cell, for
 correlated outages).
@@ -29,6 +32,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import math
 import os
 import zlib
 from collections.abc import Callable
@@ -62,8 +66,44 @@ FORMULAS = {
 }
 
 
+# SHA-256 of the network data files as the repository ships them (data/networks/README.md).
+DATA_SHA256: dict[str, str] = {
+    OOKLA_CSV: "3d4493b911bca6e60d2a90533231770960800616a1f9f3e79642eb90e8018db7",
+    FIVEG_CSV: "6e244d9fcd2a37eb9ae3e5fc0e407923368c02a0b434900bc0b3232cb6d39e3b",
+}
+
+
 class NetworkDataError(FileNotFoundError):
     """A data-driven network needs a CSV that is not in the data folder."""
+
+
+class DataChecksumError(ValueError):
+    """A network data file's bytes differ from the ones the repository ships."""
+
+
+_VERIFIED: dict[tuple[str, int, int], str] = {}  # (path, size, mtime_ns) -> digest checked
+
+
+def verify_data_file(path: str | os.PathLike) -> Path:
+    """Check the network data file `path` (named like a key of `DATA_SHA256`) against its
+    pinned SHA-256 and return it; raise `DataChecksumError` naming the file, the expected
+    and the actual digest. A file already checked unchanged (same size and mtime) is not
+    hashed again."""
+    path = Path(path)
+    expected = DATA_SHA256.get(path.name)
+    if expected is None:
+        raise ValueError(f"{path}: not a known network data file ({', '.join(DATA_SHA256)})")
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    if _VERIFIED.get(key) != expected:
+        actual = sha256_of(path)
+        if actual != expected:
+            raise DataChecksumError(
+                f"network data file {path} has SHA-256 {actual}, expected {expected} (the "
+                f"copy in data/networks/, see its README.md); restore that file or point "
+                f"--data-dir / ${DATA_ENV_VAR} at a folder holding it")
+        _VERIFIED[key] = actual
+    return path
 
 
 class Network:
@@ -246,7 +286,7 @@ def ookla_region_p(csv_path: str | os.PathLike) -> np.ndarray:
     if not np.array_equal(regions, np.arange(len(regions))):
         raise ValueError(f"{csv_path}: 'region number' must be 0..{len(regions) - 1}, each once")
     download = table["avg_d_kbps"].to_numpy(dtype=np.float64)
-    return OOKLA_FLOOR + (1.0 - OOKLA_FLOOR) * _minmax(np.log1p(download), f"{csv_path} download")
+    return OOKLA_FLOOR + (1.0 - OOKLA_FLOOR) * _minmax(_log_one_plus(download), f"{csv_path} download")
 
 
 def _ookla(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
@@ -267,7 +307,7 @@ def _ookla(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
         raise ValueError(f"ookla option region_order must be 'index' or 'permuted', got {order!r}")
     path = folder / OOKLA_CSV
     if path.is_file():
-        region_p, source = ookla_region_p(path), str(path)
+        region_p, source = ookla_region_p(verify_data_file(path)), str(path)
     else:
         shipped = load_shipped("ookla", missing_hint=_missing_message("ookla", n, folder, OOKLA_CSV))
         region_p, source = np.asarray(shipped["p"], dtype=np.float64), _shipped_path("ookla")
@@ -300,7 +340,7 @@ def fiveg_link_quality(csv_path: str | os.PathLike, n_groups: int) -> tuple[np.n
     upload_time = np.add.reduceat(table["upload"].to_numpy(np.float64), starts) / sizes
     throughput = np.add.reduceat(table["upload-throughput"].to_numpy(np.float64), starts) / sizes
     lat = _minmax(upload_time, f"{csv_path} upload time")
-    thr = _minmax(np.log1p(throughput), f"{csv_path} upload throughput")
+    thr = _minmax(_log_one_plus(throughput), f"{csv_path} upload throughput")
     return lat, thr
 
 
@@ -325,7 +365,7 @@ def _fiveg(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
     it only N = 100 works, from the shipped lat/thr vectors."""
     path = folder / FIVEG_CSV
     if path.is_file():
-        (lat, thr), source = fiveg_link_quality(path, n), str(path)
+        (lat, thr), source = fiveg_link_quality(verify_data_file(path), n), str(path)
     elif n == SHIPPED_ROBOTS:
         shipped = load_shipped("5g", missing_hint=_missing_message("5g", n, folder, FIVEG_CSV))
         lat = np.asarray(shipped["lat"], dtype=np.float64)
@@ -396,7 +436,7 @@ def _missing_message(name: str, n: int, folder: Path, csv_name: str) -> str:
     covered = ("any N" if name == "ookla" else f"N = {SHIPPED_ROBOTS} only")
     return (f"network {name!r} with {n} robots needs {csv_name}, which is not in the data "
             f"folder {folder} (set it with the data_dir argument / --data-dir, or the "
-            f"environment variable {DATA_ENV_VAR}; default ../shared/data beside the repo). "
+            f"environment variable {DATA_ENV_VAR}; default the repository's data/networks/). "
             f"The shipped vector {shipped} covers {covered}"
             + ("" if shipped.is_file() else ", and it is missing too") + ".")
 
@@ -427,6 +467,7 @@ def export_network_vectors(data_dir: str | os.PathLike | None = None,
         if not (folder / csv_name).is_file():
             raise NetworkDataError(f"exporting network {name!r} needs {csv_name} in the data "
                                    f"folder {folder} (--data-dir or ${DATA_ENV_VAR})")
+        verify_data_file(folder / csv_name)
     today = _dt.datetime.now(_dt.UTC).date().isoformat()
 
     def provenance(name: str, csv_name: str, rows: int) -> dict[str, Any]:
@@ -462,6 +503,15 @@ def _probability(opts: dict[str, Any], key: str, network: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
         raise ValueError(f"{network} option {key} must be a number in [0, 1], got {value!r}")
     return float(value)
+
+
+def _log_one_plus(x: np.ndarray) -> np.ndarray:
+    """log(1 + x) elementwise through the C library's scalar log (Python's `math.log`), not
+    numpy's SIMD loops: numpy picks its log1p kernel by CPU (AVX-512 or AVX2), and their last
+    bits differ (2 of ookla's 100 regions by 1 ulp), while these vectors feed seeded draws and
+    must be the same bits on every CPU. These bits equal the shipped vectors'."""
+    return np.array([math.log(1.0 + v) for v in np.asarray(x, dtype=np.float64).tolist()],
+                    dtype=np.float64)
 
 
 def _minmax(x: np.ndarray, what: str) -> np.ndarray:
@@ -547,5 +597,6 @@ def network_info(name: str) -> NetworkInfo:
 __all__ = [
     "NETWORK_NAMES", "OPTIONS", "REGISTRY", "NetworkInfo", "network_info", "Network", "RampNetwork", "MarkovNetwork", "NetworkDataError",
     "make_network", "connect", "group_means", "ookla_region_p", "fiveg_link_quality", "fiveg_p",
-    "export_network_vectors", "load_shipped", "stream_tag", "sha256_of",
+    "export_network_vectors", "load_shipped", "stream_tag", "sha256_of", "DATA_SHA256",
+    "DataChecksumError", "verify_data_file",
 ]
