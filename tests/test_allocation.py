@@ -31,7 +31,8 @@ HYPER = {
     "asa": FACILITY,
 }
 TASKS = ("allegro_hand", "anymal", "ball_balance", "humanoid")
-PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "fleet-supervisor-allocation.txt"
+# The paper's appendix A.3 Table 2, transcribed (pipeline/read/reference/README.md).
+TABLE2 = Path(__file__).resolve().parents[1] / "pipeline" / "read" / "reference" / "table2.csv"
 
 
 def signals(rng, n, t=500, frac_violating=0.1, d=6, a=3, p=None, goal=True):
@@ -121,15 +122,14 @@ def test_task_configs_build_every_policy(task):
     assert table["asa"]["p_hat"] == "current"
 
 
-@pytest.mark.skipif(not PAPER.is_file(), reason="paper text not beside the checkout")
 def test_task_configs_match_paper_table_2():
-    text = PAPER.read_text()
+    text = TABLE2.read_text()
     rows = {"allegro_hand": "AllegroHand", "anymal": "AnyMAL", "ball_balance": "BallBalance",
             "humanoid": "Humanoid"}
     keys = ("u_thresh", "r_thresh", "t_W", "threshold", "alpha_S", "alpha_U")
     for task, label in rows.items():
-        line = re.search(rf"^{label}\t(.*)$", text, flags=re.MULTILINE).group(1)
-        numbers = [float(x) for x in line.split("\t")][2:]  # drop |S|, |A|
+        line = re.search(rf"^{label},(.*)$", text, flags=re.MULTILINE).group(1)
+        numbers = [float(x) for x in line.split(",")][2:]  # drop |S|, |A|
         table = load_task_hyperparams(task)
         for name in ("asa", "n_asa"):
             assert [table[name][k] for k in keys] == numbers, (task, name)

@@ -1,1 +1,1 @@
-"""Reference data: the paper's Table 1 and Table 3 (see README.md for provenance)."""
+"""Reference data: the paper's Tables 1, 2 and 3 (see README.md for provenance)."""
