@@ -7,7 +7,7 @@ import os
 import pytest
 import ray
 
-from pipeline.run.sweep import connect_ray
+from pipeline.run.ray_cluster import connect_ray
 
 # rich wraps what the CLI prints at the terminal's width (80 columns where there is none):
 # the tests read messages whole, whatever width the machine that runs them has.

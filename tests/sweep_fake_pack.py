@@ -14,7 +14,7 @@ from typing import Any
 
 import ray
 
-from pipeline.run.sweep import load_job_fn
+from pipeline.run.worker import load_job_fn
 
 fake_run_job = load_job_fn(f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job")
 

@@ -11,7 +11,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-from pipeline.run.sweep import load_job_fn
+from pipeline.run.worker import load_job_fn
 
 FAKE_JOB = f"{Path(__file__).with_name('sweep_fake_job.py')}:run_job"
 

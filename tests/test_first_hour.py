@@ -94,7 +94,7 @@ def test_a_listener_that_is_not_ray_times_out_naming_the_address():
         server.bind(("127.0.0.1", 0))
         server.listen(8)
         address = f"127.0.0.1:{server.getsockname()[1]}"
-        code = ("import sys\nfrom pipeline.run.sweep import RayConnectError, connect_ray\n"
+        code = ("import sys\nfrom pipeline.run.ray_cluster import RayConnectError, connect_ray\n"
                 f"try:\n    connect_ray({address!r}, timeout_s=4)\n"
                 "except RayConnectError as e:\n    print(e)\n    sys.exit(3)\n")
         started = time.monotonic()
@@ -312,7 +312,7 @@ def test_job_bad_numbers_name_the_flag_and_value(tmp_path, flag, value, fragment
 
 
 def test_job_spec_errors_name_the_field_and_value():
-    from workers.fleet import resolve_spec
+    from workers.job_spec import resolve_spec
 
     spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
             "out_dir": "/tmp/x"}

@@ -74,7 +74,7 @@ def quiet_console() -> Console:
 
 
 def test_partial_or_foreign_outputs_are_not_results(tmp_path: Path) -> None:
-    from pipeline.run.sweep import load_job_fn
+    from pipeline.run.worker import load_job_fn
 
     job_dir = tmp_path / "j"
     spec = expand(load_config(write_config(tmp_path)))[0].spec(job_dir)
@@ -180,7 +180,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     assert len(jobs) == 6 and len(failed) == 1 and len(crashed) == 1
     error = (jobs[failed[0]] / "error.txt").read_text()
     assert "Traceback (most recent call last)" in error
-    assert "pipeline.run.sweep.InjectedFault: on purpose" in error
+    assert "pipeline.run.faults.InjectedFault: on purpose" in error
     for job_id, folder in jobs.items():
         state = "failed" if job_id in failed else "done"
         assert state_on_disk(folder, job_id, 40) == state
@@ -189,7 +189,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     assert all(s["node"] == "127.0.0.1" for f in jobs.values() for s in read_starts(f))
     manifest = read_manifest(out)
     assert manifest["counts"] == {"pending": 0, "running": 0, "done": 5, "failed": 1}
-    assert manifest["jobs"][failed[0]]["error"] == "pipeline.run.sweep.InjectedFault: on purpose"
+    assert manifest["jobs"][failed[0]]["error"] == "pipeline.run.faults.InjectedFault: on purpose"
     assert manifest["jobs"][crashed[0]]["attempts"] == 2
     # Hooks: one parent run, one log per finished job (failed ones with the error), closed
     # as FAILED, aggregation called once (its error only warned).

@@ -17,7 +17,8 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.run.manifest import read_manifest, read_starts
-from pipeline.run.sweep import connect_ray, run_sweep
+from pipeline.run.ray_cluster import connect_ray
+from pipeline.run.sweep import run_sweep
 
 HERE = Path(__file__).resolve().parent
 FAKE_JOB = f"{HERE / 'sweep_fake_job.py'}:run_job"
@@ -155,7 +156,7 @@ def test_auto_pack_size_follows_gpu_memory():
 def test_pack_job_that_finds_the_disk_full_says_so(tmp_path):
     """A job of a pack whose outputs hit a full disk is reported as a storage error (the
     driver stops and reruns it on resume), its pack mates as they ended."""
-    from pipeline.run.sweep import execute_pack
+    from pipeline.run.worker import execute_unit
 
     (tmp_path / "full_pack.py").write_text(
         "import errno\n"
@@ -167,7 +168,7 @@ def test_pack_job_that_finds_the_disk_full_says_so(tmp_path):
     specs = [{"job_id": name, "out_dir": str(tmp_path / "jobs" / name)} for name in "ab"]
     for spec in specs:
         Path(spec["out_dir"]).mkdir(parents=True)
-    ok, full = execute_pack(specs, "pack-0", f"{tmp_path / 'full_pack.py'}:run_pack")
+    ok, full = execute_unit(specs, "pack-0", f"{tmp_path / 'full_pack.py'}:run_pack")
     assert ok["ok"] and ok["storage_error"] is None
     assert not full["ok"] and "No space left on device" in full["storage_error"]
     assert [len(read_starts(Path(s["out_dir"]))) for s in specs] == [1, 1]

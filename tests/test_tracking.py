@@ -285,7 +285,8 @@ def test_real_sweep_logs_to_mlflow_and_survives_a_broken_store(tmp_path):
     import yaml
     from rich.console import Console
 
-    from pipeline.run.sweep import connect_ray, run_sweep
+    from pipeline.run.ray_cluster import connect_ray
+    from pipeline.run.sweep import run_sweep
 
     raw = {"name": "e2e", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 30},
            "grid": {"tasks": ["ball_balance"], "networks": ["always"],

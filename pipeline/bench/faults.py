@@ -67,7 +67,7 @@ LOCK_S = (2.0, 8.0)  # how long the mlflow_lock fault holds the store
 def ledger_job(spec: dict[str, Any]) -> dict[str, Any]:
     """The job, with one line {job_id, pid, time} appended to $FLEETPIPE_LEDGER first: an
     execution count kept apart from the sweep's own runs.log."""
-    from pipeline.run.sweep import load_job_fn
+    from pipeline.run.worker import load_job_fn
 
     line = json.dumps({"job_id": spec["job_id"], "pid": os.getpid(), "time": time.time()})
     fd = os.open(os.environ[LEDGER_ENV], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)

@@ -25,16 +25,19 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         import json
 
         from pipeline.bench.allocation import run, time_pack_allocation
-        from pipeline.commands.bench_sweep import _counts, _tasks
+        from pipeline.bench.options import OptionError, config_tasks, process_counts
 
         if not pack:
             run(robots=robots, humans=humans, repeat=repeat, json_out=json_out)
             return
-        tasks = _tasks(config, task)
+        try:
+            tasks = config_tasks(config, task)
+            counts = process_counts(workers, "--workers")
+        except OptionError as e:
+            raise typer.BadParameter(str(e), param_hint=e.option) from None
         if len(tasks) != 1:
             raise typer.BadParameter("--pack times one task's jobs", param_hint="--task")
         task_name = tasks[0]
-        counts = _counts(workers, "--workers")
         result = time_pack_allocation(config, task_name, pack, counts, repeat)
         if json_out:
             print(json.dumps(result))

@@ -83,7 +83,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 refuse(f"--overrides: unknown key {key!r}; valid keys (as in sweep files' "
                        f"defaults): {', '.join(SPEC_OVERRIDE_KEYS)}")
             extra[SPEC_OVERRIDE_KEYS[key]] = value
-        from pipeline.commands.sweep import why_task_cannot_run
+        from pipeline.run.planning import why_task_cannot_run
 
         try:  # the humans' policy (the expert) is needed from the first step
             why = why_task_cannot_run(task)
@@ -111,10 +111,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             "signals": signals, "signals_at": at or None,
         }
         from pipeline.config import job_id_of_spec
-        from workers.fleet import resolve_spec
+        from workers.job_spec import resolve_spec
 
         try:
-            resolve_spec(spec)
+            spec = resolve_spec(spec)  # checked once: run_job takes the resolved spec as is
             spec["job_id"] = job_id_of_spec(spec)  # the id a sweep gives this job
         except ValueError as e:
             refuse(str(e))

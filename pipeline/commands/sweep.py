@@ -6,32 +6,6 @@ from pathlib import Path
 
 import typer
 
-DEFAULT_JOB_FN = "workers.fleet:run_job"
-
-
-def why_task_cannot_run(task: str) -> tuple[str, str] | None:
-    """(why jobs of `task` cannot run here, the same in a few words), or None when they
-    can: the task is declared but not built, or built but without a trained expert (its
-    jobs' supervisors). ValueError for a task the registry does not know."""
-    from tasks.base import TaskNotBuiltError, task_class
-    from tasks.experts.policy import expert_path
-
-    try:
-        task_class(task)
-    except TaskNotBuiltError as e:
-        return str(e), "task not built"
-    path = expert_path(task)
-    if not path.exists():
-        return (f"task {task!r} has no trained expert at {path} (train one with "
-                f"`fleetpipe expert train {task}`)", "no trained expert")
-    return None
-
-
-def _cannot_run(jobs) -> dict[str, tuple[str, str]]:
-    """Task -> `why_task_cannot_run` for the tasks of `jobs` that cannot run here."""
-    reasons = {task: why_task_cannot_run(task) for task in sorted({job.task for job in jobs})}
-    return {task: why for task, why in reasons.items() if why}
-
 
 def _dry_run_details(job, blocked: str | None) -> str:
     """What tells a job apart beyond its id: the value each ablation stage gives it, and
@@ -91,8 +65,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                           "figures at the end."),
         max_retries: int = typer.Option(3, "--max-retries", min=0, help="Ray retries of a job "
                                         "whose worker process or node died."),
-        job_fn: str = typer.Option("workers.fleet:run_job", "--job-fn", hidden=True,
-                                   help="The job function (tests)."),
+        job_fn: str | None = typer.Option(None, "--job-fn", hidden=True,
+                                          help="A one-job function for the unpacked jobs "
+                                          "(tests); default: the pack engine."),
         pack: str = typer.Option("auto", "--pack", help="Jobs per pack (one process, one "
                                  "GPU: batched physics and learners): K, 'auto' (CUDA jobs "
                                  "as many as fit the GPU's memory; CPU jobs unpacked) or "
@@ -116,7 +91,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         from pipeline.config import STAGE_FIELDS, ConfigError
         from pipeline.run.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
-        from pipeline.run.sweep import RayConnectError, run_sweep
+        from pipeline.run.ray_cluster import RayConnectError
+        from pipeline.run.sweep import run_sweep
 
         err = Console(stderr=True)
         if pack not in ("auto", "off") and not (pack.isdigit() and int(pack) >= 1):
@@ -130,14 +106,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
             config = str(calibrate_command(
                 config, out=out / "calibration" if out is not None else None,
-                job_fn=None if job_fn == DEFAULT_JOB_FN else job_fn,
+                job_fn=job_fn,
                 command=shlex.join(["fleetpipe", *sys.argv[1:]])))
         if stage is not None and stage not in STAGE_FIELDS:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGE_FIELDS)}",
                                      param_hint="--stage")
         try:
             if dry_run:
-                from pipeline.run.sweep import plan_sweep
+                from pipeline.run.planning import plan_sweep, tasks_that_cannot_run
 
                 plan = plan_sweep(config, out, stage)
                 done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
@@ -145,7 +121,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 typer.echo(f"{len(plan.selected)} jobs in {plan.loaded.name}"
                            + (f" stage {stage}" if stage else "")
                            + f" ({done} already done in {plan.folder.root})")
-                blocked = _cannot_run(plan.selected)
+                blocked = tasks_that_cannot_run(plan.selected)
                 for job in plan.selected:
                     short = blocked[job.task][1] if job.task in blocked else None
                     typer.echo(job.job_id + _dry_run_details(job, short))
@@ -171,7 +147,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
         except SweepFolderUnwritable as e:
-            from pipeline.run.sweep import plan_sweep
+            from pipeline.run.planning import plan_sweep
 
             plan = plan_sweep(config, out, stage)
             done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,

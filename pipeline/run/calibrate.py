@@ -257,7 +257,8 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     from rich.console import Console
 
     from pipeline.run.manifest import read_jobs
-    from pipeline.run.sweep import DEFAULT_JOB_FN, connect_ray, run_sweep
+    from pipeline.run.ray_cluster import connect_ray
+    from pipeline.run.sweep import run_sweep
 
     console = console or Console(stderr=True)
 
@@ -306,7 +307,7 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
             started_ray = connect_ray(None)
         for cfg, group in _round_configs(loaded, settings, todo):
             report = run_sweep(cfg, out=folder, tracking=False, aggregate=False,
-                               job_fn=job_fn or DEFAULT_JOB_FN, console=console, live=False)
+                               job_fn=job_fn, console=console, live=False)
             if report.failed:
                 raise RuntimeError(f"calibration job(s) failed in {folder}: "
                                    + "; ".join(sorted(report.failed)))

@@ -19,7 +19,6 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-DEFAULT_PACK_FN = "workers.pack:run_pack"  # run by pipeline.run.sweep.execute_pack
 # Largest pack `auto` forms: the largest size measured (docs/benchmarks.md, "Packed jobs").
 MAX_AUTO_PACK = 128
 GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for

@@ -1,0 +1,51 @@
+"""The values of the benches' list options (`--packs 1,8,32`, `--workers 0,2`, `--task
+all`), checked before any work; a bad value raises OptionError naming the option."""
+
+from __future__ import annotations
+
+
+class OptionError(ValueError):
+    """A bench option's value is not one it takes; `option` names it."""
+
+    def __init__(self, message: str, option: str) -> None:
+        super().__init__(message)
+        self.option = option
+
+
+def int_list(text: str, option: str, low: int = 1) -> list[int]:
+    """Comma-separated integers, each >= `low`."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise OptionError(f"{text!r} is not a comma-separated list of integers",
+                          option) from None
+    if any(v < low for v in values):
+        raise OptionError(f"values must be >= {low}", option)
+    return values
+
+
+def process_counts(text: str, option: str) -> list[int]:
+    """Comma-separated process counts: 0 (none) or at least 2 (one worker would only add
+    its round trip)."""
+    values = int_list(text, option, low=0)
+    if not values or 1 in values:
+        raise OptionError(f"{text!r}: give 0 or counts >= 2, comma-separated", option)
+    return list(dict.fromkeys(values))
+
+
+def config_tasks(config: str, text: str, option: str = "--task") -> list[str]:
+    """The tasks of `text` (a comma-separated list, or all), each one with jobs in the
+    config; OptionError (on `--config` for a bad config) otherwise."""
+    from pipeline.config import ConfigError, expand, load_config
+
+    try:
+        in_config = list(dict.fromkeys(j.task for j in expand(load_config(config))))
+    except ConfigError as e:
+        raise OptionError(str(e), "--config") from None
+    names = in_config if text.strip() == "all" else [t.strip() for t in text.split(",")
+                                                      if t.strip()]
+    wrong = [t for t in names if t not in in_config]
+    if wrong or not names:
+        raise OptionError(f"{', '.join(map(repr, wrong)) or 'no task'}: not a task with "
+                          f"jobs in {config!r}; valid: {', '.join(in_config)} or all", option)
+    return list(dict.fromkeys(names))

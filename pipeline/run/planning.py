@@ -1,0 +1,142 @@
+"""Planning a sweep: the config's jobs (`plan_sweep`, nothing on disk), which of their
+tasks cannot run on this machine, and the units the scheduler submits: one job, or a pack
+of jobs cut by pipeline/run/packing.py with its Ray resources (`plan_units`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import ray
+
+from pipeline.config import Job, LoadedConfig, expand, load_config
+from pipeline.run.manifest import SweepFolder
+from tasks.paths import ARTIFACTS
+
+
+@dataclass
+class SweepPlan:
+    loaded: LoadedConfig
+    folder: SweepFolder
+    all_jobs: list[Job]  # every job of the config (all stages)
+    selected: list[Job]  # what this run is about (one stage, or all)
+    stage: str | None
+
+
+
+
+def default_out_dir(name: str) -> Path:
+    return ARTIFACTS / "sweeps" / name
+
+
+def plan_sweep(config: str | Path | LoadedConfig, out: str | Path | None = None,
+               stage: str | None = None) -> SweepPlan:
+    """Validate the config and list its jobs; touches nothing on disk."""
+    loaded = config if isinstance(config, LoadedConfig) else load_config(config)
+    all_jobs = expand(loaded)
+    selected = expand(loaded, stage) if stage is not None else all_jobs
+    folder = SweepFolder(Path(out) if out is not None else default_out_dir(loaded.name))
+    return SweepPlan(loaded, folder, all_jobs, selected, stage)
+
+
+
+def why_task_cannot_run(task: str) -> tuple[str, str] | None:
+    """(why jobs of `task` cannot run here, the same in a few words), or None when they
+    can: the task is declared but not built, or built but without a trained expert (its
+    jobs' supervisors). ValueError for a task the registry does not know."""
+    from tasks.base import TaskNotBuiltError, task_class
+    from tasks.experts.policy import expert_path
+
+    try:
+        task_class(task)
+    except TaskNotBuiltError as e:
+        return str(e), "task not built"
+    path = expert_path(task)
+    if not path.exists():
+        return (f"task {task!r} has no trained expert at {path} (train one with "
+                f"`fleetpipe expert train {task}`)", "no trained expert")
+    return None
+
+
+def tasks_that_cannot_run(jobs: list[Job]) -> dict[str, tuple[str, str]]:
+    """Task -> `why_task_cannot_run` for the tasks of `jobs` that cannot run here."""
+    reasons = {task: why_task_cannot_run(task) for task in sorted({job.task for job in jobs})}
+    return {task: why for task, why in reasons.items() if why}
+
+
+@dataclass
+class Unit:
+    """What one Ray task runs: one job, or a pack of jobs (`pack_id` set) with its Ray
+    resources."""
+
+    jobs: list[Job]
+    pack_id: str | None = None
+    cpus: float = 0.0
+    gpus: float = 0.0
+
+
+def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
+                cpus_per_pack: float | None, gpus_per_pack: float | None,
+                header: dict[str, Any], entries: dict[str, dict], console: Any) -> list[Unit]:
+    """Cut the jobs to run into packs (pipeline/run/packing.py) or leave them single; records
+    each pack in the manifest (`header["packs"]`, each job's `pack`)."""
+    from pipeline.run.packing import auto_pack_size, gpu_free_bytes, split_packs, uses_cuda
+    from workers.pack import pack_group
+
+    singles = [Unit([job]) for job in to_run]
+    if pack in (None, "off", 0, 1, "0", "1"):
+        return singles
+    resources = ray.cluster_resources()
+    cluster_gpus, cluster_cpus = resources.get("GPU", 0.0), resources.get("CPU", 1.0)
+    if pack == "auto":
+        packable = [j for j in to_run if uses_cuda(specs[j.job_id], cluster_gpus)]
+        free = gpu_free_bytes() if packable and cluster_gpus >= 1 else None
+        if free is None:
+            return singles  # no GPU: independent jobs use the cores as well as a pack
+        size = auto_pack_size([specs[j.job_id] for j in packable], free)
+    else:
+        packable, size = list(to_run), int(pack)
+    if not packable or size < 2:
+        return singles
+    cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus // max(cluster_gpus, 1.0))))
+    by_id = {j.job_id: j for j in packable}
+    groups = {}
+    for job in packable:
+        specs[job.job_id]["threads"] = max(1, int(cpus))
+        groups[job.job_id] = pack_group(specs[job.job_id])
+    units = [Unit([job]) for job in to_run if job.job_id not in by_id]
+    packs = header.setdefault("packs", {})
+    first = len(packs)
+    gpus_each = gpus_per_pack if gpus_per_pack is not None else (
+        1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0)
+    slots = int(cluster_gpus // gpus_each) if gpus_each > 0 else 1
+    for i, ids in enumerate(split_packs(list(by_id), groups, size, max(slots, 1))):
+        pack_id = f"pack-{first + i:03d}"
+        jobs = [by_id[job_id] for job_id in ids]
+        gpus = gpus_per_pack if gpus_per_pack is not None else (
+            1.0 if uses_cuda(specs[ids[0]], cluster_gpus) else 0.0)
+        units.append(Unit(jobs, pack_id, cpus, gpus))
+        packs[pack_id] = {"jobs": ids, "state": "pending", "node": None, "gpus": None,
+                          "started_at": None, "finished_at": None, "pack_s": None}
+        for job_id in ids:
+            entries[job_id]["pack"] = pack_id
+    console.print(f"{len(packable)} jobs in {len(units) - (len(to_run) - len(packable))} "
+                  f"packs of <= {size} ({cpus:g} CPUs, "
+                  f"{units[-1].gpus:g} GPUs each)", highlight=False)
+    return units
+
+
+def units_in_parallel(units: list[Unit], cpus_per_job: float, gpus_per_job: float) -> int:
+    """Units in flight at once: what the cluster's CPUs (and GPUs) hold."""
+    resources = ray.cluster_resources()
+    slots = 0
+    for unit in units:
+        cpus = unit.cpus if unit.pack_id else cpus_per_job
+        gpus = unit.gpus if unit.pack_id else gpus_per_job
+        fit = int(resources.get("CPU", 1) // cpus) if cpus > 0 else 10**6
+        if gpus > 0:
+            fit = min(fit, int(resources.get("GPU", 0) // gpus))
+        slots = max(slots, fit)
+    return max(1, slots)
+
