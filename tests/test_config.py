@@ -448,7 +448,7 @@ def test_paper_calibrated_changes_only_ball_balance_thresholds():
 
 def test_gpu_backend_without_warp_is_refused_before_any_work(monkeypatch, tmp_path):
     from tasks import backend_gpu
-    from workers.fleet import resolve_spec
+    from workers.job_spec import resolve_spec
 
     monkeypatch.setattr(backend_gpu, "warp_available", lambda: False)
     path = _write(tmp_path / "g.yaml", "extends: quick\ndefaults: {backend: gpu}\n")

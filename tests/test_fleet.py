@@ -1,4 +1,5 @@
-"""The fleet loop (SPEC section 2) on tiny scripted fleets, and a short real job twice."""
+"""The fleet loop (SPEC section 2) on tiny scripted fleets (a pack of one job), and a short
+real job twice."""
 
 from __future__ import annotations
 
@@ -13,9 +14,14 @@ import pytest
 from tasks.base import TaskStep
 from workers.allocation import make_policy
 from workers.assignment import HumanAssignment
-from workers.fleet import run_fleet, run_job
-from workers.learner import Learner, LearnerConfig
+from workers.fleet import run_job
+from workers.learner import LearnerConfig
+from workers.metrics import MetricsRecorder
 from workers.networks import make_network
+from workers.pack import fleet_loop
+from workers.pack_allocation import InProcessAllocation
+from workers.pack_learner import PackedLearner
+from workers.timing import Timer
 
 OBS, ACT = 3, 2
 
@@ -69,11 +75,12 @@ class CountingExpert:
         return np.full((len(obs), ACT), 0.5, np.float32)
 
 
-def tiny_learner(seed: int = 0) -> Learner:
+def tiny_learner(seed: int = 0) -> PackedLearner:
+    """The learner of one job (the engine's learner with K = 1)."""
     config = LearnerConfig(members=2, hidden=8, critic_hidden=8, batch=4, pretrain_steps=0,
                            critic_pretrain_steps=0, replay_capacity=4096, event_capacity=512,
                            human_capacity=64, normalize_obs=False)
-    return Learner(OBS, ACT, -np.ones(ACT), np.ones(ACT), config, seed=seed)
+    return PackedLearner(OBS, ACT, -np.ones(ACT), np.ones(ACT), [config], [seed], [False])
 
 
 def only_violators(n: int, humans: int, steps: int):
@@ -84,12 +91,24 @@ def only_violators(n: int, humans: int, steps: int):
 
 def run(env, learner, policy, humans, steps, *, t_T=1, t_R=3, t_B=5, network=None,
         expert=None, assignment=None):
+    """The engine's loop on one job of `env.n` robots; returns (its frame, the expert)."""
+    from types import SimpleNamespace
+
     network = network or make_network("always", env.n, seed=0, total_steps=steps)
-    assignment = assignment or HumanAssignment(humans, env.n, t_T, t_B)
     expert = expert or CountingExpert()
-    frame = run_fleet(env, expert, learner, network, policy, assignment, steps=steps, t_R=t_R,
-                      link_rng=np.random.default_rng(1))
-    return frame, expert
+    job = SimpleNamespace(spec={"n_humans": humans, "t_T": t_T, "t_B": t_B}, policy=policy,
+                          network=network, link_rng=np.random.default_rng(1), uses_goal=False)
+    allocation = InProcessAllocation([job], env.n)
+    if assignment is not None:
+        allocation.jobs[0].assignment = assignment
+    recorder = MetricsRecorder(steps, n_humans=humans, n_robots=env.n)
+    errors: dict[int, str] = {}
+    alive = np.ones(1, dtype=bool)
+    fleet_loop(env, env.reset(None), expert, learner, allocation, [recorder],
+               np.full(env.n, t_R, dtype=np.int64), steps, ["scripted"], alive,
+               errors.__setitem__, Timer(), lambda t: None)
+    assert alive[0], errors
+    return recorder.to_frame(), expert
 
 
 def test_hard_reset_costs_t_R_idle_steps_and_no_data():
@@ -106,7 +125,7 @@ def test_hard_reset_costs_t_R_idle_steps_and_no_data():
     assert [bool(r[0]) for r in env.resets[1:]] == [True] and not env.resets[1][1]
     # The human held it through the hard reset (keep rule), then was free: effort 3.
     assert frame["human_effort"].tolist() == [0, 0, 0, 0, 1, 1, 1] + [0] * 5
-    assert expert.labelled == 0 and learner.human_data_size == 0
+    assert expert.labelled == 0 and learner.human.size[0] == 0
 
 
 def test_violating_robot_waits_idle_until_a_human_comes():
@@ -158,7 +177,7 @@ def test_human_data_only_from_held_non_violating_robots():
                         assignment=LoggingAssignment(humans, n, 3, 5))
     expected = sum(int((held & ~viol).sum()) for held, viol in held_log)
     assert expected > 0 and frame["cum_hard_resets"].iat[-1] >= 1
-    assert expert.labelled == expected == learner.human_data_size
+    assert expert.labelled == expected == learner.human.size[0]
     # Always-on links: effort is exactly the humans holding a robot each step.
     assert frame["human_effort"].tolist() == [int(h.sum()) for h, _ in held_log]
 
@@ -193,7 +212,7 @@ def test_no_humans_no_data_no_training():
     demo_obs = rng.normal(size=(64, OBS)).astype(np.float32)
     learner.pretrain(demo_obs, np.tanh(demo_obs[:, :ACT]), steps=3)  # 64 pairs > batch 4
     frame, expert = run(env, learner, only_violators(5, 0, 30), humans=0, steps=30)
-    assert learner.fleet_samples == 0 and learner.updates_done == 0
+    assert learner.fleet_samples[0] == 0 and learner.updates_done[0] == 0
     assert expert.labelled == 0 and frame["cum_human_effort"].iat[-1] == 0
     assert frame["cum_attempts"].iat[-1] == 0 and frame["rohe"].iat[-1] == 0
 
@@ -243,7 +262,7 @@ def test_short_job_twice_identical_parquet(tmp_path):
     ({"overrides": {"learner": {"batchh": 5}}}, "overrides.learner.batchh"),
 ])
 def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
-    from workers.fleet import resolve_spec
+    from workers.job_spec import resolve_spec
 
     spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
             "n_robots": 20, "out_dir": str(tmp_path), **patch}
@@ -293,12 +312,12 @@ def test_pinned_job_parquet_sha256(tmp_path):
 def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch, request):
     import subprocess
 
-    from workers import fleet
+    from workers import job, pack
 
-    fleet.library_versions.cache_clear()  # read once per process: this test fakes git
-    request.addfinalizer(fleet.library_versions.cache_clear)
+    job.library_versions.cache_clear()  # read once per process: this test fakes git
+    request.addfinalizer(job.library_versions.cache_clear)
 
-    real_run, real_fleet = subprocess.run, fleet.run_fleet
+    real_run, real_loop = subprocess.run, pack.fleet_loop
     head = {"commit": "a" * 40}
 
     def git(args, **kwargs):
@@ -310,10 +329,10 @@ def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch, 
 
     def fleet_loop_while_head_moves(*args, **kwargs):
         head["commit"] = "b" * 40  # e.g. a `git pull` while a sweep runs
-        return real_fleet(*args, **kwargs)
+        return real_loop(*args, **kwargs)
 
-    monkeypatch.setattr(fleet.subprocess, "run", git)
-    monkeypatch.setattr(fleet, "run_fleet", fleet_loop_while_head_moves)
+    monkeypatch.setattr(job.subprocess, "run", git)
+    monkeypatch.setattr(pack, "fleet_loop", fleet_loop_while_head_moves)
     spec = {"task": "ball_balance", "network": "always", "policy": "random", "seed": 0,
             "n_robots": 4, "n_humans": 1, "steps": 3, "threads": 1, "progress": False,
             "out_dir": str(tmp_path),

@@ -2,7 +2,7 @@
 
 The sweep config (`pipeline.config`: `defaults` and every override's `set` are
 `JobSettings` fields), `fleetpipe job` (its option defaults) and the worker
-(`workers.fleet.resolve_spec`) all read this module, so a job means the same thing however
+(`resolve_spec`, once per job) all read this module, so a job means the same thing however
 it is started. `job_problems` holds the rules that involve several fields or a registry
 (n_humans <= n_robots, gpu needs MuJoCo Warp, a policy that needs goal risk needs a
 goal-conditioned task, network options, policy hyperparameters); each caller words the
@@ -140,7 +140,7 @@ RUN_DEFAULTS: dict[str, Any] = {
     "signals": False,  # also write signals.json: quantiles of u, r, g (workers/signal_log.py)
     "signals_at": None,  # {signal: [values]}: signals.json also gives the shares at these
 }
-# What `workers.fleet.resolve_spec` fills into a spec that lacks a field.
+# What `resolve_spec` fills into a spec that lacks a field.
 JOB_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in SPEC_FIELDS},
                                 **RUN_DEFAULTS, "overrides": {}}
 REQUIRED: tuple[str, ...] = ("task", "network", "policy", "seed", "out_dir")
@@ -214,3 +214,79 @@ def job_problems(task: str, network: str, policy: str, settings: dict[str, Any],
                                     f"for policy {policy!r} on {task}", (),
                                     f"valid: {', '.join(valid_params)}"))
     return problems
+
+
+class ResolvedSpec(dict):
+    """A job spec that `resolve_spec` filled and checked: a plain dict (JSON, pickling) whose
+    type says the checks ran, so that the engine does not run them again."""
+
+
+def resolve_spec(spec: dict[str, Any]) -> ResolvedSpec:
+    """`spec` with `JOB_DEFAULTS` filled in, checked by this module's rules (the ones a sweep
+    config applies too); raises ValueError naming the field. A `ResolvedSpec` comes back as a
+    copy, unchecked: the checks run once per job."""
+    if isinstance(spec, ResolvedSpec):
+        return ResolvedSpec(spec)
+    from pydantic import ValidationError
+
+    from tasks.base import TASKS
+    from workers.allocation import POLICIES, load_task_hyperparams
+    from workers.networks import NETWORK_NAMES
+
+    missing = [k for k in REQUIRED if k not in spec]
+    if missing:
+        raise ValueError(f"job spec is missing required field(s): {', '.join(missing)}")
+    resolved = {**JOB_DEFAULTS, **spec}
+    if not isinstance(resolved["seed"], int) or isinstance(resolved["seed"], bool):
+        raise ValueError(f"job spec field 'seed' must be an integer, got {resolved['seed']!r}")
+    for key, valid in (("task", TASKS), ("network", NETWORK_NAMES), ("policy", POLICIES),
+                       ("backend", BACKENDS)):
+        if resolved[key] not in valid:
+            raise ValueError(f"job spec field {key!r}: unknown value {resolved[key]!r}; "
+                             f"valid: {', '.join(valid)}")
+    try:
+        settings = settings_of_spec(resolved)
+    except ValidationError as e:
+        first = e.errors()[0]
+        field = ".".join(str(part) for part in first["loc"])
+        raise ValueError(f"job spec field {field!r}: {first['msg']} (got "
+                         f"{first.get('input')!r})") from None
+    try:
+        table = load_task_hyperparams(resolved["task"])
+    except FileNotFoundError:
+        table = None
+    for problem in job_problems(resolved["task"], resolved["network"], resolved["policy"],
+                                settings, table):
+        raise ValueError(f"job spec field {_spec_field_name(problem.field)}: {problem.message}"
+                         + (f"; {problem.hint}" if problem.hint else ""))
+    if settings["learner"]:  # before any work: a bad learner setting is an input error
+        from workers.learner import LearnerConfig
+
+        try:
+            LearnerConfig.for_task(resolved["task"], **settings["learner"])
+        except ValidationError as e:
+            first = e.errors()[0]
+            field = ".".join(str(part) for part in first["loc"])
+            text = "unknown key" if first["type"] == "extra_forbidden" else first["msg"]
+            raise ValueError(f"job spec field 'overrides.learner.{field}': {text} (got "
+                             f"{first.get('input')!r}); valid learner keys: "
+                             f"{', '.join(LearnerConfig.model_fields)}") from None
+    return ResolvedSpec(resolved)
+
+
+# Where a job spec keeps each setting (a dict setting lives under `overrides`).
+SPEC_FIELD_OF: dict[str, str] = {**{k: k for k in SPEC_FIELDS}, "policy": "policy",
+                                 **{k: f"overrides.{v}" for k, v in SPEC_OVERRIDE_KEYS.items()}}
+
+
+def _spec_field_name(setting: str) -> str:
+    """The spec field of `setting`, quoted, with the sweep file's key where they differ
+    (a user who wrote `policy_params` sees that name)."""
+    field = SPEC_FIELD_OF[setting]
+    return repr(field) if field == setting else f"{field!r} ({setting!r} in sweep files)"
+
+
+def job_label(spec: dict[str, Any]) -> str:
+    """`<task>-<network>-<policy>-s<seed>`: the name of a job run without an id. Sweeps and
+    `fleetpipe job` pass the hashed id of `pipeline.config.job_id_for` instead."""
+    return f"{spec['task']}-{spec['network']}-{spec['policy']}-s{spec['seed']}"

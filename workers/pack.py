@@ -1,20 +1,27 @@
-"""The pack worker: K jobs of one task in one process, in lockstep.
+"""The fleet engine: K >= 1 jobs of one task in one process, in lockstep.
 
-`run_pack(specs) -> [result per job]` runs SPEC section 2's fleet step for K jobs at once.
-Each job stays a job: its spec is what `workers.fleet.run_job` takes, it keeps its own seed
-streams (task resets, network, links, policy, learner), its own humans, allocation policy
-and metrics, and it writes its own `timeseries.parquet` and `summary.json` exactly as
-`run_job` writes them (`JobParts.write_outputs`). What the pack shares is the arithmetic:
+`run_pack(specs) -> [result per job]` runs SPEC section 2's fleet step T times for K jobs at
+once; a job run alone (`workers.fleet.run_job`, `fleetpipe job`, an unpacked sweep job) is a
+pack of one. Each job stays a job: it keeps its own seed streams (task resets, network,
+links, policy, learner), its own humans, allocation policy and metrics, and it writes its
+own `timeseries.parquet` and `summary.json` (`workers.job.JobParts`). What the pack shares
+is the arithmetic. Per step t, on job-major flat arrays of K x N robots (rows
+j*N .. (j+1)*N - 1 are job j's):
 
-  1. policy and signals: `PackedLearner.act` / `signals`, one forward over all K x E members
-     and K x 2 (x 2) critics for all K x N robots;
-  2-4. allocation: each job's `HumanAssignment` and policy, job by job, in this process or
-     split over forked worker processes (`workers.pack_allocation`; `allocation_workers`);
-  5. expert labels of every job's held robots in one forward;
-  6. physics of all K x N worlds in one backend call (`tasks.packed_env.PackedTaskEnv`: MuJoCo
-     C over the threads given, or MuJoCo Warp with nworld = K x N);
+  1. robot policy actions a_i and signals u_i, r_i (and g_i for FT): `PackedLearner.act` /
+     `signals`, one forward over all K x E members and K x 2 (x 2) critics;
+  2-4. keep rule, then each job's allocation policy assigns its released humans (links may
+     fail), blocked countdowns: each job's `HumanAssignment` and policy, job by job, in this
+     process or split over forked worker processes (`workers.pack_allocation`;
+     `allocation_workers`);
+  5. held+violating -> hard reset (t_R idle steps, then reset, no data); held -> expert
+     action and a human sample (every job's labels in one pass); violating and not held ->
+     zero action, idle;
+  6. physics of all K x N worlds in one backend call (`tasks.packed_env.PackedTaskEnv`:
+     MuJoCo C over the threads given, or MuJoCo Warp with nworld = K x N); episodes that end
+     without violation reset by themselves;
   7. learning: every job past SPEC's gate in one batched step (`workers.pack_learner`);
-  8. metrics: each job's `MetricsRecorder`.
+  8. each job's counters in its `MetricsRecorder`.
 
 On the CPU backend and CPU learner a job's files are the same bit for bit whether it runs
 alone or in a pack (tests/test_pack.py). A job whose own part fails (its spec, its policy,
@@ -34,7 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from workers.fleet import JobParts, _progress, _Timer, end_of_step_resets, resolve_spec
+from workers.job import JobParts
+from workers.job_spec import resolve_spec
+from workers.timing import Timer, progress_bar
 
 # Spec fields all jobs of a pack share (besides the learner shapes).
 SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "device", "threads")
@@ -42,16 +51,39 @@ SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "devic
 
 def pack_group(spec: dict[str, Any]) -> str:
     """The key of the packs `spec` may join: jobs with equal keys can run in one pack."""
-    import json
-
     from workers.learner import LearnerConfig
-    from workers.pack_learner import pack_key
 
     resolved = resolve_spec(spec)
     learner = LearnerConfig.for_task(resolved["task"],
                                      **(resolved["overrides"] or {}).get("learner", {}))
+    return _group_key(resolved, learner)
+
+
+def _group_key(resolved: dict[str, Any], learner) -> str:
+    """`pack_group` of a resolved spec whose `LearnerConfig` is `learner`."""
+    import json
+
+    from workers.pack_learner import pack_key
+
     shared = {k: resolved[k] for k in SHARED_FIELDS}
     return json.dumps({**shared, "learner": pack_key(learner)}, sort_keys=True)
+
+
+def end_of_step_resets(env, result, violating: np.ndarray, reset_countdown: np.ndarray,
+                       hard_resetting: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """After a physics step: count hard resets down (`reset_countdown` (K*N,), in place) and
+    reset the worlds whose hard reset (`hard_resetting` (K*N,): begun or under way this
+    step) is over or whose episode ended without a violation. Returns the observation
+    (K*N, D) the next step starts from and the new `violating` (K*N,) flags (a violation
+    stays flagged until its hard reset is over)."""
+    violating = violating | result.violation
+    reset_countdown[reset_countdown > 0] -= 1
+    to_reset = (hard_resetting & (reset_countdown == 0)) | (result.done & ~violating)
+    obs = result.obs
+    if to_reset.any():
+        obs = env.reset(to_reset)
+        violating[to_reset] = False
+    return obs, violating
 
 
 def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[str, Any]:
@@ -64,7 +96,8 @@ def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[
 def run_pack(specs: Sequence[dict[str, Any]],
              on_step: Callable[[int, dict[str, float]], None] | None = None,
              allocation_workers: int = 0) -> list[dict[str, Any]]:
-    """Run the jobs `specs` (each a `run_job` spec) as one pack; returns, per spec in order,
+    """Run the jobs `specs` (each a job spec, `workers.job_spec`) as one pack; returns, per
+    spec in order,
     {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
     seconds per part so far)` is called after every step (benchmarks). `allocation_workers`:
     forked processes for the jobs' allocation (0: this one; `workers.pack_allocation`)."""
@@ -86,7 +119,7 @@ def run_pack(specs: Sequence[dict[str, Any]],
         except Exception as e:  # noqa: BLE001 - a bad job fails alone
             results[i] = _failure(str(spec.get("job_id", i)), traceback.format_exc(), e)
     if parts:
-        groups = {pack_group(p.spec) for p in parts}
+        groups = {_group_key(p.spec, p.learner_config) for p in parts}
         if len(groups) > 1:
             raise ValueError("jobs of one pack must share " + ", ".join(SHARED_FIELDS)
                              + " and the learner shapes (workers.pack.pack_group)")
@@ -141,8 +174,9 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
         alive[j] = False
         learner.active[j] = False
 
-    bar, bar_advance = _progress(first["progress"], steps, f"pack of {k}")
-    timer = _Timer()
+    bar, bar_advance = progress_bar(first["progress"], steps,
+                                    first["job_id"] if k == 1 else f"pack of {k}")
+    timer = Timer()
 
     def advance(t: int) -> None:
         bar_advance()
@@ -153,8 +187,8 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     allocation = make_allocation(parts, n, workers, obs, env.act_dim)
     try:
         try:
-            _loop(env, obs, expert, learner, parts, allocation, recorders, t_R, steps, n,
-                  alive, fail, timer, advance)
+            fleet_loop(env, obs, expert, learner, allocation, recorders, t_R, steps,
+                       [p.spec["job_id"] for p in parts], alive, fail, timer, advance)
         finally:
             if bar is not None:
                 bar.stop()
@@ -178,12 +212,20 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     return outcomes
 
 
-def _loop(env, obs, expert, learner, parts, allocation, recorders, t_R, steps, n, alive,
-          fail, timer, advance) -> None:
-    """SPEC section 2's fleet step for all jobs, `steps` times (`run_fleet`, job-major flat
-    arrays of K x N robots; rows j*N .. (j+1)*N - 1 are job j's), from the first
-    observations `obs`."""
-    k = len(parts)
+def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
+               t_R: np.ndarray, steps: int, job_ids: Sequence[str], alive: np.ndarray,
+               fail: Callable[[int, str], None], timer: Timer,
+               advance: Callable[[int], None]) -> None:
+    """SPEC section 2's fleet step (module docstring) for K jobs of N robots, `steps` times,
+    from the first observations `obs` (K*N, D).
+
+    env: `reset(mask (K*N,))`, `step(actions (K*N, A)) -> TaskStep`, `n` = K*N; expert:
+    obs (k, D) -> actions (k, A); learner: `PackedLearner` of the K jobs; allocation: its
+    `step` and one job state per job (`workers.pack_allocation`); recorders: K
+    `MetricsRecorder`s; t_R (K*N,) int: each robot's job's hard-reset length in steps;
+    alive (K,) bool, cleared through `fail(job, error)`; `advance(t)` after every step."""
+    k = len(job_ids)
+    n = env.n // k
     total = k * n
     # On the CPU each job's labels come from its own expert call, so that they are the
     # numbers it gets alone (BLAS picks its kernel by the row count); on CUDA one call.
@@ -193,12 +235,11 @@ def _loop(env, obs, expert, learner, parts, allocation, recorders, t_R, steps, n
     reset_countdown = np.zeros(total, dtype=np.int64)
     timer.lap("setup")
     for t in range(steps):
-        # Worlds whose observations are not finite fail their job (run_job's learner
-        # would raise on them); the learner sees zeros there instead.
+        # Worlds whose observations are not finite fail their job (the networks would
+        # carry NaN into its signals); the learner sees zeros there instead.
         finite = np.isfinite(obs).reshape(k, -1).all(axis=1)
         for j in np.flatnonzero(alive & ~finite):
-            fail(int(j), f"job {parts[j].spec['job_id']}: observations contain NaN or inf "
-                         f"at step {t}\n")
+            fail(int(j), f"job {job_ids[j]}: observations contain NaN or inf at step {t}\n")
         dead = ~alive[job_of_robot]
         clean = np.where(dead[:, None], np.float32(0), obs) if dead.any() else obs
 

@@ -192,7 +192,7 @@ def time_pack_allocation(config: str, task: str, jobs: int, workers: list[int], 
     from pathlib import Path
 
     from pipeline.bench.sweep import config_specs
-    from workers.fleet import JobParts
+    from workers.job import JobParts
     from workers.pack_allocation import make_allocation
 
     n, start = 100, 3000

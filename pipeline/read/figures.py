@@ -202,7 +202,7 @@ def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | No
     """Figure 4: bars of the mean p of 10 robot groups per network (one spec per network,
     giving n_robots, seed, steps, data_dir and overrides.network). Returns (figure or None,
     notes about networks that could not be drawn)."""
-    from workers.fleet import job_seeds
+    from workers.job import job_seeds
     from workers.networks import group_means, make_network
 
     drawn, notes = [], []
