@@ -52,13 +52,14 @@ def config_specs(config: str, task: str, steps: int, out: Path, backend: str, de
 def _gate_step(specs: list[dict]) -> int:
     """A step by which every job's learner trains (SPEC section 5's gate), conservatively:
     3 x batch / humans (a human labels at most one robot a step), at least 1."""
+    from workers.job_spec import JOB_DEFAULTS
     from workers.learner import LearnerConfig
 
     worst = 1
     for spec in specs:
         overrides = (spec.get("overrides") or {}).get("learner", {})
         batch = LearnerConfig.for_task(spec["task"], **overrides).batch
-        worst = max(worst, math.ceil(3 * batch / max(spec.get("n_humans", 5), 1)))
+        worst = max(worst, math.ceil(3 * batch / max(spec.get("n_humans", JOB_DEFAULTS["n_humans"]), 1)))
     return worst
 
 

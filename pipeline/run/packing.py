@@ -36,12 +36,13 @@ def job_device_bytes(spec: dict[str, Any]) -> int:
     their doubled size, the networks with gradients and Adam state, and the update's
     activations."""
     from tasks.base import task_info
+    from workers.job_spec import JOB_DEFAULTS
     from workers.learner import LearnerConfig
 
     info = task_info(spec["task"])
     d, a = info.obs_dim, info.act_dim
     cfg = LearnerConfig.for_task(spec["task"], **(spec.get("overrides") or {}).get("learner", {}))
-    n, steps, humans = spec.get("n_robots", 100), spec.get("steps", 10_000), spec.get("n_humans", 5)
+    n, steps, humans = ({**JOB_DEFAULTS, **spec}[k] for k in ("n_robots", "steps", "n_humans"))
     transitions = min(cfg.replay_capacity, n * steps + 20_000)
     width = 2 * d + a + 3
     replay = 4 * width * (transitions + 2 * min(cfg.event_capacity, transitions))
