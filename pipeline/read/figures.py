@@ -1,5 +1,9 @@
 """The paper's figures from a sweep (SPEC section 7), as PNG and PDF.
 
+`FIGURES` (at the end) is the registry: one `FigureInfo` per figure (number, file stem,
+caption, builder); `write_figures` draws each one the sweep supports, and the report page
+takes its order and captions from it. What each shows:
+
 - Figure 3 and Figures 6-10: one curve per policy over steps, in a grid of networks (rows)
   x tasks (columns); each curve is the mean over seeds with a one-standard-deviation band
   (sample std, ddof = 1; no band for one seed). Metrics: RoHE (3), cumulative human effort
@@ -23,6 +27,9 @@ state, no display) and saved without timestamps, so the same sweep gives the sam
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -45,19 +52,6 @@ from pipeline.read.results import (
     variant_of,
 )
 
-# Figure number, stem, Parquet column, y label.
-CURVE_FIGURES = (
-    (3, "fig03_rohe", "rohe", "RoHE"),
-    (6, "fig06_cum_human_actions", "cum_human_effort", "Cumulative human actions"),
-    (7, "fig07_cum_idle_time", "cum_idle", "Cumulative idle time"),
-    (8, "fig08_cum_hard_resets", "cum_hard_resets", "Cumulative hard resets"),
-    (9, "fig09_cum_reward", "cum_reward", "Cumulative reward"),
-    (10, "fig10_cum_successes", "cum_successes", "Cumulative success"),
-)
-# Figure number, stem, spec field, symbol.
-ABLATIONS = ((11, "fig11_ablation_n_humans", "n_humans", "N_human"),
-             (12, "fig12_ablation_t_T", "t_T", "t_T"),
-             (13, "fig13_ablation_t_R", "t_R", "t_R"))
 ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
                     ("cum_hard_resets", "Cumulative hard resets"),
                     ("cum_idle", "Cumulative idle time"))
@@ -349,63 +343,178 @@ def effort_figure(jobs: list[Any], title: str) -> Any:
     return fig
 
 
+# ----------------------------------------------------------------------------- registry
+
+
+class NotDrawn(Exception):  # noqa: N818 - a figure's answer, not an error
+    """A builder's way of saying the sweep lacks what the figure needs: the message goes to
+    the notes (none when empty)."""
+
+
+@dataclass
+class FigureInputs:
+    """What the builders read: the sweep, its main variant's finished jobs (`main`),
+    Tables 1 and 3 (None when not built), and the notes the figures add."""
+
+    sweep: Sweep
+    frame: pd.DataFrame
+    variant: str | None
+    t1: pd.DataFrame | None
+    t3: pd.DataFrame | None
+    notes: list[str]
+
+    @cached_property
+    def main(self) -> list[JobResult]:
+        return [j for j in self.sweep.jobs
+                if self.variant is not None and variant_of(j.spec) == self.variant]
+
+    @cached_property
+    def ablation_groups(self) -> dict[str, dict[str, Any]]:
+        return ablation_groups(self.sweep.jobs, self.variant)
+
+
+@dataclass(frozen=True)
+class FigureInfo:
+    """One figure: the paper's number (None for figures of our own), the file stem in
+    figures/ (.png and .pdf), a caption, and its builder: `build(inputs, info)` returns a
+    matplotlib Figure, None when there is nothing to draw, or raises NotDrawn. With
+    `needs_jobs` it is drawn only when the main variant has finished jobs."""
+
+    number: int | None
+    stem: str
+    caption: str
+    build: Callable[[FigureInputs, FigureInfo], Any]
+    needs_jobs: bool = False
+
+    @property
+    def name(self) -> str:
+        """"Figure 3"; for an unnumbered figure its stem: "Figure effort-matched"."""
+        return f"Figure {self.number if self.number is not None else self.stem.replace('_', '-')}"
+
+
+def _toy(inputs: FigureInputs, info: FigureInfo) -> Any:
+    from pipeline.read.toy2d import toy_figure
+
+    return toy_figure()
+
+
+def _curves(column: str, ylabel: str) -> Callable[[FigureInputs, FigureInfo], Any]:
+    def build(inputs: FigureInputs, info: FigureInfo) -> Any:
+        return curve_grid(inputs.main, column, ylabel,
+                          f"Figure {info.number}: {ylabel} (mean over seeds, ±1 std)")
+
+    return build
+
+
+def _probabilities(inputs: FigureInputs, info: FigureInfo) -> Any:
+    main = inputs.main
+    first_seed = min(j.spec["seed"] for j in main)
+    by_network = {}
+    for job in main:  # the lowest seed's job of each network (first by job id)
+        if job.spec["seed"] == first_seed and job.spec["network"] not in by_network:
+            by_network[job.spec["network"]] = job.spec
+    fig, notes = connection_probability_figure([by_network[n]
+                                                for n in _order(by_network, NETWORKS)])
+    inputs.notes.extend(notes)
+    return fig
+
+
+def _gains(inputs: FigureInputs, info: FigureInfo) -> Any:
+    if inputs.t1 is None or inputs.t3 is None:
+        return None
+    gains = gain_over_best_baseline(inputs.t1, inputs.t3)
+    if not gains[[f"{o}_gain_pct" for o in OURS]].notna().any().any():
+        raise NotDrawn("no cell has ASA or n-ASA beside a baseline with a positive mean (the "
+                       "gain over a best baseline of 0 is undefined).")
+    return gain_figure(gains)
+
+
+def _ablation(field: str, symbol: str) -> Callable[[FigureInputs, FigureInfo], Any]:
+    def build(inputs: FigureInputs, info: FigureInfo) -> Any:
+        group = inputs.ablation_groups.get(field)
+        return None if group is None else ablation_figure(group, field, symbol, info.number)
+
+    return build
+
+
+def _effort(inputs: FigureInputs, info: FigureInfo) -> Any:
+    return effort_figure(inputs.main, "Cumulative success against cumulative human effort")
+
+
+# Every figure `fleetpipe aggregate` draws, in the paper's order; the report page shows
+# them in this order with these captions. A figure is added with one entry here.
+FIGURES: tuple[FigureInfo, ...] = (
+    FigureInfo(2, "fig02_submodular_toy", "the 2D toy: coverage of a submodular pick",
+               _toy),
+    FigureInfo(3, "fig03_rohe", "RoHE over steps", _curves("rohe", "RoHE"),
+               needs_jobs=True),
+    FigureInfo(4, "fig04_connection_probabilities", "connection probabilities of the "
+               "sweep's networks, robots in 10 groups", _probabilities, needs_jobs=True),
+    FigureInfo(5, "fig05_gain_over_best_baseline", "gain of ASA and n-ASA over the best "
+               "baseline", _gains),
+    FigureInfo(6, "fig06_cum_human_actions", "cumulative human actions",
+               _curves("cum_human_effort", "Cumulative human actions"), needs_jobs=True),
+    FigureInfo(7, "fig07_cum_idle_time", "cumulative idle time",
+               _curves("cum_idle", "Cumulative idle time"), needs_jobs=True),
+    FigureInfo(8, "fig08_cum_hard_resets", "cumulative hard resets",
+               _curves("cum_hard_resets", "Cumulative hard resets"), needs_jobs=True),
+    FigureInfo(9, "fig09_cum_reward", "cumulative reward",
+               _curves("cum_reward", "Cumulative reward"), needs_jobs=True),
+    FigureInfo(10, "fig10_cum_successes", "cumulative success",
+               _curves("cum_successes", "Cumulative success"), needs_jobs=True),
+    FigureInfo(11, "fig11_ablation_n_humans", "ablation: number of humans",
+               _ablation("n_humans", "N_human")),
+    FigureInfo(12, "fig12_ablation_t_T", "ablation: t_T", _ablation("t_T", "t_T")),
+    FigureInfo(13, "fig13_ablation_t_R", "ablation: t_R", _ablation("t_R", "t_R")),
+    FigureInfo(None, "effort_matched", "cumulative success against cumulative human "
+               "effort", _effort, needs_jobs=True),
+)
+
+
+def figure_info(stem: str) -> FigureInfo | None:
+    """The registry entry whose file stem is `stem`, or None."""
+    return next((info for info in FIGURES if info.stem == stem), None)
+
+
+def _numbers(numbers: list[int]) -> str:
+    """[3, 4, 6, 7, 8, 9, 10] -> "3, 4 and 6-10"."""
+    runs: list[list[int]] = []
+    for n in sorted(numbers):
+        if runs and n == runs[-1][-1] + 1:
+            runs[-1].append(n)
+        else:
+            runs.append([n])
+    parts = [f"{r[0]}-{r[-1]}" if len(r) > 2 else ", ".join(map(str, r)) for r in runs]
+    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
+
+
 def write_figures(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
                   t1: pd.DataFrame | None, t3: pd.DataFrame | None,
                   out_dir: Path) -> tuple[list[Path], list[str]]:
-    """Every figure the sweep supports into `out_dir`; returns (paths, notes on what was
-    not drawn and why). A figure that fails is reported in the notes and does not stop
-    the others (the tables are already written)."""
+    """Every figure of `FIGURES` the sweep supports into `out_dir`; returns (paths, notes
+    on what was not drawn and why). A figure that fails is reported in the notes and does
+    not stop the others (the tables are already written)."""
     paths: list[Path] = []
     notes: list[str] = []
     out_dir.mkdir(parents=True, exist_ok=True)
-
-    def draw(number: int | str, stem: str, build: Any) -> None:
+    inputs = FigureInputs(sweep, frame, variant, t1, t3, notes)
+    no_jobs = [info for info in FIGURES if info.needs_jobs] if not inputs.main else []
+    for info in FIGURES:
+        if info in no_jobs:
+            if info is no_jobs[0]:
+                numbered = [i.number for i in no_jobs if i.number is not None]
+                notes.append(f"Figure{'s' if len(numbered) > 1 else ''} "
+                             f"{_numbers(numbered)} not drawn: no finished job.")
+            continue
         try:
-            fig = build()
+            fig = info.build(inputs, info)
+        except NotDrawn as skip:
+            if str(skip):
+                notes.append(f"{info.name} not drawn: {skip}")
+            continue
         except Exception as exc:  # noqa: BLE001 - one figure must not cost the others
-            notes.append(f"Figure {number} not drawn: {type(exc).__name__}: {exc}")
-            return
+            notes.append(f"{info.name} not drawn: {type(exc).__name__}: {exc}")
+            continue
         if fig is not None:
-            paths.extend(save_figure(fig, out_dir / stem))
-
-    def toy() -> Any:
-        from pipeline.read.toy2d import toy_figure
-
-        return toy_figure()
-
-    draw(2, "fig02_submodular_toy", toy)
-    main = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
-    if main:
-        for number, stem, column, ylabel in CURVE_FIGURES:
-            draw(number, stem, lambda c=column, y=ylabel, n=number: curve_grid(
-                main, c, y, f"Figure {n}: {y} (mean over seeds, ±1 std)"))
-        first_seed = min(j.spec["seed"] for j in main)
-        by_network = {}
-        for job in main:  # the lowest seed's job of each network (first by job id)
-            if job.spec["seed"] == first_seed and job.spec["network"] not in by_network:
-                by_network[job.spec["network"]] = job.spec
-        specs = [by_network[n] for n in _order(by_network, NETWORKS)]
-
-        def probabilities() -> Any:
-            fig, fig4_notes = connection_probability_figure(specs)
-            notes.extend(fig4_notes)
-            return fig
-
-        draw(4, "fig04_connection_probabilities", probabilities)
-        draw("effort-matched", "effort_matched", lambda: effort_figure(
-            main, "Cumulative success against cumulative human effort"))
-    else:
-        notes.append("Figures 3, 4 and 6-10 not drawn: no finished job.")
-    if t1 is not None and t3 is not None:
-        gains = gain_over_best_baseline(t1, t3)
-        if gains[[f"{o}_gain_pct" for o in OURS]].notna().any().any():
-            draw(5, "fig05_gain_over_best_baseline", lambda: gain_figure(gains))
-        else:
-            notes.append("Figure 5 not drawn: no cell has ASA or n-ASA beside a baseline with "
-                         "a positive mean (the gain over a best baseline of 0 is undefined).")
-    groups = ablation_groups(sweep.jobs, variant)
-    for number, stem, field, symbol in ABLATIONS:
-        if field in groups:
-            draw(number, stem, lambda f=field, s=symbol, n=number: ablation_figure(
-                groups[f], f, s, n))
+            paths.extend(save_figure(fig, out_dir / info.stem))
     return paths, notes

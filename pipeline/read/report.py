@@ -3,7 +3,8 @@
 It shows what the sweep folder holds, whatever that is: every Markdown table in tables/
 (Tables 1 and 3 first, then the comparison with the paper, the ablations, then any other
 table in name order, so tables added later appear without a change here), every figure in
-figures/ (PNG embedded as a data URI, so the page works from MLflow, a mail or a copy),
+figures/ (in the order of the figure registry, `pipeline.read.figures.FIGURES`, with its
+captions; PNG embedded as a data URI, so the page works from MLflow, a mail or a copy),
 the CSV-only tables (the numbers behind figures) and tables/NOTES.md. It carries no
 timestamp and no absolute path: the same sweep gives the same bytes wherever it lies.
 
@@ -188,15 +189,29 @@ def _sweep_facts(sweep_dir: Path) -> tuple[str, list[str]]:
 
 
 def _figure_html(png: Path) -> str:
+    """A figure of figures/ with its caption from the registry (`pipeline.read.figures.
+    FIGURES`; an unknown file is captioned with its name)."""
+    from pipeline.read.figures import figure_info
+
     data = base64.b64encode(png.read_bytes()).decode("ascii")
     pdf = png.with_suffix(".pdf")
-    number = re.match(r"fig0*(\d+)_(.*)", png.stem)
-    caption = (f"Figure {number.group(1)} ({number.group(2).replace('_', ' ')})" if number
-               else png.stem)
+    info = figure_info(png.stem)
+    caption = f"{info.name}: {info.caption}" if info is not None else png.stem
     links = f' · <a href="../figures/{html.escape(pdf.name)}">PDF</a>' if pdf.is_file() else ""
     return (f'<figure id="{html.escape(png.stem)}"><img src="data:image/png;base64,{data}" '
             f'alt="{html.escape(caption)}"><figcaption>{html.escape(caption)} · '
             f"figures/{html.escape(png.name)}{links}</figcaption></figure>")
+
+
+def _figure_files(figures_dir: Path) -> list[Path]:
+    """The PNGs in figures/: the registry's in its order, then any others by name."""
+    from pipeline.read.figures import FIGURES
+
+    if not figures_dir.is_dir():
+        return []
+    found = {p.stem: p for p in sorted(figures_dir.glob("*.png"))}
+    known = [found.pop(info.stem) for info in FIGURES if info.stem in found]
+    return known + list(found.values())
 
 
 def build_report(sweep_dir: str | os.PathLike) -> str:
@@ -220,7 +235,7 @@ def build_report(sweep_dir: str | os.PathLike) -> str:
     if others:
         sections.append(("more-tables", "More tables", "\n".join(
             markdown_html(markdown[s].read_text(), drop) for s in others)))
-    pngs = sorted(figures_dir.glob("*.png")) if figures_dir.is_dir() else []
+    pngs = _figure_files(figures_dir)
     if pngs:
         sections.append(("figures", "Figures", "\n".join(_figure_html(p) for p in pngs)))
     else:
