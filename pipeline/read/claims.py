@@ -1,32 +1,52 @@
 """The paper's four claims, tested on a sweep's data (written by `fleetpipe aggregate` as
 tables/claims.md and tables/claims.json).
 
-(a) ASA or n-ASA has the best RoHE on each task, averaged over networks (Table 1).
-(b) ASA beats n-ASA on changing_scarce (section 5, "time-varying connection probabilities").
+(a) ASA or n-ASA is the best policy on each task, averaged over networks (Table 1): in
+    RoHE, in cumulative success, and in success at equal human effort.
+(b) ASA beats n-ASA, n-FD and FD on changing_scarce (section 5, Fig. 3 row 5).
 (c) With more humans RoHE falls and cumulative success rises (A.6, Figure 11).
 (d) Larger t_T and t_R hurt: RoHE and cumulative success fall (A.6, Figures 12 and 13).
 
-The rule. Each claim splits into parts (a task; for (c) and (d) also a metric and a
-field). A part is a difference in the paper's direction with a 95% seed-level interval
-(`pipeline.read.intervals.bootstrap`: seeds resampled with a fixed generator seed):
-- (a) best of {ASA, n-ASA} minus best baseline, RoHE per seed averaged over the networks
-  every policy of the task has (Table 1's procedure on a common set of networks);
-- (b) ASA minus n-ASA, RoHE on changing_scarce;
+The rule. Each claim splits into parts. A part is a difference in the paper's direction
+with a 95% seed-level interval (`pipeline.read.intervals.bootstrap`: each policy's, or
+ablation value's, seeds resampled independently, with a fixed generator seed):
+- (a) per task and metric: the best of {ASA, n-ASA} minus the best baseline, each seed's
+  value averaged over the networks every policy of the task ran (Table 1's procedure on a
+  common set of networks). Metrics: RoHE; cumulative success; success at equal effort,
+  the success within the panel's base effort budget (the smallest final effort of any job
+  of the task x network that called a human: `pipeline.read.effort.seed_success_at_effort`,
+  the last column of tables/effort_matched.md);
+- (b) per task and opponent (n-ASA, n-FD, FD): ASA minus the opponent, RoHE on
+  changing_scarce;
 - (c), (d) the least-squares slope of the per-value mean against log2(value) (the change
   per doubling of n_humans, t_T or t_R), for ASA on `always` when the sweep has it (the
   paper's ablation), else the policy/network pair with the most ablation jobs (flagged).
-Evidence of a part: "shown" when the interval lies strictly on the paper's side of 0,
-"contradicted" when strictly on the other side, "inconclusive" when it contains 0 (an
-interval touching 0 contains it), "missing" when the sweep lacks what the part needs (a
-task, a network, a policy, an ablation field, or a second seed: one seed gives no
-interval). Verdict of a part: shown -> "holds", contradicted or inconclusive -> "does not
-hold" (a claim this sweep cannot show is not supported by it; `evidence` tells a
-contradiction from too few seeds), missing -> "not testable". Verdict of a claim: over its
-testable parts, "holds" when every one holds, else "does not hold"; "not testable" when
-none is testable. The parts the sweep could not test are listed with what is missing.
+
+Saturation. A metric is saturated on a task and network when the sweep ran at least two
+policies there and every policy's mean over seeds is within 5% of the best policy's
+(lowest mean >= 0.95 x highest; no success at all counts as saturated). For the ablations
+the groups are the values of the varied field instead of the policies. RoHE = 100 S /
+(1 + E): where cumulative success is saturated, RoHE ranks policies by human effort alone.
+So the RoHE and the cumulative-success parts leave out the networks where cumulative
+success is saturated (listed as `networks_saturated`); the equal-effort part leaves out
+those where its own metric is. A part with every network left out (an ablation part whose
+values' cumulative success is saturated) is not testable, with the saturation shown.
+
+Verdict of a part:
+- "holds": the interval lies strictly on the paper's side of 0;
+- "contradicted": it lies strictly on the other side;
+- "inconclusive": it contains 0 (an interval touching 0 contains it);
+- "not testable": the sweep lacks what the part needs (a task, a network, a policy, an
+  ablation field, job curves, or a second seed: one seed gives no interval), or the metric
+  is saturated. `not_testable` says which ("missing" or "saturated"), `reason` why.
+Verdict of a claim: "contradicted" when any part is contradicted; else "holds" when every
+testable part holds; "inconclusive" when some testable part is inconclusive; "not
+testable" when no part is testable. The parts the sweep could not test are listed with the
+reason, and each claim says how many seeds per group its tested parts rest on.
+
 The paper's side: the same statistic on the paper's tables (Table 1 for (a), both as
-published and as the mean of Table 3 over our networks; Table 3 for (b)); (c) and (d)
-quote the appendix (the figures are not transcribed).
+published and as the mean of Table 3 over our networks; Table 3 for (b)); the paper has no
+effort-matched numbers; (c) and (d) quote the appendix (the figures are not transcribed).
 """
 
 from __future__ import annotations
@@ -38,6 +58,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from pipeline.read.effort import seed_success_at_effort
 from pipeline.read.intervals import CONFIDENCE, N_RESAMPLES, SEED, Interval, bootstrap, log2_slope
 from pipeline.read.labels import label as _label
 from pipeline.read.labels import ordered
@@ -45,17 +66,21 @@ from pipeline.read.results import OURS, POLICIES, TASKS, reference_tables
 from pipeline.read.scope import scope
 
 MIN_SEEDS = 2
-VERDICTS = ("holds", "does not hold", "not testable")
-VERDICT_OF = {"shown": "holds", "contradicted": "does not hold",
-              "inconclusive": "does not hold", "missing": "not testable"}
+SATURATION = 0.05  # every group within 5% of the best: the metric is saturated
+VERDICTS = ("holds", "contradicted", "inconclusive", "not testable")
+EFFORT = "success_at_equal_effort"
+A_METRICS = ("rohe", "cumulative_success", EFFORT)
+B_OPPONENTS = ("n_asa", "n_fd", "fd")
 STATEMENTS = {
-    "a": "ASA or n-ASA has the best RoHE on each task, averaged over networks.",
-    "b": "ASA beats n-ASA (RoHE) on the changing_scarce network.",
+    "a": "ASA or n-ASA is the best policy on each task, averaged over networks: in RoHE, in "
+         "cumulative success and at equal human effort.",
+    "b": "ASA beats n-ASA, n-FD and FD (RoHE) on the changing_scarce network.",
     "c": "With more humans, RoHE falls and cumulative success rises (ASA, always).",
     "d": "Larger t_T and larger t_R hurt: RoHE and cumulative success fall (ASA, always).",
 }
 PAPER_SOURCES = {
-    "a": "Table 1; section 5: 'our ASA and n-ASA policies outperform other baselines in all "
+    "a": "Table 1 (RoHE and cumulative success; the paper has no effort-matched numbers); "
+         "section 5: 'our ASA and n-ASA policies outperform other baselines in all "
          "environments'",
     "b": "Section 5 and Fig. 3 row 5: 'the ASA policy consistently outperforms n-ASA, n-FD, "
          "and FD' on Changing-Scarce (numbers: Table 3)",
@@ -69,14 +94,15 @@ ABLATION_CLAIMS = {"c": {"n_humans": (("rohe", -1), ("cumulative_success", +1))}
                    "d": {"t_T": (("rohe", -1), ("cumulative_success", -1)),
                          "t_R": (("rohe", -1), ("cumulative_success", -1))}}
 STAGE_OF = {"n_humans": "n_human", "t_T": "t_T", "t_R": "t_R"}
-METRIC_LABELS = {"rohe": "RoHE", "cumulative_success": "cumulative success"}
+METRIC_LABELS = {"rohe": "RoHE", "cumulative_success": "cumulative success",
+                 EFFORT: "success at equal effort"}
 
 
-def evidence_of(interval: Interval, direction: int) -> str:
-    """'shown' / 'contradicted' / 'inconclusive' for an interval and the paper's sign."""
+def verdict_of(interval: Interval, direction: int) -> str:
+    """'holds' / 'contradicted' / 'inconclusive' for an interval and the paper's sign."""
     low, high = sorted((direction * interval.low, direction * interval.high))
     if low > 0:
-        return "shown"
+        return "holds"
     if high < 0:
         return "contradicted"
     return "inconclusive"
@@ -84,20 +110,59 @@ def evidence_of(interval: Interval, direction: int) -> str:
 
 def combine(parts: list[dict[str, Any]]) -> str:
     """A claim's verdict from its parts' verdicts (module docstring)."""
-    tested = [p["verdict"] for p in parts if p["verdict"] != "not testable"]
+    verdicts = [p["verdict"] for p in parts]
+    if "contradicted" in verdicts:
+        return "contradicted"
+    tested = [v for v in verdicts if v != "not testable"]
     if not tested:
         return "not testable"
-    return "holds" if all(v == "holds" for v in tested) else "does not hold"
+    return "holds" if all(v == "holds" for v in tested) else "inconclusive"
 
 
-def _missing(part: dict[str, Any], why: str) -> dict[str, Any]:
-    return {**part, "evidence": "missing", "verdict": "not testable", "missing": why}
+def saturation(means: dict[Any, float]) -> dict[str, Any]:
+    """Whether one metric is saturated over groups {name: mean over seeds} (module
+    docstring): saturated, the lowest and the highest group and their means."""
+    present = {k: float(v) for k, v in means.items() if v == v}
+    if not present:
+        return {"saturated": False, "n_groups": 0}
+    low = min(present, key=lambda k: (present[k], str(k)))
+    high = max(present, key=lambda k: (present[k], str(k)))
+    saturated = len(present) >= 2 and present[low] >= (1.0 - SATURATION) * present[high]
+    return {"saturated": bool(saturated), "n_groups": len(present), "lowest": str(low),
+            "lowest_mean": present[low], "highest": str(high), "highest_mean": present[high]}
 
 
-def _judged(part: dict[str, Any], interval: Interval, direction: int) -> dict[str, Any]:
-    evidence = evidence_of(interval, direction)
-    return {**part, "difference": interval.as_dict(), "evidence": evidence,
-            "verdict": VERDICT_OF[evidence]}
+def _saturation_by_network(cells: pd.DataFrame, metric: str) -> dict[tuple[str, str], dict]:
+    """(task, network) -> saturation of `metric` over the policies the sweep ran there."""
+    out = {}
+    for (task, network), g in cells.groupby(["task", "network"], sort=True):
+        out[(task, network)] = saturation(g.groupby("policy")[metric].mean().to_dict())
+    return out
+
+
+def _saturation_text(metric: str, infos: dict[str, dict[str, Any]]) -> str:
+    """'cumulative success saturated on always (FD 36.50 to ASA 38.00), ...'."""
+    def one(info: dict[str, Any]) -> str:
+        return (f"{_group(info['lowest'])} {_num(info['lowest_mean'])} to "
+                f"{_group(info['highest'])} {_num(info['highest_mean'])}")
+    where = "; ".join(f"{name}: {one(info)}" for name, info in infos.items())
+    return (f"{METRIC_LABELS[metric]} saturated, every group within {SATURATION:.0%} of the "
+            f"best ({where})")
+
+
+def _group(name: str) -> str:
+    return _label(name) if name in POLICIES else name
+
+
+def _not_testable(part: dict[str, Any], why: str, kind: str = "missing") -> dict[str, Any]:
+    return {**part, "verdict": "not testable", "not_testable": kind, "reason": why}
+
+
+def _judged(part: dict[str, Any], interval: Interval, direction: int,
+            groups: dict[Any, np.ndarray]) -> dict[str, Any]:
+    counts = [len(v) for v in groups.values()]
+    return {**part, "difference": interval.as_dict(), "verdict": verdict_of(interval, direction),
+            "n_seeds": {"min": min(counts), "max": max(counts)}}
 
 
 def _seed_groups(cells: pd.DataFrame, key: str, metric: str) -> dict[Any, np.ndarray]:
@@ -136,104 +201,152 @@ def _best_minus_best(ours: list[str], baselines: list[str]) -> Callable:
     return statistic
 
 
-def _paper_best(table: pd.DataFrame, task: str, policies: list[str]) -> dict[str, Any] | None:
-    """The paper's best-of-ours minus best-baseline RoHE among `policies` for one task."""
+def _paper_best(table: pd.DataFrame, task: str, policies: list[str],
+                metric: str) -> dict[str, Any] | None:
+    """The paper's best-of-ours minus best-baseline `metric` among `policies` for one task."""
     rows = table[(table["task"] == task) & table["policy"].isin(policies)]
-    means = dict(zip(rows["policy"], rows["rohe_mean"].astype(float), strict=True))
+    means = dict(zip(rows["policy"], rows[f"{metric}_mean"].astype(float), strict=True))
     best_ours = _best(means, [p for p in OURS if p in means])
     best_base = _best(means, [p for p in means if p not in OURS])
     if best_ours is None or best_base is None:
         return None
     diff = means[best_ours] - means[best_base]
-    return {"rohe": {p: means[p] for p in ordered(means, "policy")}, "best_ours": best_ours,
+    return {"values": {p: means[p] for p in ordered(means, "policy")}, "best_ours": best_ours,
             "best_baseline": best_base, "difference": diff,
             "ratio": means[best_ours] / means[best_base] if means[best_base] > 0 else None,
-            "verdict": "holds" if diff > 0 else "does not hold"}
+            "verdict": "holds" if diff > 0 else "contradicted"}
 
 
-def claim_a(main: pd.DataFrame) -> dict[str, Any]:
-    """(a) per task: best of ours minus best baseline, RoHE averaged over the networks that
-    every policy of the task has."""
+def _a_part(task: str, metric: str, cells: pd.DataFrame, value: str,
+            saturated: dict[tuple[str, str], dict], paper: Callable) -> dict[str, Any]:
+    """One part of (a). `cells`: one row per job of `task` (policy, network, seed, `value`)."""
+    part: dict[str, Any] = {"task": task, "metric": metric}
+    by_policy = cells.groupby("policy")["network"].apply(set)
+    common = set.intersection(*by_policy.tolist())
+    networks = ordered(common, "network")
+    part["networks"] = networks
+    dropped = sorted(set(cells["network"]) - common)
+    if dropped:
+        part["networks_left_out"] = dropped  # not run for every policy
+    ours = [p for p in OURS if p in by_policy.index]
+    baselines = [p for p in ordered(by_policy.index, "policy") if p not in OURS]
+    part["policies"] = ordered(by_policy.index, "policy")
+    if not ours or not baselines:
+        return _not_testable(part, f"{task} needs ASA or n-ASA and at least one baseline; "
+                                   f"the sweep has {', '.join(part['policies'])}")
+    if not networks:
+        return _not_testable(part, f"no network is run by every policy on {task}")
+    part.update(paper(part["policies"], common))
+    infos = {n: saturated.get((task, n), {"saturated": False}) for n in networks}
+    full = [n for n in networks if infos[n]["saturated"]]
+    if full:
+        part["networks_saturated"] = full
+        part["saturation"] = _saturation_text(
+            "cumulative_success" if metric != EFFORT else EFFORT, {n: infos[n] for n in full})
+    kept_networks = [n for n in networks if n not in full]
+    if not kept_networks:
+        return _not_testable(part, part["saturation"], "saturated")
+    part["networks"] = kept_networks
+    kept = cells[cells["network"].isin(kept_networks)]
+    per_seed = kept.groupby(["policy", "seed"]).agg(value=(value, "mean"),
+                                                    n=("network", "nunique")).reset_index()
+    per_seed = per_seed[per_seed["n"] == len(kept_networks)]  # seeds with every network
+    groups = _seed_groups(per_seed, "policy", "value")
+    part["means"] = _means(groups)
+    point = {p: v["estimate"] for p, v in part["means"].items()}
+    part["best_ours"] = _best(point, ours)
+    part["best_baseline"] = _best(point, baselines)
+    if part["best_ours"] is None or part["best_baseline"] is None:
+        return _not_testable(part, f"no seed of {task} has every network")
+    best_base = point[part["best_baseline"]]
+    part["ratio"] = point[part["best_ours"]] / best_base if best_base > 0 else None
+    few = _few_seeds(groups)
+    if few:
+        return _not_testable(part, f"fewer than {MIN_SEEDS} seeds ({'; '.join(few)})")
+    ours = [p for p in ours if p in groups]
+    baselines = [p for p in baselines if p in groups]
+    return _judged(part, bootstrap(groups, _best_minus_best(ours, baselines)), +1, groups)
+
+
+def claim_a(main: pd.DataFrame, at_effort: pd.DataFrame | None) -> dict[str, Any]:
+    """(a) per task and metric: best of ours minus best baseline, averaged over the networks
+    that every policy of the task has. `at_effort`: `seed_success_at_effort` of the main
+    variant's jobs (None: no job curves, the equal-effort parts are not testable)."""
     ref1, ref3 = reference_tables()
+    success_sat = _saturation_by_network(main, "cumulative_success")
+    effort_sat = {} if at_effort is None else _saturation_by_network(at_effort, "success")
     parts = []
     for task in TASKS:
-        part: dict[str, Any] = {"task": task}
         cells = main[main["task"] == task]
-        if cells.empty:
-            parts.append(_missing(part, f"no {task} jobs in this sweep"))
-            continue
-        by_policy = cells.groupby("policy")["network"].apply(set)
-        common = set.intersection(*by_policy.tolist())
-        networks = ordered(common, "network")
-        part["networks"] = networks
-        dropped = sorted(set(cells["network"]) - common)
-        if dropped:
-            part["networks_left_out"] = dropped  # not run for every policy
-        ours = [p for p in OURS if p in by_policy.index]
-        baselines = [p for p in ordered(by_policy.index, "policy") if p not in OURS]
-        part["policies"] = ordered(by_policy.index, "policy")
-        if not ours or not baselines:
-            parts.append(_missing(part, f"{task} needs ASA or n-ASA and at least one baseline; "
-                                        f"the sweep has {', '.join(part['policies'])}"))
-            continue
-        if not networks:
-            parts.append(_missing(part, f"no network is run by every policy on {task}"))
-            continue
-        kept = cells[cells["network"].isin(common)]
-        per_seed = kept.groupby(["policy", "seed"]).agg(rohe=("rohe", "mean"),
-                                                        n=("network", "nunique")).reset_index()
-        per_seed = per_seed[per_seed["n"] == len(common)]  # seeds with every common network
-        groups = _seed_groups(per_seed, "policy", "rohe")
-        part["rohe"] = _means(groups)
-        point = {p: v["estimate"] for p, v in part["rohe"].items()}
-        part["best_ours"] = _best(point, ours)
-        part["best_baseline"] = _best(point, baselines)
-        best_base = point[part["best_baseline"]]
-        part["ratio"] = point[part["best_ours"]] / best_base if best_base > 0 else None
-        part["paper_table1"] = _paper_best(ref1, task, part["policies"])
-        same = ref3[ref3["network"].isin(common)].groupby(["policy", "task"], as_index=False)[
-            "rohe_mean"].mean()
-        part["paper_same_networks"] = _paper_best(same, task, part["policies"])
-        few = _few_seeds(groups)
-        if few:
-            parts.append(_missing(part, f"fewer than {MIN_SEEDS} seeds ({'; '.join(few)})"))
-            continue
-        interval = bootstrap({p: v for p, v in groups.items()}, _best_minus_best(ours, baselines))
-        parts.append(_judged(part, interval, +1))
+        for metric in A_METRICS:
+            if cells.empty:
+                parts.append(_not_testable({"task": task, "metric": metric},
+                                           f"no {task} jobs in this sweep"))
+                continue
+            if metric == EFFORT:
+                rows = None if at_effort is None else at_effort[
+                    (at_effort["task"] == task) & at_effort["network"].isin(set(cells["network"]))]
+                if rows is None or rows.empty:
+                    why = ("no job curves given" if at_effort is None else
+                           f"no {task} job called a human: no effort budget")
+                    parts.append(_not_testable({"task": task, "metric": metric}, why))
+                    continue
+                parts.append(_a_part(task, metric, rows, "success", effort_sat,
+                                     lambda policies, common: {}))
+                continue
+
+            def paper(policies, common, task=task, metric=metric):
+                same = ref3[ref3["network"].isin(common)].groupby(
+                    ["policy", "task"], as_index=False)[f"{metric}_mean"].mean()
+                return {"paper_table1": _paper_best(ref1, task, policies, metric),
+                        "paper_same_networks": _paper_best(same, task, policies, metric)}
+
+            parts.append(_a_part(task, metric, cells, metric, success_sat, paper))
     return _claim("a", parts)
 
 
 def claim_b(main: pd.DataFrame) -> dict[str, Any]:
-    """(b) per task: ASA minus n-ASA RoHE on changing_scarce."""
+    """(b) per task and opponent: ASA minus the opponent's RoHE on changing_scarce."""
     _, ref3 = reference_tables()
     parts = []
     cs = main[main["network"] == "changing_scarce"]
+    success_sat = _saturation_by_network(cs, "cumulative_success")
     for task in TASKS:
-        part: dict[str, Any] = {"task": task, "network": "changing_scarce"}
         paper = ref3[(ref3["network"] == "changing_scarce") & (ref3["task"] == task)]
         paper = dict(zip(paper["policy"], paper["rohe_mean"].astype(float), strict=True))
-        if "asa" in paper and "n_asa" in paper:
-            diff = paper["asa"] - paper["n_asa"]
-            part["paper_table3"] = {"rohe": {"asa": paper["asa"], "n_asa": paper["n_asa"]},
-                                    "difference": diff,
-                                    "verdict": "holds" if diff > 0 else "does not hold"}
-        if main[main["task"] == task].empty:
-            parts.append(_missing(part, f"no {task} jobs in this sweep"))
-            continue
-        cells = cs[(cs["task"] == task) & cs["policy"].isin(["asa", "n_asa"])]
-        have = set(cells["policy"])
-        if have != {"asa", "n_asa"}:
-            lacking = [_label(p) for p in ("asa", "n_asa") if p not in have]
-            parts.append(_missing(part, f"no changing_scarce jobs of {', '.join(lacking)} "
-                                        f"on {task}"))
-            continue
-        groups = _seed_groups(cells, "policy", "rohe")
-        part["rohe"] = _means(groups)
-        few = _few_seeds(groups)
-        if few:
-            parts.append(_missing(part, f"fewer than {MIN_SEEDS} seeds ({'; '.join(few)})"))
-            continue
-        parts.append(_judged(part, bootstrap(groups, lambda m: m["asa"] - m["n_asa"]), +1))
+        for opponent in B_OPPONENTS:
+            part: dict[str, Any] = {"task": task, "network": "changing_scarce",
+                                    "opponent": opponent}
+            if "asa" in paper and opponent in paper:
+                diff = paper["asa"] - paper[opponent]
+                part["paper_table3"] = {"rohe": {"asa": paper["asa"],
+                                                 opponent: paper[opponent]},
+                                        "difference": diff,
+                                        "verdict": "holds" if diff > 0 else "contradicted"}
+            if main[main["task"] == task].empty:
+                parts.append(_not_testable(part, f"no {task} jobs in this sweep"))
+                continue
+            cells = cs[(cs["task"] == task) & cs["policy"].isin(["asa", opponent])]
+            have = set(cells["policy"])
+            if have != {"asa", opponent}:
+                lacking = [_label(p) for p in ("asa", opponent) if p not in have]
+                parts.append(_not_testable(part, f"no changing_scarce jobs of "
+                                                 f"{', '.join(lacking)} on {task}"))
+                continue
+            groups = _seed_groups(cells, "policy", "rohe")
+            part["means"] = _means(groups)
+            info = success_sat.get((task, "changing_scarce"), {"saturated": False})
+            if info["saturated"]:
+                parts.append(_not_testable(part, _saturation_text(
+                    "cumulative_success", {"changing_scarce": info}), "saturated"))
+                continue
+            few = _few_seeds(groups)
+            if few:
+                parts.append(_not_testable(part, f"fewer than {MIN_SEEDS} seeds "
+                                                 f"({'; '.join(few)})"))
+                continue
+            interval = bootstrap(groups, lambda m, o=opponent: m["asa"] - m[o])
+            parts.append(_judged(part, interval, +1, groups))
     return _claim("b", parts)
 
 
@@ -273,9 +386,9 @@ def claim_ablation(claim_id: str, frame: pd.DataFrame, variant: str | None) -> d
                 part: dict[str, Any] = {"field": field, "task": task, "metric": metric,
                                         "paper_direction": "rises" if sign > 0 else "falls"}
                 if pair is None:
-                    parts.append(_missing(part, f"no {field} ablation (run `fleetpipe sweep "
-                                                f"configs/ablations.yaml --stage "
-                                                f"{STAGE_OF[field]}`)"))
+                    parts.append(_not_testable(part, f"no {field} ablation (run `fleetpipe "
+                                                     f"sweep configs/ablations.yaml --stage "
+                                                     f"{STAGE_OF[field]}`)"))
                     continue
                 part["policy"], part["network"] = pair
                 if pair != ("asa", "always"):
@@ -286,71 +399,122 @@ def claim_ablation(claim_id: str, frame: pd.DataFrame, variant: str | None) -> d
                 values = sorted(set(cells[field]))
                 part["values"] = [int(v) for v in values]
                 if not values:
-                    parts.append(_missing(part, f"no {task} jobs in the {field} ablation"))
+                    parts.append(_not_testable(part, f"no {task} jobs in the {field} ablation"))
                     continue
                 if len(values) < 2:
-                    parts.append(_missing(part, f"one value of {field} on {task} (needs two)"))
+                    parts.append(_not_testable(part, f"one value of {field} on {task} "
+                                                     "(needs two)"))
                     continue
                 groups = _seed_groups(cells, field, metric)
                 part["means"] = {str(k): v for k, v in _means(groups).items()}
+                info = saturation({f"{field} = {k}": float(np.mean(v)) for k, v in
+                                   _seed_groups(cells, field, "cumulative_success").items()})
+                if info["saturated"]:
+                    parts.append(_not_testable(part, _saturation_text(
+                        "cumulative_success", {f"{_label(pair[0])} on {pair[1]}": info}),
+                        "saturated"))
+                    continue
                 few = _few_seeds(groups)
                 if few:
-                    parts.append(_missing(part, f"fewer than {MIN_SEEDS} seeds "
-                                                f"({field} = {'; '.join(few)})"))
+                    parts.append(_not_testable(part, f"fewer than {MIN_SEEDS} seeds "
+                                                     f"({field} = {'; '.join(few)})"))
                     continue
                 if min(values) <= 0:
-                    parts.append(_missing(part, f"{field} values must be positive for a slope "
-                                                "per doubling"))
+                    parts.append(_not_testable(part, f"{field} values must be positive for a "
+                                                     "slope per doubling"))
                     continue
                 slope = log2_slope(np.array(values, dtype=np.float64))
                 keys = sorted(groups)
                 interval = bootstrap({str(k): groups[k] for k in keys},
                                      lambda m, keys=keys, slope=slope: slope(
                                          np.stack([m[str(k)] for k in keys], axis=-1)))
-                parts.append(_judged(part, interval, sign))
+                parts.append(_judged(part, interval, sign, groups))
     return _claim(claim_id, parts)
 
 
 def _claim(claim_id: str, parts: list[dict[str, Any]]) -> dict[str, Any]:
+    judged = [p for p in parts if "n_seeds" in p]
+    counts = {"min": min(p["n_seeds"]["min"] for p in judged),
+              "max": max(p["n_seeds"]["max"] for p in judged)} if judged else None
     return {"id": claim_id, "statement": STATEMENTS[claim_id], "verdict": combine(parts),
             "paper_source": PAPER_SOURCES[claim_id],
+            "counts": {v: sum(p["verdict"] == v for p in parts) for v in VERDICTS},
+            "n_seeds": counts, "seeds": _seeds_text(counts),
             "tested": [_part_name(p) for p in parts if p["verdict"] != "not testable"],
-            "not_tested": [f"{_part_name(p)}: {p['missing']}" for p in parts
+            "not_tested": [f"{_part_name(p)}: {p['reason']}" for p in parts
                            if p["verdict"] == "not testable"],
             "parts": parts}
+
+
+def _seeds_text(counts: dict[str, int] | None) -> str:
+    """'rests on 3 seeds per group' (a group: a policy, or an ablation value)."""
+    if counts is None:
+        return "rests on no tested part"
+    n = (str(counts["min"]) if counts["min"] == counts["max"]
+         else f"{counts['min']} to {counts['max']}")
+    weak = " (see the note on few seeds)" if counts["min"] < 5 else ""
+    return f"rests on {n} seeds per group{weak}"
 
 
 def _part_name(part: dict[str, Any]) -> str:
     name = part["task"]
     if "field" in part:
-        name = f"{part['field']} / {name} / {part['metric']}"
+        return f"{part['field']} / {name} / {part['metric']}"
+    if "opponent" in part:
+        return f"{name} / ASA vs {_label(part['opponent'])}"
+    if "metric" in part:
+        return f"{name} / {part['metric']}"
     return name
 
 
-def evaluate_claims(frame: pd.DataFrame, variant: str | None) -> dict[str, Any]:
+def evaluate_claims(frame: pd.DataFrame, variant: str | None,
+                    jobs: list[Any] | None = None) -> dict[str, Any]:
     """Every claim on a sweep's jobs. `frame`: one row per finished job, as
     `pipeline.read.aggregate.results_frame` builds it (task, network, policy, seed, variant,
     the variant fields, rohe, cumulative_success); `variant`: the main variant (Tables 1
-    and 3). Returns {claims: [4 dicts, ids a-d], scope: {...}, rule: {...}}."""
+    and 3); `jobs`: the main variant's jobs with their curves (`JobResult`; None: the
+    equal-effort parts are not testable). Returns {claims: [4 dicts, ids a-d], scope,
+    rule}."""
     main = frame[frame["variant"] == variant] if variant is not None else frame.iloc[0:0]
-    claims = [claim_a(main), claim_b(main), claim_ablation("c", frame, variant),
+    at_effort = seed_success_at_effort(jobs) if jobs is not None else None
+    claims = [claim_a(main, at_effort), claim_b(main), claim_ablation("c", frame, variant),
               claim_ablation("d", frame, variant)]
     return {"claims": claims, "scope": scope(main) if len(main) else None,
             "rule": {"confidence": CONFIDENCE, "resamples": N_RESAMPLES, "seed": SEED,
-                     "min_seeds": MIN_SEEDS, "text": RULE_TEXT}}
+                     "min_seeds": MIN_SEEDS, "saturation": SATURATION, "verdicts": VERDICTS,
+                     "text": RULE_TEXT, "seeds_note": SEEDS_NOTE}}
 
 
 RULE_TEXT = (
     "Each part is a difference (or, for ablations, a slope per doubling of the varied "
     "setting) with a 95% percentile-bootstrap interval over seeds (10,000 resamples, "
     f"generator seed {SEED}; each policy's or value's seeds resampled independently). "
-    "'holds': the interval lies strictly on the paper's side of 0. 'does not hold': it lies "
-    "on the other side (evidence 'contradicted') or contains 0 (evidence 'inconclusive': "
-    "this sweep does not show the claim; more seeds may). 'not testable': the sweep lacks "
-    f"the task, network, policy, ablation or a second seed (fewer than {MIN_SEEDS} seeds "
-    "give no interval). A claim holds when every tested part holds, does not hold when any "
-    "tested part does not, and is not testable when no part is. With few seeds the "
-    "bootstrap interval is narrow (2 seeds: the interval of a mean is their range).")
+    "'holds': the interval lies strictly on the paper's side of 0. 'contradicted': strictly "
+    "on the other side. 'inconclusive': it contains 0 (touching counts). 'not testable': the "
+    "sweep lacks the task, network, policy, ablation, job curves or a second seed (fewer than "
+    f"{MIN_SEEDS} seeds give no interval), or the metric is saturated. Saturated: on a task "
+    "and network, every policy's mean over seeds (for an ablation, every value's) within "
+    f"{SATURATION:.0%} of the best (lowest >= {1 - SATURATION:g} x highest, at least two "
+    "groups; no success at all counts). RoHE and cumulative-success parts leave out the "
+    "networks where cumulative success is saturated (there RoHE ranks policies by human "
+    "effort alone), the equal-effort part those where success within the budget is; a part "
+    "left with no network is not testable (saturated). Claim (a) compares the best of ASA "
+    "and n-ASA with the best baseline in RoHE, in cumulative success and in success within "
+    "the smallest final effort of the task x network (tables/effort_matched.md, last budget). "
+    "A claim is contradicted when any part is; else it holds when every testable part holds, "
+    "is inconclusive when some testable part is, and is not testable when no part is.")
+
+SEEDS_NOTE = (
+    "What a few seeds can show. The interval is a percentile bootstrap over seeds: with n "
+    "seeds a policy's resampled mean takes at most C(2n-1, n) values (2 seeds: 3; 3 seeds: "
+    "10), and its 95% interval is the range of its seeds (each extreme is drawn with "
+    "probability 1/n^n, above 2.5% for n <= 3). The range of 3 seeds covers the true mean of "
+    "a symmetric distribution 75% of the time (2 seeds: 50%); for a difference of two "
+    "policies with 3 seeds each, about 81% (simulated, normal seeds). So no interval here "
+    "reaches its nominal 95% coverage with fewer than about 10 seeds. A 'holds' or "
+    "'contradicted' on 3 seeds is weak evidence: the seeds agree, not more. An "
+    "'inconclusive' is not evidence against the claim: it says the seeds spread too much "
+    "for this test, and more seeds may decide it.")
 
 
 # --- rendering -----------------------------------------------------------------------------
@@ -366,12 +530,10 @@ def _ci(d: dict[str, float] | None) -> str:
 
 
 def _ours_text(part: dict[str, Any]) -> str:
+    means = part.get("means") or {}
     if "field" in part:
-        means = part.get("means") or {}
-        values = ", ".join(f"{k}: {_num(v['estimate'])}" for k, v in means.items())
-        return values or "-"
-    rohe = part.get("rohe") or {}
-    return ", ".join(f"{_label(p)} {_num(v['estimate'])}" for p, v in rohe.items()) or "-"
+        return ", ".join(f"{k}: {_num(v['estimate'])}" for k, v in means.items()) or "-"
+    return ", ".join(f"{_label(p)} {_num(v['estimate'])}" for p, v in means.items()) or "-"
 
 
 def _paper_text(part: dict[str, Any], claim_id: str) -> str:
@@ -381,60 +543,79 @@ def _paper_text(part: dict[str, Any], claim_id: str) -> str:
                                                           "Table 3 over our networks")):
             p = part.get(key)
             if p:
-                texts.append(f"{label}: {_label(p['best_ours'])} {_num(p['rohe'][p['best_ours']])}"
-                             f" vs {_label(p['best_baseline'])} "
-                             f"{_num(p['rohe'][p['best_baseline']])}"
+                texts.append(f"{label}: {_label(p['best_ours'])} "
+                             f"{_num(p['values'][p['best_ours']])} vs "
+                             f"{_label(p['best_baseline'])} "
+                             f"{_num(p['values'][p['best_baseline']])}"
                              + (f" = {_num(p['ratio'])}x" if p["ratio"] is not None else "")
                              + f" ({p['verdict']})")
         return "; ".join(texts) or "-"
     if claim_id == "b":
         p = part.get("paper_table3")
-        return (f"ASA {_num(p['rohe']['asa'])} vs n-ASA {_num(p['rohe']['n_asa'])} "
-                f"({p['verdict']})") if p else "-"
+        if not p:
+            return "-"
+        return (f"ASA {_num(p['rohe']['asa'])} vs {_label(part['opponent'])} "
+                f"{_num(p['rohe'][part['opponent']])} ({p['verdict']})")
     return part["paper_direction"]
 
 
+def _row_name(part: dict[str, Any], claim_id: str) -> str:
+    if "field" in part:
+        name = f"{part['field']} / {_label(part['task'])} / {METRIC_LABELS[part['metric']]}"
+    elif claim_id == "b":
+        name = f"{_label(part['task'])}: ASA vs {_label(part['opponent'])}"
+    else:
+        name = (f"{_label(part['task'])} / {METRIC_LABELS[part['metric']]} "
+                f"({', '.join(part['networks'])}; best: {_label(part['best_ours'])} vs "
+                f"{_label(part['best_baseline'])})")
+        if part.get("networks_saturated"):
+            name += f" (left out, saturated: {part['saturation']})"
+    if "note" in part:
+        name += f" ({part['note']})"
+    return name
+
+
 def claims_markdown(result: dict[str, Any], sweep_name: str) -> str:
-    """tables/claims.md: the rule, the scope, then one section per claim."""
+    """tables/claims.md: the rule, the scope, the note on seeds, then one section per claim."""
     lines = [f"# The paper's claims on {sweep_name}", ""]
     sc = result["scope"]
     lines += [f"Scope: {sc['line'] if sc else 'no finished jobs of the main variant'}.", "",
-              f"Rule: {result['rule']['text']}", ""]
-    lines += ["| Claim | Verdict | Tested | Not testable |", "|---|---|---|---|"]
+              f"Rule: {result['rule']['text']}", "", f"Seeds: {result['rule']['seeds_note']}",
+              ""]
+    head = ["Claim", "Verdict", *[v.capitalize() for v in VERDICTS], "Seeds"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for c in result["claims"]:
+        seeds = "-" if c["n_seeds"] is None else (
+            str(c["n_seeds"]["min"]) if c["n_seeds"]["min"] == c["n_seeds"]["max"]
+            else f"{c['n_seeds']['min']}-{c['n_seeds']['max']}")
         lines.append(f"| ({c['id']}) {c['statement']} | **{c['verdict']}** | "
-                     f"{len(c['tested'])} part(s) | {len(c['not_tested'])} part(s) |")
+                     + " | ".join(str(c["counts"][v]) for v in VERDICTS) + f" | {seeds} |")
     for c in result["claims"]:
         lines += ["", f"## ({c['id']}) {c['statement']}", "",
-                  f"Verdict: **{c['verdict']}**. Paper: {c['paper_source']}.", ""]
+                  f"Verdict: **{c['verdict']}**; {c['seeds']}. Paper: {c['paper_source']}.", ""]
         tested = [p for p in c["parts"] if p["verdict"] != "not testable"]
         if tested:
             if c["id"] in ("a", "b"):
-                head = ["Task", "Ours: RoHE per policy", "Difference [95% CI]", "Paper",
-                        "Evidence", "Verdict"]
+                head = ["Part", "Ours: mean per policy", "Difference [95% CI]", "Seeds",
+                        "Paper", "Verdict"]
             else:
                 head = ["Field / task / metric", "Ours: mean per value",
-                        "Slope per doubling [95% CI]", "Paper", "Evidence", "Verdict"]
+                        "Slope per doubling [95% CI]", "Seeds", "Paper", "Verdict"]
             lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
             for p in tested:
-                name = _label(p["task"]) if "field" not in p else (
-                    f"{p['field']} / {_label(p['task'])} / {METRIC_LABELS[p['metric']]}")
-                if c["id"] == "a":
-                    name += f" ({', '.join(p['networks'])}; best: {_label(p['best_ours'])} " \
-                            f"vs {_label(p['best_baseline'])})"
-                if "note" in p:
-                    name += f" ({p['note']})"
                 diff = _ci(p.get("difference"))
                 if p.get("ratio") is not None:
                     diff += f"; ratio {_num(p['ratio'])}x"
-                lines.append(f"| {name} | {_ours_text(p)} | {diff} | "
-                             f"{_paper_text(p, c['id'])} | {p['evidence']} | {p['verdict']} |")
+                n = p["n_seeds"]
+                seeds = str(n["min"]) if n["min"] == n["max"] else f"{n['min']}-{n['max']}"
+                lines.append(f"| {_row_name(p, c['id'])} | {_ours_text(p)} | {diff} | {seeds} | "
+                             f"{_paper_text(p, c['id'])} | **{p['verdict']}** |")
         untested = [p for p in c["parts"] if p["verdict"] == "not testable"]
         if untested:
-            lines += ["", "Not testable from this sweep:", ""]
+            lines += ([] if lines[-1] == "" else [""]) + ["Not testable from this sweep:", ""]
             by_reason: dict[str, list[str]] = {}
             for p in untested:
-                by_reason.setdefault(p["missing"], []).append(_part_name(p))
+                by_reason.setdefault(p["reason"], []).append(_part_name(p))
             lines += [f"- {', '.join(names)}: {why}" for why, names in by_reason.items()]
     return "\n".join(lines) + "\n"
 
@@ -446,9 +627,11 @@ def claims_json(result: dict[str, Any]) -> list[dict[str, Any]]:
              "rule": result["rule"]} for c in result["claims"]]
 
 
-def claims_outputs(frame: pd.DataFrame, variant: str | None, sweep_name: str) -> dict[str, str]:
-    """{file name: text} of the claims report (tables/claims.md and claims.json)."""
-    result = evaluate_claims(frame, variant)
+def claims_outputs(frame: pd.DataFrame, variant: str | None, sweep_name: str,
+                   jobs: list[Any] | None = None) -> dict[str, str]:
+    """{file name: text} of the claims report (tables/claims.md and claims.json); `jobs`:
+    the main variant's jobs (for claim (a) at equal effort)."""
+    result = evaluate_claims(frame, variant, jobs)
     return {"claims.md": claims_markdown(result, sweep_name),
             "claims.json": json.dumps(_json_ready(claims_json(result)), indent=2,
                                       sort_keys=True, allow_nan=False) + "\n"}

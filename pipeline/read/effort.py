@@ -83,6 +83,35 @@ def panels(jobs: list[Any]) -> dict[tuple[str, str], list[Any]]:
     return panels
 
 
+def panel_budgets(panel: list[Any], fractions: tuple[float, ...]) -> np.ndarray | None:
+    """The budgets of one task x network panel: `fractions` of the smallest final effort of
+    any of its jobs that called a human (module docstring); None when none did."""
+    finals = np.array([curve(j)[0][-1] for j in panel])
+    positive = finals[finals > 0]
+    if positive.size == 0:
+        return None
+    return float(positive.min()) * np.asarray(fractions, dtype=np.float64)
+
+
+def seed_success_at_effort(jobs: list[Any], fraction: float = 1.0) -> pd.DataFrame:
+    """One row per job of every panel that has a budget: task, network, policy, seed,
+    budget (`fraction` of the panel's base budget), success (S_e within it), reached. The
+    per-seed values behind one column of `effort_matched_table` (claim (a) at equal effort,
+    `pipeline.read.claims`)."""
+    rows = []
+    for (task, network), panel in panels(jobs).items():
+        budgets = panel_budgets(panel, (fraction,))
+        if budgets is None:
+            continue
+        for job in panel:
+            at = success_at_effort(*curve(job), budgets)
+            rows.append({"task": task, "network": network, "policy": job.spec["policy"],
+                         "seed": int(job.spec["seed"]), "budget": float(budgets[0]),
+                         "success": float(at.success[0]), "reached": bool(at.reached[0])})
+    return pd.DataFrame(rows, columns=["task", "network", "policy", "seed", "budget",
+                                       "success", "reached"])
+
+
 def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIONS
                          ) -> pd.DataFrame:
     """One row per task x network x budget x policy: task, network, fraction, budget,
@@ -93,12 +122,9 @@ def effort_matched_table(jobs: list[Any], fractions: tuple[float, ...] = FRACTIO
     cum_successes} (pipeline.read.aggregate.JobResult)."""
     rows = []
     for (task, network), panel in panels(jobs).items():
-        finals = np.array([curve(j)[0][-1] for j in panel])
-        positive = finals[finals > 0]
-        if positive.size == 0:
+        budgets = panel_budgets(panel, fractions)
+        if budgets is None:
             continue
-        base = float(positive.min())
-        budgets = base * np.asarray(fractions, dtype=np.float64)
         by_policy: dict[str, list[Any]] = {}
         for job in panel:
             by_policy.setdefault(job.spec["policy"], []).append(job)
