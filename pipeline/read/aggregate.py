@@ -193,7 +193,7 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
                                 f"Ablations: final values per varied setting ({sweep.name})",
                                 notes, 5)
     main_jobs = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
-    reports = {**claims_outputs(frame, variant, sweep.name),
+    reports = {**claims_outputs(frame, variant, sweep.name, main_jobs),
                **effort_outputs(main_jobs, sweep.name, scope(main)["line"] if len(main) else None)}
     written += [_write_text(tables_dir / name, text) for name, text in reports.items()]
     figure_paths: list[Path] = []
