@@ -209,7 +209,8 @@ def assert_signals_match(packed, singles, goals, obs: np.ndarray, n: int) -> Non
 
 
 def test_packed_learner_matches_the_jobs_learners():
-    """Act, risk, goal risk and every update of a mixed pack equal each job's Learner."""
+    """Act, risk, goal risk and every update of a mixed pack of three equal each job's own
+    learner (a pack of one, seen through `Learner`)."""
     from workers.learner import Learner, LearnerConfig
     from workers.pack_learner import PackedLearner
 

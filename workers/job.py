@@ -84,7 +84,7 @@ class JobParts:
 
     def __init__(self, spec: dict[str, Any]) -> None:
         from workers.allocation import make_policy, policy_info
-        from workers.learner import LearnerConfig
+        from workers.learner_config import LearnerConfig
         from workers.networks import make_network
 
         self.started = time.perf_counter()

@@ -260,7 +260,7 @@ def resolve_spec(spec: dict[str, Any]) -> ResolvedSpec:
         raise ValueError(f"job spec field {_spec_field_name(problem.field)}: {problem.message}"
                          + (f"; {problem.hint}" if problem.hint else ""))
     if settings["learner"]:  # before any work: a bad learner setting is an input error
-        from workers.learner import LearnerConfig
+        from workers.learner_config import LearnerConfig
 
         try:
             LearnerConfig.for_task(resolved["task"], **settings["learner"])

@@ -51,7 +51,7 @@ SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "devic
 
 def pack_group(spec: dict[str, Any]) -> str:
     """The key of the packs `spec` may join: jobs with equal keys can run in one pack."""
-    from workers.learner import LearnerConfig
+    from workers.learner_config import LearnerConfig
 
     resolved = resolve_spec(spec)
     learner = LearnerConfig.for_task(resolved["task"],

@@ -39,7 +39,7 @@ import torch
 
 from workers.critics import CriticHead, TwinQCritics, adam_kernel_options
 from workers.ensemble import BatchedMLP
-from workers.learner import LearnerConfig, resolve_precision
+from workers.learner_config import LearnerConfig, resolve_precision
 
 # Learner settings a pack's jobs may differ in (everything else must be equal).
 PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
@@ -452,7 +452,7 @@ class PackedLearner:
         self._act_high = torch.as_tensor(high.astype(np.float32), device=dev)
         self._centre = torch.as_tensor((high + low) / 2, dtype=torch.float32, device=dev)
         self._half = torch.as_tensor(half, dtype=torch.float32, device=dev)
-        self._polyak = cfg.polyak  # the targets' rate; pretrain_critic may set another
+        self.polyak = cfg.polyak  # the targets' rate; pretrain_critic may set another
         self.dtype = resolve_precision(cfg.precision, dev)
         self.precision = "bfloat16" if self.dtype == torch.bfloat16 else "float32"
         self.goal = [bool(g) for g in goal_critics]
@@ -596,8 +596,10 @@ class PackedLearner:
                         np.asarray(success, dtype=np.float32))
 
     # ------------------------------------------------------------------ training
-    def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None) -> None:
-        """One BC step of every member of `jobs` (`Learner._actor_step`), in one batch."""
+    def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None
+                    ) -> torch.Tensor:
+        """One BC step of every member of `jobs`, in one batch; returns the loss (the sum
+        over the members of each member's MSE in half-range units, detached)."""
         dataset = dataset or self.human
         obs, act = dataset.sample(jobs, self.config.batch)  # (J, E, B, D), (J, E, B, A)
         j, e, b, _ = obs.shape
@@ -607,6 +609,7 @@ class PackedLearner:
         target = self._norm_act(act.view(j * e, b, self.act_dim)).clamp_(-1.0, 1.0)
         loss = (pred - target).square().mean(dim=(1, 2)).sum()
         self.actor_adam.step(jobs, torch.autograd.grad(loss, self.actor.tensors))
+        return loss.detach()
 
     def critics_step(self, jobs: Sequence[int]) -> None:
         """One step of every critic of `jobs` (`Learner.critics_step`), in one batch."""
@@ -679,10 +682,13 @@ class PackedLearner:
         with torch.no_grad():
             torch._foreach_lerp_([t for j in jobs for t in self.target.job_tensors[j]],
                                  [t for j in jobs for t in self.online.job_tensors[j]],
-                                 self._polyak)
+                                 self.polyak)
 
-    def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> None:
-        """`Learner.pretrain` of every job on the same expert pairs obs (k, D), act (k, A)."""
+    def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
+        """Behaviour cloning of every job on the same expert pairs obs (k, D), act (k, A):
+        `steps` (default config.pretrain_steps) gradient steps per member, each member on
+        its bootstrap of the pairs, after fitting each job's normaliser (k >= 2). Returns
+        the last step's mean member MSE (half-range units; 0 without steps)."""
         cfg, k = self.config, self.jobs
         jobs = list(range(k))
         if obs.shape[0] >= 2:
@@ -695,8 +701,10 @@ class PackedLearner:
         n = obs.shape[0]
         dataset.add(jobs, self._to_device(np.tile(obs, (k, 1))),
                     self._to_device(np.tile(act, (k, 1))), [n] * k)
+        loss = torch.zeros(())
         for _ in range(cfg.pretrain_steps if steps is None else int(steps)):
-            self.policy_step(jobs, dataset)
+            loss = self.policy_step(jobs, dataset)
+        return float(loss) / (cfg.members * k)
 
     def pretrain_critic(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
                         next_obs: np.ndarray, done: np.ndarray,
@@ -716,13 +724,14 @@ class PackedLearner:
             success = np.zeros(n)
         self.add_transitions(np.arange(k), np.full(k, n), tile(obs), tile(act),
                              tile(violation), tile(next_obs), tile(done), tile(success))
+        polyak = self.polyak
         if self.config.critic_pretrain_polyak is not None:
-            self._polyak = self.config.critic_pretrain_polyak
+            self.polyak = self.config.critic_pretrain_polyak
         try:
             for _ in range(self.config.critic_pretrain_steps if steps is None else int(steps)):
                 self.critics_step(jobs)
         finally:
-            self._polyak = self.config.polyak
+            self.polyak = polyak
 
     def update(self) -> np.ndarray:
         """`Learner.update` of every active job: those past the gate train, in one batch.
@@ -744,3 +753,91 @@ class PackedLearner:
     def config_dict(self, job: int) -> dict:
         """What `Learner.config_dict` gives for job `job`."""
         return {**self.configs[job].model_dump(), "precision_resolved": self.precision}
+
+    # --------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        """Everything needed to continue bit-identically: the stacked networks, both Adams'
+        moments and step counts, normalisers, human store, replay rings and sampling
+        generators (tensors and plain values only: torch.load(weights_only=True))."""
+        def adam(opt: StackedAdam) -> dict:
+            return {"exp_avg": [t.detach().clone() for t in opt.exp_avg],
+                    "exp_avg_sq": [t.detach().clone() for t in opt.exp_avg_sq],
+                    "steps": [[t.clone() for t in job] for job in opt.steps]}
+
+        def rings(r: PackedRings) -> dict:  # the rows written so far (the rest is unset)
+            return {"data": r.data[:, :int(r.size.max())].clone(), "size": r.size.tolist(),
+                    "next": r.next.tolist()}
+
+        h = self.human
+        rows, slots = int(h.size.max()), int(h.member_count.max()) if h.size.any() else 0
+        return {
+            "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "goal_critic": self.goal},
+            "configs": [c.model_dump() for c in self.configs],
+            "actor": [t.detach().clone() for t in self.actor.tensors],
+            "online": [t.detach().clone() for t in self.online.tensors],
+            "target": [t.detach().clone() for t in self.target.tensors],
+            "actor_adam": adam(self.actor_adam), "critic_adam": adam(self.critic_adam),
+            "normalizer": {"mean": self._obs_mean.clone(), "inv_std": self._obs_inv_std.clone(),
+                           "fitted": self.normalizer_fitted.tolist()},
+            "human": {"obs": h.obs[:, :rows].clone(), "act": h.act[:, :rows].clone(),
+                      "size": h.size.tolist(),
+                      # a list's slots past its count are unset: saved as 0
+                      "member_index": torch.where(
+                          torch.arange(slots, device=h.device) < h.member_count[:, None],
+                          h.member_index[:, :slots], 0),
+                      "member_count": h.member_count.clone()},
+            "replay": {"all": rings(self.replay.all),
+                       **{name: rings(r) for name, r in self.replay.events.items()}},
+            "generators": [g.get_state() for g in self.generators],
+            "updates_done": self.updates_done.tolist(),
+            "fleet_samples": self.fleet_samples.tolist(),
+            "polyak": self.polyak,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from `state_dict()` of a pack with the same dims and configs (raises
+        ValueError otherwise). The networks and moments are copied into the existing
+        tensors, whose per-job views the optimisers hold."""
+        mine = {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "goal_critic": self.goal}
+        if state["dims"] != mine:
+            raise ValueError(f"checkpoint dims {state['dims']} do not match this learner's "
+                             f"{mine}")
+        configs = [c.model_dump() for c in self.configs]
+        if state["configs"] != configs:
+            raise ValueError("checkpoint config differs from this learner's config: "
+                             f"{state['configs']} vs {configs}")
+        dev = self.device
+        with torch.no_grad():
+            for name in ("actor", "online", "target"):
+                for mine_t, saved in zip(getattr(self, name).tensors, state[name], strict=True):
+                    mine_t.copy_(saved)
+            for name in ("actor_adam", "critic_adam"):
+                opt, saved = getattr(self, name), state[name]
+                for key in ("exp_avg", "exp_avg_sq"):
+                    for mine_t, t in zip(getattr(opt, key), saved[key], strict=True):
+                        mine_t.copy_(t)
+                for job, saved_job in zip(opt.steps, saved["steps"], strict=True):
+                    for mine_t, t in zip(job, saved_job, strict=True):
+                        mine_t.copy_(t)
+        norm = state["normalizer"]
+        self._obs_mean, self._obs_inv_std = norm["mean"].to(dev), norm["inv_std"].to(dev)
+        self.normalizer_fitted = np.asarray(norm["fitted"], dtype=bool)
+        h, saved = self.human, state["human"]
+        rows, slots = saved["obs"].shape[1], saved["member_index"].shape[1]
+        h.obs, h.act = _grown(h.obs, rows, 1), _grown(h.act, rows, 1)
+        h.obs[:, :rows], h.act[:, :rows] = saved["obs"].to(dev), saved["act"].to(dev)
+        h.size = np.asarray(saved["size"], dtype=np.int64)
+        h.member_index = _grown(h.member_index, slots, 1)
+        h.member_index[:, :slots] = saved["member_index"].to(dev)
+        h.member_count = saved["member_count"].to(dev)
+        for name, r in (("all", self.replay.all), *self.replay.events.items()):
+            data = state["replay"][name]["data"]
+            r.data[:, :data.shape[1]] = data.to(dev)
+            r.size = np.asarray(state["replay"][name]["size"], dtype=np.int64)
+            r.next = np.asarray(state["replay"][name]["next"], dtype=np.int64)
+        # Generator states are CPU byte tensors whatever the device (map_location moves them).
+        for g, saved_state in zip(self.generators, state["generators"], strict=True):
+            g.set_state(saved_state.cpu())
+        self.updates_done = np.asarray(state["updates_done"], dtype=np.int64)
+        self.fleet_samples = np.asarray(state["fleet_samples"], dtype=np.int64)
+        self.polyak = float(state["polyak"])

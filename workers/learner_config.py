@@ -1,0 +1,109 @@
+"""The learner's settings: `LearnerConfig` (SPEC section 5 defaults), the per-task defaults
+and the compute dtype a precision setting resolves to (read by the job spec's checks, the
+pack planner and the learner itself, `workers.learner` / `workers.pack_learner`).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from tasks.demos import DEMO_PAIRS, DEMO_STEPS
+
+# Per-task learner defaults (SPEC section 5; elsewhere the field defaults apply):
+# - allegro_hand pretrains its critics for 5000 steps instead of 500.
+# - ball_balance pretrains its safety critic like the other tasks (the reference does not,
+#   which leaves the risk at the untrained critic's 0.5), with a faster target during
+#   pretraining: with SPEC's Polyak 2e-4 the target barely moves in 500 steps, so a safe
+#   state's target stays 0.5 x 0.5 and the median risk of safe states only falls to 0.26,
+#   above the paper's ASA threshold 0.21. Measured on the 5000 demo states after BC
+#   pretraining (seed 0): median risk 0.510 untrained, 0.258 after 500 steps at Polyak 2e-4,
+#   0.221 after 2000, 0.102 after 500 at 0.005, 0.011 after 500 at 0.02 (the states before
+#   a violation: 0.991). docs/benchmarks.md has the in-job numbers.
+TASK_LEARNER_DEFAULTS: dict[str, dict[str, object]] = {
+    "allegro_hand": {"critic_pretrain_steps": 5000},
+    "ball_balance": {"critic_pretrain_steps": 500, "critic_pretrain_polyak": 0.02},
+}
+
+
+class LearnerConfig(BaseModel):
+    """Hyperparameters of the learner. Defaults are SPEC section 5's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    members: int = Field(5, ge=1, description="ensemble members")
+    hidden: int = Field(256, ge=1, description="width of both hidden layers (actor)")
+    lr: float = Field(3e-4, gt=0, description="Adam learning rate of the actor")
+    batch: int = Field(512, ge=1, description="minibatch per member / per critic step")
+    iters_per_step: int = Field(2, ge=0, description="update() iterations per fleet step")
+    pretrain_steps: int = Field(1000, ge=0, description="BC gradient steps in pretrain()")
+    pretrain_pairs: int = Field(
+        DEMO_PAIRS, ge=DEMO_STEPS, description="expert (state, action) pairs a job pretrains "
+        "on (SPEC: 5000), from ceil(pairs / 50) fresh worlds x 50 steps "
+        "(tasks.demos.pretraining_pairs); fewer pairs, a weaker robot policy")
+    pretrain_data_in_dataset: bool = Field(
+        True, description="the pretraining pairs stay in the human dataset (DAgger aggregates)")
+    bootstrap: Literal["poisson", "bernoulli", "none"] = Field(
+        "poisson", description="per-member inclusion of each human sample (workers.ensemble)")
+    normalize_obs: bool = Field(True, description="fit obs mean/std on the first demos")
+    obs_clip: float = Field(10.0, gt=0, description="normalised obs are clipped to +-obs_clip")
+    std_floor: float = Field(1e-3, gt=0, description="smallest std used by the normaliser")
+    human_capacity: int = Field(65536, ge=1, description="initial rows of the human dataset "
+                                "(it doubles when full)")
+
+    critic_hidden: int = Field(256, ge=1, description="width of the critics' hidden layers")
+    critic_lr: float = Field(3e-4, gt=0, description="Adam learning rate of the critics")
+    critic_pretrain_steps: int = Field(500, ge=0, description="pretrain_critic() steps "
+                                       "(SPEC: allegro_hand 5000)")
+    critic_pretrain_polyak: float | None = Field(
+        None, gt=0, le=1, description="Polyak rate of the critics' targets during "
+        "pretrain_critic() (None: polyak); ball_balance 0.02 (TASK_LEARNER_DEFAULTS)")
+    gamma_risk: float = Field(0.5, ge=0, le=1, description="safety critic discount")
+    gamma_goal: float = Field(0.999, ge=0, le=1, description="goal critic discount")
+    polyak: float = Field(2e-4, gt=0, le=1, description="target <- (1-polyak) target + polyak online")
+    violating_fraction: float = Field(0.25, ge=0, le=1, description="share of each safety "
+                                      "batch drawn from violating transitions (when any)")
+    success_fraction: float = Field(0.1, ge=0, le=1, description="share of each goal batch "
+                                    "drawn from successful transitions (when any)")
+    violation_terminal: bool = Field(True, description="a violation ends the bootstrap")
+    replay_capacity: int = Field(1_000_000, ge=1, description="critic transitions kept (ring; "
+                                 "Recovery RL's 1e6: all of a 100-robot, 10,000-step job)")
+    event_capacity: int = Field(100_000, ge=1, description="violating / successful "
+                                "transitions kept for oversampling (rings)")
+    precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "float32", description="dtype the networks compute in; bfloat16 is autocast-like "
+        "(weights, gradients, Adam state and outputs stay float32). auto: bfloat16 on CPUs "
+        "with AMX (2x faster there, same BC quality), else float32; the default float32 "
+        "gives the same digits on every x86 CPU")
+    fused_adam: bool = Field(True, description="Adam's fused kernel (else foreach)")
+
+    @model_validator(mode="after")
+    def _check(self) -> LearnerConfig:
+        if self.event_capacity > self.replay_capacity:
+            raise ValueError(f"event_capacity ({self.event_capacity}) must not exceed "
+                             f"replay_capacity ({self.replay_capacity})")
+        return self
+
+    @classmethod
+    def for_task(cls, task: str, **overrides: object) -> LearnerConfig:
+        """SPEC defaults with the task's own (TASK_LEARNER_DEFAULTS), then `overrides`."""
+        return cls(**{**TASK_LEARNER_DEFAULTS.get(task, {}), **overrides})
+
+
+def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
+    """The compute dtype for `precision` on `device`. "auto" picks bfloat16 only where the
+    hardware multiplies it natively and it pays: CPUs with AMX tiles (Sapphire Rapids and
+    later). On CUDA the learner's small matmuls are launch-bound, so auto keeps float32."""
+    if precision == "float32":
+        return torch.float32
+    if precision == "bfloat16":
+        return torch.bfloat16
+    if precision != "auto":
+        raise ValueError(f"precision must be auto, float32 or bfloat16, got {precision!r}")
+    if device.type == "cpu":
+        has_amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+        if has_amx is not None and bool(has_amx()):
+            return torch.bfloat16
+    return torch.float32
