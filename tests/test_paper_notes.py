@@ -9,6 +9,7 @@ import pytest
 
 from pipeline.read.reference.consistency import (
     headline_ratios,
+    ranking_changes,
     repeated_rows,
     report,
     table1_vs_table3,
@@ -37,3 +38,21 @@ def test_known_inconsistencies():
     assert ratios.loc["humanoid", "table3_mean_ratio"] == 1.92
     assert ratios["table1_ratio"].tolist() == [1.25, 1.31, 1.83, 3.37]  # the paper's text
     assert repeated_rows()["policies"].unique().tolist() == ["fd, n_fd"]
+
+
+def test_rankings_that_the_two_tables_reverse():
+    """Table 1 and Table 3's network means rank these pairs in opposite orders (and no
+    others); the reading says so instead of 'no ranking changes'."""
+    changes = ranking_changes()
+    pairs = {(r.task, r.metric, r.table1.split()[0], r.table3_mean.split()[0])
+             for r in changes.itertuples(index=False)}
+    assert pairs == {("humanoid", "rohe", "n_fd", "fd"), ("anymal", "rohe", "n_fd", "random"),
+                     ("ball_balance", "cumulative_success", "random", "n_asa"),
+                     ("ball_balance", "cumulative_success", "fd", "n_asa")}
+    row = changes.set_index(["task", "metric"]).loc[("humanoid", "rohe")]
+    assert row["table3_mean"] == "fd 0.918 > n_fd 0.872"
+    assert changes.set_index(["task", "metric"]).loc[("anymal", "rohe"), "table3_mean"] == \
+        "random 1.048 > n_fd 0.938"
+    text = DOC.read_text()
+    assert "do not change any ranking" not in text
+    assert "FD\n    above n-FD (0.918 vs 0.872)" in text and "(1.048 vs 0.938)" in text

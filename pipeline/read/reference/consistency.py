@@ -7,7 +7,9 @@ not. This module computes, from table1.csv and table3.csv alone:
   report differ by at most 0.01);
 - the headline ratios (the paper's "up to 1.25x, 1.31x, 1.83x and 3.37x": best of ASA /
   n-ASA over the best baseline, RoHE per task) from Table 1 and from Table 3's means;
-- Table 3 rows that repeat another policy's numbers exactly.
+- Table 3 rows that repeat another policy's numbers exactly;
+- every pair of policies that Table 1 and Table 3's network means rank in opposite orders
+  (per task and metric).
 
 `python -m pipeline.read.reference.consistency` prints the Markdown that docs/paper_notes.md
 quotes (a test checks that the document holds it verbatim).
@@ -84,6 +86,33 @@ def repeated_rows() -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def ranking_changes() -> pd.DataFrame:
+    """Per task and metric, each pair of policies in opposite orders in Table 1 and in the
+    network mean of Table 3: task, metric, table1 ('a x > b y'), table3_mean ('b y > a x',
+    three decimals). Ties in either table are no ranking and are left out."""
+    t1, t3 = tables()
+    means = t3.groupby(["policy", "task"], as_index=False)[list(METRICS)].mean()
+    rows = []
+    for task in t1["task"].drop_duplicates():
+        one = t1[t1["task"] == task].set_index("policy")
+        three = means[means["task"] == task].set_index("policy")
+        policies = [p for p in one.index if p in three.index]
+        for metric in METRICS:
+            for i, a in enumerate(policies):
+                for b in policies[i + 1:]:
+                    d1 = one.loc[a, metric] - one.loc[b, metric]
+                    d3 = three.loc[a, metric] - three.loc[b, metric]
+                    if d1 * d3 >= 0:
+                        continue
+                    hi, lo = (a, b) if d1 > 0 else (b, a)
+                    rows.append({"task": task, "metric": metric,
+                                 "table1": f"{hi} {one.loc[hi, metric]:g} > "
+                                           f"{lo} {one.loc[lo, metric]:g}",
+                                 "table3_mean": f"{lo} {three.loc[lo, metric]:.3f} > "
+                                                f"{hi} {three.loc[hi, metric]:.3f}"})
+    return pd.DataFrame(rows, columns=["task", "metric", "table1", "table3_mean"])
+
+
 def _markdown(frame: pd.DataFrame) -> str:
     head = list(frame.columns)
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -101,7 +130,9 @@ def report() -> str:
         "network means:",
         _markdown(headline_ratios()),
         "Table 3 rows that repeat another policy's numbers:",
-        _markdown(repeated_rows())]) + "\n"
+        _markdown(repeated_rows()),
+        "Pairs of policies that Table 1 and Table 3's network means rank in opposite orders:",
+        _markdown(ranking_changes())]) + "\n"
 
 
 if __name__ == "__main__":
