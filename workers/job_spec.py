@@ -124,7 +124,7 @@ class JobSettings(Strict):
 # Settings a job spec carries as top-level fields.
 SPEC_FIELDS: tuple[str, ...] = ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
                                 "backend", "device")
-# Dict settings -> the key of the job spec's `overrides` the job reads (workers/fleet.py).
+# Dict settings -> the key of the job spec's `overrides` the job reads (workers/job.py).
 SPEC_OVERRIDE_KEYS: dict[str, str] = {"learner": "learner", "network_options": "network",
                                       "policy_params": "policy"}
 # Settings that merge key by key when a sweep overrides them (the rest replace).

@@ -1,7 +1,9 @@
 """K jobs' learners in one: every member and critic of a pack trained by one batched step.
 
-`PackedLearner` is K `workers.learner.Learner`s of one task side by side. Each job keeps
-exactly what its own learner would have: its networks (drawn from its own init generator,
+`PackedLearner` is the fleet engine's learner (SPEC section 5; what the networks compute is
+in `workers.learner`'s docstring, which is also the one-job view of this class). It holds K
+jobs' learners of one task side by side, and each job keeps exactly what it would have
+alone (K = 1): its networks (drawn from its own init generator,
 in the same order), its sampling generator, its normaliser, its human dataset with its
 bootstrap lists, its critic replay. What is shared is the arithmetic:
 
@@ -22,9 +24,10 @@ Adam updates each of them exactly as the single learner's Adam does, and a job t
 not training yet (SPEC section 5's gate: more than `batch` fleet samples) is simply left
 out of the step: its parameters get no gradient and Adam skips them.
 
-Exactness: on the CPU a pack computes, job by job, the same numbers as the jobs' own
-`Learner`s (tests/test_pack.py checks K = 1 bit for bit and K > 1 on every output);
-elsewhere (CUDA) up to floating-point reassociation in the batched kernels.
+Exactness: on the CPU a pack computes, job by job, the same numbers as each job in a pack of
+its own (tests/test_pack.py checks K > 1 against K = 1 on every output); elsewhere (CUDA)
+up to floating-point reassociation in the batched kernels. K = 1 computes what the
+per-member modules of `workers.ensemble` and `workers.critics` compute (tests/test_learner.py).
 
 Jobs of a pack must share the learner's shapes and optimiser settings (`pack_key`); the
 discounts and the event fractions may differ per job.
@@ -182,7 +185,9 @@ def _per_member(x: torch.Tensor, members: int) -> torch.Tensor:
 
 
 def _mean_var(members: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """`Learner._mean_var` over axis 1 of (J, E, B, A)."""
+    """Ensemble mean and population variance over axis 1 (members) of (J, E, B, A), shifted
+    by member 0 so that identical members give exactly their common value and exactly zero
+    variance."""
     dev = members - members[:, :1]
     mean_dev = dev.mean(dim=1)
     return members[:, 0] + mean_dev, (dev - mean_dev.unsqueeze(1)).square().mean(dim=1)
@@ -457,7 +462,9 @@ class PackedLearner:
         self.precision = "bfloat16" if self.dtype == torch.bfloat16 else "float32"
         self.goal = [bool(g) for g in goal_critics]
 
-        # Job by job, exactly what Learner.__init__ draws: generators, actor, critics.
+        # Job by job, in a fixed order, from each job's own seed: its generators (init on
+        # the CPU, so weights do not depend on the device; sampling on the device), actor
+        # and critics.
         self.generators: list[torch.Generator] = []
         self.actors: list[BatchedMLP] = []
         self.critics: list[TwinQCritics] = []  # (only to draw the initial weights)
@@ -508,7 +515,7 @@ class PackedLearner:
 
     def _norm_obs(self, obs: torch.Tensor, jobs: torch.Tensor | slice = slice(None)
                   ) -> torch.Tensor:
-        """Job-wise `Learner._norm_obs` of obs (J, ..., D) (rows of `jobs`)."""
+        """Each job's normalised obs (J, ..., D) (rows of `jobs`), clipped to +-obs_clip."""
         mean, inv_std = self._obs_mean[jobs], self._obs_inv_std[jobs]
         shape = (mean.shape[0],) + (1,) * (obs.dim() - 2) + (self.obs_dim,)
         clip = self.config.obs_clip
