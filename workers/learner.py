@@ -143,6 +143,18 @@ class Learner:
         o = self._array("obs", obs, self.obs_dim)
         return o, self._array("act", act, self.act_dim, rows=o.shape[0])
 
+    def _transitions(self, obs, act, violation, next_obs, done, success
+                     ) -> tuple[np.ndarray, ...]:
+        """Checked (obs, act, violation, next_obs, done, success) of k transitions (success
+        None: all 0)."""
+        o, a = self._pair(obs, act)
+        k = o.shape[0]
+        o2 = self._array("next_obs", next_obs, self.obs_dim, rows=k)
+        flags = [self._flag(name, x, k) for name, x in
+                 (("violation", violation), ("done", done),
+                  ("success", np.zeros(k) if success is None else success))]
+        return o, a, flags[0], o2, flags[1], flags[2]
+
     def _flag(self, name: str, x: object, rows: int) -> np.ndarray:
         f = self._array(name, np.asarray(x, dtype=np.float32).reshape(-1), None, rows=rows)
         if bool(((f != 0) & (f != 1)).any()):
@@ -228,15 +240,10 @@ class Learner:
         """Append k critic transitions: obs, next_obs (k, D); act (k, A); violation, done,
         success (k,) bool or {0, 1} (success defaults to all 0). See the module docstring
         for what each flag means."""
-        o, a = self._pair(obs, act)
-        k = o.shape[0]
-        o2 = self._array("next_obs", next_obs, self.obs_dim, rows=k)
-        flags = [self._flag(name, x, k) for name, x in
-                 (("violation", violation), ("done", done),
-                  ("success", np.zeros(k) if success is None else success))]
+        rows = self._transitions(obs, act, violation, next_obs, done, success)
+        k = rows[0].shape[0]
         if k:
-            self.pack.add_transitions(np.zeros(1, np.int64), np.full(1, k), o, a, flags[0],
-                                      o2, flags[1], flags[2])
+            self.pack.add_transitions(np.zeros(1, np.int64), np.full(1, k), *rows)
 
     # ----------------------------------------------------------------------- training
     def policy_step(self) -> None:
@@ -265,13 +272,8 @@ class Learner:
         `steps` (default config.critic_pretrain_steps) critic steps (the goal critic too when
         it exists), the targets tracking at `critic_pretrain_polyak` when set. Call after
         `pretrain` so that pi(s') in the targets is the BC policy."""
-        o, a = self._pair(obs, act)
-        k = o.shape[0]
-        o2 = self._array("next_obs", next_obs, self.obs_dim, rows=k)
-        flags = [self._flag(name, x, k) for name, x in
-                 (("violation", violation), ("done", done),
-                  ("success", np.zeros(k) if success is None else success))]
-        self.pack.pretrain_critic(o, a, flags[0], o2, flags[1], flags[2], steps)
+        self.pack.pretrain_critic(*self._transitions(obs, act, violation, next_obs, done,
+                                                     success), steps=steps)
 
     def update(self) -> bool:
         """One fleet step of learning: once the fleet's humans have given more than `batch`
