@@ -459,15 +459,20 @@ def test_shipped_expert_reaches_goals_and_beats_random():
     assert path.stat().st_size < 2_000_000  # small
     expert = load_expert("allegro_hand")
 
-    def run(policy):  # 8 worlds, 10 s: share violated, goals reached per world
-        violated, _, env = rollout("allegro_hand", policy, n=8, steps=300)
+    def run(policy):  # 64 worlds, 10 s: share violated, goals reached per world
+        violated, _, env = rollout("allegro_hand", policy, n=64, steps=300)
         return violated, env.episode_successes.mean()
 
     expert_viol, expert_goals = run(expert)
     random_viol, random_goals = run(random_policy("allegro_hand", 0))
-    # 10 s: random actions drop the cube; the expert keeps it and turns it to goals.
-    assert random_viol >= 0.5 and expert_viol <= 0.25
-    assert expert_goals >= 1.0 and expert_goals > 5 * random_goals, (expert_goals, random_goals)
+    # 10 s: random actions drop the cube; the expert keeps it and turns it to goals. The
+    # expert drops it too, at random: 0.37 of its 600-step episodes (committed report, 100
+    # episodes); in 300 steps 32 of 128 worlds (p = 0.25, two seeds, AVX2). Drops are
+    # Binomial(64, p): mean 16, sd 3.5, so the bound 32 sits 4.6 sd above (3.3 sd at p =
+    # 0.3). Another CPU's kernels give other trajectories, i.e. another draw; 8 worlds and
+    # a bound of 2 held on one CPU by luck.
+    assert random_viol >= 0.75 and expert_viol <= 0.5, (random_viol, expert_viol)
+    assert expert_goals >= 2.0 and expert_goals > 5 * random_goals, (expert_goals, random_goals)
 
 
 def test_committed_report_matches_the_weights():

@@ -298,10 +298,12 @@ def test_shipped_expert_walks_and_beats_random():
     assert SHIPPED.stat().st_size < 300_000  # small
 
     expert_viol, expert_ret, _ = rollout("anymal", expert, n=8, steps=250)
-    random_viol, random_ret, _ = rollout("anymal", random_policy("anymal", 0), n=8, steps=250)
-    # 5 s: random actions topple half of the robots (measured 4 of 8), the expert none;
-    # the expert earns most of the 7.5 available, random a sliver.
-    assert expert_viol == 0 and random_viol >= 0.25
+    random_viol, random_ret, _ = rollout("anymal", random_policy("anymal", 0), n=64, steps=250)
+    # 5 s: random actions topple about half of the robots (18 of 32 measured, AVX2), so
+    # of 64 Binomial(64, 0.5): mean 32, sd 4, the bound 16 is 4 sd below. The expert falls
+    # in 0.01 of its 2500-step episodes (committed report): in 250 steps two of 8 falling
+    # has a chance near 1e-4. The expert earns most of the 7.5 available, random a sliver.
+    assert expert_viol <= 1 / 8 and random_viol >= 0.25, (expert_viol, random_viol)
     assert expert_ret > 5.0 and expert_ret > 5 * random_ret, (expert_ret, random_ret)
 
 

@@ -76,14 +76,17 @@ def test_shipped_expert_loads_and_beats_random():
     assert blob["obs_dim"] == 24 and blob["act_dim"] == 3
     assert SHIPPED.stat().st_size < 200_000  # small
     expert = load_expert("ball_balance")
-    # 16 short episodes (200 of 500 steps) from the same initial states.
-    short = 16
+    # 64 short episodes (200 of 500 steps) from the same initial states. The expert drops
+    # the ball in 0.05 of its 500-step episodes (committed report) and in 7 of 64 short
+    # ones (measured, AVX2): of 64 Binomial(64, 0.11), mean 7, sd 2.5, the bound 19 is 4.8
+    # sd above (3.3 at p = 0.15); 16 worlds and a bound of 2 held on one CPU by luck.
+    short = 64
 
     expert_viol, expert_ret, _ = rollout("ball_balance", expert, n=short, steps=200,
                                          nthread=None)
     random_viol, random_ret, _ = rollout("ball_balance", random_policy("ball_balance", 0),
                                          n=short, steps=200, nthread=None)
-    assert expert_viol <= 0.125 and random_viol >= 0.75
+    assert expert_viol <= 0.3 and random_viol >= 0.75, (expert_viol, random_viol)
     assert expert_ret > 2 * random_ret
 
 

@@ -230,7 +230,11 @@ def test_shipped_expert_loads_and_beats_random(shipped):
     expert_x = env.backend.physics().qpos[:, 0].mean()
     random_viol, random_ret, _ = rollout("humanoid", random_policy("humanoid", 0), n=6,
                                          steps=150)
-    assert expert_viol == 0 and random_viol == 1
+    # The expert fell in none of its 100 1000-step episodes (committed report): one fall of
+    # 6 in 150 steps is allowed, two have a chance below 1e-3 even at the report's 95%
+    # upper bound. Random actions topple every world within 50 steps (64 measured, AVX2:
+    # the last at step 48), so all 6 by step 150 is no luck.
+    assert expert_viol <= 1 / 6 and random_viol == 1, (expert_viol, random_viol)
     assert expert_ret > 5 * random_ret
     assert expert_x > 3.0  # 2.5 s: it ran toward the target
 
