@@ -50,6 +50,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                            "(host:port); default: a local Ray on 127.0.0.1."),
         stage: str | None = typer.Option(None, "--stage", help="Run one ablation stage: "
                                          "n_human | t_T | t_R | pretrain_pairs."),
+        only: list[str] | None = typer.Option(
+            None, "--only", metavar="FIELD=VALUE,...",
+            help="Run only the jobs that match, into the same sweep folder (run a grid in "
+            "parts; copied job folders of the same config count as done). FIELD=VALUE "
+            "pairs joined by ',' (all must match), several values of one field joined by "
+            "'|' (any may match; quote it in a shell); a repeated --only adds its jobs. "
+            "Fields: task, network, policy, seed and the config's stages (n_human, t_T, "
+            "t_R, pretrain_pairs). E.g. --only 'task=humanoid,network=always|ookla'."),
         max_parallel: int | None = typer.Option(None, "--max-parallel", min=1, help="Jobs in "
                                                 "flight at once (default: the cluster's CPUs / --cpus-per-job)."),
         cpus_per_job: float = typer.Option(1.0, "--cpus-per-job", min=0.0, help="Ray CPUs per job."),
@@ -115,11 +123,13 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             if dry_run:
                 from pipeline.run.planning import plan_sweep, tasks_that_cannot_run
 
-                plan = plan_sweep(config, out, stage)
+                plan = plan_sweep(config, out, stage, only)
                 done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
                                          j.settings["steps"]) == "done" for j in plan.selected)
                 typer.echo(f"{len(plan.selected)} jobs in {plan.loaded.name}"
                            + (f" stage {stage}" if stage else "")
+                           + (f" matching --only {' --only '.join(plan.only)} (of "
+                              f"{plan.candidates})" if plan.only else "")
                            + f" ({done} already done in {plan.folder.root})")
                 blocked = tasks_that_cannot_run(plan.selected)
                 for job in plan.selected:
@@ -139,7 +149,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                job_fn=job_fn, console=err,
                                pack=pack if pack in ("auto", "off") else int(pack),
                                cpus_per_pack=cpus_per_pack, gpus_per_pack=gpus_per_pack,
-                               pack_fn=pack_fn)
+                               pack_fn=pack_fn, only=only)
         except KeyboardInterrupt:  # before the jobs started (e.g. while joining Ray)
             err.print("interrupted before any job ran", highlight=False)
             raise typer.Exit(130) from None
@@ -149,7 +159,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         except SweepFolderUnwritable as e:
             from pipeline.run.planning import plan_sweep
 
-            plan = plan_sweep(config, out, stage)
+            plan = plan_sweep(config, out, stage, only)
             done = sum(state_on_disk(plan.folder.job_dir(j.job_id), j.job_id,
                                      j.settings["steps"]) == "done" for j in plan.selected)
             err.print(f"[red]error:[/] {e}\nThe sweep stopped; {done} of {len(plan.selected)} "
@@ -205,6 +215,13 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         console.print(f"[bold]{info['name']}[/] {folder}: {total} jobs, {driver}", highlight=False)
         console.print("  " + ", ".join(f"{state} {n}" for state, n in counts.items()),
                       highlight=False)
+        selection = info["manifest"].get("selection") or {}
+        if selection.get("only"):
+            picked = selection.get("job_ids") or []
+            done = sum(info["jobs"].get(i) == "done" for i in picked)
+            console.print(f"  last run: --only {' --only '.join(selection['only'])}, "
+                          f"{done}/{len(picked)} of its jobs done", highlight=False,
+                          markup=False, soft_wrap=True)
         stages = info["manifest"].get("stages") or {}
         for stage in stages:
             ids = [i for i, e in info["manifest"]["jobs"].items() if stage in e.get("stages", {})]

@@ -1,16 +1,18 @@
-"""Planning a sweep: the config's jobs (`plan_sweep`, nothing on disk), which of their
-tasks cannot run on this machine, and the units the scheduler submits: one job, or a pack
-of jobs cut by pipeline/run/packing.py with its Ray resources (`plan_units`)."""
+"""Planning a sweep: the config's jobs (`plan_sweep`, nothing on disk), the part of them a
+run is about (`--stage`, `--only`: `parse_only`), which of their tasks cannot run on this
+machine, and the units the scheduler submits: one job, or a pack of jobs cut by
+pipeline/run/packing.py with its Ray resources (`plan_units`)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import ray
 
-from pipeline.config import Job, LoadedConfig, expand, load_config
+from pipeline.config import ConfigError, Job, LoadedConfig, expand, load_config
 from pipeline.run.manifest import SweepFolder
 from tasks.paths import ARTIFACTS
 
@@ -20,10 +22,10 @@ class SweepPlan:
     loaded: LoadedConfig
     folder: SweepFolder
     all_jobs: list[Job]  # every job of the config (all stages)
-    selected: list[Job]  # what this run is about (one stage, or all)
+    selected: list[Job]  # what this run is about (one stage, or all; then --only)
     stage: str | None
-
-
+    only: tuple[str, ...] = ()  # the --only filters as given
+    candidates: int = 0  # jobs of the stage (or all) before --only
 
 
 def default_out_dir(name: str) -> Path:
@@ -31,13 +33,101 @@ def default_out_dir(name: str) -> Path:
 
 
 def plan_sweep(config: str | Path | LoadedConfig, out: str | Path | None = None,
-               stage: str | None = None) -> SweepPlan:
-    """Validate the config and list its jobs; touches nothing on disk."""
+               stage: str | None = None, only: Sequence[str] | None = None) -> SweepPlan:
+    """Validate the config (and the `--only` filters, `parse_only`) and list its jobs;
+    touches nothing on disk."""
     loaded = config if isinstance(config, LoadedConfig) else load_config(config)
     all_jobs = expand(loaded)
-    selected = expand(loaded, stage) if stage is not None else all_jobs
+    candidates = expand(loaded, stage) if stage is not None else all_jobs
+    only = tuple(only or ())
+    selected = candidates
+    if only:
+        clauses = parse_only(only, loaded, candidates)
+        selected = [job for job in candidates if any(_matches(job, c) for c in clauses)]
     folder = SweepFolder(Path(out) if out is not None else default_out_dir(loaded.name))
-    return SweepPlan(loaded, folder, all_jobs, selected, stage)
+    return SweepPlan(loaded, folder, all_jobs, selected, stage, only, len(candidates))
+
+
+ONLY_SYNTAX = "FIELD=VALUE[|VALUE...][,FIELD=VALUE...]"
+ONLY_AXES = ("task", "network", "policy", "seed")
+
+
+def only_fields(loaded: LoadedConfig) -> dict[str, list[str]]:
+    """Field -> its valid values for `--only`: the grid's axes, then each ablation stage
+    of the config (its name, its values)."""
+    g = loaded.config.grid
+    fields = {"task": list(g.tasks), "network": list(g.networks), "policy": list(g.policies),
+              "seed": [str(s) for s in g.seeds]}
+    for name, values in loaded.config.stages.items():
+        fields[name] = [str(v) for v in values]
+    return fields
+
+
+def _job_value(job: Job, field: str) -> str | None:
+    if field in ONLY_AXES:
+        return str(getattr(job, field))
+    value = job.stages.get(field)
+    return None if value is None else str(value)
+
+
+def _matches(job: Job, clause: dict[str, frozenset[str]]) -> bool:
+    return all(_job_value(job, f) in values for f, values in clause.items())
+
+
+def parse_only(only: Sequence[str], loaded: LoadedConfig,
+               jobs: Sequence[Job]) -> list[dict[str, frozenset[str]]]:
+    """The `--only` filters as clauses {field: allowed values}. One filter is
+    `FIELD=VALUE[|VALUE...][,FIELD=VALUE...]`: a job matches when, for every field named,
+    its value is one of those given; a job runs when it matches any of the filters (a
+    repeated `--only` adds jobs). Fields: task, network, policy, seed and the config's
+    ablation stages (a job's value there is the stage's value). Raises ConfigError naming
+    the filter, the field, what was wrong and the valid fields or values; also for a filter
+    that matches no job."""
+    from pipeline.config import NETWORKS, POLICIES, TASKS
+
+    fields = only_fields(loaded)
+    known = {"task": TASKS, "network": NETWORKS, "policy": POLICIES}
+    clauses = []
+    for text in only:
+        where = f"--only {text!r}"
+        clause: dict[str, frozenset[str]] = {}
+        for part in (p.strip() for p in str(text).split(",")):
+            field, eq, value = (x.strip() for x in part.partition("="))
+            if not eq or not field:
+                raise ConfigError(f"{where}: {part!r} is not FIELD=VALUE (the syntax is "
+                                  f"{ONLY_SYNTAX}, e.g. task=humanoid,network=always|ookla)")
+            if field not in fields:
+                raise ConfigError(f"{where}: unknown field {field!r}; valid fields: "
+                                  f"{', '.join(fields)}")
+            if field in clause:
+                raise ConfigError(f"{where}: field {field!r} is given twice; give its "
+                                  f"values once, separated by '|' ({field}=A|B)")
+            values = [v.strip() for v in value.split("|")]
+            if not all(values):
+                raise ConfigError(f"{where}: {field} has an empty value; valid values: "
+                                  f"{', '.join(fields[field])}")
+            for i, v in enumerate(values):
+                if field not in known:  # seed or a stage: integers
+                    try:
+                        values[i] = v = str(int(v))
+                    except ValueError:
+                        raise ConfigError(f"{where}: {field} {v!r} is not an integer; valid "
+                                          f"values: {', '.join(fields[field])}") from None
+                if v not in fields[field]:
+                    if field in known and v not in known[field]:
+                        what = f"is not a known {field}"
+                    elif field in ONLY_AXES:
+                        what = "is not in this config's grid"
+                    else:
+                        what = f"is not one of stage {field}'s values"
+                    raise ConfigError(f"{where}: {field} {v!r} {what}; valid values: "
+                                      f"{', '.join(fields[field])}")
+            clause[field] = frozenset(values)
+        if not any(_matches(job, clause) for job in jobs):
+            raise ConfigError(f"{where}: no job of this config matches (e.g. a policy the "
+                              "config skips on that task, or a stage other than --stage)")
+        clauses.append(clause)
+    return clauses
 
 
 

@@ -63,7 +63,9 @@ def print_header(console: Any, plan: SweepPlan, selected: int, skipped: int, to_
     `to_run` to run), where its outputs go and where it logs."""
     from pipeline.run.tracking import redact, resolve_tracking_uri
 
-    name = plan.loaded.name + (f" stage {plan.stage}" if plan.stage else "")
+    name = plan.loaded.name + (f" stage {plan.stage}" if plan.stage else "") + (
+        f" --only {' --only '.join(plan.only)} ({selected} of {plan.candidates})"
+        if plan.only else "")
     store = redact(resolve_tracking_uri(tracking_uri)) if tracking else "off (--no-tracking)"
     where = "a local Ray on 127.0.0.1" if address is None else f"the Ray cluster at {address}"
     console.print(f"[bold]sweep {name}[/]: {selected} jobs, {skipped} already done, "

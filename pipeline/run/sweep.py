@@ -64,9 +64,12 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str | None = None,
               console: Any = None, live: bool | None = None, pack: int | str = "auto",
               cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
-              pack_fn: str | None = None) -> SweepReport:
+              pack_fn: str | None = None, only: list[str] | None = None) -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
-    unless `force`. Raises ConfigError before anything runs if the config is invalid,
+    unless `force`. `only`: `--only` filters (pipeline/run/planning.py `parse_only`): run
+    only the jobs they match, into the same folder (the manifest still lists every job of
+    the config; jobs done there, by this run, another run or copied in from another
+    machine's folder of the same config, count as done). Raises ConfigError before anything runs if the config is invalid,
     SweepBusyError if another driver holds the folder, and SweepFolderUnwritable when the
     folder cannot be written (running jobs and packs are cancelled, finished ones kept).
 
@@ -79,7 +82,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     from rich.console import Console
 
     console = console or Console(stderr=True)
-    plan = plan_sweep(config, out, stage)
+    plan = plan_sweep(config, out, stage, only)
     if address is not None:
         check_ray_address(address)  # before any work: a dead address is an error at once
     folder, loaded = plan.folder, plan.loaded
@@ -108,7 +111,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             "config_path": str(loaded.path) if loaded.path else None, "config": loaded.raw,
             "config_extends": list(loaded.extends),
             "stages": {k: list(v) for k, v in loaded.config.stages.items()},
-            "selection": {"stage": stage, "job_ids": [j.job_id for j in plan.selected]},
+            "selection": {"stage": stage, "only": list(plan.only),
+                          "job_ids": [j.job_id for j in plan.selected]},
             "driver": {"pid": os.getpid(), "host": socket.gethostname(),
                        "started_at": now_iso(), "finished_at": None, "address": address},
             "timing": {},
