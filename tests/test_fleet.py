@@ -274,6 +274,12 @@ def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
 # A short float32 CPU job whose output is pinned: a change in the numbers (code, MuJoCo,
 # torch, numpy) or in the file encoding (pandas, pyarrow) fails here. Regenerate after a
 # deliberate change with: PIN_PRINT=1 python -m pytest tests/test_fleet.py -k pinned -s
+# The digits hold for one CPU kind with the locked versions, not across kinds: torch,
+# oneDNN and MKL pick float32 kernels by instruction set, which round sums in other orders,
+# and one bit grows over a job into other numbers (measured: forcing
+# ATEN_CPU_CAPABILITY=default ONEDNN_MAX_CPU_ISA=SSE41 MKL_ENABLE_INSTRUCTIONS=SSE4_2 on
+# an AVX2 machine changes the content hash). The pins are per kind
+# (`torch.backends.cpu.get_cpu_capability()`); on a kind without one the test skips.
 PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa", "seed": 3,
                "n_robots": 10, "n_humans": 2, "steps": 300, "threads": 1, "progress": False,
                "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
@@ -281,8 +287,14 @@ PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa
                                          "precision": "float32"},
                              "policy": {"t_W": 30, "u_thresh": 0.0003, "r_thresh": 0.1,
                                         "threshold": 0.01}}}
-PINNED_CONTENT_SHA256 = "f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375"
-PINNED_FILE_SHA256 = "e2e527bbde762cceda2a839aadf3294213e28663ef8e15b64ef511e6d6b6592d"
+PINNED_SHA256 = {  # CPU kind: (content, file)
+    # 2026-12-16, a Xeon without AMX (docs/benchmarks.md, Reproducibility): AVX-512 kernels.
+    "AVX512": ("f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375",
+               "e2e527bbde762cceda2a839aadf3294213e28663ef8e15b64ef511e6d6b6592d"),
+    # 2026-12-18, an AMD EPYC with AVX2, no AVX-512, no AMX (the same numbers at e7b43fa).
+    "AVX2": ("face1c49592e232997d1d852d6c4370a4bdb121506cb5b6429ff208e0c79db9d",
+             "c8fa6737857a65657eb25d2bbda3cdf86be84b027a97fe120f70c144379951e4"),
+}
 
 
 def frame_content_sha256(frame: pd.DataFrame) -> str:
@@ -297,16 +309,25 @@ def frame_content_sha256(frame: pd.DataFrame) -> str:
 
 @pytest.mark.slow
 def test_pinned_job_parquet_sha256(tmp_path):
+    import torch
+
+    kind = torch.backends.cpu.get_cpu_capability()
+    if kind not in PINNED_SHA256 and not os.environ.get("PIN_PRINT"):
+        pytest.skip(f"pinned on {', '.join(PINNED_SHA256)} CPUs only; this one runs {kind} "
+                    "kernels (bit-equality holds within one CPU kind)")
     summary = run_job({**PINNED_SPEC, "out_dir": str(tmp_path)})
     path = tmp_path / "timeseries.parquet"
     content, file = frame_content_sha256(pd.read_parquet(path)), _sha(path)
     if os.environ.get("PIN_PRINT"):
-        print(f"\nPINNED_CONTENT_SHA256 = {content!r}\nPINNED_FILE_SHA256 = {file!r}")
+        print(f"\nPINNED_SHA256[{kind!r}] = ({content!r},\n    {file!r})")
+        if kind not in PINNED_SHA256:
+            return
+    pinned_content, pinned_file = PINNED_SHA256[kind]
     assert summary["learner_config"]["precision_resolved"] == "float32"
     assert summary["final"]["cumulative_human_effort"] > 0  # the pin covers allocation too
     # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
-    assert content == PINNED_CONTENT_SHA256, "the job's numbers changed (see requirements.lock)"
-    assert file == PINNED_FILE_SHA256, "same numbers, other Parquet bytes (pandas/pyarrow)"
+    assert content == pinned_content, "the job's numbers changed (see requirements.lock)"
+    assert file == pinned_file, "same numbers, other Parquet bytes (pandas/pyarrow)"
 
 
 def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch, request):
