@@ -466,7 +466,7 @@ def test_config_defaults_and_per_task_critic_pretraining():
 
 def test_fast_pretraining_target_makes_safe_states_read_safe():
     """With SPEC's Polyak 2e-4 the target hardly moves in a few hundred pretraining steps,
-    so a safe state's target stays near gamma x the untrained 0.5 (ball_balance's issue);
+    so a safe state's target stays near gamma x the untrained 0.5 (what ball_balance showed);
     `critic_pretrain_polyak` lets the target follow during pretraining only."""
     data = toy_constraint_transitions(4000, seed=0)
     grid = np.linspace(-1, 1, 41, dtype=np.float32)

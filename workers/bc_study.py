@@ -3,8 +3,8 @@ demonstration designs and learner settings, each next to the expert on the same 
 
 SPEC section 5 fixes the pretraining (1000 gradient steps on 5000 expert pairs); how the
 pairs are collected, and a few learner details, are ours. This study measures whether any
-reasonable choice leaves the pretrained policy clearly below the expert (issue 3 asks for
-that). Each design is (demo pairs, demo worlds, task-config overrides of the demo envs,
+reasonable choice leaves the pretrained policy clearly below the expert (the regime the
+paper's claims are about). Each design is (demo pairs, demo worlds, task-config overrides of the demo envs,
 learner-config overrides); demo worlds x (pairs / worlds) steps from fresh resets, episodes
 that end reset at once (as `tasks.demos`). Every row is evaluated with
 `workers.expert_eval.run_episodes` on the same seeded initial states as the expert.

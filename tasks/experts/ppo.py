@@ -87,8 +87,8 @@ TASK_PPO: dict[str, dict[str, Any]] = {
     "ball_balance": {},
     # Isaac Gym's HumanoidPPO (rl_games): gamma 0.99, GAE 0.95, horizon 32, 5 epochs of 4
     # minibatches, clip 0.2, grad norm 1, no entropy, rewards x 0.01, initial sigma 1,
-    # KL-adaptive lr from 5e-4 (target 0.008); nets 256-128 instead of 400-200-100 (the
-    # issue's budget), tanh instead of ELU (the expert file's MLP).
+    # KL-adaptive lr from 5e-4 (target 0.008); nets 256-128 instead of 400-200-100 (to
+    # train within an hour of 2-core CPU time), tanh instead of ELU (the expert file's MLP).
     "humanoid": {
         "total_steps": 40_000_000, "n_envs": 2048, "horizon": 32, "epochs": 5,
         "minibatches": 4, "lr": 5e-4, "lr_schedule": "adaptive", "kl_target": 0.008,
