@@ -45,9 +45,9 @@ def write_config(folder: Path, overrides: list | None = None) -> Path:
 
 
 def sweep(cfg: Path, out: Path, **kwargs):
-    options = {"gpus_per_pack": 1, "cpus_per_pack": 2, **kwargs}
+    options = {"gpus_per_pack": 1, "cpus_per_pack": 2, "pack_fn": FAKE_PACK, **kwargs}
     return run_sweep(cfg, out=out, tracking=False, aggregate=False, job_fn=FAKE_JOB,
-                     pack_fn=FAKE_PACK, console=Console(file=io.StringIO()), **options)
+                     console=Console(file=io.StringIO()), **options)
 
 
 def pack_lines(out: Path) -> list[dict]:
@@ -172,3 +172,112 @@ def test_pack_job_that_finds_the_disk_full_says_so(tmp_path):
     assert ok["ok"] and ok["storage_error"] is None
     assert not full["ok"] and "No space left on device" in full["storage_error"]
     assert [len(read_starts(Path(s["out_dir"]))) for s in specs] == [1, 1]
+
+
+FITS_PACK = f"{HERE / 'sweep_fake_pack.py'}:run_pack_that_fits"
+DYING_PACK = f"{HERE / 'sweep_fake_pack.py'}:run_pack_that_dies"
+
+
+def fake_pack_settings(out: Path, **settings) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "fake_pack.json").write_text(json.dumps(settings))
+
+
+def outputs(out: Path) -> dict[str, tuple[bytes, dict]]:
+    """Per job: its Parquet bytes and its summary's final metrics."""
+    return {p.name: ((p / "timeseries.parquet").read_bytes(),
+                     json.loads((p / "summary.json").read_text())["final"])
+            for p in sorted((out / "jobs").iterdir()) if (p / "summary.json").is_file()}
+
+
+@pytest.mark.parametrize("error", ["cuda", "MemoryError"])
+def test_pack_out_of_memory_is_split_in_halves_not_failed(fake_gpu_ray, tmp_path, error):
+    """Packs of 6 that fit only 2 jobs: each is split into 3 + 3, then 2 + 1 and 2 + 1;
+    every job ends done, with the outputs of an unpacked run."""
+    reference = tmp_path / "reference"
+    assert sweep(write_config(tmp_path), reference, pack="off").ok
+    out = tmp_path / "out"
+    fake_pack_settings(out, fits=2, error=error)
+    report = sweep(write_config(tmp_path), out, pack=6, pack_fn=FITS_PACK)
+    assert report.ok and len(report.done) == 12 and not report.failed
+    assert outputs(out) == outputs(reference)
+    manifest = read_manifest(out)
+    packs = manifest["packs"]
+    assert packs["pack-000"]["state"] == "split"
+    assert packs["pack-000"]["split_into"] == ["pack-000.1", "pack-000.2"]
+    assert packs["pack-000.1"]["split_into"] == ["pack-000.1.1", "pack-000.1.2"]
+    assert packs["pack-000.1.1"]["split_from"] == "pack-000.1"
+    ran = {p: pack for p, pack in packs.items() if pack["state"] == "done"}
+    assert sorted(len(p["jobs"]) for p in ran.values()) == [1, 1, 1, 1, 2, 2, 2, 2]
+    assert sorted(j for p in ran.values() for j in p["jobs"]) == sorted(manifest["jobs"])
+    for job_id, entry in manifest["jobs"].items():
+        assert entry["state"] == "done" and packs[entry["pack"]]["state"] == "done"
+        # One start per pack it was in (a runs.log line each), outputs from the last.
+        parts = entry["pack"].split(".")
+        assert [s["pack"] for s in read_starts(out / "jobs" / job_id)] == [
+            ".".join(parts[:k]) for k in range(1, len(parts) + 1)]
+    lines = pack_lines(out)
+    assert sorted(len(line["jobs"]) for line in lines if line.get("oom")) == [3, 3, 3, 3, 6, 6]
+    status = CliRunner().invoke(app, ["status", str(out)])
+    assert status.exit_code == 0, status.output
+    assert "pack-000: 6 jobs" in status.output
+    assert "out of memory: split into pack-000.1 + pack-000.2" in status.output
+
+
+def test_job_out_of_memory_alone_fails_with_a_clear_error(fake_gpu_ray, tmp_path):
+    out = tmp_path / "out"
+    fake_pack_settings(out, fits=0)
+    cfg = tmp_path / "one.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "name": "one", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 30},
+        "grid": {"tasks": ["ball_balance"], "networks": ["always"], "policies": ["asa"],
+                 "seeds": [0, 1, 2, 3]}}))
+    report = sweep(cfg, out, pack=4, pack_fn=FITS_PACK)  # 2 packs of 2 (one per GPU)
+    assert not report.done and len(report.failed) == 4
+    for job_id, error in report.failed.items():
+        assert error.startswith(f"out of memory: job {job_id} does not fit in memory even "
+                                "alone")
+        assert "torch.OutOfMemoryError: CUDA out of memory" in error
+        assert (out / "jobs" / job_id / "error.txt").read_text() == error
+    packs = read_manifest(out)["packs"]
+    assert packs["pack-000"]["state"] == "split"
+    assert {packs[p]["state"] for p in packs["pack-000"]["split_into"]} == {"failed"}
+
+
+def test_dead_pack_reruns_only_its_unfinished_jobs(fake_gpu_ray, tmp_path):
+    """A pack's process dies (os._exit) after 2 of its 6 jobs wrote their outputs: Ray
+    retries it with the other 4 only; the 2 are not rerun (one start, same files)."""
+    reference = tmp_path / "reference"
+    assert sweep(write_config(tmp_path), reference, pack="off").ok
+    out = tmp_path / "out"
+    fake_pack_settings(out, die_after=2)
+    report = sweep(write_config(tmp_path), out, pack=6, pack_fn=DYING_PACK, max_retries=1)
+    assert report.ok and len(report.done) == 12
+    assert outputs(out) == outputs(reference)
+    lines = pack_lines(out)
+    (died,) = [line for line in lines if "died_after" in line]
+    (retry,) = [line for line in lines if line["pid"] != died["pid"]
+                and set(line["jobs"]) <= set(died["jobs"])]
+    assert retry["jobs"] == died["jobs"][2:]
+    for job_id in read_manifest(out)["jobs"]:
+        starts = read_starts(out / "jobs" / job_id)
+        assert len(starts) == (2 if job_id in died["jobs"][2:] else 1), job_id
+
+
+def test_dead_pack_past_its_retries_keeps_its_finished_jobs(fake_gpu_ray, tmp_path):
+    """No retries: the finished jobs of the dead pack are done, the rest failed; the
+    next sweep reruns only those, and the finished ones keep their files."""
+    out = tmp_path / "out"
+    fake_pack_settings(out, die_after=2)
+    first = sweep(write_config(tmp_path), out, pack=6, pack_fn=DYING_PACK, max_retries=0)
+    (died,) = [line for line in pack_lines(out) if "died_after" in line]
+    assert set(first.failed) == set(died["jobs"][2:])
+    assert len(first.done) == 12 - 4
+    kept = {j: (out / "jobs" / j / "timeseries.parquet").stat().st_mtime_ns
+            for j in died["jobs"][:2]}
+    second = sweep(write_config(tmp_path), out, pack=6, pack_fn=DYING_PACK, max_retries=0)
+    assert second.ok and set(second.done) == set(died["jobs"][2:])
+    assert second.skipped == 8
+    assert {j: (out / "jobs" / j / "timeseries.parquet").stat().st_mtime_ns
+            for j in kept} == kept
+    assert all(len(read_starts(out / "jobs" / j)) == 1 for j in kept)

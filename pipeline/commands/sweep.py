@@ -262,9 +262,11 @@ def _print_packs(console, info: dict, folder: Path) -> None:
         where = (f"node {pack['node']}" + (f", GPU {','.join(pack['gpus'])}" if pack.get("gpus")
                                            else "")) if pack.get("node") else "not started"
         took = f", {pack['pack_s']:.0f} s" if pack.get("pack_s") else ""
-        console.print(f"  {pack_id}: {len(pack['jobs'])} jobs ({where}{took}): "
+        split = (f", out of memory: split into {' + '.join(pack['split_into'])}"
+                 if pack.get("split_into") else "")
+        console.print(f"  {pack_id}: {len(pack['jobs'])} jobs ({where}{took}{split}): "
                       + ", ".join(f"{s} {n}" for s, n in sorted(found.items())),
                       highlight=False)
-        if found.get("done", 0) < len(pack["jobs"]):
+        if found.get("done", 0) < len(pack["jobs"]) and not split:
             for job_id in pack["jobs"]:
                 console.print(f"    {job_id}  {states.get(job_id, 'pending')}", highlight=False)

@@ -3,7 +3,16 @@
 worker or a lost node; wait; record every job's result in its folder and the manifest as
 it comes, and call the tracking hook. Ctrl-C (or SIGTERM) cancels the running units and
 leaves their jobs pending; a folder that cannot be written stops the loop
-(SweepFolderUnwritable)."""
+(SweepFolderUnwritable).
+
+Packs fail safely. A pack that runs out of memory (the worker reports `oom`: a MemoryError,
+torch.cuda.OutOfMemoryError, or Ray's memory monitor killing it) is not failed: its jobs
+that did not finish are cut in two halves, each a new pack (`<pack>.1`, `<pack>.2`, on
+the same resources), run next, and so on down to packs of one; only a job that runs out of
+memory alone fails, with an error that says so. A pack whose process dies is retried by Ray
+with the jobs it had not finished (the worker skips those with finished outputs); past the
+retries, its jobs with finished outputs are done and the rest failed (rerun on resume).
+"""
 
 from __future__ import annotations
 
@@ -30,7 +39,7 @@ from pipeline.run.manifest import (
 )
 from pipeline.run.planning import SweepPlan, Unit
 from pipeline.run.progress import Progress
-from pipeline.run.worker import DEFAULT_PACK_FN, execute_unit
+from pipeline.run.worker import DEFAULT_PACK_FN, execute_unit, is_out_of_memory
 from tasks.atomic import remove_temp_files, write_text_atomic
 
 
@@ -61,6 +70,20 @@ class SweepReport:
 def _last_line(text: str) -> str:
     lines = [line for line in text.strip().splitlines() if line.strip()]
     return lines[-1][:300] if lines else text[:300]
+
+
+def out_of_memory_alone(job_id: str, error: str | None) -> str:
+    """The error of a job that ran out of memory in a unit of its own."""
+    return (f"out of memory: job {job_id} does not fit in memory even alone (a pack that "
+            "did not fit was split down to this one job); run it on a device with more free "
+            "memory, or make it smaller (n_robots, steps, learner sizes)\n\n"
+            + (error or ""))
+
+
+def split_in_halves(jobs: list[Job]) -> list[list[Job]]:
+    """A pack's jobs in two near-equal halves, in order (one job: itself)."""
+    half = (len(jobs) + 1) // 2
+    return [part for part in (jobs[:half], jobs[half:]) if part]
 
 
 def drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest: Manifest,
@@ -121,26 +144,62 @@ def drive(plan: SweepPlan, units: list[Unit], specs: dict[str, dict], manifest: 
         try:
             results = ray.get(ref)
         except ray.exceptions.RayError as e:  # the worker or its node died past the retries
-            lost = {"ok": False, "traceback": f"{type(e).__name__}: {e}", "job_s": None,
-                    "node": None, "attempt": None, "gpus": None}
-            results = [lost] * len(unit.jobs)
+            # (or Ray's memory monitor killed it: out of memory). Jobs it finished first
+            # are done; the others failed, rerun on resume.
+            results = [{"ok": check_job_outputs(folder.job_dir(job.job_id), job.job_id,
+                                                job.settings["steps"]) is None,
+                        "traceback": f"{type(e).__name__}: {e}", "job_s": None,
+                        "node": None, "attempt": None, "gpus": None,
+                        "oom": is_out_of_memory(e)} for job in unit.jobs]
+            for result in results:
+                if result["ok"]:
+                    result.update(traceback=None, oom=False)
+        oom = [job for job, result in zip(unit.jobs, results, strict=True)
+               if not result["ok"] and result.get("oom") and not result.get("storage_error")]
+        if len(unit.jobs) == 1 and oom:
+            results[0] = {**results[0], "traceback": out_of_memory_alone(
+                unit.jobs[0].job_id, results[0]["traceback"])}
+            oom = []
         if unit.pack_id is None:
             record(unit.jobs[0], results[0], latency)
             return
         unwritable = [(job, result) for job, result in zip(unit.jobs, results, strict=True)
                       if result.get("storage_error")]
+        ran = next((r for r in results if not r.get("reused")), results[0])
         packs[unit.pack_id].update(
-            state="done" if all(r["ok"] for r in results) else
+            state="split" if oom else "done" if all(r["ok"] for r in results) else
             "pending" if unwritable else "failed",
-            node=results[0]["node"], gpus=results[0]["gpus"], finished_at=now_iso(),
-            pack_s=results[0]["job_s"])
+            node=ran["node"], gpus=ran["gpus"], finished_at=now_iso(), pack_s=ran["job_s"])
+        if oom:
+            split(unit, oom)
         for job, result in zip(unit.jobs, results, strict=True):
-            if not result.get("storage_error"):
+            if not result.get("storage_error") and job.job_id not in {j.job_id for j in oom}:
                 record(job, result, latency)
         for job, _ in unwritable:  # rerun on resume; the first of them stops the sweep
             manifest.jobs[job.job_id]["state"] = "pending"
         if unwritable:
             record(*unwritable[0], latency)
+
+    def split(unit: Unit, jobs: list[Job]) -> None:
+        """A pack that ran out of memory: its unfinished `jobs` as two new packs (halves),
+        run next on the same resources."""
+        assert unit.pack_id is not None
+        parts = []
+        for i, part in enumerate(split_in_halves(jobs), start=1):
+            pack_id = f"{unit.pack_id}.{i}"
+            parts.append(Unit(part, pack_id, unit.cpus, unit.gpus))
+            packs[pack_id] = {"jobs": [j.job_id for j in part], "state": "pending",
+                              "node": None, "gpus": None, "started_at": None,
+                              "finished_at": None, "pack_s": None, "split_from": unit.pack_id}
+            for job in part:
+                manifest.jobs[job.job_id].update(pack=pack_id, state="pending")
+        packs[unit.pack_id]["split_into"] = [u.pack_id for u in parts]
+        manifest.write()
+        queue.extendleft(reversed(parts))
+        progress.update(len(report.done), len(report.failed), running(),
+                        f"[yellow]out of memory[/] {unit.pack_id} ({len(unit.jobs)} jobs): "
+                        f"{len(jobs)} rerun as " + " + ".join(
+                            f"{u.pack_id} ({len(u.jobs)})" for u in parts))
 
     def submit(unit: Unit) -> None:
         for job in unit.jobs:
