@@ -11,6 +11,12 @@ plain MjData loop, bit for bit):
   each call starts the constraint solver cold: it agrees with "batch" to solver tolerance,
   not bit for bit. Measured slower (docs/benchmarks.md, "Physics"); kept as a reference.
 Neither loops over worlds in Python per substep; resets run only on the masked worlds.
+
+Instability: when a world's qpos, qvel or qacc turns NaN, infinite or huge (> 1e10) inside
+a substep, MuJoCo resets that world to the model's defaults and goes on (a bad ctrl is
+zeroed). `unstable()` says which worlds that happened to in the last step: "batch" reads
+each world's warning counters (mjWARN_BADQPOS/QVEL/QACC/CTRL) and clears them, "rollout"
+sees the world's clock restarted or stopped. The env flags those worlds violating.
 """
 
 from __future__ import annotations
@@ -23,6 +29,10 @@ import numpy as np
 from tasks.records import Physics, ResetState
 
 ENGINES = ("batch", "rollout")
+# The warnings MuJoCo raises when it resets (or, for ctrl, zeroes) an unstable world.
+UNSTABLE_WARNINGS = tuple(int(w) for w in (
+    mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL))
 
 
 def default_threads() -> int:
@@ -46,6 +56,9 @@ class BatchEngine:
         self._qvel = self._batch.bind("qvel")
         self._ctrl = self._batch.bind("ctrl")
         self._sensordata = self._batch.bind("sensordata")
+        # (N, mjNWARNING, 2) live counters (lastinfo, number), kept per world by the batch.
+        self._warning = self._batch.warning
+        self._unstable = np.zeros(n, dtype=bool)
 
     def physics(self) -> Physics:
         return Physics(self._qpos, self._qvel, self._ctrl, self._sensordata)
@@ -53,6 +66,15 @@ class BatchEngine:
     def step(self, ctrl: np.ndarray, nstep: int) -> None:
         self._ctrl[:] = ctrl
         self._batch.step(nstep=nstep)
+        # MuJoCo's reset of an unstable world clears its counters and counts the warning
+        # again, so a counter reads 1 after every blow-up: read them, then clear them.
+        counts = self._warning[:, UNSTABLE_WARNINGS, 1]
+        self._unstable = (counts > 0).any(axis=1)
+        if self._unstable.any():
+            self._warning[self._unstable, :, 1] = 0
+
+    def unstable(self) -> np.ndarray:
+        return self._unstable
 
     def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
         self._ctrl[ids] = ctrl
@@ -99,6 +121,7 @@ class RolloutEngine:
         self._sensordata = np.tile(data.sensordata, (n, 1))
         self._qadr = slice(1, 1 + model.nq)  # FULLPHYSICS row: time, qpos, qvel, ...
         self._vadr = slice(1 + model.nq, 1 + model.nq + model.nv)
+        self._unstable = np.zeros(n, dtype=bool)
 
     def physics(self) -> Physics:
         return Physics(self._state[:, self._qadr], self._state[:, self._vadr], self._ctrl,
@@ -107,10 +130,17 @@ class RolloutEngine:
     def step(self, ctrl: np.ndarray, nstep: int) -> None:
         self._ctrl[:] = ctrl
         control = np.repeat(self._ctrl[:, None, :], nstep, axis=1)
+        start = self._state[:, 0].copy()  # each world's time
         states, sensors = self._pool.rollout(self.model, self._datas, self._state, control,
                                              nstep=nstep)
         self._state = np.ascontiguousarray(states[:, -1])
         self._sensordata = np.ascontiguousarray(sensors[:, -1])
+        # A world MuJoCo reset restarted its clock; one rollout stopped stands still.
+        dt = self.model.opt.timestep
+        self._unstable = np.abs(self._state[:, 0] - (start + nstep * dt)) > dt / 2
+
+    def unstable(self) -> np.ndarray:
+        return self._unstable
 
     def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
         self._ctrl[ids] = ctrl
@@ -166,6 +196,11 @@ class CpuBackend:
     def step(self, ctrl: np.ndarray, nstep: int) -> None:
         """Apply ctrl (N, nu) and advance every world by nstep physics substeps."""
         self._engine.step(np.asarray(ctrl, dtype=np.float64), int(nstep))
+
+    def unstable(self) -> np.ndarray:
+        """(N,) bool: the worlds that blew up in the last step (MuJoCo reset them to the
+        model's defaults, or zeroed a bad ctrl)."""
+        return self._engine.unstable()
 
     def set_ctrl(self, ids: np.ndarray, ctrl: np.ndarray) -> None:
         """Overwrite the ctrl rows of worlds `ids` (k,) with `ctrl` (k, nu), state otherwise

@@ -24,6 +24,7 @@ import numpy as np
 from tasks.records import Physics, ResetState
 
 _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
+_MAXVAL = 1e10  # MuJoCo C's mjMAXVAL: a larger |qpos| or |qvel| is an unstable world
 
 
 class PhysicsOverflowWarning(RuntimeWarning):
@@ -49,6 +50,9 @@ class GpuBackend:
     Overflow is never silent: after every step the per-world overflow flags are read; a
     flagged step warns (`PhysicsOverflowWarning`, once per kind) and is counted in
     `overflow_steps` {kind: world-steps}.
+    Instability is never silent either: MuJoCo Warp does not check for it, so after every
+    step a world whose qpos or qvel is NaN, infinite or huge is reset here to the model's
+    defaults, as MuJoCo C does itself, and `unstable()` names it.
     """
 
     def __init__(self, model: mujoco.MjModel, n: int, device: str | None = None,
@@ -79,6 +83,8 @@ class GpuBackend:
         self.overflow_steps: dict[str, int] = {}
         self._graphs: dict[int | str, object | None] = {}
         self._host: dict[str, np.ndarray] = {}
+        self._qpos0 = np.array(model.qpos0, dtype=np.float64)
+        self._unstable = np.zeros(self.n, dtype=bool)
         with wp.ScopedDevice(self.device):
             mjw.forward(self._m, self._d)
         self._pull()
@@ -150,6 +156,34 @@ class GpuBackend:
                 self._substeps(nstep)
         self._pull()
         self._check_overflow()
+        h = self._host
+        self._unstable = ~((np.abs(h["qpos"]) < _MAXVAL).all(axis=1)
+                           & (np.abs(h["qvel"]) < _MAXVAL).all(axis=1))
+        if self._unstable.any():  # MuJoCo C's own remedy: the model's defaults
+            self._reset_to_defaults(np.flatnonzero(self._unstable))
+
+    def _reset_to_defaults(self, ids: np.ndarray) -> None:
+        """Reset blown-up worlds `ids` to qpos0, zero qvel and ctrl (what mj_resetData gives
+        MuJoCo C's unstable worlds)."""
+        h, k = self._host, ids.size
+        sensors_before = h["sensordata"].copy()
+        self.reset(ids, ResetState(np.tile(self._qpos0, (k, 1)),
+                                   np.zeros((k, h["qvel"].shape[1])),
+                                   np.zeros((k, h["ctrl"].shape[1]))))
+        # The first forward still reads the world's stale constraint rows (NaN) and leaves
+        # NaN in its constraint forces and sensors; a second one starts from finite rows.
+        # Forward leaves every world's state and warmstart as they are.
+        with self._wp.ScopedDevice(self.device):
+            self._forward()
+        self._pull()
+        keep = np.ones(self.n, dtype=bool)
+        keep[ids] = False
+        h["sensordata"][keep] = sensors_before[keep]
+
+    def unstable(self) -> np.ndarray:
+        """(N,) bool: the worlds that blew up in the last step (reset to the model's
+        defaults)."""
+        return self._unstable
 
     def _check_overflow(self) -> None:
         """Count and report worlds whose buffers overflowed since the last check."""

@@ -8,6 +8,11 @@ until the world resets. In a task whose success does not end the episode
 (`success_ends_episode` False, allegro_hand) a success draws the world a new goal within
 the same step instead. Deterministic per seed: one numpy Generator draws every reset and
 every new goal.
+
+A world whose physics blew up in a step (the backend's `unstable()`: MuJoCo reset it, or
+its state is not finite) is flagged violating that step, so it waits for a hard reset like
+any violating robot; it is never a success, and its reward that step is 0. `unstable_steps`
+counts such world-steps since the env was made.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ class TaskEnv:
         self.episode_return = np.zeros(self.n, dtype=np.float64)
         self.violation = np.zeros(self.n, dtype=bool)
         self.episode_successes = np.zeros(self.n, dtype=np.int64)
+        self.unstable_steps = 0
         self.reset(None)
 
     def observe(self) -> np.ndarray:
@@ -100,15 +106,20 @@ class TaskEnv:
         physics = self.backend.physics()
         ctrl = self.task.ctrl_from_action(actions, physics.ctrl)
         self.backend.step(ctrl, self.task.n_substeps)
+        unstable = np.asarray(self.backend.unstable(), dtype=bool).copy()
 
         physics = self.backend.physics()
         reward = np.asarray(self.task.reward(physics), dtype=np.float64)
         self.violation |= np.asarray(self.task.violation(physics), dtype=bool)
+        if unstable.any():  # a blown-up world: a violation with no reward, never a success
+            self.unstable_steps += int(unstable.sum())
+            self.violation |= unstable
+            reward = np.where(unstable, 0.0, reward)
         self.elapsed += 1
         self.episode_return += reward
         timeout = self.elapsed == self.episode_length
         success = np.asarray(self.task.success(physics, self.episode_return, timeout,
-                                               self.violation), dtype=bool)
+                                               self.violation), dtype=bool) & ~unstable
         self.episode_successes += success
         if self.task.success_ends_episode:
             done = (timeout | success) & ~self.violation
@@ -120,7 +131,7 @@ class TaskEnv:
                 self.backend.set_ctrl(ids, self.task.with_goals(physics.ctrl[ids], goals))
                 physics = self.backend.physics()
         obs = np.asarray(self.task.observation(physics), dtype=np.float32)
-        return TaskStep(obs, reward, self.violation.copy(), success, done)
+        return TaskStep(obs, reward, self.violation.copy(), success, done, unstable)
 
     # --- checkpoints -----------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -17,6 +17,9 @@ class TaskStep(NamedTuple):
     reward: float64 this step's reward. violation: bool, sticky until the world resets.
     success: bool, an event this step. done: bool, the episode ended this step by timeout
     or success; never set for a violating world (it waits for a hard reset instead).
+    unstable: bool, the world's physics blew up this step (MuJoCo reset it): it counts as a
+    violation (set in `violation`), never as a success, and its reward is 0. None from an
+    env that does not check.
     """
 
     obs: np.ndarray
@@ -24,6 +27,7 @@ class TaskStep(NamedTuple):
     violation: np.ndarray
     success: np.ndarray
     done: np.ndarray
+    unstable: np.ndarray | None = None
 
 
 class Physics(NamedTuple):

@@ -287,13 +287,15 @@ PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa
                                          "precision": "float32"},
                              "policy": {"t_W": 30, "u_thresh": 0.0003, "r_thresh": 0.1,
                                         "threshold": 0.01}}}
-PINNED_SHA256 = {  # CPU kind: (content, file)
+PINNED_SHA256 = {  # CPU kind: (content, file or None)
     # 2026-12-16, a Xeon without AMX (docs/benchmarks.md, Reproducibility): AVX-512 kernels.
-    "AVX512": ("f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375",
-               "e2e527bbde762cceda2a839aadf3294213e28663ef8e15b64ef511e6d6b6592d"),
-    # 2026-12-18, an AMD EPYC with AVX2, no AVX-512, no AMX (the same numbers at e7b43fa).
+    # Its file pin went with the appended instability columns, and no such CPU was at hand
+    # to remake it (PIN_PRINT=1 there): the numbers are still pinned.
+    "AVX512": ("f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375", None),
+    # 2026-12-18, an AMD EPYC with AVX2, no AVX-512, no AMX (the same numbers at e7b43fa);
+    # the file pin remade for the appended instability columns (was c8fa6737...).
     "AVX2": ("face1c49592e232997d1d852d6c4370a4bdb121506cb5b6429ff208e0c79db9d",
-             "c8fa6737857a65657eb25d2bbda3cdf86be84b027a97fe120f70c144379951e4"),
+             "d1eed880a6e52762fc4533902b63afceb8f6e89f7d8f0d0dd0e147082ea3075b"),
 }
 
 
@@ -317,7 +319,12 @@ def test_pinned_job_parquet_sha256(tmp_path):
                     "kernels (bit-equality holds within one CPU kind)")
     summary = run_job({**PINNED_SPEC, "out_dir": str(tmp_path)})
     path = tmp_path / "timeseries.parquet"
-    content, file = frame_content_sha256(pd.read_parquet(path)), _sha(path)
+    frame = pd.read_parquet(path)
+    # The content pin covers the columns before the appended instability counters (so the
+    # pins of CPU kinds not at hand stay checkable); no world of this job blew up.
+    assert not frame["cum_instabilities"].any()
+    late = ["instabilities", "cum_instabilities"]
+    content, file = frame_content_sha256(frame.drop(columns=late)), _sha(path)
     if os.environ.get("PIN_PRINT"):
         print(f"\nPINNED_SHA256[{kind!r}] = ({content!r},\n    {file!r})")
         if kind not in PINNED_SHA256:
@@ -327,7 +334,8 @@ def test_pinned_job_parquet_sha256(tmp_path):
     assert summary["final"]["cumulative_human_effort"] > 0  # the pin covers allocation too
     # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
     assert content == pinned_content, "the job's numbers changed (see requirements.lock)"
-    assert file == pinned_file, "same numbers, other Parquet bytes (pandas/pyarrow)"
+    if pinned_file is not None:
+        assert file == pinned_file, "same numbers, other Parquet bytes (pandas/pyarrow)"
 
 
 def test_summary_records_the_commit_the_job_started_with(tmp_path, monkeypatch, request):

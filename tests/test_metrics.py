@@ -64,6 +64,8 @@ def test_columns_order_dtypes_and_cumsums():
     assert COLUMNS[:10] == ("step", "successes", "violations", "hard_resets", "idle",
                             "human_effort", "attempts", "failed_attempts", "reward", "switches")
     assert {c: str(frame[c].dtype) for c in frame.columns} == DTYPES
+    # The instability counters are appended: every earlier column keeps its place.
+    assert COLUMNS[-4:] == ("rohe", "rohe_reward", "instabilities", "cum_instabilities")
     assert frame["step"].tolist() == [0, 1, 2, 3]
     raw = np.array(STEPS, dtype=np.float64)
     for k, name in enumerate(metrics.COUNTERS):
@@ -86,6 +88,7 @@ def test_final_metrics_reads_last_row():
         "attempts": 8,
         "failed_attempts": 4,
         "switches": 3,
+        "cumulative_instabilities": 0,
     }
     assert all(type(v) in (int, float) for v in final.values())  # JSON-ready
     json.dumps(final)

@@ -14,6 +14,10 @@ last row into the summary. Counter meanings (all counts over the whole fleet, pe
 - reward:          sum over all robots (idle ones included, SPEC) of this step's task
                    reward (float)
 - switches:        humans that moved to a different robot this step
+- instabilities:   robots whose physics blew up this step (MuJoCo reset the world; the env
+                   flags it violating, so it is also among `violations` unless it already
+                   was); the last columns, after `rohe_reward`, so the earlier ones keep
+                   their places
 
 Derived columns:
 
@@ -40,8 +44,11 @@ COUNTERS: tuple[str, ...] = (
     "attempts", "failed_attempts", "reward", "switches",
 )
 INT_COUNTERS: tuple[str, ...] = tuple(c for c in COUNTERS if c != "reward")
+# Counters appended after the derived columns (each with its cum_ column).
+LATE_COUNTERS: tuple[str, ...] = ("instabilities",)
 COLUMNS: tuple[str, ...] = (
     ("step",) + COUNTERS + tuple(f"cum_{c}" for c in COUNTERS) + ("rohe", "rohe_reward")
+    + tuple(x for c in LATE_COUNTERS for x in (c, f"cum_{c}"))
 )
 # Fixed dtypes so that every job's Parquet file has the same schema.
 DTYPES: dict[str, str] = {
@@ -52,6 +59,7 @@ DTYPES: dict[str, str] = {
     "cum_reward": "float64",
     "rohe": "float64",
     "rohe_reward": "float64",
+    **{x: "int64" for c in LATE_COUNTERS for x in (c, f"cum_{c}")},
 }
 
 
@@ -90,7 +98,7 @@ class MetricsRecorder:
         self.total_steps = int(total_steps)
         self.rohe_reward_scale = 1.0 if n_robots is None else n_humans / n_robots
         self._columns: dict[str, np.ndarray] = {
-            c: np.zeros(self.total_steps, dtype=DTYPES[c]) for c in COUNTERS
+            c: np.zeros(self.total_steps, dtype=DTYPES[c]) for c in COUNTERS + LATE_COUNTERS
         }
         self._n = 0  # steps recorded so far
 
@@ -99,15 +107,15 @@ class MetricsRecorder:
 
     def record(self, t: int, successes: int, violations: int, hard_resets: int, idle: int,
                human_effort: int, attempts: int, failed_attempts: int, reward: float,
-               switches: int) -> None:
+               switches: int, instabilities: int = 0) -> None:
         """Store step t's fleet totals (counts >= 0; reward any finite float)."""
         if t != self._n:
             raise ValueError(f"steps must be recorded in order: expected t={self._n}, got t={t}")
         if t >= self.total_steps:
             raise ValueError(f"step t={t} is past total_steps={self.total_steps}")
         values = (successes, violations, hard_resets, idle, human_effort, attempts,
-                  failed_attempts, switches)
-        for name, value in zip(INT_COUNTERS, values, strict=True):
+                  failed_attempts, switches, instabilities)
+        for name, value in zip(INT_COUNTERS + LATE_COUNTERS, values, strict=True):
             if value < 0 or int(value) != value:
                 raise ValueError(f"{name} must be a non-negative integer at step {t}, "
                                  f"got {value!r}")
@@ -121,9 +129,9 @@ class MetricsRecorder:
         """The timeseries of the steps recorded so far: columns `COLUMNS`, dtypes `DTYPES`."""
         n = self._n
         data: dict[str, np.ndarray] = {"step": np.arange(n, dtype=np.int64)}
-        for c in COUNTERS:
+        for c in COUNTERS + LATE_COUNTERS:
             data[c] = self._columns[c][:n].copy()
-        for c in COUNTERS:
+        for c in COUNTERS + LATE_COUNTERS:
             data[f"cum_{c}"] = np.cumsum(data[c], dtype=DTYPES[c])
         data["rohe"] = rohe(data["cum_successes"], data["cum_human_effort"])
         data["rohe_reward"] = rohe_reward(data["cum_reward"], data["cum_human_effort"],
@@ -153,4 +161,5 @@ def final_metrics(frame: pd.DataFrame) -> dict[str, float | int]:
         "attempts": int(last["cum_attempts"]),
         "failed_attempts": int(last["cum_failed_attempts"]),
         "switches": int(last["cum_switches"]),
+        "cumulative_instabilities": int(last["cum_instabilities"]),
     }

@@ -300,6 +300,7 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
         per_job = lambda x: x.reshape(k, n).sum(axis=1)  # noqa: E731
         successes, violations = per_job(result.success), per_job(new_violation)
         hard_resets, idles = per_job(new_hard_reset), per_job(idle)
+        unstable = per_job(result.unstable if result.unstable is not None else idle & False)
         for j in np.flatnonzero(alive):
             rows = slice(j * n, (j + 1) * n)
             effort = efforts[j]
@@ -311,7 +312,7 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
                     failed_attempts=effort.failures,
                     # SPEC 2.8: Eq. 3's reward sums over all robots, idle ones included.
                     reward=float(result.reward[rows].sum()),
-                    switches=effort.switches)
+                    switches=effort.switches, instabilities=int(unstable[j]))
             except Exception:  # noqa: BLE001
                 fail(int(j), traceback.format_exc())
         timer.lap("metrics")
