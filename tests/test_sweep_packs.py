@@ -281,3 +281,24 @@ def test_dead_pack_past_its_retries_keeps_its_finished_jobs(fake_gpu_ray, tmp_pa
     assert {j: (out / "jobs" / j / "timeseries.parquet").stat().st_mtime_ns
             for j in kept} == kept
     assert all(len(read_starts(out / "jobs" / j)) == 1 for j in kept)
+
+
+def test_what_counts_as_out_of_memory():
+    import ray.exceptions
+    import torch
+
+    from pipeline.run.worker import is_out_of_memory
+
+    assert is_out_of_memory(MemoryError())
+    assert is_out_of_memory(torch.cuda.OutOfMemoryError("CUDA out of memory."))
+    assert is_out_of_memory(RuntimeError("CUDA error: out of memory"))
+    assert is_out_of_memory(ray.exceptions.OutOfMemoryError("killed by the memory monitor"))
+    try:
+        try:
+            raise MemoryError
+        except MemoryError as inner:
+            raise ValueError("a shared part failed") from inner
+    except ValueError as e:
+        assert is_out_of_memory(e)  # raised from one
+    assert not is_out_of_memory(RuntimeError("shapes do not match"))
+    assert not is_out_of_memory(ValueError("out of range")) and not is_out_of_memory(None)
