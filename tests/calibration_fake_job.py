@@ -29,7 +29,7 @@ def busy_fraction(policy: str, params: dict[str, Any]) -> float:
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     out = Path(spec["out_dir"])
     steps, h = spec["steps"], spec["n_humans"]
-    level = busy_fraction(spec["policy"], (spec.get("overrides") or {}).get("policy", {}))
+    level = busy_fraction(spec["policy"], (spec.get("overrides") or {}).get("policy_params", {}))
     cum = np.floor(np.arange(steps + 1) * level * h)
     recorder = MetricsRecorder(steps, n_humans=h, n_robots=spec["n_robots"])
     for t in range(steps):

@@ -365,7 +365,7 @@ def test_per_policy_hyperparameter_overrides_stay_in_one_table(tmp_path):
     sweep = tmp_path / "sweep"
     for policy in ("random", "fd", "asa"):
         for seed in (0, 1):
-            overrides = {"policy": {"t_W": 175}} if policy != "random" else {}
+            overrides = {"policy_params": {"t_W": 175}} if policy != "random" else {}
             write_job(sweep, make_spec("ball_balance", "always", policy, seed,
                                        overrides=overrides))
     aggregate_sweep(sweep, figures=False)

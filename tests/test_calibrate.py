@@ -124,5 +124,5 @@ def test_sweep_calibrate_runs_the_calibrated_sweep(tmp_path: Path, local_ray) ->
     summaries = list((tmp_path / "sweep" / "jobs").glob("*/summary.json"))
     assert len(summaries) == 1
     spec = json.loads(summaries[0].read_text())["spec"]
-    assert spec["overrides"]["policy"]["u_thresh"] == u
+    assert spec["overrides"]["policy_params"]["u_thresh"] == u
     assert (tmp_path / "sweep" / "calibration" / "calibration.json").is_file()  # the stage's runs

@@ -261,7 +261,8 @@ def test_overrides_compose_in_order() -> None:
     assert jobs[("mixed_scarce", "asa", 0)].settings["t_B"] == 2
     spec = last.spec("/out/x", data_dir="/data", threads=1)
     assert spec["overrides"] == {"learner": {"batch": 32, "lr": 1e-3},
-                                 "network": {"p_low": 0.2}, "policy": {"threshold": 0.3}}
+                                 "network_options": {"p_low": 0.2},
+                                 "policy_params": {"threshold": 0.3}}
     assert json.loads(json.dumps(spec)) == spec
     for key in ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps", "t_T",
                 "t_R", "t_B", "backend", "device", "overrides", "data_dir", "out_dir", "job_id"):

@@ -285,8 +285,8 @@ PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa
                "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
                                          "pretrain_steps": 50, "critic_pretrain_steps": 50,
                                          "precision": "float32"},
-                             "policy": {"t_W": 30, "u_thresh": 0.0003, "r_thresh": 0.1,
-                                        "threshold": 0.01}}}
+                             "policy_params": {"t_W": 30, "u_thresh": 0.0003,
+                                               "r_thresh": 0.1, "threshold": 0.01}}}
 PINNED_SHA256 = {  # CPU kind: (content, file or None)
     # 2026-12-16, a Xeon without AMX (docs/benchmarks.md, Reproducibility): AVX-512 kernels.
     # Its file pin went with the appended instability columns, and no such CPU was at hand

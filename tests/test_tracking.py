@@ -49,7 +49,7 @@ def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("tracked")
     sweep = root / "sweep"
     make_sweep(sweep, tasks=("ball_balance",), networks=("always", "5g"),
-               policies=("asa", "fd"), seeds=(0,), overrides={"policy": {"threshold": 0.5}})
+               policies=("asa", "fd"), seeds=(0,), overrides={"policy_params": {"threshold": 0.5}})
     uri = f"sqlite:///{root / 'mlflow.db'}"
     tracking._reset_for_tests()
     jobs = tracking.finished_jobs(sweep)
@@ -79,7 +79,7 @@ def test_runs_params_metrics_queryable_with_parent_child(tiny):
         for key in ("task", "network", "policy", "seed", "n_robots", "n_humans", "steps",
                     "t_T", "t_R"):
             assert run.data.params[key] == str(spec[key])
-        assert run.data.params["overrides.policy.threshold"] == "0.5"
+        assert run.data.params["overrides.policy_params.threshold"] == "0.5"
         assert "out_dir" not in run.data.params
         assert run.data.metrics["rohe"] == pytest.approx(summary["final"]["rohe"], rel=1e-12)
         assert run.data.metrics["cumulative_success"] == summary["final"]["cumulative_success"]
@@ -146,11 +146,12 @@ def test_params_flatten_overrides_and_skip_placement():
     spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 3,
             "n_robots": 100, "n_humans": 5, "steps": 10, "t_T": 5, "t_R": 5, "t_B": 5,
             "out_dir": "/tmp/x", "device": "cuda",
-            "overrides": {"network": {"ramp": [0.2, 0.8]}, "policy": {"p_hat": "outcomes"}}}
+            "overrides": {"network_options": {"ramp": [0.2, 0.8]},
+                          "policy_params": {"p_hat": "outcomes"}}}
     params = tracking.job_params(spec)
     assert params["seed"] == "3" and params["task"] == "ball_balance"
-    assert params["overrides.network.ramp"] == "[0.2, 0.8]"
-    assert params["overrides.policy.p_hat"] == "outcomes"
+    assert params["overrides.network_options.ramp"] == "[0.2, 0.8]"
+    assert params["overrides.policy_params.p_hat"] == "outcomes"
     assert "out_dir" not in params and "device" not in params
 
 

@@ -101,9 +101,10 @@ class JobParts:
         self.seeds = job_seeds(spec["seed"])
         self.network = make_network(spec["network"], n, seed=self.seeds["network"],
                                     total_steps=steps, data_dir=spec["data_dir"],
-                                    **overrides.get("network", {}))
+                                    **overrides.get("network_options", {}))
         self.link_rng = np.random.default_rng(self.seeds["links"])
-        self.hyper = policy_hyperparams(spec["task"], spec["policy"], overrides.get("policy"))
+        self.hyper = policy_hyperparams(spec["task"], spec["policy"],
+                                        overrides.get("policy_params"))
         policy = make_policy(spec["policy"], self.hyper, n_robots=n,
                              n_humans=spec["n_humans"], initial_p=self.network.initial_p,
                              rng=np.random.default_rng(self.seeds["policy"]),

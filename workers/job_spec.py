@@ -9,8 +9,8 @@ goal-conditioned task, network options, policy hyperparameters); each caller wor
 place of a problem its own way (a sweep names the YAML key, the worker the spec field).
 
 A job spec (the JSON-ready dict `workers.fleet.run_job` takes) carries the settings in
-`SPEC_FIELDS` as top-level keys and the dict settings under `overrides`
-(`SPEC_OVERRIDE_KEYS`), plus `task, network, policy, seed, out_dir` and the run options in
+`SPEC_FIELDS` as top-level keys and the dict settings under `overrides`, by the same names
+as in sweep files (`OVERRIDE_SETTINGS`), plus `task, network, policy, seed, out_dir` and the run options in
 `RUN_DEFAULTS`.
 """
 
@@ -124,9 +124,9 @@ class JobSettings(Strict):
 # Settings a job spec carries as top-level fields.
 SPEC_FIELDS: tuple[str, ...] = ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
                                 "backend", "device")
-# Dict settings -> the key of the job spec's `overrides` the job reads (workers/job.py).
-SPEC_OVERRIDE_KEYS: dict[str, str] = {"learner": "learner", "network_options": "network",
-                                      "policy_params": "policy"}
+# Dict settings a job spec carries under `overrides`, by their setting names (workers/job.py
+# reads them there).
+OVERRIDE_SETTINGS: tuple[str, ...] = ("learner", "network_options", "policy_params")
 # Settings that merge key by key when a sweep overrides them (the rest replace).
 DICT_SETTINGS: tuple[str, ...] = ("learner", "network_options", "policy_params", "fault")
 SETTING_DEFAULTS: dict[str, Any] = JobSettings().model_dump()
@@ -150,12 +150,11 @@ def settings_of_spec(spec: dict[str, Any]) -> dict[str, Any]:
     """The `JobSettings` (as a dict, defaults filled) that a job spec describes; raises
     ValueError for unknown `overrides` keys, pydantic's ValidationError for bad values."""
     overrides = spec.get("overrides") or {}
-    by_spec_key = {v: k for k, v in SPEC_OVERRIDE_KEYS.items()}
-    unknown = sorted(set(overrides) - set(by_spec_key))
+    unknown = sorted(set(overrides) - set(OVERRIDE_SETTINGS))
     if unknown:
-        raise ValueError(f"overrides: unknown keys {unknown}; valid: {sorted(by_spec_key)}")
+        raise ValueError(f"overrides: unknown keys {unknown}; valid: {list(OVERRIDE_SETTINGS)}")
     fields = {k: spec[k] for k in SPEC_FIELDS if spec.get(k) is not None}
-    fields.update({by_spec_key[k]: v for k, v in overrides.items()})
+    fields.update(overrides)
     if spec.get("fault") is not None:
         fields["fault"] = spec["fault"]
     return JobSettings(**fields).model_dump()
@@ -257,7 +256,7 @@ def resolve_spec(spec: dict[str, Any]) -> ResolvedSpec:
         table = None
     for problem in job_problems(resolved["task"], resolved["network"], resolved["policy"],
                                 settings, table):
-        raise ValueError(f"job spec field {_spec_field_name(problem.field)}: {problem.message}"
+        raise ValueError(f"job spec field {spec_field(problem.field)!r}: {problem.message}"
                          + (f"; {problem.hint}" if problem.hint else ""))
     if settings["learner"]:  # before any work: a bad learner setting is an input error
         from workers.learner_config import LearnerConfig
@@ -274,16 +273,10 @@ def resolve_spec(spec: dict[str, Any]) -> ResolvedSpec:
     return ResolvedSpec(resolved)
 
 
-# Where a job spec keeps each setting (a dict setting lives under `overrides`).
-SPEC_FIELD_OF: dict[str, str] = {**{k: k for k in SPEC_FIELDS}, "policy": "policy",
-                                 **{k: f"overrides.{v}" for k, v in SPEC_OVERRIDE_KEYS.items()}}
-
-
-def _spec_field_name(setting: str) -> str:
-    """The spec field of `setting`, quoted, with the sweep file's key where they differ
-    (a user who wrote `policy_params` sees that name)."""
-    field = SPEC_FIELD_OF[setting]
-    return repr(field) if field == setting else f"{field!r} ({setting!r} in sweep files)"
+def spec_field(setting: str) -> str:
+    """Where a job spec keeps `setting`: `overrides.<setting>` for a dict setting, else the
+    top-level field of that name."""
+    return f"overrides.{setting}" if setting in OVERRIDE_SETTINGS else setting
 
 
 def job_label(spec: dict[str, Any]) -> str:

@@ -9,8 +9,8 @@ import typer
 
 from tasks.base import TASKS
 from workers.allocation import POLICIES
+from workers.job_spec import OVERRIDE_SETTINGS
 from workers.job_spec import SETTING_DEFAULTS as D
-from workers.job_spec import SPEC_OVERRIDE_KEYS
 from workers.networks import NETWORK_NAMES
 
 
@@ -55,7 +55,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                     "machine's cores)."),
         data_dir: Path | None = typer.Option(None, "--data-dir", help="Network CSV folder."),
         overrides: str = typer.Option("{}", "--overrides", help="JSON object with the sweep "
-                                      "file's keys: " + ", ".join(SPEC_OVERRIDE_KEYS) + ", "
+                                      "file's keys: " + ", ".join(OVERRIDE_SETTINGS) + ", "
                                       'e.g. \'{"policy_params": {"threshold": 0.2}}\'.'),
         signals: bool = typer.Option(False, "--signals", help="Also write DIR/signals.json "
                                      "and print the quantiles of the robots' u, r (and g) "
@@ -79,10 +79,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             refuse(f"--overrides must be a JSON object, got {type(given).__name__}")
         extra = {}
         for key, value in given.items():
-            if key not in SPEC_OVERRIDE_KEYS:
+            if key not in OVERRIDE_SETTINGS:
                 refuse(f"--overrides: unknown key {key!r}; valid keys (as in sweep files' "
-                       f"defaults): {', '.join(SPEC_OVERRIDE_KEYS)}")
-            extra[SPEC_OVERRIDE_KEYS[key]] = value
+                       f"defaults): {', '.join(OVERRIDE_SETTINGS)}")
+            extra[key] = value
         from pipeline.run.planning import why_task_cannot_run
 
         try:  # the humans' policy (the expert) is needed from the first step

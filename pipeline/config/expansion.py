@@ -32,8 +32,8 @@ from pipeline.config.schema import (
 from tasks.paths import CONFIGS
 from workers.job_spec import (
     DICT_SETTINGS,
+    OVERRIDE_SETTINGS,
     SPEC_FIELDS,
-    SPEC_OVERRIDE_KEYS,
     Problem,
     job_problems,
     settings_of_spec,
@@ -75,7 +75,7 @@ class Job:
             "job_id": self.job_id, "task": self.task, "network": self.network,
             "policy": self.policy, "seed": self.seed,
             **{k: s[k] for k in SPEC_FIELDS},
-            "overrides": {SPEC_OVERRIDE_KEYS[k]: s[k] for k in SPEC_OVERRIDE_KEYS if s[k]},
+            "overrides": {k: s[k] for k in OVERRIDE_SETTINGS if s[k]},
             "data_dir": str(data_dir) if data_dir is not None else None,
             "out_dir": str(out_dir),
             "threads": threads,
@@ -133,7 +133,7 @@ def job_id_of_spec(spec: dict[str, Any]) -> str:
         raise ConfigError(str(e)) from None
     task, policy = spec["task"], spec["policy"]
     table = _policy_table(task)
-    source = {k: f"overrides.{k}" if k in SPEC_OVERRIDE_KEYS else k for k in settings}
+    source = {k: f"overrides.{k}" if k in OVERRIDE_SETTINGS else k for k in settings}
     _check_job(task, spec["network"], policy, settings, source, "this job", table)
     section = _policy_section(table, policy)
     return job_id_for(task, spec["network"], policy, int(spec["seed"]), settings, section)

@@ -194,7 +194,7 @@ def _legend_handle(color: str, style: dict[str, Any] | None = None) -> Any:
 
 def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | None, list[str]]:
     """Figure 4: bars of the mean p of 10 robot groups per network (one spec per network,
-    giving n_robots, seed, steps, data_dir and overrides.network). Returns (figure or None,
+    giving n_robots, seed, steps, data_dir and overrides.network_options). Returns (figure or None,
     notes about networks that could not be drawn)."""
     from workers.job import job_seeds
     from workers.networks import group_means, make_network
@@ -202,7 +202,7 @@ def connection_probability_figure(specs: list[dict[str, Any]]) -> tuple[Any | No
     drawn, notes = [], []
     for spec in specs:
         try:
-            options = (spec.get("overrides") or {}).get("network") or {}
+            options = (spec.get("overrides") or {}).get("network_options") or {}
             network = make_network(spec["network"], int(spec.get("n_robots", 100)),
                                    seed=job_seeds(int(spec["seed"]))["network"], total_steps=int(spec.get("steps", 1)),
                                    data_dir=spec.get("data_dir"), **options)

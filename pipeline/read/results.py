@@ -155,12 +155,13 @@ def load_sweep(sweep_dir: str | os.PathLike, curve_points: int = CURVE_POINTS) -
 def variant_of(spec: dict[str, Any]) -> str:
     """Canonical JSON of the fields that make a job a different experiment than its cell
     (everything but task, network, policy, seed); defaults fill absent fields. Policy
-    hyperparameter overrides (`overrides.policy`) belong to the policy, like its section of
+    hyperparameter overrides (`overrides.policy_params`) belong to the policy, like its section of
     configs/policies/<task>.yaml, so they do not make a variant: a sweep that tunes one
     policy still compares it with the others in one table."""
     values = {k: spec.get(k, SPEC_DEFAULTS[k]) for k in VARIANT_FIELDS}
     if isinstance(values.get("overrides"), dict):
-        values["overrides"] = {k: v for k, v in values["overrides"].items() if k != "policy"}
+        values["overrides"] = {k: v for k, v in values["overrides"].items()
+                               if k != "policy_params"}
     return json.dumps(values, sort_keys=True, default=str)
 
 
