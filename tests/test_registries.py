@@ -39,9 +39,33 @@ def test_built_tasks_declare_what_the_registry_says(task):
 
 
 def test_registry_keys_are_the_entries_names():
+    from workers.networks import REGISTRY as NETWORKS
+
     assert all(k == v.name for k, v in _REGISTRY.items())
     assert all(k == v.name for k, v in REGISTRY.items())
-    assert NETWORK_NAMES == tuple(OPTIONS)
+    assert all(k == v.name for k, v in NETWORKS.items())
+    assert NETWORK_NAMES == tuple(OPTIONS) == tuple(NETWORKS)
+
+
+def test_make_network_dispatches_through_the_network_registry(monkeypatch):
+    """A network is its registry entry: an added entry is built by its own builder with its
+    option defaults, and a name without one is an error (never another network)."""
+    import numpy as np
+
+    from workers import networks
+
+    def build(n, rng, steps, opts, data_dir):
+        return networks.Network("half", np.full(n, opts["p"]), steps, opts)
+
+    entry = networks.NetworkInfo("half", {"p": 0.5}, build)
+    monkeypatch.setitem(networks.REGISTRY, "half", entry)
+    net = networks.make_network("half", 4, seed=0, total_steps=10)
+    assert net.name == "half" and net.initial_p.tolist() == [0.5] * 4
+    assert networks.make_network("half", 2, seed=0, total_steps=10, p=0.25).initial_p.tolist() \
+        == [0.25, 0.25]
+    monkeypatch.delitem(networks.REGISTRY, "gilbert_elliott")
+    with pytest.raises(ValueError, match="unknown network 'gilbert_elliott'"):
+        networks.make_network("gilbert_elliott", 4, seed=0, total_steps=10)
 
 
 def test_capabilities():

@@ -223,20 +223,19 @@ def group_means(p: np.ndarray, n_groups: int = 10) -> np.ndarray:
 def make_network(name: str, n_robots: int, seed: int, total_steps: int,
                  data_dir: str | os.PathLike | None = None, **options: Any) -> Network:
     """Build network `name` for `n_robots` robots, seed `seed` (int >= 0) and a run of
-    `total_steps` steps, through its `REGISTRY` entry. `options` override the defaults in
-    `OPTIONS[name]`; `data_dir` overrides the data folder for `ookla` and `5g`."""
-    network_info(name)  # an unknown name is an error, never another network
+    `total_steps` steps, through its `REGISTRY` entry. `options` override the entry's option
+    defaults; `data_dir` overrides the data folder for `ookla` and `5g`."""
+    info = network_info(name)  # an unknown name is an error, never another network
     if isinstance(n_robots, bool) or int(n_robots) != n_robots or n_robots < 1:
         raise ValueError(f"n_robots must be a positive integer, got {n_robots!r}")
     if isinstance(total_steps, bool) or int(total_steps) != total_steps or total_steps < 1:
         raise ValueError(f"total_steps must be a positive integer, got {total_steps!r}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    unknown = sorted(set(options) - set(OPTIONS[name]))
+    unknown = sorted(set(options) - set(info.options))
     if unknown:
-        valid = ", ".join(OPTIONS[name]) or "(none)"
+        valid = ", ".join(info.options) or "(none)"
         raise ValueError(f"unknown option(s) {unknown} for network {name!r}; valid options: {valid}")
-    info = REGISTRY[name]
     rng = np.random.default_rng([stream_tag(info.stream or name), int(seed)])
     return info.build(int(n_robots), rng, int(total_steps), {**info.options, **options},
                       data_dir)
