@@ -26,8 +26,10 @@ out of the step: its parameters get no gradient and Adam skips them.
 
 Exactness: on the CPU a pack computes, job by job, the same numbers as each job in a pack of
 its own (tests/test_pack.py checks K > 1 against K = 1 on every output); elsewhere (CUDA)
-up to floating-point reassociation in the batched kernels. K = 1 computes what the
-per-member modules of `workers.ensemble` and `workers.critics` compute (tests/test_learner.py).
+up to floating-point reassociation in the batched kernels. The stores and rings draw as
+`workers.ensemble.BootstrapDataset` and `workers.critics.TransitionReplay` (the one-job
+definitions, unit-tested in tests/test_learner.py) draw; K = 1 is checked against closed
+forms and numpy there too.
 
 Jobs of a pack must share the learner's shapes and optimiser settings (`pack_key`); the
 discounts and the event fractions may differ per job.
