@@ -319,7 +319,11 @@ def test_id_is_the_documented_hash() -> None:
     section = {k: v for k, v in table.items() if k == job.policy or k not in cfg.POLICIES}
     identity = {"task": job.task, "network": job.network, "policy": job.policy,
                 "seed": job.seed, "policy_file": section,
-                "settings": {k: v for k, v in job.settings.items() if k != "fault"}}
+                # without fault (a test knob) and without a precision that computes float32
+                # (auto on the CPU), so ids from before the setting hold
+                "settings": {k: v for k, v in job.settings.items()
+                             if k not in ("fault", "precision")}}
+    assert job.settings["precision"] == "auto" and job.settings["device"] == "cpu"
     text = json.dumps(identity, sort_keys=True, separators=(",", ":"))
     assert canonical_json(identity) == text
     digest = hashlib.sha256(text.encode()).hexdigest()[:8]

@@ -282,9 +282,9 @@ def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
 # (`torch.backends.cpu.get_cpu_capability()`); on a kind without one the test skips.
 PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa", "seed": 3,
                "n_robots": 10, "n_humans": 2, "steps": 300, "threads": 1, "progress": False,
+               "precision": "float32",
                "overrides": {"learner": {"hidden": 64, "critic_hidden": 64, "batch": 64,
-                                         "pretrain_steps": 50, "critic_pretrain_steps": 50,
-                                         "precision": "float32"},
+                                         "pretrain_steps": 50, "critic_pretrain_steps": 50},
                              "policy_params": {"t_W": 30, "u_thresh": 0.0003,
                                                "r_thresh": 0.1, "threshold": 0.01}}}
 PINNED_SHA256 = {  # CPU kind: (content, file or None)
@@ -330,7 +330,7 @@ def test_pinned_job_parquet_sha256(tmp_path):
         if kind not in PINNED_SHA256:
             return
     pinned_content, pinned_file = PINNED_SHA256[kind]
-    assert summary["learner_config"]["precision_resolved"] == "float32"
+    assert summary["learner_config"]["precision_resolved"] == summary["precision"] == "float32"
     assert summary["final"]["cumulative_human_effort"] > 0  # the pin covers allocation too
     # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
     assert content == pinned_content, "the job's numbers changed (see requirements.lock)"

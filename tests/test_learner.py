@@ -12,6 +12,7 @@ from torch import nn
 from workers.critics import CriticHead, TransitionReplay, TwinQCritics
 from workers.ensemble import BatchedMLP, BootstrapDataset
 from workers.learner import Learner, LearnerConfig, resolve_precision
+from workers.learner_config import precision_name
 
 # Exact checks run in float32 on every machine; bfloat16 has its own tests below.
 SMALL = {"hidden": 32, "critic_hidden": 32, "batch": 64, "precision": "float32"}
@@ -547,12 +548,16 @@ def test_cuda_matches_cpu_init_and_trains_deterministically(tmp_path):
                zip(all_state_tensors(a), all_state_tensors(c), strict=True))
 
 
-def test_auto_precision_is_bfloat16_only_on_cpus_with_amx():
-    amx = bool(getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
-    assert resolve_precision("auto", torch.device("cpu")) == (
-        torch.bfloat16 if amx else torch.float32)
-    assert resolve_precision("auto", torch.device("cuda")) == torch.float32
-    assert resolve_precision("float32", torch.device("cpu")) == torch.float32
+def test_auto_precision_is_the_devices_default_and_tf32_needs_cuda():
+    # auto: float32 on every CPU (AMX or not: bfloat16 is asked for by name), tf32 on CUDA.
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    assert (precision_name("auto", cpu), precision_name("auto", cuda)) == ("float32", "tf32")
+    assert resolve_precision("auto", cpu) == resolve_precision("tf32", cuda) == torch.float32
+    assert resolve_precision("bfloat16", cuda) == torch.bfloat16
+    with pytest.raises(ValueError, match="tf32.*needs a CUDA device"):
+        precision_name("tf32", cpu)
+    with pytest.raises(ValueError, match="tf32.*needs a CUDA device"):
+        small_learner(precision="tf32")
     learner = small_learner(precision="auto")
-    assert learner.config_dict()["precision_resolved"] == learner.precision
+    assert learner.config_dict()["precision_resolved"] == learner.precision == "float32"
     assert learner.config_dict()["precision"] == "auto"

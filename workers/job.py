@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from tasks.paths import REPO_ROOT
-from workers.job_spec import job_label, resolve_spec
+from workers.job_spec import job_label, precision_on_device, resolve_spec
 
 
 def job_seeds(seed: int) -> dict[str, int]:
@@ -77,6 +77,16 @@ def library_versions() -> dict[str, str]:
     }
 
 
+def learner_config_of(spec: dict[str, Any]):
+    """The `LearnerConfig` of a resolved spec: the task's, its `learner` overrides and its
+    `precision` setting as it stands on its device (`precision_on_device`)."""
+    from workers.learner_config import LearnerConfig
+
+    precision = precision_on_device(spec["precision"], str(spec["device"]))
+    return LearnerConfig.for_task(spec["task"], **(spec["overrides"] or {}).get("learner", {}),
+                                  precision=precision)
+
+
 class JobParts:
     """What one job is made of besides its physics and learner: the resolved spec (checked
     here, once, unless it is a `ResolvedSpec` already), its seed streams, network, link
@@ -84,7 +94,6 @@ class JobParts:
 
     def __init__(self, spec: dict[str, Any]) -> None:
         from workers.allocation import make_policy, policy_info
-        from workers.learner_config import LearnerConfig
         from workers.networks import make_network
 
         self.started = time.perf_counter()
@@ -116,8 +125,7 @@ class JobParts:
         self.shares = ThresholdShares(policy, self.hyper)
         self.policy = SignalRecorder(self.shares, steps, n) if spec["signals"] else self.shares
         self.uses_goal = policy_info(spec["policy"]).needs_goal_risk
-        self.learner_config = LearnerConfig.for_task(spec["task"],
-                                                     **overrides.get("learner", {}))
+        self.learner_config = learner_config_of(spec)
 
     def write_outputs(self, frame: pd.DataFrame, learner_config: dict, setup_s: float,
                       timing: dict[str, float], shares: dict | None = None,
@@ -136,6 +144,8 @@ class JobParts:
             "spec": {k: v for k, v in spec.items() if k != "progress"},
             "policy_hyperparams": self.hyper,
             "learner_config": learner_config,
+            # what the learner computed in: float32, tf32 or bfloat16 (the setting resolved)
+            "precision": learner_config.get("precision_resolved"),
             "final": final_metrics(frame),
             "signal_shares": self.shares.summary() if shares is None else shares,
             "versions": self.versions,

@@ -96,6 +96,36 @@ def without_id_neutral_defaults(learner: dict[str, Any] | None) -> dict[str, Any
             if not (k in ID_NEUTRAL_LEARNER_DEFAULTS and v == ID_NEUTRAL_LEARNER_DEFAULTS[k])}
 
 
+# The learner's precision (docs/rules.md#learner-precision): float32; tf32 (float32 storage,
+# TF32 tensor-core matmuls, CUDA only: the switch is the process's, so a pack never mixes
+# precisions); bfloat16 (autocast-like); auto, the device's default: tf32 on CUDA, float32
+# on the CPU (every CPU, so CPU digits stay float32's).
+PRECISIONS: tuple[str, ...] = ("auto", "float32", "tf32", "bfloat16")
+
+
+def precision_on_device(precision: str, device: str) -> str:
+    """The precision a job's `precision` setting stands for on its `device` setting: auto is
+    tf32 on cuda[:i] and float32 on cpu; on device auto it stays auto (known at run time)."""
+    if precision != "auto":
+        return precision
+    if device.startswith("cuda"):
+        return "tf32"
+    return "float32" if device == "cpu" else "auto"
+
+
+def id_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """What of a job's resolved settings its id hashes: all but `fault` (a test knob), with
+    `precision` as it stands on the job's device (`precision_on_device`) and left out where
+    that is float32, the only precision before the setting existed: CPU jobs and float32
+    CUDA jobs keep their ids, and auto and tf32 on CUDA are one job."""
+    out = {k: v for k, v in settings.items() if k != "fault"}
+    if "precision" in out:
+        precision = precision_on_device(out.pop("precision"), str(out.get("device", "cpu")))
+        if precision != "float32":
+            out["precision"] = precision
+    return out
+
+
 class JobSettings(Strict):
     """One job's parameters (SPEC section 1 defaults). Times are in fleet steps."""
 
@@ -107,6 +137,9 @@ class JobSettings(Strict):
     t_B: NonNegativeInt = 5
     backend: BackendName = "cpu"
     device: Annotated[str, AfterValidator(_device)] = "cpu"
+    precision: Literal[PRECISIONS] = Field(  # type: ignore[valid-type]
+        "auto", description="the learner's matmul precision: auto (tf32 on CUDA, float32 on "
+        "the CPU), float32, tf32 (CUDA only) or bfloat16")
     learner: Options = Field(default_factory=dict, description="workers.learner.LearnerConfig fields")
     network_options: Options = Field(default_factory=dict, description="make_network options")
     policy_params: Options = Field(default_factory=dict, description="on top of "
@@ -118,12 +151,15 @@ class JobSettings(Strict):
     @field_validator("learner")
     @classmethod
     def _id_neutral_defaults(cls, learner: dict[str, Any]) -> dict[str, Any]:
+        if "precision" in learner:
+            raise ValueError("precision is a job setting of its own: set `precision: "
+                             f"{learner['precision']}` beside `learner`, not in it")
         return without_id_neutral_defaults(learner)
 
 
 # Settings a job spec carries as top-level fields.
 SPEC_FIELDS: tuple[str, ...] = ("n_robots", "n_humans", "steps", "t_T", "t_R", "t_B",
-                                "backend", "device")
+                                "backend", "device", "precision")
 # Dict settings a job spec carries under `overrides`, by their setting names (workers/job.py
 # reads them there).
 OVERRIDE_SETTINGS: tuple[str, ...] = ("learner", "network_options", "policy_params")
@@ -192,6 +228,10 @@ def job_problems(task: str, network: str, policy: str, settings: dict[str, Any],
             problems.append(Problem("backend", "backend 'gpu' needs MuJoCo Warp", (),
                                     "install it with pip install -e '.[gpu]' or use "
                                     "backend 'cpu'"))
+    if settings.get("precision") == "tf32" and settings["device"] == "cpu":
+        problems.append(Problem("precision", "precision 'tf32' needs a CUDA device (TF32 is "
+                                "a tensor-core format)", ("device",),
+                                "use float32 or auto on the CPU, or device cuda"))
     if policy_info(policy).needs_goal_risk and not task_info(task).goal_conditioned:
         goals = ", ".join(t for t in sorted(TASKS) if task_info(t).goal_conditioned)
         problems.append(Problem("policy", f"policy {policy!r} on task {task!r}: {policy} "

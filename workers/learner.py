@@ -25,10 +25,11 @@ ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
 `violation_terminal=False` to bootstrap through violations as the literal SPEC formula does.
 
 Observation normalisation is on by default. The networks compute in float32 by default, so
-that every x86 CPU gives the same digits; `precision="auto"` computes the hidden layers in
-bfloat16 on CPUs with AMX (faster there, digits that depend on the CPU), float32 elsewhere;
-what those choices were measured to give is in docs/benchmarks.md ("Learner",
-"Reproducibility").
+that every x86 CPU gives the same digits; `precision="bfloat16"` computes the hidden layers
+in bfloat16 (about 2x faster on CPUs with AMX, digits that depend on the CPU), "tf32" (CUDA
+only) keeps float32 tensors with TF32 tensor-core matmuls, and "auto" is the device's
+default: tf32 on CUDA, float32 on the CPU; what those choices were measured to give is in
+docs/benchmarks.md ("Learner", "Reproducibility").
 
 Everything random draws from two torch.Generators seeded from `seed` (initialisation on the
 CPU, so that weights do not depend on the device; sampling on the device): the same seed and

@@ -11,6 +11,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from tasks.demos import DEMO_PAIRS, DEMO_STEPS
+from workers.job_spec import PRECISIONS
 
 # Per-task learner defaults (SPEC section 5; elsewhere the field defaults apply):
 # - allegro_hand pretrains its critics for 5000 steps instead of 500.
@@ -72,11 +73,12 @@ class LearnerConfig(BaseModel):
                                  "Recovery RL's 1e6: all of a 100-robot, 10,000-step job)")
     event_capacity: int = Field(100_000, ge=1, description="violating / successful "
                                 "transitions kept for oversampling (rings)")
-    precision: Literal["auto", "float32", "bfloat16"] = Field(
-        "float32", description="dtype the networks compute in; bfloat16 is autocast-like "
-        "(weights, gradients, Adam state and outputs stay float32). auto: bfloat16 on CPUs "
-        "with AMX (2x faster there, same BC quality), else float32; the default float32 "
-        "gives the same digits on every x86 CPU")
+    precision: Literal[PRECISIONS] = Field(  # type: ignore[valid-type]
+        "float32", description="how the networks compute; bfloat16 is autocast-like "
+        "(weights, gradients, Adam state and outputs stay float32); tf32: float32 tensors, "
+        "TF32 tensor-core matmuls (CUDA only; refused on the CPU). auto: the device's "
+        "default, tf32 on CUDA, float32 on the CPU. A job sets it through its own "
+        "`precision` setting (workers.job_spec), not as a learner key")
     fused_adam: bool = Field(True, description="Adam's fused kernel (else foreach)")
 
     @model_validator(mode="after")
@@ -92,18 +94,36 @@ class LearnerConfig(BaseModel):
         return cls(**{**TASK_LEARNER_DEFAULTS.get(task, {}), **overrides})
 
 
+def precision_name(precision: str, device: torch.device) -> str:
+    """What `precision` computes in on `device`: float32, tf32 or bfloat16. auto is the
+    device's default: tf32 on CUDA, float32 on the CPU (on every CPU: bfloat16, about 2x
+    faster with AMX, is asked for by name). tf32 on the CPU is refused: the CPU has no
+    TF32 matmuls, and a job that says tf32 must compute in it."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        return "tf32" if device.type == "cuda" else "float32"
+    if precision == "tf32" and device.type != "cuda":
+        raise ValueError(f"precision 'tf32' needs a CUDA device, not {device.type}: use "
+                         "float32 (or auto) there")
+    return precision
+
+
 def resolve_precision(precision: str, device: torch.device) -> torch.dtype:
-    """The compute dtype for `precision` on `device`. "auto" picks bfloat16 only where the
-    hardware multiplies it natively and it pays: CPUs with AMX tiles (Sapphire Rapids and
-    later). On CUDA the learner's small matmuls are launch-bound, so auto keeps float32."""
-    if precision == "float32":
-        return torch.float32
-    if precision == "bfloat16":
-        return torch.bfloat16
-    if precision != "auto":
-        raise ValueError(f"precision must be auto, float32 or bfloat16, got {precision!r}")
-    if device.type == "cpu":
-        has_amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-        if has_amx is not None and bool(has_amx()):
-            return torch.bfloat16
-    return torch.float32
+    """The dtype the networks' matmuls take for `precision` on `device` (`precision_name`):
+    bfloat16 for bfloat16, else float32 (tf32 is float32 tensors, `set_matmul_precision`)."""
+    return torch.bfloat16 if precision_name(precision, device) == "bfloat16" else torch.float32
+
+
+def set_matmul_precision(name: str, device: torch.device) -> None:
+    """Set this process's CUDA float32 matmuls for a learner of precision `name`: TF32
+    tensor cores for tf32, IEEE float32 otherwise (also undoing an earlier pack's tf32 in a
+    reused worker process). A switch of the whole process: packs never mix precisions
+    (`workers.pack.pack_group`). CPU matmuls are never touched."""
+    if device.type != "cuda":
+        return
+    matmul = torch.backends.cuda.matmul
+    if hasattr(torch._C, "_get_fp32_precision_getter"):  # torch >= 2.9: the new API only
+        matmul.fp32_precision = "tf32" if name == "tf32" else "ieee"
+    else:  # older torch
+        matmul.allow_tf32 = name == "tf32"

@@ -29,7 +29,8 @@ non-finite observations of its worlds) is recorded failed and dropped from the p
 pack-mates go on. An error in the shared parts fails every job still running.
 
 `pack_group(spec)` says which jobs may share a pack: same task, robots, steps, backend,
-device and threads, and the same learner shapes (`workers.pack_learner.pack_key`).
+device and threads, and the same learner shapes and precision (`workers.pack_learner.pack_key`;
+TF32 is a switch of the whole process, so jobs of other precisions never share one).
 """
 
 from __future__ import annotations
@@ -51,12 +52,10 @@ SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "devic
 
 def pack_group(spec: dict[str, Any]) -> str:
     """The key of the packs `spec` may join: jobs with equal keys can run in one pack."""
-    from workers.learner_config import LearnerConfig
+    from workers.job import learner_config_of
 
     resolved = resolve_spec(spec)
-    learner = LearnerConfig.for_task(resolved["task"],
-                                     **(resolved["overrides"] or {}).get("learner", {}))
-    return _group_key(resolved, learner)
+    return _group_key(resolved, learner_config_of(resolved))
 
 
 def _group_key(resolved: dict[str, Any], learner) -> str:

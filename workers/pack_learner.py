@@ -44,7 +44,12 @@ import torch
 
 from workers.critics import CriticHead, TwinQCritics, adam_kernel_options
 from workers.ensemble import BatchedMLP
-from workers.learner_config import LearnerConfig, resolve_precision
+from workers.learner_config import (
+    LearnerConfig,
+    precision_name,
+    resolve_precision,
+    set_matmul_precision,
+)
 
 # Learner settings a pack's jobs may differ in (everything else must be equal).
 PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
@@ -460,8 +465,11 @@ class PackedLearner:
         self._centre = torch.as_tensor((high + low) / 2, dtype=torch.float32, device=dev)
         self._half = torch.as_tensor(half, dtype=torch.float32, device=dev)
         self.polyak = cfg.polyak  # the targets' rate; pretrain_critic may set another
+        # float32, tf32 or bfloat16; tf32 (and float32's IEEE matmuls) are a switch of the
+        # process's CUDA matmuls, set here: the last learner built in a process sets it.
+        self.precision = precision_name(cfg.precision, dev)
         self.dtype = resolve_precision(cfg.precision, dev)
-        self.precision = "bfloat16" if self.dtype == torch.bfloat16 else "float32"
+        set_matmul_precision(self.precision, dev)
         self.goal = [bool(g) for g in goal_critics]
 
         # Job by job, in a fixed order, from each job's own seed: its generators (init on

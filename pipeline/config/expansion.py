@@ -35,6 +35,7 @@ from workers.job_spec import (
     OVERRIDE_SETTINGS,
     SPEC_FIELDS,
     Problem,
+    id_settings,
     job_problems,
     settings_of_spec,
     without_id_neutral_defaults,
@@ -112,9 +113,10 @@ def _policy_section(table: dict[str, Any] | None, policy: str) -> dict[str, Any]
 def job_id_for(task: str, network: str, policy: str, seed: int, settings: dict[str, Any],
                policy_section: Any = None) -> str:
     """`<task>-<network>-<policy>-s<seed>-<hash8>`, the hash over the canonical JSON of the
-    axes, the settings (without `fault`, a test knob) and the policy's per-task section."""
+    axes, the settings (`workers.job_spec.id_settings`: without `fault`, a test knob, and
+    without a float32 precision) and the policy's per-task section."""
     identity = {"task": task, "network": network, "policy": policy, "seed": seed,
-                "settings": {k: v for k, v in settings.items() if k != "fault"},
+                "settings": id_settings(settings),
                 "policy_file": policy_section}
     digest = hashlib.sha256(canonical_json(identity).encode()).hexdigest()[:8]
     return f"{task}-{network}-{policy}-s{seed}-{digest}"

@@ -2,7 +2,8 @@
 worker side of one pack.
 
 A pack is K jobs that `workers.pack.run_pack` runs in one process (one GPU): jobs of one
-`workers.pack.pack_group` (same task, robots, steps, backend, device and learner shapes).
+`workers.pack.pack_group` (same task, robots, steps, backend, device, learner shapes and
+precision: TF32 is a switch of the whole process).
 The driver splits each group's pending jobs into near-equal packs of at most K, as many as a
 multiple of the GPUs (so that no GPU idles while another runs a pack and no pack is a small
 straggler: the packs of a group finish together), submits each pack as one Ray task holding one GPU
