@@ -140,6 +140,7 @@ def test_figures_written(full_sweep):
                                rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_aggregation_is_deterministic(full_sweep, tmp_path):
     sweep, _ = full_sweep
     copy = tmp_path / "full"  # same name, other place: the outputs must not depend on it
@@ -224,6 +225,7 @@ def test_without_manifest_missing_seeds_are_inferred(tmp_path):
     assert "inferred" in result["missing"]["expected_from"]
 
 
+@pytest.mark.slow
 def test_ablation_stages_off_spec_defaults_centre_on_their_shared_cell(tmp_path):
     """Stages whose shared default is not SPEC's (2 humans, like configs/quick_ablations.yaml):
     every variant has as many jobs, and the main variant is the cell the others differ from
@@ -243,6 +245,7 @@ def test_ablation_stages_off_spec_defaults_centre_on_their_shared_cell(tmp_path)
     assert values == {"n_humans": [1, 2, 4], "t_T": [1, 5, 25], "t_R": [1, 5, 10]}
 
 
+@pytest.mark.slow
 def test_ablation_sweep_draws_figures_11_and_keeps_tables_on_the_main_variant(tmp_path):
     sweep = tmp_path / "ablation"
     for n_humans in (1, 2, 5):
@@ -341,6 +344,7 @@ def test_ablations_config_jobs_fall_into_the_three_ablations(tmp_path):
         ["always", "asa", "ball_balance", 3]]
 
 
+@pytest.mark.slow
 def test_paper_config_cells_match_the_reference_tables(tmp_path):
     """Seed 0 of configs/paper.yaml (130 jobs, shortened): every Table 1 and Table 3 cell
     has its paper value beside it (same task, network and policy names as the reference)."""

@@ -316,6 +316,7 @@ def test_packed_env_draws_each_jobs_goals_from_its_own_generator(task, monkeypat
 
 
 # --- the GPU backend, on Warp's CPU device ---------------------------------------------------
+@pytest.mark.slow
 def test_backends_agree_on_an_open_loop_sequence(task):
     pytest.importorskip("mujoco_warp", reason="the GPU backend needs MuJoCo Warp")
     cpu = TaskEnv(task, 4, seed=3, backend="cpu", nthread=1)
@@ -451,6 +452,7 @@ def _shipped():
     return path
 
 
+@pytest.mark.slow
 def test_shipped_expert_reaches_goals_and_beats_random():
     from tasks.experts import load_expert
     from workers.expert_eval import random_policy

@@ -67,6 +67,7 @@ def test_masked_reset_leaves_other_worlds_alone(envs):
     assert gpu.elapsed[2] == 0 and gpu.elapsed[0] == 5
 
 
+@pytest.mark.slow
 def test_episode_outcomes_match_the_cpu_backend(envs):
     from tasks.experts import load_expert
 

@@ -43,6 +43,7 @@ def test_targets_scale_with_steps_and_humans():
     assert target_effort(50_000, 500, 2) == pytest.approx(1000.0)
 
 
+@pytest.mark.slow
 def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> None:
     config = tmp_path / "tiny.yaml"
     config.write_text(yaml.safe_dump({
@@ -102,6 +103,7 @@ def test_bad_calibration_input_is_one_clear_line(tmp_path: Path) -> None:
     assert not any(tmp_path.iterdir())  # nothing ran
 
 
+@pytest.mark.slow
 def test_sweep_calibrate_runs_the_calibrated_sweep(tmp_path: Path, local_ray) -> None:
     from typer.testing import CliRunner
 

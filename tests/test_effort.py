@@ -62,6 +62,7 @@ def test_a_policy_cannot_win_by_calling_humans_less():
     assert table["policy"].tolist()[:3] == ["random", "fd", "asa"]  # the paper's order
 
 
+@pytest.mark.slow
 def test_aggregate_writes_effort_table_and_figure(tmp_path):
     make_sweep(tmp_path, tasks=("ball_balance",), policies=("fd", "asa"), seeds=(0, 1))
     result = aggregate_sweep(tmp_path, figures=True)

@@ -81,6 +81,7 @@ def drawn(tmp_path_factory):
     return root, captured
 
 
+@pytest.mark.slow
 def test_every_legend_and_title_lies_inside_its_figure(drawn):
     _, captured = drawn
     assert {"quick/fig03_rohe", "quick/fig04_connection_probabilities",

@@ -87,6 +87,7 @@ def test_malformed_address_is_refused(tmp_path, address, fragment):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_a_listener_that_is_not_ray_times_out_naming_the_address():
     """TCP answers but Ray never does: bounded by the connect timeout, not Ray's minutes.
     In a subprocess: the abandoned ray.init thread must not stay in the test process."""
@@ -173,6 +174,7 @@ def _client(uri):
     return MlflowClient(tracking_uri=uri)
 
 
+@pytest.mark.slow
 def test_experiment_is_a_machine_learning_one_and_the_ui_link_opens_its_runs(tmp_path, store):
     from synthetic_sweep import make_sweep
 
@@ -216,6 +218,7 @@ def test_a_job_runs_duration_is_the_jobs_wall_time(tmp_path, store):
         1_790_000_074_250, 1_790_000_075_750)
 
 
+@pytest.mark.slow
 def test_the_sweeps_run_holds_its_tables_figures_and_report(tmp_path, store):
     from synthetic_sweep import make_sweep
 
@@ -322,6 +325,7 @@ def test_job_spec_errors_name_the_field_and_value():
         resolve_spec({**spec, "n_robots": -2})
 
 
+@pytest.mark.slow
 def test_job_overrides_use_the_sweep_files_keys(tmp_path):
     base = ["job", "--task", "ball_balance", "--network", "always", "--policy", "asa",
             "--out", tmp_path / "j", "--steps", "5", "--robots", "4", "--humans", "1"]
@@ -371,6 +375,7 @@ def test_a_sweep_name_still_finds_its_folder(tmp_path, monkeypatch):
 # ----------------------------------------------------------------------------- item 6: start, end
 
 
+@pytest.mark.slow
 def test_a_sweep_says_what_it_does_and_where_its_outputs_went(tmp_path):
     cfg, out = finished_sweep(tmp_path)
     result = cli("sweep", cfg, "--out", out, "--no-tracking", "--job-fn", FAKE_JOB)

@@ -141,6 +141,7 @@ def cluster():
         c.close()
 
 
+@pytest.mark.slow
 def test_sweep_on_two_nodes_survives_losing_one(cluster: Cluster, tmp_path: Path) -> None:
     raw = {"name": "cluster", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 40},
            "grid": {"tasks": ["ball_balance"], "networks": ["always", "mixed_scarce"],

@@ -35,6 +35,7 @@ def sweep(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow
 def test_the_page_holds_every_table_and_figure(sweep):
     page = report_path(sweep).read_text()
     pngs = sorted((sweep / "figures").glob("*.png"))
@@ -65,6 +66,7 @@ def test_a_new_table_appears_without_code_changes(sweep, tmp_path):
     assert build_report(sweep) == report_path(sweep).read_text()
 
 
+@pytest.mark.slow
 def test_report_command(sweep, tmp_path):
     result = CliRunner().invoke(app, ["report", str(sweep)])
     assert result.exit_code == 0, result.output

@@ -169,6 +169,7 @@ def _resumed(result, out: Path, order: list[str]) -> None:
     assert _temp_files(out) == []
 
 
+@pytest.mark.slow
 def test_disk_full_stops_cleanly_then_resumes(tmp_path: Path, small_disk: Path,
                                              local_ray) -> None:
     cfg, order = _config(tmp_path)

@@ -128,6 +128,7 @@ def test_dry_run_lists_ids_and_runs_nothing(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- local Ray
 
 
+@pytest.mark.slow
 def test_local_ray_stays_on_loopback(local_ray) -> None:
     assert {n["NodeManagerAddress"] for n in ray.nodes()} == {"127.0.0.1"}
     assert ray.get_runtime_context().gcs_address.startswith("127.0.0.1:")
@@ -135,6 +136,7 @@ def test_local_ray_stays_on_loopback(local_ray) -> None:
     assert listening and listening <= LOOPBACK, listening
 
 
+@pytest.mark.slow
 def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     """One job raises (recorded with its traceback, the rest complete, exit 1); one job's
@@ -264,6 +266,7 @@ def _caught_mid_run(out: Path, min_done: int) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_sigkill_mid_sweep_then_resume_equals_uninterrupted(tmp_path: Path, local_ray) -> None:
     cfg = write_config(tmp_path, policies=("random", "fd", "n_asa", "asa"),
                        networks=("always", "mixed_scarce"), delay_s=0.3)

@@ -54,6 +54,7 @@ def pack_lines(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "packs.log").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_packs_split_run_one_per_gpu_and_show_in_status(fake_gpu_ray, tmp_path):
     out = tmp_path / "out"
     report = sweep(write_config(tmp_path), out, pack=3)
@@ -83,6 +84,7 @@ def test_packs_split_run_one_per_gpu_and_show_in_status(fake_gpu_ray, tmp_path):
     assert all(f"{p}: 3 jobs" in result.output for p in packs)
 
 
+@pytest.mark.slow
 def test_killed_pack_is_rerun_alone_and_failed_job_alone(fake_gpu_ray, tmp_path):
     """A job whose process crashes takes its pack down (no Ray retry here): the pack's jobs
     are failed, the other packs done; the next sweep reruns only that pack's jobs. A job
@@ -120,6 +122,7 @@ def test_a_big_pack_size_still_uses_every_gpu(fake_gpu_ray, tmp_path):
     assert {tuple(p["gpus"]) for p in packs.values()} == {("0",), ("1",)}
 
 
+@pytest.mark.slow
 def test_auto_does_not_pack_cpu_jobs(fake_gpu_ray, tmp_path):
     out = tmp_path / "out"
     report = sweep(write_config(tmp_path), out, pack="auto", gpus_per_pack=None)
@@ -190,6 +193,7 @@ def outputs(out: Path) -> dict[str, tuple[bytes, dict]]:
             for p in sorted((out / "jobs").iterdir()) if (p / "summary.json").is_file()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("error", ["cuda", "MemoryError"])
 def test_pack_out_of_memory_is_split_in_halves_not_failed(fake_gpu_ray, tmp_path, error):
     """Packs of 6 that fit only 2 jobs: each is split into 3 + 3, then 2 + 1 and 2 + 1;
@@ -224,6 +228,7 @@ def test_pack_out_of_memory_is_split_in_halves_not_failed(fake_gpu_ray, tmp_path
     assert "out of memory: split into pack-000.1 + pack-000.2" in status.output
 
 
+@pytest.mark.slow
 def test_job_out_of_memory_alone_fails_with_a_clear_error(fake_gpu_ray, tmp_path):
     out = tmp_path / "out"
     fake_pack_settings(out, fits=0)
@@ -244,6 +249,7 @@ def test_job_out_of_memory_alone_fails_with_a_clear_error(fake_gpu_ray, tmp_path
     assert {packs[p]["state"] for p in packs["pack-000"]["split_into"]} == {"failed"}
 
 
+@pytest.mark.slow
 def test_dead_pack_reruns_only_its_unfinished_jobs(fake_gpu_ray, tmp_path):
     """A pack's process dies (os._exit) after 2 of its 6 jobs wrote their outputs: Ray
     retries it with the other 4 only; the 2 are not rerun (one start, same files)."""
@@ -264,6 +270,7 @@ def test_dead_pack_reruns_only_its_unfinished_jobs(fake_gpu_ray, tmp_path):
         assert len(starts) == (2 if job_id in died["jobs"][2:] else 1), job_id
 
 
+@pytest.mark.slow
 def test_dead_pack_past_its_retries_keeps_its_finished_jobs(fake_gpu_ray, tmp_path):
     """No retries: the finished jobs of the dead pack are done, the rest failed; the
     next sweep reruns only those, and the finished ones keep their files."""

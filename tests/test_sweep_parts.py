@@ -86,6 +86,7 @@ def test_only_on_stage_fields(tmp_path: Path) -> None:
         plan_sweep(loaded, tmp_path, "t_T", ["n_human=8"])  # a job of another stage
 
 
+@pytest.mark.slow
 def test_parts_run_elsewhere_and_copied_in_equal_a_whole_run(tmp_path: Path, local_ray) -> None:
     cfg = write_config(tmp_path)
     whole, part_a, part_b = tmp_path / "whole", tmp_path / "a", tmp_path / "b"

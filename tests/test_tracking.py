@@ -57,6 +57,7 @@ def tiny(tmp_path_factory):
     return sweep, uri, parent, jobs
 
 
+@pytest.mark.slow
 def test_runs_params_metrics_queryable_with_parent_child(tiny):
     sweep, uri, parent, jobs = tiny
     assert parent is not None
@@ -110,6 +111,7 @@ def test_sync_after_logging_is_a_no_op(tiny):
     assert len(_runs(uri, f"tags.`mlflow.parentRunId` = '{parent}'")) == 4
 
 
+@pytest.mark.slow
 def test_downsampled_curve_has_100_points_and_the_last_step(tmp_path):
     sweep = tmp_path / "sweep"
     make_sweep(sweep, tasks=("ball_balance",), networks=("always",), policies=("asa",),
@@ -192,10 +194,12 @@ def _broken_then_synced(tmp_path: Path, broken_uri: str) -> None:
     assert all(r.info.status == "FINISHED" for r in children)
 
 
+@pytest.mark.slow
 def test_sqlite_in_missing_folder_is_recorded_then_synced(tmp_path):
     _broken_then_synced(tmp_path, f"sqlite:///{tmp_path / 'no' / 'such' / 'dir' / 'm.db'}")
 
 
+@pytest.mark.slow
 def test_http_store_on_closed_port_is_recorded_then_synced(tmp_path, monkeypatch):
     monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
     monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "2")
@@ -205,6 +209,7 @@ def test_http_store_on_closed_port_is_recorded_then_synced(tmp_path, monkeypatch
     _broken_then_synced(tmp_path, f"http://127.0.0.1:{port}")
 
 
+@pytest.mark.slow
 def test_store_failing_mid_log_leaves_no_finished_run_and_sync_replaces_it(tmp_path,
                                                                           monkeypatch):
     sweep = tmp_path / "sweep"
@@ -245,6 +250,7 @@ def test_ui_command_defaults_to_loopback(tmp_path):
     assert tracking.ui_command(None)[5] == tracking.default_tracking_uri()
 
 
+@pytest.mark.slow
 def test_failed_jobs_are_logged_as_failed_runs_once(tmp_path):
     sweep = tmp_path / "sweep"
     specs = make_sweep(sweep, tasks=("ball_balance",), networks=("always",),
@@ -328,6 +334,7 @@ def test_real_sweep_logs_to_mlflow_and_survives_a_broken_store(tmp_path):
     assert len(_runs(good, "tags.kind = 'sweep'")) == 2  # one parent per sweep folder
 
 
+@pytest.mark.slow
 def test_a_store_creator_killed_mid_migration_leaves_no_half_made_store(tmp_path):
     """MLflow creates a sqlite store by migrating it step by step (seconds); a driver
     SIGKILLed part way once left a half-migrated file on which every later open failed

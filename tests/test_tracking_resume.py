@@ -63,6 +63,7 @@ def test_parse_faults() -> None:
         parse_faults("die_mid_job_log@0")
 
 
+@pytest.mark.slow
 def test_driver_killed_in_each_tracking_window_then_resumed(tmp_path: Path) -> None:
     raw = {"name": "window", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 40},
            "grid": {"tasks": ["ball_balance"], "networks": ["always"],
