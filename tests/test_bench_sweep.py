@@ -8,7 +8,8 @@ import math
 import pytest
 from typer.testing import CliRunner
 
-from pipeline.bench.sweep import project
+from pipeline.bench.options import OptionError, precision_list
+from pipeline.bench.sweep import project, projections
 from pipeline.cli import app
 
 
@@ -83,3 +84,50 @@ def test_bench_allocation_times_a_packs_allocation_in_process_and_on_workers():
     timings = json.loads(result.output.strip().splitlines()[-1])
     assert set(timings) == {"0", "2"}
     assert all(t["median_ms"] > 0 and t["mean_ms"] > 0 for t in timings.values())
+
+
+def test_bench_precision_option_takes_the_settings_values_and_tf32_only_on_cuda():
+    assert precision_list("", "cpu") == []  # the config's own setting
+    assert precision_list("float32, tf32,float32", "cuda") == ["float32", "tf32"]
+    assert precision_list("auto,bfloat16", "cpu") == ["auto", "bfloat16"]
+    with pytest.raises(OptionError, match="'fp16': not a precision; valid: auto, float32"):
+        precision_list("float32,fp16", "cuda")
+    with pytest.raises(OptionError, match="tf32 needs a CUDA device"):
+        precision_list("tf32", "cpu")
+
+
+@pytest.mark.parametrize("argv", [["sweep", "--precision", "fp16", "--packs", "1"],
+                                  ["sweep", "--precision", "tf32", "--packs", "1"],
+                                  ["learner", "--precision", "tf32"],
+                                  ["learner", "--precision", "float32,tf32", "--device", "cuda"]])
+def test_bench_refuses_a_precision_it_cannot_run_before_any_work(argv):
+    result = CliRunner().invoke(app, ["bench", *argv])
+    assert result.exit_code == 2, result.output
+    assert "--precision" in result.output and "Traceback" not in result.output
+
+
+def test_projection_is_per_precision_unless_told_to_take_the_fastest():
+    # K = 128 timed in float32 and tf32, K = 32 in float32 only.
+    f32 = [_pack(32, 40.0, 80e3, setup=5.0), _pack(128, 120.0, 107e3, setup=12.0)]
+    tf32 = [_pack(128, 60.0, 213e3, setup=12.0)]
+    for r in f32:
+        r["precision"] = "float32"
+    tf32[0]["precision"] = "tf32"
+    measured = {"ball_balance": f32 + tf32}
+    by = projections("paper", measured)["projection_by_precision"]
+    assert set(by) == {"float32", "tf32"}
+    (bb32,), (bbtf,) = by["float32"]["packs"], by["tf32"]["packs"]
+    assert (bb32["precision"], bbtf["precision"]) == ("float32", "tf32")
+    ms = 40.0 + (120.0 - 40.0) * (105 - 32) / (128 - 32)
+    assert bb32["seconds"] == pytest.approx(12.0 + 10_000 * ms / 1e3)
+    assert bbtf["seconds"] == pytest.approx(12.0 + 10_000 * 60.0 * 105 / 128 / 1e3)
+    # Told to: each K's fastest precision (tf32 at 128, float32 at 32, the only one there).
+    fastest = projections("paper", measured, fastest_precision=True)["projection"]
+    (bb,) = fastest["packs"]
+    assert bb["precision"] == "tf32"
+    ms = 40.0 + (60.0 - 40.0) * (105 - 32) / (128 - 32)
+    assert bb["seconds"] == pytest.approx(12.0 + 10_000 * ms / 1e3)
+    # One precision measured (or none recorded): one projection, as before.
+    assert set(projections("paper", {"ball_balance": f32})) == {"projection"}
+    assert projections("paper", {"ball_balance": f32})["projection"] == project(
+        "paper", {"ball_balance": f32})

@@ -49,7 +49,8 @@ def _looped_members_step(obs_dim: int, act_dim: int, members: int, hidden: int, 
                          lr: float, device: str, seed: int,
                          precision: str) -> Callable[[], None]:
     """One BC step of `members` separate nn.Sequential MLPs, looped (the unbatched way), at
-    the learner's precision (bfloat16 through torch.autocast)."""
+    the learner's precision (bfloat16 through torch.autocast; tf32 through the process's
+    CUDA matmul switch, which the learner built before it set)."""
     import torch
     from torch import nn
 

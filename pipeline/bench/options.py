@@ -1,5 +1,5 @@
 """The values of the benches' list options (`--packs 1,8,32`, `--workers 0,2`, `--task
-all`), checked before any work; a bad value raises OptionError naming the option."""
+all`, `--precision float32,tf32`), checked before any work; a bad value raises OptionError naming the option."""
 
 from __future__ import annotations
 
@@ -49,3 +49,18 @@ def config_tasks(config: str, text: str, option: str = "--task") -> list[str]:
         raise OptionError(f"{', '.join(map(repr, wrong)) or 'no task'}: not a task with "
                           f"jobs in {config!r}; valid: {', '.join(in_config)} or all", option)
     return list(dict.fromkeys(names))
+
+
+def precision_list(text: str, device: str, option: str = "--precision") -> list[str]:
+    """Comma-separated learner precisions (`workers.job_spec.PRECISIONS`), each once; tf32
+    only on a CUDA device. Empty: [] (the config's own setting)."""
+    from workers.job_spec import PRECISIONS
+
+    values = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+    wrong = [v for v in values if v not in PRECISIONS]
+    if wrong:
+        raise OptionError(f"{', '.join(map(repr, wrong))}: not a precision; valid: "
+                          f"{', '.join(PRECISIONS)}, comma-separated", option)
+    if "tf32" in values and not device.startswith("cuda"):
+        raise OptionError(f"tf32 needs a CUDA device (--device cuda), not {device!r}", option)
+    return values

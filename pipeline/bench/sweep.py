@@ -15,7 +15,10 @@ Projection: each measured task's jobs of the config in packs of that task's best
 where the task has fewer jobs), run one pack after another: setup + T x the steady per-step
 time of that pack size (interpolated between that task's measured sizes), summed. A task
 with no measurement is not projected (its tasks' physics and networks differ too much for
-another task's rate to stand in): the projection lists it with its job count.
+another task's rate to stand in): the projection lists it with its job count. Per K the
+fastest allocation setting counts; `--precision` values (the jobs' precision setting,
+timed side by side) are projected one by one (`projection_by_precision`), or, with
+`--fastest-precision`, each K's fastest of them is taken too.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ from typing import Any
 
 
 def config_specs(config: str, task: str, steps: int, out: Path, backend: str, device: str,
-                 threads: int) -> list[dict[str, Any]]:
-    """The config's job specs of `task`, steps cut to `steps`, outputs under `out`."""
+                 threads: int, precision: str | None = None) -> list[dict[str, Any]]:
+    """The config's job specs of `task`, steps cut to `steps`, outputs under `out`, with
+    the precision setting `precision` (None: the config's)."""
     from pipeline.config import expand, load_config
     from tasks.paths import data_dir
 
@@ -45,6 +49,8 @@ def config_specs(config: str, task: str, steps: int, out: Path, backend: str, de
     for job in jobs:
         spec = job.spec(out / job.job_id, str(data_dir()), threads)
         spec.update(steps=steps, backend=backend, device=device, progress=False)
+        if precision is not None:
+            spec["precision"] = precision
         specs.append(spec)
     return specs
 
@@ -98,6 +104,9 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     k = len(specs)
     return {
         "jobs": k, "allocation_workers": allocation_workers, "robots": n, "steps": steps,
+        # what the learner computed in (the setting resolved on the device), and the setting
+        "precision": results[0]["summary"]["precision"],
+        "precision_setting": specs[0].get("precision"),
         "gate_step": gate,
         "robot_steps_per_s": k * n * steps / loop_s,
         "steady_robot_steps_per_s": k * n * (steps - gate) / steady_s,
@@ -137,15 +146,20 @@ def raw_physics(task: str, worlds: int, steps: int, backend: str, threads: int) 
     return raw_physics_rate(task, worlds, steps, backend=backend, threads=threads)
 
 
-def project(config: str, measured: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+def project(config: str, measured: dict[str, list[dict[str, Any]]],
+            precision: str | None = None) -> dict[str, Any]:
     """Wall time of the config's jobs of the measured tasks, each task in packs of its best
-    measured K; `measured` maps a task to its pack entries (`measure_pack`)."""
+    measured K; `measured` maps a task to its pack entries (`measure_pack`). Per K the
+    fastest entry counts (of its allocation settings and precisions); `precision`: only
+    the entries of that precision."""
     from pipeline.config import expand, load_config
 
     jobs = expand(load_config(config))
     counts = Counter(j.task for j in jobs)
     packs, total = [], 0.0
     for task, entries in measured.items():
+        if precision is not None:
+            entries = [r for r in entries if r.get("precision") == precision]
         if task not in counts or not entries:
             continue
         fastest: dict[int, dict[str, Any]] = {}  # per K, its fastest allocation setting
@@ -163,12 +177,25 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]]) -> dict[str,
         total += seconds
         packs.append({"task": task, "jobs": counts[task], "packs": n_packs, "pack_size": size,
                       "best_pack": best["jobs"],
-                      "allocation_workers": best.get("allocation_workers", 0), "steps": steps,
+                      "allocation_workers": best.get("allocation_workers", 0),
+                      "precision": best.get("precision"), "steps": steps,
                       "seconds": seconds})
     projected = {p["task"] for p in packs}
     return {"jobs_total": len(jobs), "jobs_projected": sum(p["jobs"] for p in packs),
             "packs": packs, "wall_s": total,
             "unmeasured_tasks": {t: c for t, c in sorted(counts.items()) if t not in projected}}
+
+
+def projections(config: str, measured: dict[str, list[dict[str, Any]]],
+                fastest_precision: bool = False) -> dict[str, Any]:
+    """`{"projection": ...}` over all entries where they hold one precision or
+    `fastest_precision` says so (each K's fastest precision counts), else
+    `{"projection_by_precision": {precision: ...}}`, each precision on its own."""
+    found = list(dict.fromkeys(r.get("precision") for entries in measured.values()
+                               for r in entries))
+    if fastest_precision or len(found) <= 1:
+        return {"projection": project(config, measured)}
+    return {"projection_by_precision": {p: project(config, measured, p) for p in found}}
 
 
 def _per_step_ms(sizes: list[dict[str, Any]], k: int) -> float:
@@ -188,7 +215,8 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
         device: str, threads: int | None, processes: int, process_steps: int | None,
         physics_worlds: list[int], json_out: bool,
         out_json: Path | None = None,
-        allocation_workers: list[int] | None = None) -> dict[str, Any]:
+        allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
+        fastest_precision: bool = False) -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured."""
     import platform
@@ -201,6 +229,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
         "config": config, "tasks": tasks, "backend": backend, "device": device,
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
         "allocation_workers": list(allocation_workers or [0]),
+        "precisions": list(precisions or []), "fastest_precision": fastest_precision,
         "card": card, "host": platform.node(), "torch": torch.__version__, "by_task": {},
     }
 
@@ -222,10 +251,12 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
             all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend,
                                      device, threads)
-            for k, workers in itertools.product(packs, allocation_workers or [0]):
+            for k, workers, precision in itertools.product(packs, allocation_workers or [0],
+                                                           precisions or [None]):
                 specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
                 specs = [{**s, "job_id": f"{s['job_id']}-{i}",
-                          "out_dir": f"{s['out_dir']}-{i}-w{workers}"}
+                          "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}",
+                          **({"precision": precision} if precision else {})}
                          for i, s in enumerate(specs)]
                 try:
                     pack = measure_pack(specs, workers)
@@ -233,13 +264,17 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                     import traceback
 
                     label = f"{k}" if not workers else f"{k} (allocation on {workers})"
+                    label += f", {precision}" if precision else ""
                     entry.setdefault("errors", {})[label] = traceback.format_exc()
                     print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
                           flush=True)
                     continue
                 entry["packs"].append(pack)
-                result["projection"] = project(config, {t: e["packs"]
-                                                        for t, e in result["by_task"].items()})
+                result.pop("projection", None)
+                result.pop("projection_by_precision", None)
+                result.update(projections(config, {t: e["packs"] for t, e in
+                                                   result["by_task"].items()},
+                                          fastest_precision))
                 save()
                 print(json.dumps({"task": task, "pack": pack}), flush=True)
         for worlds in physics_worlds:
@@ -266,6 +301,7 @@ def _print(result: dict[str, Any]) -> None:
             top = sorted(r["share"].items(), key=lambda kv: -kv[1])[:4]
             workers = r.get("allocation_workers", 0)
             rows.append((str(r["jobs"]), str(workers) if workers else "-",
+                         str(r.get("precision") or "-"),
                          f"{r['robot_steps_per_s']:,.0f}",
                          f"{r['steady_robot_steps_per_s']:,.0f}",
                          f"{r['steady_ms_per_step']:.1f}", f"{r['setup_s']:.1f}", ratio,
@@ -283,14 +319,16 @@ def _print(result: dict[str, Any]) -> None:
         print_table(f"packed jobs, {task}, {result['backend']} physics, "
                     f"{result['device']} learner, {result['card'] or 'no GPU'}, "
                     f"{result['cpus']} CPUs, {result['steps']} steps",
-                    ("K", "alloc. workers", "robot-steps/s", "steady", "ms/step", "setup s",
+                    ("K", "alloc. workers", "precision", "robot-steps/s", "steady", "ms/step", "setup s",
                      "vs baseline",
                      "time per part (steady)", "GPU GiB"), rows, notes=notes, min_width=150)
-    proj = result.get("projection")
-    if proj:
-        parts = ", ".join(f"{p['task']} {p['jobs']} jobs in {p['packs']} x {p['pack_size']}: "
-                          f"{p['seconds'] / 60:.1f} min" for p in proj["packs"])
+    found = ({None: result["projection"]} if result.get("projection")
+             else result.get("projection_by_precision", {}))
+    for precision, proj in found.items():
+        parts = ", ".join(f"{p['task']} {p['jobs']} jobs in {p['packs']} x {p['pack_size']}"
+                          + (f" ({p['precision']})" if p.get("precision") else "")
+                          + f": {p['seconds'] / 60:.1f} min" for p in proj["packs"])
         missing = ", ".join(f"{t} ({c} jobs)" for t, c in proj["unmeasured_tasks"].items())
-        print(f"projected {result['config']}: {proj['wall_s'] / 60:.1f} min for "
-              f"{proj['jobs_projected']} of {proj['jobs_total']} jobs ({parts}); "
-              f"not measured: {missing or 'none'}")
+        print(f"projected {result['config']}" + (f" in {precision}" if precision else "")
+              + f": {proj['wall_s'] / 60:.1f} min for {proj['jobs_projected']} of "
+              f"{proj['jobs_total']} jobs ({parts}); not measured: {missing or 'none'}")

@@ -15,7 +15,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         repeat: int = typer.Option(50, "--repeat", help="Timed calls per measurement."),
         steps: int = typer.Option(10_000, "--steps", help="T fleet steps to project a job."),
         precision: str = typer.Option("auto", "--precision",
-                                      help="auto, float32 or bfloat16 (LearnerConfig)."),
+                                      help="auto (tf32 on CUDA, float32 on the CPU), "
+                                      "float32, tf32 (CUDA only) or bfloat16 (LearnerConfig)."),
         goal_critic: bool = typer.Option(False, "--goal-critic",
                                          help="Also time the goal critic (policy ft)."),
         threads: int = typer.Option(0, "--threads", help="torch threads (0: leave as is)."),
@@ -23,9 +24,15 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     ) -> None:
         """Milliseconds per learner update, per act()/risk() for N robots, the per-step
         learner cost, and the batched-vs-looped ensemble speed-up."""
-        if precision not in ("auto", "float32", "bfloat16"):
-            raise typer.BadParameter(f"--precision must be auto, float32 or bfloat16, got "
-                                     f"{precision!r}")
+        from pipeline.bench.options import OptionError, precision_list
+
+        try:
+            values = precision_list(precision, device)
+        except OptionError as e:
+            raise typer.BadParameter(str(e), param_hint=e.option) from None
+        if len(values) != 1:
+            raise typer.BadParameter(f"give one precision, got {precision!r}",
+                                     param_hint="--precision")
         from pipeline.bench.learner import run
 
         run(obs_dim=obs, act_dim=act, device=device, robots=robots, repeat=repeat,

@@ -34,13 +34,26 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                                "pack's allocation on this many forked "
                                                "processes (0: the pack's own); several, "
                                                "comma-separated, are timed side by side."),
+        precision: str = typer.Option("", "--precision", help="The jobs' precision setting "
+                                      "(auto, float32, tf32: CUDA only, bfloat16) [default: "
+                                      "the config's]; several, comma-separated, are timed "
+                                      "side by side and projected one by one."),
+        fastest_precision: bool = typer.Option(False, "--fastest-precision", help="Project "
+                                               "from each K's fastest precision, not per "
+                                               "precision."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
     ) -> None:
         """Robot-steps/s of K jobs packed in one process (K = 1, 8, 32, ...) against
         independent job processes, time per part, and the config's projected wall time."""
-        from pipeline.bench.options import OptionError, config_tasks, int_list, process_counts
+        from pipeline.bench.options import (
+            OptionError,
+            config_tasks,
+            int_list,
+            precision_list,
+            process_counts,
+        )
         from pipeline.bench.sweep import run
 
         if backend not in ("cpu", "gpu"):
@@ -49,9 +62,11 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             tasks = config_tasks(config, task)
             workers = process_counts(allocation_workers, "--allocation-workers")
             sizes, worlds = int_list(packs, "--packs"), int_list(physics, "--physics")
+            precisions = precision_list(precision, device)
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         run(config=config, tasks=tasks, packs=sizes, steps=steps,
             backend=backend, device=device, threads=threads, processes=processes,
             process_steps=process_steps, physics_worlds=worlds,
-            json_out=json_out, out_json=out_json, allocation_workers=workers)
+            json_out=json_out, out_json=out_json, allocation_workers=workers,
+            precisions=precisions, fastest_precision=fastest_precision)
