@@ -167,6 +167,20 @@ def test_pack_group_separates_what_cannot_share_a_pack(tmp_path):
         run_pack([base, apart[0]])
 
 
+def test_pack_group_separates_precisions_as_they_stand_on_the_device(tmp_path):
+    base = spec("asa", 0, 2, 5, tmp_path)
+    cuda = {**base, "device": "cuda"}
+    # auto is tf32 on CUDA and float32 on the CPU: the same pack as those written out.
+    assert pack_group(cuda) == pack_group({**cuda, "precision": "tf32"})
+    assert pack_group(base) == pack_group({**base, "precision": "float32"})
+    groups = {pack_group(cuda), pack_group({**cuda, "precision": "float32"}),
+              pack_group({**cuda, "precision": "bfloat16"}), pack_group(base),
+              pack_group({**base, "precision": "bfloat16"})}
+    assert len(groups) == 5
+    with pytest.raises(ValueError, match="share"):
+        run_pack([base, {**base, "precision": "bfloat16"}])
+
+
 def test_packed_env_resets_each_job_from_its_own_seed():
     """The physics of a job's worlds in a pack is the physics of its own env, exactly."""
     from tasks import make_task
@@ -256,6 +270,77 @@ def test_packed_learner_matches_the_jobs_learners():
         trained = packed.update()
         assert list(trained) == [learner.update() for learner in singles]
         check()
+
+
+def _trained_outputs(precision: str, jobs: list[int], device: str) -> list[tuple]:
+    """Actions, uncertainty and risk of a pack of the seeds `jobs` (one job: alone) on
+    `device` after pretraining and 6 updates on fixed data, per job."""
+    from workers.learner import LearnerConfig
+    from workers.pack_learner import PackedLearner
+
+    cfg = LearnerConfig(hidden=64, critic_hidden=64, batch=32, pretrain_steps=20,
+                        critic_pretrain_steps=10, precision=precision)
+    d, a, n, k = 24, 3, 8, 40
+    rng = np.random.default_rng(7)
+    demo = rng.normal(size=(200, d)).astype(np.float32), rng.uniform(-1, 1, (200, a))
+    noisy = (rng.normal(size=(100, d)), rng.uniform(-1, 1, (100, a)), rng.random(100) < 0.2,
+             rng.normal(size=(100, d)), rng.random(100) < 0.1, rng.random(100) < 0.2)
+    human = rng.normal(size=(6, 3 * 20, d)).astype(np.float32), rng.uniform(-1, 1, (6, 60, a))
+    trans = [(rng.normal(size=(3 * k, d)), rng.uniform(-1, 1, (3 * k, a)),
+              rng.random(3 * k) < 0.2, rng.normal(size=(3 * k, d)), rng.random(3 * k) < 0.1,
+              rng.random(3 * k) < 0.2) for _ in range(6)]
+    obs = rng.normal(size=(3 * n, d)).astype(np.float32)
+    low, high = -np.ones(a, np.float32), np.ones(a, np.float32)
+    packed = PackedLearner(d, a, low, high, [cfg] * len(jobs), jobs, [False] * len(jobs),
+                           device=device)
+    packed.pretrain(*demo)
+    packed.pretrain_critic(*noisy)
+    rows = [slice(20 * j, 20 * (j + 1)) for j in jobs]
+    for step in range(6):
+        packed.add_human_data(list(range(len(jobs))), [20] * len(jobs),
+                              np.concatenate([human[0][step][r] for r in rows]),
+                              np.concatenate([human[1][step][r] for r in rows]))
+        t = trans[step]
+        packed.add_transitions(np.arange(len(jobs)), np.full(len(jobs), k),
+                               *(np.concatenate([x[j * k:(j + 1) * k] for j in jobs])
+                                 for x in t))
+        packed.update()
+    x = np.concatenate([obs[j * n:(j + 1) * n] for j in jobs])
+    actions, uncertainty, actions_t = packed.act(x)
+    risk, _ = packed.signals(x, actions_t)
+    return [(actions[i * n:(i + 1) * n], uncertainty[i * n:(i + 1) * n], risk[i * n:(i + 1) * n])
+            for i in range(len(jobs))]
+
+
+@pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="needs CUDA")
+def test_tf32_pack_agrees_with_the_jobs_alone_on_cuda_and_float32_is_unchanged():
+    """On CUDA a TF32 pack of three and each job alone (TF32 too) agree to relative 1e-2
+    (absolute 1e-3) on actions, uncertainty and risk after pretraining and 6 updates; TF32
+    is not bit-exact there, as batched and single matmuls tile differently. A float32
+    learner built after a TF32 one computes as one built before any (IEEE matmuls again)."""
+    import torch
+
+    before = _trained_outputs("float32", [0], "cuda")
+    packed = _trained_outputs("tf32", [0, 1, 2], "cuda")
+    assert torch.backends.cuda.matmul.fp32_precision == "tf32"
+    for j in range(3):
+        (alone,) = _trained_outputs("tf32", [j], "cuda")
+        for got, want in zip(packed[j], alone, strict=True):
+            np.testing.assert_allclose(got, want, rtol=1e-2, atol=1e-3)
+    after = _trained_outputs("float32", [0], "cuda")
+    assert torch.backends.cuda.matmul.fp32_precision == "ieee"
+    for got, want in zip(after[0], before[0], strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    # TF32 computes other digits than float32 (it is in use), within the tolerance.
+    assert any(not np.array_equal(x, y) for x, y in zip(packed[0], before[0], strict=True))
+
+
+def test_trained_outputs_of_a_cpu_pack_equal_the_jobs_alone():
+    # The CUDA test's scenario on the CPU in float32: packed equals alone bit for bit.
+    packed = _trained_outputs("float32", [0, 1, 2], "cpu")
+    for j in range(3):
+        (alone,) = _trained_outputs("float32", [j], "cpu")
+        assert all(np.array_equal(x, y) for x, y in zip(packed[j], alone, strict=True))
 
 
 @pytest.mark.parametrize("robots", [5, 6, 7])

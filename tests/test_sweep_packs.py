@@ -129,6 +129,27 @@ def test_auto_does_not_pack_cpu_jobs(fake_gpu_ray, tmp_path):
     assert report.ok and "packs" not in read_manifest(out)
 
 
+@pytest.mark.slow
+def test_packs_never_mix_precisions(fake_gpu_ray, tmp_path):
+    # CUDA jobs: auto (tf32 there) but asa's in float32; TF32 is a switch of the process.
+    from pipeline.config import expand, load_config
+    from workers.job_spec import precision_on_device
+
+    cfg = write_config(tmp_path, [{"set": {"device": "cuda"}},
+                                  {"match": {"policy": "asa"}, "set": {"precision": "float32"}}])
+    precision = {j.job_id: precision_on_device(j.settings["precision"], j.settings["device"])
+                 for j in expand(load_config(cfg))}
+    assert sorted(precision.values()) == ["float32"] * 4 + ["tf32"] * 8
+    out = tmp_path / "out"
+    report = sweep(cfg, out, pack=8)
+    assert report.ok and len(report.done) == 12
+    packs = read_manifest(out)["packs"]
+    assert sorted(j for p in packs.values() for j in p["jobs"]) == sorted(precision)
+    assert all(len({precision[j] for j in p["jobs"]}) == 1 for p in packs.values())
+    # 8 tf32 jobs and 4 float32 jobs, each group on both GPUs: 4 + 4 and 2 + 2.
+    assert sorted(len(p["jobs"]) for p in packs.values()) == [2, 2, 4, 4]
+
+
 def test_split_packs_are_near_equal_and_never_mix_groups():
     from pipeline.run.packing import split_packs
 
