@@ -485,7 +485,7 @@ def test_committed_report_matches_the_weights():
     report = json.loads(path.with_suffix(".json").read_text())
     assert report["weights_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
     rows = report["results"]
-    # The bar: several goals per episode (thousands of successes in a 10,000-step
+    # The bar: several goals per episode (thousands of successes in a 10,000-step
     # fleet run), the pretrained robot policy clearly worse, random almost none.
     assert rows["expert"]["successes_per_episode"] >= 3.0
     assert rows["pretrained"]["successes_per_episode"] <= 0.75 * rows["expert"][

@@ -35,6 +35,7 @@ from pydantic import (
 
 from tasks.demos import DEMO_PAIRS
 from tasks.env import BACKENDS
+from workers.precisions import PRECISIONS
 
 
 class Strict(BaseModel):
@@ -96,11 +97,6 @@ def without_id_neutral_defaults(learner: dict[str, Any] | None) -> dict[str, Any
             if not (k in ID_NEUTRAL_LEARNER_DEFAULTS and v == ID_NEUTRAL_LEARNER_DEFAULTS[k])}
 
 
-# The learner's precision (docs/rules.md#learner-precision): float32; tf32 (float32 storage,
-# TF32 tensor-core matmuls, CUDA only: the switch is the process's, so a pack never mixes
-# precisions); bfloat16 (autocast-like); auto, the device's default: tf32 on CUDA, float32
-# on the CPU (every CPU, so CPU digits stay float32's).
-PRECISIONS: tuple[str, ...] = ("auto", "float32", "tf32", "bfloat16")
 
 
 def precision_on_device(precision: str, device: str) -> str:

@@ -11,7 +11,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from tasks.demos import DEMO_PAIRS, DEMO_STEPS
-from workers.job_spec import PRECISIONS
+from workers.precisions import PRECISIONS
 
 # Per-task learner defaults (SPEC section 5; elsewhere the field defaults apply):
 # - allegro_hand pretrains its critics for 5000 steps instead of 500.

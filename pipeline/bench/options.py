@@ -52,9 +52,9 @@ def config_tasks(config: str, text: str, option: str = "--task") -> list[str]:
 
 
 def precision_list(text: str, device: str, option: str = "--precision") -> list[str]:
-    """Comma-separated learner precisions (`workers.job_spec.PRECISIONS`), each once; tf32
+    """Comma-separated learner precisions (`workers.precisions.PRECISIONS`), each once; tf32
     only on a CUDA device. Empty: [] (the config's own setting)."""
-    from workers.job_spec import PRECISIONS
+    from workers.precisions import PRECISIONS
 
     values = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
     wrong = [v for v in values if v not in PRECISIONS]
