@@ -1,9 +1,9 @@
-# Ablations (SPEC section 1, paper Figures 11-13): ASA on the `always` network, 3 seeds,
+# Ablations (rules.md#ablations, paper Figures 11-13): ASA on the `always` network, 3 seeds,
 # every task; each stage varies one parameter, the others stay at their defaults.
 # 5 values x 4 tasks x 3 seeds = 60 jobs per stage. The stages share their default cell
 # (n_humans 5, t_T 5, t_R 5, 5000 pretraining pairs), which runs once.
 # pretrain_pairs (beyond the paper): the expert pairs of the robots' BC pretraining
-# (`learner: {pretrain_pairs: N}`, ceil(N/50) worlds x 50 steps). On ball_balance SPEC's
+# (`learner: {pretrain_pairs: N}`, ceil(N/50) worlds x 50 steps). On ball_balance the rules' (rules.md#learner-pretraining)
 # 5000 pairs give a robot policy as good as the expert (success 0.95 vs 0.95), 500 pairs one
 # far below it (0.15, artifacts/experts/ball_balance.bc_study.md): the learning regime, in
 # which the humans' teaching, and so the allocation, decides success.

@@ -1,5 +1,5 @@
 # The quick sweep (configs/quick.yaml) in the learning regime: the robots' BC pretraining
-# gets 500 expert pairs instead of SPEC's 5000, which leaves the ball_balance robot policy
+# gets 500 expert pairs instead of the rules' (rules.md#learner-pretraining) 5000, which leaves the ball_balance robot policy
 # far below the expert (success 0.15 vs 0.95, artifacts/experts/ball_balance.bc_study.md),
 # so that what the humans teach, and so which robots they are sent to, changes success and
 # not only effort. The pair count is a learner setting: `learner: {pretrain_pairs: N}`.

@@ -1,9 +1,9 @@
-# The paper's grid (SPEC section 1): 4 tasks x 5 networks x 7 policies x 3 seeds, FT only on
+# The paper's grid (rules.md#paper-grid): 4 tasks x 5 networks x 7 policies x 3 seeds, FT only on
 # the goal-conditioned tasks (allegro_hand, ball_balance): 4*5*6*3 + 2*5*3 = 390 jobs.
 # Run: fleetpipe sweep configs/paper.yaml   (stop with Ctrl-C or kill; rerun to resume)
 name: paper
 description: "Fleet supervisor allocation, Tables 1 and 3 and Figures 3-10 of the paper"
-defaults:             # SPEC section 1; times in fleet steps
+defaults:             # rules.md#defaults; times in fleet steps
   n_robots: 100
   n_humans: 5
   steps: 10000

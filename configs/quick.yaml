@@ -1,7 +1,7 @@
 # The first sweep to run (README): every policy on the task that exists so far, two
 # networks, two seeds: 1 x 2 x 7 x 2 = 28 small jobs, a few minutes on a 2-core laptop.
-# Scaled down from the paper (100 robots, 5 humans, 10,000 steps, SPEC's learner) to fit
-# that budget; the warm-up t_W is scaled with T (SPEC/Table 2: 1750 of 10,000 steps).
+# Scaled down from the paper (100 robots, 5 humans, 10,000 steps, the rules' (rules.md#learner) learner) to fit
+# that budget; the warm-up t_W is scaled with T (rules.md#policy-hyperparameters/Table 2: 1750 of 10,000 steps).
 name: quick
 description: "Small end-to-end sweep: ball_balance, all seven policies, two networks"
 defaults:
@@ -14,8 +14,8 @@ defaults:
   backend: cpu
   device: cpu
   learner:
-    batch: 256          # SPEC: 512
-    pretrain_steps: 200 # SPEC: 1000
+    batch: 256          # rules.md#learner-gate: 512
+    pretrain_steps: 200 # rules.md#learner-pretraining: 1000
 grid:
   tasks: [ball_balance]
   networks: [always, mixed_scarce]

@@ -1,6 +1,6 @@
 """allegro_hand: a 16-joint four-finger hand turns a cube in its palm to goal orientations.
 
-Port of Isaac Gym's AllegroHand task (../shared/TASKS.md); model in `allegro_hand_model.py`
+Port of Isaac Gym's AllegroHand task (rules.md#task-allegro-hand); model in `allegro_hand_model.py`
 (palm up, palm normal +z, fingers along +x). Units: metres, radians, seconds.
 
 Goals (the RotateZ variant): Isaac Gym draws goal orientations uniformly over all
@@ -84,7 +84,7 @@ class AllegroHand(Task):
     obs_dim = 88
     act_dim = 16
     episode_length = 600
-    goal_conditioned = True  # SPEC section 1: FT runs on it
+    goal_conditioned = True  # rules.md#paper-grid: FT runs on it
     success_ends_episode: ClassVar[bool] = False  # each goal reached draws a new one
     control_dt = 1 / 30
 

@@ -1,6 +1,6 @@
 """anymal: a 12-joint quadruped (ANYmal C) tracks random planar velocity commands.
 
-Port of Isaac Gym's Anymal task (../shared/TASKS.md). The model is built here with
+Port of Isaac Gym's Anymal task (rules.md#task-anymal). The model is built here with
 `mujoco.MjSpec` from ANYmal C's published figures (ANYbotics' URDF, BSD-3, as Isaac Gym
 ships it); see `build_model` for what is taken over and what is ours.
 
@@ -19,7 +19,7 @@ Reward per step, each term times dt = 0.02 s: exp(-|cmd_xy - v_xy|^2 / 0.25) + 0
 exp(-(cmd_yaw - w_z)^2 / 0.25) - 2.5e-5 sum tau^2, clipped at >= 0; at most 0.03 a step,
 75 an episode. Violation: a contact force above 1 N on the base or a thigh (the only
 parts besides the feet that touch the floor). Episode 2500 steps (50 s). Success ("as
-humanoid", SPEC section 6): the episode times out without violation and its return
+humanoid", rules.md#success-thresholds): the episode times out without violation and its return
 exceeds `success_return` (chosen from the expert's return distribution:
 artifacts/experts/anymal.md).
 

@@ -1,13 +1,13 @@
 """ball_balance: a tray on three actuated legs keeps a dropped ball near its centre.
 
-Port of Isaac Gym's BallBalance (../shared/TASKS.md); model in `ball_balance_mjcf.py`.
+Port of Isaac Gym's BallBalance (rules.md#task-ball-balance); model in `ball_balance_mjcf.py`.
 Observation (24): lower-hinge angles (3, rad) and velocities (3, rad/s), ball position (3, m)
 and linear velocity (3, m/s), force at the first leg's tray sensor / 20 (3, N), torques at
 the three tray sensors / 20 (9, N m). Action (3) in [-1, 1]: velocity commands for the
 lower hinges, target += control_dt * 20 * a, clamped to the joint limits.
 Reward per step: 1/(1 + |ball - (0, 0, 0.7)|) * 1/(1 + |v_ball|), at most 1, so an
 episode's return is at most 500. Violation: ball centre below 0.15 m. Episode 500 steps of
-0.01 s. Success ("as humanoid", SPEC section 6): the episode times out without violation
+0.01 s. Success ("as humanoid", rules.md#success-thresholds): the episode times out without violation
 and its return exceeds `success_return` (chosen from the expert's and a random policy's
 returns: artifacts/experts/ball_balance.md).
 """
@@ -38,7 +38,7 @@ class BallBalance(Task):
     obs_dim = 24
     act_dim = 3
     episode_length = 500
-    goal_conditioned = True  # SPEC section 1: FT runs on it
+    goal_conditioned = True  # rules.md#paper-grid: FT runs on it
     control_dt = 0.01
 
     @classmethod

@@ -1,6 +1,6 @@
 """humanoid: the 21-actuator humanoid runs toward a target 1000 m away along +x.
 
-Port of Isaac Gym's Humanoid (../shared/TASKS.md); model in `humanoid_model.py`. Control at
+Port of Isaac Gym's Humanoid (rules.md#task-humanoid); model in `humanoid_model.py`. Control at
 60 Hz: two physics substeps of 1/120 s per step (one 1/60 s step is unstable under random
 actions). Action (21) in [-1, 1]: motor ctrl, torque = action * gear.
 
@@ -26,8 +26,7 @@ state with the torso below 0.8 m. Progress: Isaac Gym takes the potential differ
 (distance to the target before minus after the step, / dt); here it is the torso's
 horizontal velocity toward the target at the end of the step, the same rate at the step's
 end instead of averaged over it (so the reward is a function of the state alone).
-Violation: torso below 0.8 m. Episode 1000 steps (16.7 s). Success ("as humanoid", SPEC
-section 6): the episode times out without violation and its return exceeds
+Violation: torso below 0.8 m. Episode 1000 steps (16.7 s). Success ("as humanoid", rules.md#success-thresholds): the episode times out without violation and its return exceeds
 `success_return`, set from the expert's return distribution (artifacts/experts/humanoid.md).
 """
 
@@ -61,7 +60,7 @@ class Humanoid(Task):
     obs_dim = 108
     act_dim = 21
     episode_length = 1000
-    goal_conditioned = False  # SPEC section 1: FT does not run on it
+    goal_conditioned = False  # rules.md#paper-grid: FT does not run on it
     control_dt = 1 / 60
 
     @classmethod

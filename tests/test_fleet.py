@@ -1,4 +1,4 @@
-"""The fleet loop (SPEC section 2) on tiny scripted fleets (a pack of one job), and a short
+"""The fleet loop (rules.md#fleet-step) on tiny scripted fleets (a pack of one job), and a short
 real job twice."""
 
 from __future__ import annotations
@@ -137,7 +137,7 @@ def test_violating_robot_waits_idle_until_a_human_comes():
 
 
 def test_reward_sums_over_all_robots_idle_ones_included():
-    """SPEC 2.8 / Eq. 3: rohe_reward's reward is the sum over all robots, also those idling
+    """rules.md#rohe-reward / Eq. 3: rohe_reward's reward is the sum over all robots, also those idling
     (robots 1 and 2 violate at steps 0 and 2; the one human keeps failing on robot 1's
     dead link, so both wait idle)."""
     from workers.metrics import rohe_reward

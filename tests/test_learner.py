@@ -1,4 +1,4 @@
-"""The learner (SPEC section 5): batched ensemble, signals, critics, determinism."""
+"""The learner (rules.md#learner): batched ensemble, signals, critics, determinism."""
 
 from __future__ import annotations
 
@@ -466,7 +466,7 @@ def test_config_defaults_and_per_task_critic_pretraining():
 
 
 def test_fast_pretraining_target_makes_safe_states_read_safe():
-    """With SPEC's Polyak 2e-4 the target hardly moves in a few hundred pretraining steps,
+    """With the rules' (rules.md#safety-critic) Polyak 2e-4 the target hardly moves in a few hundred pretraining steps,
     so a safe state's target stays near gamma x the untrained 0.5 (what ball_balance showed);
     `critic_pretrain_polyak` lets the target follow during pretraining only."""
     data = toy_constraint_transitions(4000, seed=0)
@@ -480,7 +480,7 @@ def test_fast_pretraining_target_makes_safe_states_read_safe():
                                 batch=128, critic_lr=1e-3, polyak=2e-4,
                                 critic_pretrain_polyak=fast)
         learner.pretrain_critic(*data, steps=300)
-        assert learner.critics.polyak == 2e-4  # the fleet's updates use SPEC's rate again
+        assert learner.critics.polyak == 2e-4  # the fleet's updates use the rules' (rules.md#safety-critic) rate again
         risk[fast] = learner.risk(states, np.zeros((len(states), 1), np.float32))
     assert np.median(risk[None][safe]) > 0.2
     assert np.median(risk[0.02][safe]) < 0.05

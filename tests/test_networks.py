@@ -1,4 +1,4 @@
-"""Networks (SPEC section 4): profiles, bounds, ramp, data, shipped vectors, seeds, draws."""
+"""Networks (rules.md#networks): profiles, bounds, ramp, data, shipped vectors, seeds, draws."""
 
 from __future__ import annotations
 

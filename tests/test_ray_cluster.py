@@ -1,4 +1,4 @@
-"""A real two-node Ray cluster on this machine (../shared/RAY.md): the head in one network
+"""A real two-node Ray cluster on this machine (rules.md#ray-local): the head in one network
 namespace, a worker node in another, joined by a veth pair. A sweep with --address runs on
 both nodes, and killing the second node mid-sweep loses no job (Ray retries its tasks on
 the head). The test makes and removes the namespaces and ends the nodes by the pids it

@@ -1,4 +1,4 @@
-"""Human assignment protocol and effort accounting (SPEC section 2, steps 2-4 and 8).
+"""Human assignment protocol and effort accounting (rules.md#step-3-assignment, steps 2-4 and 8).
 
 A small state object updated in place with arrays. One fleet step is
 
@@ -26,7 +26,7 @@ Timing semantics (step indices t; t_T, t_B as given to the constructor):
   so effort <= H). A switch = a successful attempt by a human on a robot other than the
   last robot it held (its first ever hold is not a switch).
 
-Differences from the reference implementation, both following SPEC literally: released
+Differences from the reference implementation, both following rules.md#step-2-keep-rule literally: released
 humans are released before any attempt, so the robot a human just left is not "held" and
 can be re-attempted; and a human released with nothing to do simply becomes free.
 """

@@ -1,7 +1,7 @@
 """How close behaviour cloning gets to the expert: the pretrained robot policy under several
 demonstration designs and learner settings, each next to the expert on the same episodes.
 
-SPEC section 5 fixes the pretraining (1000 gradient steps on 5000 expert pairs); how the
+rules.md#learner-pretraining fixes the pretraining (1000 gradient steps on 5000 expert pairs); how the
 pairs are collected, and a few learner details, are ours. This study measures whether any
 reasonable choice leaves the pretrained policy clearly below the expert (the regime the
 paper's claims are about). Each design is (demo pairs, demo worlds, task-config overrides of the demo envs,
@@ -35,7 +35,7 @@ COMMON_DESIGNS = (
     Design("default", "what the fleet uses: 100 worlds x 50 steps (drops and catches)"),
     Design("whole episodes", "10 worlds x 500 steps: 10 whole episodes", worlds=10),
     Design("500 pairs", "a tenth of the data: 10 worlds x 50 steps", pairs=500, worlds=10),
-    Design("no obs normalisation", "raw observations into the MLPs (SPEC is silent)",
+    Design("no obs normalisation", "raw observations into the MLPs (the paper is silent; rules.md#learner-ensemble)",
            learner={"normalize_obs": False}),
     Design("pretrain batch 64", "1000 steps at batch 64 instead of 512 (13 epochs)",
            learner={"batch": 64}),

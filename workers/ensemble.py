@@ -1,7 +1,7 @@
 """The robot policy's ensemble: E MLPs in stacked weights, and one bootstrap buffer per member.
 
 `BatchedMLP` keeps the weights of all E members in tensors of shape (E, in, out), so one
-`torch.baddbmm` runs a layer of every member at once (SPEC section 8: fold the members into
+`torch.baddbmm` runs a layer of every member at once (rules.md#cost-model: fold the members into
 batched matrix products). Because Adam is elementwise, one optimizer over the stacked
 parameters is exactly E independent optimizers.
 

@@ -6,7 +6,7 @@ return is the reward summed until then. Reported per policy: success_rate (episo
 success event), mean_return, violation_rate; for a task whose every reached goal is a
 success (allegro_hand: the episode goes on with a new goal) also successes_per_episode,
 the mean number of goals reached before the episode's end or first violation. The pretrained row is the learner
-(`workers.learner.Learner`, SPEC section 5 defaults) after `pretrain` on the 5000 expert
+(`workers.learner.Learner`, rules.md#learner defaults) after `pretrain` on the 5000 expert
 pairs of `tasks.demos` (demo seed 0: states apart from the evaluation's).
 """
 
@@ -255,7 +255,7 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "## Evaluation",
         "",
         f"`{command}` (code {payload['code_commit']}); {episodes} episodes per policy from "
-        f"the same initial states; success = {success_rule(task, results)}. pretrained: `workers.learner.Learner` (SPEC section 5 "
+        f"the same initial states; success = {success_rule(task, results)}. pretrained: `workers.learner.Learner` (rules.md#learner "
         f"defaults) after `pretrain` on the 5000 expert pairs of `tasks.demos`; zero: all "
         f"actions 0 (a reference, not one of the three required rows).",
         *([] if not results.get("expert_returns") else [

@@ -1,4 +1,4 @@
-"""One job's settings: their defaults (SPEC section 1), their types and the cross-field rules.
+"""One job's settings: their defaults (rules.md#defaults), their types and the cross-field rules.
 
 The sweep config (`pipeline.config`: `defaults` and every override's `set` are
 `JobSettings` fields), `fleetpipe job` (its option defaults) and the worker
@@ -123,7 +123,7 @@ def id_settings(settings: dict[str, Any]) -> dict[str, Any]:
 
 
 class JobSettings(Strict):
-    """One job's parameters (SPEC section 1 defaults). Times are in fleet steps."""
+    """One job's parameters (rules.md#defaults defaults). Times are in fleet steps."""
 
     n_robots: PositiveInt = 100
     n_humans: NonNegativeInt = 5  # 0: no humans (the fleet never trains)

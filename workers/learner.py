@@ -1,4 +1,4 @@
-"""The learner (SPEC section 5): the robot policy pi_R and the allocation signals.
+"""The learner (rules.md#learner): the robot policy pi_R and the allocation signals.
 
 - pi_R: an ensemble of `members` MLPs (obs -> hidden -> hidden -> act, ReLU, tanh scaled to
   the action bounds), trained by behaviour cloning (MSE, Adam) on the human dataset, each
@@ -22,7 +22,7 @@ Conventions of the critic transitions (`add_transitions`): row k is (s, a) -> s'
 (timeout, success or reset), `success[k]` = 1 if the task's success fired at s'. A violation
 is terminal for both critics and a success is terminal for the goal critic (Recovery RL and
 ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
-`violation_terminal=False` to bootstrap through violations as the literal SPEC formula does.
+`violation_terminal=False` to bootstrap through violations as the literal rules.md#safety-critic formula does.
 
 Observation normalisation is on by default. The networks compute in float32 by default, so
 that every x86 CPU gives the same digits; `precision="bfloat16"` computes the hidden layers
@@ -278,7 +278,7 @@ class Learner:
 
     def update(self) -> bool:
         """One fleet step of learning: once the fleet's humans have given more than `batch`
-        samples (SPEC section 5; the pretraining pairs do not count, so a fleet without
+        samples (rules.md#learner-gate; the pretraining pairs do not count, so a fleet without
         humans never trains), `iters_per_step` iterations of (one BC step per member, one
         safety-critic step, one goal-critic step); critic steps need >= `batch` stored
         transitions. Returns whether the policy trained."""

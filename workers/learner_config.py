@@ -1,4 +1,4 @@
-"""The learner's settings: `LearnerConfig` (SPEC section 5 defaults), the per-task defaults
+"""The learner's settings: `LearnerConfig` (rules.md#learner defaults), the per-task defaults
 and the compute dtype a precision setting resolves to (read by the job spec's checks, the
 pack planner and the learner itself, `workers.learner` / `workers.pack_learner`).
 """
@@ -13,11 +13,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tasks.demos import DEMO_PAIRS, DEMO_STEPS
 from workers.precisions import PRECISIONS
 
-# Per-task learner defaults (SPEC section 5; elsewhere the field defaults apply):
+# Per-task learner defaults (rules.md#learner; elsewhere the field defaults apply):
 # - allegro_hand pretrains its critics for 5000 steps instead of 500.
 # - ball_balance pretrains its safety critic like the other tasks (the reference does not,
 #   which leaves the risk at the untrained critic's 0.5), with a faster target during
-#   pretraining: with SPEC's Polyak 2e-4 the target barely moves in 500 steps, so a safe
+#   pretraining: with the rules' (rules.md#safety-critic) Polyak 2e-4 the target barely moves in 500 steps, so a safe
 #   state's target stays 0.5 x 0.5 and the median risk of safe states only falls to 0.26,
 #   above the paper's ASA threshold 0.21. Measured on the 5000 demo states after BC
 #   pretraining (seed 0): median risk 0.510 untrained, 0.258 after 500 steps at Polyak 2e-4,
@@ -30,7 +30,7 @@ TASK_LEARNER_DEFAULTS: dict[str, dict[str, object]] = {
 
 
 class LearnerConfig(BaseModel):
-    """Hyperparameters of the learner. Defaults are SPEC section 5's."""
+    """Hyperparameters of the learner. Defaults are the rules' (rules.md#learner)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -42,7 +42,7 @@ class LearnerConfig(BaseModel):
     pretrain_steps: int = Field(1000, ge=0, description="BC gradient steps in pretrain()")
     pretrain_pairs: int = Field(
         DEMO_PAIRS, ge=DEMO_STEPS, description="expert (state, action) pairs a job pretrains "
-        "on (SPEC: 5000), from ceil(pairs / 50) fresh worlds x 50 steps "
+        "on (rules.md#learner-pretraining: 5000), from ceil(pairs / 50) fresh worlds x 50 steps "
         "(tasks.demos.pretraining_pairs); fewer pairs, a weaker robot policy")
     pretrain_data_in_dataset: bool = Field(
         True, description="the pretraining pairs stay in the human dataset (DAgger aggregates)")
@@ -57,7 +57,7 @@ class LearnerConfig(BaseModel):
     critic_hidden: int = Field(256, ge=1, description="width of the critics' hidden layers")
     critic_lr: float = Field(3e-4, gt=0, description="Adam learning rate of the critics")
     critic_pretrain_steps: int = Field(500, ge=0, description="pretrain_critic() steps "
-                                       "(SPEC: allegro_hand 5000)")
+                                       "(rules.md#safety-critic: allegro_hand 5000)")
     critic_pretrain_polyak: float | None = Field(
         None, gt=0, le=1, description="Polyak rate of the critics' targets during "
         "pretrain_critic() (None: polyak); ball_balance 0.02 (TASK_LEARNER_DEFAULTS)")
@@ -90,7 +90,7 @@ class LearnerConfig(BaseModel):
 
     @classmethod
     def for_task(cls, task: str, **overrides: object) -> LearnerConfig:
-        """SPEC defaults with the task's own (TASK_LEARNER_DEFAULTS), then `overrides`."""
+        """the defaults (rules.md#learner) with the task's own (TASK_LEARNER_DEFAULTS), then `overrides`."""
         return cls(**{**TASK_LEARNER_DEFAULTS.get(task, {}), **overrides})
 
 

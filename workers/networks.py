@@ -1,6 +1,6 @@
 """Networks: the connection probability p_i(t) of every robot, and Bernoulli connection draws.
 
-SPEC section 4, read literally; the reading chosen for every open point is stated where the
+rules.md#networks, read literally; the reading chosen for every open point is stated where the
 network is built. Entry point:
 
     network = make_network(name, n_robots, seed, total_steps, data_dir=None, **options)
@@ -50,7 +50,7 @@ FIVEG_CSV = "att_5g_teleop_trace.csv"
 SHIPPED_DIR = ARTIFACTS / "networks"
 SHIPPED_ROBOTS = 100  # the shipped 5g vector is derived for this many robots (groups)
 
-# SPEC section 4 constants.
+# rules.md#networks constants.
 OOKLA_FLOOR = 0.5  # p = 0.5 + 0.5 * minmax(log(1 + download))
 FIVEG_BASE, FIVEG_SLOPE = 0.48, 0.52  # p = 0.48 + 0.52 * thr
 FIVEG_OUTAGE_P = 0.015
@@ -290,7 +290,7 @@ def ookla_region_p(csv_path: str | os.PathLike) -> np.ndarray:
 
 def _ookla(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
            folder: Path) -> Network:
-    """ookla: robot i takes region i (`region_order: index`, the default: SPEC states no
+    """ookla: robot i takes region i (`region_order: index`, the default: rules.md#network-ookla states no
     shuffle for ookla and the reference assigns robot i to region i, so for N = 100 the vector
     is the same for every seed). With `region_order: permuted` robots take regions through a
     seeded permutation. Rule for N != 100 (the per-region p is always min-maxed over all 100
@@ -325,7 +325,7 @@ def fiveg_link_quality(csv_path: str | os.PathLike, n_groups: int) -> tuple[np.n
     """(lat, thr), each (n_groups,) float64 in [0, 1], from the 5G trace: its rows split into
     n_groups consecutive groups (numpy.array_split sizes), each column averaged per group,
     lat = minmax(mean upload time 'upload'), thr = minmax(log(1 + mean 'upload-throughput')).
-    Reading: average first, then take the log of the group mean (SPEC's order)."""
+    Reading: average first, then take the log of the group mean (the rules' (rules.md#network-5g) order)."""
     import pandas as pd
 
     table = pd.read_csv(csv_path, usecols=lambda c: c in ("upload", "upload-throughput"))
@@ -344,7 +344,7 @@ def fiveg_link_quality(csv_path: str | os.PathLike, n_groups: int) -> tuple[np.n
 
 
 def fiveg_p(lat: np.ndarray, thr: np.ndarray, outage_rule: str = "or") -> np.ndarray:
-    """p = 0.48 + 0.52 * thr, and p = 0.015 in outage. `outage_rule: or` (SPEC, default):
+    """p = 0.48 + 0.52 * thr, and p = 0.015 in outage. `outage_rule: or` (rules.md#network-5g, default):
     outage where lat > 0.6 or thr < 0.4; `and` (the paper's appendix A.7 wording): where
     lat > 0.6 and thr < 0.4."""
     if outage_rule == "or":
@@ -359,7 +359,7 @@ def fiveg_p(lat: np.ndarray, thr: np.ndarray, outage_rule: str = "or") -> np.nda
 def _fiveg(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
            folder: Path) -> Network:
     """5g: per-group p (`fiveg_link_quality`, `fiveg_p`), then robot i takes group
-    perm[i] for a seeded permutation perm (`shuffle: true`, the default, SPEC's "shuffle per
+    perm[i] for a seeded permutation perm (`shuffle: true`, the default, the rules' (rules.md#network-5g) "shuffle per
     seed"); `shuffle: false` keeps group order. Any N <= 10,000 works from the CSV; without
     it only N = 100 works, from the shipped lat/thr vectors."""
     path = folder / FIVEG_CSV
@@ -562,7 +562,7 @@ class NetworkInfo:
     stream: str | None = None
 
 
-# The one list of networks: options with their defaults (SPEC section 4 and the reference)
+# The one list of networks: options with their defaults (rules.md#networks and the reference)
 # and the builder each name dispatches to.
 REGISTRY: dict[str, NetworkInfo] = {info.name: info for info in (
     NetworkInfo("always", {}, _always),

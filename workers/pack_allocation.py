@@ -1,4 +1,4 @@
-"""Allocation of a pack's jobs (SPEC section 2, steps 2-4), in the pack's process or on
+"""Allocation of a pack's jobs (rules.md#step-3-assignment, steps 2-4), in the pack's process or on
 worker processes.
 
 Each job's allocation is its own: its human assignment, its policy (with the generator it

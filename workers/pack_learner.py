@@ -1,6 +1,6 @@
 """K jobs' learners in one: every member and critic of a pack trained by one batched step.
 
-`PackedLearner` is the fleet engine's learner (SPEC section 5; what the networks compute is
+`PackedLearner` is the fleet engine's learner (rules.md#learner; what the networks compute is
 in `workers.learner`'s docstring, which is also the one-job view of this class). It holds K
 jobs' learners of one task side by side, and each job keeps exactly what it would have
 alone (K = 1): its networks (drawn from its own init generator,
@@ -21,7 +21,7 @@ bootstrap lists, its critic replay. What is shared is the arithmetic:
 The parameters of each job stay separate leaf tensors of exactly the single learner's
 shapes (they are concatenated for each forward; autograd splits the gradient back), so
 Adam updates each of them exactly as the single learner's Adam does, and a job that is
-not training yet (SPEC section 5's gate: more than `batch` fleet samples) is simply left
+not training yet (the rules' (rules.md#learner-gate) gate: more than `batch` fleet samples) is simply left
 out of the step: its parameters get no gradient and Adam skips them.
 
 Exactness: on the CPU a pack computes, job by job, the same numbers as each job in a pack of

@@ -19,7 +19,7 @@ import numpy as np
 from workers.allocation.signals import StepSignals
 
 QUANTILES = (0.5, 0.9, 0.99)
-# Hyperparameter -> the signal it thresholds (SPEC section 3). FT's `thresh` acts on a
+# Hyperparameter -> the signal it thresholds (rules.md#policies). FT's `thresh` acts on a
 # combined z-score, not on one signal, so it is not listed.
 THRESHOLD_SIGNALS = {"u_thresh": "uncertainty", "r_thresh": "risk"}
 

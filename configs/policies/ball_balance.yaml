@@ -1,32 +1,32 @@
 # Allocation-policy hyperparameters for ball_balance: one section per policy, read by
 # workers.allocation.load_task_hyperparams and passed to make_policy(name, section, ...).
 # Every number carries its source. Table 2 = the paper's appendix A.3 Table 2, row
-# "BallBalance"; SPEC 3 = ../shared/SPEC.md section 3. These values were tuned by the authors
+# "BallBalance"; rules.md#<anchor> = the rule under that anchor in docs/rules.md. These values were tuned by the authors
 # for Isaac Gym; the values calibrated to our signals are in configs/paper_calibrated.yaml
 # (and, at the quick sweep's scale, configs/quick.yaml), so both are kept. Unknown or missing keys are errors (workers/allocation/base.py).
 
 random:
-  budget: 50000        # SPEC 3 random budget (ball_balance): mean busy humans = budget / T
-  std_frac: 0.05       # SPEC 3: std of the busy-human count = 0.05 * H
+  budget: 50000        # rules.md#policy-random random budget (ball_balance): mean busy humans = budget / T
+  std_frac: 0.05       # rules.md#policy-random: std of the busy-human count = 0.05 * H
 
 fd:
-  u_thresh: 0.738      # SPEC 3 FD uncertainty threshold (ball_balance)
-  r_thresh: 0.5        # SPEC 3 FD risk threshold
-  t_W: 1750            # SPEC 3 warm-up for fd/n_fd (ball_balance)
+  u_thresh: 0.738      # rules.md#policy-hyperparameters FD uncertainty threshold (ball_balance)
+  r_thresh: 0.5        # rules.md#policy-hyperparameters FD risk threshold
+  t_W: 1750            # rules.md#policy-hyperparameters warm-up for fd/n_fd (ball_balance)
 
 fe:
-  u_thresh: 0.738      # SPEC 3 FD uncertainty threshold (ball_balance); fe has no warm-up
+  u_thresh: 0.738      # rules.md#policy-hyperparameters FD uncertainty threshold (ball_balance); fe has no warm-up
 
 ft:
-  alpha: 0.5         # SPEC 3 FT alpha (ball_balance)
-  thresh: 0.15        # SPEC 3 FT thresh (ball_balance)
-  eps: 1.0e-8          # ours: added to the running std (SPEC leaves it open)
+  alpha: 0.5         # rules.md#policy-hyperparameters FT alpha (ball_balance)
+  thresh: 0.15        # rules.md#policy-hyperparameters FT thresh (ball_balance)
+  eps: 1.0e-8          # ours: added to the running std (the paper leaves it open; rules.md#policy-ft)
 
 n_fd:
-  u_thresh: 0.738      # SPEC 3 FD uncertainty threshold (ball_balance)
-  r_thresh: 0.5        # SPEC 3 FD risk threshold
-  t_W: 1750            # SPEC 3 warm-up for fd/n_fd (ball_balance)
-  p_thresh: 0.4        # SPEC 3: robots with initial p below 0.4 are left off
+  u_thresh: 0.738      # rules.md#policy-hyperparameters FD uncertainty threshold (ball_balance)
+  r_thresh: 0.5        # rules.md#policy-hyperparameters FD risk threshold
+  t_W: 1750            # rules.md#policy-hyperparameters warm-up for fd/n_fd (ball_balance)
+  p_thresh: 0.4        # rules.md#policy-n-fd: robots with initial p below 0.4 are left off
 
 n_asa:
   u_thresh: 0.47       # Table 2 U_unc^thres
@@ -45,5 +45,5 @@ asa:
   alpha_S: 0.98        # Table 2 alpha_S
   alpha_U: 0.46        # Table 2 alpha_U
   alpha_K: 10000.0     # paper A.1.3 alpha_K
-  p_hat: current       # SPEC 3 default (reference): refresh to the link's current p
+  p_hat: current       # rules.md#policy-asa default (reference): refresh to the link's current p
   p_hat_rate: 0.2      # ours: EWMA step, used only with p_hat: outcomes

@@ -70,7 +70,7 @@ def format_summary(s: dict) -> str:
 
 
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
-    networks_app = typer.Typer(help="Connection-probability networks (SPEC section 4).",
+    networks_app = typer.Typer(help="Connection-probability networks (rules.md#networks).",
                                no_args_is_help=True)
     app.add_typer(networks_app, name="networks")
 

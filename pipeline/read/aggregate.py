@@ -16,7 +16,7 @@ figures in `pipeline.read.figures`; this module runs them and writes the notes.
     SWEEP/tables/NOTES.md, report.json    what is missing, failed or left out
     SWEEP/figures/fig02 .. fig13, effort_matched (.png and .pdf)
 
-Definitions (SPEC section 7):
+Definitions (rules.md#outputs):
 - A job's final values are the last row of its Parquet (the source of truth); `rohe` is
   100 * cum_successes / (1 + cum_human_effort).
 - Table 3 cell (network, policy, task): mean and sample standard deviation (ddof = 1; empty
@@ -25,7 +25,7 @@ Definitions (SPEC section 7):
   then mean and sample std over seeds (the paper's Table 1 is the network mean of Table 3).
 - A sweep may mix variants (jobs that differ in n_humans, t_T, t_R, t_B, n_robots, steps,
   backend or overrides: the ablations). Tables 1 and 3 use the main variant: the one with
-  the most jobs, ties going to the variant closest to SPEC's defaults; the others are
+  the most jobs, ties going to the variant closest to the rules' (rules.md#defaults) defaults; the others are
   counted in the notes and drawn in Figures 11-13.
 - Best baseline: the policy outside {asa, n_asa} with the highest mean in that cell.
 Everything is sorted before it is written, so the output is a function of the finished jobs

@@ -1,4 +1,4 @@
-"""The paper's figures from a sweep (SPEC section 7), as PNG and PDF.
+"""The paper's figures from a sweep (rules.md#outputs), as PNG and PDF.
 
 `FIGURES` (at the end) is the registry: one `FigureInfo` per figure (number, file stem,
 caption, builder); `write_figures` draws each one the sweep supports, and the report page

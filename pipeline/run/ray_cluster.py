@@ -95,7 +95,7 @@ def connect_ray(address: str | None = None, num_cpus: int | None = None,
     local = address is None
     if not local:
         check_ray_address(address)
-    # RAY.md: on Linux Ray swaps 127.0.0.1 for the interface address and binds it (even
+    # rules.md#ray-local: on Linux Ray swaps 127.0.0.1 for the interface address and binds it (even
     # with _node_ip_address="127.0.0.1"); RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 keeps a
     # single-node Ray on loopback but refuses other nodes, so it is for local mode only.
     # Ray reads it once at import: set the env var for the processes Ray spawns and the

@@ -1,4 +1,4 @@
-"""Allocation policies (SPEC section 3) and exact facility location under random links.
+"""Allocation policies (rules.md#policies) and exact facility location under random links.
 
     policy = make_policy("asa", hyperparams, n_robots, n_humans, initial_p, rng, total_steps)
     policy.allocate(StepSignals(...), assignment, connect)   # attempts via HumanAssignment

@@ -8,7 +8,7 @@ robots, columns = candidates). With connection outcomes C_j ~ Bernoulli(p_j), in
 where base_i is the coverage already provided by robots that are held for sure (the keep
 rule's robots, C = 1). F(X) = E_C[f_C(X)].
 
-Closed form (SPEC section 3): for row i, sort the selected columns by v_k = max(b_i, M[i,k])
+Closed form (rules.md#policy-n-asa): for row i, sort the selected columns by v_k = max(b_i, M[i,k])
 descending; then E[max(b_i, max_k C_k M[i,k])] = sum_k v_(k) p_(k) prod_{l<k} (1 - p_(l))
 + b_i prod_k (1 - p_k). O(N k log k) instead of the reference's 2^k enumeration.
 

@@ -1,11 +1,11 @@
-"""The priority-list baselines of SPEC section 3: random, fd, fe, ft, n_fd.
+"""The priority-list baselines of rules.md#policies: random, fd, fe, ft, n_fd.
 
 Each returns robots best first; the assignment walks the list (skipping held robots, one
 attempt per robot). Signals below their thresholds are set to 0 (u < u_thresh -> 0,
 r < r_thresh -> 0), and a robot whose remaining ranking signals are all <= 0 (no positive
 violation priority, no uncertainty, no risk) is left off the list, so humans stay free when
 nothing needs them. Like the reference, a violating robot under the warm-up penalty
-(c = -1) with no uncertainty or risk counts as needing nothing. n_fd is the exception SPEC
+(c = -1) with no uncertainty or risk counts as needing nothing. n_fd is the exception rules.md#policy-n-fd
 makes: its leading reachability term 1[p_i >= p_thresh] counts as a signal, so every
 reachable robot is listed and every free human is sent. Ties are broken by a uniform random
 number drawn per robot per step.
@@ -24,7 +24,7 @@ from workers.allocation.signals import StepSignals
 def violation_priority(violating: np.ndarray, n_humans: int | None, warmup: bool) -> np.ndarray:
     """c_i: 1 for the first H violating robots (by index), 0 for the rest and for
     non-violating robots; -1 for every violating robot while warming up. (N,) float.
-    n_humans=None: 1 for every violating robot (FT's c_i, SPEC section 3)."""
+    n_humans=None: 1 for every violating robot (FT's c_i, rules.md#policy-ft)."""
     if warmup:
         return -violating.astype(np.float64)
     if n_humans is None:
@@ -160,7 +160,7 @@ class FleetDAgger(ListPolicy):
 class NetworkFleetDAgger(FleetDAgger):
     """n-FD: Fleet-DAgger with a leading term 1[p_i >= p_thresh] on the initial p, robots
     below p_thresh left off (p is never updated). The leading term counts as a signal
-    (SPEC section 3, the reference's behaviour): every reachable robot is listed, those with
+    (rules.md#policy-n-fd, the reference's behaviour): every reachable robot is listed, those with
     zero c, u and r last (in random order), so every free human is sent to one."""
 
     name = "n_fd"

@@ -1,4 +1,4 @@
-"""ASA and n-ASA (SPEC section 3): facility location over the fleet.
+"""ASA and n-ASA (rules.md#policy-facility): facility location over the fleet.
 
 M[i, j] = S(i, j) * U(i) (+ K on the diagonal) is the value of candidate j covering robot i:
 S = alpha_S*cos(states) + alpha_A*cos(actions), alpha_A = 1 - alpha_S;
@@ -178,7 +178,7 @@ class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
         while len(picks) < max_len:
             best = greedy.best()
             # Gains are >= 0, so threshold <= 0 picks while humans are free, zero-gain picks
-            # included (SPEC section 3: "set to 0 if all human supervisors want to be
+            # included (rules.md#policy-threshold: "set to 0 if all human supervisors want to be
             # allocated").
             if best is None or best[1] < self.params.threshold:
                 break
@@ -218,7 +218,7 @@ class AdaptiveSubmodular(_FacilityPolicy):
         rate = self.params.p_hat_rate
         while assignment.free_humans() > 0:
             best = greedy.best()
-            # threshold <= 0: every free human is sent, zero-gain picks included (SPEC 3).
+            # threshold <= 0: every free human is sent, zero-gain picks included (rules.md#policy-threshold).
             if best is None or best[1] < self.params.threshold:
                 break
             j = best[0]
