@@ -3,10 +3,10 @@
 # 5 values x 4 tasks x 3 seeds = 60 jobs per stage. The stages share their default cell
 # (n_humans 5, t_T 5, t_R 5, 5000 pretraining pairs), which runs once.
 # pretrain_pairs (beyond the paper): the expert pairs of the robots' BC pretraining
-# (`learner: {pretrain_pairs: N}`, ceil(N/50) worlds x 50 steps). On ball_balance the rules' (rules.md#learner-pretraining)
-# 5000 pairs give a robot policy as good as the expert (success 0.95 vs 0.95), 500 pairs one
-# far below it (0.15, artifacts/experts/ball_balance.bc_study.md): the learning regime, in
-# which the humans' teaching, and so the allocation, decides success.
+# (`learner: {pretrain_pairs: N}`, ceil(N/50) worlds x 50 steps). On ball_balance the 5000
+# pairs of rules.md#learner-pretraining give a robot policy as good as the expert (success
+# 0.95 vs 0.95), 500 pairs one far below it (0.15, artifacts/experts/ball_balance.bc_study.md):
+# the learning regime, in which the humans' teaching, and so the allocation, decides success.
 # 3 x 4 x 3 = 36 jobs, 12 of them the shared default cell: 180 distinct jobs in all.
 # Run one stage: fleetpipe sweep configs/ablations.yaml --stage n_human|t_T|t_R|pretrain_pairs
 name: ablations

@@ -1,6 +1,7 @@
 # The paper's grid (configs/paper.yaml) with the ball_balance thresholds set from our own
-# signals instead of the paper's Isaac Gym values (rules.md#policy-hyperparameters: "re-tune on our tasks ...
-# and record both"; the paper's stay in configs/policies/ball_balance.yaml).
+# signals instead of the paper's Isaac Gym values (rules.md#policy-hyperparameters:
+# "re-tune on our tasks ... and record both"; the paper's stay in
+# configs/policies/ball_balance.yaml).
 # Measured at paper scale (`fleetpipe job --task ball_balance --network always --policy fd
 # --robots 100 --humans 5 --steps 10000 --out DIR --signals`, 2026-12-12, commit 6727f51): the ensemble's
 # normalised uncertainty has quantiles 50/90/99% = 0.00016/0.0005/0.0037 (max 0.10), the

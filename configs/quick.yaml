@@ -1,7 +1,8 @@
 # The first sweep to run (README): every policy on the task that exists so far, two
 # networks, two seeds: 1 x 2 x 7 x 2 = 28 small jobs, a few minutes on a 2-core laptop.
-# Scaled down from the paper (100 robots, 5 humans, 10,000 steps, the rules' (rules.md#learner) learner) to fit
-# that budget; the warm-up t_W is scaled with T (rules.md#policy-hyperparameters/Table 2: 1750 of 10,000 steps).
+# Scaled down from the paper (100 robots, 5 humans, 10,000 steps, the learner of
+# rules.md#learner) to fit that budget; the warm-up t_W is scaled with T
+# (rules.md#policy-hyperparameters, Table 2: 1750 of 10,000 steps).
 name: quick
 description: "Small end-to-end sweep: ball_balance, all seven policies, two networks"
 defaults:

@@ -7,9 +7,9 @@ the three tray sensors / 20 (9, N m). Action (3) in [-1, 1]: velocity commands f
 lower hinges, target += control_dt * 20 * a, clamped to the joint limits.
 Reward per step: 1/(1 + |ball - (0, 0, 0.7)|) * 1/(1 + |v_ball|), at most 1, so an
 episode's return is at most 500. Violation: ball centre below 0.15 m. Episode 500 steps of
-0.01 s. Success ("as humanoid", rules.md#success-thresholds): the episode times out without violation
-and its return exceeds `success_return` (chosen from the expert's and a random policy's
-returns: artifacts/experts/ball_balance.md).
+0.01 s. Success ("as humanoid", rules.md#success-thresholds): the episode times out without
+violation and its return exceeds `success_return` (chosen from the expert's and a random
+policy's returns: artifacts/experts/ball_balance.md).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Demonstration data generated from the trained experts, cached under artifacts/cache/.
 
 - `expert_demonstrations(task)`: 5000 (state, expert action) pairs for the learner's
-  behaviour-cloning pretraining (rules.md#learner-pretraining), collected as an offline fleet run would
-  collect them: the expert drives a fresh fleet of `worlds` = 100 robots for 50 steps
-  (episodes that end reset at once) and every visited (state, action) pair is kept. For
+  behaviour-cloning pretraining (rules.md#learner-pretraining), collected as an offline
+  fleet run would collect them: the expert drives a fresh fleet of `worlds` = 100 robots for
+  50 steps (episodes that end reset at once) and every visited (state, action) pair is kept. For
   ball_balance that is the first 0.5 s of 100 episodes: drops and catches, little steady
   balancing. `worlds` is an option: 10 worlds x 500 steps cover whole episodes instead
   (the BC policy then matches the expert almost exactly; artifacts/experts/*.md).
@@ -169,7 +169,8 @@ def noisy_transitions(task: str, n: int = NOISY_TRANSITIONS, noise: float = NOIS
 def demo_worlds(n_pairs: int) -> int:
     """Worlds for `n_pairs` pretraining pairs at DEMO_STEPS steps each: ceil(n / 50), so that
     fewer pairs mean fewer episodes of the same kind (500 pairs: 10 worlds x 50 steps, the
-    BC study's "500 pairs"), not shorter ones; 5000 pairs are the 100 worlds of rules.md#demonstrations."""
+    BC study's "500 pairs"), not shorter ones; 5000 pairs are the 100 worlds of
+    rules.md#demonstrations."""
     if int(n_pairs) != n_pairs or n_pairs < 1:
         raise ValueError(f"n_pairs must be an integer >= 1, got {n_pairs!r}")
     return -(-int(n_pairs) // DEMO_STEPS)

@@ -26,7 +26,8 @@ state with the torso below 0.8 m. Progress: Isaac Gym takes the potential differ
 (distance to the target before minus after the step, / dt); here it is the torso's
 horizontal velocity toward the target at the end of the step, the same rate at the step's
 end instead of averaged over it (so the reward is a function of the state alone).
-Violation: torso below 0.8 m. Episode 1000 steps (16.7 s). Success ("as humanoid", rules.md#success-thresholds): the episode times out without violation and its return exceeds
+Violation: torso below 0.8 m. Episode 1000 steps (16.7 s). Success ("as humanoid",
+rules.md#success-thresholds): the episode times out without violation and its return exceeds
 `success_return`, set from the expert's return distribution (artifacts/experts/humanoid.md).
 """
 

@@ -227,10 +227,11 @@ def test_without_manifest_missing_seeds_are_inferred(tmp_path):
 
 @pytest.mark.slow
 def test_ablation_stages_off_spec_defaults_centre_on_their_shared_cell(tmp_path):
-    """Stages whose shared default is not the rules' (rules.md#defaults) (2 humans, like configs/quick_ablations.yaml):
-    every variant has as many jobs, and the main variant is the cell the others differ from
-    in one field, so all three ablation groups are found (n_humans = 1 comes first in
-    canonical order and would leave t_T and t_R without a group)."""
+    """Stages whose shared default is not that of rules.md#defaults (2 humans, like
+    configs/quick_ablations.yaml): every variant has as many jobs, and the main variant is
+    the cell the others differ from in one field, so all three ablation groups are found
+    (n_humans = 1 comes first in canonical order and would leave t_T and t_R without a
+    group)."""
     sweep = tmp_path / "stages"
     cells = [{"n_humans": h} for h in (1, 2, 4)] + [{"t_T": t} for t in (1, 25)] + [
         {"t_R": r} for r in (1, 10)]
@@ -260,8 +261,8 @@ def test_ablation_sweep_draws_figures_11_and_keeps_tables_on_the_main_variant(tm
     assert {"fig11_ablation_n_humans.png", "fig11_ablation_n_humans.pdf",
             "fig12_ablation_t_T.png"} <= figures
     assert not any(name.startswith("fig13") for name in figures)
-    # Four variants with two jobs each; the tie goes to the one closest to the defaults (rules.md#defaults)
-    # (n_humans = 5).
+    # Four variants with two jobs each; the tie goes to the one closest to the default values
+    # (rules.md#defaults: n_humans = 5).
     assert json.loads(result["variant"])["n_humans"] == 5
     t3 = pd.read_csv(sweep / "tables" / "table3.csv")
     assert t3.n_seeds.tolist() == [2]

@@ -499,9 +499,9 @@ def test_bench_allocation_prints_one_json_object(capsys):
 @pytest.mark.parametrize("name", ["asa", "n_asa"])
 @pytest.mark.parametrize("threshold", [0.0, -1.0])
 def test_threshold_zero_sends_every_free_human_zero_gain_picks_included(name, threshold):
-    """rules.md#policy-threshold: at threshold 0 picks go on while humans are free. Robot 2 is the only one
-    with a signal (gain 0.5); the two other humans take zero-gain robots, lowest index
-    first (ties); robot 0 is held and is never picked again."""
+    """rules.md#policy-threshold: at threshold 0 picks go on while humans are free. Robot 2
+    is the only one with a signal (gain 0.5); the two other humans take zero-gain robots,
+    lowest index first (ties); robot 0 is held and is never picked again."""
     n, humans = 6, 4
     params = dict(FACILITY, alpha_U=1.0, t_W=0, threshold=threshold)
     u = np.zeros(n)
@@ -540,9 +540,9 @@ def test_asa_at_threshold_zero_retries_nothing_and_moves_on_after_failures():
 
 
 def test_n_fd_sends_every_free_human_to_a_reachable_robot():
-    """rules.md#policy-n-fd: n-FD's leading term 1[p >= 0.4] counts as a signal. With no uncertainty,
-    risk or violation anywhere, every reachable robot is listed (in the random tie-break
-    order), unreachable ones never; every free human is sent."""
+    """rules.md#policy-n-fd: n-FD's leading term 1[p >= 0.4] counts as a signal. With no
+    uncertainty, risk or violation anywhere, every reachable robot is listed (in the random
+    tie-break order), unreachable ones never; every free human is sent."""
     n, humans = 8, 3
     p = np.array([0.9, 0.1, 0.5, 0.39, 0.4, 1.0, 0.0, 0.8])
     reachable = [0, 2, 4, 5, 7]
@@ -579,9 +579,9 @@ def test_n_fd_sends_every_free_human_to_a_reachable_robot():
 
 
 def test_ft_gives_c_one_to_every_violating_robot():
-    """rules.md#policy-ft: FT's c_i = 1 for every violating robot (not fd's first-H rule). With every
-    z at the threshold or below, the list is exactly the violating robots, all five of them
-    although H = 2, in tie-break order; fd lists only the first H."""
+    """rules.md#policy-ft: FT's c_i = 1 for every violating robot (not fd's first-H rule).
+    With every z at the threshold or below, the list is exactly the violating robots, all
+    five of them although H = 2, in tie-break order; fd lists only the first H."""
     n, humans = 10, 2
     pol = policy("ft", n, humans, seed=4)
     pol.observe(signals(np.random.default_rng(1), n, goal=True))  # moments with spread

@@ -1,4 +1,5 @@
-"""The human-assignment protocol on hand-built scenarios (rules.md#step-3-assignment, steps 2-4, 8)."""
+"""The human-assignment protocol on hand-built scenarios (rules.md#step-3-assignment, steps
+2-4, 8)."""
 
 from __future__ import annotations
 

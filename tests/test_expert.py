@@ -355,7 +355,8 @@ def test_cli_train_takes_ppo_fields_with_set(tmp_path):
 
 def test_pretraining_pairs_keep_50_steps_per_world(tiny_expert_file, tmp_path, monkeypatch):
     """Fewer pretraining pairs mean fewer worlds of the same 50-step episodes (500 pairs:
-    10 worlds, the BC study's design); 5000 pairs are the rules' (rules.md#demonstrations) 100 worlds."""
+    10 worlds, the BC study's design); 5000 pairs are the 100 worlds of
+    rules.md#demonstrations."""
     from tasks import demos
 
     assert [demos.demo_worlds(n) for n in (50, 51, 500, 1000, 5000)] == [1, 2, 10, 20, 100]

@@ -137,9 +137,9 @@ def test_violating_robot_waits_idle_until_a_human_comes():
 
 
 def test_reward_sums_over_all_robots_idle_ones_included():
-    """rules.md#rohe-reward / Eq. 3: rohe_reward's reward is the sum over all robots, also those idling
-    (robots 1 and 2 violate at steps 0 and 2; the one human keeps failing on robot 1's
-    dead link, so both wait idle)."""
+    """rules.md#rohe-reward / Eq. 3: rohe_reward's reward is the sum over all robots, also
+    those idling (robots 1 and 2 violate at steps 0 and 2; the one human keeps failing on
+    robot 1's dead link, so both wait idle)."""
     from workers.metrics import rohe_reward
 
     n, steps = 4, 10

@@ -466,9 +466,10 @@ def test_config_defaults_and_per_task_critic_pretraining():
 
 
 def test_fast_pretraining_target_makes_safe_states_read_safe():
-    """With the rules' (rules.md#safety-critic) Polyak 2e-4 the target hardly moves in a few hundred pretraining steps,
-    so a safe state's target stays near gamma x the untrained 0.5 (what ball_balance showed);
-    `critic_pretrain_polyak` lets the target follow during pretraining only."""
+    """With the Polyak rate 2e-4 of rules.md#safety-critic the target hardly moves in a few
+    hundred pretraining steps, so a safe state's target stays near gamma x the untrained 0.5
+    (what ball_balance showed); `critic_pretrain_polyak` lets the target follow during
+    pretraining only."""
     data = toy_constraint_transitions(4000, seed=0)
     grid = np.linspace(-1, 1, 41, dtype=np.float32)
     xs, ys = np.meshgrid(grid, grid)
@@ -480,7 +481,8 @@ def test_fast_pretraining_target_makes_safe_states_read_safe():
                                 batch=128, critic_lr=1e-3, polyak=2e-4,
                                 critic_pretrain_polyak=fast)
         learner.pretrain_critic(*data, steps=300)
-        assert learner.critics.polyak == 2e-4  # the fleet's updates use the rules' (rules.md#safety-critic) rate again
+        # The fleet's updates use the rate of rules.md#safety-critic again.
+        assert learner.critics.polyak == 2e-4
         risk[fast] = learner.risk(states, np.zeros((len(states), 1), np.float32))
     assert np.median(risk[None][safe]) > 0.2
     assert np.median(risk[0.02][safe]) < 0.05

@@ -26,9 +26,10 @@ Timing semantics (step indices t; t_T, t_B as given to the constructor):
   so effort <= H). A switch = a successful attempt by a human on a robot other than the
   last robot it held (its first ever hold is not a switch).
 
-Differences from the reference implementation, both following rules.md#step-2-keep-rule literally: released
-humans are released before any attempt, so the robot a human just left is not "held" and
-can be re-attempted; and a human released with nothing to do simply becomes free.
+Differences from the reference implementation, both following rules.md#step-2-keep-rule
+literally: released humans are released before any attempt, so the robot a human just left
+is not "held" and can be re-attempted; and a human released with nothing to do simply
+becomes free.
 """
 
 from __future__ import annotations

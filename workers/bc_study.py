@@ -1,12 +1,13 @@
 """How close behaviour cloning gets to the expert: the pretrained robot policy under several
 demonstration designs and learner settings, each next to the expert on the same episodes.
 
-rules.md#learner-pretraining fixes the pretraining (1000 gradient steps on 5000 expert pairs); how the
-pairs are collected, and a few learner details, are ours. This study measures whether any
-reasonable choice leaves the pretrained policy clearly below the expert (the regime the
-paper's claims are about). Each design is (demo pairs, demo worlds, task-config overrides of the demo envs,
-learner-config overrides); demo worlds x (pairs / worlds) steps from fresh resets, episodes
-that end reset at once (as `tasks.demos`). Every row is evaluated with
+rules.md#learner-pretraining fixes the pretraining (1000 gradient steps on 5000 expert
+pairs); how the pairs are collected, and a few learner details, are ours. This study
+measures whether any reasonable choice leaves the pretrained policy clearly below the expert
+(the regime the paper's claims are about). Each design is (demo pairs, demo worlds,
+task-config overrides of the demo envs, learner-config overrides); demo worlds x (pairs /
+worlds) steps from fresh resets, episodes that end reset at once (as `tasks.demos`). Every
+row is evaluated with
 `workers.expert_eval.run_episodes` on the same seeded initial states as the expert.
 """
 
@@ -35,7 +36,8 @@ COMMON_DESIGNS = (
     Design("default", "what the fleet uses: 100 worlds x 50 steps (drops and catches)"),
     Design("whole episodes", "10 worlds x 500 steps: 10 whole episodes", worlds=10),
     Design("500 pairs", "a tenth of the data: 10 worlds x 50 steps", pairs=500, worlds=10),
-    Design("no obs normalisation", "raw observations into the MLPs (the paper is silent; rules.md#learner-ensemble)",
+    Design("no obs normalisation",
+           "raw observations into the MLPs (the paper is silent; rules.md#learner-ensemble)",
            learner={"normalize_obs": False}),
     Design("pretrain batch 64", "1000 steps at batch 64 instead of 512 (13 epochs)",
            learner={"batch": 64}),

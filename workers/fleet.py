@@ -1,9 +1,10 @@
 """One job of the paper: N robots learn from H humans through an allocation policy.
 
 `run_job(spec) -> summary` is the fleet engine (`workers.pack.run_pack`) on a pack of one:
-it reads a plain dict (fields and defaults in `workers.job_spec`), runs the rules' (rules.md#fleet-step)
-fleet step T times (the steps are listed in `workers.pack`) and writes `timeseries.parquet`
-and `summary.json` into `spec["out_dir"]` atomically (`workers.job.JobParts`).
+it reads a plain dict (fields and defaults in `workers.job_spec`), runs the fleet step
+(rules.md#fleet-step) T times (the steps are listed in `workers.pack`) and writes
+`timeseries.parquet` and `summary.json` into `spec["out_dir"]` atomically
+(`workers.job.JobParts`).
 """
 
 from __future__ import annotations

@@ -123,7 +123,7 @@ def id_settings(settings: dict[str, Any]) -> dict[str, Any]:
 
 
 class JobSettings(Strict):
-    """One job's parameters (rules.md#defaults defaults). Times are in fleet steps."""
+    """One job's parameters (defaults: rules.md#defaults). Times are in fleet steps."""
 
     n_robots: PositiveInt = 100
     n_humans: NonNegativeInt = 5  # 0: no humans (the fleet never trains)

@@ -22,7 +22,8 @@ Conventions of the critic transitions (`add_transitions`): row k is (s, a) -> s'
 (timeout, success or reset), `success[k]` = 1 if the task's success fired at s'. A violation
 is terminal for both critics and a success is terminal for the goal critic (Recovery RL and
 ThriftyDAgger end the episode there), so targets stay in [0, 1]; set
-`violation_terminal=False` to bootstrap through violations as the literal rules.md#safety-critic formula does.
+`violation_terminal=False` to bootstrap through violations as the literal formula of
+rules.md#safety-critic does.
 
 Observation normalisation is on by default. The networks compute in float32 by default, so
 that every x86 CPU gives the same digits; `precision="bfloat16"` computes the hidden layers

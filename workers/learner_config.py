@@ -17,12 +17,12 @@ from workers.precisions import PRECISIONS
 # - allegro_hand pretrains its critics for 5000 steps instead of 500.
 # - ball_balance pretrains its safety critic like the other tasks (the reference does not,
 #   which leaves the risk at the untrained critic's 0.5), with a faster target during
-#   pretraining: with the rules' (rules.md#safety-critic) Polyak 2e-4 the target barely moves in 500 steps, so a safe
-#   state's target stays 0.5 x 0.5 and the median risk of safe states only falls to 0.26,
-#   above the paper's ASA threshold 0.21. Measured on the 5000 demo states after BC
-#   pretraining (seed 0): median risk 0.510 untrained, 0.258 after 500 steps at Polyak 2e-4,
-#   0.221 after 2000, 0.102 after 500 at 0.005, 0.011 after 500 at 0.02 (the states before
-#   a violation: 0.991). docs/benchmarks.md has the in-job numbers.
+#   pretraining: with the Polyak rate 2e-4 of rules.md#safety-critic the target barely moves
+#   in 500 steps, so a safe state's target stays 0.5 x 0.5 and the median risk of safe states
+#   only falls to 0.26, above the paper's ASA threshold 0.21. Measured on the 5000 demo
+#   states after BC pretraining (seed 0): median risk 0.510 untrained, 0.258 after 500 steps
+#   at Polyak 2e-4, 0.221 after 2000, 0.102 after 500 at 0.005, 0.011 after 500 at 0.02 (the
+#   states before a violation: 0.991). docs/benchmarks.md has the in-job numbers.
 TASK_LEARNER_DEFAULTS: dict[str, dict[str, object]] = {
     "allegro_hand": {"critic_pretrain_steps": 5000},
     "ball_balance": {"critic_pretrain_steps": 500, "critic_pretrain_polyak": 0.02},
@@ -30,7 +30,7 @@ TASK_LEARNER_DEFAULTS: dict[str, dict[str, object]] = {
 
 
 class LearnerConfig(BaseModel):
-    """Hyperparameters of the learner. Defaults are the rules' (rules.md#learner)."""
+    """Hyperparameters of the learner. Defaults are those of rules.md#learner."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -90,7 +90,8 @@ class LearnerConfig(BaseModel):
 
     @classmethod
     def for_task(cls, task: str, **overrides: object) -> LearnerConfig:
-        """the defaults (rules.md#learner) with the task's own (TASK_LEARNER_DEFAULTS), then `overrides`."""
+        """The defaults (rules.md#learner) with the task's own (TASK_LEARNER_DEFAULTS), then
+        `overrides`."""
         return cls(**{**TASK_LEARNER_DEFAULTS.get(task, {}), **overrides})
 
 

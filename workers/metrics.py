@@ -1,4 +1,5 @@
-"""Per-step fleet counters, their cumulative sums, RoHE, and atomic writers (rules.md#step-8-logging).
+"""Per-step fleet counters, their cumulative sums, RoHE, and atomic writers
+(rules.md#step-8-logging).
 
 The fleet loop calls `MetricsRecorder.record` once per step t = 0 .. T-1; `to_frame` turns the
 preallocated columns into the job's timeseries (one row per step), and `final_metrics` reads the
@@ -11,8 +12,8 @@ last row into the summary. Counter meanings (all counts over the whole fleet, pe
 - human_effort:    humans holding a robot + failed attempts this step + humans blocked at the
                    start of the step (rules.md#human-effort)
 - attempts:        connection attempts this step; failed_attempts: those that failed
-- reward:          sum over all robots (idle ones included, rules.md#rohe-reward) of this step's task
-                   reward (float)
+- reward:          sum over all robots (idle ones included, rules.md#rohe-reward) of this
+                   step's task reward (float)
 - switches:        humans that moved to a different robot this step
 - instabilities:   robots whose physics blew up this step (MuJoCo reset the world; the env
                    flags it violating, so it is also among `violations` unless it already
@@ -28,7 +29,8 @@ Derived columns:
   (N_human / N_robot) * cum_reward / (1 + cum_human_effort). Reading chosen: Eq. 3's
   numerator sum_i sum_t r(s_i^t, a_i^t) is the fleet reward summed over steps (our `reward`
   column is already the sum over robots), and its denominator sum_t |pi_A(...)|_F^2 (the number
-  of human-robot allocations per step) is the rules' (rules.md#human-effort) human effort, the same denominator as `rohe`.
+  of human-robot allocations per step) is the human effort of rules.md#human-effort, the
+  same denominator as `rohe`.
   The expectation over C is the run itself (one draw per seed; seeds are averaged later).
   The factor N_human / N_robot is applied when the recorder is given `n_humans` and
   `n_robots`; without them it is 1 (the unscaled ratio), and `rohe_reward_scale` says which.

@@ -290,11 +290,12 @@ def ookla_region_p(csv_path: str | os.PathLike) -> np.ndarray:
 
 def _ookla(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
            folder: Path) -> Network:
-    """ookla: robot i takes region i (`region_order: index`, the default: rules.md#network-ookla states no
-    shuffle for ookla and the reference assigns robot i to region i, so for N = 100 the vector
-    is the same for every seed). With `region_order: permuted` robots take regions through a
-    seeded permutation. Rule for N != 100 (the per-region p is always min-maxed over all 100
-    regions, so the 100-region vector suffices and no CSV is needed for any N):
+    """ookla: robot i takes region i (`region_order: index`, the default:
+    rules.md#network-ookla states no shuffle for ookla and the reference assigns robot i to
+    region i, so for N = 100 the vector is the same for every seed). With `region_order:
+    permuted` robots take regions through a seeded permutation. Rule for N != 100 (the
+    per-region p is always min-maxed over all 100 regions, so the 100-region vector suffices
+    and no CSV is needed for any N):
     - index: robot i takes region i mod 100 (N < 100: the first N regions; N > 100: the
       regions repeat in order);
     - permuted: the concatenation of ceil(N / 100) independent seeded permutations of the 100
@@ -325,7 +326,8 @@ def fiveg_link_quality(csv_path: str | os.PathLike, n_groups: int) -> tuple[np.n
     """(lat, thr), each (n_groups,) float64 in [0, 1], from the 5G trace: its rows split into
     n_groups consecutive groups (numpy.array_split sizes), each column averaged per group,
     lat = minmax(mean upload time 'upload'), thr = minmax(log(1 + mean 'upload-throughput')).
-    Reading: average first, then take the log of the group mean (the rules' (rules.md#network-5g) order)."""
+    Reading: average first, then take the log of the group mean (the order of
+    rules.md#network-5g)."""
     import pandas as pd
 
     table = pd.read_csv(csv_path, usecols=lambda c: c in ("upload", "upload-throughput"))
@@ -344,9 +346,9 @@ def fiveg_link_quality(csv_path: str | os.PathLike, n_groups: int) -> tuple[np.n
 
 
 def fiveg_p(lat: np.ndarray, thr: np.ndarray, outage_rule: str = "or") -> np.ndarray:
-    """p = 0.48 + 0.52 * thr, and p = 0.015 in outage. `outage_rule: or` (rules.md#network-5g, default):
-    outage where lat > 0.6 or thr < 0.4; `and` (the paper's appendix A.7 wording): where
-    lat > 0.6 and thr < 0.4."""
+    """p = 0.48 + 0.52 * thr, and p = 0.015 in outage. `outage_rule: or`
+    (rules.md#network-5g, default): outage where lat > 0.6 or thr < 0.4; `and` (the paper's
+    appendix A.7 wording): where lat > 0.6 and thr < 0.4."""
     if outage_rule == "or":
         outage = (lat > FIVEG_LAT_LIMIT) | (thr < FIVEG_THR_LIMIT)
     elif outage_rule == "and":
@@ -359,9 +361,9 @@ def fiveg_p(lat: np.ndarray, thr: np.ndarray, outage_rule: str = "or") -> np.nda
 def _fiveg(n: int, rng: np.random.Generator, steps: int, opts: dict[str, Any],
            folder: Path) -> Network:
     """5g: per-group p (`fiveg_link_quality`, `fiveg_p`), then robot i takes group
-    perm[i] for a seeded permutation perm (`shuffle: true`, the default, the rules' (rules.md#network-5g) "shuffle per
-    seed"); `shuffle: false` keeps group order. Any N <= 10,000 works from the CSV; without
-    it only N = 100 works, from the shipped lat/thr vectors."""
+    perm[i] for a seeded permutation perm (`shuffle: true`, the default, the "shuffle per
+    seed" of rules.md#network-5g); `shuffle: false` keeps group order. Any N <= 10,000 works
+    from the CSV; without it only N = 100 works, from the shipped lat/thr vectors."""
     path = folder / FIVEG_CSV
     if path.is_file():
         (lat, thr), source = fiveg_link_quality(verify_data_file(path), n), str(path)

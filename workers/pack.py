@@ -1,8 +1,8 @@
 """The fleet engine: K >= 1 jobs of one task in one process, in lockstep.
 
-`run_pack(specs) -> [result per job]` runs the rules' (rules.md#fleet-step) fleet step T times for K jobs at
-once; a job run alone (`workers.fleet.run_job`, `fleetpipe job`, an unpacked sweep job) is a
-pack of one. Each job stays a job: it keeps its own seed streams (task resets, network,
+`run_pack(specs) -> [result per job]` runs the fleet step (rules.md#fleet-step) T times for
+K jobs at once; a job run alone (`workers.fleet.run_job`, `fleetpipe job`, an unpacked sweep
+job) is a pack of one. Each job stays a job: it keeps its own seed streams (task resets, network,
 links, policy, learner), its own humans, allocation policy and metrics, and it writes its
 own `timeseries.parquet` and `summary.json` (`workers.job.JobParts`). What the pack shares
 is the arithmetic. Per step t, on job-major flat arrays of K x N robots (rows
@@ -20,7 +20,8 @@ j*N .. (j+1)*N - 1 are job j's):
   6. physics of all K x N worlds in one backend call (`tasks.packed_env.PackedTaskEnv`:
      MuJoCo C over the threads given, or MuJoCo Warp with nworld = K x N); episodes that end
      without violation reset by themselves;
-  7. learning: every job past the rules' (rules.md#learner-gate) gate in one batched step (`workers.pack_learner`);
+  7. learning: every job past the learner gate (rules.md#learner-gate) in one batched step
+     (`workers.pack_learner`);
   8. each job's counters in its `MetricsRecorder`.
 
 On the CPU backend and CPU learner a job's files are the same bit for bit whether it runs
@@ -215,8 +216,8 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
                t_R: np.ndarray, steps: int, job_ids: Sequence[str], alive: np.ndarray,
                fail: Callable[[int, str], None], timer: Timer,
                advance: Callable[[int], None]) -> None:
-    """the rules' (rules.md#fleet-step) fleet step (module docstring) for K jobs of N robots, `steps` times,
-    from the first observations `obs` (K*N, D).
+    """The fleet step (rules.md#fleet-step; module docstring) for K jobs of N robots, `steps`
+    times, from the first observations `obs` (K*N, D).
 
     env: `reset(mask (K*N,))`, `step(actions (K*N, A)) -> TaskStep`, `n` = K*N; expert:
     obs (k, D) -> actions (k, A); learner: `PackedLearner` of the K jobs; allocation: its

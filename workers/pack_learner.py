@@ -21,8 +21,8 @@ bootstrap lists, its critic replay. What is shared is the arithmetic:
 The parameters of each job stay separate leaf tensors of exactly the single learner's
 shapes (they are concatenated for each forward; autograd splits the gradient back), so
 Adam updates each of them exactly as the single learner's Adam does, and a job that is
-not training yet (the rules' (rules.md#learner-gate) gate: more than `batch` fleet samples) is simply left
-out of the step: its parameters get no gradient and Adam skips them.
+not training yet (the learner gate, rules.md#learner-gate: more than `batch` fleet samples)
+is simply left out of the step: its parameters get no gradient and Adam skips them.
 
 Exactness: on the CPU a pack computes, job by job, the same numbers as each job in a pack of
 its own (tests/test_pack.py checks K > 1 against K = 1 on every output); elsewhere (CUDA)

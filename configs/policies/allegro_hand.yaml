@@ -1,12 +1,13 @@
 # Allocation-policy hyperparameters for allegro_hand: one section per policy, read by
 # workers.allocation.load_task_hyperparams and passed to make_policy(name, section, ...).
 # Every number carries its source. Table 2 = the paper's appendix A.3 Table 2, row
-# "AllegroHand"; rules.md#<anchor> = the rule under that anchor in docs/rules.md. These values were tuned by the authors
-# for Isaac Gym; retuned values for our MuJoCo tasks go beside them (keep both) once the
-# tuning stage has run. Unknown or missing keys are errors (workers/allocation/base.py).
+# "AllegroHand"; rules.md#<anchor> = the rule under that anchor in docs/rules.md. These
+# values were tuned by the authors for Isaac Gym; retuned values for our MuJoCo tasks go
+# beside them (keep both) once the tuning stage has run. Unknown or missing keys are errors
+# (workers/allocation/base.py).
 
 random:
-  budget: 3000        # rules.md#policy-random random budget (allegro_hand): mean busy humans = budget / T
+  budget: 3000        # rules.md#policy-random budget (allegro_hand): mean busy humans = budget / T
   std_frac: 0.05       # rules.md#policy-random: std of the busy-human count = 0.05 * H
 
 fd:
@@ -14,13 +15,13 @@ fd:
   r_thresh: 0.5        # rules.md#policy-hyperparameters FD risk threshold
   t_W: 2500            # rules.md#policy-hyperparameters warm-up for fd/n_fd (allegro_hand)
 
-fe:
-  u_thresh: 0.15      # rules.md#policy-hyperparameters FD uncertainty threshold (allegro_hand); fe has no warm-up
+fe:                    # no warm-up
+  u_thresh: 0.15      # rules.md#policy-hyperparameters FD uncertainty threshold (allegro_hand)
 
 ft:
   alpha: 0.25         # rules.md#policy-hyperparameters FT alpha (allegro_hand)
   thresh: 3.25        # rules.md#policy-hyperparameters FT thresh (allegro_hand)
-  eps: 1.0e-8          # ours: added to the running std (the paper leaves it open; rules.md#policy-ft)
+  eps: 1.0e-8          # ours: added to the running std (open in the paper; rules.md#policy-ft)
 
 n_fd:
   u_thresh: 0.15      # rules.md#policy-hyperparameters FD uncertainty threshold (allegro_hand)

@@ -1,12 +1,13 @@
 # Allocation-policy hyperparameters for anymal: one section per policy, read by
 # workers.allocation.load_task_hyperparams and passed to make_policy(name, section, ...).
-# Every number carries its source. Table 2 = the paper's appendix A.3 Table 2, row
-# "AnyMAL"; rules.md#<anchor> = the rule under that anchor in docs/rules.md. These values were tuned by the authors
-# for Isaac Gym; retuned values for our MuJoCo tasks go beside them (keep both) once the
-# tuning stage has run. Unknown or missing keys are errors (workers/allocation/base.py).
+# Every number carries its source. Table 2 = the paper's appendix A.3 Table 2, row "AnyMAL";
+# rules.md#<anchor> = the rule under that anchor in docs/rules.md. These values were tuned
+# by the authors for Isaac Gym; retuned values for our MuJoCo tasks go beside them (keep
+# both) once the tuning stage has run. Unknown or missing keys are errors
+# (workers/allocation/base.py).
 
 random:
-  budget: 4000        # rules.md#policy-random random budget (anymal): mean busy humans = budget / T
+  budget: 4000        # rules.md#policy-random budget (anymal): mean busy humans = budget / T
   std_frac: 0.05       # rules.md#policy-random: std of the busy-human count = 0.05 * H
 
 fd:
@@ -14,8 +15,8 @@ fd:
   r_thresh: 0.5        # rules.md#policy-hyperparameters FD risk threshold
   t_W: 250            # rules.md#policy-hyperparameters warm-up for fd/n_fd (anymal)
 
-fe:
-  u_thresh: 0.05      # rules.md#policy-hyperparameters FD uncertainty threshold (anymal); fe has no warm-up
+fe:                    # no warm-up
+  u_thresh: 0.05      # rules.md#policy-hyperparameters FD uncertainty threshold (anymal)
 
 # ft: not run on anymal (not goal-conditioned; rules.md#paper-grid: FT only on allegro_hand and
 # ball_balance), so no hyperparameters here.

@@ -1,12 +1,13 @@
 # Allocation-policy hyperparameters for ball_balance: one section per policy, read by
 # workers.allocation.load_task_hyperparams and passed to make_policy(name, section, ...).
 # Every number carries its source. Table 2 = the paper's appendix A.3 Table 2, row
-# "BallBalance"; rules.md#<anchor> = the rule under that anchor in docs/rules.md. These values were tuned by the authors
-# for Isaac Gym; the values calibrated to our signals are in configs/paper_calibrated.yaml
-# (and, at the quick sweep's scale, configs/quick.yaml), so both are kept. Unknown or missing keys are errors (workers/allocation/base.py).
+# "BallBalance"; rules.md#<anchor> = the rule under that anchor in docs/rules.md. These
+# values were tuned by the authors for Isaac Gym; the values calibrated to our signals are
+# in configs/paper_calibrated.yaml (and, at the quick sweep's scale, configs/quick.yaml), so
+# both are kept. Unknown or missing keys are errors (workers/allocation/base.py).
 
 random:
-  budget: 50000        # rules.md#policy-random random budget (ball_balance): mean busy humans = budget / T
+  budget: 50000        # rules.md#policy-random budget (ball_balance): mean busy humans = budget / T
   std_frac: 0.05       # rules.md#policy-random: std of the busy-human count = 0.05 * H
 
 fd:
@@ -14,13 +15,13 @@ fd:
   r_thresh: 0.5        # rules.md#policy-hyperparameters FD risk threshold
   t_W: 1750            # rules.md#policy-hyperparameters warm-up for fd/n_fd (ball_balance)
 
-fe:
-  u_thresh: 0.738      # rules.md#policy-hyperparameters FD uncertainty threshold (ball_balance); fe has no warm-up
+fe:                    # no warm-up
+  u_thresh: 0.738      # rules.md#policy-hyperparameters FD uncertainty threshold (ball_balance)
 
 ft:
   alpha: 0.5         # rules.md#policy-hyperparameters FT alpha (ball_balance)
   thresh: 0.15        # rules.md#policy-hyperparameters FT thresh (ball_balance)
-  eps: 1.0e-8          # ours: added to the running std (the paper leaves it open; rules.md#policy-ft)
+  eps: 1.0e-8          # ours: added to the running std (open in the paper; rules.md#policy-ft)
 
 n_fd:
   u_thresh: 0.738      # rules.md#policy-hyperparameters FD uncertainty threshold (ball_balance)

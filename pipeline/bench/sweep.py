@@ -4,12 +4,12 @@ For each task asked for and each pack size K: one pack (`workers.pack.run_pack`)
 first K jobs of the sweep config's jobs of that task (their own networks, policies, seeds
 and settings; steps cut to `--steps`, in a temporary folder), timed by the pack's own
 per-part timer. Reported: robot-steps/s over all steps (learning included) and over the
-steps after the rules' (rules.md#learner-gate) learner gate has opened in every job (`steady`: what most of a
-10,000-step job runs at), the setup time (models, expert, demonstrations, batched
-pretraining), the share of time per part, and the GPU memory the pack held. In the same
-run, per task, the baseline: `--processes` P independent `run_job` processes at once (each
-one thread, physics and learner on the CPU, as `fleetpipe sweep --cpus-per-job 1` runs
-them), robot-steps/s over the window in which all of their fleet loops ran.
+steps after the learner gate (rules.md#learner-gate) has opened in every job (`steady`:
+what most of a 10,000-step job runs at), the setup time (models, expert, demonstrations,
+batched pretraining), the share of time per part, and the GPU memory the pack held. In the
+same run, per task, the baseline: `--processes` P independent `run_job` processes at once
+(each one thread, physics and learner on the CPU, as `fleetpipe sweep --cpus-per-job 1`
+runs them), robot-steps/s over the window in which all of their fleet loops ran.
 
 Projection: each measured task's jobs of the config in packs of that task's best K (fewer
 where the task has fewer jobs), run one pack after another: setup + T x the steady per-step
@@ -56,8 +56,8 @@ def config_specs(config: str, task: str, steps: int, out: Path, backend: str, de
 
 
 def _gate_step(specs: list[dict]) -> int:
-    """A step by which every job's learner trains (the rules' (rules.md#learner-gate) gate), conservatively:
-    3 x batch / humans (a human labels at most one robot a step), at least 1."""
+    """A step by which every job's learner trains (the learner gate, rules.md#learner-gate),
+    conservatively: 3 x batch / humans (a human labels at most one robot a step), at least 1."""
     from workers.job_spec import JOB_DEFAULTS
     from workers.learner import LearnerConfig
 

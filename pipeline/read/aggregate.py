@@ -25,8 +25,8 @@ Definitions (rules.md#outputs):
   then mean and sample std over seeds (the paper's Table 1 is the network mean of Table 3).
 - A sweep may mix variants (jobs that differ in n_humans, t_T, t_R, t_B, n_robots, steps,
   backend or overrides: the ablations). Tables 1 and 3 use the main variant: the one with
-  the most jobs, ties going to the variant closest to the rules' (rules.md#defaults) defaults; the others are
-  counted in the notes and drawn in Figures 11-13.
+  the most jobs, ties going to the variant closest to the default values (rules.md#defaults);
+  the others are counted in the notes and drawn in Figures 11-13.
 - Best baseline: the policy outside {asa, n_asa} with the highest mean in that cell.
 Everything is sorted before it is written, so the output is a function of the finished jobs
 alone: aggregating the same jobs twice gives byte-identical tables and figures.

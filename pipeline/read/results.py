@@ -29,7 +29,8 @@ POLICIES = PAPER_ORDER["policy"]  # the paper's row order
 OURS = PROPOSED  # compared with the best of the others
 TASKS = PAPER_ORDER["task"]
 NETWORKS = PAPER_ORDER["network"]
-# The fields that make two jobs of one cell different experiments, with the rules' (rules.md#defaults) defaults.
+# The fields that make two jobs of one cell different experiments, with the default values
+# (rules.md#defaults).
 SPEC_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in (
     "n_robots", "n_humans", "steps", "t_T", "t_R", "t_B", "backend")}, "overrides": {}}
 VARIANT_FIELDS = tuple(SPEC_DEFAULTS)
@@ -186,8 +187,8 @@ def results_frame(sweep: Sweep) -> pd.DataFrame:
 def main_variant(variants: list[str]) -> str | None:
     """The variant with the most jobs; ties go to the centre of the ablations (the variant
     with the most jobs that differ from it in at most one ablation field: an ablation
-    sweep's shared default cell, whatever its values), then to the one matching the rules' (rules.md#defaults)
-    defaults in most fields, then to the smallest canonical string."""
+    sweep's shared default cell, whatever its values), then to the one matching the default
+    values (rules.md#defaults) in most fields, then to the smallest canonical string."""
     if not variants:
         return None
     counts = Counter(variants)

@@ -6,11 +6,12 @@ Why: RoHE = 100 S / (1 + E) and a policy's effort E is set by its hand-chosen th
 so rankings can follow the thresholds. Calibrated thresholds compare policies at one
 effort level.
 
-The declared budget B is human effort per T = 10,000 steps with H = 5 humans (the rules' (rules.md#human-effort)
-scale), per task: `spec` (default) = the task's random budget in configs/policies/<task>.yaml
-(rules.md#policy-random: allegro 3000, anymal 4000, humanoid 20000, ball_balance 50000); `paper` = the
-effort the paper's ASA implies in Table 1 (100 S / RoHE - 1); or numbers (`task=effort`).
-A run of T steps with H humans targets B * (T / 10,000) * (H / 5).
+The declared budget B is human effort per T = 10,000 steps with H = 5 humans (the scale of
+rules.md#human-effort), per task: `spec` (default) = the task's random budget in
+configs/policies/<task>.yaml (rules.md#policy-random: allegro 3000, anymal 4000, humanoid
+20000, ball_balance 50000); `paper` = the effort the paper's ASA implies in Table 1
+(100 S / RoHE - 1); or numbers (`task=effort`). A run of T steps with H humans targets
+B * (T / 10,000) * (H / 5).
 
 The knob. One scalar x per (task, policy) moves the policy's thresholds, effort falling as
 x rises (KNOBS): `scale` multiplies each listed threshold by 2**x (a threshold of 0 starts

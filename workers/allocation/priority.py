@@ -5,10 +5,10 @@ attempt per robot). Signals below their thresholds are set to 0 (u < u_thresh ->
 r < r_thresh -> 0), and a robot whose remaining ranking signals are all <= 0 (no positive
 violation priority, no uncertainty, no risk) is left off the list, so humans stay free when
 nothing needs them. Like the reference, a violating robot under the warm-up penalty
-(c = -1) with no uncertainty or risk counts as needing nothing. n_fd is the exception rules.md#policy-n-fd
-makes: its leading reachability term 1[p_i >= p_thresh] counts as a signal, so every
-reachable robot is listed and every free human is sent. Ties are broken by a uniform random
-number drawn per robot per step.
+(c = -1) with no uncertainty or risk counts as needing nothing. n_fd is the exception that
+rules.md#policy-n-fd makes: its leading reachability term 1[p_i >= p_thresh] counts as a
+signal, so every reachable robot is listed and every free human is sent. Ties are broken by
+a uniform random number drawn per robot per step.
 """
 
 from __future__ import annotations

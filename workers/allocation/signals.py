@@ -11,7 +11,8 @@ import numpy as np
 class StepSignals:
     """Allocation signals of one fleet step for N robots.
 
-    t: step index (0 .. T-1); uncertainty (N,): normalised ensemble variance u_i (rules.md#signals: mean over action dims divided by max_var), raw, before any threshold;
+    t: step index (0 .. T-1); uncertainty (N,): normalised ensemble variance u_i
+    (rules.md#signals: mean over action dims divided by max_var), raw, before any threshold;
     risk (N,): safety-critic risk r_i in [0, 1]; goal_risk (N,) or None: g_i = 1 - Q_goal
     (FT only); violating (N,) bool: sticky violation flags; states (N, D) observations;
     actions (N, A) robot-policy actions; p_now (N,): each link's current connection

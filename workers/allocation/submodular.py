@@ -218,7 +218,8 @@ class AdaptiveSubmodular(_FacilityPolicy):
         rate = self.params.p_hat_rate
         while assignment.free_humans() > 0:
             best = greedy.best()
-            # threshold <= 0: every free human is sent, zero-gain picks included (rules.md#policy-threshold).
+            # threshold <= 0: every free human is sent, zero-gain picks included
+            # (rules.md#policy-threshold).
             if best is None or best[1] < self.params.threshold:
                 break
             j = best[0]
