@@ -43,14 +43,12 @@ def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
 
 
 def run(task: str, robots: int, steps: int, engine: str, threads: int | None,
-        settings: list[str], json_out: bool) -> dict:
-    """`bench` with `settings` as KEY=VALUE task-config overrides (numbers or strings);
-    prints one line (or one JSON object) and returns the measurements."""
+        config: dict, json_out: bool) -> dict:
+    """`bench` with `config` as task-config overrides ({key: number or string}, parsed by
+    the command from its KEY=VALUE options); prints one line (or one JSON object) and
+    returns the measurements."""
     import json
 
-    from pipeline.commands.key_values import parse_key_values
-
-    config = parse_key_values(settings)
     result = bench(task, robots, steps, engine, threads, config)
     if json_out:
         print(json.dumps(result))

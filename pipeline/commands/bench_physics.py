@@ -19,5 +19,6 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     ) -> None:
         """Robot-steps/s of the CPU backend: physics and task functions, random actions."""
         from pipeline.bench.physics import run
+        from pipeline.commands.key_values import parse_key_values
 
-        run(task, robots, steps, engine, threads, settings, json_out)
+        run(task, robots, steps, engine, threads, parse_key_values(settings), json_out)
