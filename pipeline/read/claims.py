@@ -174,6 +174,20 @@ def _few_seeds(groups: dict[Any, np.ndarray]) -> list[str]:
     return [f"{k}: {len(v)} seed" for k, v in groups.items() if len(v) < MIN_SEEDS]
 
 
+def _saturated_or_few_seeds(part: dict[str, Any], where: str, info: dict[str, Any],
+                            groups: dict[Any, np.ndarray],
+                            prefix: str = "") -> dict[str, Any] | None:
+    """`part` as not testable when cumulative success is saturated (`info`, on `where`)
+    or a group of `groups` has fewer than MIN_SEEDS seeds; None when it can be judged."""
+    if info["saturated"]:
+        return _not_testable(part, _saturation_text("cumulative_success", {where: info}),
+                             "saturated")
+    few = _few_seeds(groups)
+    if few:
+        return _not_testable(part, f"fewer than {MIN_SEEDS} seeds ({prefix}{'; '.join(few)})")
+    return None
+
+
 def _means(groups: dict[Any, np.ndarray]) -> dict[str, dict[str, float]]:
     """Mean and interval per group; policies in the paper's order, values ascending."""
     out = {}
@@ -336,14 +350,9 @@ def claim_b(main: pd.DataFrame) -> dict[str, Any]:
             groups = _seed_groups(cells, "policy", "rohe")
             part["means"] = _means(groups)
             info = success_sat.get((task, "changing_scarce"), {"saturated": False})
-            if info["saturated"]:
-                parts.append(_not_testable(part, _saturation_text(
-                    "cumulative_success", {"changing_scarce": info}), "saturated"))
-                continue
-            few = _few_seeds(groups)
-            if few:
-                parts.append(_not_testable(part, f"fewer than {MIN_SEEDS} seeds "
-                                                 f"({'; '.join(few)})"))
+            blocked = _saturated_or_few_seeds(part, "changing_scarce", info, groups)
+            if blocked:
+                parts.append(blocked)
                 continue
             interval = bootstrap(groups, lambda m, o=opponent: m["asa"] - m[o])
             parts.append(_judged(part, interval, +1, groups))
@@ -409,15 +418,10 @@ def claim_ablation(claim_id: str, frame: pd.DataFrame, variant: str | None) -> d
                 part["means"] = {str(k): v for k, v in _means(groups).items()}
                 info = saturation({f"{field} = {k}": float(np.mean(v)) for k, v in
                                    _seed_groups(cells, field, "cumulative_success").items()})
-                if info["saturated"]:
-                    parts.append(_not_testable(part, _saturation_text(
-                        "cumulative_success", {f"{_label(pair[0])} on {pair[1]}": info}),
-                        "saturated"))
-                    continue
-                few = _few_seeds(groups)
-                if few:
-                    parts.append(_not_testable(part, f"fewer than {MIN_SEEDS} seeds "
-                                                     f"({field} = {'; '.join(few)})"))
+                blocked = _saturated_or_few_seeds(part, f"{_label(pair[0])} on {pair[1]}",
+                                                  info, groups, f"{field} = ")
+                if blocked:
+                    parts.append(blocked)
                     continue
                 if min(values) <= 0:
                     parts.append(_not_testable(part, f"{field} values must be positive for a "
