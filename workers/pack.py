@@ -300,7 +300,8 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
         per_job = lambda x: x.reshape(k, n).sum(axis=1)  # noqa: E731
         successes, violations = per_job(result.success), per_job(new_violation)
         hard_resets, idles = per_job(new_hard_reset), per_job(idle)
-        unstable = per_job(result.unstable if result.unstable is not None else idle & False)
+        unstable = (per_job(result.unstable) if result.unstable is not None
+                    else np.zeros(k, dtype=np.int64))  # an env that does not check
         for j in np.flatnonzero(alive):
             rows = slice(j * n, (j + 1) * n)
             effort = efforts[j]
