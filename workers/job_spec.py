@@ -97,8 +97,6 @@ def without_id_neutral_defaults(learner: dict[str, Any] | None) -> dict[str, Any
             if not (k in ID_NEUTRAL_LEARNER_DEFAULTS and v == ID_NEUTRAL_LEARNER_DEFAULTS[k])}
 
 
-
-
 def precision_on_device(precision: str, device: str) -> str:
     """The precision a job's `precision` setting stands for on its `device` setting: auto is
     tf32 on cuda[:i] and float32 on cpu; on device auto it stays auto (known at run time)."""
