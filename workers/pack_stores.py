@@ -1,0 +1,249 @@
+"""The stacked data stores of a pack's K jobs: human datasets, critic replays, event rings.
+
+`PackedBootstrap` holds K jobs' `workers.ensemble.BootstrapDataset`s in one store: obs
+(K, rows, D), act (K, rows, A), and the bootstrap lists of all K x E members as rows of one
+(K x E, slots) index. `PackedRings` holds K jobs' rings of packed rows in one
+(K, capacity, width) tensor; `PackedReplay` holds K jobs' `workers.critics.TransitionReplay`s
+(all transitions, and the violating and the successful ones, each in `PackedRings`; a row is
+obs (D), act (A), next_obs (D), violation, done, success: width 2D + A + 3). Adding and
+sampling is a handful of batched gathers and scatters whatever K is; only the random draws
+stay per job (from that job's generator), so each job draws exactly the numbers its own
+dataset and replay would. Used by `workers.pack_learner.PackedLearner`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+
+def to_device(x: np.ndarray, device: torch.device) -> torch.Tensor:
+    """A host array on `device`. To CUDA through pinned memory without waiting: a plain
+    `.to("cuda")` of a host tensor synchronises the stream, which would stall the CPU on
+    every index array while the GPU still works on the last update."""
+    t = torch.from_numpy(np.ascontiguousarray(x))
+    if device.type != "cuda":
+        return t
+    return t.pin_memory().to(device, non_blocking=True)
+
+
+def _grown(t: torch.Tensor, rows: int, dim: int) -> torch.Tensor:
+    """t with at least `rows` entries along `dim` (doubling), the old entries copied."""
+    if t.shape[dim] >= rows:
+        return t
+    shape = list(t.shape)
+    shape[dim] = max(rows, 2 * t.shape[dim])
+    out = torch.empty(shape, dtype=t.dtype, device=t.device)
+    out.narrow(dim, 0, t.shape[dim]).copy_(t)
+    return out
+
+
+class PackedBootstrap:
+    """K jobs' `workers.ensemble.BootstrapDataset`s in one store.
+
+    obs (K, rows, D), act (K, rows, A); job j's rows 0 .. size[j]-1 are its samples. The
+    bootstrap lists of all K x E members are rows of one (K x E, slots) index, each with its
+    count; job j's list e holds what its own dataset's list e would, in the same order.
+    """
+
+    def __init__(self, jobs: int, members: int, obs_dim: int, act_dim: int, scheme: str,
+                 generators: Sequence[torch.Generator], device: torch.device,
+                 capacity: int) -> None:
+        self.jobs, self.members = int(jobs), int(members)
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.scheme, self.generators, self.device = scheme, list(generators), device
+        capacity = max(int(capacity), 1)
+        self.obs = torch.empty(jobs, capacity, obs_dim, device=device)
+        self.act = torch.empty(jobs, capacity, act_dim, device=device)
+        self.size = np.zeros(jobs, dtype=np.int64)  # host copy: no device round trip
+        self.member_index = torch.empty(jobs * members, capacity, dtype=torch.long,
+                                        device=device)
+        self.member_count = torch.zeros(jobs * members, dtype=torch.long, device=device)
+
+    def add(self, jobs: Sequence[int], obs: torch.Tensor, act: torch.Tensor,
+            counts: Sequence[int]) -> None:
+        """Append counts[i] pairs to job jobs[i]: obs (sum counts, D), act (sum counts, A)
+        job after job (jobs ascending, each with counts > 0)."""
+        if not len(jobs):
+            return
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        counts_np = np.asarray(counts, dtype=np.int64)
+        starts = self.size[jobs_np]
+        stops = starts + counts_np
+        capacity = int(stops.max())
+        if capacity > self.obs.shape[1]:
+            self.obs = _grown(self.obs, capacity, 1)
+            self.act = _grown(self.act, capacity, 1)
+        rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
+        job_of_row = np.repeat(jobs_np, counts_np)
+        flat = to_device(job_of_row * self.obs.shape[1] + rows, self.device)
+        self.obs.view(-1, self.obs_dim)[flat] = obs
+        self.act.view(-1, self.act_dim)[flat] = act
+        self.size[jobs_np] = stops
+        if self.scheme == "none":
+            return
+        e = self.members
+        # Each job's multiplicities from its own generator, the call its dataset makes.
+        mult = []
+        for j, k in zip(jobs_np, counts_np, strict=True):
+            rates = torch.ones(e, int(k), device=self.device)
+            if self.scheme == "poisson":
+                mult.append(torch.poisson(rates, generator=self.generators[j]).long())
+            else:
+                mult.append(torch.bernoulli(rates * 0.5, generator=self.generators[j]).long())
+        mult_flat = torch.cat([m.reshape(-1) for m in mult])
+        # Entries in (job, member, sample) order: their row and their list (job * E + e).
+        entry_row = np.concatenate([np.tile(np.arange(a, b), e)
+                                    for a, b in zip(starts, stops, strict=True)])
+        entry_list = np.concatenate([np.repeat(j * e + np.arange(e), k)
+                                     for j, k in zip(jobs_np, counts_np, strict=True)])
+        entry_list_t = to_device(entry_list, self.device)
+        new_rows = torch.repeat_interleave(to_device(entry_row, self.device),
+                                           mult_flat)
+        new_list = torch.repeat_interleave(entry_list_t, mult_flat)
+        added = torch.zeros(self.jobs * e, dtype=torch.long, device=self.device)
+        added.index_add_(0, entry_list_t, mult_flat)
+        self.member_index = _grown(self.member_index,
+                                   int((self.member_count + added).max()), 1)
+        first = torch.cumsum(added, dim=0) - added
+        slot = (torch.arange(new_rows.shape[0], device=self.device) - first[new_list]
+                + self.member_count[new_list])
+        self.member_index[new_list, slot] = new_rows
+        self.member_count += added
+
+    def sample(self, jobs: Sequence[int], batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(obs (J, E, batch, D), act (J, E, batch, A)) for jobs (J of them): each member's
+        batch from its own list, drawn as `BootstrapDataset.sample` draws it."""
+        e = self.members
+        u = torch.stack([torch.rand(e, batch, generator=self.generators[j],
+                                    device=self.device, dtype=torch.float64) for j in jobs])
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        if np.any(self.size[jobs_np] == 0):
+            raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
+        size = to_device(self.size[jobs_np], self.device)[:, None, None]
+        if self.scheme == "none":
+            rows = torch.minimum((u * size).long(), size - 1)
+        else:
+            lists = (to_device(jobs_np, self.device)[:, None] * e
+                     + torch.arange(e, device=self.device))  # (J, E)
+            count = self.member_count[lists].unsqueeze(2)
+            has_own = count > 0
+            limit = torch.where(has_own, count, size)
+            pos = torch.minimum((u * limit).long(), limit - 1)
+            slots = self.member_index.shape[1]
+            own = self.member_index.view(-1)[lists.unsqueeze(2) * slots
+                                             + torch.where(has_own, pos, 0)]
+            rows = torch.where(has_own, own, pos)
+        flat = to_device(jobs_np, self.device)[:, None, None] * self.obs.shape[1] + rows
+        return self.obs.view(-1, self.obs_dim)[flat], self.act.view(-1, self.act_dim)[flat]
+
+
+class PackedRings:
+    """K jobs' `_Ring`s of packed rows in one (K, capacity, width) tensor; sizes and write
+    positions on the host."""
+
+    def __init__(self, jobs: int, capacity: int, width: int, device: torch.device) -> None:
+        self.capacity, self.width, self.device = int(capacity), int(width), device
+        self.data = torch.empty(jobs, self.capacity, width, device=device)
+        self.size = np.zeros(jobs, dtype=np.int64)
+        self.next = np.zeros(jobs, dtype=np.int64)
+
+    def add(self, jobs: np.ndarray, counts: np.ndarray, rows: torch.Tensor) -> None:
+        """Append counts[i] rows (of `rows`, job after job) to job jobs[i]'s ring."""
+        cap = self.capacity
+        offsets = np.concatenate([[0], np.cumsum(counts)])
+        keep_src, dest = [], []
+        for i, (j, k) in enumerate(zip(jobs, counts, strict=True)):
+            if k == 0:
+                continue
+            src = np.arange(offsets[i], offsets[i + 1])
+            if k > cap:  # only the newest `capacity` rows survive anyway
+                src, k = src[-cap:], cap
+            keep_src.append(src)
+            dest.append(j * cap + (self.next[j] + np.arange(k)) % cap)
+            self.next[j] = (self.next[j] + k) % cap
+            self.size[j] = min(self.size[j] + k, cap)
+        if not dest:
+            return
+        src_t = to_device(np.concatenate(keep_src), self.device)
+        dest_t = to_device(np.concatenate(dest), self.device)
+        self.data.view(-1, self.width)[dest_t] = rows[src_t]
+
+    def indices(self, u: torch.Tensor, jobs: np.ndarray, counts: np.ndarray) -> torch.Tensor:
+        """Flat row indices of draws u (sum counts,), counts[i] of them for job jobs[i], as
+        `_Ring.sample` maps a draw to a row."""
+        size = to_device(np.repeat(self.size[jobs], counts), self.device)
+        base = to_device(np.repeat(jobs * self.capacity, counts), self.device)
+        return base + torch.minimum((u * size).long(), size - 1)
+
+
+class PackedReplay:
+    """K jobs' `workers.critics.TransitionReplay`s: all transitions, and the violating and
+    the successful ones, each in `PackedRings`."""
+
+    def __init__(self, jobs: int, obs_dim: int, act_dim: int, capacity: int,
+                 event_capacity: int, device: torch.device) -> None:
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.width = 2 * obs_dim + act_dim + 3
+        self.device = device
+        self.all = PackedRings(jobs, capacity, self.width, device)
+        self.events = {"violation": PackedRings(jobs, event_capacity, self.width, device),
+                       "success": PackedRings(jobs, event_capacity, self.width, device)}
+
+    def add(self, jobs: np.ndarray, counts: np.ndarray, obs: torch.Tensor, act: torch.Tensor,
+            violation: np.ndarray, next_obs: torch.Tensor, done: np.ndarray,
+            success: np.ndarray) -> None:
+        """Rows (sum counts) job after job; the flags as host arrays (events are counted on
+        the host, so adding never waits for the device)."""
+        flags = to_device(np.stack([violation, done, success], axis=1).astype(
+            np.float32), self.device)
+        rows = torch.cat([obs, act, next_obs, flags[:, 0:1], flags[:, 1:2], flags[:, 2:3]],
+                         dim=1)
+        self.all.add(jobs, counts, rows)
+        owner = np.repeat(np.arange(len(jobs)), counts)
+        for name, flag in (("violation", violation), ("success", success)):
+            flagged = np.flatnonzero(np.asarray(flag) > 0.5)
+            if flagged.size:
+                per = np.bincount(owner[flagged], minlength=len(jobs))
+                self.events[name].add(jobs, per, rows[to_device(flagged, self.device)])
+
+    def sample(self, jobs: Sequence[int], events: Sequence[str], fractions: Sequence[float],
+               batch: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
+        """One batch per (job, event) pair, (P, batch, width): for pair i, round(fraction *
+        batch) rows from job jobs[i]'s `events[i]` ring (when it holds any) then the rest
+        from all its transitions; drawn as `TransitionReplay.sample` draws them (all rows'
+        numbers first, then the event rows')."""
+        n_pairs = len(jobs)
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        n_event = np.array([round(f * batch) if self.events[ev].size[j] > 0 else 0
+                            for j, ev, f in zip(jobs_np, events, fractions, strict=True)],
+                           dtype=np.int64)
+        if np.any(self.all.size[jobs_np] == 0):
+            raise RuntimeError("PackedReplay.sample: a job has no transitions stored")
+        u_all, u_event = [], {"violation": [], "success": []}
+        event_pairs: dict[str, list[int]] = {"violation": [], "success": []}
+        for i, (j, ev) in enumerate(zip(jobs_np, events, strict=True)):
+            gen = generators[j]
+            u_all.append(torch.rand(batch - int(n_event[i]), generator=gen, device=self.device,
+                                    dtype=torch.float64))
+            if n_event[i]:
+                u_event[ev].append(torch.rand(int(n_event[i]), generator=gen,
+                                              device=self.device, dtype=torch.float64))
+                event_pairs[ev].append(i)
+        out = torch.empty(n_pairs * batch, self.width, device=self.device)
+        pair = np.arange(n_pairs)
+        # Destination of each pair's draws: its event rows first, then its other rows.
+        dest_all = np.concatenate([i * batch + np.arange(n_event[i], batch) for i in pair])
+        idx = self.all.indices(torch.cat(u_all), jobs_np, batch - n_event)
+        out[to_device(dest_all, self.device)] = self.all.data.view(-1, self.width)[idx]
+        for ev, pairs in event_pairs.items():
+            if not pairs:
+                continue
+            p = np.asarray(pairs)
+            ring = self.events[ev]
+            idx = ring.indices(torch.cat(u_event[ev]), jobs_np[p], n_event[p])
+            dest = np.concatenate([i * batch + np.arange(n_event[i]) for i in p])
+            out[to_device(dest, self.device)] = ring.data.view(-1, self.width)[idx]
+        return out.view(n_pairs, batch, self.width)
