@@ -8,6 +8,8 @@
 # RESULTS_DIR/progress.log when it ends, so a run cut short keeps what it has.
 #   A  ball_balance, K = 128, MuJoCo C physics, the learner in float32 and in TF32, side by
 #      side (the same run: the learner's speed-up from precision);
+#   F  the packed learner's update alone (`bench learner --jobs`): K = 96, 128 at ball_balance's
+#      and humanoid's sizes, float32 / TF32 / bfloat16 side by side, with a profile;
 #   B  the same pack in TF32 with its allocation on 8 worker processes;
 #   C  humanoid, anymal, allegro_hand packs of 96 on MuJoCo C, TF32;
 #   D  all four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles).
@@ -30,6 +32,11 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 bench A_ball_balance_cpu 240 --task ball_balance --packs 128 --backend cpu --precision float32,tf32
+log "F start"; timeout 240 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
+  --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_bb.jsonl" 2> "$R/F.log"
+timeout 150 fleetpipe bench learner --jobs 96 --device cuda --obs 108 --act 21 \
+  --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
+log "F rc=$?"
 bench B_ball_balance_cpu_alloc8 150 --task ball_balance --packs 128 --backend cpu --precision tf32 \
   --allocation-workers 8
 for t in humanoid anymal allegro_hand; do

@@ -165,3 +165,93 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
                f"batched vs looped members: {result['batched_vs_looped']:.2f}x faster; "
                f"load average {result['load_average']:.1f}"])
     return result
+
+
+def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision: str,
+                   repeat: int = 30, goal_every: int = 0, profile: bool = False,
+                   seed: int = 0) -> dict:
+    """One `PackedLearner.update()` of `jobs` jobs (every job past the gate, 2,000 human
+    pairs and 20,000 critic transitions each; every `goal_every`-th job with a goal critic,
+    0: none), median ms over `repeat` calls; with `profile`, the update's top operators
+    by device time (torch.profiler) and its kernel launch count."""
+    import torch
+
+    from workers.learner_config import LearnerConfig
+    from workers.pack_learner import PackedLearner
+
+    config = LearnerConfig(precision=precision)
+    rng = np.random.default_rng(seed)
+    low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
+    goals = [bool(goal_every) and j % goal_every == 0 for j in range(jobs)]
+    learner = PackedLearner(obs_dim, act_dim, low, high, [config] * jobs,
+                            list(range(seed, seed + jobs)), goals, device=device,
+                            max_transitions=40_000)
+    expert = rng.normal(size=(obs_dim, act_dim)) / np.sqrt(obs_dim)
+    pairs, k = 2_000, 20_000
+    all_jobs = list(range(jobs))
+    demo = rng.normal(size=(jobs * pairs, obs_dim)).astype(np.float32)
+    learner.fit_normalizer(demo, all_jobs)
+    learner.add_human_data(all_jobs, [pairs] * jobs, demo,
+                           np.tanh(demo @ expert).astype(np.float32))
+    t_obs = rng.normal(size=(jobs * k, obs_dim)).astype(np.float32)
+    t_next = (t_obs + 0.1 * rng.normal(size=t_obs.shape)).astype(np.float32)
+    violation = t_next[:, 0] > 1.5
+    success = rng.random(jobs * k) < 0.01
+    learner.add_transitions(np.arange(jobs), np.full(jobs, k), t_obs,
+                            np.tanh(t_obs @ expert).astype(np.float32), violation, t_next,
+                            violation | success, success)
+    cuda = learner.device.type == "cuda"
+    sync = torch.cuda.synchronize if cuda else (lambda: None)
+    result = {"jobs": jobs, "precision": learner.precision, "device": device,
+              "obs_dim": obs_dim, "act_dim": act_dim, "goal_jobs": sum(goals),
+              "update": _timed(learner.update, repeat, sync),
+              "policy_step": _timed(lambda: learner.policy_step(all_jobs), repeat, sync),
+              "critics_step": _timed(lambda: learner.critics_step(all_jobs), repeat, sync)}
+    if profile:
+        from torch.profiler import ProfilerActivity
+        from torch.profiler import profile as torch_profile
+
+        activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+        with torch_profile(activities=activities) as prof:
+            learner.update()
+            sync()
+        events = prof.key_averages()
+        key = "device_time_total" if cuda else "cpu_time_total"
+        top = sorted(events, key=lambda e: getattr(e, key, 0.0), reverse=True)[:15]
+        result["profile_top"] = [{"name": e.key, "count": e.count,
+                                  "device_ms": getattr(e, "device_time_total", 0.0) / 1e3,
+                                  "cpu_ms": e.cpu_time_total / 1e3} for e in top]
+        result["launches"] = sum(e.count for e in events
+                                 if e.key in ("cudaLaunchKernel", "cuLaunchKernel",
+                                              "cudaLaunchKernelExC"))
+    return result
+
+
+def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
+               precisions: list[str], repeat: int, goal_every: int, profile: bool,
+               json_out: bool) -> list[dict]:
+    """Each (K, precision) in turn, side by side in one process; a table or JSON lines."""
+    results = []
+    for k in jobs:
+        for precision in precisions:
+            r = measure_packed(k, obs_dim, act_dim, device, precision, repeat, goal_every,
+                               profile)
+            results.append(r)
+            if json_out:
+                print(json.dumps(r), flush=True)
+    if json_out:
+        return results
+    from pipeline.bench import print_table
+
+    base = {r["jobs"]: r["update"]["median_ms"] for r in results
+            if r["precision"] == results[0]["precision"]}
+    print_table(f"packed learner update: obs {obs_dim}, act {act_dim}, {device}",
+                ("K jobs", "precision", "update ms", "policy step ms", "critics step ms",
+                 "vs first", "launches"),
+                [(str(r["jobs"]), r["precision"], f"{r['update']['median_ms']:.2f}",
+                  f"{r['policy_step']['median_ms']:.2f}",
+                  f"{r['critics_step']['median_ms']:.2f}",
+                  f"{base[r['jobs']] / r['update']['median_ms']:.2f}x",
+                  str(r.get("launches", "-"))) for r in results],
+                notes=["vs first: the first precision's update time / this one's, same K"])
+    return results

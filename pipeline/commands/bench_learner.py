@@ -20,16 +20,29 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         goal_critic: bool = typer.Option(False, "--goal-critic",
                                          help="Also time the goal critic (policy ft)."),
         threads: int = typer.Option(0, "--threads", help="torch threads (0: leave as is)."),
+        jobs: str = typer.Option("", "--jobs", help="Instead: the packed learner's update "
+                                 "at these pack sizes K (comma-separated), each precision "
+                                 "of --precision (comma-separated) side by side."),
+        goal_every: int = typer.Option(0, "--goal-every", min=0, help="With --jobs: every "
+                                       "n-th job has a goal critic (0: none)."),
+        profile: bool = typer.Option(False, "--profile", help="With --jobs: the update's "
+                                     "top operators (torch.profiler) and kernel launches."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:
         """Milliseconds per learner update, per act()/risk() for N robots, the per-step
         learner cost, and the batched-vs-looped ensemble speed-up."""
-        from pipeline.bench.options import OptionError, precision_list
+        from pipeline.bench.options import OptionError, int_list, precision_list
 
         try:
             values = precision_list(precision, device)
+            sizes = int_list(jobs, "--jobs")
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
+        if sizes:
+            from pipeline.bench.learner import run_packed
+
+            run_packed(sizes, obs, act, device, values, repeat, goal_every, profile, json_out)
+            return
         if len(values) != 1:
             raise typer.BadParameter(f"give one precision, got {precision!r}",
                                      param_hint="--precision")
