@@ -28,6 +28,15 @@ from workers.allocation.coverage import (
 )
 from workers.allocation.priority import thresholded
 from workers.allocation.signals import StepSignals
+from workers.allocation.sparse import (
+    DEFAULT_RULE,
+    CellFacility,
+    CellGreedy,
+    Centres,
+    SparseRule,
+    cell_facility,
+    initial_centres,
+)
 from workers.assignment import HumanAssignment
 
 P_HAT_MODES = ("current", "outcomes")
@@ -140,6 +149,25 @@ def facility_matrix_T(signals: StepSignals, params: FacilityParams,
     return MT, rows
 
 
+def facility_cells(signals: StepSignals, params: FacilityParams, rule: SparseRule,
+                   centres: Centres | None = None,
+                   workspace: Workspace | None = None) -> CellFacility:
+    """M restricted to blocks of similar robots (rules.md#policy-sparse); the same values
+    as `facility_matrix_T` where kept. centres: the previous step's `next_centres`
+    (None: start from `initial_centres`)."""
+    U = informativeness(signals, params)
+    rows = needed_rows(signals, params, U)
+    Z = similarity_features(signals, params.alpha_S, workspace)
+    n_cells = rule.cells_for(signals.n_robots)
+    with _one_blas_thread(Z.size * max(n_cells, 64)):
+        if centres is None or centres.fine.shape[1] != Z.shape[1]:
+            centres = initial_centres(Z, n_cells)
+        violating = np.asarray(signals.violating)[rows]
+        sign = 1.0 if signals.t >= params.t_W else -1.0
+        return cell_facility(Z, U, rows, sign * params.alpha_K * violating, centres, rule.k,
+                             workspace)
+
+
 class _FacilityPolicy(Policy):
     params_cls: type = FacilityParams
 
@@ -147,6 +175,11 @@ class _FacilityPolicy(Policy):
         super().__init__(n_robots, n_humans, initial_p, rng, total_steps)
         self.params = parse_params(self.params_cls, self.name, hyperparams)
         self.workspace = Workspace()
+        # Dense exact M up to rule.dense_max_robots robots, sparse above
+        # (rules.md#policy-sparse); callers may replace it before the first step.
+        self.sparse_rule: SparseRule = DEFAULT_RULE
+        self._centres: Centres | None = None  # the sparse path's cells follow the fleet
+        self._cell_workspaces: list[Workspace] = []
 
     def _setup(self, signals: StepSignals, held: np.ndarray):
         """Transposed matrix, per-row coverage of the held robots, candidate robots."""
@@ -155,6 +188,19 @@ class _FacilityPolicy(Policy):
         base = (np.maximum(MT[held_idx].max(axis=0), 0.0) if held_idx.size
                 else np.zeros(MT.shape[1]))
         return MT, base, np.flatnonzero(~held)
+
+    def _greedy(self, signals: StepSignals, held: np.ndarray, weight: np.ndarray,
+                stochastic: bool):
+        """The step's greedy (dense `LazyGreedy` or `SparseGreedy`, as the rule says)."""
+        if self.sparse_rule.sparse_for(signals.n_robots):
+            cf = facility_cells(signals, self.params, self.sparse_rule, self._centres,
+                                self.workspace)
+            self._centres = cf.next_centres
+            return CellGreedy(cf, held, weight, np.flatnonzero(~held), stochastic,
+                              self.workspace, self._cell_workspaces)
+        MT, base, cand = self._setup(signals, held)
+        cover_cls = StochasticCover if stochastic else DeterministicCover
+        return LazyGreedy(cover_cls(MT, base, self.workspace), weight, cand)
 
 
 class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
@@ -172,8 +218,7 @@ class NonAdaptiveSubmodular(_FacilityPolicy, ListPolicy):
             max_len = self.n_humans - int(held.sum())
         if max_len <= 0:
             return np.zeros(0, dtype=np.int64)
-        MT, base, cand = self._setup(signals, held)
-        greedy = LazyGreedy(StochasticCover(MT, base, self.workspace), self.initial_p, cand)
+        greedy = self._greedy(signals, held, self.initial_p, stochastic=True)
         picks: list[int] = []
         while len(picks) < max_len:
             best = greedy.best()
@@ -211,8 +256,7 @@ class AdaptiveSubmodular(_FacilityPolicy):
     def allocate(self, signals: StepSignals, assignment: HumanAssignment, connect: Connect) -> None:
         if assignment.free_humans() == 0:
             return
-        MT, base, cand = self._setup(signals, assignment.robot_held())
-        greedy = LazyGreedy(DeterministicCover(MT, base, self.workspace), self.p_hat, cand)
+        greedy = self._greedy(signals, assignment.robot_held(), self.p_hat, stochastic=False)
         p_now = np.asarray(signals.p_now)
         outcomes = self.params.p_hat == "outcomes"
         rate = self.params.p_hat_rate

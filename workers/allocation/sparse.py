@@ -1,0 +1,346 @@
+"""Facility location over a block-sparse M for large fleets (rules.md#policy-sparse).
+
+The dense path (`workers.allocation.submodular.facility_matrix_T`) builds M (R, N) every
+step: N x R memory and N x R x D work (R = robots whose row can be positive). Above
+`SparseRule.dense_max_robots` robots the policies split the fleet into cells of similar
+robots and keep, for every covered robot i, only the entries M[i, j] of the robots j of
+its own cell (itself included, so the violation term on the diagonal is always kept):
+at most `SparseRule.k` per row, memory O(R x k) instead of O(R x N). Every other entry is
+taken as 0, i.e. as adding nothing above the floor max(0, .). Hence, for every set X,
+
+    f_k(X) <= f(X) <= f_k(X) + sum_i (tau_i - c_i(X))^+ <= f_k(X) + sum_i tau_i^+,
+
+tau_i = max_{j outside i's cell} M[i, j] = U_i x max_{j outside} S(i, j), c_i(X) = row i's
+coverage under f_k; the same holds for every outcome C of the links, hence for
+F = E_C[f_C] (n-ASA). Cells are formed so that a robot's most similar robots share its
+cell, which keeps tau_i below the similarities inside the cell, but tau_i is not
+computed (that would need the full M): tests/test_sparse_allocation.py and `fleetpipe
+bench allocation --check-exact` measure the loss against the exact dense greedy.
+
+Cells: each robot goes to its most similar centre (a unit direction in the feature space
+Z, Z_i . Z_j = S(i, j)); a cell above k robots is cut into chunks of at most k (in
+robot-index order). The centres are the mean directions of the previous step's cells (one
+Lloyd step per fleet step, so the cells follow the fleet); at the first step, C robots
+evenly spaced by index, refined once. With one cell (C = 1, k >= N) M is the dense matrix
+and the greedy's picks and gains equal the dense path's bit for bit.
+
+Within a cell M is a small dense block, so the covers of `workers.allocation.coverage`
+run on it unchanged; a pick changes only its own cell's gains, which are recomputed
+exactly (plain greedy: max gain, lowest index on ties).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from workers.allocation.coverage import DeterministicCover, StochasticCover, Workspace
+
+
+@dataclass(frozen=True)
+class SparseRule:
+    """When and how the facility policies sparsify M.
+
+    dense_max_robots: fleets of at most this many robots use the exact dense M (the
+    paper's N = 100 and every test fleet); k: most candidates kept per row (a larger cell
+    is cut into chunks); cells: number of centres (0: about sqrt(N / 2.5), which balances
+    assigning N robots to C centres against the blocks' R x N / C products)."""
+
+    dense_max_robots: int = 2000
+    k: int = 256
+    cells: int = 0
+
+    def sparse_for(self, n_robots: int) -> bool:
+        return n_robots > self.dense_max_robots
+
+    def cells_for(self, n_robots: int) -> int:
+        if self.cells > 0:
+            return min(self.cells, n_robots)
+        return max(1, min(n_robots, int(round(math.sqrt(n_robots / 2.5)))))
+
+
+DEFAULT_RULE = SparseRule()
+
+
+def stable_order(keys: np.ndarray) -> np.ndarray:
+    """np.argsort(keys, kind="stable") for non-negative int keys below 2^32, as one or two
+    16-bit radix passes (numpy sorts 16-bit keys by radix: O(n), against O(n log n))."""
+    keys = np.asarray(keys)
+    if keys.size == 0 or int(keys.max()) < 2**16:
+        return np.argsort(keys.astype(np.uint16), kind="stable")
+    low = np.argsort((keys & 0xFFFF).astype(np.uint16), kind="stable")
+    high = np.argsort((keys[low] >> 16).astype(np.uint16), kind="stable")
+    return low[high]
+
+
+def group(keys: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """(order, bounds): the members of group g are order[bounds[g]:bounds[g + 1]], in
+    increasing index order."""
+    order = stable_order(keys)
+    bounds = np.zeros(n_groups + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys, minlength=n_groups), out=bounds[1:])
+    return order, bounds
+
+
+@dataclass(frozen=True)
+class Centres:
+    """Two-level cell centres: robot i's cell is g x F + f, g its most similar of the G
+    coarse centres and f its most similar of group g's F fine centres (fine[g x F + f]),
+    so that assigning N robots costs N x (G + F) products instead of N x G x F."""
+
+    coarse: np.ndarray  # (G, D)
+    fine: np.ndarray  # (G x F, D)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.coarse.shape[0], self.fine.shape[0] // self.coarse.shape[0]
+
+    def assign(self, Z: np.ndarray, workspace: Workspace | None = None) -> np.ndarray:
+        """Cell (N,) int64 of every row of Z."""
+        G, F = self.shape
+        n = Z.shape[0]
+        workspace = workspace or Workspace()
+        g = _most_similar(Z, self.coarse, workspace)
+        if F == 1:
+            return g
+        order, bounds = group(g, G)
+        Zg = np.take(Z, order, axis=0, mode="clip",
+                     out=workspace.array("cell_grouped", Z.shape, Z.dtype))
+        cell = np.empty(n, dtype=np.int64)
+        for c in np.flatnonzero(bounds[1:] > bounds[:-1]):
+            a, b = bounds[c], bounds[c + 1]
+            cell[order[a:b]] = c * F + _most_similar(Zg[a:b], self.fine[c * F:(c + 1) * F],
+                                                     workspace)
+        return cell
+
+    def moved(self, fine_sums: np.ndarray) -> Centres:
+        """The centres moved to the mean directions of the cells whose feature sums are
+        `fine_sums` (G x F, D) (a cell with sum 0 keeps its centre)."""
+        G, F = self.shape
+        return Centres(coarse=_directions(fine_sums.reshape(G, F, -1).sum(axis=1), self.coarse),
+                       fine=_directions(fine_sums, self.fine))
+
+
+def _most_similar(Z: np.ndarray, centres: np.ndarray, workspace: Workspace) -> np.ndarray:
+    """Index (N,) of each row's most similar centre (lowest index on ties)."""
+    if centres.shape[0] == 1:
+        return np.zeros(Z.shape[0], dtype=np.int64)
+    sim = workspace.array("cell_similarity", (Z.shape[0], centres.shape[0]), np.float32)
+    np.matmul(Z, centres.T, out=sim)
+    return np.argmax(sim, axis=1)
+
+
+def _directions(sums: np.ndarray, old: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(sums, axis=1)
+    out = old.copy()
+    ok = norm > 0
+    out[ok] = (sums[ok] / norm[ok, None]).astype(old.dtype)
+    return out
+
+
+def _sums(Z: np.ndarray, labels: np.ndarray, n_labels: int) -> np.ndarray:
+    order, bounds = group(labels, n_labels)
+    full = np.flatnonzero(bounds[1:] > bounds[:-1])
+    sums = np.zeros((n_labels, Z.shape[1]))
+    sums[full] = np.add.reduceat(Z[order], bounds[full], axis=0, dtype=np.float64)
+    return sums
+
+
+def initial_centres(Z: np.ndarray, n_cells: int) -> Centres:
+    """G = F = about sqrt(n_cells): G robots evenly spaced by index as coarse centres,
+    refined once to their groups' mean directions; in each group, F of its robots evenly
+    spaced as fine centres, refined once likewise."""
+    n, d = Z.shape
+    G = max(1, int(round(math.sqrt(n_cells))))
+    F = max(1, int(round(n_cells / G)))
+    ws = Workspace()
+    coarse = Z[np.linspace(0, n - 1, G).round().astype(np.int64)]
+    coarse = _directions(_sums(Z, _most_similar(Z, coarse, ws), G), coarse)
+    g = _most_similar(Z, coarse, ws)
+    fine = np.zeros((G * F, d), dtype=Z.dtype)
+    for c in range(G):
+        members = np.flatnonzero(g == c)
+        if members.size == 0:
+            fine[c * F:(c + 1) * F] = coarse[c]
+            continue
+        Zg = Z[members]
+        pivots = Zg[np.linspace(0, members.size - 1, F).round().astype(np.int64)]
+        fine[c * F:(c + 1) * F] = _directions(_sums(Zg, _most_similar(Zg, pivots, ws), F),
+                                              pivots)
+    return Centres(coarse=coarse, fine=fine)
+
+
+@dataclass
+class CellFacility:
+    """M restricted to blocks of similar robots.
+
+    cell (N,): each robot's block; where (N,): its position in the block; members[c]
+    (W_c,): the robots of block c (increasing); rows[c] (R_c,): its covered robots;
+    MT[c] (W_c, R_c) (float64 for one block, else float32): MT[c][a, b] = M[rows[c][b], members[c][a]] (transposed as in
+    `coverage`); next_centres: the centres moved to this step's cells (the next step's
+    centres)."""
+
+    cell: np.ndarray
+    where: np.ndarray
+    members: list[np.ndarray]
+    rows: list[np.ndarray]
+    MT: list[np.ndarray]
+    next_centres: Centres
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the per-step structure (the blocks, their index arrays, the cell
+        labels): O(R x k + N)."""
+        return (self.cell.nbytes + self.where.nbytes
+                + sum(m.nbytes for m in self.members) + sum(r.nbytes for r in self.rows)
+                + sum(m.nbytes for m in self.MT))
+
+    @property
+    def entries(self) -> int:
+        """Entries of M kept."""
+        return sum(m.size for m in self.MT)
+
+    def dense(self) -> np.ndarray:
+        """The (N, N) matrix it stands for, every left-out entry 0 (tests, small N)."""
+        n = self.cell.size
+        M = np.zeros((n, n))
+        for members, rows, MT in zip(self.members, self.rows, self.MT, strict=True):
+            M[np.ix_(rows, members)] = MT.T
+        return M
+
+
+def cell_facility(Z: np.ndarray, U: np.ndarray, rows: np.ndarray, diagonal: np.ndarray,
+                  centres: Centres, k: int, workspace: Workspace | None = None
+                  ) -> CellFacility:
+    """The blocks of M for covered `rows` (with `diagonal` (R,) added on M[rows, rows]),
+    robots assigned to cells by `centres`, blocks of at most k.
+    Products S(i, j) x U(i) in float32 as the dense path, the rest in float64."""
+    n = Z.shape[0]
+    k = max(1, int(k))
+    n_centres = centres.fine.shape[0]
+    workspace = workspace or Workspace()
+    centre = centres.assign(Z, workspace)
+    order, bounds = group(centre, n_centres)
+    # mode="clip": the indices are valid, and np.take buffers out= under mode="raise".
+    Zs = np.take(Z, order, axis=0, mode="clip",
+                 out=workspace.array("cell_features", Z.shape, Z.dtype))
+    # Cut blocks above k robots into chunks of k: a block is a run of `order`.
+    sizes = np.diff(bounds)
+    full = np.flatnonzero(sizes)
+    chunks = -(-sizes[full] // k)
+    starts = (np.repeat(bounds[full], chunks)
+              + k * (np.arange(chunks.sum()) - np.repeat(np.cumsum(chunks) - chunks, chunks)))
+    n_blocks = starts.size
+    edges = np.append(starts, n)
+    block_of_sorted = np.repeat(np.arange(n_blocks), np.diff(edges))
+    cell = np.empty(n, dtype=np.int64)
+    cell[order] = block_of_sorted
+    where = np.empty(n, dtype=np.int64)
+    where[order] = np.arange(n) - starts[block_of_sorted]
+    covered = np.zeros(n, dtype=bool)
+    covered[rows] = True
+    weight = np.zeros(n, dtype=np.float32)
+    weight[rows] = U[rows]
+    extra = np.zeros(n)
+    extra[rows] = diagonal
+    covered_s = covered[order]
+    pos = np.flatnonzero(covered_s)  # sorted positions of the covered robots
+    cut = np.searchsorted(pos, edges)
+    Zw = np.take(Zs, pos, axis=0, mode="clip",
+                 out=workspace.array("cell_rows", (pos.size, Z.shape[1]),
+                                                       Z.dtype))
+    Zw *= weight[order[pos]][:, None]
+    widths, heights = np.diff(edges), np.diff(cut)
+    offsets = np.zeros(n_blocks + 1, dtype=np.int64)
+    np.cumsum(widths * heights, out=offsets[1:])
+    size = max(int(offsets[-1]), 1)
+    # One block is the dense matrix: float64, as the dense path, so that it reproduces it
+    # bit for bit. Several blocks are an approximation anyway: float32 (the products'
+    # own precision; the 10^4 violation term to ~1e-3) halves what the covers read.
+    flat32 = workspace.array("cell_products", (size,), np.float32)
+    flat = (workspace.array("cell_blocks", (size,), np.float64) if n_blocks == 1 else flat32)
+    # The diagonal term: covered robot pos[q] sits at row where, column q - cut[block].
+    blk = block_of_sorted[pos]
+    local_row = pos - edges[blk]
+    local_col = np.arange(pos.size) - cut[blk]
+    members, row_lists, blocks = [], [], []
+    sums = np.zeros((n_blocks, Z.shape[1]))
+    for c in range(n_blocks):
+        a, b, ra, rb = edges[c], edges[c + 1], cut[c], cut[c + 1]
+        mem = order[a:b]
+        members.append(mem)
+        row_lists.append(order[pos[ra:rb]])
+        if rb > ra:
+            np.matmul(Zs[a:b], Zw[ra:rb].T,
+                      out=flat32[offsets[c]:offsets[c + 1]].reshape(b - a, rb - ra))
+        blocks.append(flat[offsets[c]:offsets[c + 1]].reshape(b - a, rb - ra))
+        sums[c] = Zs[a:b].sum(axis=0)
+    if flat is not flat32:
+        np.copyto(flat, flat32)
+    flat[offsets[blk] + local_row * heights[blk] + local_col] += extra[order[pos]]
+    # The next step's centres: the mean direction of each cell's robots.
+    fine_sums = np.zeros((n_centres, Z.shape[1]))
+    np.add.at(fine_sums, centre[order[edges[:-1]]], sums)
+    next_centres = centres.moved(fine_sums)
+    return CellFacility(cell=cell, where=where, members=members, rows=row_lists, MT=blocks,
+                        next_centres=next_centres)
+
+
+class CellGreedy:
+    """Plain greedy on weight_j x gain_j over a `CellFacility`: each block has its own
+    cover (`DeterministicCover` or `StochasticCover`, base = the held robots of the
+    block); a pick recomputes its block's gains, exactly. Same interface as
+    `coverage.LazyGreedy` (best, add, remove)."""
+
+    def __init__(self, cf: CellFacility, held: np.ndarray, weight: np.ndarray,
+                 candidates: np.ndarray, stochastic: bool,
+                 workspace: Workspace | None = None,
+                 cell_workspaces: list[Workspace] | None = None) -> None:
+        self.cf = cf
+        self.weight = np.asarray(weight, dtype=np.float64)
+        self.alive = np.zeros(self.weight.shape[0], dtype=bool)
+        self.alive[candidates] = True
+        self.score = np.where(self.alive, 0.0, -np.inf)
+        # A stochastic cover keeps its state in workspace buffers, so each block gets its
+        # own (cell_workspaces: kept by the caller across steps, grown here as needed).
+        spaces = [] if cell_workspaces is None else cell_workspaces
+        while stochastic and len(spaces) < len(cf.MT):
+            spaces.append(Workspace())
+        self.covers: list[DeterministicCover | StochasticCover | None] = []
+        for c, (members, MT) in enumerate(zip(cf.members, cf.MT, strict=True)):
+            if MT.shape[1] == 0:
+                self.covers.append(None)  # covers nothing: every gain is 0
+                continue
+            h = held[members]
+            base = (np.maximum(MT[h].max(axis=0), 0.0) if h.any() else np.zeros(MT.shape[1]))
+            cover = (StochasticCover(MT, base, spaces[c]) if stochastic
+                     else DeterministicCover(MT, base, workspace))
+            self.covers.append(cover)
+            self._score(len(self.covers) - 1)
+
+    def _score(self, c: int) -> None:
+        members = self.cf.members[c]
+        gains = self.covers[c].all_gains()
+        self.score[members] = np.where(self.alive[members], self.weight[members] * gains,
+                                       -np.inf)
+
+    def best(self) -> tuple[int, float] | None:
+        """(candidate, exact gain) of the best remaining candidate, or None."""
+        j = int(self.score.argmax())
+        if not self.alive[j]:
+            return None
+        return j, float(self.score[j])
+
+    def remove(self, j: int) -> None:
+        self.alive[j] = False
+        self.score[j] = -np.inf
+
+    def add(self, j: int, p: float = 1.0) -> None:
+        self.remove(j)
+        c = int(self.cf.cell[j])
+        cover = self.covers[c]
+        if cover is not None:
+            cover.add(int(self.cf.where[j]), p)
+            self._score(c)
