@@ -369,6 +369,8 @@ def test_real_jobs_run_through_the_sweep(tmp_path: Path, local_ray) -> None:
         frame = pd.read_parquet(folder / "timeseries.parquet")
         assert len(frame) == 40 and list(frame["step"]) == list(range(40))
         assert frame["cum_human_effort"].iloc[-1] == summary["final"]["cumulative_human_effort"]
+        progress = json.loads((folder / "progress.json").read_text())
+        assert (progress["step"], progress["steps"], progress["robots"]) == (40, 40, 8)
     frames = {j: pd.read_parquet(f / "timeseries.parquet") for j, f in job_dirs(out).items()}
     again = run_sweep(cfg, out=out, tracking=False, aggregate=False, console=quiet_console(),
                       live=False)

@@ -45,7 +45,7 @@ import numpy as np
 
 from workers.job import JobParts
 from workers.job_spec import resolve_spec
-from workers.timing import Timer, progress_bar
+from workers.timing import ProgressFiles, Timer, progress_bar
 
 # Spec fields all jobs of a pack share (besides the learner shapes).
 SHARED_FIELDS: tuple[str, ...] = ("task", "n_robots", "steps", "backend", "device", "threads")
@@ -177,9 +177,11 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     bar, bar_advance = progress_bar(first["progress"], steps,
                                     first["job_id"] if k == 1 else f"pack of {k}")
     timer = Timer()
+    progress = ProgressFiles([p.spec.get("out_dir") for p in parts], steps, n)
 
     def advance(t: int) -> None:
         bar_advance()
+        progress.step(t)
         if on_step is not None:
             on_step(t, timer.totals)
 

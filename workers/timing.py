@@ -42,3 +42,46 @@ def progress_bar(enabled: bool | None, total: int, label: str
     handle = bar.add_task(label, total=total)
     bar.start()
     return bar, lambda: bar.advance(handle)
+
+
+PROGRESS_FILE = "progress.json"
+
+
+class ProgressFiles:
+    """Each running job's `progress.json` in its folder: {"step": steps done, "steps": T,
+    "robots": N, "loop_started": unix s, "updated": unix s}, rewritten (atomically) at most
+    every `every_s` seconds and at the last step, so that another process (`fleetpipe
+    status`) can tell how far a job is and how fast it goes. `folders`: the jobs' folders
+    (None: write nothing)."""
+
+    def __init__(self, folders: list[str | None], steps: int, robots: int,
+                 every_s: float = 10.0) -> None:
+        import pathlib
+
+        self.paths = [pathlib.Path(f) / PROGRESS_FILE for f in folders if f]
+        self.steps, self.robots, self.every_s = int(steps), int(robots), float(every_s)
+        self.started = time.time()
+        self._last = -float("inf")
+        self.write(0)
+
+    def write(self, done: int) -> None:
+        import json
+        import os
+
+        now = time.time()
+        text = json.dumps({"step": int(done), "steps": self.steps, "robots": self.robots,
+                           "loop_started": self.started, "updated": now})
+        for path in self.paths:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_name(f".{path.name}.{os.getpid()}")
+                tmp.write_text(text)
+                os.replace(tmp, path)
+            except OSError:  # progress is a courtesy: never fail a job over it
+                pass
+        self._last = now
+
+    def step(self, t: int) -> None:
+        """Fleet step t (0-based) finished."""
+        if t + 1 >= self.steps or time.time() - self._last >= self.every_s:
+            self.write(t + 1)

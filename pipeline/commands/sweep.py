@@ -227,6 +227,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             ids = [i for i, e in info["manifest"]["jobs"].items() if stage in e.get("stages", {})]
             done = sum(info["jobs"][i] == "done" for i in ids)
             console.print(f"  stage {stage}: {done}/{len(ids)} done", highlight=False)
+        _print_progress(console, info["progress"], counts["running"])
         timing = info["timing"]
         if timing:
             console.print(f"  last run: {timing['jobs']} jobs, median job {timing['job_s_median']:.1f} s, "
@@ -244,6 +245,29 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 console.print(f"    {text}", highlight=False, markup=False, soft_wrap=True)
         if counts["failed"]:
             raise typer.Exit(1)
+
+
+def _print_progress(console, progress: dict, running: int) -> None:
+    """The running jobs' steps, the robot-steps/s they make now and the time left at it."""
+    from workers.timing import PROGRESS_FILE
+
+    jobs = progress["jobs"]
+    if running and not jobs:
+        console.print(f"  running jobs have no {PROGRESS_FILE} yet (setting up)", highlight=False)
+        return
+    if not jobs:
+        return
+    steps = sum(j["step"] for j in jobs.values())
+    total = sum(j["steps"] for j in jobs.values())
+    line = f"  running: {steps:,}/{total:,} steps of {len(jobs)} jobs ({100 * steps / total:.0f}%)"
+    if progress["robot_steps_per_s"]:
+        eta = progress["eta_s"]
+        line += (f", {progress['robot_steps_per_s']:,.0f} robot-steps/s now; "
+                 f"{progress['robot_steps_left']:,.0f} robot-steps left, about "
+                 f"{eta / 60:.1f} min at this rate (setup of pending jobs not counted)")
+    else:
+        line += "; no job reported in the last 2 min"
+    console.print(line, highlight=False, soft_wrap=True)
 
 
 def _print_packs(console, info: dict, folder: Path) -> None:

@@ -355,7 +355,48 @@ def sweep_status(sweep_dir: Path) -> dict[str, Any]:
     return {"name": manifest.get("name"), "counts": {s: found.get(s, 0) for s in order},
             "jobs": states, "failed": failed, "unreadable": unreadable,
             "driver_alive": driver_alive(manifest.get("driver", {})),
-            "timing": manifest.get("timing", {}), "manifest": manifest}
+            "timing": manifest.get("timing", {}), "manifest": manifest,
+            "progress": running_progress(sweep_dir, manifest, states)}
+
+
+def running_progress(sweep_dir: Path, manifest: dict[str, Any], states: dict[str, str],
+                     now: float | None = None, fresh_s: float = 120.0) -> dict[str, Any]:
+    """How far the running jobs are, from the `progress.json` each one rewrites
+    (`workers.timing.ProgressFiles`): per job its step and rate; in all, robot-steps done
+    and left (running and pending jobs), the running jobs' robot-steps/s (those whose file
+    was rewritten within `fresh_s` seconds) and the time left at that rate (None without
+    a rate). The estimate assumes the pending jobs run at the current rate and leaves out
+    their setup."""
+    from workers.timing import PROGRESS_FILE
+
+    now = time.time() if now is None else now
+    folder = SweepFolder(Path(sweep_dir))
+    jobs: dict[str, dict[str, Any]] = {}
+    left = done = rate = 0.0
+    for job_id, state in states.items():
+        spec = (manifest["jobs"].get(job_id) or {}).get("spec") or {}
+        steps, robots = int(spec.get("steps") or 0), int(spec.get("n_robots") or 0)
+        if state == "pending":
+            left += steps * robots
+            continue
+        if state != "running":
+            continue
+        info = _read_json(folder.job_dir(job_id) / PROGRESS_FILE)
+        if not isinstance(info, dict) or "step" not in info:
+            left += steps * robots
+            continue
+        step, steps = int(info["step"]), int(info.get("steps") or steps)
+        robots = int(info.get("robots") or robots)
+        elapsed = float(info.get("updated", now)) - float(info.get("loop_started", now))
+        job_rate = step / elapsed if elapsed > 0 and step > 0 else None
+        jobs[job_id] = {"step": step, "steps": steps, "steps_per_s": job_rate,
+                        "age_s": now - float(info.get("updated", now))}
+        done += step * robots
+        left += (steps - step) * robots
+        if job_rate is not None and jobs[job_id]["age_s"] <= fresh_s:
+            rate += job_rate * robots
+    return {"jobs": jobs, "robot_steps_done": done, "robot_steps_left": left,
+            "robot_steps_per_s": rate or None, "eta_s": left / rate if rate else None}
 
 
 # ----------------------------------------------------------------------------- driver lock
