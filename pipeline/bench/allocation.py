@@ -35,7 +35,8 @@ POOL = 48  # distinct signal snapshots, cycled
 WARMUP_STEPS = 20  # untimed steps first (humans take up their holds)
 ALL_FREE_REPEATS = 15
 TARGET_MS = {(100, 5): dict.fromkeys(("random", "fd", "fe", "ft", "n_fd", "n_asa", "asa"), 0.3),
-             (1000, 50): {"asa": 10.0, "n_asa": 50.0}}
+             (1000, 50): {"asa": 10.0, "n_asa": 50.0},
+             (10000, 500): {"asa": 20.0, "n_asa": 20.0}}
 
 
 def signal_pool(n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
@@ -55,8 +56,26 @@ def signal_pool(n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]
     return pool
 
 
-def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int) -> dict[str, float]:
-    """Timings (ms) and activity of one policy over `repeat` fleet steps."""
+def facility_rule(path: str | None):
+    """The `SparseRule` of ASA / n-ASA for path None (the default: dense up to
+    DEFAULT_RULE.dense_max_robots robots, cells above), "dense" or "sparse" (forced)."""
+    import dataclasses
+
+    from workers.allocation.sparse import DEFAULT_RULE
+
+    if path is None:
+        return DEFAULT_RULE
+    if path == "dense":
+        return dataclasses.replace(DEFAULT_RULE, dense_max_robots=2**62)
+    if path == "sparse":
+        return dataclasses.replace(DEFAULT_RULE, dense_max_robots=0)
+    raise ValueError(f"facility path must be dense or sparse, got {path!r}")
+
+
+def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int,
+                path: str | None = None) -> dict[str, float]:
+    """Timings (ms) and activity of one policy over `repeat` fleet steps (ASA / n-ASA on
+    the `facility_rule(path)` path)."""
     from workers.allocation import StepSignals, make_policy
     from workers.assignment import HumanAssignment
 
@@ -64,6 +83,8 @@ def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int) 
     pool = signal_pool(n, rng)
     p = np.where(rng.permutation(n) < round(0.7 * n), 0.9, 0.1)
     policy = make_policy(name, hyper, n, h, p, np.random.default_rng(seed + 1), TOTAL_STEPS)
+    if hasattr(policy, "sparse_rule"):
+        policy.sparse_rule = facility_rule(path)
     assignment = HumanAssignment(h, n, T_T, T_B)
     link = np.random.default_rng(seed + 2)
     fleet = np.random.default_rng(seed + 3)
@@ -137,19 +158,86 @@ def _blas_limit(threads: int | None):
     return threadpool_limits(limits=threads, user_api="blas")
 
 
+def coverage_check(n: int, h: int, seed: int = 0, snapshots: int = 3, task: str = TASK
+                   ) -> dict[str, dict[str, float]]:
+    """Expected coverage of the sparse path's picks against the exact dense greedy's, on
+    `snapshots` steps of the bench's signals with all H humans free and nothing held.
+    n-ASA: its list; ASA: its picks when every attempt connects (the greedy on
+    p_hat x gain). Both scored by the exact F on the dense M (`expected_coverage`, p =
+    the initial p). Two settings: "timed" (t = 3000, after the warm-up, so violating
+    robots carry the 10^4 diagonal term) and "similarity" (t = t_W - 1: the diagonal is
+    negative, floored at 0, so F is the similarity coverage alone). Returns
+    {policy: {setting: median relative loss 1 - F(sparse) / F(dense), setting_max: the
+    largest}}; a negative loss: the sparse greedy's picks happened to cover more."""
+    from workers.allocation import (
+        StepSignals,
+        expected_coverage,
+        load_task_hyperparams,
+        make_policy,
+    )
+    from workers.allocation.submodular import facility_matrix_T
+    from workers.assignment import HumanAssignment
+
+    table = load_task_hyperparams(task)
+    rng = np.random.default_rng(seed)
+    pool = signal_pool(n, rng)[:snapshots]
+    p = np.where(rng.permutation(n) < round(0.7 * n), 0.9, 0.1)
+    violating = [rng.random(n) < 0.02 for _ in pool]
+    out: dict[str, dict[str, float]] = {}
+    for name in ("n_asa", "asa"):
+        losses: dict[str, list[float]] = {"timed": [], "similarity": []}
+        for setting, t in (("timed", T0), ("similarity", int(table[name]["t_W"]) - 1)):
+            for snap, viol in zip(pool, violating, strict=True):
+                signals = StepSignals(t=t, violating=viol, p_now=p, **snap)
+                F = {}
+                for path in ("dense", "sparse"):
+                    policy = make_policy(name, table[name], n, h, p, np.random.default_rng(seed),
+                                         TOTAL_STEPS)
+                    policy.sparse_rule = facility_rule(path)
+                    if name == "n_asa":
+                        picks = policy.priority_list(signals, np.zeros(n, dtype=bool), h)
+                    else:
+                        assignment = HumanAssignment(h, n, T_T, T_B)
+                        assignment.begin_step(None)
+                        made: list[int] = []
+                        policy.allocate(signals, assignment,
+                                        lambda j, made=made: made.append(j) or True)
+                        picks = made
+                    MT, rows = facility_matrix_T(signals, policy.params)
+                    F[path] = expected_coverage(MT.T, p, picks)
+                    del MT
+                losses[setting].append(1.0 - F["sparse"] / F["dense"] if F["dense"] else 0.0)
+        out[name] = {**{s: float(np.median(v)) for s, v in losses.items()},
+                     **{f"{s}_max": float(np.max(v)) for s, v in losses.items()}}
+    return out
+
+
 def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = False,
-        task: str = TASK, seed: int = 0, blas_threads: int | None = None) -> dict[str, float]:
-    """Time every policy; print a table, or with json_out exactly one JSON object
-    {policy: median ms per decision step}; return that dict."""
+        task: str = TASK, seed: int = 0, blas_threads: int | None = None,
+        policies: tuple[str, ...] | None = None, both_paths: bool = False,
+        check_exact: bool = False) -> dict[str, float]:
+    """Time every policy (or `policies`); print a table, or with json_out exactly one JSON
+    object {policy: median ms per decision step}; return that dict. both_paths: ASA and
+    n-ASA also on the path the fleet size does not default to ("asa (dense)" / "asa
+    (sparse)" rows, rules.md#policy-sparse); check_exact: print the sparse path's coverage
+    loss against the exact dense greedy (`coverage_check`)."""
     from workers.allocation import POLICIES, load_task_hyperparams
+    from workers.allocation.sparse import DEFAULT_RULE
 
     if robots < 1 or humans < 0 or repeat < 1:
         raise ValueError(f"bench allocation: need robots >= 1, humans >= 0, repeat >= 1; got "
                          f"robots={robots}, humans={humans}, repeat={repeat}")
     table = load_task_hyperparams(task)
+    names = [name for name in POLICIES if name in table and (not policies or name in policies)]
+    other = "dense" if DEFAULT_RULE.sparse_for(robots) else "sparse"
     with _blas_limit(blas_threads):
-        results = {name: time_policy(name, table[name], robots, humans, repeat, seed)
-                   for name in POLICIES if name in table}
+        results = {}
+        for name in names:
+            results[name] = time_policy(name, table[name], robots, humans, repeat, seed)
+            if both_paths and name in ("asa", "n_asa"):
+                results[f"{name} ({other})"] = time_policy(name, table[name], robots, humans,
+                                                           repeat, seed, path=other)
+        check = coverage_check(robots, humans, seed, task=task) if check_exact else None
     # null when a policy never had a free human to decide for (nothing to time).
     headline = {name: round(r["decision_ms"], 4) if np.isfinite(r["decision_ms"]) else None
                 for name, r in results.items()}
@@ -171,13 +259,20 @@ def run(robots: int = 100, humans: int = 5, repeat: int = 200, json_out: bool = 
                      f"{r['attempts']:.2f}", f"{r['effort']:.2f}"))
     print_table(
         f"allocation ms per fleet step: N={robots}, H={humans}, {repeat} steps, "
-        f"{task} hyperparameters, BLAS threads {blas_threads or 'default'}",
+        f"{task} hyperparameters, BLAS threads {blas_threads or 'default'}, ASA / n-ASA "
+        f"{'sparse (cells)' if DEFAULT_RULE.sparse_for(robots) else 'dense'}",
         ("policy", "decision", "target", "cpu", "all", "mean", "burst", "share", "attempts",
          "effort"), rows,
         caption="decision = median over steps with a free human (the --json number); "
                 "cpu = its process CPU time; all = median over all steps; "
                 "burst = all H humans free; share = fraction of decision steps",
         min_width=100)
+    if check is not None:
+        for name, c in check.items():
+            print(f"{name} sparse vs exact dense greedy, relative loss of expected coverage "
+                  f"(median / max over 3 steps, all H free): {c['timed']:.2e} / "
+                  f"{c['timed_max']:.2e} at t = {T0}; similarity only (t < t_W): "
+                  f"{c['similarity']:.2e} / {c['similarity_max']:.2e}")
     return headline
 
 

@@ -19,6 +19,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                     "to time side by side (0: the pack's own process)."),
         config: str = typer.Option("paper", "--config", help="With --pack: the jobs' config."),
         task: str = typer.Option("ball_balance", "--task", help="With --pack: their task."),
+        policies: str = typer.Option("", "--policies", help="Comma-separated policies to "
+                                     "time (default: all)."),
+        both_paths: bool = typer.Option(False, "--both-paths", help="ASA and n-ASA also on "
+                                        "the facility path the fleet size does not default "
+                                        "to (dense / sparse cells, rules.md#policy-sparse)."),
+        check_exact: bool = typer.Option(False, "--check-exact", help="Also print the sparse "
+                                         "path's loss of expected coverage against the "
+                                         "exact dense greedy (3 steps, all H free)."),
     ) -> None:
         """Milliseconds per fleet step of every allocation policy (median over repeats), or
         with --pack, of a pack's allocation on worker processes against its own."""
@@ -28,7 +36,15 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.bench.options import OptionError, config_tasks, process_counts
 
         if not pack:
-            run(robots=robots, humans=humans, repeat=repeat, json_out=json_out)
+            from workers.allocation import POLICIES
+
+            chosen = tuple(p.strip() for p in policies.split(",") if p.strip())
+            unknown = sorted(set(chosen) - set(POLICIES))
+            if unknown:
+                raise typer.BadParameter(f"unknown policies {unknown}; valid: "
+                                         f"{', '.join(POLICIES)}", param_hint="--policies")
+            run(robots=robots, humans=humans, repeat=repeat, json_out=json_out,
+                policies=chosen or None, both_paths=both_paths, check_exact=check_exact)
             return
         try:
             tasks = config_tasks(config, task)
