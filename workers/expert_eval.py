@@ -6,8 +6,11 @@ return is the reward summed until then. Reported per policy: success_rate (episo
 success event), mean_return, violation_rate; for a task whose every reached goal is a
 success (allegro_hand: the episode goes on with a new goal) also successes_per_episode,
 the mean number of goals reached before the episode's end or first violation. The pretrained row is the learner
-(`workers.learner.Learner`, rules.md#learner defaults) after `pretrain` on the 5000 expert
-pairs of `tasks.demos` (demo seed 0: states apart from the evaluation's).
+(`workers.learner.Learner`, rules.md#learner defaults) after `pretrain` on `pretrain_pairs`
+expert pairs of `tasks.demos` (demo seed 0: states apart from the evaluation's): the paper
+grid's setting for the task (`fleetpipe expert eval` reads it from configs/paper.yaml;
+rules.md#learner-pretraining). Where that is not the paper's 5000, the report adds the row
+`pretrained_5000` (the paper's pretraining) beside it.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ import numpy as np
 from tasks.atomic import write_text_atomic
 
 POLICIES = ("expert", "random", "pretrained")
-BASELINES = ("zero",)
+# Reference rows: all-zero actions, and the paper's 5000-pair pretraining where the
+# evaluated pretraining differs from it.
+BASELINES = ("pretrained_5000", "zero")
 # Percentiles of the episode returns in the report: where a success threshold on the
 # return falls in each policy's distribution.
 RETURN_QUANTILES = (0, 5, 25, 50, 75, 95, 100)
@@ -103,12 +108,15 @@ def pretrained_policy(task: str, seed: int, device: str,
 
 
 def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
-                 device: str = "auto") -> dict[str, Any]:
+                 device: str = "auto", pretrain_pairs: int | None = None) -> dict[str, Any]:
     """{expert, random, pretrained: {success_rate, mean_return, violation_rate}} plus
-    `success_return`."""
+    `success_return` and `pretrain_pairs`; the pretrained row pretrains on `pretrain_pairs`
+    expert pairs (None: the learner's default, the paper's 5000), and where that is not
+    5000 the row `pretrained_5000` is the paper's pretraining on the same episodes."""
     import torch
 
     from tasks.base import task_class
+    from tasks.demos import DEMO_PAIRS
     from tasks.experts.policy import load_expert
 
     if device == "auto":
@@ -124,8 +132,14 @@ def evaluate_all(task: str, episodes: int = 100, seed: int = 0,
         "expert_returns": return_quantiles(kept) if kept else None,
         "random": run_episodes(task, random_policy(task, seed), episodes, seed),
     }
-    results["pretrained"] = run_episodes(task, pretrained_policy(task, seed, device),
-                                         episodes, seed)
+    pairs = DEMO_PAIRS if pretrain_pairs is None else int(pretrain_pairs)
+    results["pretrain_pairs"] = pairs
+    results["pretrained"] = run_episodes(
+        task, pretrained_policy(task, seed, device, pretrain_pairs=pairs), episodes, seed)
+    if pairs != DEMO_PAIRS:
+        results["pretrained_5000"] = run_episodes(
+            task, pretrained_policy(task, seed, device, pretrain_pairs=DEMO_PAIRS), episodes,
+            seed)
     results["zero"] = run_episodes(task, lambda obs: np.zeros((obs.shape[0], expert.act_dim)),
                                    episodes, seed)
     results["success_return"] = task_class(task).default_config().get("success_return")
@@ -147,16 +161,24 @@ def success_rule(task: str, results: dict[str, Any]) -> str:
     return results.get("success_rule") or task_class(task)().success_rule()
 
 
+def _pairs(results: dict[str, Any]) -> int:
+    """The pretraining pairs of the pretrained row (5000 in reports from before the field)."""
+    from tasks.demos import DEMO_PAIRS
+
+    return int(results.get("pretrain_pairs", DEMO_PAIRS))
+
+
 def _per_goal(results: dict[str, Any]) -> bool:
     return "successes_per_episode" in results["expert"]
 
 
 def format_table(task: str, results: dict[str, Any]) -> str:
     goals = _per_goal(results)
-    lines = [f"{task}: success = {success_rule(task, results)}",
-             f"{'policy':<12}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"
+    lines = [f"{task}: success = {success_rule(task, results)}; pretrained on "
+             f"{_pairs(results)} expert pairs",
+             f"{'policy':<16}{'success_rate':>14}{'mean_return':>14}{'violation_rate':>16}"
              + (f"{'goals/episode':>15}" if goals else "")]
-    lines += [f"{name:<12}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
+    lines += [f"{name:<16}{row['success_rate']:>14.2f}{row['mean_return']:>14.1f}"
               f"{row['violation_rate']:>16.2f}"
               + (f"{row['successes_per_episode']:>15.2f}" if goals else "")
               for name, row in _rows(results)]
@@ -224,16 +246,26 @@ def _training_line(task: str, train: dict[str, Any], cfg: dict[str, Any],
             f"{last.get('violation_rate', float('nan')):.3f}. Log: `{task}.train.jsonl`.")
 
 
-def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -> Path:
+def write_report(task: str, results: dict[str, Any], episodes: int, seed: int,
+                 pairs_source: str | None = None) -> Path:
     """artifacts/experts/<task>.json and <task>.md: the three rows, the command, the
-    expert's training summary and weight hash."""
+    expert's training summary and weight hash. `pairs_source`: where the pretrained row's
+    pair count comes from, in words (None: given on the command line)."""
+    from tasks.demos import DEMO_PAIRS
     from tasks.experts.policy import expert_path, read_expert_file
 
     weights = expert_path(task)
     train = read_expert_file(weights).get("train", {})
-    command = f"fleetpipe expert eval {task} --episodes {episodes} --seed {seed} --report"
+    pairs = _pairs(results)
+    command = (f"fleetpipe expert eval {task} --episodes {episodes} --seed {seed}"
+               + ("" if pairs_source else f" --pretrain-pairs {pairs}") + " --report")
+    where = f" ({pairs_source})" if pairs_source else ""
+    paper_row = ("" if pairs == DEMO_PAIRS else
+                 "; pretrained_5000: the same learner after the paper's 5000 pairs "
+                 "(Section 5), a reference")
     payload = {
         "task": task, "command": command, "episodes": episodes, "seed": seed,
+        "pretrain_pairs": pairs, "pretrain_pairs_source": pairs_source or "--pretrain-pairs",
         "weights": weights.name,
         "weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
         "code_commit": _git_commit(), "results": results, "train": train,
@@ -255,9 +287,10 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
         "## Evaluation",
         "",
         f"`{command}` (code {payload['code_commit']}); {episodes} episodes per policy from "
-        f"the same initial states; success = {success_rule(task, results)}. pretrained: `workers.learner.Learner` (rules.md#learner "
-        f"defaults) after `pretrain` on the 5000 expert pairs of `tasks.demos`; zero: all "
-        f"actions 0 (a reference, not one of the three required rows).",
+        f"the same initial states; success = {success_rule(task, results)}. pretrained: "
+        f"`workers.learner.Learner` (rules.md#learner defaults) after `pretrain` on {pairs} "
+        f"expert pairs of `tasks.demos`{where}{paper_row}; zero: all actions 0 (a "
+        f"reference, not one of the three required rows).",
         *([] if not results.get("expert_returns") else [
             "", "Expert returns of its non-violating episodes: "
             + ", ".join(f"{k} {v:.0f}" for k, v in results["expert_returns"].items())
@@ -283,9 +316,11 @@ def write_report(task: str, results: dict[str, Any], episodes: int, seed: int) -
     expert_row, pre_row = results["expert"], results["pretrained"]
     if expert_row["mean_return"] > 0:
         share = pre_row["mean_return"] / expert_row["mean_return"]
+        goals = (f", goals per episode {pre_row['successes_per_episode']:.2f} vs "
+                 f"{expert_row['successes_per_episode']:.2f}" if _per_goal(results) else "")
         md += ["", f"The pretrained robot policy reaches {share:.0%} of the expert's mean "
                f"return (success {pre_row['success_rate']:.2f} vs "
-               f"{expert_row['success_rate']:.2f})."]
+               f"{expert_row['success_rate']:.2f}{goals})."]
     study = weights.with_suffix(".bc_study.json")
     rows = json.loads(study.read_text()) if study.exists() else None
     if rows is not None and rows.get("weights_sha256") != payload["weights_sha256"]:

@@ -16,6 +16,24 @@ def check_task(task: str) -> None:
         raise typer.Exit(2) from None
 
 
+# The sweep config whose pretraining `fleetpipe expert eval` reports by default.
+GRID_CONFIG = "paper"
+
+
+def grid_pretrain_pairs(task: str, config: str = GRID_CONFIG) -> int:
+    """The `pretrain_pairs` the sweep config `config` gives TASK's jobs (the learner's
+    default where it sets none); ValueError where its jobs of TASK disagree or it has none."""
+    from pipeline.config import expand, load_config
+    from workers.learner_config import LearnerConfig
+
+    pairs = {LearnerConfig.for_task(task, **job.settings["learner"]).pretrain_pairs
+             for job in expand(load_config(config)) if job.task == task}
+    if len(pairs) != 1:
+        raise ValueError(f"configs/{config}.yaml gives {task}'s jobs "
+                         f"{sorted(pairs) or 'no'} pretraining pair counts, not one")
+    return pairs.pop()
+
+
 def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) -> None:
     @expert_app.command("train")
     def expert_train(
@@ -125,20 +143,33 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         report: bool = typer.Option(False, "--report", help="Also write "
                                     "artifacts/experts/TASK.md and TASK.json."),
+        pretrain_pairs: int = typer.Option(None, "--pretrain-pairs", help="Expert pairs of "
+                                           "the robot policy's BC pretraining (default: "
+                                           "what configs/paper.yaml gives TASK's jobs)."),
     ) -> None:
         """Success rate, mean return and violation rate of the expert, a random policy and
-        the robot policy after behaviour-cloning pretraining on the expert's demos."""
+        the robot policy after behaviour-cloning pretraining on the expert's demos (as
+        many pairs as the paper grid's jobs of TASK pretrain on)."""
         import json
 
+        from tasks.demos import DEMO_STEPS
         from workers.expert_eval import evaluate_all, format_table, write_report
 
         check_task(task)
-        results = evaluate_all(task, episodes=episodes, seed=seed, device=device)
+        source = None
+        if pretrain_pairs is None:
+            pretrain_pairs = grid_pretrain_pairs(task)
+            source = f"the setting configs/{GRID_CONFIG}.yaml gives {task}'s jobs"
+        elif pretrain_pairs < DEMO_STEPS:
+            raise typer.BadParameter(f"--pretrain-pairs must be >= {DEMO_STEPS}, got "
+                                     f"{pretrain_pairs}")
+        results = evaluate_all(task, episodes=episodes, seed=seed, device=device,
+                               pretrain_pairs=pretrain_pairs)
         if report:
-            write_report(task, results, episodes=episodes, seed=seed)
+            write_report(task, results, episodes=episodes, seed=seed, pairs_source=source)
         if json_out:
-            typer.echo(json.dumps({k: results[k] for k in ("expert", "random",
-                                                            "pretrained")}))
+            typer.echo(json.dumps({k: results[k] for k in ("expert", "random", "pretrained",
+                                                            "pretrain_pairs")}))
         else:
             typer.echo(format_table(task, results))
 
