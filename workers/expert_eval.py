@@ -228,7 +228,9 @@ def _training_line(task: str, train: dict[str, Any], cfg: dict[str, Any],
     """The report's training paragraph: command, compute, time and the last log line."""
     command = train_command(task, cfg)
     hardware = train.get("hardware")
-    if hardware:
+    if isinstance(hardware, str):  # weight files of older training runs: the machine in words
+        where = hardware
+    elif hardware:
         command += f" --threads {hardware['physics_threads']} --device {cfg.get('device')}"
         where = (f"{hardware['cpus']} CPU cores ({hardware['physics_threads']} MuJoCo "
                  f"threads), nets on {hardware['nets']}")
