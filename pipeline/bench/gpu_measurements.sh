@@ -6,13 +6,14 @@
 # become importable, so that it may be installed while the MuJoCo C steps run). Every step
 # writes its JSON (fleetpipe bench sweep --out) as it measures, and one line to
 # RESULTS_DIR/progress.log when it ends, so a run cut short keeps what it has.
-#   A  ball_balance, K = 128, MuJoCo C physics, the learner in float32 and in TF32, side by
-#      side (the same run: the learner's speed-up from precision);
+#   A  ball_balance, a pack of its 105 jobs, MuJoCo C physics, the learner in float32 and in
+#      TF32, side by side (the same run: the learner's speed-up from precision);
 #   F  the packed learner's update alone (`bench learner --jobs`): K = 96, 128 at ball_balance's
-#      and humanoid's sizes, float32 / TF32 / bfloat16 side by side, with a profile;
-#   B  the same pack in TF32 with its allocation on 8 worker processes;
-#   C  humanoid, anymal, allegro_hand packs of 96 on MuJoCo C, TF32;
-#   D  all four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles).
+#      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile;
+#   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
+#   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
+#   C  anymal and allegro_hand packs of 96 on MuJoCo C;
+#   B  ball_balance's pack with its allocation on 8 worker processes.
 # Steps: STEPS (default 400; the steady rate is over the steps after STEPS / 2).
 # GPU utilisation and memory are sampled every 5 s into RESULTS_DIR/gpu_util.csv.
 set -u
@@ -31,21 +32,22 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
 }
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
-bench A_ball_balance_cpu 240 --task ball_balance --packs 128 --backend cpu --precision float32,tf32
-log "F start"; timeout 240 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
+bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --precision float32,tf32
+log "F start"; timeout 200 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_bb.jsonl" 2> "$R/F.log"
-timeout 150 fleetpipe bench learner --jobs 96 --device cuda --obs 108 --act 21 \
+timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
 log "F rc=$?"
-bench B_ball_balance_cpu_alloc8 150 --task ball_balance --packs 128 --backend cpu --precision tf32 \
-  --allocation-workers 8
-for t in humanoid anymal allegro_hand; do
-  bench "C_${t}_cpu" 240 --task $t --packs 96 --backend cpu --precision tf32
-done
+bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
 for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
 done
-for t in ball_balance humanoid anymal allegro_hand; do
+for t in humanoid ball_balance anymal allegro_hand; do
   bench "D_${t}_gpu" 300 --task $t --packs 96 --backend gpu --precision tf32
 done
+for t in anymal allegro_hand; do
+  bench "C_${t}_cpu" 240 --task $t --packs 96 --backend cpu --precision tf32
+done
+bench B_ball_balance_cpu_alloc8 150 --task ball_balance --packs 105 --backend cpu --precision tf32 \
+  --allocation-workers 8
 log "done"
