@@ -2,7 +2,8 @@
 the policy's thresholds (the spec's policy overrides), so the calibrated values are known.
 Loaded by path (`tests/calibration_fake_job.py:run_job`). Busy fraction of the humans:
 0.5 - 0.05 * log2(u_thresh / 0.0003) for the threshold policies (0.5 at u_thresh 0.0003),
-0.5 - 0.1 * thresh for ft, and always 0.9 for n_fd (whose effort no threshold moves)."""
+0.5 - 0.1 * thresh for ft, budget / (T x H) for random (its busy humans are budget / T), and
+always 0.9 for n_fd (whose effort no threshold moves)."""
 
 from __future__ import annotations
 
@@ -16,9 +17,12 @@ from tasks.atomic import write_json_atomic, write_parquet_atomic
 from workers.metrics import MetricsRecorder, final_metrics
 
 
-def busy_fraction(policy: str, params: dict[str, Any]) -> float:
+def busy_fraction(policy: str, params: dict[str, Any], steps: int = 1, humans: int = 1
+                  ) -> float:
     if policy == "n_fd":
         return 0.9
+    if policy == "random":  # busy humans = budget / T, as the real policy
+        return min(params["budget"] / (steps * humans), 1.0)
     if policy == "ft":
         level = 0.5 - 0.1 * params["thresh"]
     else:
@@ -29,7 +33,8 @@ def busy_fraction(policy: str, params: dict[str, Any]) -> float:
 def run_job(spec: dict[str, Any]) -> dict[str, Any]:
     out = Path(spec["out_dir"])
     steps, h = spec["steps"], spec["n_humans"]
-    level = busy_fraction(spec["policy"], (spec.get("overrides") or {}).get("policy_params", {}))
+    params = {"budget": 0.0, **(spec.get("overrides") or {}).get("policy_params", {})}
+    level = busy_fraction(spec["policy"], params, steps, h)
     cum = np.floor(np.arange(steps + 1) * level * h)
     recorder = MetricsRecorder(steps, n_humans=h, n_robots=spec["n_robots"])
     for t in range(steps):

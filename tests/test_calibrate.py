@@ -13,7 +13,16 @@ import yaml
 from calibration_fake_job import busy_fraction
 
 from pipeline.config import load_config
-from pipeline.run.calibrate import KNOBS, Search, Settings, run_calibration, search, target_effort
+from pipeline.run.calibrate import (
+    KNOBS,
+    Search,
+    Settings,
+    calibration_steps,
+    run_calibration,
+    search,
+    table3_budgets,
+    target_effort,
+)
 
 FAKE_JOB = str(Path(__file__).with_name("calibration_fake_job.py")) + ":run_job"
 
@@ -43,6 +52,32 @@ def test_targets_scale_with_steps_and_humans():
     assert target_effort(50_000, 500, 2) == pytest.approx(1000.0)
 
 
+def test_table3_budgets_are_the_papers_implied_efforts_with_their_doubtful_cells_noted():
+    budgets = table3_budgets("always", ["ball_balance", "humanoid"],
+                             ["random", "fd", "ft", "asa"])
+    effort, note = budgets[("ball_balance", "asa")]
+    assert effort == pytest.approx(100 * 1785.67 / 10.87 - 1) and note == ""
+    effort, note = budgets[("ball_balance", "ft")]  # 100 x 1437 / 2.87 - 1 = 50,069
+    assert effort == 50_000 and "capped" in note
+    effort, note = budgets[("humanoid", "random")]  # RoHE 0.01: +-50% from rounding
+    assert effort == pytest.approx(100 * 1.67 / 0.01 - 1) and "uncertain by +-50%" in note
+    effort, note = budgets[("humanoid", "ft")]  # the paper runs no ft on humanoid
+    assert "no Table 3 cell" in note
+    fd, asa = budgets[("humanoid", "fd")][0], budgets[("humanoid", "asa")][0]
+    rnd = budgets[("humanoid", "random")][0]
+    assert effort == pytest.approx((fd + asa + rnd) / 3)
+    with pytest.raises(Exception, match="has no network 'wifi'"):
+        table3_budgets("wifi", ["ball_balance"], ["asa"])
+
+
+def test_calibration_runs_last_past_the_longest_warm_up():
+    loaded = load_config("paper")
+    assert {t: calibration_steps(loaded, t, "always")
+            for t in ("ball_balance", "humanoid", "anymal", "allegro_hand")} == {
+        "ball_balance": 1750 + 1000, "humanoid": 2500 + 1000, "anymal": 1000 + 1000,
+        "allegro_hand": 2500 + 1000}
+
+
 @pytest.mark.slow
 def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> None:
     config = tmp_path / "tiny.yaml"
@@ -64,7 +99,11 @@ def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> Non
     assert results["fd"]["sweep"]["u_thresh"] == 0.001 and results["fd"]["paper"]["u_thresh"] == 0.738
     assert abs(results["ft"]["calibrated"]["thresh"]) < 0.1
     assert results["n_fd"]["note"].startswith("budget below the least effort")
-    assert results["random"]["calibrated"] == {"budget": 200.0}  # 25,000 * 200/10,000 * 2/5
+    # Random is searched too: 50 busy human-steps over the 50-step runs, i.e. a budget of
+    # 50 there, and 200 over the jobs' 200 steps (25,000 * 200/10,000 * 2/5).
+    assert results["random"]["calibrated"]["budget"] == pytest.approx(200.0, rel=0.02), results["random"]
+    assert abs(results["random"]["effort"] - 50.0) <= 1.0
+    assert results["random"]["evaluated"]  # it ran
     # The calibrated file extends the config, carries the command, and loads.
     path = info["path"]
     assert path == tmp_path / "tiny_effort.yaml"
@@ -118,11 +157,15 @@ def test_sweep_calibrate_runs_the_calibrated_sweep(tmp_path: Path, local_ray) ->
     result = CliRunner().invoke(app, ["sweep", str(config), "--calibrate", "--job-fn", FAKE_JOB,
                                       "--no-tracking", "--out", str(tmp_path / "sweep")])
     assert result.exit_code == 0, result.output
-    # spec budget for ball_balance (50,000 per 10,000 steps and 5 humans) is every human
-    # busy: the lowest thresholds (x = -10) are as close as fe gets.
-    calibrated = yaml.safe_load((tmp_path / "tiny_effort.yaml").read_text())
+    # The default budget: what the paper's Table 3 implies for fe on ball_balance on always
+    # (100 x 1185 / 6.82 - 1 = 17,374 per 10,000 steps and 5 humans), i.e. a busy share of
+    # 17,374 / 50,000 of the humans; the runs last fe's warm-up + 1,000 steps.
+    text = (tmp_path / "tiny_effort.yaml").read_text()
+    calibrated = yaml.safe_load(text)
     u = calibrated["overrides"][0]["set"]["policy_params"]["u_thresh"]
-    assert u == pytest.approx(0.01 / 1024, rel=1e-4)
+    share = (100 * 1185 / 6.82 - 1) / 50_000
+    assert busy_fraction("fe", {"u_thresh": u}) == pytest.approx(share, rel=0.1)
+    assert "Table 3 on always" in text
     summaries = list((tmp_path / "sweep" / "jobs").glob("*/summary.json"))
     assert len(summaries) == 1
     spec = json.loads(summaries[0].read_text())["spec"]

@@ -13,12 +13,16 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     @app.command("calibrate")
     def calibrate(
         config: str = typer.Argument(..., help="Sweep file, or a name in configs/."),
-        steps: int = typer.Option(500, "--steps", min=1, help="Steps per calibration run."),
+        steps: int | None = typer.Option(None, "--steps", min=1, help="Steps per "
+                                         "calibration run [default: per task, its longest "
+                                         "warm-up t_W + 1,000]."),
         seeds: str = typer.Option("0", "--seeds", help="Calibration seeds, comma-separated."),
         network: str = typer.Option("always", "--network", help="Network of the runs."),
-        budget: str = typer.Option("spec", "--budget", help="Effort per 10,000 steps and 5 "
-                                   "humans: spec (the tasks' random budgets), paper (the "
-                                   "paper's ASA, Table 1) or task=effort,..."),
+        budget: str = typer.Option("table3", "--budget", help="Effort per 10,000 steps and "
+                                   "5 humans: table3 (per task and policy, what the paper's "
+                                   "Table 3 implies on --network), spec (the tasks' random "
+                                   "budgets), paper (the paper's ASA, Table 1) or "
+                                   "task=effort,..."),
         tolerance: float = typer.Option(0.1, "--tolerance", min=0.0, help="Relative effort "
                                         "error that ends a search."),
         max_rounds: int = typer.Option(8, "--max-rounds", min=0, help="Bisection rounds."),
@@ -31,8 +35,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         job_fn: str | None = typer.Option(None, "--job-fn", hidden=True, help="Job function "
                                           "(tests)."),
     ) -> None:
-        """Set each policy's thresholds so that its mean human effort over short runs
-        matches a budget per task; writes a sweep file that extends CONFIG with them.
+        """Set each policy's thresholds so that its mean human effort over calibration runs
+        matches a budget per task and policy; writes a sweep file that extends CONFIG with them.
         Rerun to resume: finished calibration runs are reused."""
         from pipeline.run.calibrate import calibrate_command
 

@@ -7,19 +7,27 @@ so rankings can follow the thresholds. Calibrated thresholds compare policies at
 effort level.
 
 The declared budget B is human effort per T = 10,000 steps with H = 5 humans (the scale of
-rules.md#human-effort), per task: `spec` (default) = the task's random budget in
-configs/policies/<task>.yaml (rules.md#policy-random: allegro 3000, anymal 4000, humanoid
-20000, ball_balance 50000); `paper` = the effort the paper's ASA implies in Table 1
-(100 S / RoHE - 1); or numbers (`task=effort`). A run of T steps with H humans targets
+rules.md#human-effort). `table3` (default): per task and policy, the effort the paper's
+Table 3 implies on the calibration network, E = 100 S / RoHE - 1 (`table3_budgets`; a cell
+above H x T = 50,000, what five humans can give, is capped there, and a cell whose
+RoHE is too small for its two printed decimals to fix E within 15% is flagged; both are
+noted in the output). Per task, the same for every policy: `spec` = the task's random
+budget in configs/policies/<task>.yaml (rules.md#policy-random: allegro 3000, anymal
+4000, humanoid 20000, ball_balance 50000); `paper` = the effort the paper's ASA implies
+in Table 1; or numbers (`task=effort`). A run of T steps with H humans targets
 B * (T / 10,000) * (H / 5).
 
-The knob. One scalar x per (task, policy) moves the policy's thresholds, effort falling as
-x rises (KNOBS): `scale` multiplies each listed threshold by 2**x (a threshold of 0 starts
+The runs' length. By default each task's runs last its longest warm-up t_W (over the
+grid's policies) + 1,000 steps: a shorter run measures the warm-up's effort only, which
+is not what the rest of a 10,000-step job spends.
+
+The knob. One scalar x per (task, policy) moves the policy's thresholds (random: its
+budget, as 2**-x), effort falling as x rises (KNOBS): `scale` multiplies each listed threshold by 2**x (a threshold of 0 starts
 from its floor; risk thresholds are capped at 1, the critic's range), `shift` adds x (FT's
 z-score threshold). x = 0 is the sweep's own value (its overrides over configs/policies).
-`random` needs no search: its `budget` is the effort itself (busy humans = budget / T), so
-it is set to the target for the sweep's T and H (on unreachable links failed attempts add
-effort on top).
+`random` is searched like the others, on its `budget` (busy humans = budget / T): its
+effort follows the budget only roughly (a human given to a robot that is resetting, and
+failed attempts on unreachable links, change it).
 
 The search. Round 0 runs x in {-X, 0, +X}; if the target lies outside the efforts of the
 ends, the nearest end is kept and flagged (e.g. n-FD sends every free human whatever its
@@ -65,6 +73,7 @@ class Knob:
 
     mode: str
     params: tuple[tuple[str, float, float | None], ...]
+    inverse: bool = False  # the parameters rise as x falls (a budget: effort rises with it)
 
     @property
     def span(self) -> float:
@@ -74,7 +83,8 @@ class Knob:
         out = {}
         for name, floor, cap in self.params:
             b = float(base[name])
-            v = max(b, floor) * 2.0 ** x if self.mode == "scale" else b + x
+            power = -x if self.inverse else x
+            v = max(b, floor) * 2.0 ** power if self.mode == "scale" else b + power
             out[name] = float(f"{(min(v, cap) if cap is not None else v):.6g}")
         return out
 
@@ -88,7 +98,10 @@ KNOBS: dict[str, Knob] = {
                             ("threshold", 1e-4, None))),
     "asa": Knob("scale", (("u_thresh", 1e-6, None), ("r_thresh", 1e-3, 1.0),
                           ("threshold", 1e-4, None))),
+    "random": Knob("scale", (("budget", 1.0, None),), inverse=True),
 }
+WARMUP_MARGIN = 1_000  # calibration runs last t_W + this many steps (module docstring)
+PRECISE_WITHIN = 0.15  # a Table 3 cell must fix its effort this well (relative)
 
 
 @dataclass
@@ -105,6 +118,8 @@ class Search:
     bracket: tuple[float, float] | None = None
     done: bool = False
     note: str = ""
+    budget_note: str = ""  # where the target came from, when it needs saying
+    to_job: float = 1.0  # random's budget: calibration runs' value -> the job's (x T / steps)
 
     def error(self, x: float) -> float:
         return abs(self.efforts[x] - self.target) / max(self.target, 1.0)
@@ -182,6 +197,69 @@ def declared_budgets(kind: str, tasks: list[str]) -> dict[str, float]:
     return out
 
 
+def table3_budgets(network: str, tasks: list[str], policies: list[str]
+                   ) -> dict[tuple[str, str], tuple[float, str]]:
+    """{(task, policy): (effort per 10,000 steps and 5 humans, note)} from the paper's
+    Table 3 on `network`: E = 100 S / RoHE - 1. Noted: a cell above H x T = 50,000 (capped
+    there), one whose RoHE printed to two decimals leaves E uncertain by more than
+    `PRECISE_WITHIN` (+-0.005 / RoHE), and a missing cell (then the task's mean over its
+    other policies)."""
+    from pipeline.read.results import reference_tables
+
+    t3 = reference_tables()[1]
+    if network not in set(t3["network"]):
+        raise ConfigError(f"--budget table3: the paper's Table 3 has no network {network!r} "
+                          f"(it has {', '.join(dict.fromkeys(t3['network']))})")
+    cells = t3[t3["network"] == network].set_index(["task", "policy"])
+    most = float(REFERENCE_STEPS * REFERENCE_HUMANS)
+    out: dict[tuple[str, str], tuple[float, str]] = {}
+    for task in tasks:
+        found = {}
+        for policy in policies:
+            if (task, policy) not in cells.index:
+                continue
+            row = cells.loc[(task, policy)]
+            rohe, success = float(row["rohe_mean"]), float(row["cumulative_success_mean"])
+            if not rohe > 0:
+                continue
+            effort, notes = 100.0 * success / rohe - 1.0, []
+            if effort > most:
+                notes.append(f"Table 3 implies {effort:,.0f}, above H x T = {most:,.0f}: "
+                             "capped")
+                effort = most
+            if 0.005 / rohe > PRECISE_WITHIN:
+                notes.append(f"RoHE {rohe:g} printed to two decimals: E uncertain by "
+                             f"+-{100 * 0.005 / rohe:.0f}%")
+            found[policy] = (max(effort, 0.0), "; ".join(notes))
+        if not found:
+            raise ConfigError(f"--budget table3: the paper's Table 3 has no usable cell for "
+                              f"task {task!r} on {network!r}")
+        mean = sum(e for e, _ in found.values()) / len(found)
+        for policy in policies:
+            out[(task, policy)] = found.get(policy, (
+                mean, f"no Table 3 cell on {network}: the task's mean over its other policies"))
+    return out
+
+
+def policy_budgets(kind: str, tasks: list[str], policies: list[str], network: str
+                   ) -> dict[tuple[str, str], tuple[float, str]]:
+    """{(task, policy): (budget per 10,000 steps and 5 humans, note)} for the budget kind
+    (`table3`, or a per-task kind of `declared_budgets`, the same for every policy)."""
+    if kind == "table3":
+        return table3_budgets(network, tasks, policies)
+    per_task = declared_budgets(kind, tasks)
+    return {(t, p): (per_task[t], "") for t in tasks for p in policies}
+
+
+def calibration_steps(loaded: LoadedConfig, task: str, network: str) -> int:
+    """A task's calibration run length: its longest t_W over the grid's policies +
+    `WARMUP_MARGIN` (at least `WARMUP_MARGIN`)."""
+    warmups = [_base_params(loaded, task, policy, network)["params"].get("t_W")
+               for policy in loaded.config.grid.policies
+               if any(j.task == task and j.policy == policy for j in expand(loaded))]
+    return int(max([w for w in warmups if w is not None] or [0])) + WARMUP_MARGIN
+
+
 def target_effort(budget: float, steps: int, n_humans: int) -> float:
     """A budget declared per 10,000 steps and 5 humans, scaled to a run's steps and humans."""
     return budget * steps / REFERENCE_STEPS * n_humans / REFERENCE_HUMANS
@@ -191,13 +269,14 @@ def target_effort(budget: float, steps: int, n_humans: int) -> float:
 
 @dataclass(frozen=True)
 class Settings:
-    """What the calibration runs are: `steps` per run, `seeds`, the `network`, the
-    `budget` kind, `tolerance` (relative effort error) and `max_rounds` of bisection."""
+    """What the calibration runs are: `steps` per run (None: per task, its longest t_W +
+    `WARMUP_MARGIN`), `seeds`, the `network`, the `budget` kind, `tolerance` (relative
+    effort error) and `max_rounds` of bisection."""
 
-    steps: int = 500
+    steps: int | None = None  # None: each task's longest t_W + WARMUP_MARGIN
     seeds: tuple[int, ...] = (0,)
     network: str = "always"
-    budget: str = "spec"
+    budget: str = "table3"
     tolerance: float = 0.1
     max_rounds: int = 8
     policies: tuple[str, ...] | None = None  # None: every policy of the grid
@@ -217,17 +296,18 @@ def _base_params(loaded: LoadedConfig, task: str, policy: str, network: str) -> 
             "settings": job.settings}
 
 
-def _round_configs(loaded: LoadedConfig, settings: Settings,
+def _round_configs(loaded: LoadedConfig, settings: Settings, steps: dict[str, int],
                    pairs: list[tuple[Search, float]]) -> list[tuple[LoadedConfig, list]]:
     """The sweeps that run `pairs`: the sweep's config on the calibration network and
-    seeds, `steps` shortened, no stages, one override per (task, policy) setting its x.
+    seeds, each task's runs `steps[task]` long, no stages, one override per (task, policy)
+    setting its x.
     A sweep holds at most one x per (task, policy) and one task (its grid is a product),
     so a round is as few sweeps as its pairs allow. Returns [(config, its pairs)]."""
     raw = copy.deepcopy(loaded.raw)
     raw.pop("stages", None)
     raw["name"] = f"{loaded.name}_calibration"
     raw["skip_ft_without_goals"] = True
-    raw["overrides"] = [*raw.get("overrides", []), {"set": {"steps": settings.steps}}]
+    raw["overrides"] = list(raw.get("overrides", []))
     groups: list[list[tuple[Search, float]]] = []
     for pair in pairs:
         for group in groups:
@@ -241,6 +321,7 @@ def _round_configs(loaded: LoadedConfig, settings: Settings,
         cfg = copy.deepcopy(raw)
         cfg["grid"] = {"tasks": [group[0][0].task], "networks": [settings.network],
                        "policies": [s.policy for s, _ in group], "seeds": list(settings.seeds)}
+        cfg["overrides"] += [{"set": {"steps": steps[group[0][0].task]}}]
         cfg["overrides"] += [{"match": {"task": s.task, "policy": s.policy},
                               "set": {"policy_params": s.knob.values(s.base, x)}}
                              for s, x in group]
@@ -269,8 +350,11 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     loaded = load_config(config)
     folder = Path(out) if out is not None else ARTIFACTS / "calibration" / loaded.name
     g = loaded.config.grid
-    budgets = declared_budgets(settings.budget, list(g.tasks))
-    searches, fixed = [], []
+    budgets = policy_budgets(settings.budget, list(g.tasks), list(g.policies),
+                             settings.network)
+    steps = {task: settings.steps or calibration_steps(loaded, task, settings.network)
+             for task in g.tasks}
+    searches = []
     for task in g.tasks:
         for policy in g.policies:
             if settings.policies is not None and policy not in settings.policies:
@@ -279,24 +363,22 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
                 continue  # e.g. ft on a task without goals, skipped by the sweep
             base = _base_params(loaded, task, policy, settings.network)
             humans = int(base["settings"]["n_humans"])
-            if policy == "random":
-                steps = int(base["settings"]["steps"])
-                fixed.append({"task": task, "policy": policy, "paper": base["paper"],
-                              "sweep": {"budget": base["params"]["budget"]},
-                              "calibrated": {"budget": round(target_effort(
-                                  budgets[task], steps, humans), 3)},
-                              "target": target_effort(budgets[task], steps, humans),
-                              "effort": None, "note": "set from the budget (no search)"})
-                continue
             knob = KNOBS[policy]
             warmup = base["params"].get("t_W")
-            if warmup is not None and warmup >= settings.steps:
-                warn(f"{task}/{policy}: warm-up t_W {warmup} >= {settings.steps} calibration "
+            if warmup is not None and warmup >= steps[task]:
+                warn(f"{task}/{policy}: warm-up t_W {warmup} >= {steps[task]} calibration "
                      "steps: the runs measure the warm-up's effort only")
+            budget, budget_note = budgets[(task, policy)]
+            to_job = 1.0
+            if policy == "random":  # its budget is an effort over the run's T: scaled to it
+                to_job = int(base["settings"]["steps"]) / steps[task]
+                base["params"] = {**base["params"],
+                                  "budget": base["params"]["budget"] / to_job}
             searches.append(Search(
-                task, policy, target_effort(budgets[task], settings.steps, humans),
+                task, policy, target_effort(budget, steps[task], humans),
                 {n: base["params"][n] for n, _, _ in knob.params}, knob,
-                paper={n: base["paper"].get(n) for n, _, _ in knob.params}))
+                paper={n: base["paper"].get(n) for n, _, _ in knob.params},
+                budget_note=budget_note, to_job=to_job))
     started_ray = False
 
     def evaluate(pairs: list[tuple[Search, float]]) -> None:
@@ -306,7 +388,7 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
             return
         if not started_ray:
             started_ray = connect_ray(None)
-        for cfg, group in _round_configs(loaded, settings, todo):
+        for cfg, group in _round_configs(loaded, settings, steps, todo):
             report = run_sweep(cfg, out=folder, tracking=False, aggregate=False,
                                job_fn=job_fn, console=console, live=False)
             if report.failed:
@@ -331,21 +413,33 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
             import ray
 
             ray.shutdown()
-    results = fixed + [{
-        "task": s.task, "policy": s.policy, "paper": s.paper, "sweep": s.base,
-        "calibrated": s.knob.values(s.base, s.best), "x": s.best, "target": s.target,
+    results = [{
+        "task": s.task, "policy": s.policy, "paper": s.paper,
+        "sweep": _to_job(s, s.base), "calibrated": _to_job(s, s.knob.values(s.base, s.best)),
+        "x": s.best, "steps": steps[s.task], "target": s.target,
+        "target_per_10000_steps": budgets[(s.task, s.policy)][0],
         "effort": s.efforts[s.best], "relative_error": s.error(s.best),
-        "within_tolerance": s.error(s.best) <= settings.tolerance, "note": s.note,
+        "within_tolerance": s.error(s.best) <= settings.tolerance,
+        "note": "; ".join(n for n in (s.budget_note, s.note) if n),
         "evaluated": {str(x): e for x, e in sorted(s.efforts.items())}} for s in searches]
     results.sort(key=lambda r: (list(g.tasks).index(r["task"]), list(g.policies).index(r["policy"])))
     path = Path(write_to) if write_to is not None else _default_output(loaded)
     info = {"config": loaded.name, "command": command, "date": _dt.date.today().isoformat(),
             "commit": _commit(), "settings": {**settings.__dict__, "seeds": list(settings.seeds)},
-            "budgets": budgets, "results": results}
+            "budgets": {f"{t}/{p}": b for (t, p), (b, _) in budgets.items()},
+            "steps_by_task": steps, "results": results}
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
     path.write_text(calibrated_yaml(loaded, info))
     return {"results": results, "path": path, "folder": folder}
+
+
+def _to_job(s: Search, values: dict[str, float]) -> dict[str, float]:
+    """A search's parameter values as the sweep's jobs take them (random's budget back to
+    the job's T)."""
+    if s.to_job == 1.0:
+        return dict(values)
+    return {k: float(f"{v * s.to_job:.6g}") if k == "budget" else v for k, v in values.items()}
 
 
 def _default_output(loaded: LoadedConfig) -> Path:
@@ -369,11 +463,14 @@ def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any]) -> str:
     lines = [f"# {loaded.name} with thresholds calibrated to a declared human-effort budget "
              "(pipeline/run/calibrate.py).",
              f"# Generated {info['date']} at commit {info['commit']} by: {info['command']}",
-             f"# Budget '{s['budget']}' per 10,000 steps and 5 humans: " + ", ".join(
-                 f"{t} {b:,.0f}" for t, b in info["budgets"].items()) + ".",
-             f"# Calibration runs: {s['steps']} steps, seeds {s['seeds']}, network "
-             f"{s['network']}, tolerance {100 * s['tolerance']:.0f}%, at most "
-             f"{s['max_rounds']} bisection rounds.",
+             f"# Budget '{s['budget']}' (effort per 10,000 steps and 5 humans"
+             + (f", the paper's Table 3 on {s['network']}: 100 S / RoHE - 1" if s["budget"]
+                == "table3" else "") + "): " + ", ".join(
+                 f"{k} {b:,.0f}" for k, b in info["budgets"].items()) + ".",
+             f"# Calibration runs: steps per task {info['steps_by_task']} (longest t_W + "
+             f"{WARMUP_MARGIN} unless set), seeds {s['seeds']}, network {s['network']}, "
+             f"tolerance {100 * s['tolerance']:.0f}%, at most {s['max_rounds']} bisection "
+             "rounds.",
              "# task / policy: parameter paper -> sweep -> calibrated; effort reached / target",
              ]
     for r in info["results"]:
@@ -400,8 +497,8 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def calibrate_command(config: str, *, steps: int = 500, seeds: str = "0",
-                      network: str = "always", budget: str = "spec", tolerance: float = 0.1,
+def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0",
+                      network: str = "always", budget: str = "table3", tolerance: float = 0.1,
                       max_rounds: int = 8, policies: str | None = None,
                       out: Path | None = None,
                       write_to: Path | None = None, job_fn: str | None = None,
@@ -434,7 +531,7 @@ def calibrate_command(config: str, *, steps: int = 500, seeds: str = "0",
                                   f"the sweep's policies ({', '.join(grid.policies)})")
         settings = Settings(steps=steps, seeds=seed_list, network=network, budget=budget,
                             tolerance=tolerance, max_rounds=max_rounds, policies=chosen)
-        declared_budgets(budget, list(grid.tasks))  # checks
+        policy_budgets(budget, list(grid.tasks), list(grid.policies), network)  # checks
         info = run_calibration(config, settings, out=out, write_to=write_to, job_fn=job_fn,
                                console=err, command=command)
     except ConfigError as e:
