@@ -171,7 +171,52 @@ def test_paper_expands_to_390_jobs() -> None:
     s = jobs[0].settings
     assert (s["n_robots"], s["n_humans"], s["steps"], s["t_T"], s["t_R"], s["t_B"]) == (
         100, 5, 10_000, 5, 5, 5)
-    assert all(j.settings == s or j.settings["policy_params"] for j in jobs)  # no stray overrides
+    # no stray overrides: only the learning regime's pretraining pairs (rules.md#departures)
+    assert all(j.settings == s or j.settings["policy_params"]
+               or (j.task in ("anymal", "allegro_hand")
+                   and j.settings == {**s, "learner": {"pretrain_pairs": 1000}})
+               for j in jobs)
+
+
+def _pretrain_pairs(name: str) -> dict[str, set[int]]:
+    """Per task, the pretraining pair counts of the sweep config `name`'s jobs."""
+    from workers.learner_config import LearnerConfig
+
+    out: dict[str, set[int]] = {}
+    for job in expand(load_config(name)):
+        pairs = LearnerConfig.for_task(job.task, **job.settings["learner"]).pretrain_pairs
+        out.setdefault(job.task, set()).add(pairs)
+    return out
+
+
+def test_paper_grid_pretraining_is_what_the_rules_state():
+    from pipeline.commands.expert import grid_pretrain_pairs
+
+    # docs/rules.md#learner-pretraining states the grid's pairs per task in one line.
+    text = (CONFIGS.parent / "docs" / "rules.md").read_text()
+    line = re.search(r"`configs/paper\.yaml` pretrains on:\s+([^.]*)\.", text)
+    assert line, "rules.md#learner-pretraining lost its per-task line"
+    stated = {task: {int(n.replace(",", ""))} for task, n in
+              re.findall(r"(\w+) ([\d,]+)", line.group(1))}
+    assert stated == _pretrain_pairs("paper") == {
+        "ball_balance": {5000}, "humanoid": {5000}, "anymal": {1000}, "allegro_hand": {1000}}
+    assert {t: {grid_pretrain_pairs(t)} for t in stated} == stated  # what expert eval reports
+    # The configs extending paper keep its regime.
+    assert _pretrain_pairs("paper_calibrated") == _pretrain_pairs("paper_gpu") == stated
+
+
+def test_paper_5000_pairs_is_the_papers_pretraining_with_the_old_ids():
+    assert _pretrain_pairs("paper_5000_pairs") == {t: {5000} for t in cfg.TASKS}
+    paper = {(j.task, j.network, j.policy, j.seed): j.job_id for j in expand(load_config("paper"))}
+    full = {(j.task, j.network, j.policy, j.seed): j.job_id
+            for j in expand(load_config("paper_5000_pairs"))}
+    assert paper.keys() == full.keys() and len(full) == 390
+    # ball_balance and humanoid jobs are the same jobs; the others differ in their pairs.
+    for key, job_id in full.items():
+        assert (job_id == paper[key]) == (key[0] in ("ball_balance", "humanoid")), key
+    # 5000 pairs are left out of ids: the ids paper.yaml gave before its 1000-pair override.
+    assert full[("anymal", "always", "fd", 2)] == "anymal-always-fd-s2-f30fd67a"
+    assert full[("allegro_hand", "5g", "asa", 2)] == "allegro_hand-5g-asa-s2-ab9be25f"
 
 
 def test_ablation_stages() -> None:

@@ -213,6 +213,45 @@ def test_report_cites_a_study_only_of_the_same_weights(tmp_path, monkeypatch):
     assert "designs" not in md
 
 
+def test_report_names_the_pretraining_pairs_and_the_papers_row(tmp_path, monkeypatch):
+    import json
+    import shutil
+
+    from tasks.experts import policy
+    from workers import expert_eval as evaluate
+
+    weights = tmp_path / "ball_balance.pt"
+    shutil.copy(SHIPPED, weights)
+    monkeypatch.setattr(policy, "expert_path", lambda task: weights)
+    row = {"success_rate": 0.9, "mean_return": 300.0, "violation_rate": 0.1}
+    results = {"expert": row, "random": row, "pretrained": dict(row, success_rate=0.3),
+               "pretrained_5000": dict(row, success_rate=0.6), "success_return": 350.0,
+               "pretrain_pairs": 1000}
+    md = evaluate.write_report("ball_balance", results, episodes=3, seed=0,
+                               pairs_source="the grid's setting").read_text()
+    assert "after `pretrain` on 1000 expert pairs of `tasks.demos` (the grid's setting)" in md
+    assert "| pretrained_5000 | 0.60 |" in md and "| pretrained | 0.30 |" in md
+    assert "--episodes 3 --seed 0 --report`" in md  # the default pairs: no option
+    saved = json.loads(weights.with_suffix(".json").read_text())
+    assert saved["pretrain_pairs"] == 1000 and saved["pretrain_pairs_source"] == "the grid's setting"
+    md = evaluate.write_report("ball_balance", results, episodes=3, seed=0).read_text()
+    assert "--seed 0 --pretrain-pairs 1000 --report`" in md  # given on the command line
+    table = evaluate.format_table("ball_balance", results)
+    assert "pretrained on 1000 expert pairs" in table and "\npretrained_5000 " in table
+    # a 5000-pair evaluation has no reference row
+    del results["pretrained_5000"], results["pretrain_pairs"]
+    assert "pretrained_5000" not in evaluate.format_table("ball_balance", results)
+
+
+def test_training_line_takes_a_hardware_string():
+    from workers.expert_eval import _training_line
+
+    train = {"hardware": "16 of 16 CPU cores, nets on a GPU", "steps": 10, "wall_s": 2.0}
+    line = _training_line("ball_balance", train, {"seed": 0, "total_steps": 10, "n_envs": 2},
+                          {})
+    assert "on 16 of 16 CPU cores, nets on a GPU." in line and "--threads" not in line
+
+
 def _tiny_ppo(**kw) -> PPOConfig:
     return PPOConfig(total_steps=4 * 16 * 8, n_envs=16, horizon=8, epochs=2, minibatches=2,
                      hidden=[8], critic_hidden=[8], log_every=1, physics_threads=1, **kw)

@@ -1,0 +1,53 @@
+"""The paper grid's learning regime (rules.md#learner-pretraining): on humanoid, anymal and
+allegro_hand the robot policy after the grid's BC pretraining is at most half as good as
+its supervisor, and the committed expert reports were made under that setting."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pipeline.commands.expert import grid_pretrain_pairs
+from tasks.experts import expert_path
+
+LEARNING_TASKS = ("humanoid", "anymal", "allegro_hand")
+
+
+def _measure(task: str, row: dict) -> float:
+    """Success as the task counts it: goals per episode where every goal is one (allegro_hand),
+    else the share of successful episodes."""
+    return row.get("successes_per_episode", row["success_rate"])
+
+
+@pytest.mark.parametrize("task", LEARNING_TASKS)
+def test_committed_report_is_the_grid_regime(task):
+    path = expert_path(task).with_suffix(".json")
+    if not path.exists():
+        pytest.skip(f"no committed report for {task}")
+    report = json.loads(path.read_text())
+    rows = report["results"]
+    # made with the pairs configs/paper.yaml gives the task's jobs (5000 before the field)
+    assert report.get("pretrain_pairs", 5000) == grid_pretrain_pairs(task)
+    assert rows.get("pretrain_pairs", 5000) == grid_pretrain_pairs(task)
+    expert, pretrained = _measure(task, rows["expert"]), _measure(task, rows["pretrained"])
+    assert pretrained <= 0.5 * expert, (task, pretrained, expert)
+    if grid_pretrain_pairs(task) != 5000:  # the paper's pairs beside it, better alone
+        assert _measure(task, rows["pretrained_5000"]) > pretrained
+
+
+@pytest.mark.slow
+def test_anymal_pretrained_policy_is_well_below_the_expert():
+    # About 40 s on one thread: 1000 BC steps of 5 members, then 50 episodes of 2500 steps.
+    from workers.expert_eval import pretrained_policy, run_episodes
+
+    if not expert_path("anymal").exists():
+        pytest.skip("no shipped anymal expert")
+    pairs = grid_pretrain_pairs("anymal")
+    row = run_episodes("anymal", pretrained_policy("anymal", 0, "cpu", pretrain_pairs=pairs),
+                       50, seed=0)
+    # Measured at 1000 pairs, 50 episodes, seeds 0/1/2: 0.28 / 0.26 / 0.28 (the expert 0.98,
+    # seed 0). Binomial(50, 0.27) has sd 0.063: the upper bound 0.49 (half the expert) is
+    # 3.5 sd above, the lower 0.06 (the robots still walk some episodes: there is
+    # something to build on) 3.3 sd below.
+    assert 0.06 <= row["success_rate"] <= 0.49, row
