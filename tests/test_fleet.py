@@ -278,8 +278,10 @@ def test_bad_job_spec_is_refused_naming_the_field(patch, field, tmp_path):
 # oneDNN and MKL pick float32 kernels by instruction set, which round sums in other orders,
 # and one bit grows over a job into other numbers (measured: forcing
 # ATEN_CPU_CAPABILITY=default ONEDNN_MAX_CPU_ISA=SSE41 MKL_ENABLE_INSTRUCTIONS=SSE4_2 on
-# an AVX2 machine changes the content hash). The pins are per kind
-# (`torch.backends.cpu.get_cpu_capability()`); on a kind without one the test skips.
+# an AVX2 machine changes the content hash). The pins are per kind: the CPU vendor and
+# torch's kernel set (`cpu_kind()`), because MKL chooses its kernels by vendor too (an AMD
+# EPYC with AVX-512 gave the AVX2 EPYC's digits, a Xeon with AVX-512 others); on a kind
+# without a pin the test skips.
 PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa", "seed": 3,
                "n_robots": 10, "n_humans": 2, "steps": 300, "threads": 1, "progress": False,
                "precision": "float32",
@@ -287,16 +289,32 @@ PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa
                                          "pretrain_steps": 50, "critic_pretrain_steps": 50},
                              "policy_params": {"t_W": 30, "u_thresh": 0.0003,
                                                "r_thresh": 0.1, "threshold": 0.01}}}
-PINNED_SHA256 = {  # CPU kind: (content, file or None)
-    # 2026-12-16, a Xeon without AMX (docs/benchmarks.md, Reproducibility): AVX-512 kernels.
-    # Its file pin went with the appended instability columns, and no such CPU was at hand
-    # to remake it (PIN_PRINT=1 there): the numbers are still pinned.
-    "AVX512": ("f451016c8c94c3e2e791e12fbc6ed78ccbd140754f3912a22862e075cc024375", None),
-    # 2026-12-18, an AMD EPYC with AVX2, no AVX-512, no AMX (the same numbers at e7b43fa);
-    # the file pin remade for the appended instability columns (was c8fa6737...).
-    "AVX2": ("face1c49592e232997d1d852d6c4370a4bdb121506cb5b6429ff208e0c79db9d",
-             "d1eed880a6e52762fc4533902b63afceb8f6e89f7d8f0d0dd0e147082ea3075b"),
+# 2026-12-21, the stacked Adam (workers/pack_learner.py: one Adam over all rows, plain
+# multiplies and adds) moved every number; the pins were remade on the two AMD EPYCs at hand
+# (AVX2 only, and AVX-512 without AMX: the same digits, before and after). The Xeon pin of
+# 2026-12-16 could not be remade without such a CPU: `PIN_PRINT=1` there adds it.
+_AMD = ("d5bd0891a67e5ae9fa84f78816358a6e83e72bbbc0b30150c47caee8faeed6e3",
+        "aa2d110393d2517bdca974d68f3ff786cd459d7ee109323342ff62025271a9ba")
+PINNED_SHA256 = {  # (vendor, kernel set): (content, file or None)
+    ("AuthenticAMD", "AVX2"): _AMD,
+    ("AuthenticAMD", "AVX512"): _AMD,
 }
+
+
+def cpu_kind() -> tuple[str, str]:
+    """(CPU vendor from /proc/cpuinfo, torch's CPU kernel set), what the float32 digits
+    depend on here."""
+    import torch
+
+    vendor = "unknown"
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("vendor_id"):
+                vendor = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return vendor, torch.backends.cpu.get_cpu_capability()
 
 
 def frame_content_sha256(frame: pd.DataFrame) -> str:
@@ -311,12 +329,10 @@ def frame_content_sha256(frame: pd.DataFrame) -> str:
 
 @pytest.mark.slow
 def test_pinned_job_parquet_sha256(tmp_path):
-    import torch
-
-    kind = torch.backends.cpu.get_cpu_capability()
+    kind = cpu_kind()
     if kind not in PINNED_SHA256 and not os.environ.get("PIN_PRINT"):
-        pytest.skip(f"pinned on {', '.join(PINNED_SHA256)} CPUs only; this one runs {kind} "
-                    "kernels (bit-equality holds within one CPU kind)")
+        pytest.skip(f"pinned on {', '.join('/'.join(k) for k in PINNED_SHA256)} CPUs only; "
+                    f"this one is {'/'.join(kind)} (bit-equality holds within one CPU kind)")
     summary = run_job({**PINNED_SPEC, "out_dir": str(tmp_path)})
     path = tmp_path / "timeseries.parquet"
     frame = pd.read_parquet(path)

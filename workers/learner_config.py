@@ -79,7 +79,10 @@ class LearnerConfig(BaseModel):
         "TF32 tensor-core matmuls (CUDA only; refused on the CPU). auto: the device's "
         "default, tf32 on CUDA, float32 on the CPU. A job sets it through its own "
         "`precision` setting (workers.job_spec), not as a learner key")
-    fused_adam: bool = Field(True, description="Adam's fused kernel (else foreach)")
+    fused_adam: bool = Field(True, description="torch Adam's fused kernel (else foreach) in "
+                             "the one-job critics module (workers.critics.TwinQCritics); the "
+                             "fleet engine's learner steps its own stacked Adam "
+                             "(workers.pack_learner.StackedAdam) and does not read it")
 
     @model_validator(mode="after")
     def _check(self) -> LearnerConfig:

@@ -10,7 +10,8 @@ bootstrap lists, its critic replay. What is shared is the arithmetic:
 - the K x E actor members of all jobs run as one stacked `torch.baddbmm` per layer
   (weights concatenated along the member axis), forward and backward; the same for the
   K x 2C twin-Q networks of all jobs' critics (C = 1, or 2 for Fleet-ThriftyDAgger);
-- one fused Adam over all jobs' parameter tensors, one foreach Polyak update;
+- one Adam over all jobs' stacked tensors with per-job step counts, one Polyak update
+  (`StackedAdam`: whole-tensor operations whatever K is);
 - `act`, `risk`, `goal_risk` of all K x N robots in one forward each;
 - the human datasets live in one (K, rows, D) store with one (K x E, slots) index of the
   bootstrap lists, the replays in (K, rows, width) rings (`workers.pack_stores`): adding
@@ -18,11 +19,10 @@ bootstrap lists, its critic replay. What is shared is the arithmetic:
   `torch.rand` / `torch.poisson` per job and call, from that job's generator), so each
   job draws exactly the numbers its own learner would.
 
-The parameters of each job stay separate leaf tensors of exactly the single learner's
-shapes (they are concatenated for each forward; autograd splits the gradient back), so
-Adam updates each of them exactly as the single learner's Adam does, and a job that is
-not training yet (the learner gate, rules.md#learner-gate: more than `batch` fleet samples)
-is simply left out of the step: its parameters get no gradient and Adam skips them.
+Each job's parameters are its rows of the stacked tensors; a job that is not training yet
+(the learner gate, rules.md#learner-gate: more than `batch` fleet samples) is left out of
+the step: the forward gathers the rows of the jobs that train, and Adam and the Polyak
+update touch only those rows.
 
 Exactness: on the CPU a pack computes, job by job, the same numbers as each job in a pack of
 its own (tests/test_pack.py checks K > 1 against K = 1 on every output); elsewhere (CUDA)
@@ -42,7 +42,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from workers.critics import CriticHead, TwinQCritics, adam_kernel_options
+from workers.critics import CriticHead, TwinQCritics
 from workers.ensemble import BatchedMLP
 from workers.learner_config import (
     LearnerConfig,
@@ -69,9 +69,8 @@ class StackedMembers:
     """The members of several jobs' `BatchedMLP`s (same layer sizes) in one set of stacked
     tensors: layer l's weights of all members are one (M, in, out) leaf, job j's members
     the rows offsets[j] .. offsets[j+1] - 1. A forward over all members uses the stacked
-    tensors as they are; one over some jobs gathers their rows (`rows`). `job_tensors[j]`
-    are views of job j's rows, in `BatchedMLP.parameters()` order and of exactly its
-    shapes, which is what the optimiser and the Polyak update act on."""
+    tensors as they are; one over some jobs gathers their rows (`rows`), and so do the
+    optimiser and the Polyak update."""
 
     def __init__(self, mlps: Sequence[BatchedMLP], dtype: torch.dtype) -> None:
         self.dtype = dtype
@@ -85,13 +84,7 @@ class StackedMembers:
         self.tensors = [*self.weights, *self.biases]
         for t in self.tensors:
             t.requires_grad_(True)
-        self.job_tensors = [self.views(t_list=self.tensors, job=j) for j in range(len(mlps))]
         self._rows: dict[tuple, torch.Tensor] = {}
-
-    def views(self, t_list: Sequence[torch.Tensor], job: int) -> list[torch.Tensor]:
-        """Job `job`'s rows of each stacked tensor in t_list (views)."""
-        a, b = int(self.offsets[job]), int(self.offsets[job + 1])
-        return [t[a:b] for t in t_list]
 
     def rows(self, jobs: Sequence[int], members: slice | None = None) -> torch.Tensor | None:
         """Device index of the member rows of `jobs` (each job's `members` slice of its own
@@ -124,41 +117,57 @@ class StackedMembers:
 
 
 class StackedAdam:
-    """Adam over `StackedMembers`, job by job: each job's tensors keep their own moments and
-    step count, and a step updates only the jobs given, through the functional Adam that
-    `torch.optim.Adam` runs (fused or foreach, its default betas and eps) on views of
-    exactly the single learner's parameter shapes, so every job gets the numbers its own
-    optimiser would give."""
+    """Adam (torch's defaults: betas 0.9, 0.999, eps 1e-8, no weight decay) over
+    `StackedMembers`, whole stacked tensors at a time: each job keeps its own moments (its
+    rows of the moment tensors) and its own step count, whose bias corrections are applied
+    per row, and a step updates only the rows of the jobs given. A handful of whole-tensor
+    operations per parameter tensor, whatever K is: a per-job optimiser would cost K lists
+    of tensors and K step counters per call, which at K = 128 was most of the update's time.
 
-    def __init__(self, bank: StackedMembers, lr: float, options: dict) -> None:
+    Every operation is a plain IEEE multiply, add, divide or square root of each element
+    with its row's scalars (no fused multiply-add, no lerp), so an element's result does not
+    depend on where it sits in the tensor: a job's rows get the same bits in a pack of one
+    as in a pack of K (CPU kernels may take a vector or a scalar path by position)."""
+
+    betas = (0.9, 0.999)
+    eps = 1e-8
+
+    def __init__(self, bank: StackedMembers, lr: float) -> None:
         self.bank, self.lr = bank, float(lr)
-        self.fused = bool(options.get("fused", False))
         with torch.no_grad():
             self.exp_avg = [torch.zeros_like(t) for t in bank.tensors]
             self.exp_avg_sq = [torch.zeros_like(t) for t in bank.tensors]
-        jobs = len(bank.offsets) - 1
-        self.job_exp_avg = [bank.views(self.exp_avg, j) for j in range(jobs)]
-        self.job_exp_avg_sq = [bank.views(self.exp_avg_sq, j) for j in range(jobs)]
-        device = bank.weights[0].device
-        step_device = device if self.fused else torch.device("cpu")
-        self.steps = [[torch.zeros((), dtype=torch.float32, device=step_device)
-                       for _ in bank.tensors] for _ in range(jobs)]
+        self.steps = np.zeros(len(bank.offsets) - 1, dtype=np.int64)  # per job
+        self.row_job = np.repeat(np.arange(len(self.steps)), np.diff(bank.offsets))
 
     def step(self, jobs: Sequence[int], grads: Sequence[torch.Tensor]) -> None:
         """One Adam step of `jobs` with the gradients of the stacked tensors `grads`."""
-        from torch.optim.adam import adam
-
-        params, job_grads, avg, avg_sq, steps = [], [], [], [], []
-        for j in jobs:
-            params += self.bank.job_tensors[j]
-            job_grads += self.bank.views(grads, j)
-            avg += self.job_exp_avg[j]
-            avg_sq += self.job_exp_avg_sq[j]
-            steps += self.steps[j]
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        self.steps[jobs_np] += 1
+        rows = self.bank.rows(jobs)  # None: every row, in order
+        row_job = self.row_job if rows is None else np.repeat(
+            jobs_np, np.diff(self.bank.offsets)[jobs_np])
+        step = self.steps[row_job].astype(np.float64)
+        beta1, beta2 = self.betas
+        device = self.bank.weights[0].device
+        step_size = to_device((self.lr / (1.0 - beta1 ** step)).astype(np.float32), device)
+        bias2_sqrt = to_device(np.sqrt(1.0 - beta2 ** step).astype(np.float32), device)
         with torch.no_grad():
-            adam(params, job_grads, avg, avg_sq, [], steps, foreach=not self.fused,
-                 fused=self.fused or None, amsgrad=False, beta1=0.9, beta2=0.999,
-                 lr=self.lr, weight_decay=0.0, eps=1e-8, maximize=False)
+            for p, g, m, v in zip(self.bank.tensors, grads, self.exp_avg, self.exp_avg_sq,
+                                  strict=True):
+                if rows is not None:
+                    p_, g, m_, v_ = (t.index_select(0, rows) for t in (p, g, m, v))
+                else:
+                    p_, m_, v_ = p, m, v
+                shape = (-1,) + (1,) * (p.dim() - 1)
+                m_.mul_(beta1).add_(g * (1.0 - beta1))
+                v_.mul_(beta2).add_(g * g * (1.0 - beta2))
+                denom = v_.sqrt().div_(bias2_sqrt.view(shape)).add_(self.eps)
+                p_.sub_((m_ * step_size.view(shape)).div_(denom))
+                if rows is not None:
+                    p.index_copy_(0, rows, p_)
+                    m.index_copy_(0, rows, m_)
+                    v.index_copy_(0, rows, v_)
 
 
 def _forward(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.Tensor,
@@ -263,7 +272,6 @@ class PackedLearner:
             self.critics.append(TwinQCritics(heads, critic_in, cfg.critic_hidden,
                                              cfg.critic_lr, cfg.polyak, init_gen, dev,
                                              self.dtype, cfg.fused_adam))
-        options = adam_kernel_options(dev, cfg.fused_adam)
         # One stacked set of tensors per network kind; the per-job modules only drew them.
         self.actor = StackedMembers(self.actors, self.dtype)
         self.online = StackedMembers([c.online for c in self.critics], self.dtype)
@@ -275,8 +283,8 @@ class PackedLearner:
         self.use_max = torch.cat([c._use_max for c in self.critics])
         self.head_offsets = np.concatenate([[0], np.cumsum([len(c) for c in self.critics])])
         del self.actors, self.critics
-        self.actor_adam = StackedAdam(self.actor, cfg.lr, options)
-        self.critic_adam = StackedAdam(self.online, cfg.critic_lr, options)
+        self.actor_adam = StackedAdam(self.actor, cfg.lr)
+        self.critic_adam = StackedAdam(self.online, cfg.critic_lr)
         self.human = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
                                      cfg.bootstrap, self.generators, dev, cfg.human_capacity)
         rows = cfg.replay_capacity, cfg.event_capacity
@@ -467,10 +475,19 @@ class PackedLearner:
                         blocks).view(pairs, 2, b)
         loss = (q - y[:, None, :]).square().mean(dim=2).sum()
         self.critic_adam.step(jobs, torch.autograd.grad(loss, self.online.tensors))
+        self._polyak_update(rows)
+
+    def _polyak_update(self, rows: torch.Tensor | None) -> None:
+        """target += polyak x (online - target) on the critic rows `rows` (None: all), in
+        plain multiplies and adds (position-independent, as `StackedAdam`)."""
         with torch.no_grad():
-            torch._foreach_lerp_([t for j in jobs for t in self.target.job_tensors[j]],
-                                 [t for j in jobs for t in self.online.job_tensors[j]],
-                                 self.polyak)
+            for target, online in zip(self.target.tensors, self.online.tensors, strict=True):
+                if rows is None:
+                    target.add_((online - target).mul_(self.polyak))
+                else:
+                    t = target.index_select(0, rows)
+                    t.add_((online.index_select(0, rows) - t).mul_(self.polyak))
+                    target.index_copy_(0, rows, t)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
         """Behaviour cloning of every job on the same expert pairs obs (k, D), act (k, A):
@@ -550,7 +567,7 @@ class PackedLearner:
         def adam(opt: StackedAdam) -> dict:
             return {"exp_avg": [t.detach().clone() for t in opt.exp_avg],
                     "exp_avg_sq": [t.detach().clone() for t in opt.exp_avg_sq],
-                    "steps": [[t.clone() for t in job] for job in opt.steps]}
+                    "steps": opt.steps.tolist()}
 
         def rings(r: PackedRings) -> dict:  # the rows written so far (the rest is unset)
             return {"data": r.data[:, :int(r.size.max())].clone(), "size": r.size.tolist(),
@@ -604,9 +621,7 @@ class PackedLearner:
                 for key in ("exp_avg", "exp_avg_sq"):
                     for mine_t, t in zip(getattr(opt, key), saved[key], strict=True):
                         mine_t.copy_(t)
-                for job, saved_job in zip(opt.steps, saved["steps"], strict=True):
-                    for mine_t, t in zip(job, saved_job, strict=True):
-                        mine_t.copy_(t)
+                opt.steps = np.asarray(saved["steps"], dtype=np.int64)
         norm = state["normalizer"]
         self._obs_mean, self._obs_inv_std = norm["mean"].to(dev), norm["inv_std"].to(dev)
         self.normalizer_fitted = np.asarray(norm["fitted"], dtype=bool)
