@@ -9,7 +9,8 @@
 #   A  ball_balance, a pack of its 105 jobs, MuJoCo C physics, the learner in float32 and in
 #      TF32, side by side (the same run: the learner's speed-up from precision);
 #   F  the packed learner's update alone (`bench learner --jobs`): K = 96, 128 at ball_balance's
-#      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile;
+#      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile
+#      (and first the same from the checkout OLD_CODE, when given);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
 #   C  anymal and allegro_hand packs of 96 on MuJoCo C;
@@ -33,7 +34,14 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --precision float32,tf32
-log "F start"; timeout 200 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
+log "F start"
+# OLD_CODE: a checkout of the code before a learner change, timed first, in the same run.
+if [ -n "${OLD_CODE:-}" ]; then
+  (cd "$OLD_CODE" && PYTHONPATH="$OLD_CODE:${PYTHONPATH:-}" timeout 150 python3 -m \
+    pipeline.cli bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
+    --precision float32,tf32 --profile --json > "$R/F_learner_bb_old.jsonl" 2> "$R/F_old.log")
+fi
+timeout 200 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_bb.jsonl" 2> "$R/F.log"
 timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
