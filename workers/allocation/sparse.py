@@ -172,30 +172,61 @@ def initial_centres(Z: np.ndarray, n_cells: int) -> Centres:
     return Centres(coarse=coarse, fine=fine)
 
 
-@dataclass
 class CellFacility:
-    """M restricted to blocks of similar robots.
+    """M restricted to blocks of similar robots; a block's values are computed by
+    `fill(c)` (`CellGreedy` fills each block just before it reads it, while it is in
+    cache; `fill_all()` for everything).
 
-    cell (N,): each robot's block; where (N,): its position in the block; members[c]
-    (W_c,): the robots of block c (increasing); rows[c] (R_c,): its covered robots;
-    MT[c] (W_c, R_c) (float64 for one block, else float32): MT[c][a, b] = M[rows[c][b], members[c][a]] (transposed as in
-    `coverage`); next_centres: the centres moved to this step's cells (the next step's
-    centres)."""
+    cell (N,): each robot's block; where (N,): its position in the block; order, edges:
+    block c holds the robots order[edges[c]:edges[c + 1]] (members[c], increasing);
+    rows[c] (R_c,): its covered robots; MT[c] (W_c, R_c) (float64 for one block, else
+    float32): MT[c][a, b] = M[rows[c][b], members[c][a]] (transposed as in `coverage`);
+    next_centres: the centres moved to this step's cells (the next step's centres)."""
 
-    cell: np.ndarray
-    where: np.ndarray
-    members: list[np.ndarray]
-    rows: list[np.ndarray]
-    MT: list[np.ndarray]
-    next_centres: Centres
+    def __init__(self, *, cell, where, order, edges, pos, cut, Zs, Zw, extra, flat, flat32,
+                 offsets, next_centres) -> None:
+        self.cell, self.where, self.order, self.edges = cell, where, order, edges
+        self.next_centres = next_centres
+        rows_sorted = order[pos]
+        self._pos, self._rows_sorted, self._cut, self._Zs, self._Zw = pos, rows_sorted, cut, Zs, Zw
+        self._extra, self._flat, self._flat32 = extra, flat, flat32
+        n_blocks = edges.size - 1
+        self.members = [order[edges[c]:edges[c + 1]] for c in range(n_blocks)]
+        self.rows = [rows_sorted[cut[c]:cut[c + 1]] for c in range(n_blocks)]
+        self.MT = [flat[offsets[c]:offsets[c + 1]].reshape(edges[c + 1] - edges[c],
+                                                           cut[c + 1] - cut[c])
+                   for c in range(n_blocks)]
+        self._out32 = [flat32[offsets[c]:offsets[c + 1]].reshape(self.MT[c].shape)
+                       for c in range(n_blocks)]
+        self._filled = np.zeros(n_blocks, dtype=bool)
+
+    def fill(self, c: int) -> np.ndarray:
+        """Compute block c (once) and return it."""
+        MT = self.MT[c]
+        if self._filled[c]:
+            return MT
+        self._filled[c] = True
+        a, b, ra, rb = self.edges[c], self.edges[c + 1], self._cut[c], self._cut[c + 1]
+        if rb > ra:
+            np.matmul(self._Zs[a:b], self._Zw[ra:rb].T, out=self._out32[c])
+            if MT is not self._out32[c]:
+                np.copyto(MT, self._out32[c])
+            # Each covered robot of the block is also its member: the diagonal term.
+            MT[self._pos[ra:rb] - a, np.arange(rb - ra)] += self._extra[ra:rb]
+        return MT
+
+    def fill_all(self) -> CellFacility:
+        for c in range(len(self.MT)):
+            self.fill(c)
+        return self
 
     @property
     def nbytes(self) -> int:
         """Bytes of the per-step structure (the blocks, their index arrays, the cell
         labels): O(R x k + N)."""
-        return (self.cell.nbytes + self.where.nbytes
-                + sum(m.nbytes for m in self.members) + sum(r.nbytes for r in self.rows)
-                + sum(m.nbytes for m in self.MT))
+        return (self.cell.nbytes + self.where.nbytes + self.order.nbytes
+                + self._rows_sorted.nbytes + self._flat.nbytes
+                + (self._flat32.nbytes if self._flat32 is not self._flat else 0))
 
     @property
     def entries(self) -> int:
@@ -204,6 +235,7 @@ class CellFacility:
 
     def dense(self) -> np.ndarray:
         """The (N, N) matrix it stands for, every left-out entry 0 (tests, small N)."""
+        self.fill_all()
         n = self.cell.size
         M = np.zeros((n, n))
         for members, rows, MT in zip(self.members, self.rows, self.MT, strict=True):
@@ -215,8 +247,8 @@ def cell_facility(Z: np.ndarray, U: np.ndarray, rows: np.ndarray, diagonal: np.n
                   centres: Centres, k: int, workspace: Workspace | None = None
                   ) -> CellFacility:
     """The blocks of M for covered `rows` (with `diagonal` (R,) added on M[rows, rows]),
-    robots assigned to cells by `centres`, blocks of at most k.
-    Products S(i, j) x U(i) in float32 as the dense path, the rest in float64."""
+    robots assigned to cells by `centres`, blocks of at most k (values computed on
+    `fill`). Products S(i, j) x U(i) in float32 as the dense path."""
     n = Z.shape[0]
     k = max(1, int(k))
     n_centres = centres.fine.shape[0]
@@ -226,6 +258,12 @@ def cell_facility(Z: np.ndarray, U: np.ndarray, rows: np.ndarray, diagonal: np.n
     # mode="clip": the indices are valid, and np.take buffers out= under mode="raise".
     Zs = np.take(Z, order, axis=0, mode="clip",
                  out=workspace.array("cell_features", Z.shape, Z.dtype))
+    # The next step's centres: the mean direction of each cell's robots (a sum per cell:
+    # faster than one np.add.reduceat or np.cumsum over the rows).
+    sums = np.zeros((n_centres, Z.shape[1]))
+    for c in np.flatnonzero(bounds[1:] > bounds[:-1]):
+        sums[c] = Zs[bounds[c]:bounds[c + 1]].sum(axis=0)
+    next_centres = centres.moved(sums)
     # Cut blocks above k robots into chunks of k: a block is a run of `order`.
     sizes = np.diff(bounds)
     full = np.flatnonzero(sizes)
@@ -245,46 +283,23 @@ def cell_facility(Z: np.ndarray, U: np.ndarray, rows: np.ndarray, diagonal: np.n
     weight[rows] = U[rows]
     extra = np.zeros(n)
     extra[rows] = diagonal
-    covered_s = covered[order]
-    pos = np.flatnonzero(covered_s)  # sorted positions of the covered robots
+    pos = np.flatnonzero(covered[order])  # sorted positions of the covered robots
+    rows_sorted = order[pos]
     cut = np.searchsorted(pos, edges)
     Zw = np.take(Zs, pos, axis=0, mode="clip",
-                 out=workspace.array("cell_rows", (pos.size, Z.shape[1]),
-                                                       Z.dtype))
-    Zw *= weight[order[pos]][:, None]
-    widths, heights = np.diff(edges), np.diff(cut)
+                 out=workspace.array("cell_rows", (pos.size, Z.shape[1]), Z.dtype))
+    Zw *= weight[rows_sorted][:, None]
     offsets = np.zeros(n_blocks + 1, dtype=np.int64)
-    np.cumsum(widths * heights, out=offsets[1:])
+    np.cumsum(np.diff(edges) * np.diff(cut), out=offsets[1:])
     size = max(int(offsets[-1]), 1)
     # One block is the dense matrix: float64, as the dense path, so that it reproduces it
     # bit for bit. Several blocks are an approximation anyway: float32 (the products'
     # own precision; the 10^4 violation term to ~1e-3) halves what the covers read.
     flat32 = workspace.array("cell_products", (size,), np.float32)
     flat = (workspace.array("cell_blocks", (size,), np.float64) if n_blocks == 1 else flat32)
-    # The diagonal term: covered robot pos[q] sits at row where, column q - cut[block].
-    blk = block_of_sorted[pos]
-    local_row = pos - edges[blk]
-    local_col = np.arange(pos.size) - cut[blk]
-    members, row_lists, blocks = [], [], []
-    sums = np.zeros((n_blocks, Z.shape[1]))
-    for c in range(n_blocks):
-        a, b, ra, rb = edges[c], edges[c + 1], cut[c], cut[c + 1]
-        mem = order[a:b]
-        members.append(mem)
-        row_lists.append(order[pos[ra:rb]])
-        if rb > ra:
-            np.matmul(Zs[a:b], Zw[ra:rb].T,
-                      out=flat32[offsets[c]:offsets[c + 1]].reshape(b - a, rb - ra))
-        blocks.append(flat[offsets[c]:offsets[c + 1]].reshape(b - a, rb - ra))
-        sums[c] = Zs[a:b].sum(axis=0)
-    if flat is not flat32:
-        np.copyto(flat, flat32)
-    flat[offsets[blk] + local_row * heights[blk] + local_col] += extra[order[pos]]
-    # The next step's centres: the mean direction of each cell's robots.
-    fine_sums = np.zeros((n_centres, Z.shape[1]))
-    np.add.at(fine_sums, centre[order[edges[:-1]]], sums)
-    next_centres = centres.moved(fine_sums)
-    return CellFacility(cell=cell, where=where, members=members, rows=row_lists, MT=blocks,
+    return CellFacility(cell=cell, where=where, order=order, edges=edges, pos=pos, cut=cut,
+                        Zs=Zs, Zw=Zw,
+                        extra=extra[rows_sorted], flat=flat, flat32=flat32, offsets=offsets,
                         next_centres=next_centres)
 
 
@@ -309,11 +324,13 @@ class CellGreedy:
         while stochastic and len(spaces) < len(cf.MT):
             spaces.append(Workspace())
         self.covers: list[DeterministicCover | StochasticCover | None] = []
-        for c, (members, MT) in enumerate(zip(cf.members, cf.MT, strict=True)):
+        held_s = held[cf.order]
+        for c, MT in enumerate(cf.MT):
             if MT.shape[1] == 0:
                 self.covers.append(None)  # covers nothing: every gain is 0
                 continue
-            h = held[members]
+            cf.fill(c)
+            h = held_s[self.cf.edges[c]:self.cf.edges[c + 1]]
             base = (np.maximum(MT[h].max(axis=0), 0.0) if h.any() else np.zeros(MT.shape[1]))
             cover = (StochasticCover(MT, base, spaces[c]) if stochastic
                      else DeterministicCover(MT, base, workspace))

@@ -151,21 +151,29 @@ def facility_matrix_T(signals: StepSignals, params: FacilityParams,
 
 def facility_cells(signals: StepSignals, params: FacilityParams, rule: SparseRule,
                    centres: Centres | None = None,
-                   workspace: Workspace | None = None) -> CellFacility:
+                   workspace: Workspace | None = None, fill: bool = True) -> CellFacility:
     """M restricted to blocks of similar robots (rules.md#policy-sparse); the same values
     as `facility_matrix_T` where kept. centres: the previous step's `next_centres`
-    (None: start from `initial_centres`)."""
+    (None: start from `initial_centres`); fill: compute every block now (else each on
+    `CellFacility.fill`, under `sparse_blas_thread`)."""
     U = informativeness(signals, params)
     rows = needed_rows(signals, params, U)
     Z = similarity_features(signals, params.alpha_S, workspace)
     n_cells = rule.cells_for(signals.n_robots)
-    with _one_blas_thread(Z.size * max(n_cells, 64)):
+    with sparse_blas_thread(signals.n_robots):
         if centres is None or centres.fine.shape[1] != Z.shape[1]:
             centres = initial_centres(Z, n_cells)
         violating = np.asarray(signals.violating)[rows]
         sign = 1.0 if signals.t >= params.t_W else -1.0
-        return cell_facility(Z, U, rows, sign * params.alpha_K * violating, centres, rule.k,
-                             workspace)
+        cf = cell_facility(Z, U, rows, sign * params.alpha_K * violating, centres, rule.k,
+                           workspace)
+        return cf.fill_all() if fill else cf
+
+
+def sparse_blas_thread(n_robots: int):
+    """The sparse path's products (N x cells, the blocks) on one BLAS thread, as the
+    dense path's."""
+    return _one_blas_thread(n_robots * 64 * 100)
 
 
 class _FacilityPolicy(Policy):
@@ -194,10 +202,11 @@ class _FacilityPolicy(Policy):
         """The step's greedy (dense `LazyGreedy` or `SparseGreedy`, as the rule says)."""
         if self.sparse_rule.sparse_for(signals.n_robots):
             cf = facility_cells(signals, self.params, self.sparse_rule, self._centres,
-                                self.workspace)
+                                self.workspace, fill=False)
             self._centres = cf.next_centres
-            return CellGreedy(cf, held, weight, np.flatnonzero(~held), stochastic,
-                              self.workspace, self._cell_workspaces)
+            with sparse_blas_thread(signals.n_robots):  # the blocks are filled here
+                return CellGreedy(cf, held, weight, np.flatnonzero(~held), stochastic,
+                                  self.workspace, self._cell_workspaces)
         MT, base, cand = self._setup(signals, held)
         cover_cls = StochasticCover if stochastic else DeterministicCover
         return LazyGreedy(cover_cls(MT, base, self.workspace), weight, cand)
