@@ -16,7 +16,7 @@ overrides:                     # applied in order to the jobs they match; later 
   - match: {task: ball_balance, policy: [asa, n_asa]}
     set: {policy_params: {threshold: 0.3}, learner: {batch: 256}}
 stages:                        # ablations: each stage varies one axis over the grid
-  n_human: [1, 5, 10, 25, 50]
+  n_human: [1, 5, 10, 25, 50]  # (scale: [100, 1000, 10000] sets n_robots = N, n_humans = N/20)
 ```
 
 `extends: paper` (a file beside this one, with or without `.yaml`, else a name in configs/)
@@ -50,7 +50,9 @@ from pipeline.config.schema import (
     GOAL_POLICIES,
     NETWORKS,
     POLICIES,
+    ROBOTS_PER_HUMAN,
     STAGE_FIELDS,
+    STAGES,
     TASKS,
     ConfigError,
     Fault,
@@ -60,14 +62,16 @@ from pipeline.config.schema import (
     Match,
     Override,
     SettingsPatch,
+    Stage,
     SweepConfig,
     format_validation_error,
 )
 
 __all__ = [
     "GOAL_CONDITIONED_TASKS", "GOAL_POLICIES", "NETWORKS", "POLICIES", "POLICY_DIR",
-    "STAGE_FIELDS", "TASKS", "ConfigError", "Fault", "Grid", "Job", "JobSettings",
-    "LoadedConfig", "Match", "Override", "SettingsPatch", "SweepConfig", "canonical_json",
+    "ROBOTS_PER_HUMAN", "STAGES", "STAGE_FIELDS", "TASKS", "ConfigError", "Fault", "Grid", "Job",
+    "JobSettings", "LoadedConfig", "Match", "Override", "SettingsPatch", "Stage", "SweepConfig",
+    "canonical_json",
     "expand", "format_validation_error", "job_id_for", "job_id_of_spec", "load_config",
     "merge_settings", "parse_config", "resolve_config_path",
 ]

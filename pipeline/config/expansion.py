@@ -1,8 +1,9 @@
 """Expansion: a validated config -> its jobs, each with its resolved settings and stable id.
 
 A job's settings are the defaults, then every matching override (dict-valued settings merge
-key by key, the rest replace), then the stage value; `workers.job_spec.job_problems` checks
-each resolved job. The job id is `<task>-<network>-<policy>-s<seed>-<hash8>`, the hash over
+key by key, the rest replace), then the stage value (the settings its `Stage` sets: the
+scale stage's N sets n_robots and n_humans); `workers.job_spec.job_problems` checks each
+resolved job. The job id is `<task>-<network>-<policy>-s<seed>-<hash8>`, the hash over
 the canonical JSON of everything that decides a job's numbers (the resolved settings and
 that policy's section of configs/policies/<task>.yaml): `job_id_for`, `job_id_of_spec`.
 """
@@ -21,7 +22,7 @@ from pipeline.config.schema import (
     GOAL_CONDITIONED_TASKS,
     GOAL_POLICIES,
     POLICIES,
-    STAGE_FIELDS,
+    STAGES,
     ConfigError,
     Fault,
     LoadedConfig,
@@ -156,9 +157,10 @@ def _resolve(config: SweepConfig, task: str, network: str, policy: str, seed: in
             source[key] = f"overrides[{i}].set.{key}"
     if stage is not None:
         name, value = stage
-        group, _, key = STAGE_FIELDS[name].partition(".")
-        settings[group] = {**(settings[group] or {}), key: value} if key else value
-        source[group] = f"stages.{name}"
+        for path, setting in STAGES[name].settings(value).items():
+            group, _, key = path.partition(".")
+            settings[group] = {**(settings[group] or {}), key: setting} if key else setting
+            source[group] = f"stages.{name}"
     settings["learner"] = without_id_neutral_defaults(settings["learner"])
     if settings["fault"] is not None:
         settings["fault"] = Fault(**settings["fault"]).model_dump()

@@ -8,7 +8,7 @@ needs no change here.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -29,15 +29,50 @@ from workers.allocation import GOAL_POLICIES, POLICIES
 from workers.job_spec import Fault, JobSettings, Strict, json_ready
 from workers.networks import NETWORK_NAMES as NETWORKS
 
-__all__ = ["GOAL_CONDITIONED_TASKS", "GOAL_POLICIES", "NETWORKS", "POLICIES", "STAGE_FIELDS",
-           "TASKS", "ConfigError", "Fault", "Grid", "JobSettings", "LoadedConfig", "Match",
-           "Override", "SettingsPatch", "Strict", "SweepConfig", "format_validation_error"]
+__all__ = ["GOAL_CONDITIONED_TASKS", "GOAL_POLICIES", "NETWORKS", "POLICIES",
+           "ROBOTS_PER_HUMAN", "STAGES", "STAGE_FIELDS", "TASKS", "ConfigError", "Fault", "Grid",
+           "JobSettings", "LoadedConfig", "Match", "Override", "Stage", "SettingsPatch", "Strict", "SweepConfig", "format_validation_error"]
 
 GOAL_CONDITIONED_TASKS: tuple[str, ...] = tuple(sorted(t for t in TASKS
                                                        if task_info(t).goal_conditioned))
-# Ablation stage name -> the job setting it varies ("learner.<field>": a LearnerConfig field).
-STAGE_FIELDS: dict[str, str] = {"n_human": "n_humans", "t_T": "t_T", "t_R": "t_R",
-                                "pretrain_pairs": "learner.pretrain_pairs"}
+ROBOTS_PER_HUMAN = 20  # the scale stage: N robots, N / 20 humans (the paper's 100 and 5)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """An ablation stage: the job setting it varies (`field`; "learner.<field>": a
+    LearnerConfig field) and, for a stage whose value sets more than one setting, the
+    others it derives from the value (`derived`: value -> {setting: value}). `check`
+    says why a value cannot be the stage's (None: it can), `valid` the values it takes."""
+
+    field: str
+    derived: Callable[[int], dict[str, int]] | None = None
+    check: Callable[[int], str | None] | None = None
+    valid: str = "positive integers"
+
+    def settings(self, value: int) -> dict[str, int]:
+        """{setting: value} of one stage value, its own field first."""
+        return {self.field: value, **(self.derived(value) if self.derived else {})}
+
+
+def _fleet_size_problem(n: int) -> str | None:
+    if n <= 0 or n % ROBOTS_PER_HUMAN:
+        return (f"N = {n} is not a positive multiple of {ROBOTS_PER_HUMAN} (a value N sets "
+                f"n_robots = N and n_humans = N / {ROBOTS_PER_HUMAN})")
+    return None
+
+
+# Ablation stage name -> its Stage. `scale` (beyond the paper): one value N sets the fleet,
+# n_robots = N and n_humans = N / 20, so the paper's ratio of 20 robots per human holds.
+STAGES: dict[str, Stage] = {
+    "n_human": Stage("n_humans"), "t_T": Stage("t_T"), "t_R": Stage("t_R"),
+    "pretrain_pairs": Stage("learner.pretrain_pairs"),
+    "scale": Stage("n_robots", derived=lambda n: {"n_humans": n // ROBOTS_PER_HUMAN},
+                   check=_fleet_size_problem,
+                   valid=f"positive multiples of {ROBOTS_PER_HUMAN} (e.g. 100, 1000, 10000)"),
+}
+# Ablation stage name -> the job setting it varies (for `scale`: n_robots, n_humans follows).
+STAGE_FIELDS: dict[str, str] = {name: stage.field for name, stage in STAGES.items()}
 
 TaskName = Literal[TASKS]  # type: ignore[valid-type]
 NetworkName = Literal[NETWORKS]  # type: ignore[valid-type]
@@ -133,6 +168,23 @@ class SweepConfig(Strict):
                 raise ValueError(f"stage {name!r}: {e}") from None
         return stages
 
+    @field_validator("stages", mode="before")
+    @classmethod
+    def _stage_values_valid(cls, stages: Any) -> Any:
+        """The integer values of a stage with its own rule (`Stage.check`), before the
+        generic checks, so that a bad value is told with the stage's valid values."""
+        for name, values in (stages.items() if isinstance(stages, dict) else ()):
+            stage = STAGES.get(name)
+            if stage is None or stage.check is None or not isinstance(values, list):
+                continue
+            for i, value in enumerate(values):
+                problem = (stage.check(value) if isinstance(value, int)
+                           and not isinstance(value, bool) else None)
+                if problem:
+                    raise ValueError(f"stages.{name}[{i}]: {problem}; valid values of stage "
+                                     f"{name!r}: {stage.valid}")
+        return stages
+
     @model_validator(mode="after")
     def _goal_policies_need_goals(self) -> SweepConfig:
         goalless = [t for t in self.grid.tasks if t not in GOAL_CONDITIONED_TASKS]
@@ -177,5 +229,7 @@ def format_validation_error(err: ValidationError, source: str) -> str:
         got = e.get("input")
         show = e["type"] not in ("value_error", "missing") and not isinstance(got, dict | list)
         where = f"{field_path(e['loc'])}: " if e["loc"] else ""  # model-level messages name the field
+        if where and msg.startswith((f"{where[:-2]}.", f"{where[:-2]}[")):
+            where = ""  # a validator that names the field below its own (stages.scale[1])
         lines.append(f"  {where}{msg}" + (f" (got {got!r})" if show else ""))
     return "\n".join(lines)
