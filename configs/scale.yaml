@@ -1,0 +1,48 @@
+# Fleet scale (beyond the paper, which stops at N = 100 robots and H = 5 humans): does ASA
+# still pay when the fleet grows? The `scale` stage's value N sets n_robots = N and
+# n_humans = N / 20 (the paper's 20 robots per human): N = 100, 1,000 and 10,000 with H = 5,
+# 50 and 500 (rules.md#ablations). ASA, n-ASA, FD and Random on `always` and `mixed_scarce`
+# (mixed_scarce draws exactly round(0.7 N) robots at p = 0.9 for any N, so it holds at
+# N = 10,000), 3 seeds: 3 x 4 x 2 x 3 = 72 jobs. The paper's t_T = t_R = t_B = 5 and
+# learner (rules.md#defaults); T = 2,000 steps, so the largest job is 20M robot-steps.
+# Task: ball_balance alone, the cheapest for the GPU: the smallest observation and action
+# (24 and 3) of the four tasks, so the smallest learner inputs and outputs, and the cheapest
+# physics (one ball on a three-legged table); the only task measured in GPU packs
+# (docs/benchmarks.md, "Packed jobs": about 110k robot-steps/s steady on an H100 with
+# MuJoCo C physics, 2026-12-16). Physics on MuJoCo Warp and the learners on CUDA, as
+# configs/paper_gpu.yaml. The thresholds are the paper's (configs/policies/ball_balance.yaml,
+# as configs/paper.yaml): they are levels of per-robot signals, the same at any N. Two
+# hyperparameters are counted over the run and are scaled to T = 2,000 (overrides below).
+# Needs a GPU; not run yet. The figure and table: figures/fleet_scale.png, tables/scale.md
+# (RoHE, cumulative success and human effort against N, per policy and network), and claim
+# (e) in tables/claims.md (ASA's RoHE above FD's at every N).
+# Run: fleetpipe sweep configs/scale.yaml --stage scale   (CPU-sized: configs/quick_scale.yaml)
+name: scale
+description: "Fleet scale: N = 100, 1,000, 10,000 robots with H = N / 20 humans, ball_balance"
+defaults:
+  n_robots: 100       # the stage sets both: n_robots = N, n_humans = N / 20
+  n_humans: 5
+  steps: 2000
+  t_T: 5
+  t_R: 5
+  t_B: 5
+  backend: gpu
+  device: cuda
+grid:
+  tasks: [ball_balance]
+  networks: [always, mixed_scarce]
+  policies: [random, fd, n_asa, asa]
+  seeds: [0, 1, 2]
+overrides:
+  # The warm-up t_W (ball_balance 1750 of the paper's 10,000 steps) at the same share of a
+  # 2,000-step run, as configs/quick.yaml scales it to 1,000 steps.
+  - match: {policy: [fd, n_asa, asa]}
+    set: {policy_params: {t_W: 350}}
+  # Random's budget (human-steps over the run; mean busy humans = budget / T, clipped to H)
+  # is 50,000 for ball_balance: at T = 10,000 and H = 5 every human is busy. Kept so at
+  # every N: 500 x 2,000 keeps all H humans busy up to H = 500 (else Random would keep 25
+  # busy at every N, 5% of the humans at N = 10,000).
+  - match: {policy: random}
+    set: {policy_params: {budget: 1000000}}
+stages:
+  scale: [100, 1000, 10000]
