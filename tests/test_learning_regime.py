@@ -38,7 +38,8 @@ def test_committed_report_is_the_grid_regime(task):
 
 @pytest.mark.slow
 def test_anymal_pretrained_policy_is_well_below_the_expert():
-    # About 40 s on one thread: 1000 BC steps of 5 members, then 50 episodes of 2500 steps.
+    # About a minute on one thread (85 s on the shared 2-core machine): 1000 BC steps of 5
+    # members, then 50 episodes of 2500 steps.
     from workers.expert_eval import pretrained_policy, run_episodes
 
     if not expert_path("anymal").exists():
