@@ -13,8 +13,9 @@ figures in `pipeline.read.figures`; this module runs them and writes the notes.
     SWEEP/tables/gain_over_best_baseline.csv     the numbers behind Figure 5
     SWEEP/tables/claims.{md,json}         the paper's four claims tested (pipeline.read.claims)
     SWEEP/tables/effort_matched.{md,csv}  success at equal human effort (pipeline.read.effort)
+    SWEEP/tables/scale.{md,csv,tex}       the scale stage: final values per fleet size N
     SWEEP/tables/NOTES.md, report.json    what is missing, failed or left out
-    SWEEP/figures/fig02 .. fig13, effort_matched (.png and .pdf)
+    SWEEP/figures/fig02 .. fig13, effort_matched, fleet_scale (.png and .pdf)
 
 Definitions (rules.md#outputs):
 - A job's final values are the last row of its Parquet (the source of truth); `rohe` is
@@ -26,7 +27,9 @@ Definitions (rules.md#outputs):
 - A sweep may mix variants (jobs that differ in n_humans, t_T, t_R, t_B, n_robots, steps,
   backend or overrides: the ablations). Tables 1 and 3 use the main variant: the one with
   the most jobs, ties going to the variant closest to the default values (rules.md#defaults);
-  the others are counted in the notes and drawn in Figures 11-13.
+  the others are counted in the notes and drawn in Figures 11-13 and, for the scale stage
+  (n_robots and n_humans varied together, H = N / 20), the fleet-scale figure and table
+  (`pipeline.read.claims.scale_rows`).
 - Best baseline: the policy outside {asa, n_asa} with the highest mean in that cell.
 Everything is sorted before it is written, so the output is a function of the finished jobs
 alone: aggregating the same jobs twice gives byte-identical tables and figures.
@@ -43,7 +46,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from pipeline.read.claims import claims_outputs
+from pipeline.read.claims import claims_outputs, scale_rows, scale_table
 from pipeline.read.effort import effort_outputs
 from pipeline.read.labels import label as _label
 from pipeline.read.render import (
@@ -91,7 +94,7 @@ def _notes(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
             + f" ({int((frame['variant'] == variant).sum())} jobs).")
     for v, n in report["other_variants"].items():
         notes.append(f"{n} job(s) of another variant left out of Tables 1 and 3 "
-                     f"(see Figures 11-13): {v}")
+                     f"(see Figures 11-13 and the fleet-scale figure): {v}")
     if report["failed"]:
         notes.append(f"{len(report['failed'])} job(s) failed:")
         notes += [f"  - {j}: {e.strip().splitlines()[-1][:200] if e.strip() else e}"
@@ -192,6 +195,18 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
         written += _write_table(tables_dir, "ablations", ablation, header, rows,
                                 f"Ablations: final values per varied setting ({sweep.name})",
                                 notes, 5)
+    scale = scale_table(scale_rows(frame, variant))
+    if len(scale):
+        header = ["Task", "Network", "Policy", "N robots", "N humans", "Seeds", "RoHE",
+                  "Cum. success", "Cum. human effort"]
+        rows = [[_label(r.task), _label(r.network), _label(r.policy), f"{r.n_robots:,}",
+                 f"{r.n_humans:,}", str(int(r.n_seeds)), _fmt(r.rohe_mean, r.rohe_std),
+                 _fmt(r.cumulative_success_mean, r.cumulative_success_std),
+                 _fmt(r.cumulative_human_effort_mean, r.cumulative_human_effort_std)]
+                for r in scale.itertuples()]
+        written += _write_table(tables_dir, "scale", scale, header, rows,
+                                f"Fleet scale: final values per fleet size N, H = N / 20 "
+                                f"({sweep.name})", notes, 5)
     main_jobs = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
     reports = {**claims_outputs(frame, variant, sweep.name, main_jobs),
                **effort_outputs(main_jobs, sweep.name, scope(main)["line"] if len(main) else None)}

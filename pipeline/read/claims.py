@@ -1,11 +1,13 @@
-"""The paper's four claims, tested on a sweep's data (written by `fleetpipe aggregate` as
-tables/claims.md and tables/claims.json).
+"""The paper's four claims (and one of ours on fleet scale), tested on a sweep's data
+(written by `fleetpipe aggregate` as tables/claims.md and tables/claims.json).
 
 (a) ASA or n-ASA is the best policy on each task, averaged over networks (Table 1): in
     RoHE, in cumulative success, and in success at equal human effort.
 (b) ASA beats n-ASA, n-FD and FD on changing_scarce (section 5, Fig. 3 row 5).
 (c) With more humans RoHE falls and cumulative success rises (A.6, Figure 11).
 (d) Larger t_T and t_R hurt: RoHE and cumulative success fall (A.6, Figures 12 and 13).
+(e) Beyond the paper, only in a sweep that holds the scale stage (configs/scale.yaml, at
+    least two fleet sizes N with H = N / 20): ASA's RoHE lead over FD holds at every N.
 
 The rule. Each claim splits into parts. A part is a difference in the paper's direction
 with a 95% seed-level interval (`pipeline.read.intervals.bootstrap`: each policy's, or
@@ -21,6 +23,8 @@ ablation value's, seeds resampled independently, with a fixed generator seed):
 - (c), (d) the least-squares slope of the per-value mean against log2(value) (the change
   per doubling of n_humans, t_T or t_R), for ASA on `always` when the sweep has it (the
   paper's ablation), else the policy/network pair with the most ablation jobs (flagged).
+- (e) per task, network and N: ASA minus FD, RoHE (`scale_rows`: the jobs that differ
+  from the main variant in n_robots and n_humans alone, n_humans = n_robots / 20).
 
 Saturation. A metric is saturated on a task and network when the sweep ran at least two
 policies there and every policy's mean over seeds is within 5% of the best policy's
@@ -46,7 +50,8 @@ reason, and each claim says how many seeds per group its tested parts rest on.
 
 The paper's side: the same statistic on the paper's tables (Table 1 for (a), both as
 published and as the mean of Table 3 over our networks; Table 3 for (b)); the paper has no
-effort-matched numbers; (c) and (d) quote the appendix (the figures are not transcribed).
+effort-matched numbers; (c) and (d) quote the appendix (the figures are not transcribed);
+(e) has the paper's Table 3 at N = 100 alone.
 """
 
 from __future__ import annotations
@@ -77,6 +82,8 @@ STATEMENTS = {
     "b": "ASA beats n-ASA, n-FD and FD (RoHE) on the changing_scarce network.",
     "c": "With more humans, RoHE falls and cumulative success rises (ASA, always).",
     "d": "Larger t_T and larger t_R hurt: RoHE and cumulative success fall (ASA, always).",
+    "e": "ASA's RoHE lead over FD holds at every fleet size N (H = N / 20 humans), on every "
+         "network (beyond the paper).",
 }
 PAPER_SOURCES = {
     "a": "Table 1 (RoHE and cumulative success; the paper has no effort-matched numbers); "
@@ -88,12 +95,17 @@ PAPER_SOURCES = {
          "the RoHE values tend to decrease'",
     "d": "A.6, Figs. 12-13: long t_T 'results in lower RoHE and cumulative success values'; "
          "'as the hard reset time increases, the fleet performance decreases'",
+    "e": "beyond the paper, which has N = 100 and H = 5 alone (Table 3: ASA vs FD there); "
+         "the scale stage, configs/scale.yaml",
 }
 # Ablation claims: field -> [(metric, the paper's sign of the slope)].
 ABLATION_CLAIMS = {"c": {"n_humans": (("rohe", -1), ("cumulative_success", +1))},
                    "d": {"t_T": (("rohe", -1), ("cumulative_success", -1)),
                          "t_R": (("rohe", -1), ("cumulative_success", -1))}}
 STAGE_OF = {"n_humans": "n_human", "t_T": "t_T", "t_R": "t_R"}
+SCALE_FIELDS = ("n_robots", "n_humans")  # what the scale stage varies, together
+SCALE_OPPONENT = "fd"
+SCALE_FINALS = ("rohe", "cumulative_success", "cumulative_human_effort")
 METRIC_LABELS = {"rohe": "RoHE", "cumulative_success": "cumulative success",
                  EFFORT: "success at equal effort"}
 
@@ -384,6 +396,85 @@ def _ablation_pair(rows: pd.DataFrame, field: str) -> tuple[str, str] | None:
     return min(pairs, key=lambda p: (-int(sizes[p]), p))
 
 
+def scale_rows(frame: pd.DataFrame, variant: str | None) -> pd.DataFrame:
+    """The jobs of the scale stage: those that differ from the main variant in n_robots and
+    n_humans alone, with n_humans = n_robots / ROBOTS_PER_HUMAN (the main variant's own jobs
+    when they keep that ratio); empty unless they hold at least two fleet sizes."""
+    from pipeline.config.schema import ROBOTS_PER_HUMAN
+
+    if variant is None or frame.empty:
+        return frame.iloc[0:0]
+    base = json.loads(variant)
+    keep = []
+    for v in frame["variant"]:
+        fields = json.loads(v)
+        keep.append(all(fields[k] == base[k] for k in base if k not in SCALE_FIELDS)
+                    and fields["n_robots"] == ROBOTS_PER_HUMAN * fields["n_humans"])
+    rows = frame[np.array(keep, dtype=bool)]
+    return rows if rows["n_robots"].nunique() >= 2 else frame.iloc[0:0]
+
+
+def scale_table(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per task, network, policy and fleet size (`scale_rows`): n_humans, n_seeds and the
+    mean and sample std (ddof = 1) over seeds of the final RoHE, cumulative success and
+    cumulative human effort; tasks, networks and policies in the paper's orders, N
+    ascending."""
+    columns = ["task", "network", "policy", "n_robots", "n_humans", "n_seeds"] + [
+        f"{k}_{s}" for k in SCALE_FINALS for s in ("mean", "std")]
+    if rows.empty:
+        return pd.DataFrame(columns=columns)
+    aggs: dict[str, Any] = {"n_seeds": ("seed", "nunique")}
+    for k in SCALE_FINALS:
+        aggs[f"{k}_mean"] = (k, "mean")
+        aggs[f"{k}_std"] = (k, "std")
+    out = rows.groupby(["task", "network", "policy", "n_robots", "n_humans"], sort=True).agg(
+        **aggs).reset_index()
+    rank = {axis: {v: i for i, v in enumerate(ordered(out[axis], axis))}
+            for axis in ("task", "network", "policy")}
+    out = out.assign(**{f"_{a}": out[a].map(r) for a, r in rank.items()})
+    out = out.sort_values(["_task", "_network", "_policy", "n_robots"], kind="stable")
+    return out[columns].reset_index(drop=True)
+
+
+def claim_scale(rows: pd.DataFrame) -> dict[str, Any]:
+    """(e) per task, network and fleet size N: ASA minus FD in RoHE (`scale_rows`)."""
+    _, ref3 = reference_tables()
+    parts = []
+    for task in ordered(rows["task"], "task"):
+        for network in ordered(rows.loc[rows["task"] == task, "network"], "network"):
+            here = rows[(rows["task"] == task) & (rows["network"] == network)]
+            for n in sorted(set(here["n_robots"])):
+                cells = here[here["n_robots"] == n]
+                part: dict[str, Any] = {"task": task, "network": network,
+                                        "n_robots": int(n),
+                                        "n_humans": int(cells["n_humans"].iloc[0]),
+                                        "opponent": SCALE_OPPONENT}
+                paper = ref3[(ref3["network"] == network) & (ref3["task"] == task)]
+                paper = dict(zip(paper["policy"], paper["rohe_mean"].astype(float),
+                                 strict=True))
+                if n == 100 and "asa" in paper and SCALE_OPPONENT in paper:
+                    diff = paper["asa"] - paper[SCALE_OPPONENT]
+                    part["paper_table3"] = {
+                        "rohe": {"asa": paper["asa"], SCALE_OPPONENT: paper[SCALE_OPPONENT]},
+                        "difference": diff, "verdict": "holds" if diff > 0 else "contradicted"}
+                pair = cells[cells["policy"].isin(["asa", SCALE_OPPONENT])]
+                have = set(pair["policy"])
+                if have != {"asa", SCALE_OPPONENT}:
+                    lacking = [_label(p) for p in ("asa", SCALE_OPPONENT) if p not in have]
+                    parts.append(_not_testable(part, f"no {', '.join(lacking)} jobs at N = {n}"))
+                    continue
+                groups = _seed_groups(pair, "policy", "rohe")
+                part["means"] = _means(groups)
+                info = saturation(pair.groupby("policy")["cumulative_success"].mean().to_dict())
+                blocked = _saturated_or_few_seeds(part, f"{network}, N = {n}", info, groups)
+                if blocked:
+                    parts.append(blocked)
+                    continue
+                interval = bootstrap(groups, lambda m: m["asa"] - m[SCALE_OPPONENT])
+                parts.append(_judged(part, interval, +1, groups))
+    return _claim("e", parts)
+
+
 def claim_ablation(claim_id: str, frame: pd.DataFrame, variant: str | None) -> dict[str, Any]:
     """(c) or (d): per field, task and metric, the slope per doubling of the field."""
     parts = []
@@ -462,6 +553,9 @@ def _seeds_text(counts: dict[str, int] | None) -> str:
 
 def _part_name(part: dict[str, Any]) -> str:
     name = part["task"]
+    if "n_robots" in part:
+        return (f"{name} / {part['network']} / N = {part['n_robots']} / ASA vs "
+                f"{_label(part['opponent'])}")
     if "field" in part:
         return f"{part['field']} / {name} / {part['metric']}"
     if "opponent" in part:
@@ -477,12 +571,15 @@ def evaluate_claims(frame: pd.DataFrame, variant: str | None,
     `pipeline.read.aggregate.results_frame` builds it (task, network, policy, seed, variant,
     the variant fields, rohe, cumulative_success); `variant`: the main variant (Tables 1
     and 3); `jobs`: the main variant's jobs with their curves (`JobResult`; None: the
-    equal-effort parts are not testable). Returns {claims: [4 dicts, ids a-d], scope,
-    rule}."""
+    equal-effort parts are not testable). Returns {claims: [dicts, ids a-d, then e when
+    the sweep holds the scale stage (`scale_rows`)], scope, rule}."""
     main = frame[frame["variant"] == variant] if variant is not None else frame.iloc[0:0]
     at_effort = seed_success_at_effort(jobs) if jobs is not None else None
     claims = [claim_a(main, at_effort), claim_b(main), claim_ablation("c", frame, variant),
               claim_ablation("d", frame, variant)]
+    scale = scale_rows(frame, variant)
+    if not scale.empty:
+        claims.append(claim_scale(scale))
     return {"claims": claims, "scope": scope(main) if len(main) else None,
             "rule": {"confidence": CONFIDENCE, "resamples": N_RESAMPLES, "seed": SEED,
                      "min_seeds": MIN_SEEDS, "saturation": SATURATION, "verdicts": VERDICTS,
@@ -505,6 +602,8 @@ RULE_TEXT = (
     "left with no network is not testable (saturated). Claim (a) compares the best of ASA "
     "and n-ASA with the best baseline in RoHE, in cumulative success and in success within "
     "the smallest final effort of the task x network (tables/effort_matched.md, last budget). "
+    "Claim (e), in a sweep with the scale stage, compares ASA with FD in RoHE per network "
+    "and fleet size N, leaving out those where their cumulative success is saturated. "
     "A claim is contradicted when any part is; else it holds when every testable part holds, "
     "is inconclusive when some testable part is, and is not testable when no part is.")
 
@@ -554,10 +653,10 @@ def _paper_text(part: dict[str, Any], claim_id: str) -> str:
                              + (f" = {_num(p['ratio'])}x" if p["ratio"] is not None else "")
                              + f" ({p['verdict']})")
         return "; ".join(texts) or "-"
-    if claim_id == "b":
+    if claim_id in ("b", "e"):
         p = part.get("paper_table3")
         if not p:
-            return "-"
+            return "-" if claim_id == "b" else "- (paper: N = 100 alone)"
         return (f"ASA {_num(p['rohe']['asa'])} vs {_label(part['opponent'])} "
                 f"{_num(p['rohe'][part['opponent']])} ({p['verdict']})")
     return part["paper_direction"]
@@ -568,6 +667,10 @@ def _row_name(part: dict[str, Any], claim_id: str) -> str:
         name = f"{part['field']} / {_label(part['task'])} / {METRIC_LABELS[part['metric']]}"
     elif claim_id == "b":
         name = f"{_label(part['task'])}: ASA vs {_label(part['opponent'])}"
+    elif claim_id == "e":
+        name = (f"{_label(part['task'])} / {_label(part['network'])} / N = "
+                f"{part['n_robots']:,} (H = {part['n_humans']:,}): ASA vs "
+                f"{_label(part['opponent'])}")
     else:
         name = (f"{_label(part['task'])} / {METRIC_LABELS[part['metric']]} "
                 f"({', '.join(part['networks'])}; best: {_label(part['best_ours'])} vs "
@@ -599,7 +702,7 @@ def claims_markdown(result: dict[str, Any], sweep_name: str) -> str:
                   f"Verdict: **{c['verdict']}**; {c['seeds']}. Paper: {c['paper_source']}.", ""]
         tested = [p for p in c["parts"] if p["verdict"] != "not testable"]
         if tested:
-            if c["id"] in ("a", "b"):
+            if c["id"] in ("a", "b", "e"):
                 head = ["Part", "Ours: mean per policy", "Difference [95% CI]", "Seeds",
                         "Paper", "Verdict"]
             else:
@@ -625,8 +728,9 @@ def claims_markdown(result: dict[str, Any], sweep_name: str) -> str:
 
 
 def claims_json(result: dict[str, Any]) -> list[dict[str, Any]]:
-    """tables/claims.json: a list of {id, statement, verdict, ...numbers}, ids a-d; the
-    scope and rule ride on each claim so that one object reads alone."""
+    """tables/claims.json: a list of {id, statement, verdict, ...numbers}, ids a-d (and e
+    with the scale stage); the scope and rule ride on each claim so that one object reads
+    alone."""
     return [{**c, "scope": result["scope"]["line"] if result["scope"] else None,
              "rule": result["rule"]} for c in result["claims"]]
 

@@ -19,6 +19,10 @@ takes its order and captions from it. What each shows:
 - Figures 11-13 (ablation sweeps): ASA on one network with n_humans, t_T or t_R varied, the
   other fields at the main variant's values; rows tasks, columns cumulative success, RoHE,
   cumulative hard resets, cumulative idle time; one curve per value.
+- fleet_scale (the scale stage, beyond the paper): final RoHE, cumulative success and
+  cumulative human effort against the fleet size N (log axis; H = N / 20), one line per
+  policy with the mean over seeds and a one-standard-deviation error bar; rows the networks
+  (and tasks), columns the three metrics (the numbers are in tables/scale.csv).
 - Figure 2: the 2D toy (`pipeline.read.toy2d`).
 
 Figures are drawn on `matplotlib.figure.Figure` objects with the Agg canvas (no pyplot
@@ -55,6 +59,8 @@ from pipeline.read.results import (
 ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
                     ("cum_hard_resets", "Cumulative hard resets"),
                     ("cum_idle", "Cumulative idle time"))
+SCALE_METRICS = (("rohe", "RoHE"), ("cumulative_success", "Cumulative success"),
+                 ("cumulative_human_effort", "Cumulative human effort"))
 EFFORT_GRID_POINTS = 200  # budgets per mean curve of the effort-matched figure
 # Policy -> (colour, line style, marker, line width). ASA and n-ASA often coincide (n-ASA is
 # ASA with p = 1 on a perfect network): ASA is drawn wide and solid first, n-ASA narrow and
@@ -305,6 +311,49 @@ def ablation_figure(group: dict[str, Any], field: str, symbol: str, number: int)
     return fig
 
 
+def scale_figure(table: pd.DataFrame) -> Any:
+    """The scale stage (`pipeline.read.claims.scale_table`): rows (task, network), columns
+    SCALE_METRICS; per policy the mean over seeds against N with a +-1 std bar, log x."""
+    rows = [(t, n) for t in _order(table["task"], TASKS)
+            for n in _order(table.loc[table["task"] == t, "network"], NETWORKS)]
+    policies = _order(table["policy"], POLICIES)
+    sizes = sorted({int(n) for n in table["n_robots"]})
+    humans = dict(zip(table["n_robots"].astype(int), table["n_humans"].astype(int),
+                      strict=False))
+    several_tasks = table["task"].nunique() > 1
+    fig = new_figure(3.2 * len(SCALE_METRICS) + 0.6, 2.5 * len(rows) + 1.0)
+    axes = _grid_axes(fig, len(rows), len(SCALE_METRICS))
+    for r, (task, network) in enumerate(rows):
+        panel = table[(table["task"] == task) & (table["network"] == network)]
+        for c, (metric, ylabel) in enumerate(SCALE_METRICS):
+            ax = axes[r, c]
+            for policy in _order(policies, DRAW_ORDER):
+                line = panel[panel["policy"] == policy].sort_values("n_robots")
+                if line.empty:
+                    continue
+                style = _policy_style(policy)
+                style.pop("markevery", None)
+                style.setdefault("marker", "o")
+                ax.errorbar(line["n_robots"].to_numpy(np.float64),
+                            line[f"{metric}_mean"].to_numpy(np.float64),
+                            yerr=np.nan_to_num(line[f"{metric}_std"].to_numpy(np.float64)),
+                            capsize=2.5, label=_label(policy), **style)
+            ax.set_xscale("log")
+            ax.set_xticks(sizes, [f"{n:,}\n(H={humans[n]:,})" for n in sizes], fontsize=7)
+            ax.minorticks_off()
+            if r == 0:
+                ax.set_title(ylabel)
+            if c == 0:
+                ax.set_ylabel(f"{_label(task)}\n{_label(network)}" if several_tasks
+                              else _label(network))
+            if r == len(rows) - 1:
+                ax.set_xlabel("robots N (humans H = N / 20)")
+            ax.grid(alpha=0.3)
+    policy_legend(fig, policies, "Fleet scale: final values against the fleet size (mean "
+                  "over seeds, ±1 std)")
+    return fig
+
+
 def effort_figure(jobs: list[Any], title: str) -> Any:
     """Cumulative success against cumulative human effort: networks (rows) x tasks
     (columns); per policy each job's curve (thin) and the mean over seeds of S_e (thick)
@@ -441,6 +490,13 @@ def _effort(inputs: FigureInputs, info: FigureInfo) -> Any:
     return effort_figure(inputs.main, "Cumulative success against cumulative human effort")
 
 
+def _scale(inputs: FigureInputs, info: FigureInfo) -> Any:
+    from pipeline.read.claims import scale_rows, scale_table
+
+    table = scale_table(scale_rows(inputs.frame, inputs.variant))
+    return scale_figure(table) if len(table) else None
+
+
 # Every figure `fleetpipe aggregate` draws, in the paper's order; the report page shows
 # them in this order with these captions. A figure is added with one entry here.
 FIGURES: tuple[FigureInfo, ...] = (
@@ -468,6 +524,8 @@ FIGURES: tuple[FigureInfo, ...] = (
     FigureInfo(13, "fig13_ablation_t_R", "ablation: t_R", _ablation("t_R", "t_R")),
     FigureInfo(None, "effort_matched", "cumulative success against cumulative human "
                "effort", _effort, needs_jobs=True),
+    FigureInfo(None, "fleet_scale", "fleet scale: RoHE, cumulative success and human effort "
+               "against the number of robots N (H = N / 20 humans)", _scale),
 )
 
 

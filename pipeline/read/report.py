@@ -28,7 +28,7 @@ NOTES_NAME = "NOTES.md"
 # Sections of known tables (stems in tables/), in page order; other tables follow.
 SECTIONS = (("Results", ("table1", "table3")),
             ("Comparison with the paper", ("paper_comparison", "asa_vs_best_baseline")),
-            ("Ablations", ("ablations",)))
+            ("Ablations", ("ablations", "scale")))
 SUB_ITEM = '<li style="margin-left:1.5em">'
 NUMERIC = re.compile(r"^[-+]?[\d.,]+(\s*±\s*[\d.,]+)?\*?%?$|^-$")
 
