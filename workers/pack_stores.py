@@ -29,6 +29,16 @@ def to_device(x: np.ndarray, device: torch.device) -> torch.Tensor:
     return t.pin_memory().to(device, non_blocking=True)
 
 
+def ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """The concatenation of arange(starts[i], starts[i] + counts[i]) over i (int64), in
+    a few whole-array operations."""
+    starts = np.asarray(starts, dtype=np.int64)
+    counts = np.asarray(counts, dtype=np.int64)
+    total = int(counts.sum())
+    block = np.cumsum(counts) - counts
+    return np.repeat(starts - block, counts) + np.arange(total, dtype=np.int64)
+
+
 def _grown(t: torch.Tensor, rows: int, dim: int) -> torch.Tensor:
     """t with at least `rows` entries along `dim` (doubling), the old entries copied."""
     if t.shape[dim] >= rows:
@@ -76,7 +86,7 @@ class PackedBootstrap:
         if capacity > self.obs.shape[1]:
             self.obs = _grown(self.obs, capacity, 1)
             self.act = _grown(self.act, capacity, 1)
-        rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
+        rows = ranges(starts, counts_np)
         job_of_row = np.repeat(jobs_np, counts_np)
         flat = to_device(job_of_row * self.obs.shape[1] + rows, self.device)
         self.obs.view(-1, self.obs_dim)[flat] = obs
@@ -95,10 +105,10 @@ class PackedBootstrap:
                 mult.append(torch.bernoulli(rates * 0.5, generator=self.generators[j]).long())
         mult_flat = torch.cat([m.reshape(-1) for m in mult])
         # Entries in (job, member, sample) order: their row and their list (job * E + e).
-        entry_row = np.concatenate([np.tile(np.arange(a, b), e)
-                                    for a, b in zip(starts, stops, strict=True)])
-        entry_list = np.concatenate([np.repeat(j * e + np.arange(e), k)
-                                     for j, k in zip(jobs_np, counts_np, strict=True)])
+        # (job, member, sample) order: each job's rows once per member.
+        per_member = np.repeat(counts_np, e)
+        entry_row = ranges(np.repeat(starts, e), per_member)
+        entry_list = np.repeat((jobs_np[:, None] * e + np.arange(e)).reshape(-1), per_member)
         entry_list_t = to_device(entry_list, self.device)
         new_rows = torch.repeat_interleave(to_device(entry_row, self.device),
                                            mult_flat)
@@ -151,24 +161,24 @@ class PackedRings:
         self.next = np.zeros(jobs, dtype=np.int64)
 
     def add(self, jobs: np.ndarray, counts: np.ndarray, rows: torch.Tensor) -> None:
-        """Append counts[i] rows (of `rows`, job after job) to job jobs[i]'s ring."""
+        """Append counts[i] rows (of `rows`, job after job) to job jobs[i]'s ring (jobs
+        distinct)."""
         cap = self.capacity
-        offsets = np.concatenate([[0], np.cumsum(counts)])
-        keep_src, dest = [], []
-        for i, (j, k) in enumerate(zip(jobs, counts, strict=True)):
-            if k == 0:
-                continue
-            src = np.arange(offsets[i], offsets[i + 1])
-            if k > cap:  # only the newest `capacity` rows survive anyway
-                src, k = src[-cap:], cap
-            keep_src.append(src)
-            dest.append(j * cap + (self.next[j] + np.arange(k)) % cap)
-            self.next[j] = (self.next[j] + k) % cap
-            self.size[j] = min(self.size[j] + k, cap)
-        if not dest:
+        jobs = np.asarray(jobs, dtype=np.int64)
+        counts = np.asarray(counts, dtype=np.int64)
+        if np.unique(jobs).size != jobs.size:
+            raise ValueError("PackedRings.add: a job is listed twice")
+        keep = np.minimum(counts, cap)  # only the newest `capacity` rows survive anyway
+        if not keep.any():
             return
-        src_t = to_device(np.concatenate(keep_src), self.device)
-        dest_t = to_device(np.concatenate(dest), self.device)
+        ends = np.cumsum(counts)
+        src = ranges(ends - keep, keep)
+        within = ranges(np.zeros_like(keep), keep)
+        dest = np.repeat(jobs * cap, keep) + (np.repeat(self.next[jobs], keep) + within) % cap
+        self.next[jobs] = (self.next[jobs] + keep) % cap
+        self.size[jobs] = np.minimum(self.size[jobs] + keep, cap)
+        src_t = to_device(src, self.device)
+        dest_t = to_device(dest, self.device)
         self.data.view(-1, self.width)[dest_t] = rows[src_t]
 
     def indices(self, u: torch.Tensor, jobs: np.ndarray, counts: np.ndarray) -> torch.Tensor:
@@ -217,9 +227,11 @@ class PackedReplay:
         numbers first, then the event rows')."""
         n_pairs = len(jobs)
         jobs_np = np.asarray(jobs, dtype=np.int64)
-        n_event = np.array([round(f * batch) if self.events[ev].size[j] > 0 else 0
-                            for j, ev, f in zip(jobs_np, events, fractions, strict=True)],
-                           dtype=np.int64)
+        is_violation = np.asarray([ev == "violation" for ev in events])
+        held = np.where(is_violation, self.events["violation"].size[jobs_np],
+                        self.events["success"].size[jobs_np])
+        n_event = np.where(held > 0, np.round(np.asarray(fractions, dtype=np.float64) * batch),
+                           0).astype(np.int64)
         if np.any(self.all.size[jobs_np] == 0):
             raise RuntimeError("PackedReplay.sample: a job has no transitions stored")
         u_all, u_event = [], {"violation": [], "success": []}
@@ -235,7 +247,7 @@ class PackedReplay:
         out = torch.empty(n_pairs * batch, self.width, device=self.device)
         pair = np.arange(n_pairs)
         # Destination of each pair's draws: its event rows first, then its other rows.
-        dest_all = np.concatenate([i * batch + np.arange(n_event[i], batch) for i in pair])
+        dest_all = ranges(pair * batch + n_event, batch - n_event)
         idx = self.all.indices(torch.cat(u_all), jobs_np, batch - n_event)
         out[to_device(dest_all, self.device)] = self.all.data.view(-1, self.width)[idx]
         for ev, pairs in event_pairs.items():
@@ -244,6 +256,6 @@ class PackedReplay:
             p = np.asarray(pairs)
             ring = self.events[ev]
             idx = ring.indices(torch.cat(u_event[ev]), jobs_np[p], n_event[p])
-            dest = np.concatenate([i * batch + np.arange(n_event[i]) for i in p])
+            dest = ranges(p * batch, n_event[p])
             out[to_device(dest, self.device)] = ring.data.view(-1, self.width)[idx]
         return out.view(n_pairs, batch, self.width)
