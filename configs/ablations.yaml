@@ -9,6 +9,7 @@
 # the learning regime, in which the humans' teaching, and so the allocation, decides success.
 # 3 x 4 x 3 = 36 jobs, 12 of them the shared default cell: 180 distinct jobs in all.
 # Run one stage: fleetpipe sweep configs/ablations.yaml --stage n_human|t_T|t_R|pretrain_pairs
+# Fleet size (N robots with N / 20 humans, beyond the paper): configs/scale.yaml, stage scale.
 name: ablations
 description: "ASA ablations over the number of humans, t_T, t_R and pretraining pairs"
 defaults:
