@@ -13,7 +13,10 @@
 # configs/paper_gpu.yaml. The thresholds are the paper's (configs/policies/ball_balance.yaml,
 # as configs/paper.yaml): they are levels of per-robot signals, the same at any N. Two
 # hyperparameters are counted over the run and are scaled to T = 2,000 (overrides below).
-# Needs a GPU; not run yet. The figure and table: figures/fleet_scale.png, tables/scale.md
+# Needs a GPU; not run yet. Its largest fleet was only smoke-tested on the CPU (2026-12-21,
+# commit f3949f1): one 5-step job of each policy at N = 10,000, H = 500 on mixed_scarce with
+# a tiny learner ran to its end (4-14 s on one thread; Random kept all 500 humans busy).
+# The figure and table: figures/fleet_scale.png, tables/scale.md
 # (RoHE, cumulative success and human effort against N, per policy and network), and claim
 # (e) in tables/claims.md (ASA's RoHE above FD's at every N).
 # Run: fleetpipe sweep configs/scale.yaml --stage scale   (CPU-sized: configs/quick_scale.yaml)
