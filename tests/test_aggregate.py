@@ -417,3 +417,25 @@ def test_every_shipped_sweep_file_loads_and_expands():
         jobs = expand(load_config(path))
         ids = [j.job_id for j in jobs]
         assert ids and len(set(ids)) == len(ids), path.name
+
+
+def test_a_tasks_own_learner_setting_is_not_a_variant_but_an_ablation_over_it_is():
+    from pipeline.read.results import task_learner_settings, variant_of
+
+    def spec(task, pairs, seed=0):
+        learner = {} if pairs is None else {"pretrain_pairs": pairs}
+        return {"task": task, "network": "always", "policy": "asa", "seed": seed,
+                "overrides": {"learner": {"batch": 256, **learner}}}
+
+    # The paper grid: anymal pretrains on 1000 pairs in every job, ball_balance on the default.
+    grid = [spec("anymal", 1000, s) for s in range(3)] + [spec("ball_balance", None, s)
+                                                          for s in range(3)]
+    own = task_learner_settings(grid)
+    assert own["anymal"] == {"pretrain_pairs", "batch"} and own["ball_balance"] == {"batch"}
+    assert len({variant_of(s, own) for s in grid}) == 1
+    assert len({variant_of(s) for s in grid}) == 2  # without the sweep's context: two
+    # An ablation over the pairs within a task stays one variant per value.
+    ablation = [spec("anymal", p) for p in (500, 1000, 5000)]
+    own = task_learner_settings(ablation)
+    assert own["anymal"] == {"batch"}
+    assert len({variant_of(s, own) for s in ablation}) == 3

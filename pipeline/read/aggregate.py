@@ -75,7 +75,6 @@ from pipeline.read.results import (
     results_frame,
     table1,
     table3,
-    variant_of,
 )
 from pipeline.read.scope import scope
 
@@ -181,7 +180,7 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
                                                                 *notes], 3)
         written.append(_write_csv(tables_dir / "gain_over_best_baseline.csv",
                                   gain_over_best_baseline(t1, t3)))
-    groups = ablation_groups(sweep.jobs, variant)
+    groups = ablation_groups(sweep.jobs, variant, sweep.task_settings)
     if groups:
         ablation = ablation_table(groups)
         header = ["Field", "Policy", "Network", "Task", "Value", "Seeds", "RoHE",
@@ -207,7 +206,7 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
         written += _write_table(tables_dir, "scale", scale, header, rows,
                                 f"Fleet scale: final values per fleet size N, H = N / 20 "
                                 f"({sweep.name})", notes, 5)
-    main_jobs = [j for j in sweep.jobs if variant is not None and variant_of(j.spec) == variant]
+    main_jobs = [j for j in sweep.jobs if variant is not None and sweep.variant(j.spec) == variant]
     reports = {**claims_outputs(frame, variant, sweep.name, main_jobs),
                **effort_outputs(main_jobs, sweep.name, scope(main)["line"] if len(main) else None)}
     written += [_write_text(tables_dir / name, text) for name, text in reports.items()]

@@ -53,7 +53,6 @@ from pipeline.read.results import (
     _order,
     ablation_groups,
     gain_over_best_baseline,
-    variant_of,
 )
 
 ABLATION_METRICS = (("cum_successes", "Cumulative success"), ("rohe", "RoHE"),
@@ -415,11 +414,11 @@ class FigureInputs:
     @cached_property
     def main(self) -> list[JobResult]:
         return [j for j in self.sweep.jobs
-                if self.variant is not None and variant_of(j.spec) == self.variant]
+                if self.variant is not None and self.sweep.variant(j.spec) == self.variant]
 
     @cached_property
     def ablation_groups(self) -> dict[str, dict[str, Any]]:
-        return ablation_groups(self.sweep.jobs, self.variant)
+        return ablation_groups(self.sweep.jobs, self.variant, self.sweep.task_settings)
 
 
 @dataclass(frozen=True)

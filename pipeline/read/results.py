@@ -13,6 +13,7 @@ import json
 import os
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +79,15 @@ class Sweep:
     unfinished: list[str] = field(default_factory=list)
     unreadable: dict[str, str] = field(default_factory=dict)
     manifest_name: str | None = None
+
+    @cached_property
+    def task_settings(self) -> dict[str, frozenset[str]]:
+        """`task_learner_settings` of every job the folder knows (planned or finished)."""
+        return task_learner_settings([*self.planned.values(), *(j.spec for j in self.jobs)])
+
+    def variant(self, spec: dict[str, Any]) -> str:
+        """`variant_of(spec)` in this sweep: a task's own learner settings left out."""
+        return variant_of(spec, self.task_settings)
 
     @property
     def name(self) -> str:
@@ -153,22 +163,59 @@ def load_sweep(sweep_dir: str | os.PathLike, curve_points: int = CURVE_POINTS) -
 
 # --- frames and tables ------------------------------------------------------------------------
 
-def variant_of(spec: dict[str, Any]) -> str:
+def variant_of(spec: dict[str, Any],
+               task_settings: dict[str, frozenset[str]] | None = None) -> str:
     """Canonical JSON of the fields that make a job a different experiment than its cell
     (everything but task, network, policy, seed); defaults fill absent fields. Policy
     hyperparameter overrides (`overrides.policy_params`) belong to the policy, like its section of
     configs/policies/<task>.yaml, so they do not make a variant: a sweep that tunes one
-    policy still compares it with the others in one table."""
+    policy still compares it with the others in one table. Likewise the learner settings
+    `task_settings[task]` (`task_learner_settings`) belong to the task, like its defaults in
+    workers.learner_config: a grid that pretrains each task on its own pair count is one
+    experiment."""
     values = {k: spec.get(k, SPEC_DEFAULTS[k]) for k in VARIANT_FIELDS}
     if isinstance(values.get("overrides"), dict):
         values["overrides"] = {k: v for k, v in values["overrides"].items()
                                if k != "policy_params"}
+        own = (task_settings or {}).get(str(spec.get("task")), frozenset())
+        learner = values["overrides"].get("learner")
+        if own and isinstance(learner, dict):
+            learner = {k: v for k, v in learner.items() if k not in own}
+            values["overrides"] = {**values["overrides"], "learner": learner}
+            if not learner:
+                del values["overrides"]["learner"]
     return json.dumps(values, sort_keys=True, default=str)
 
 
-def _cell_row(job_id: str, spec: dict[str, Any]) -> dict[str, Any]:
+def task_learner_settings(specs: list[dict[str, Any]]) -> dict[str, frozenset[str]]:
+    """Per task, the learner override keys (`overrides.learner`) that every job of that task
+    among `specs` sets to one value: the config's setting for the task (e.g. its
+    pretraining pairs), not an axis of the sweep. A key that varies within a task (an
+    ablation over it) is not one."""
+    values: dict[str, dict[str, set[str]]] = {}
+    counts: Counter[str] = Counter()
+    for spec in specs:
+        task = str(spec.get("task"))
+        counts[task] += 1
+        learner = (spec.get("overrides") or {}).get("learner") or {}
+        for key, value in learner.items():
+            values.setdefault(task, {}).setdefault(key, set()).add(
+                json.dumps(value, sort_keys=True, default=str))
+    out = {}
+    for task, keys in values.items():
+        constant = set()
+        for key, seen in keys.items():
+            every = sum(key in ((s.get("overrides") or {}).get("learner") or {})
+                        for s in specs if str(s.get("task")) == task) == counts[task]
+            if every and len(seen) == 1:
+                constant.add(key)
+        out[task] = frozenset(constant)
+    return out
+
+
+def _cell_row(job_id: str, spec: dict[str, Any], variant: str) -> dict[str, Any]:
     row = {"job_id": job_id, "task": str(spec["task"]), "network": str(spec["network"]),
-           "policy": str(spec["policy"]), "seed": int(spec["seed"]), "variant": variant_of(spec)}
+           "policy": str(spec["policy"]), "seed": int(spec["seed"]), "variant": variant}
     for key in VARIANT_FIELDS:
         if key != "overrides":
             row[key] = spec.get(key, SPEC_DEFAULTS[key])
@@ -178,7 +225,8 @@ def _cell_row(job_id: str, spec: dict[str, Any]) -> dict[str, Any]:
 def results_frame(sweep: Sweep) -> pd.DataFrame:
     """One row per finished job: job_id, task, network, policy, seed, variant, the variant
     fields, and the final values (FINAL_COLUMNS), sorted by job id."""
-    rows = [{**_cell_row(j.job_id, j.spec), **j.final} for j in sweep.jobs]
+    rows = [{**_cell_row(j.job_id, j.spec, sweep.variant(j.spec)), **j.final}
+            for j in sweep.jobs]
     columns = ["job_id", "task", "network", "policy", "seed", "variant",
                *[k for k in VARIANT_FIELDS if k != "overrides"], *FINAL_COLUMNS]
     return pd.DataFrame(rows, columns=columns)
@@ -288,7 +336,9 @@ def best_baseline_ratios(table: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
     return _sort_cells(out, [*keys, "metric"])
 
 
-def ablation_groups(jobs: list[JobResult], variant: str | None) -> dict[str, dict[str, Any]]:
+def ablation_groups(jobs: list[JobResult], variant: str | None,
+                    task_settings: dict[str, frozenset[str]] | None = None
+                    ) -> dict[str, dict[str, Any]]:
     """For each ablation field (n_humans, t_T, t_R) with at least two values among the jobs
     that match the main variant in every other variant axis: {policy, network, values,
     jobs}. The policy/network pair is (asa, always) when present, else the pair with the
@@ -300,7 +350,7 @@ def ablation_groups(jobs: list[JobResult], variant: str | None) -> dict[str, dic
     for axis in ABLATION_FIELDS:
         matching = []
         for job in jobs:
-            fields = json.loads(variant_of(job.spec))
+            fields = json.loads(variant_of(job.spec, task_settings))
             if all(fields[k] == base[k] for k in VARIANT_FIELDS if k != axis):
                 matching.append(job)
         pairs: dict[tuple[str, str], list[JobResult]] = {}
@@ -412,7 +462,8 @@ def coverage_report(sweep: Sweep, frame: pd.DataFrame, variant: str | None) -> d
     main = frame[frame["variant"] == variant] if variant is not None else frame.iloc[0:0]
     have = main.groupby(["network", "policy", "task"])["seed"].nunique().to_dict()
     planned_main = [s for s in sweep.planned.values()
-                    if {"task", "network", "policy", "seed"} <= set(s) and variant_of(s) == variant]
+                    if {"task", "network", "policy", "seed"} <= set(s)
+                    and sweep.variant(s) == variant]
     if planned_main:
         expected = Counter()
         seen = set()
