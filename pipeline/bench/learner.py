@@ -169,17 +169,19 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
 
 def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision: str,
                    repeat: int = 30, goal_every: int = 0, profile: bool = False,
-                   seed: int = 0) -> dict:
+                   seed: int = 0, sizes: dict | None = None) -> dict:
     """One `PackedLearner.update()` of `jobs` jobs (every job past the gate, 2,000 human
     pairs and 20,000 critic transitions each; every `goal_every`-th job with a goal critic,
     0: none), median ms over `repeat` calls; with `profile`, the update's top operators
-    by device time (torch.profiler) and its kernel launch count."""
+    by device time (torch.profiler) and its kernel launch count. `sizes`: LearnerConfig
+    fields to change (hidden, critic_hidden, batch): tiny networks leave the per-job host
+    work, which is what a pack's update costs beyond its arithmetic."""
     import torch
 
     from workers.learner_config import LearnerConfig
     from workers.pack_learner import PackedLearner
 
-    config = LearnerConfig(precision=precision)
+    config = LearnerConfig(precision=precision, **(sizes or {}))
     rng = np.random.default_rng(seed)
     low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
     goals = [bool(goal_every) and j % goal_every == 0 for j in range(jobs)]
@@ -204,6 +206,8 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     sync = torch.cuda.synchronize if cuda else (lambda: None)
     result = {"jobs": jobs, "precision": learner.precision, "device": device,
               "obs_dim": obs_dim, "act_dim": act_dim, "goal_jobs": sum(goals),
+              "hidden": config.hidden, "critic_hidden": config.critic_hidden,
+              "batch": config.batch, "load_average": os.getloadavg()[0],
               "update": _timed(learner.update, repeat, sync),
               "policy_step": _timed(lambda: learner.policy_step(all_jobs), repeat, sync),
               "critics_step": _timed(lambda: learner.critics_step(all_jobs), repeat, sync)}
@@ -229,13 +233,13 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
 
 def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
                precisions: list[str], repeat: int, goal_every: int, profile: bool,
-               json_out: bool) -> list[dict]:
+               json_out: bool, sizes: dict | None = None) -> list[dict]:
     """Each (K, precision) in turn, side by side in one process; a table or JSON lines."""
     results = []
     for k in jobs:
         for precision in precisions:
             r = measure_packed(k, obs_dim, act_dim, device, precision, repeat, goal_every,
-                               profile)
+                               profile, sizes=sizes)
             results.append(r)
             if json_out:
                 print(json.dumps(r), flush=True)
@@ -245,7 +249,8 @@ def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
 
     base = {r["jobs"]: r["update"]["median_ms"] for r in results
             if r["precision"] == results[0]["precision"]}
-    print_table(f"packed learner update: obs {obs_dim}, act {act_dim}, {device}",
+    print_table(f"packed learner update: obs {obs_dim}, act {act_dim}, {device}, hidden "
+                f"{results[0]['hidden']}, batch {results[0]['batch']}",
                 ("K jobs", "precision", "update ms", "policy step ms", "critics step ms",
                  "vs first", "launches"),
                 [(str(r["jobs"]), r["precision"], f"{r['update']['median_ms']:.2f}",

@@ -27,6 +27,11 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "n-th job has a goal critic (0: none)."),
         profile: bool = typer.Option(False, "--profile", help="With --jobs: the update's "
                                      "top operators (torch.profiler) and kernel launches."),
+        hidden: int = typer.Option(0, "--hidden", min=0, help="With --jobs: hidden width of "
+                                   "the members and critics (0: the learner's, 256); tiny "
+                                   "widths time the per-job host work alone."),
+        batch: int = typer.Option(0, "--batch", min=0, help="With --jobs: minibatch (0: the "
+                                  "learner's, 512)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:
         """Milliseconds per learner update, per act()/risk() for N robots, the per-step
@@ -41,7 +46,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         if sizes:
             from pipeline.bench.learner import run_packed
 
-            run_packed(sizes, obs, act, device, values, repeat, goal_every, profile, json_out)
+            shape = {**({"hidden": hidden, "critic_hidden": hidden} if hidden else {}),
+                     **({"batch": batch} if batch else {})}
+            run_packed(sizes, obs, act, device, values, repeat, goal_every, profile, json_out,
+                       sizes=shape)
             return
         if len(values) != 1:
             raise typer.BadParameter(f"give one precision, got {precision!r}",
