@@ -85,15 +85,16 @@ def test_labels_and_paper_orders_name_only_registered_things():
 
 
 # Job ids of configs/paper.yaml at commit af739ce: existing sweep folders resume only while
-# these stay the same.
+# these stay the same. The anymal and allegro_hand ids moved on 2026-12-21 with the grid's
+# 1000 pretraining pairs on those tasks (configs/paper_5000_pairs.yaml gives the old ones).
 PAPER_IDS = {
     ("ball_balance", "always", "random", 0): "ball_balance-always-random-s0-c1e86d95",
     ("ball_balance", "always", "random", 1): "ball_balance-always-random-s1-5b59ae2c",
     ("ball_balance", "always", "fe", 1): "ball_balance-always-fe-s1-a57c8346",
     ("ball_balance", "changing_scarce", "fe", 2): "ball_balance-changing_scarce-fe-s2-521fcf84",
     ("ball_balance", "5g", "n_asa", 1): "ball_balance-5g-n_asa-s1-9fa1713a",
-    ("anymal", "always", "fd", 2): "anymal-always-fd-s2-f30fd67a",
-    ("allegro_hand", "5g", "asa", 2): "allegro_hand-5g-asa-s2-ab9be25f",
+    ("anymal", "always", "fd", 2): "anymal-always-fd-s2-562be5c1",
+    ("allegro_hand", "5g", "asa", 2): "allegro_hand-5g-asa-s2-ad2afeb4",
 }
 
 
