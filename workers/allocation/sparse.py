@@ -190,6 +190,7 @@ class CellFacility:
         rows_sorted = order[pos]
         self._pos, self._rows_sorted, self._cut, self._Zs, self._Zw = pos, rows_sorted, cut, Zs, Zw
         self._extra, self._flat, self._flat32 = extra, flat, flat32
+        self._offsets = offsets
         n_blocks = edges.size - 1
         self.members = [order[edges[c]:edges[c + 1]] for c in range(n_blocks)]
         self.rows = [rows_sorted[cut[c]:cut[c + 1]] for c in range(n_blocks)]
@@ -216,9 +217,50 @@ class CellFacility:
         return MT
 
     def fill_all(self) -> CellFacility:
-        for c in range(len(self.MT)):
-            self.fill(c)
+        """Compute every block: one product per block, then every diagonal term in one
+        pass over the flat buffer (the same values as `fill`, block by block)."""
+        todo = np.flatnonzero(~self._filled)
+        if todo.size == 0:
+            return self
+        if todo.size < self._filled.size:
+            for c in todo:
+                self.fill(int(c))
+            return self
+        self._filled[:] = True
+        Zs, Zw, edges, cut = self._Zs, self._Zw, self.edges, self._cut
+        for c, out in enumerate(self._out32):
+            if out.size:
+                np.matmul(Zs[edges[c]:edges[c + 1]], Zw[cut[c]:cut[c + 1]].T, out=out)
+        flat = self._flat
+        if flat is not self._flat32:
+            np.copyto(flat[:self._offsets[-1]], self._flat32[:self._offsets[-1]])
+        if self._extra.size:
+            flat[self._diagonal_index()] += self._extra
         return self
+
+    def _diagonal_index(self) -> np.ndarray:
+        """Flat index of M[rows_sorted[r], rows_sorted[r]] for every covered robot r."""
+        n_rows = self._pos.size
+        block = np.repeat(np.arange(len(self.MT)), np.diff(self._cut))
+        width = np.diff(self._cut)
+        return (self._offsets[block] + (self._pos - self.edges[block]) * width[block]
+                + np.arange(n_rows) - self._cut[block])
+
+    def row_sums_of_positive(self) -> np.ndarray:
+        """sum_b max(0, M[rows[c][b], j]) (N,) in float64 for every robot j in block order
+        (position s of `order`), after `fill_all`: an upper bound on every gain of j."""
+        n = self.order.size
+        total = int(self._offsets[-1])
+        out = np.zeros(n)
+        if total == 0:
+            return out
+        width = np.diff(self._cut)
+        block = np.repeat(np.arange(len(self.MT)), np.diff(self.edges))
+        starts = self._offsets[block] + (np.arange(n) - self.edges[block]) * width[block]
+        nonempty = width[block] > 0
+        positive = np.maximum(self._flat[:total], 0.0)
+        out[nonempty] = np.add.reduceat(positive, starts[nonempty], dtype=np.float64)
+        return out
 
     @property
     def nbytes(self) -> int:
@@ -306,8 +348,16 @@ def cell_facility(Z: np.ndarray, U: np.ndarray, rows: np.ndarray, diagonal: np.n
 class CellGreedy:
     """Plain greedy on weight_j x gain_j over a `CellFacility`: each block has its own
     cover (`DeterministicCover` or `StochasticCover`, base = the held robots of the
-    block); a pick recomputes its block's gains, exactly. Same interface as
-    `coverage.LazyGreedy` (best, add, remove)."""
+    block). Same interface as `coverage.LazyGreedy` (best, add, remove), and the same
+    picks as recomputing a block's gains after every pick in it, but lazily per block:
+    a block's scores are upper bounds until the best score falls in it (at first
+    weight_j x sum_b max(0, M[b, j]), one pass over every block; after a pick in it, its
+    last exact gains, which picks only lower), and only then is its cover built or its
+    gains recomputed, exactly. Most blocks are never touched in a step."""
+
+    # Upper bounds are inflated by this factor, above the float32 rounding of any
+    # block's sum (at most k terms), so that they stay bounds.
+    BOUND_SLACK = 1.0 + 1e-4
 
     def __init__(self, cf: CellFacility, held: np.ndarray, weight: np.ndarray,
                  candidates: np.ndarray, stochastic: bool,
@@ -317,47 +367,68 @@ class CellGreedy:
         self.weight = np.asarray(weight, dtype=np.float64)
         self.alive = np.zeros(self.weight.shape[0], dtype=bool)
         self.alive[candidates] = True
-        self.score = np.where(self.alive, 0.0, -np.inf)
+        self.stochastic = stochastic
+        self.workspace = workspace
         # A stochastic cover keeps its state in workspace buffers, so each block gets its
         # own (cell_workspaces: kept by the caller across steps, grown here as needed).
         spaces = [] if cell_workspaces is None else cell_workspaces
         while stochastic and len(spaces) < len(cf.MT):
             spaces.append(Workspace())
-        self.covers: list[DeterministicCover | StochasticCover | None] = []
-        held_s = held[cf.order]
-        for c, MT in enumerate(cf.MT):
-            if MT.shape[1] == 0:
-                self.covers.append(None)  # covers nothing: every gain is 0
-                continue
-            cf.fill(c)
-            h = held_s[self.cf.edges[c]:self.cf.edges[c + 1]]
-            base = (np.maximum(MT[h].max(axis=0), 0.0) if h.any() else np.zeros(MT.shape[1]))
-            cover = (StochasticCover(MT, base, spaces[c]) if stochastic
-                     else DeterministicCover(MT, base, workspace))
-            self.covers.append(cover)
-            self._score(len(self.covers) - 1)
+        self.spaces = spaces
+        self.held_sorted = np.asarray(held, dtype=bool)[cf.order]
+        n_blocks = len(cf.MT)
+        self.covers: list[DeterministicCover | StochasticCover | None] = [None] * n_blocks
+        # 0: scores are the first bounds (no cover yet), 1: exact, 2: stale (a pick since).
+        self.state = np.zeros(n_blocks, dtype=np.int8)
+        cf.fill_all()
+        bound = np.empty_like(self.weight)
+        bound[cf.order] = cf.row_sums_of_positive()
+        bound *= self.BOUND_SLACK
+        self.score = np.where(self.alive, self.weight * bound, -np.inf)
+
+    def _cover(self, c: int) -> DeterministicCover | StochasticCover | None:
+        MT = self.cf.MT[c]
+        if MT.shape[1] == 0:
+            return None  # covers nothing: every gain is 0
+        h = self.held_sorted[self.cf.edges[c]:self.cf.edges[c + 1]]
+        base = (np.maximum(MT[h].max(axis=0), 0.0) if h.any() else np.zeros(MT.shape[1]))
+        return (StochasticCover(MT, base, self.spaces[c]) if self.stochastic
+                else DeterministicCover(MT, base, self.workspace))
 
     def _score(self, c: int) -> None:
+        if self.state[c] == 0:
+            self.covers[c] = self._cover(c)
+        self.state[c] = 1
         members = self.cf.members[c]
-        gains = self.covers[c].all_gains()
+        cover = self.covers[c]
+        if cover is None:
+            gains = np.zeros(members.size)
+        else:
+            gains = cover.all_gains()
         self.score[members] = np.where(self.alive[members], self.weight[members] * gains,
                                        -np.inf)
 
     def best(self) -> tuple[int, float] | None:
         """(candidate, exact gain) of the best remaining candidate, or None."""
-        j = int(self.score.argmax())
-        if not self.alive[j]:
-            return None
-        return j, float(self.score[j])
+        while True:
+            j = int(self.score.argmax())
+            if not self.alive[j]:
+                return None
+            c = int(self.cf.cell[j])
+            if self.state[c] == 1:
+                return j, float(self.score[j])
+            self._score(c)
 
     def remove(self, j: int) -> None:
         self.alive[j] = False
         self.score[j] = -np.inf
 
     def add(self, j: int, p: float = 1.0) -> None:
-        self.remove(j)
         c = int(self.cf.cell[j])
+        if self.state[c] == 0:
+            self._score(c)
+        self.remove(j)
         cover = self.covers[c]
         if cover is not None:
             cover.add(int(self.cf.where[j]), p)
-            self._score(c)
+            self.state[c] = 2
