@@ -184,13 +184,14 @@ class CellFacility:
     next_centres: the centres moved to this step's cells (the next step's centres)."""
 
     def __init__(self, *, cell, where, order, edges, pos, cut, Zs, Zw, extra, flat, flat32,
-                 offsets, next_centres) -> None:
+                 offsets, next_centres, positive) -> None:
         self.cell, self.where, self.order, self.edges = cell, where, order, edges
         self.next_centres = next_centres
         rows_sorted = order[pos]
         self._pos, self._rows_sorted, self._cut, self._Zs, self._Zw = pos, rows_sorted, cut, Zs, Zw
         self._extra, self._flat, self._flat32 = extra, flat, flat32
         self._offsets = offsets
+        self._positive = positive
         n_blocks = edges.size - 1
         self.members = [order[edges[c]:edges[c + 1]] for c in range(n_blocks)]
         self.rows = [rows_sorted[cut[c]:cut[c + 1]] for c in range(n_blocks)]
@@ -247,8 +248,9 @@ class CellFacility:
                 + np.arange(n_rows) - self._cut[block])
 
     def row_sums_of_positive(self) -> np.ndarray:
-        """sum_b max(0, M[rows[c][b], j]) (N,) in float64 for every robot j in block order
-        (position s of `order`), after `fill_all`: an upper bound on every gain of j."""
+        """sum_b max(0, M[rows[c][b], j]) (N,) for every robot j in block order (position
+        s of `order`), after `fill_all`, summed in the blocks' dtype: within its rounding,
+        an upper bound on every gain of j."""
         n = self.order.size
         total = int(self._offsets[-1])
         out = np.zeros(n)
@@ -258,8 +260,9 @@ class CellFacility:
         block = np.repeat(np.arange(len(self.MT)), np.diff(self.edges))
         starts = self._offsets[block] + (np.arange(n) - self.edges[block]) * width[block]
         nonempty = width[block] > 0
-        positive = np.maximum(self._flat[:total], 0.0)
-        out[nonempty] = np.add.reduceat(positive, starts[nonempty], dtype=np.float64)
+        positive = self._positive[:total]
+        np.maximum(self._flat[:total], 0.0, out=positive)
+        out[nonempty] = np.add.reduceat(positive, starts[nonempty])
         return out
 
     @property
@@ -342,7 +345,8 @@ def cell_facility(Z: np.ndarray, U: np.ndarray, rows: np.ndarray, diagonal: np.n
     return CellFacility(cell=cell, where=where, order=order, edges=edges, pos=pos, cut=cut,
                         Zs=Zs, Zw=Zw,
                         extra=extra[rows_sorted], flat=flat, flat32=flat32, offsets=offsets,
-                        next_centres=next_centres)
+                        next_centres=next_centres,
+                        positive=workspace.array("cell_positive", (size,), flat.dtype))
 
 
 class CellGreedy:
