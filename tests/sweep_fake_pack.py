@@ -7,7 +7,8 @@ Packs that fail, set by `fake_pack.json` in the sweep folder (a file, so that Ra
 workers read what the test wrote): `run_pack_that_fits` runs out of memory (raises
 torch.cuda.OutOfMemoryError, or MemoryError with {"error": "MemoryError"}) when it holds
 more than {"fits": K} jobs; `run_pack_that_dies` finishes {"die_after": M} jobs, then kills
-its own process (os._exit) the first time (a marker file `died` remembers it)."""
+its own process (os._exit) the first time (a marker file `died` remembers it; created
+exclusively, so that of two packs that get there at once only one dies)."""
 
 from __future__ import annotations
 
@@ -77,13 +78,22 @@ def run_pack_that_fits(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return results
 
 
+def _first_to_create(path: Path) -> bool:
+    """Create `path` if no process has: True for exactly one caller (O_EXCL)."""
+    try:
+        os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return False
+    return True
+
+
 def run_pack_that_dies(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     start = time.time()
     settings = _settings(specs)
     marker = _sweep_dir(specs) / "died"
     results = []
     for i, spec in enumerate(specs):
-        if i == settings.get("die_after") and not marker.exists():
+        if i == settings.get("die_after") and _first_to_create(marker):
             marker.write_text(json.dumps({"pid": os.getpid(), "after": i}))
             _log(specs, start, died_after=i)
             os._exit(1)
