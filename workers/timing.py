@@ -6,6 +6,9 @@ job's summary.json records under `timing_s` (seconds per part, summed over the r
 
 from __future__ import annotations
 
+import json
+import os
+import pathlib
 import sys
 import time
 from collections.abc import Callable
@@ -56,8 +59,6 @@ class ProgressFiles:
 
     def __init__(self, folders: list[str | None], steps: int, robots: int,
                  every_s: float = 10.0) -> None:
-        import pathlib
-
         self.paths = [pathlib.Path(f) / PROGRESS_FILE for f in folders if f]
         self.steps, self.robots, self.every_s = int(steps), int(robots), float(every_s)
         self.started = time.time()
@@ -65,9 +66,6 @@ class ProgressFiles:
         self.write(0)
 
     def write(self, done: int) -> None:
-        import json
-        import os
-
         now = time.time()
         text = json.dumps({"step": int(done), "steps": self.steps, "robots": self.robots,
                            "loop_started": self.started, "updated": now})

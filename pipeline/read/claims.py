@@ -374,13 +374,20 @@ def claim_b(main: pd.DataFrame) -> dict[str, Any]:
 def ablation_rows(frame: pd.DataFrame, variant: str | None, field: str) -> pd.DataFrame:
     """The jobs that differ from the main variant in `field` alone (the main variant's own
     jobs included)."""
+    return _rows_differing_in(frame, variant, (field,))
+
+
+def _rows_differing_in(frame: pd.DataFrame, variant: str | None, axes: tuple[str, ...],
+                       also=lambda fields: True) -> pd.DataFrame:
+    """The jobs whose variant equals the main one outside `axes` and whose variant fields
+    pass `also` (the main variant's own jobs included when they pass)."""
     if variant is None or frame.empty:
         return frame.iloc[0:0]
     base = json.loads(variant)
     keep = []
     for v in frame["variant"]:
         fields = json.loads(v)
-        keep.append(all(fields[k] == base[k] for k in base if k != field))
+        keep.append(all(fields[k] == base[k] for k in base if k not in axes) and also(fields))
     return frame[np.array(keep, dtype=bool)]
 
 
@@ -402,16 +409,10 @@ def scale_rows(frame: pd.DataFrame, variant: str | None) -> pd.DataFrame:
     when they keep that ratio); empty unless they hold at least two fleet sizes."""
     from pipeline.config.schema import ROBOTS_PER_HUMAN
 
-    if variant is None or frame.empty:
-        return frame.iloc[0:0]
-    base = json.loads(variant)
-    keep = []
-    for v in frame["variant"]:
-        fields = json.loads(v)
-        keep.append(all(fields[k] == base[k] for k in base if k not in SCALE_FIELDS)
-                    and fields["n_robots"] == ROBOTS_PER_HUMAN * fields["n_humans"])
-    rows = frame[np.array(keep, dtype=bool)]
-    return rows if rows["n_robots"].nunique() >= 2 else frame.iloc[0:0]
+    rows = _rows_differing_in(
+        frame, variant, tuple(SCALE_FIELDS),
+        also=lambda f: f["n_robots"] == ROBOTS_PER_HUMAN * f["n_humans"])
+    return rows if not rows.empty and rows["n_robots"].nunique() >= 2 else frame.iloc[0:0]
 
 
 def scale_table(rows: pd.DataFrame) -> pd.DataFrame:

@@ -192,23 +192,21 @@ def task_learner_settings(specs: list[dict[str, Any]]) -> dict[str, frozenset[st
     among `specs` sets to one value: the config's setting for the task (e.g. its
     pretraining pairs), not an axis of the sweep. A key that varies within a task (an
     ablation over it) is not one."""
-    values: dict[str, dict[str, set[str]]] = {}
-    counts: Counter[str] = Counter()
+    values: dict[tuple[str, str], set[str]] = {}
+    jobs: Counter[str] = Counter()  # per task
+    setting: Counter[tuple[str, str]] = Counter()  # per (task, key): jobs that set it
     for spec in specs:
         task = str(spec.get("task"))
-        counts[task] += 1
+        jobs[task] += 1
         learner = (spec.get("overrides") or {}).get("learner") or {}
         for key, value in learner.items():
-            values.setdefault(task, {}).setdefault(key, set()).add(
+            setting[(task, key)] += 1
+            values.setdefault((task, key), set()).add(
                 json.dumps(value, sort_keys=True, default=str))
-    out = {}
-    for task, keys in values.items():
-        constant = set()
-        for key, seen in keys.items():
-            every = sum(key in ((s.get("overrides") or {}).get("learner") or {})
-                        for s in specs if str(s.get("task")) == task) == counts[task]
-            if every and len(seen) == 1:
-                constant.add(key)
+    out: dict[str, frozenset[str]] = {}
+    for task in jobs:
+        constant = {key for (t, key), seen in values.items()
+                    if t == task and len(seen) == 1 and setting[(t, key)] == jobs[task]}
         out[task] = frozenset(constant)
     return out
 
