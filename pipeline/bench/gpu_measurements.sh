@@ -14,7 +14,11 @@
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
 #   C  anymal and allegro_hand packs of 96 on MuJoCo C;
-#   B  ball_balance's pack with its allocation on 8 worker processes.
+#   B  ball_balance's pack with its allocation on 8 worker processes;
+#   O  two ball_balance packs (53 + 52 jobs, 8 threads each) at once on the one GPU, so that
+#      one pack's physics and allocation overlap the other's update.
+# ONLY="A F O C" (names as above; C_humanoid etc. for one task) runs just those steps, in
+# this order.
 # Steps: STEPS (default 400; the steady rate is over the steps after STEPS / 2).
 # GPU utilisation and memory are sampled every 5 s into RESULTS_DIR/gpu_util.csv.
 set -u
@@ -25,8 +29,12 @@ log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 sampler=$!
 trap 'kill $sampler 2>/dev/null' EXIT
 B="bench sweep --config paper --steps ${STEPS:-400} --device cuda --threads $(nproc)"
+want() {  # STEP: whether ONLY (empty: every step) names it or its letter
+  [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $1 "* ]] || [[ " $ONLY " == *" ${1%%_*} "* ]]
+}
 bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RESULTS_DIR
   local name=$1 limit=$2; shift 2
+  want "$name" || return 0
   log "$name start"
   timeout "$limit" fleetpipe $B "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
@@ -34,6 +42,7 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --precision float32,tf32
+if want F; then
 log "F start"
 # OLD_CODE: a checkout of the code before a learner change, timed first, in the same run.
 if [ -n "${OLD_CODE:-}" ]; then
@@ -46,8 +55,21 @@ timeout 200 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3
 timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
 log "F rc=$?"
+fi
+if want O; then  # two packs at once: each writes its own JSON; the sum is the GPU's rate
+  log "O start"
+  pids=()
+  for k in 53 52; do
+    timeout 240 fleetpipe ${B/--threads $(nproc)/--threads $(( $(nproc) / 2 ))} \
+      --task ball_balance --packs $k --backend cpu --precision tf32 \
+      --out "$R/O_ball_balance_two_packs_$k.json" > "$R/O_$k.log" 2>&1 &
+    pids+=($!)
+  done
+  wait "${pids[@]}"  # not the GPU sampler
+  log "O rc=$?"
+fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
-for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
+want D && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
 done
 for t in humanoid ball_balance anymal allegro_hand; do
