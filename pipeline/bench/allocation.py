@@ -23,8 +23,12 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
+
+from pipeline.bench.reference import FleetState
 
 TASK = "allegro_hand"
 OBS_DIM, ACT_DIM = 88, 16
@@ -73,9 +77,12 @@ def facility_rule(path: str | None):
 
 
 def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int,
-                path: str | None = None) -> dict[str, float]:
+                path: str | None = None, observe: Callable | None = None) -> dict:
     """Timings (ms) and activity of one policy over `repeat` fleet steps (ASA / n-ASA on
-    the `facility_rule(path)` path)."""
+    the `facility_rule(path)` path). observe: called untimed at each timed decision step
+    with the fleet state after the keep rule (`pipeline.bench.reference.FleetState`), the
+    step's time then excludes the call; `decision_steps_ms` lists every decision step's
+    time in order."""
     from workers.allocation import StepSignals, make_policy
     from workers.assignment import HumanAssignment
 
@@ -102,6 +109,13 @@ def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int,
         start, cpu_start = time.perf_counter(), time.process_time()
         assignment.begin_step(in_hard_reset)
         free = assignment.free_humans()
+        if observe is not None and free > 0 and k >= WARMUP_STEPS:
+            paused, cpu_paused = time.perf_counter(), time.process_time()
+            observe(FleetState(signals, assignment.held.copy(), assignment.timer.copy(),
+                               assignment.blocked.copy(), in_hard_reset.copy(), free))
+            resumed, cpu_resumed = time.perf_counter(), time.process_time()
+            start += resumed - paused
+            cpu_start += cpu_resumed - cpu_paused
         policy.allocate(signals, assignment, connect)
         held = assignment.robot_held()
         step = assignment.end_step()
@@ -141,6 +155,7 @@ def time_policy(name: str, hyper: dict, n: int, h: int, repeat: int, seed: int,
         decision_share=float(decision.mean()),
         attempts=float(np.mean(attempts)),
         effort=float(np.mean(effort)),
+        decision_steps_ms=ms[decision].tolist(),
     )
 
 
@@ -326,3 +341,191 @@ def time_pack_allocation(config: str, task: str, jobs: int, workers: list[int], 
             out[w] = {"median_ms": 1e3 * float(np.median(times)),
                       "mean_ms": 1e3 * float(np.mean(times))}
     return out
+
+
+REFERENCE_SIZES = (100, 300, 1000, 3000, 10000)
+REFERENCE_CAP_S = 10.0
+REFERENCE_STEPS = 10
+AGREEMENT_MAX_ROBOTS = 1000
+AGREEMENT_SNAPSHOTS = 3
+
+
+def reference_agreement(name: str, cls: type, hyper: dict, n: int, h: int, seed: int = 0,
+                        snapshots: int = AGREEMENT_SNAPSHOTS) -> dict[str, float] | None:
+    """Do the reference's ASA / n-ASA pick the robots ours picks on the same inputs? On
+    `snapshots` of the bench's signals with all H humans free, nothing held and every
+    attempt connecting (ASA) or the whole list (n-ASA), in two settings: "timed" (t = 3000,
+    violations weigh alpha_K) and "similarity" (t = t_W - 1, the similarity coverage
+    alone). Returns {setting: mean over snapshots of |ours & theirs| / max(|ours|,
+    |theirs|), setting_same: fraction of snapshots with the same picks in the same order};
+    None when the reference cannot run this size (`ReferenceRunner.refusal`)."""
+    from pipeline.bench.reference import ReferenceRunner
+    from workers.allocation import StepSignals, make_policy
+    from workers.assignment import HumanAssignment
+
+    rng = np.random.default_rng(seed)
+    pool = signal_pool(n, rng)[:snapshots]
+    p = np.where(rng.permutation(n) < round(0.7 * n), 0.9, 0.1)
+    violating = [rng.random(n) < 0.02 for _ in pool]
+    out: dict[str, float] = {}
+    for setting, t in (("timed", T0), ("similarity", int(hyper["t_W"]) - 1)):
+        shares, same = [], []
+        for snap, viol in zip(pool, violating, strict=True):
+            signals = StepSignals(t=t, violating=viol, p_now=p, **snap)
+            runner = ReferenceRunner(name, cls, hyper, n, h, p, TOTAL_STEPS, T_T, seed)
+            empty = FleetState(signals, np.full(h, -1), np.zeros(h, dtype=np.int64),
+                               np.zeros(h, dtype=np.int64), np.zeros(n, dtype=bool), h)
+            if runner.refusal(empty) is not None:
+                return None
+            theirs = runner.picks_all_free(signals)
+            policy = make_policy(name, hyper, n, h, p, np.random.default_rng(seed), TOTAL_STEPS)
+            if name == "n_asa":
+                ours = [int(j) for j in policy.priority_list(signals, np.zeros(n, dtype=bool), h)]
+            else:
+                assignment = HumanAssignment(h, n, T_T, T_B)
+                assignment.begin_step(None)
+                ours = []
+                policy.allocate(signals, assignment, lambda j, made=ours: made.append(int(j)) or True)
+            shares.append(len(set(ours) & set(theirs)) / max(len(ours), len(theirs), 1))
+            same.append(ours == theirs)
+        out[setting] = float(np.mean(shares))
+        out[f"{setting}_same"] = float(np.mean(same))
+    return out
+
+
+def run_reference(reference: str | Path, sizes: tuple[int, ...] = REFERENCE_SIZES,
+                  repeat: int = 200, reference_steps: int = REFERENCE_STEPS,
+                  cap_s: float = REFERENCE_CAP_S, json_out: bool = False, task: str = TASK,
+                  seed: int = 0, policies: tuple[str, ...] | None = None,
+                  agreement_max_robots: int = AGREEMENT_MAX_ROBOTS) -> dict:
+    """Ours and the authors' reference implementation (a checkout at `reference`, see
+    `pipeline.bench.reference`) side by side, per policy, for each N in `sizes` with
+    H = max(1, N // 20). Ours runs its `repeat` fleet steps as `run` does; the fleet states
+    of its first `reference_steps` decision steps are given to the reference, step by step.
+    Both numbers are medians over those same decision steps, in ms per decision step. A
+    policy's reference stops (for that N and every larger one) at the first step that runs
+    past `cap_s` seconds, that it cannot run (memory, n-ASA's 2^k outcomes) or that fails.
+    ASA / n-ASA up to `agreement_max_robots` robots: `reference_agreement` too. Prints a
+    table (or with json_out one JSON object) and returns {"reference", "rows", ...}."""
+    from pipeline.bench.reference import (
+        ReferenceError,
+        ReferenceRunner,
+        checkout_commit,
+        load_reference,
+        median_ms,
+    )
+    from workers.allocation import POLICIES, load_task_hyperparams
+
+    if not sizes or min(sizes) < 1:
+        raise ReferenceError(f"need robot counts >= 1, got {list(sizes)}", "--sizes")
+    if repeat < 1 or reference_steps < 1:
+        raise ReferenceError(f"need --repeat >= 1 and --reference-steps >= 1, got {repeat} "
+                             f"and {reference_steps}", "--reference-steps")
+    if not cap_s > 0:
+        raise ReferenceError(f"the cap must be > 0 seconds, got {cap_s}", "--cap")
+    table = load_task_hyperparams(task)
+    names = [name for name in POLICIES if name in table and (not policies or name in policies)]
+    classes = load_reference(reference, names)  # every problem reported before any timing
+    stopped: dict[str, str] = {}
+    rows, agreement = [], []
+    for n in sizes:
+        h = max(1, n // 20)
+        for name in names:
+            states: list[FleetState] = []
+            ours = time_policy(name, table[name], n, h, repeat, seed,
+                               observe=lambda s, states=states: len(states) < reference_steps
+                               and states.append(s))
+            row = dict(N=n, H=h, policy=name, ours_ms=median_ms(
+                ours["decision_steps_ms"][:len(states)]), ours_all_ms=ours["decision_ms"],
+                reference_ms=None, similarity_ms=None, ratio=None, steps=0, status="ok",
+                why="")
+            if not states:
+                row.update(status="no decision step", why="no step had a free human")
+            elif name in stopped:
+                row.update(status="not run", why=stopped[name])
+            else:
+                p = states[0].signals.p_now
+                history = [dict(goal_risk=s.signals.goal_risk, uncertainty=s.signals.uncertainty)
+                           for s in states] if name == "ft" else None
+                try:
+                    runner = ReferenceRunner(name, classes[name], table[name], n, h, p,
+                                             TOTAL_STEPS, T_T, seed,
+                                             history_steps=T0 if name == "ft" else 0,
+                                             history=history)
+                    steps = [runner.step(states[0], cap_s)]
+                    while steps[-1].status == "ok" and len(steps) < len(states):
+                        steps.append(runner.step(states[len(steps)], cap_s))
+                except ReferenceError:
+                    raise
+                except Exception as e:  # noqa: BLE001 - their constructor failed
+                    from pipeline.bench.reference import ReferenceStep
+
+                    steps = [ReferenceStep(None, status="error", why=f"{type(e).__name__}: {e}")]
+                done = [s for s in steps if s.status == "ok"]
+                last = steps[-1]
+                row.update(steps=len(done))
+                if last.status == "ok":
+                    ref = median_ms([s.ms for s in done])
+                    row.update(reference_ms=ref, similarity_ms=median_ms(
+                        [s.similarity_ms for s in done]),
+                        ratio=ref / row["ours_ms"] if row["ours_ms"] else None)
+                else:
+                    why = last.why if last.status != "cap" else (
+                        f"a step ran {last.ms / 1e3:.1f} s, past the {cap_s:g} s cap")
+                    row.update(status=last.status, why=why,
+                               reference_ms=last.ms if last.status == "cap" else None)
+                    stopped[name] = f"stopped at N = {n}: {why}"
+                if (last.status == "ok" and name in ("asa", "n_asa")
+                        and n <= agreement_max_robots):
+                    share = reference_agreement(name, classes[name], table[name], n, h, seed)
+                    if share is not None:
+                        agreement.append(dict(N=n, H=h, policy=name, **share))
+            rows.append(row)
+            if not json_out:
+                print(_reference_line(row, cap_s), flush=True)
+    result = dict(reference=dict(dir=str(reference), commit=checkout_commit(reference)),
+                  task=task, repeat=repeat, reference_steps=reference_steps, cap_s=cap_s,
+                  rows=rows, agreement=agreement)
+    if json_out:
+        print(json.dumps(result))
+        return result
+    from pipeline.bench import print_table
+
+    print_table(
+        f"allocation ms per decision step, ours vs the reference "
+        f"({result['reference']['commit'] or 'checkout'} at {reference}); {task} "
+        f"hyperparameters, H = N / 20, medians over the first {reference_steps} decision "
+        f"steps of {repeat}",
+        ("N", "H", "policy", "ours ms", "reference ms", "ratio", "note"),
+        [(f"{r['N']}", f"{r['H']}", r["policy"], _ms(r["ours_ms"]), _reference_ms(r, cap_s),
+          "-" if r["ratio"] is None else f"{r['ratio']:.1f}x", _note(r)) for r in rows],
+        caption="ratio = reference / ours; reference ASA / n-ASA include their (N, N) "
+                "similarity matrices (note)", min_width=120)
+    for a in agreement:
+        print(f"agreement N={a['N']} H={a['H']} {a['policy']}: shared picks {a['timed']:.2f} "
+              f"(same list {a['timed_same']:.2f}) at t = {T0}; {a['similarity']:.2f} "
+              f"(same {a['similarity_same']:.2f}) at t < t_W")
+    return result
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}" if value < 10 else f"{value:,.1f}"
+
+
+def _reference_ms(row: dict, cap_s: float) -> str:
+    if row["status"] == "cap":
+        return f"> {1e3 * cap_s:,.0f}"
+    return _ms(row["reference_ms"])
+
+
+def _note(row: dict) -> str:
+    if row["status"] != "ok":
+        return f"{row['status']}: {row['why']}"
+    if row["similarity_ms"]:
+        return f"{row['steps']} steps; similarity {_ms(row['similarity_ms'])} ms of it"
+    return f"{row['steps']} steps"
+
+
+def _reference_line(row: dict, cap_s: float) -> str:
+    return (f"N={row['N']} H={row['H']} {row['policy']}: ours {_ms(row['ours_ms'])} ms, "
+            f"reference {_reference_ms(row, cap_s)} ms ({_note(row)})")

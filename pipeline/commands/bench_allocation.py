@@ -27,13 +27,26 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         check_exact: bool = typer.Option(False, "--check-exact", help="Also print the sparse "
                                          "path's loss of expected coverage against the "
                                          "exact dense greedy (3 steps, all H free)."),
+        reference: str = typer.Option("", "--reference", help="A checkout of the authors' "
+                                      "reference implementation (git clone https://github."
+                                      "com/UTAustin-SwarmLab/Fleet-Supervisor-Allocation): "
+                                      "time its allocation beside ours, per policy, for "
+                                      "each N of --sizes with H = N / 20."),
+        sizes: str = typer.Option("100,300,1000,3000,10000", "--sizes", help="With "
+                                  "--reference: the robot counts N."),
+        cap: float = typer.Option(10.0, "--cap", help="With --reference: seconds; a "
+                                  "reference policy stops at its first decision step "
+                                  "longer than this."),
+        reference_steps: int = typer.Option(10, "--reference-steps", help="With "
+                                            "--reference: decision steps timed for both."),
     ) -> None:
         """Milliseconds per fleet step of every allocation policy (median over repeats), or
-        with --pack, of a pack's allocation on worker processes against its own."""
+        with --pack, of a pack's allocation on worker processes against its own, or with
+        --reference, ours beside the authors' reference implementation."""
         import json
 
         from pipeline.bench.allocation import run, time_pack_allocation
-        from pipeline.bench.options import OptionError, config_tasks, process_counts
+        from pipeline.bench.options import OptionError, config_tasks, int_list, process_counts
 
         if not pack:
             from workers.allocation import POLICIES
@@ -43,6 +56,18 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             if unknown:
                 raise typer.BadParameter(f"unknown policies {unknown}; valid: "
                                          f"{', '.join(POLICIES)}", param_hint="--policies")
+            if reference:
+                from pipeline.bench.allocation import run_reference
+                from pipeline.bench.reference import ReferenceError
+
+                try:
+                    robot_counts = tuple(int_list(sizes, "--sizes"))
+                    run_reference(reference, sizes=robot_counts, repeat=repeat,
+                                  reference_steps=reference_steps, cap_s=cap,
+                                  json_out=json_out, policies=chosen or None)
+                except (OptionError, ReferenceError) as e:
+                    raise typer.BadParameter(str(e), param_hint=e.option) from None
+                return
             run(robots=robots, humans=humans, repeat=repeat, json_out=json_out,
                 policies=chosen or None, both_paths=both_paths, check_exact=check_exact)
             return
