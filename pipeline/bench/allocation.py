@@ -471,7 +471,8 @@ def run_reference(reference: str | Path, sizes: tuple[int, ...] = REFERENCE_SIZE
                         ratio=ref / row["ours_ms"] if row["ours_ms"] else None)
                 else:
                     why = last.why if last.status != "cap" else (
-                        f"a step ran {last.ms / 1e3:.1f} s, past the {cap_s:g} s cap")
+                        f"a step ran {last.ms / 1e3:.1f} s, past the {cap_s:g} s cap"
+                        f"{_cap_detail(name, states[len(steps) - 1], last, h)}")
                     row.update(status=last.status, why=why,
                                reference_ms=last.ms if last.status == "cap" else None)
                     stopped[name] = f"stopped at N = {n}: {why}"
@@ -506,6 +507,17 @@ def run_reference(reference: str | Path, sizes: tuple[int, ...] = REFERENCE_SIZE
               f"(same list {a['timed_same']:.2f}) at t = {T0}; {a['similarity']:.2f} "
               f"(same {a['similarity_same']:.2f}) at t < t_W")
     return result
+
+
+def _cap_detail(name: str, state: FleetState, step, h: int) -> str:
+    """What the capped step had to do: ASA's picks made of its free humans, n-ASA's picks
+    to enumerate (the reference places H minus the kept humans, blocked ones included)."""
+    if name == "asa":
+        return f" ({len(step.picks)} of {state.free} free humans placed)"
+    if name == "n_asa":
+        k = h - int(np.count_nonzero(state.held >= 0))
+        return f" ({k} humans to place, up to 2^{k} link outcomes)"
+    return ""
 
 
 def _ms(value: float | None) -> str:

@@ -101,11 +101,13 @@ def load_reference(directory: str | Path, policies: list[str]) -> dict[str, type
         raise ReferenceError(f"{str(root)!r} has no {ALLOCATIONS}/ folder: not a checkout of "
                              f"{REFERENCE_URL}")
     package = f"_fleetpipe_reference_{zlib.crc32(str(folder.resolve()).encode()):08x}"
-    if package not in sys.modules:
-        module = types.ModuleType(package)
-        module.__path__ = [str(folder)]
-        module.__package__ = package
-        sys.modules[package] = module
+    for key in [k for k in sys.modules if k == package or k.startswith(f"{package}.")]:
+        del sys.modules[key]  # each load reads the checkout's files afresh
+    importlib.invalidate_caches()
+    module = types.ModuleType(package)
+    module.__path__ = [str(folder)]
+    module.__package__ = package
+    sys.modules[package] = module
     classes: dict[str, type] = {}
     for name in policies:
         if name not in REFERENCE_CLASSES:
