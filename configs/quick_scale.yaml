@@ -6,6 +6,10 @@
 # The numbers say nothing about the question: in 100 steps no robot succeeds and every
 # policy keeps every human busy (claim (e) is not testable, saturated); the sweep checks
 # that the stage runs end to end and that its table, figure and claim are built.
+# The learner: the tiny one below, sized by the scale stage's rule
+# (rules.md#learner-fleet-scale) from these values: unchanged at N = 20 and 40 (H / 5 < 1,
+# N x T <= 4096); at N = 80 the replay grows to N x T = 8000 and the event rings to 1000
+# (10 MB a job: `fleetpipe sweep configs/quick_scale.yaml --stage scale --dry-run`).
 # Thresholds: configs/quick.yaml's, measured on our signals at N = 20 (the paper's are
 # never passed there); t_W at 175 / 1,000 of the run.
 # Run: fleetpipe sweep configs/quick_scale.yaml --stage scale

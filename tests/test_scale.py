@@ -49,7 +49,8 @@ def test_scale_stage_expands_to_fleet_sizes_with_one_human_per_20_robots() -> No
     assert ids == [j.job_id for j in expand(load_config("scale"), "scale")]
     assert all(job_id_of_spec(j.spec("/out")) == j.job_id for j in jobs[::11])
     by_cell = {(j.network, j.policy, j.seed, j.settings["n_robots"]): j.job_id for j in jobs}
-    assert by_cell[("mixed_scarce", "asa", 2, 10000)] == "ball_balance-mixed_scarce-asa-s2-3819a002"
+    # (with the learner the stage sizes for N = 10,000: rules.md#learner-fleet-scale)
+    assert by_cell[("mixed_scarce", "asa", 2, 10000)] == "ball_balance-mixed_scarce-asa-s2-072991a5"
     # N = 100 is the config's default cell: the same job as without the stage.
     default = parse_config({k: v for k, v in loaded.raw.items() if k != "stages"})
     assert {j.job_id for j in expand(default)} == {j.job_id for j in jobs

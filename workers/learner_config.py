@@ -38,6 +38,11 @@ class LearnerConfig(BaseModel):
     hidden: int = Field(256, ge=1, description="width of both hidden layers (actor)")
     lr: float = Field(3e-4, gt=0, description="Adam learning rate of the actor")
     batch: int = Field(512, ge=1, description="minibatch per member / per critic step")
+    pretrain_batch: int | None = Field(
+        None, ge=1, description="minibatch of pretrain() and pretrain_critic() (None: batch); "
+        "the scale stage keeps it at the paper's 512 while it scales `batch` with the "
+        "humans (rules.md#learner-fleet-scale), so every fleet size starts from the same "
+        "pretrained policy and critics")
     iters_per_step: int = Field(2, ge=0, description="update() iterations per fleet step")
     pretrain_steps: int = Field(1000, ge=0, description="BC gradient steps in pretrain()")
     pretrain_pairs: int = Field(

@@ -392,12 +392,14 @@ class PackedLearner:
                         np.asarray(success, dtype=np.float32))
 
     # ------------------------------------------------------------------ training
-    def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None
-                    ) -> torch.Tensor:
-        """One BC step of every member of `jobs`, in one batch; returns the loss (the sum
-        over the members of each member's MSE in half-range units, detached)."""
+    def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None,
+                    batch: int | None = None) -> torch.Tensor:
+        """One BC step of every member of `jobs`, in one batch of `batch` samples per member
+        (default config.batch); returns the loss (the sum over the members of each member's
+        MSE in half-range units, detached)."""
         dataset = dataset or self.human
-        obs, act = dataset.sample(jobs, self.config.batch)  # (J, E, B, D), (J, E, B, A)
+        batch = self.config.batch if batch is None else int(batch)
+        obs, act = dataset.sample(jobs, batch)  # (J, E, B, D), (J, E, B, A)
         j, e, b, _ = obs.shape
         index = to_device(np.asarray(jobs, dtype=np.int64), self.device)
         o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
@@ -407,9 +409,11 @@ class PackedLearner:
         self.actor_adam.step(jobs, torch.autograd.grad(loss, self.actor.tensors))
         return loss.detach()
 
-    def critics_step(self, jobs: Sequence[int]) -> None:
-        """One step of every critic of `jobs` (`Learner.critics_step`), in one batch."""
-        cfg, batch = self.config, self.config.batch
+    def critics_step(self, jobs: Sequence[int], batch: int | None = None) -> None:
+        """One step of every critic of `jobs` (`Learner.critics_step`), in one batch of
+        `batch` transitions per critic (default config.batch)."""
+        cfg = self.config
+        batch = cfg.batch if batch is None else int(batch)
         pair_job, pair_goal = [], []
         for j in jobs:
             for goal in ([False, True] if self.goal[j] else [False]):
@@ -491,8 +495,9 @@ class PackedLearner:
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
         """Behaviour cloning of every job on the same expert pairs obs (k, D), act (k, A):
-        `steps` (default config.pretrain_steps) gradient steps per member, each member on
-        its bootstrap of the pairs, after fitting each job's normaliser (k >= 2). Returns
+        `steps` (default config.pretrain_steps) gradient steps per member of
+        `pretrain_batch` (default batch) samples, each member on its bootstrap of the pairs,
+        after fitting each job's normaliser (k >= 2). Returns
         the last step's mean member MSE (half-range units; 0 without steps)."""
         cfg, k = self.config, self.jobs
         jobs = list(range(k))
@@ -508,14 +513,15 @@ class PackedLearner:
                     self._to_device(np.tile(act, (k, 1))), [n] * k)
         loss = torch.zeros(())
         for _ in range(cfg.pretrain_steps if steps is None else int(steps)):
-            loss = self.policy_step(jobs, dataset)
+            loss = self.policy_step(jobs, dataset, cfg.pretrain_batch)
         return float(loss) / (cfg.members * k)
 
     def pretrain_critic(self, obs: np.ndarray, act: np.ndarray, violation: np.ndarray,
                         next_obs: np.ndarray, done: np.ndarray,
                         success: np.ndarray | None = None, steps: int | None = None) -> None:
         """`Learner.pretrain_critic` of every job on the same transitions (the targets
-        tracking at `critic_pretrain_polyak` when set)."""
+        tracking at `critic_pretrain_polyak` when set), batches of `pretrain_batch`
+        (default batch) transitions."""
         k = self.jobs
         jobs = list(range(k))
         self.fit_normalizer(obs, jobs)
@@ -534,7 +540,7 @@ class PackedLearner:
             self.polyak = self.config.critic_pretrain_polyak
         try:
             for _ in range(self.config.critic_pretrain_steps if steps is None else int(steps)):
-                self.critics_step(jobs)
+                self.critics_step(jobs, self.config.pretrain_batch)
         finally:
             self.polyak = polyak
 

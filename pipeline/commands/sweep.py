@@ -7,12 +7,33 @@ from pathlib import Path
 import typer
 
 
-def _dry_run_details(job, blocked: str | None) -> str:
-    """What tells a job apart beyond its id: the value each ablation stage gives it, and
-    whether it cannot run (`blocked`: why, in a few words)."""
+def _learner_memory_note(job) -> str | None:
+    """For a job of the scale stage, the learner sizes the stage sets and its learner
+    memory (rules.md#learner-fleet-scale): `learner batch=51200 replay_capacity=... :
+    replay 4.32 GB, ..., total 5.35 GB (peak ~8.22 GB)`, the sizes and capacities as the job
+    resolves them; None for other jobs."""
+    if "scale" not in job.stages:
+        return None
+    from workers.learner_config import LearnerConfig
+    from workers.learner_sizing import format_bytes, job_learner_memory
+
+    memory = job_learner_memory(job.task, job.policy, job.settings)
+    cfg = LearnerConfig.for_task(job.task, **(job.settings["learner"] or {}))
+    sized = " ".join(f"{k}={getattr(cfg, k)}" for k in ("batch", "replay_capacity",
+                                                          "event_capacity"))
+    parts = ", ".join(f"{name} {format_bytes(n)}" for name, n in memory.parts().items())
+    return f"learner {sized}: {parts} (peak ~{format_bytes(memory.peak)})"
+
+
+def _dry_run_details(job, blocked: str | None, memory: str | None = None) -> str:
+    """What tells a job apart beyond its id: the value each ablation stage gives it,
+    the learner memory of a scale-stage job (`memory`, `_learner_memory_note`) and whether
+    it cannot run (`blocked`: why, in a few words)."""
     from pipeline.config import STAGE_FIELDS
 
     parts = [f"{STAGE_FIELDS[stage]}={value}" for stage, value in sorted(job.stages.items())]
+    if memory:
+        parts.append(memory)
     if blocked:
         parts.append(f"cannot run: {blocked}")
     return ("  " + ", ".join(parts)) if parts else ""
@@ -134,7 +155,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 blocked = tasks_that_cannot_run(plan.selected)
                 for job in plan.selected:
                     short = blocked[job.task][1] if job.task in blocked else None
-                    typer.echo(job.job_id + _dry_run_details(job, short))
+                    typer.echo(job.job_id + _dry_run_details(job, short,
+                                                             _learner_memory_note(job)))
                 for task, (reason, _) in blocked.items():
                     n = sum(job.task == task for job in plan.selected)
                     err.print(f"[yellow]note:[/] {n} of {len(plan.selected)} jobs cannot run "

@@ -2,8 +2,9 @@
 
 A job's settings are the defaults, then every matching override (dict-valued settings merge
 key by key, the rest replace), then the stage value (the settings its `Stage` sets: the
-scale stage's N sets n_robots and n_humans); `workers.job_spec.job_problems` checks each
-resolved job. The job id is `<task>-<network>-<policy>-s<seed>-<hash8>`, the hash over
+scale stage's N sets n_robots and n_humans, then sizes the learner for that fleet:
+`workers.learner_sizing.fleet_learner`, rules.md#learner-fleet-scale);
+`workers.job_spec.job_problems` checks each resolved job. The job id is `<task>-<network>-<policy>-s<seed>-<hash8>`, the hash over
 the canonical JSON of everything that decides a job's numbers (the resolved settings and
 that policy's section of configs/policies/<task>.yaml): `job_id_for`, `job_id_of_spec`.
 """
@@ -161,10 +162,27 @@ def _resolve(config: SweepConfig, task: str, network: str, policy: str, seed: in
             group, _, key = path.partition(".")
             settings[group] = {**(settings[group] or {}), key: setting} if key else setting
             source[group] = f"stages.{name}"
+        sized = _stage_learner(name, task, settings)
+        if sized:
+            settings["learner"] = {**(settings["learner"] or {}), **sized}
     settings["learner"] = without_id_neutral_defaults(settings["learner"])
     if settings["fault"] is not None:
         settings["fault"] = Fault(**settings["fault"]).model_dump()
     return settings, source
+
+
+def _stage_learner(name: str, task: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """The learner keys stage `name` sets on a job (`Stage.learner`). A learner the config
+    gives wrong is left as it is: `_check_learner` then refuses it naming its YAML key."""
+    rule = STAGES[name].learner
+    if rule is None:
+        return {}
+    try:
+        return rule(task, settings)
+    except ValidationError:
+        return {}
+    except ValueError as e:
+        raise ConfigError(f"stages.{name}: {e}") from None
 
 
 def _check_job(task: str, network: str, policy: str, settings: dict[str, Any],

@@ -43,12 +43,15 @@ class Stage:
     """An ablation stage: the job setting it varies (`field`; "learner.<field>": a
     LearnerConfig field) and, for a stage whose value sets more than one setting, the
     others it derives from the value (`derived`: value -> {setting: value}). `check`
-    says why a value cannot be the stage's (None: it can), `valid` the values it takes."""
+    says why a value cannot be the stage's (None: it can), `valid` the values it takes.
+    `learner` (task, resolved settings with the stage's own applied) -> the LearnerConfig
+    keys the stage sets on top of the job's learner (the scale stage's sizing rule)."""
 
     field: str
     derived: Callable[[int], dict[str, int]] | None = None
     check: Callable[[int], str | None] | None = None
     valid: str = "positive integers"
+    learner: Callable[[str, dict[str, Any]], dict[str, Any]] | None = None
 
     def settings(self, value: int) -> dict[str, int]:
         """{setting: value} of one stage value, its own field first."""
@@ -62,14 +65,25 @@ def _fleet_size_problem(n: int) -> str | None:
     return None
 
 
+def _fleet_sized_learner(task: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """The scale stage's learner keys: `workers.learner_sizing.fleet_learner` of the job's
+    fleet and configured learner (rules.md#learner-fleet-scale)."""
+    from workers.learner_sizing import fleet_learner  # imports torch: only for this stage
+
+    return fleet_learner(task, settings["n_robots"], settings["n_humans"], settings["steps"],
+                         settings["learner"])
+
+
 # Ablation stage name -> its Stage. `scale` (beyond the paper): one value N sets the fleet,
-# n_robots = N and n_humans = N / 20, so the paper's ratio of 20 robots per human holds.
+# n_robots = N and n_humans = N / 20, so the paper's ratio of 20 robots per human holds, and
+# sizes the learner for it (rules.md#learner-fleet-scale).
 STAGES: dict[str, Stage] = {
     "n_human": Stage("n_humans"), "t_T": Stage("t_T"), "t_R": Stage("t_R"),
     "pretrain_pairs": Stage("learner.pretrain_pairs"),
     "scale": Stage("n_robots", derived=lambda n: {"n_humans": n // ROBOTS_PER_HUMAN},
                    check=_fleet_size_problem,
-                   valid=f"positive multiples of {ROBOTS_PER_HUMAN} (e.g. 100, 1000, 10000)"),
+                   valid=f"positive multiples of {ROBOTS_PER_HUMAN} (e.g. 100, 1000, 10000)",
+                   learner=_fleet_sized_learner),
 }
 # Ablation stage name -> the job setting it varies (for `scale`: n_robots, n_humans follows).
 STAGE_FIELDS: dict[str, str] = {name: stage.field for name, stage in STAGES.items()}

@@ -32,28 +32,22 @@ def uses_cuda(spec: dict[str, Any], cluster_gpus: float) -> bool:
 
 
 def job_device_bytes(spec: dict[str, Any]) -> int:
-    """Device memory one job of a pack needs (bytes, an upper estimate): its critic replay
-    (all of its transitions), the event rings, the human dataset and bootstrap index at
-    their doubled size, the networks with gradients and Adam state, and the update's
-    activations."""
-    from tasks.base import task_info
+    """Device memory one job of a pack needs (bytes, an upper estimate): its learner's
+    `workers.learner_sizing.LearnerMemory.peak` (the replay and event rings, the human
+    dataset and bootstrap index at their doubled size with its old copy, the networks with
+    Adam state and targets, and the update's working set)."""
     from workers.job_spec import JOB_DEFAULTS
-    from workers.learner import LearnerConfig
+    from workers.learner_sizing import learner_memory
 
-    info = task_info(spec["task"])
-    d, a = info.obs_dim, info.act_dim
-    cfg = LearnerConfig.for_task(spec["task"], **(spec.get("overrides") or {}).get("learner", {}))
-    n, steps, humans = ({**JOB_DEFAULTS, **spec}[k] for k in ("n_robots", "steps", "n_humans"))
-    transitions = min(cfg.replay_capacity, n * steps + 20_000)
-    width = 2 * d + a + 3
-    replay = 4 * width * (transitions + 2 * min(cfg.event_capacity, transitions))
-    samples = 2 * max(cfg.human_capacity, 5000 + humans * steps)  # doubling
-    human = samples * (4 * (d + a) + 8 * cfg.members * 2)
-    actor = cfg.members * (d * cfg.hidden + cfg.hidden ** 2 + cfg.hidden * a + 2 * cfg.hidden + a)
-    critic = 4 * ((d + a) * cfg.critic_hidden + cfg.critic_hidden ** 2 + 3 * cfg.critic_hidden)
-    networks = 4 * 5 * (actor + critic)  # weights, gradients, 2 Adam moments, targets
-    activations = 4 * cfg.batch * 6 * (cfg.members * cfg.hidden + 4 * cfg.critic_hidden)
-    return int(replay + human + networks + 2 * activations)
+    resolved = {**JOB_DEFAULTS, **spec}
+    goal = False
+    if "policy" in spec:
+        from workers.allocation import policy_info
+
+        goal = policy_info(spec["policy"]).needs_goal_risk
+    return learner_memory(spec["task"], int(resolved["n_robots"]), int(resolved["n_humans"]),
+                          int(resolved["steps"]),
+                          (spec.get("overrides") or {}).get("learner") or {}, goal).peak
 
 
 def auto_pack_size(specs: Sequence[dict[str, Any]], free_bytes: int) -> int:
