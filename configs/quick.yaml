@@ -1,44 +1,64 @@
-# The first sweep to run (README): every policy on the task that exists so far, two
-# networks, two seeds: 1 x 2 x 7 x 2 = 28 small jobs, a few minutes on a 2-core laptop.
-# Scaled down from the paper (100 robots, 5 humans, 10,000 steps, the learner of
-# rules.md#learner) to fit that budget; the warm-up t_W is scaled with T
-# (rules.md#policy-hyperparameters, Table 2: 1750 of 10,000 steps).
+# quick_uncalibrated with thresholds calibrated to a declared human-effort budget (pipeline/run/calibrate.py).
+# Generated 2026-12-21 at commit fc40c3b by: fleetpipe calibrate configs/quick_uncalibrated.yaml --write-to configs/quick.yaml
+# Budget 'table3' (effort per 10,000 steps and 5 humans, the paper's Table 3 on always: 100 S / RoHE - 1): allegro_hand/random 6,198, allegro_hand/fd 24,868, allegro_hand/fe 20,155, allegro_hand/ft 24,783, allegro_hand/n_fd 24,868, allegro_hand/n_asa 31,255, allegro_hand/asa 34,056.
+# Calibration runs: steps per task {'allegro_hand': 1250} (longest t_W + 1000 unless set), seeds [0], network always, tolerance 10%, at most 8 bisection rounds.
+# task / policy: parameter paper -> sweep -> calibrated; effort reached / target
+#   allegro_hand / random: budget 3000 -> 3000 -> 343.877; effort 286 / 310
+#   allegro_hand / fd: u_thresh 0.15 -> 0.15 -> 0.0849479; r_thresh 0.5 -> 0.5 -> 0.28316; effort 1,048 / 1,243 (not within 10% after 8 rounds)
+#   allegro_hand / fe: u_thresh 0.15 -> 0.15 -> 0.0100044; effort 1,049 / 1,008
+#   allegro_hand / ft: thresh 3.25 -> 3.25 -> 1.84375; effort 1,059 / 1,239 (not within 10% after 8 rounds)
+#   allegro_hand / n_fd: u_thresh 0.15 -> 0.15 -> 0.15; r_thresh 0.5 -> 0.5 -> 0.5; effort 2,500 / 1,243 (budget below the least effort reached (2500 at the highest thresholds))
+#   allegro_hand / n_asa: u_thresh 0.53 -> 0.53 -> 1.16221; r_thresh 0.12 -> 0.12 -> 0.263143; threshold 0.04 -> 0.04 -> 0.0877143; effort 1,855 / 1,563 (not within 10% after 8 rounds)
+#   allegro_hand / asa: u_thresh 0.53 -> 0.53 -> 1.16221; r_thresh 0.12 -> 0.12 -> 0.263143; threshold 0.04 -> 0.04 -> 0.0877143; effort 1,855 / 1,703
+extends: quick_uncalibrated
 name: quick
-description: "Small end-to-end sweep: ball_balance, all seven policies, two networks"
-defaults:
-  n_robots: 20
-  n_humans: 2
-  steps: 1000
-  t_T: 5
-  t_R: 5
-  t_B: 5
-  backend: cpu
-  device: cpu
-  learner:
-    batch: 256          # rules.md#learner-gate: 512
-    pretrain_steps: 200 # rules.md#learner-pretraining: 1000
-grid:
-  tasks: [ball_balance]
-  networks: [always, mixed_scarce]
-  policies: [random, fd, fe, ft, n_fd, n_asa, asa]
-  seeds: [0, 1]
+description: quick_uncalibrated, thresholds calibrated to the 'table3' effort budget
 overrides:
-  # Thresholds scaled to our signals. The paper's (configs/policies/ball_balance.yaml) were
-  # tuned for Isaac Gym. Measured on this sweep's jobs (`fleetpipe job --task ball_balance
-  # --network always --policy fd --robots 20 --humans 2 --steps 1000 --overrides
-  # '{"learner": {"batch": 256, "pretrain_steps": 200}}' --out DIR --signals`): the
-  # ensemble's normalised uncertainty has quantiles 50/90/99% = 0.0001/0.0003/0.0024 (max
-  # 0.06), so FD's u_thresh 0.738 and ASA's 0.47 are never passed. Here: u_thresh at the 90%
-  # quantile, risk counted only above 0.5, ASA's marginal-gain threshold scaled down with U
-  # (gains are sums of S x U over robots). The risk threshold was set when the safety
-  # critic was not pretrained (risk 0.24/0.50/0.52). With its pretraining (the default
-  # since commit 76b2f5b), the fd job of this sweep measures risk 0.023/0.031/0.059 (max
-  # 0.36; commit dff61f8, 2026-12-16). So r_thresh 0.5 is never passed and these jobs
-  # allocate on uncertainty alone. `fleetpipe calibrate configs/quick.yaml` sets the
-  # thresholds to an effort budget instead (docs/reporting.md).
-  - match: {policy: [fd, n_fd]}
-    set: {policy_params: {t_W: 175, u_thresh: 0.0003, r_thresh: 0.5}}
-  - match: {policy: fe}
-    set: {policy_params: {u_thresh: 0.0003}}
-  - match: {policy: [n_asa, asa]}
-    set: {policy_params: {t_W: 175, u_thresh: 0.0003, r_thresh: 0.5, threshold: 0.01}}
+- match:
+    task: allegro_hand
+    policy: random
+  set:
+    policy_params:
+      budget: 343.877
+- match:
+    task: allegro_hand
+    policy: fd
+  set:
+    policy_params:
+      u_thresh: 0.0849479
+      r_thresh: 0.28316
+- match:
+    task: allegro_hand
+    policy: fe
+  set:
+    policy_params:
+      u_thresh: 0.0100044
+- match:
+    task: allegro_hand
+    policy: ft
+  set:
+    policy_params:
+      thresh: 1.84375
+- match:
+    task: allegro_hand
+    policy: n_fd
+  set:
+    policy_params:
+      u_thresh: 0.15
+      r_thresh: 0.5
+- match:
+    task: allegro_hand
+    policy: n_asa
+  set:
+    policy_params:
+      u_thresh: 1.16221
+      r_thresh: 0.263143
+      threshold: 0.0877143
+- match:
+    task: allegro_hand
+    policy: asa
+  set:
+    policy_params:
+      u_thresh: 1.16221
+      r_thresh: 0.263143
+      threshold: 0.0877143

@@ -1,5 +1,5 @@
-# quick with thresholds calibrated to a declared human-effort budget (pipeline/run/calibrate.py).
-# Generated 2026-12-16 at commit 5855ce8 by: fleetpipe calibrate configs/quick.yaml --steps 500 --seeds 0 --budget paper --max-rounds 5
+# quick_ball_balance (then named quick) with thresholds calibrated to a declared human-effort budget (pipeline/run/calibrate.py).
+# Generated 2026-12-16 at commit 5855ce8 by: fleetpipe calibrate configs/quick.yaml (now quick_ball_balance.yaml) --steps 500 --seeds 0 --budget paper --max-rounds 5
 # Budget 'paper' per 10,000 steps and 5 humans: ball_balance 20,079.
 # Calibration runs: 500 steps, seeds [0], network always, tolerance 10%, at most 5 bisection rounds.
 # task / policy: parameter paper -> sweep -> calibrated; effort reached / target
@@ -10,7 +10,7 @@
 #   ball_balance / n_fd: u_thresh 0.738 -> 0.0003 -> 0.0003; r_thresh 0.5 -> 0.5 -> 0.5; effort 1,000 / 402 (budget below the least effort reached (1000 at the highest thresholds))
 #   ball_balance / n_asa: u_thresh 0.47 -> 0.0003 -> 2.76905e-05; r_thresh 0.21 -> 0.5 -> 0.0461508; threshold 0.51 -> 0.01 -> 0.000923016; effort 419 / 402
 #   ball_balance / asa: u_thresh 0.47 -> 0.0003 -> 2.76905e-05; r_thresh 0.21 -> 0.5 -> 0.0461508; threshold 0.51 -> 0.01 -> 0.000923016; effort 419 / 402
-extends: quick
+extends: quick_ball_balance
 name: quick_effort
 description: quick, thresholds calibrated to the 'paper' effort budget
 overrides:

@@ -271,8 +271,9 @@ def test_pretrain_pairs_stage_keeps_the_default_cell_and_its_id() -> None:
         expand(parse_config(BASE))[0].job_id
 
 
-def test_learning_config_is_quick_with_500_pairs() -> None:
-    quick, learning = expand(load_config("quick")), expand(load_config("learning"))
+def test_learning_config_is_quick_ball_balance_with_500_pairs() -> None:
+    quick = expand(load_config("quick_ball_balance"))
+    learning = expand(load_config("learning"))
     assert len(learning) == len(quick)
     for q, g in zip(quick, learning, strict=True):
         assert g.settings["learner"] == {**q.settings["learner"], "pretrain_pairs": 500}
@@ -415,7 +416,7 @@ def _write(path: Path, text: str) -> Path:
 
 def test_extends_merges_defaults_grid_and_appends_overrides(tmp_path):
     child = _write(tmp_path / "child.yaml", """
-extends: quick
+extends: quick_ball_balance
 defaults: {steps: 500}
 grid: {seeds: [0]}
 overrides:
@@ -423,7 +424,7 @@ overrides:
     set: {policy_params: {u_thresh: 0.002}}
 """)
     loaded = load_config(child)
-    base = load_config("quick")
+    base = load_config("quick_ball_balance")
     assert loaded.name == "child" and loaded.config.description == ""
     assert loaded.config.defaults.steps == 500
     assert loaded.config.defaults.n_robots == base.config.defaults.n_robots  # inherited
@@ -432,7 +433,7 @@ overrides:
     assert len(loaded.config.overrides) == len(base.config.overrides) + 1
     jobs = {(j.network, j.policy): j for j in expand(loaded)}
     assert len(jobs) == len(base.config.grid.networks) * len(base.config.grid.policies)
-    # quick's fd override (u_thresh 0.0003, t_W 175) is applied first, the child's wins.
+    # quick_ball_balance's fd override (u_thresh 0.0003, t_W 175) is applied first, the child's wins.
     assert jobs[("always", "fd")].settings["policy_params"]["u_thresh"] == 0.002
     assert jobs[("always", "fd")].settings["policy_params"]["t_W"] == 175
     assert jobs[("always", "fe")].settings["policy_params"]["u_thresh"] == 0.0003
@@ -459,12 +460,12 @@ def test_extends_errors_name_the_problem(tmp_path):
 def test_extends_looks_beside_the_file_then_configs_never_the_cwd(tmp_path, monkeypatch):
     sub = tmp_path / "sub"
     sub.mkdir()
-    _write(sub / "sib.yaml", "extends: quick\ngrid: {seeds: [5]}\n")
+    _write(sub / "sib.yaml", "extends: quick_ball_balance\ngrid: {seeds: [5]}\n")
     child = _write(sub / "child.yaml", "extends: sib\n")  # bare name of a file beside it
     loaded = load_config(child)
     assert loaded.config.grid.seeds == [5]
     assert loaded.extends == (str((sub / "sib.yaml").resolve()),
-                              str(CONFIGS.joinpath("quick.yaml").resolve()))
+                              str(CONFIGS.joinpath("quick_ball_balance.yaml").resolve()))
     _write(tmp_path / "other.yaml", "extends: quick\n")
     monkeypatch.chdir(tmp_path)  # other.yaml is in the working directory, not beside
     with pytest.raises(ConfigError, match="not found beside the file"):

@@ -27,7 +27,7 @@ against one uninterrupted sweep of the same config:
 
 Reported per trial: fault, moment, what was hit, jobs rerun (jobs executed more than once),
 resumes, time lost (the faulted run and its resumes, minus the uninterrupted sweep's wall
-time). The sweep is the quick sweep cut down (`trial_config`); `job_fn` swaps the job for
+time). The sweep is the ball_balance quick sweep cut down (`trial_config`); `job_fn` swaps the job for
 the tests' millisecond stand-in.
 """
 
@@ -96,11 +96,11 @@ def read_ledger(path: Path) -> dict[str, int]:
 
 def trial_config(policies: int = 4, seeds: int = 2, steps: int = 60,
                  delay_s: float = 0.0) -> dict[str, Any]:
-    """The quick sweep cut down to `policies` x `seeds` jobs of 8 robots, `steps` steps and
+    """The ball_balance quick sweep cut down to `policies` x `seeds` jobs of 8 robots, `steps` steps and
     a tiny learner (seconds per job); `delay_s` pads each job (for the stand-in job)."""
     from pipeline.config import load_config
 
-    quick = load_config(REPO_ROOT / "configs" / "quick.yaml").raw
+    quick = load_config(REPO_ROOT / "configs" / "quick_ball_balance.yaml").raw
     chosen = quick["grid"]["policies"][-policies:]  # the end of the list holds asa, n_asa
     defaults: dict[str, Any] = {
         "n_robots": 8, "n_humans": 2, "steps": steps,
@@ -108,8 +108,8 @@ def trial_config(policies: int = 4, seeds: int = 2, steps: int = 60,
                     "pretrain_steps": 20, "critic_pretrain_steps": 0}}
     if delay_s:
         defaults["fault"] = {"delay_s": delay_s}
-    return {"name": "faults", "extends": "quick",
-            "description": "fault trials: the quick sweep cut down",
+    return {"name": "faults", "extends": "quick_ball_balance",
+            "description": "fault trials: the ball_balance quick sweep cut down",
             "defaults": defaults,
             "grid": {"networks": ["always"], "policies": chosen,
                      "seeds": list(range(seeds))}}

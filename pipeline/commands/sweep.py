@@ -64,7 +64,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
     @app.command("sweep")
     def sweep(
         config: str = typer.Argument("quick", help="Sweep file, or a name in configs/ "
-                                     "(quick, paper, ablations)."),
+                                     "(quick, paper, paper_gpu, ablations, scale)."),
         out: Path | None = typer.Option(None, "--out", help="Sweep folder "
                                         "(default: artifacts/sweeps/<config name>)."),
         address: str | None = typer.Option(None, "--address", help="Ray cluster address "

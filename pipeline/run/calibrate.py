@@ -430,7 +430,7 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
             "steps_by_task": steps, "results": results}
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
-    path.write_text(calibrated_yaml(loaded, info))
+    path.write_text(calibrated_yaml(loaded, info, name=path.stem))
     return {"results": results, "path": path, "folder": folder}
 
 
@@ -456,9 +456,10 @@ def _commit() -> str:
         return "unknown"
 
 
-def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any]) -> str:
+def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any], name: str | None = None) -> str:
     """The calibrated sweep file: comments (command, date, commit, the table), then
-    `extends` the calibrated config with one override per (task, policy)."""
+    `extends` the calibrated config with one override per (task, policy). `name`: the
+    sweep's name (its file's stem; default `<config>_effort`)."""
     s = info["settings"]
     lines = [f"# {loaded.name} with thresholds calibrated to a declared human-effort budget "
              "(pipeline/run/calibrate.py).",
@@ -481,7 +482,7 @@ def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any]) -> str:
         note = f" ({r['note']})" if r["note"] else ""
         lines.append(f"#   {r['task']} / {r['policy']}: {params}{reached}{note}")
     stem = loaded.path.stem if loaded.path is not None else loaded.name
-    body = {"extends": stem, "name": f"{loaded.name}_effort",
+    body = {"extends": stem, "name": name or f"{loaded.name}_effort",
             "description": f"{loaded.name}, thresholds calibrated to the '{s['budget']}' "
                            "effort budget",
             "overrides": [{"match": {"task": r["task"], "policy": r["policy"]},
