@@ -123,6 +123,11 @@ def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> Non
     assert sorted((tmp_path / "cal" / "jobs").glob("*/runs.log")) == starts
     assert again["results"] == info["results"]
     assert not math.isnan(results["fd"]["relative_error"])
+    # --write-to names the calibrated sweep after its file (configs/quick.yaml is one).
+    named = run_calibration(config, settings, out=tmp_path / "cal", job_fn=FAKE_JOB,
+                            write_to=tmp_path / "short.yaml", command="c")
+    assert named["path"] == tmp_path / "short.yaml"
+    assert load_config(named["path"]).name == "short"
 
 
 def test_bad_calibration_input_is_one_clear_line(tmp_path: Path) -> None:
