@@ -52,3 +52,24 @@ def test_anymal_pretrained_policy_is_well_below_the_expert():
     # 3.5 sd above, the lower 0.06 (the robots still walk some episodes: there is
     # something to build on) 3.3 sd below.
     assert 0.06 <= row["success_rate"] <= 0.49, row
+
+
+@pytest.mark.slow
+def test_quick_sweep_robots_learn_from_their_humans(tmp_path):
+    """configs/quick.yaml is in the paper's regime: with its learner, its 20 robots alone
+    reach few goals in its 1,000 steps, and with its 2 humans always at work many more,
+    because the robots learn from what the humans show them. About 30 s on one thread."""
+    from pipeline.config import expand, load_config
+    from workers.fleet import run_job
+
+    job = next(j for j in expand(load_config("quick"))
+               if j.policy == "random" and j.network == "always" and j.seed == 0)
+    alone = run_job(dict(job.spec(tmp_path / "alone"), n_humans=0))
+    spec = job.spec(tmp_path / "helped")
+    budget = spec["n_humans"] * spec["steps"]  # every human busy at every step
+    spec["overrides"] = {**spec["overrides"], "policy_params": {
+        **spec["overrides"].get("policy_params", {}), "budget": budget}}
+    helped = run_job(spec)
+    # Measured on the AMD EPYC (commit 87d1201): 2 goals alone, 175 helped.
+    successes = (alone["final"]["cumulative_success"], helped["final"]["cumulative_success"])
+    assert successes[0] <= 15 and successes[1] >= 100, successes
