@@ -10,7 +10,7 @@
 # (rules.md#learner-fleet-scale) from these values: unchanged at N = 20 and 40 (H / 5 < 1,
 # N x T <= 4096); at N = 80 the replay grows to N x T = 8000 and the event rings to 1000
 # (10 MB a job: `fleetpipe sweep configs/quick_scale.yaml --stage scale --dry-run`).
-# Thresholds: configs/quick.yaml's, measured on our signals at N = 20 (the paper's are
+# Thresholds: configs/quick_ball_balance.yaml's, measured on our signals at N = 20 (the paper's are
 # never passed there); t_W at 175 / 1,000 of the run.
 # Run: fleetpipe sweep configs/quick_scale.yaml --stage scale
 extends: scale

@@ -27,8 +27,9 @@
 #   N = 10,000: batch 51,200, replay 2e7,  event rings 2e6: 4.32 GB replay + 0.86 GB event
 #               rings + 0.16 GB human dataset + 7 MB networks = 5.35 GB (peak ~8.2 GB
 #               with the update's working set, an estimate): about a tenth of an 80 GB GPU.
-# On the 2-core CPU an N = 10,000 step takes 0.64 s before the learner's gate opens and
-# ~13.6 s after (docs/benchmarks.md, "A job at N = 10,000"); GPU timing still to measure.
+# On the 2-core CPU (one thread, commit 01b3b47) an N = 10,000 step took 0.65 s before the
+# learner's gate opens and 13 s after, 12.3 s of it the update (docs/benchmarks.md, "A job
+# at N = 10,000"); the GPU timing is still to be measured.
 # The figure and table: figures/fleet_scale.png, tables/scale.md
 # (RoHE, cumulative success and human effort against N, per policy and network), and claim
 # (e) in tables/claims.md (ASA's RoHE above FD's at every N).
@@ -51,7 +52,7 @@ grid:
   seeds: [0, 1, 2]
 overrides:
   # The warm-up t_W (ball_balance 1750 of the paper's 10,000 steps) at the same share of a
-  # 2,000-step run, as configs/quick.yaml scales it to 1,000 steps.
+  # 2,000-step run, as configs/quick_ball_balance.yaml scales it to 1,000 steps.
   - match: {policy: [fd, n_asa, asa]}
     set: {policy_params: {t_W: 350}}
   # Random's budget (human-steps over the run; mean busy humans = budget / T, clipped to H)

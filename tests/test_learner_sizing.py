@@ -15,6 +15,7 @@ from pipeline.config import ConfigError, expand, job_id_of_spec, load_config, pa
 from tasks.base import TASKS, task_info
 from workers.learner_config import LearnerConfig
 from workers.learner_sizing import (
+    FLEET_SIZED_KEYS,
     RING_BUDGET_BYTES,
     fleet_learner,
     job_learner_memory,
@@ -38,6 +39,7 @@ def test_the_rule_at_1000_and_10000_robots() -> None:
         "replay_capacity": 2_000_000, "event_capacity": 200_000, "batch": 5120,
         "pretrain_batch": 512}
     assert fleet_learner("ball_balance", 10_000, 500, 2000) == SIZED_10K
+    assert tuple(SIZED_10K) == FLEET_SIZED_KEYS  # what the scale table compares across N
     # The replay holds the whole run (N x T), the batch follows H, not N.
     assert fleet_learner("ball_balance", 10_000, 100, 2000)["batch"] == 10_240
     assert fleet_learner("ball_balance", 1000, 50, 10_000)["replay_capacity"] == 10_000_000
@@ -245,3 +247,26 @@ def test_packing_plans_with_the_stated_peak() -> None:
     peak = learner_memory("ball_balance", 10_000, 500, 2000, SIZED_10K).peak
     assert job_device_bytes(spec) == peak
     assert 5.35e9 < peak < 80e9 / 4  # four such jobs fit an 80 GB card with room left
+
+
+def test_scale_table_takes_the_sized_learners_and_nothing_else() -> None:
+    """The scale rows compare jobs that differ in N, H and the learner keys the stage sizes;
+    a job whose learner differs in another key is another experiment."""
+    import pandas as pd
+
+    from pipeline.read.claims import scale_rows
+    from pipeline.read.results import variant_of
+
+    def row(n: int, learner: dict, job: str) -> dict:
+        spec = {"task": "ball_balance", "network": "always", "policy": "asa", "seed": 0,
+                "n_robots": n, "n_humans": n // 20, "steps": 2000,
+                "overrides": {"learner": learner} if learner else {}}
+        return {"job_id": job, "task": "ball_balance", "network": "always", "policy": "asa",
+                "seed": 0, "n_robots": n, "n_humans": n // 20, "variant": variant_of(spec)}
+
+    frame = pd.DataFrame([row(100, {}, "a"), row(100, {}, "a2"),
+                          row(1000, fleet_learner("ball_balance", 1000, 50, 2000), "b"),
+                          row(10_000, SIZED_10K, "c"),
+                          row(10_000, {**SIZED_10K, "hidden": 64}, "d")])
+    main = frame["variant"][0]
+    assert scale_rows(frame, main)["job_id"].tolist() == ["a", "a2", "b", "c"]

@@ -30,6 +30,9 @@ PAPER_HUMANS = 5
 # the physics, the update's working set and the allocator. Beyond it the replay holds the
 # last rows that fit instead of the whole run (ball_balance: past N x T = 1.66e8).
 RING_BUDGET_BYTES = 40 * 2**30
+# The learner keys `fleet_learner` may set: the scale stage varies them with the fleet
+# (its table and claim compare jobs that differ in these, n_robots and n_humans alone).
+FLEET_SIZED_KEYS = ("replay_capacity", "event_capacity", "batch", "pretrain_batch")
 FLOAT_BYTES, INDEX_BYTES = 4, 8  # float32 stores and networks; int64 bootstrap index
 # The growth of the bootstrap lists: mean and variance of one sample's multiplicity in one
 # member's list (workers.ensemble: Poisson(1), Bernoulli(0.5), none).
@@ -89,9 +92,9 @@ def fleet_learner(task: str, n_robots: int, n_humans: int, steps: int,
     event = max(base.event_capacity,
                 -(-base.event_capacity * replay // base.replay_capacity))
     batch = max(base.batch, (2 * base.batch * n_humans + PAPER_HUMANS) // (2 * PAPER_HUMANS))
-    sized = {"replay_capacity": replay, "event_capacity": event, "batch": batch}
-    if batch != base.batch and base.pretrain_batch is None:
-        sized["pretrain_batch"] = base.batch
+    sized = {"replay_capacity": replay, "event_capacity": event, "batch": batch,
+             "pretrain_batch": base.batch if batch != base.batch and base.pretrain_batch is None
+             else base.pretrain_batch}
     return {k: v for k, v in sized.items() if v != getattr(base, k)}
 
 

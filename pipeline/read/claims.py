@@ -377,16 +377,29 @@ def ablation_rows(frame: pd.DataFrame, variant: str | None, field: str) -> pd.Da
     return _rows_differing_in(frame, variant, (field,))
 
 
+def _without_learner_keys(fields: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
+    """Variant fields with the learner override keys `keys` left out."""
+    overrides = fields.get("overrides")
+    if not keys or not isinstance(overrides, dict) or not isinstance(
+            overrides.get("learner"), dict):
+        return fields
+    learner = {k: v for k, v in overrides["learner"].items() if k not in keys}
+    rest = {k: v for k, v in overrides.items() if k != "learner"}
+    return {**fields, "overrides": {**rest, **({"learner": learner} if learner else {})}}
+
+
 def _rows_differing_in(frame: pd.DataFrame, variant: str | None, axes: tuple[str, ...],
-                       also=lambda fields: True) -> pd.DataFrame:
-    """The jobs whose variant equals the main one outside `axes` and whose variant fields
-    pass `also` (the main variant's own jobs included when they pass)."""
+                       also=lambda fields: True,
+                       learner_axes: tuple[str, ...] = ()) -> pd.DataFrame:
+    """The jobs whose variant equals the main one outside `axes` (and outside the learner
+    override keys `learner_axes`) and whose variant fields pass `also` (the main variant's
+    own jobs included when they pass)."""
     if variant is None or frame.empty:
         return frame.iloc[0:0]
-    base = json.loads(variant)
+    base = _without_learner_keys(json.loads(variant), learner_axes)
     keep = []
     for v in frame["variant"]:
-        fields = json.loads(v)
+        fields = _without_learner_keys(json.loads(v), learner_axes)
         keep.append(all(fields[k] == base[k] for k in base if k not in axes) and also(fields))
     return frame[np.array(keep, dtype=bool)]
 
@@ -406,12 +419,16 @@ def _ablation_pair(rows: pd.DataFrame, field: str) -> tuple[str, str] | None:
 def scale_rows(frame: pd.DataFrame, variant: str | None) -> pd.DataFrame:
     """The jobs of the scale stage: those that differ from the main variant in n_robots and
     n_humans alone, with n_humans = n_robots / ROBOTS_PER_HUMAN (the main variant's own jobs
-    when they keep that ratio); empty unless they hold at least two fleet sizes."""
+    when they keep that ratio), and in the learner keys the stage sizes for the fleet
+    (`workers.learner_sizing.FLEET_SIZED_KEYS`, rules.md#learner-fleet-scale); empty unless
+    they hold at least two fleet sizes."""
     from pipeline.config.schema import ROBOTS_PER_HUMAN
+    from workers.learner_sizing import FLEET_SIZED_KEYS
 
     rows = _rows_differing_in(
         frame, variant, tuple(SCALE_FIELDS),
-        also=lambda f: f["n_robots"] == ROBOTS_PER_HUMAN * f["n_humans"])
+        also=lambda f: f["n_robots"] == ROBOTS_PER_HUMAN * f["n_humans"],
+        learner_axes=FLEET_SIZED_KEYS)
     return rows if not rows.empty and rows["n_robots"].nunique() >= 2 else frame.iloc[0:0]
 
 
