@@ -150,7 +150,7 @@ def test_failed_job_recorded_crashed_worker_retried(tmp_path: Path, local_ray,
     calls: dict[str, list] = {"start": [], "log": [], "finish": [], "aggregate": [],
                               "reconcile": []}
     monkeypatch.setattr(pipeline.run.tracking, "start_sweep",
-                        lambda uri, sweep_dir, name, params=None: calls["start"].append(
+                        lambda uri, sweep_dir, name, params=None, tags=None: calls["start"].append(
                             (uri, Path(sweep_dir), name)) or "parent-1")
     monkeypatch.setattr(pipeline.run.tracking, "reconcile_sweep",
                         lambda uri, run_id, sweep_dir, name=None, retry=False:

@@ -43,6 +43,23 @@ def _log_sweep(sweep: Path, uri: str, jobs) -> str | None:
     return parent
 
 
+def test_the_sweep_run_carries_the_latest_selection(tmp_path):
+    # A grid run in parts (--only) starts the same parent run once per part: its params
+    # keep the first start's values, its selection tags follow the latest command.
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    tracking._reset_for_tests()
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    first = tracking.start_sweep(uri, sweep, "parts", params={"jobs": 2},
+                                 tags={"selection.only": "task=humanoid"})
+    again = tracking.start_sweep(uri, sweep, "parts", params={"jobs": 5},
+                                 tags={"selection.only": "task=anymal"})
+    assert first is not None and again == first
+    run = _client(uri).get_run(first)
+    assert run.data.tags["selection.only"] == "task=anymal"
+    assert run.data.params["jobs"] == "2"
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """A 4-job sweep logged once into a sqlite store (store creation costs ~2 s)."""

@@ -44,8 +44,9 @@ class Hooks:
             self.warn(f"{fn.__module__}.{fn.__name__} failed: {type(e).__name__}: {e}")
             return None
 
-    def start(self, params: dict[str, Any]) -> None:
-        self.run_id = self._call(self._start, self.uri, self.folder.root, self.name, params)
+    def start(self, params: dict[str, Any], tags: dict[str, str] | None = None) -> None:
+        self.run_id = self._call(self._start, self.uri, self.folder.root, self.name, params,
+                                 tags=tags)
 
     def reconcile(self, retry: bool = False) -> None:
         """Log what the store lacks of the jobs on disk (a driver killed before logging

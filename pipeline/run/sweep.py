@@ -118,6 +118,11 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             "timing": {},
         }
         manifest = Manifest(folder, header, entries)
+        start_params = {"config": str(loaded.path or loaded.name), "stage": stage,
+                        "jobs": len(plan.selected)}
+        # The latest command's selection, on the sweep's run (a grid run in parts changes it).
+        selection_tags = {"selection.stage": stage or "", "selection.jobs": str(len(plan.selected)),
+                          "selection.only": " ; ".join(plan.only)}
         to_run = [j for j in plan.selected if force or entries[j.job_id]["state"] != "done"]
         report = SweepReport(folder.root, selected=len(plan.selected),
                              skipped=len(plan.selected) - len(to_run))
@@ -128,8 +133,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                      tracking_uri, tracking)
         if not to_run:  # a resume of a finished sweep still completes the store
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
-            hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
-                         "jobs": len(plan.selected)})
+            hooks.start(start_params, selection_tags)
             hooks.reconcile()
             report.tracking_run_id = hooks.run_id
             report.wall_s = time.perf_counter() - started
@@ -151,8 +155,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         last_write: OSError | None = None
         try:
             hooks = Hooks(folder, loaded.name, tracking_uri, tracking, aggregate, warn, note)
-            hooks.start({"config": str(loaded.path or loaded.name), "stage": stage,
-                         "jobs": len(plan.selected)})
+            hooks.start(start_params, selection_tags)
             if hooks.run_id is not None:
                 hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
             report.tracking_run_id = hooks.run_id

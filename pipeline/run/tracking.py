@@ -295,8 +295,10 @@ def _find_parent(client: Any, experiment_id: str, sweep_dir: Path) -> Any | None
 
 def _ensure_parent(uri: str, sweep_dir: Path, sweep_name: str | None,
                    params: Mapping[str, Any] | None = None,
-                   mark_running: bool = True) -> tuple[str, bool]:
-    """Find or create the parent run of `sweep_dir`; raises on store errors.
+                   mark_running: bool = True,
+                   tags: Mapping[str, str] | None = None) -> tuple[str, bool]:
+    """Find or create the parent run of `sweep_dir`; raises on store errors. `tags` are set
+    on it at every call (params only when it is created: MLflow keeps a param's first value).
     Returns (run id, whether it was created now)."""
     client = _client(uri)
     experiment_id = _experiment_id(client, uri)
@@ -316,6 +318,8 @@ def _ensure_parent(uri: str, sweep_dir: Path, sweep_name: str | None,
         run_id = run.info.run_id
         flat = {k: _param_value(v) for k, v in flatten(params or {}).items()}
         _log_batches(client, run_id, [Param(k, v) for k, v in flat.items()], [], [])
+    for key, value in (tags or {}).items():
+        client.set_tag(run_id, key, value)
     _parents[run_id] = (experiment_id, name)
     return run_id, created
 
@@ -500,11 +504,13 @@ def _store_unusable(uri: str, reason: str) -> None:
 
 
 def start_sweep(tracking_uri: str | None, sweep_dir: str | os.PathLike, sweep_name: str,
-                params: Mapping[str, Any] | None = None) -> str | None:
+                params: Mapping[str, Any] | None = None,
+                tags: Mapping[str, str] | None = None) -> str | None:
     """Find or create the sweep's parent run (one per sweep folder) and mark it RUNNING.
 
     `params` (e.g. the config path and job count; nested dicts are flattened) are logged
-    when the run is created. Returns the parent run id, or None when the store is
+    when the run is created; `tags` (the command's selection: a sweep run in parts changes
+    it from one run to the next) are set at every start. Returns the parent run id, or None when the store is
     unreachable (warned once; never raises). The store is probed first (`probe_store`):
     one that cannot be written is skipped for the whole sweep at once."""
     uri = resolve_tracking_uri(tracking_uri)
@@ -516,7 +522,7 @@ def start_sweep(tracking_uri: str | None, sweep_dir: str | os.PathLike, sweep_na
         return None
     try:
         with _library_warnings_silenced():
-            return _ensure_parent(uri, Path(sweep_dir), sweep_name, params)[0]
+            return _ensure_parent(uri, Path(sweep_dir), sweep_name, params, tags=tags)[0]
     except Exception as exc:  # noqa: BLE001 - tracking must never fail the sweep
         _store_down(uri, exc)
         return None
