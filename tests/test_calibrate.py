@@ -176,3 +176,30 @@ def test_sweep_calibrate_runs_the_calibrated_sweep(tmp_path: Path, local_ray) ->
     spec = json.loads(summaries[0].read_text())["spec"]
     assert spec["overrides"]["policy_params"]["u_thresh"] == u
     assert (tmp_path / "sweep" / "calibration" / "calibration.json").is_file()  # the stage's runs
+
+
+@pytest.mark.slow
+def test_sweep_calibrate_with_only_calibrates_the_selected_policies(tmp_path: Path,
+                                                                    local_ray) -> None:
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump({
+        "name": "tiny", "defaults": {"n_robots": 4, "n_humans": 2, "steps": 600},
+        "grid": {"tasks": ["ball_balance"], "networks": ["always"], "policies": ["fd", "fe"],
+                 "seeds": [0]}}))
+    result = CliRunner().invoke(app, ["sweep", str(config), "--calibrate", "--only",
+                                      "policy=fe", "--job-fn", FAKE_JOB, "--no-tracking",
+                                      "--out", str(tmp_path / "sweep")])
+    assert result.exit_code == 0, result.output
+    calibrated = yaml.safe_load((tmp_path / "tiny_effort.yaml").read_text())
+    assert [o["match"] for o in calibrated["overrides"]] == [
+        {"task": "ball_balance", "policy": "fe"}]
+    summaries = list((tmp_path / "sweep" / "jobs").glob("*/summary.json"))
+    assert [json.loads(p.read_text())["spec"]["policy"] for p in summaries] == ["fe"]
+    bad = CliRunner().invoke(app, ["sweep", str(config), "--calibrate", "--only", "policy=xyz",
+                                   "--job-fn", FAKE_JOB, "--no-tracking",
+                                   "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2 and "xyz" in bad.output and "Traceback" not in bad.output

@@ -135,7 +135,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
             config = str(calibrate_command(
                 config, out=out / "calibration" if out is not None else None,
-                job_fn=job_fn,
+                job_fn=job_fn, only=only, stage=stage,
                 command=shlex.join(["fleetpipe", *sys.argv[1:]])))
         if stage is not None and stage not in STAGE_FIELDS:
             raise typer.BadParameter(f"{stage!r} is not one of {', '.join(STAGE_FIELDS)}",

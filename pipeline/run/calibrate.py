@@ -280,6 +280,7 @@ class Settings:
     tolerance: float = 0.1
     max_rounds: int = 8
     policies: tuple[str, ...] | None = None  # None: every policy of the grid
+    tasks: tuple[str, ...] | None = None  # None: every task of the grid
 
 
 def _base_params(loaded: LoadedConfig, task: str, policy: str, network: str) -> dict[str, Any]:
@@ -358,6 +359,8 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     for task in g.tasks:
         for policy in g.policies:
             if settings.policies is not None and policy not in settings.policies:
+                continue
+            if settings.tasks is not None and task not in settings.tasks:
                 continue
             if not any(j.task == task and j.policy == policy for j in expand(loaded)):
                 continue  # e.g. ft on a task without goals, skipped by the sweep
@@ -503,9 +506,12 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
                       max_rounds: int = 8, policies: str | None = None,
                       out: Path | None = None,
                       write_to: Path | None = None, job_fn: str | None = None,
-                      command: str = "") -> Path:
+                      command: str = "", only: list[str] | None = None,
+                      stage: str | None = None) -> Path:
     """The `fleetpipe calibrate` command body: validate, calibrate, print the table;
-    returns the calibrated sweep file. Bad input exits with code 2 and one line."""
+    returns the calibrated sweep file. Bad input exits with code 2 and one line. `only`
+    (`fleetpipe sweep --calibrate --only ...`): calibrate only the tasks and policies of
+    the jobs the filters select (the others keep the sweep's thresholds)."""
     import typer
     from rich.console import Console
 
@@ -530,8 +536,17 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
             if unknown or not chosen:
                 raise ConfigError(f"--policies: {', '.join(unknown) or repr(policies)} not in "
                                   f"the sweep's policies ({', '.join(grid.policies)})")
+        tasks = None
+        if only:
+            from pipeline.run.planning import plan_sweep
+
+            selected = plan_sweep(config, None, stage, only).selected
+            tasks = tuple(dict.fromkeys(j.task for j in selected))
+            picked = tuple(dict.fromkeys(j.policy for j in selected))
+            chosen = tuple(p for p in (chosen or picked) if p in picked)
         settings = Settings(steps=steps, seeds=seed_list, network=network, budget=budget,
-                            tolerance=tolerance, max_rounds=max_rounds, policies=chosen)
+                            tolerance=tolerance, max_rounds=max_rounds, policies=chosen,
+                            tasks=tasks)
         policy_budgets(budget, list(grid.tasks), list(grid.policies), network)  # checks
         info = run_calibration(config, settings, out=out, write_to=write_to, job_fn=job_fn,
                                console=err, command=command)
