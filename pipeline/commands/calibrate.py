@@ -28,6 +28,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         max_rounds: int = typer.Option(8, "--max-rounds", min=0, help="Bisection rounds."),
         policies: str | None = typer.Option(None, "--policies", help="Only these policies, "
                                             "comma-separated [default: the sweep's]."),
+        only: list[str] | None = typer.Option(
+            None, "--only", metavar="FIELD=VALUE,...", help="Only the tasks and policies of "
+            "the jobs these filters select (as `fleetpipe sweep --only`), e.g. --only "
+            "task=humanoid."),
         out: Path | None = typer.Option(None, "--out", help="Folder of the calibration runs "
                                         "[default: artifacts/calibration/<config name>]."),
         write_to: Path | None = typer.Option(None, "--write-to", help="Calibrated sweep file "
@@ -42,6 +46,6 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         calibrate_command(config, steps=steps, seeds=seeds, network=network, budget=budget,
                           tolerance=tolerance, max_rounds=max_rounds, policies=policies,
-                          out=out,
+                          out=out, only=only,
                           write_to=write_to, job_fn=job_fn,
                           command=shlex.join(["fleetpipe", *sys.argv[1:]]))
