@@ -141,7 +141,8 @@ def test_bad_calibration_input_is_one_clear_line(tmp_path: Path) -> None:
                           (["--seeds", "a,b"], "--seeds: 'a,b' is not"),
                           (["--network", "wifi"], "--network: 'wifi' is not one of"),
                           (["--policies", "fd,xyz"], "--policies: xyz not in the sweep's"),
-                          (["--only", "task=nope"], "task 'nope' is not a known task")):
+                          (["--only", "task=nope"], "task 'nope' is not a known task"),
+                          (["--only", "policy=fd", "--policies", "fe"], "selects no job")):
         result = runner.invoke(app, ["calibrate", "quick_ball_balance", "--out", str(tmp_path), *args])
         assert result.exit_code == 2, result.output
         assert message in result.output and "Traceback" not in result.output

@@ -544,6 +544,9 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
             tasks = tuple(dict.fromkeys(j.task for j in selected))
             picked = tuple(dict.fromkeys(j.policy for j in selected))
             chosen = tuple(p for p in (chosen or picked) if p in picked)
+            if not chosen:
+                raise ConfigError(f"--only {' --only '.join(only)}: selects no job of the "
+                                  "policies given with --policies")
         settings = Settings(steps=steps, seeds=seed_list, network=network, budget=budget,
                             tolerance=tolerance, max_rounds=max_rounds, policies=chosen,
                             tasks=tasks)
