@@ -47,6 +47,36 @@ def test_bisection_finds_a_known_threshold():
     assert calls[0] == 6 and all(n == 1 for n in calls[1:])  # the flat one stops at round 0
 
 
+def test_bisection_follows_an_effort_that_rises_or_turns():
+    # Rising: effort(x) = 100 * 2**(x / 2) (more effort at higher thresholds, as FE's on
+    # humanoid, where robots left alone fall and each hard reset holds a human): target
+    # 400 at x = 4.
+    rising = Search("humanoid", "fe", 400.0, {"u_thresh": 0.05}, KNOBS["fe"])
+    # Turning: 1000 - 10 (x - 1)**2 is 990 at x = 0 and below the target 900 at both ends:
+    # brackets on either side of x = 0, the target reached at x = 1 -+ sqrt(10).
+    turning = Search("humanoid", "asa", 900.0, {"u_thresh": 0.05, "r_thresh": 0.5,
+                                                "threshold": 0.2}, KNOBS["asa"])
+    # Never reached: a peak of 700 at x = 5, below the target 900.
+    unreachable = Search("humanoid", "fd", 900.0, {"u_thresh": 0.05, "r_thresh": 0.5},
+                         KNOBS["fd"])
+    curves = {id(rising): lambda x: 100.0 * 2.0 ** (x / 2.0),
+              id(turning): lambda x: 1000.0 - 10.0 * (x - 1.0) ** 2,
+              id(unreachable): lambda x: 700.0 - 20.0 * (x - 5.0) ** 2}
+
+    def evaluate(pairs):
+        for s, x in pairs:
+            s.efforts[x] = curves[id(s)](x)
+
+    search([rising, turning, unreachable], evaluate, tolerance=0.001, max_rounds=30)
+    assert rising.done and rising.best == pytest.approx(4.0, abs=0.01)
+    assert not rising.note  # monotone (rising) is not flagged
+    assert turning.done and min(abs(turning.best - 1.0 - r) for r in (-10 ** 0.5, 10 ** 0.5)
+                                ) < 0.03
+    assert turning.note.startswith("effort not monotone in the thresholds: ")
+    assert unreachable.done and unreachable.best == 0.0  # x = 0 (200, as x = 10) is nearest 900
+    assert "budget above the most effort reached (200 at x = 0)" in unreachable.note
+
+
 def test_targets_scale_with_steps_and_humans():
     assert target_effort(50_000, 10_000, 5) == 50_000
     assert target_effort(50_000, 500, 2) == pytest.approx(1000.0)

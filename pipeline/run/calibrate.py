@@ -29,12 +29,19 @@ z-score threshold). x = 0 is the sweep's own value (its overrides over configs/p
 effort follows the budget only roughly (a human given to a robot that is resetting, and
 failed attempts on unreachable links, change it).
 
-The search. Round 0 runs x in {-X, 0, +X}; if the target lies outside the efforts of the
-ends, the nearest end is kept and flagged (e.g. n-FD sends every free human whatever its
-thresholds; it keeps the sweep's values). Otherwise bisection on x, one round per step, all (task, policy) pairs of a
-round in one sweep, until the mean effort over the calibration seeds is within
-`tolerance` of the target or `max_rounds` is reached; the evaluated x closest to the
-target wins (ties: the one nearest the sweep's own value, x = 0). Calibration jobs are the sweep's own jobs on the calibration network with
+The search. Round 0 runs x in {-X, 0, +X}. Effort need not fall as x rises: on humanoid,
+FE's effort rises with its threshold, because robots left alone fall, and each hard reset
+holds a human for t_R steps. So the search keeps whichever neighbouring pair of evaluated
+x's brackets the target (their efforts on either side of it), the pair nearest x = 0 when
+several do, and flags a search whose efforts are not monotone in x. If no pair brackets it,
+the target lies outside every effort reached, and the x nearest to it is kept and flagged
+(e.g. n-FD sends every free human whatever its thresholds; it keeps the sweep's values).
+Otherwise bisection on x, one round per step, all (task, policy) pairs of a round in one
+sweep, keeping the half whose ends still bracket the target, until the mean effort over
+the calibration seeds is within `tolerance` of the target or `max_rounds` is reached. The
+evaluated x closest to the target wins (ties: the one nearest the sweep's own value,
+x = 0). Where effort is not monotone, more than one x may reach the target; the search
+finds one of them, and the header's evaluated efforts show the rest of the curve. Calibration jobs are the sweep's own jobs on the calibration network with
 `steps` shortened and the knob's thresholds set, run by `pipeline.run.sweep.run_sweep` into
 one folder: a rerun finds every finished job there and replays the same search without
 running anything again (resumable, cached).
@@ -132,20 +139,26 @@ class Search:
 def search(searches: list[Search], evaluate: Callable[[list[tuple[Search, float]]], None],
            tolerance: float = 0.1, max_rounds: int = 8) -> list[Search]:
     """Run the bisections in lockstep. `evaluate(pairs)` fills `s.efforts[x]` for each
-    (search, x) it is given (one round: one batch of runs)."""
+    (search, x) it is given (one round: one batch of runs). Effort may rise or fall with x
+    (module docstring): a bracket is any pair of x's whose efforts lie on either side of
+    the target."""
     evaluate([(s, x) for s in searches for x in (-s.knob.span, 0.0, s.knob.span)])
     for s in searches:
-        lo, hi = -s.knob.span, s.knob.span
+        xs = sorted(s.efforts)
+        above = [s.efforts[x] >= s.target for x in xs]
+        pairs = [(xs[i], xs[i + 1]) for i in range(len(xs) - 1) if above[i] != above[i + 1]]
         if s.error(s.best) <= tolerance:
             s.done = True
-        elif s.target >= s.efforts[lo]:
-            s.done, s.note = True, (f"budget above the most effort reached ({s.efforts[lo]:.0f} "
-                                    f"at the lowest thresholds)")
-        elif s.target <= s.efforts[hi]:
-            s.done, s.note = True, (f"budget below the least effort reached "
-                                    f"({s.efforts[hi]:.0f} at the highest thresholds)")
+        elif not pairs:
+            most, least = max(s.efforts.values()), min(s.efforts.values())
+            s.done = True
+            s.note = _join(s.note, (
+                f"budget above the most effort reached ({most:.0f} at x = "
+                f"{max(s.efforts, key=s.efforts.get):g})" if s.target > most else
+                f"budget below the least effort reached ({least:.0f} at x = "
+                f"{min(s.efforts, key=s.efforts.get):g})"))
         else:
-            s.bracket = (0.0, hi) if s.efforts[0.0] > s.target else (lo, 0.0)
+            s.bracket = min(pairs, key=lambda ab: min(abs(ab[0]), abs(ab[1])))
     for _ in range(max_rounds):
         active = [s for s in searches if not s.done]
         if not active:
@@ -154,13 +167,28 @@ def search(searches: list[Search], evaluate: Callable[[list[tuple[Search, float]
         evaluate(mids)
         for s, mid in mids:
             a, b = s.bracket
-            s.bracket = (mid, b) if s.efforts[mid] > s.target else (a, mid)
+            same_side_as_a = (s.efforts[mid] >= s.target) == (s.efforts[a] >= s.target)
+            s.bracket = (mid, b) if same_side_as_a else (a, mid)
             if s.error(mid) <= tolerance:
                 s.done = True
     for s in searches:
         if not s.done:
-            s.note = f"not within {100 * tolerance:.0f}% after {max_rounds} rounds"
+            s.note = _join(s.note, f"not within {100 * tolerance:.0f}% after {max_rounds} "
+                                   "rounds")
+        xs = sorted(s.efforts)
+        if not _monotone([s.efforts[x] for x in xs]):
+            s.note = _join("effort not monotone in the thresholds: " + ", ".join(
+                f"{s.efforts[x]:,.0f} at x = {x:g}" for x in xs), s.note)
     return searches
+
+
+def _monotone(values: list[float]) -> bool:
+    steps = [b - a for a, b in zip(values[:-1], values[1:], strict=True)]
+    return all(d <= 0 for d in steps) or all(d >= 0 for d in steps)
+
+
+def _join(*notes: str) -> str:
+    return "; ".join(n for n in notes if n)
 
 
 # --- budgets ---------------------------------------------------------------------------------
