@@ -457,8 +457,10 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
     path = Path(write_to) if write_to is not None else _default_output(loaded)
     info = {"config": loaded.name, "command": command, "date": _dt.date.today().isoformat(),
             "commit": _commit(), "settings": {**settings.__dict__, "seeds": list(settings.seeds)},
-            "budgets": {f"{t}/{p}": b for (t, p), (b, _) in budgets.items()},
-            "steps_by_task": steps, "results": results}
+            "budgets": {f"{s.task}/{s.policy}": budgets[(s.task, s.policy)][0]
+                        for s in searches},
+            "steps_by_task": {t: n for t, n in steps.items()
+                              if any(s.task == t for s in searches)}, "results": results}
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "calibration.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
     path.write_text(calibrated_yaml(loaded, info, name=path.stem))
