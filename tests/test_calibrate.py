@@ -12,7 +12,7 @@ import pytest
 import yaml
 from calibration_fake_job import busy_fraction
 
-from pipeline.config import load_config
+from pipeline.config import expand, load_config
 from pipeline.run.calibrate import (
     KNOBS,
     Search,
@@ -141,8 +141,13 @@ def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> Non
     assert "# Generated " in text and "by: fleetpipe calibrate tiny.yaml" in text
     loaded = load_config(path)
     assert loaded.name == "tiny_effort"
-    fd_jobs = [j for j in __import__("pipeline.config").config.expand(loaded) if j.policy == "fd"]
+    fd_jobs = [j for j in expand(loaded) if j.policy == "fd"]
     assert {j.settings["policy_params"]["u_thresh"] for j in fd_jobs} == {u}
+    # n_fd kept the sweep's values: no override, so its jobs keep their ids.
+    plain = {j.job_id for j in expand(load_config(config)) if j.policy == "n_fd"}
+    assert plain == {j.job_id for j in expand(loaded) if j.policy == "n_fd"}
+    assert yaml.safe_load(text)["overrides"] and all(
+        o["match"]["policy"] != "n_fd" for o in yaml.safe_load(text)["overrides"])
     assert json.loads((tmp_path / "cal" / "calibration.json").read_text())["results"]
     # A rerun replays the search from the finished runs: nothing runs again.
     starts = sorted((tmp_path / "cal" / "jobs").glob("*/runs.log"))
@@ -177,6 +182,22 @@ def test_bad_calibration_input_is_one_clear_line(tmp_path: Path) -> None:
         assert result.exit_code == 2, result.output
         assert message in result.output and "Traceback" not in result.output
     assert not any(tmp_path.iterdir())  # nothing ran
+
+
+def test_calibration_on_a_folder_another_driver_holds_is_one_line(tmp_path: Path) -> None:
+    # Two calibrations of one config share its runs folder; the second waits for nothing and
+    # says why in one line, before any job runs.
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+    from pipeline.run.manifest import DriverLock, SweepFolder
+
+    with DriverLock(SweepFolder(tmp_path / "cal")):
+        result = CliRunner().invoke(app, ["calibrate", "quick_ball_balance", "--out",
+                                          str(tmp_path / "cal"), "--job-fn", FAKE_JOB])
+    assert result.exit_code == 2, result.output
+    assert "another sweep driver" in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "cal" / "jobs").exists()
 
 
 @pytest.mark.slow

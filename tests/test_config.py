@@ -511,3 +511,24 @@ def test_gpu_backend_without_warp_is_refused_before_any_work(monkeypatch, tmp_pa
         resolve_spec(spec)
     with pytest.raises(ValueError, match="'backend': unknown value 'tpu'"):
         resolve_spec(dict(spec, backend="tpu"))
+
+
+def test_gpu_calibrated_humanoid_is_paper_gpu_with_the_calibrated_thresholds() -> None:
+    # The GPU variant repeats paper_gpu's defaults over the CPU-calibrated file: a change to
+    # either must show here, job by job.
+    gpu = {(j.task, j.network, j.policy, j.seed): j.settings for j in
+           expand(load_config(CONFIGS / "paper_gpu.yaml"))}
+    cpu = {(j.task, j.network, j.policy, j.seed): j.settings for j in
+           expand(load_config(CONFIGS / "paper_humanoid_calibrated.yaml"))}
+    both = expand(load_config(CONFIGS / "paper_gpu_humanoid_calibrated.yaml"))
+    assert {(j.task, j.network, j.policy, j.seed) for j in both} == set(gpu)
+    changed = 0
+    for job in both:
+        key = (job.task, job.network, job.policy, job.seed)
+        assert job.settings["policy_params"] == cpu[key]["policy_params"]
+        assert {k: v for k, v in job.settings.items() if k != "policy_params"} == \
+            {k: v for k, v in gpu[key].items() if k != "policy_params"}
+        changed += job.settings["policy_params"] != gpu[key]["policy_params"]
+        if job.task != "humanoid":
+            assert job.settings["policy_params"] == gpu[key]["policy_params"]
+    assert changed == 5 * 5 * 3  # humanoid: random, fd, fe, n_asa, asa x 5 networks x 3 seeds

@@ -47,7 +47,7 @@ one folder: a rerun finds every finished job there and replays the same search w
 running anything again (resumable, cached).
 
 Output: a sweep file `<config>_effort.yaml` beside the config that `extends` it with one
-override per (task, policy), headed by the command, date, commit and a table of the
+override per (task, policy) whose values moved, headed by the command, date, commit and a table of the
 sweep's, the paper's and the calibrated values with the effort each reached; and
 `calibration.json` in the calibration folder.
 """
@@ -491,8 +491,8 @@ def _commit() -> str:
 
 def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any], name: str | None = None) -> str:
     """The calibrated sweep file: comments (command, date, commit, the table), then
-    `extends` the calibrated config with one override per (task, policy). `name`: the
-    sweep's name (its file's stem; default `<config>_effort`)."""
+    `extends` the calibrated config with one override per (task, policy) whose values
+    moved. `name`: the sweep's name (its file's stem; default `<config>_effort`)."""
     s = info["settings"]
     lines = [f"# {loaded.name} with thresholds calibrated to a declared human-effort budget "
              "(pipeline/run/calibrate.py).",
@@ -518,8 +518,10 @@ def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any], name: str | None
     body = {"extends": stem, "name": name or f"{loaded.name}_effort",
             "description": f"{loaded.name}, thresholds calibrated to the '{s['budget']}' "
                            "effort budget",
+            # A policy whose values did not move keeps its job ids (its runs are reused).
             "overrides": [{"match": {"task": r["task"], "policy": r["policy"]},
-                           "set": {"policy_params": r["calibrated"]}} for r in info["results"]]}
+                           "set": {"policy_params": r["calibrated"]}} for r in info["results"]
+                          if r["calibrated"] != r["sweep"]]}
     return "\n".join(lines) + "\n" + yaml.safe_dump(body, sort_keys=False, width=100)
 
 
@@ -545,6 +547,7 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
     import typer
     from rich.console import Console
 
+    from pipeline.run.manifest import SweepBusyError
     from workers.networks import OPTIONS as NETWORKS
 
     err = Console(stderr=True)
@@ -583,7 +586,8 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
         policy_budgets(budget, list(grid.tasks), list(grid.policies), network)  # checks
         info = run_calibration(config, settings, out=out, write_to=write_to, job_fn=job_fn,
                                console=err, command=command)
-    except ConfigError as e:
+    except (ConfigError, SweepBusyError) as e:  # busy: another calibration of this config
+        # runs in the same folder (its first sweep takes the folder's lock, before any job)
         err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
     for r in info["results"]:
