@@ -134,11 +134,15 @@ def test_calibration_stage_with_a_known_effort(tmp_path: Path, local_ray) -> Non
     assert results["random"]["calibrated"]["budget"] == pytest.approx(200.0, rel=0.02), results["random"]
     assert abs(results["random"]["effort"] - 50.0) <= 1.0
     assert results["random"]["evaluated"]  # it ran
+    # Each evaluated point's mean cumulative success is reported beside its effort.
+    assert results["fd"]["evaluated_success"].keys() == results["fd"]["evaluated"].keys()
+    assert results["fd"]["success"] == results["fd"]["evaluated_success"][str(results["fd"]["x"])]
     # The calibrated file extends the config, carries the command, and loads.
     path = info["path"]
     assert path == tmp_path / "tiny_effort.yaml"
     text = path.read_text()
     assert "# Generated " in text and "by: fleetpipe calibrate tiny.yaml" in text
+    assert f"success {results['fd']['success']:,.4g}" in text
     loaded = load_config(path)
     assert loaded.name == "tiny_effort"
     fd_jobs = [j for j in expand(loaded) if j.policy == "fd"]

@@ -41,15 +41,16 @@ sweep, keeping the half whose ends still bracket the target, until the mean effo
 the calibration seeds is within `tolerance` of the target or `max_rounds` is reached. The
 evaluated x closest to the target wins (ties: the one nearest the sweep's own value,
 x = 0). Where effort is not monotone, more than one x may reach the target; the search
-finds one of them, and the header's evaluated efforts show the rest of the curve. Calibration jobs are the sweep's own jobs on the calibration network with
-`steps` shortened and the knob's thresholds set, run by `pipeline.run.sweep.run_sweep` into
-one folder: a rerun finds every finished job there and replays the same search without
+finds one of them, and the header's evaluated efforts show the rest of the curve.
+Calibration jobs are the sweep's own jobs on the calibration network with `steps` shortened
+and the knob's thresholds set, run by `pipeline.run.sweep.run_sweep` into one folder: a rerun finds every finished job there and replays the same search without
 running anything again (resumable, cached).
 
 Output: a sweep file `<config>_effort.yaml` beside the config that `extends` it with one
-override per (task, policy) whose values moved, headed by the command, date, commit and a table of the
-sweep's, the paper's and the calibrated values with the effort each reached; and
-`calibration.json` in the calibration folder.
+override per (task, policy) whose values moved, headed by the command, date, commit and a
+table of the sweep's, the paper's and the calibrated values with the effort and cumulative
+success each reached (matching an effort can cost a policy its successes: the header shows
+it); and `calibration.json` in the calibration folder, with every evaluated point.
 """
 
 from __future__ import annotations
@@ -113,7 +114,8 @@ PRECISE_WITHIN = 0.15  # a Table 3 cell must fix its effort this well (relative)
 
 @dataclass
 class Search:
-    """One (task, policy) bisection; efforts[x] = mean effort over the seeds at x."""
+    """One (task, policy) bisection; efforts[x] = mean effort over the seeds at x
+    (successes[x]: their mean cumulative success, reported, not searched on)."""
 
     task: str
     policy: str
@@ -122,6 +124,7 @@ class Search:
     knob: Knob
     paper: dict[str, Any] = field(default_factory=dict)
     efforts: dict[float, float] = field(default_factory=dict)
+    successes: dict[float, float] = field(default_factory=dict)
     bracket: tuple[float, float] | None = None
     done: bool = False
     note: str = ""
@@ -427,15 +430,18 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
                                    + "; ".join(sorted(report.failed)))
             records = {r.job_id: r for r in read_jobs(folder)}
             for s, x in group:
-                efforts = []
+                efforts, successes = [], []
                 for job in expand(cfg):
                     if job.policy == s.policy:
                         record = records[job.job_id]
                         if record.state != "done":
                             raise RuntimeError(f"calibration job {job.job_id} is "
                                                f"{record.state} in {folder}")
-                        efforts.append(float(record.summary["final"]["cumulative_human_effort"]))
+                        final = record.summary["final"]
+                        efforts.append(float(final["cumulative_human_effort"]))
+                        successes.append(float(final["cumulative_success"]))
                 s.efforts[x] = sum(efforts) / len(efforts)
+                s.successes[x] = sum(successes) / len(successes)
 
     try:
         search(searches, evaluate, settings.tolerance, settings.max_rounds)
@@ -452,7 +458,10 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
         "effort": s.efforts[s.best], "relative_error": s.error(s.best),
         "within_tolerance": s.error(s.best) <= settings.tolerance,
         "note": "; ".join(n for n in (s.budget_note, s.note) if n),
-        "evaluated": {str(x): e for x, e in sorted(s.efforts.items())}} for s in searches]
+        "success": s.successes.get(s.best),
+        "evaluated": {str(x): e for x, e in sorted(s.efforts.items())},
+        "evaluated_success": {str(x): v for x, v in sorted(s.successes.items())}}
+        for s in searches]
     results.sort(key=lambda r: (list(g.tasks).index(r["task"]), list(g.policies).index(r["policy"])))
     path = Path(write_to) if write_to is not None else _default_output(loaded)
     info = {"config": loaded.name, "command": command, "date": _dt.date.today().isoformat(),
@@ -505,13 +514,16 @@ def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any], name: str | None
              f"{WARMUP_MARGIN} unless set), seeds {s['seeds']}, network {s['network']}, "
              f"tolerance {100 * s['tolerance']:.0f}%, at most {s['max_rounds']} bisection "
              "rounds.",
-             "# task / policy: parameter paper -> sweep -> calibrated; effort reached / target",
+             "# task / policy: parameter paper -> sweep -> calibrated; effort reached / target, "
+             "cumulative success there",
              ]
     for r in info["results"]:
         params = "; ".join(f"{k} {_fmt(r['paper'].get(k))} -> {_fmt(r['sweep'].get(k))} -> "
                            f"{_fmt(v)}" for k, v in r["calibrated"].items())
         reached = ("" if r["effort"] is None else
                    f"; effort {r['effort']:,.0f} / {r['target']:,.0f}")
+        if r.get("success") is not None:
+            reached += f", success {r['success']:,.4g}"
         note = f" ({r['note']})" if r["note"] else ""
         lines.append(f"#   {r['task']} / {r['policy']}: {params}{reached}{note}")
     stem = loaded.path.stem if loaded.path is not None else loaded.name
@@ -595,6 +607,8 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
                            for k, v in r["calibrated"].items())
         reached = "" if r["effort"] is None else (f"  effort {r['effort']:,.0f} "
                                                   f"(target {r['target']:,.0f})")
+        if r.get("success") is not None:
+            reached += f", success {r['success']:,.4g}"
         typer.echo(f"{r['task']} / {r['policy']}: {values}{reached}"
                    + (f"  [{r['note']}]" if r["note"] else ""))
     typer.echo(f"wrote {info['path']} (runs in {info['folder']}); run it with "
