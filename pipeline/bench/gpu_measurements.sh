@@ -39,6 +39,9 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
   timeout "$limit" fleetpipe $B "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
+. "$(dirname "$0")/gpu_preflight.sh"
+missing=$(missing_job_files)
+if [ -n "$missing" ]; then log "missing before any step: $missing"; exit 2; fi
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --precision float32,tf32
