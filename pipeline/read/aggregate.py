@@ -13,6 +13,7 @@ figures in `pipeline.read.figures`; this module runs them and writes the notes.
     SWEEP/tables/gain_over_best_baseline.csv     the numbers behind Figure 5
     SWEEP/tables/claims.{md,json}         the paper's four claims tested (pipeline.read.claims)
     SWEEP/tables/effort_matched.{md,csv}  success at equal human effort (pipeline.read.effort)
+    SWEEP/tables/effort_vs_paper.{md,csv} effort per cell beside Table 3's (pipeline.read.paper_effort)
     SWEEP/tables/scale.{md,csv,tex}       the scale stage: final values per fleet size N
     SWEEP/tables/NOTES.md, report.json    what is missing, failed or left out
     SWEEP/figures/fig02 .. fig13, effort_matched, fleet_scale (.png and .pdf)
@@ -49,6 +50,7 @@ import pandas as pd
 from pipeline.read.claims import claims_outputs, scale_rows, scale_table
 from pipeline.read.effort import effort_outputs
 from pipeline.read.labels import label as _label
+from pipeline.read.paper_effort import effort_against_paper, effort_against_paper_markdown
 from pipeline.read.render import (
     _comparison_rows,
     _fmt,
@@ -180,6 +182,10 @@ def aggregate_sweep(sweep_dir: str | os.PathLike, figures: bool = True) -> dict[
                                                                 *notes], 3)
         written.append(_write_csv(tables_dir / "gain_over_best_baseline.csv",
                                   gain_over_best_baseline(t1, t3)))
+        efforts = effort_against_paper(main)
+        written.append(_write_csv(tables_dir / "effort_vs_paper.csv", efforts))
+        written.append(_write_text(tables_dir / "effort_vs_paper.md", effort_against_paper_markdown(
+            efforts, f"Human effort beside the paper's ({sweep.name}; {compared})")))
     groups = ablation_groups(sweep.jobs, variant, sweep.task_settings)
     if groups:
         ablation = ablation_table(groups)

@@ -68,9 +68,9 @@ from typing import Any
 import yaml
 
 from pipeline.config import POLICY_DIR, ConfigError, LoadedConfig, expand, load_config, parse_config
+from pipeline.read.paper_effort import REFERENCE_HUMANS, REFERENCE_STEPS  # budgets are per these
 from tasks.paths import ARTIFACTS
 
-REFERENCE_STEPS, REFERENCE_HUMANS = 10_000, 5  # the scale budgets are declared at
 SCALE_RANGE, SHIFT_RANGE = 10.0, 6.0  # x in [-10, 10] (x 1/1024 .. x 1024); shift +-6
 
 
@@ -109,7 +109,6 @@ KNOBS: dict[str, Knob] = {
     "random": Knob("scale", (("budget", 1.0, None),), inverse=True),
 }
 WARMUP_MARGIN = 1_000  # calibration runs last t_W + this many steps (module docstring)
-PRECISE_WITHIN = 0.15  # a Table 3 cell must fix its effort this well (relative)
 
 
 @dataclass
@@ -231,37 +230,22 @@ def declared_budgets(kind: str, tasks: list[str]) -> dict[str, float]:
 def table3_budgets(network: str, tasks: list[str], policies: list[str]
                    ) -> dict[tuple[str, str], tuple[float, str]]:
     """{(task, policy): (effort per 10,000 steps and 5 humans, note)} from the paper's
-    Table 3 on `network`: E = 100 S / RoHE - 1. Noted: a cell above H x T = 50,000 (capped
-    there), one whose RoHE printed to two decimals leaves E uncertain by more than
-    `PRECISE_WITHIN` (+-0.005 / RoHE), and a missing cell (then the task's mean over its
-    other policies)."""
+    Table 3 on `network`: E = 100 S / RoHE - 1 (`pipeline.read.paper_effort`, which notes a
+    cell capped at H x T and one whose printed RoHE leaves E uncertain), and for a missing
+    cell the task's mean over its other policies, noted."""
+    from pipeline.read.paper_effort import implied_efforts
     from pipeline.read.results import reference_tables
 
     t3 = reference_tables()[1]
     if network not in set(t3["network"]):
         raise ConfigError(f"--budget table3: the paper's Table 3 has no network {network!r} "
                           f"(it has {', '.join(dict.fromkeys(t3['network']))})")
-    cells = t3[t3["network"] == network].set_index(["task", "policy"])
-    most = float(REFERENCE_STEPS * REFERENCE_HUMANS)
+    cells = implied_efforts()
+    cells = cells[cells["network"] == network].set_index(["task", "policy"])
     out: dict[tuple[str, str], tuple[float, str]] = {}
     for task in tasks:
-        found = {}
-        for policy in policies:
-            if (task, policy) not in cells.index:
-                continue
-            row = cells.loc[(task, policy)]
-            rohe, success = float(row["rohe_mean"]), float(row["cumulative_success_mean"])
-            if not rohe > 0:
-                continue
-            effort, notes = 100.0 * success / rohe - 1.0, []
-            if effort > most:
-                notes.append(f"Table 3 implies {effort:,.0f}, above H x T = {most:,.0f}: "
-                             "capped")
-                effort = most
-            if 0.005 / rohe > PRECISE_WITHIN:
-                notes.append(f"RoHE {rohe:g} printed to two decimals: E uncertain by "
-                             f"+-{100 * 0.005 / rohe:.0f}%")
-            found[policy] = (max(effort, 0.0), "; ".join(notes))
+        found = {p: (float(cells.loc[(task, p), "effort"]), str(cells.loc[(task, p), "note"]))
+                 for p in policies if (task, p) in cells.index}
         if not found:
             raise ConfigError(f"--budget table3: the paper's Table 3 has no usable cell for "
                               f"task {task!r} on {network!r}")
