@@ -204,6 +204,26 @@ def test_calibration_on_a_folder_another_driver_holds_is_one_line(tmp_path: Path
     assert not (tmp_path / "cal" / "jobs").exists()
 
 
+def test_an_interrupted_calibration_says_how_to_resume_in_one_line(tmp_path: Path,
+                                                                    monkeypatch) -> None:
+    # The sweep runner reports an interruption (SIGTERM or Ctrl-C during a round's runs).
+    from typer.testing import CliRunner
+
+    import pipeline.run.ray_cluster
+    import pipeline.run.sweep
+    from pipeline.cli import app
+    from pipeline.run.scheduler import SweepReport
+
+    monkeypatch.setattr(pipeline.run.ray_cluster, "connect_ray", lambda address: False)
+    monkeypatch.setattr(pipeline.run.sweep, "run_sweep", lambda cfg, out, **kw: SweepReport(
+        Path(out), selected=1, skipped=0, interrupted=True))
+    result = CliRunner().invoke(app, ["calibrate", "quick_ball_balance", "--out",
+                                      str(tmp_path / "cal")])
+    assert result.exit_code == 130, result.output
+    assert "calibration interrupted" in result.output and "resumes it" in result.output
+    assert "Traceback" not in result.output
+
+
 @pytest.mark.slow
 def test_sweep_calibrate_runs_the_calibrated_sweep(tmp_path: Path, local_ray) -> None:
     from typer.testing import CliRunner

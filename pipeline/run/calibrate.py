@@ -74,6 +74,11 @@ from tasks.paths import ARTIFACTS
 SCALE_RANGE, SHIFT_RANGE = 10.0, 6.0  # x in [-10, 10] (x 1/1024 .. x 1024); shift +-6
 
 
+class CalibrationInterrupted(RuntimeError):
+    """A calibration stopped by SIGTERM or Ctrl-C between or during its runs; the finished
+    runs stay in the folder and a rerun of the same command resumes from them."""
+
+
 @dataclass(frozen=True)
 class Knob:
     """How x moves a policy's thresholds: `mode` scale (value * 2**x) or shift (value + x);
@@ -409,6 +414,11 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
         for cfg, group in _round_configs(loaded, settings, steps, todo):
             report = run_sweep(cfg, out=folder, tracking=False, aggregate=False,
                                job_fn=job_fn, console=console, live=False)
+            if report.interrupted:
+                kept = sum(r.state == "done" for r in read_jobs(folder))
+                raise CalibrationInterrupted(f"calibration interrupted; its {kept} finished "
+                                             f"runs are kept in {folder}: the same command "
+                                             "resumes it")
             if report.failed:
                 raise RuntimeError(f"calibration job(s) failed in {folder}: "
                                    + "; ".join(sorted(report.failed)))
@@ -586,6 +596,10 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
         # runs in the same folder (its first sweep takes the folder's lock, before any job)
         err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None
+    except (CalibrationInterrupted, KeyboardInterrupt) as e:
+        err.print(str(e) or "calibration interrupted; the same command resumes it",
+                  highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     for r in info["results"]:
         values = ", ".join(f"{k} {_fmt(r['sweep'].get(k))} -> {_fmt(v)}"
                            for k, v in r["calibrated"].items())
