@@ -40,8 +40,7 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
   log "$name rc=$?"
 }
 . "$(dirname "$0")/gpu_preflight.sh"
-missing=$(missing_job_files)
-if [ -n "$missing" ]; then log "missing before any step: $missing"; exit 2; fi
+stop_without_job_files
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --precision float32,tf32

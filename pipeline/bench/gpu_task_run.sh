@@ -20,8 +20,7 @@ mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 C=${CONFIG:-paper_gpu}
 . "$(dirname "$0")/gpu_preflight.sh"
-missing=$(missing_job_files)
-if [ -n "$missing" ]; then log "missing before any step: $missing"; exit 2; fi
+stop_without_job_files
 jobs=$(fleetpipe sweep "$C" --only "task=$task" --dry-run 2>/dev/null | head -1 | awk '{print $1}')
 log "$C, task $task: $jobs jobs; commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"

@@ -43,8 +43,9 @@ evaluated x closest to the target wins (ties: the one nearest the sweep's own va
 x = 0). Where effort is not monotone, more than one x may reach the target; the search
 finds one of them, and the header's evaluated efforts show the rest of the curve.
 Calibration jobs are the sweep's own jobs on the calibration network with `steps` shortened
-and the knob's thresholds set, run by `pipeline.run.sweep.run_sweep` into one folder: a rerun finds every finished job there and replays the same search without
-running anything again (resumable, cached).
+and the knob's thresholds set, run by `pipeline.run.sweep.run_sweep` into one folder: a
+rerun finds every finished job there and replays the same search without running anything
+again (resumable, cached).
 
 Output: a sweep file `<config>_effort.yaml` beside the config that `extends` it with one
 override per (task, policy) whose values moved, headed by the command, date, commit and a
@@ -239,13 +240,11 @@ def table3_budgets(network: str, tasks: list[str], policies: list[str]
     cell capped at H x T and one whose printed RoHE leaves E uncertain), and for a missing
     cell the task's mean over its other policies, noted."""
     from pipeline.read.paper_effort import implied_efforts
-    from pipeline.read.results import reference_tables
 
-    t3 = reference_tables()[1]
-    if network not in set(t3["network"]):
-        raise ConfigError(f"--budget table3: the paper's Table 3 has no network {network!r} "
-                          f"(it has {', '.join(dict.fromkeys(t3['network']))})")
     cells = implied_efforts()
+    if network not in set(cells["network"]):
+        raise ConfigError(f"--budget table3: the paper's Table 3 has no network {network!r} "
+                          f"(it has {', '.join(dict.fromkeys(cells['network']))})")
     cells = cells[cells["network"] == network].set_index(["task", "policy"])
     out: dict[tuple[str, str], tuple[float, str]] = {}
     for task in tasks:
