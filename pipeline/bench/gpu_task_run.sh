@@ -12,6 +12,11 @@
 # PROJECT_STEPS: steps of the projection's pack (default 300; 0 skips the projection).
 # CONFIG: the sweep (default paper_gpu; paper_gpu_humanoid_calibrated: humanoid's calibrated
 # thresholds on the same engine).
+# BACKEND: the physics engine, gpu (MuJoCo Warp, the config's) or cpu (MuJoCo C on the
+# machine's cores, through a config that extends CONFIG with backend: cpu, written into
+# RESULTS_DIR), or auto: project on Warp first and fall back to MuJoCo C when Warp's
+# projection fails or is slower than C_MINUTES (default 16.5, humanoid on MuJoCo C on the
+# H200, 2026-12-21).
 set -u
 task=${1:?usage: gpu_task_run.sh TASK RESULTS_DIR [SWEEP_ARGS...]}
 R=${2:?usage: gpu_task_run.sh TASK RESULTS_DIR [SWEEP_ARGS...]}
@@ -21,15 +26,45 @@ log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 C=${CONFIG:-paper_gpu}
 . "$(dirname "$0")/gpu_preflight.sh"
 stop_without_job_files
+backend=${BACKEND:-gpu}
+on_mujoco_c() {  # the sweep config on MuJoCo C: CONFIG with backend: cpu
+  printf 'extends: %s\ndescription: "%s on MuJoCo C"\ndefaults:\n  backend: cpu\n' \
+    "$C" "$C" > "$R/${C}_mujoco_c.yaml"
+  C="$R/${C}_mujoco_c.yaml"
+}
+project() {  # BACKEND: a short measured pack of all the task's jobs -> projection.json
+  log "projection on $1 start"
+  timeout 400 fleetpipe bench sweep --config "$C" --task "$task" --packs "$jobs" \
+    --steps "${PROJECT_STEPS:-300}" --device cuda --backend "$1" --threads "$(nproc)" \
+    --out "$R/projection_$1.json" > "$R/projection_$1.log" 2>&1
+  local rc=$?
+  log "projection on $1 rc=$rc"
+  [ $rc = 0 ] && cp "$R/projection_$1.json" "$R/projection.json"
+  return $rc
+}
+projected_minutes() {  # minutes in projection_BACKEND.json, or 999 when it has none
+  python3 -c "
+import json, sys
+r = json.load(open(sys.argv[1]))
+p = r.get('projection') or next(iter(r.get('projection_by_precision', {}).values()), None)
+print(p['wall_s'] / 60 if p else 999)" "$R/projection_$1.json" 2>/dev/null || echo 999
+}
 jobs=$(fleetpipe sweep "$C" --only "task=$task" --dry-run 2>/dev/null | head -1 | awk '{print $1}')
 log "$C, task $task: $jobs jobs; commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
-if [ "${PROJECT_STEPS:-300}" != 0 ]; then
-  log "projection start"
-  timeout 400 fleetpipe bench sweep --config "$C" --task "$task" --packs "$jobs" \
-    --steps "${PROJECT_STEPS:-300}" --device cuda --backend gpu --threads "$(nproc)" \
-    --out "$R/projection.json" > "$R/projection.log" 2>&1
-  log "projection rc=$?"
+if [ "$backend" = auto ]; then
+  if project gpu && python3 -c "import sys; sys.exit(float(sys.argv[1]) > float(sys.argv[2]))" \
+      "$(projected_minutes gpu)" "${C_MINUTES:-16.5}"; then
+    backend=gpu
+  else
+    backend=cpu; on_mujoco_c; project cpu
+  fi
+  log "engine: $backend"
+elif [ "$backend" = cpu ]; then
+  on_mujoco_c
+  [ "${PROJECT_STEPS:-300}" != 0 ] && project cpu
+elif [ "${PROJECT_STEPS:-300}" != 0 ]; then
+  project gpu
 fi
 ( while true; do fleetpipe status "$R/sweep" >> "$R/status.log" 2>&1; sleep 60; done ) &
 poller=$!
