@@ -61,6 +61,20 @@ def test_running_progress_sums_rates_and_projects_the_rest(tmp_path):
     assert stale["robot_steps_per_s"] == 40.0
 
 
+def test_running_progress_counts_only_the_pending_jobs_of_the_last_runs_selection(tmp_path):
+    """A run with --only leaves the other jobs pending: they are not in its time left."""
+    now = 10_000.0
+    manifest = {**_manifest(4), "selection": {"only": ["task=x"], "job_ids": ["j0", "j1", "j2"]}}
+    states = {"j0": "running", "j1": "pending", "j2": "done", "j3": "pending"}
+    _write_progress(tmp_path / "jobs" / "j0", 500, 1000, 10, now - 100, now)
+    got = running_progress(tmp_path, manifest, states, now=now)
+    assert got["robot_steps_left"] == 5000 + 10_000  # j0's rest and j1, not j3
+    assert got["pending_outside_run"] == 1
+    assert got["eta_s"] == 15_000 / 50.0
+    everything = running_progress(tmp_path, _manifest(4), states, now=now)  # no selection
+    assert everything["robot_steps_left"] == 25_000 and everything["pending_outside_run"] == 0
+
+
 def test_running_progress_without_files_has_no_rate(tmp_path):
     got = running_progress(tmp_path, _manifest(2), {"j0": "running", "j1": "pending"},
                            now=time.time())

@@ -286,7 +286,9 @@ def _print_progress(console, progress: dict, running: int) -> None:
         eta = progress["eta_s"]
         line += (f", {progress['robot_steps_per_s']:,.0f} robot-steps/s now; "
                  f"{progress['robot_steps_left']:,.0f} robot-steps left, about "
-                 f"{eta / 60:.1f} min at this rate (setup of pending jobs not counted)")
+                 f"{eta / 60:.1f} min at this rate (setup of pending jobs not counted"
+                 + (f"; {progress['pending_outside_run']} pending jobs outside the last run's "
+                    "selection not counted" if progress["pending_outside_run"] else "") + ")")
     else:
         line += "; no job reported in the last 2 min"
     console.print(line, highlight=False, soft_wrap=True)

@@ -363,21 +363,28 @@ def running_progress(sweep_dir: Path, manifest: dict[str, Any], states: dict[str
                      now: float | None = None, fresh_s: float = 120.0) -> dict[str, Any]:
     """How far the running jobs are, from the `progress.json` each one rewrites
     (`workers.timing.ProgressFiles`): per job its step and rate; in all, robot-steps done
-    and left (running and pending jobs), the running jobs' robot-steps/s (those whose file
-    was rewritten within `fresh_s` seconds) and the time left at that rate (None without
-    a rate). The estimate assumes the pending jobs run at the current rate and leaves out
-    their setup."""
+    and left (running jobs, and the pending jobs of the last run's selection: a run with
+    `--only` or `--stage` leaves the others pending without running them), the pending jobs
+    outside it, the running jobs' robot-steps/s (those whose file was rewritten within
+    `fresh_s` seconds) and the time left at that rate (None without a rate). The estimate
+    assumes the pending jobs run at the current rate and leaves out their setup."""
     from workers.timing import PROGRESS_FILE
 
     now = time.time() if now is None else now
     folder = SweepFolder(Path(sweep_dir))
     jobs: dict[str, dict[str, Any]] = {}
     left = done = rate = 0.0
+    selected = (manifest.get("selection") or {}).get("job_ids")
+    in_run = set(selected) if selected is not None else None
+    outside = 0
     for job_id, state in states.items():
         spec = (manifest["jobs"].get(job_id) or {}).get("spec") or {}
         steps, robots = int(spec.get("steps") or 0), int(spec.get("n_robots") or 0)
         if state == "pending":
-            left += steps * robots
+            if in_run is not None and job_id not in in_run:
+                outside += 1
+            else:
+                left += steps * robots
             continue
         if state != "running":
             continue
@@ -396,6 +403,7 @@ def running_progress(sweep_dir: Path, manifest: dict[str, Any], states: dict[str
         if job_rate is not None and jobs[job_id]["age_s"] <= fresh_s:
             rate += job_rate * robots
     return {"jobs": jobs, "robot_steps_done": done, "robot_steps_left": left,
+            "pending_outside_run": outside,
             "robot_steps_per_s": rate or None, "eta_s": left / rate if rate else None}
 
 
