@@ -131,3 +131,48 @@ def test_projection_is_per_precision_unless_told_to_take_the_fastest():
     assert set(projections("paper", {"ball_balance": f32})) == {"projection"}
     assert projections("paper", {"ball_balance": f32})["projection"] == project(
         "paper", {"ball_balance": f32})
+
+
+def test_projection_runs_packs_at_once_in_rounds_when_that_is_fastest():
+    one = _pack(105, 50.0, 210e3, setup=20.0)
+    two = {**_pack(53, 37.0, 287e3, setup=18.0), "at_once": 2}  # the GPU's rate, two packs
+    proj = project("paper", {"ball_balance": [one, two]})
+    (bb,) = proj["packs"]
+    assert (bb["packs"], bb["pack_size"], bb["at_once"]) == (2, 53, 2)
+    assert bb["seconds"] == pytest.approx(18.0 + 10_000 * 37.0 / 1e3)  # one round of two
+    # Slower together than alone: one pack of 105 stays the plan.
+    slow_two = {**two, "steady_robot_steps_per_s": 150e3}
+    (bb,) = project("paper", {"ball_balance": [one, slow_two]})["packs"]
+    assert (bb["packs"], bb["at_once"]) == (1, 1)
+    assert bb["seconds"] == pytest.approx(20.0 + 10_000 * 50.0 / 1e3)
+    # 90 humanoid jobs, best two at once of 16: ceil(90 / 16) = 6 packs of 15, three rounds.
+    (hu,) = project("paper", {"humanoid": [{**_pack(16, 80.0, 40e3, setup=7.0),
+                                             "at_once": 2}]})["packs"]
+    assert (hu["packs"], hu["pack_size"], hu["at_once"]) == (6, 15, 2)
+    assert hu["seconds"] == pytest.approx(3 * (7.0 + 10_000 * 80.0 * 15 / 16 / 1e3))
+
+
+def test_packs_at_once_run_together_and_add_up(tmp_path):
+    """Two packs of two quick ball_balance jobs in their own processes: the entry's rate is
+    the sum of theirs, its step time and setup the slowest's."""
+    from pipeline.bench.sweep import config_specs, measure_packs_at_once
+
+    specs = config_specs("quick_ball_balance", "ball_balance", 6, tmp_path, "cpu", "cpu", 1)[:4]
+    short = {"pretrain_steps": 5, "critic_pretrain_steps": 5, "pretrain_pairs": 64}
+    specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}",
+              "overrides": {**(s.get("overrides") or {}), "learner": short}}
+             for i, s in enumerate(specs)]
+    entry = measure_packs_at_once([specs[:2], specs[2:]])
+    a, b = entry["packs"]
+    assert entry["at_once"] == 2 and entry["jobs"] == a["jobs"] == b["jobs"] == 2
+    assert entry["steady_robot_steps_per_s"] == pytest.approx(
+        a["steady_robot_steps_per_s"] + b["steady_robot_steps_per_s"])
+    assert entry["steady_ms_per_step"] == max(a["steady_ms_per_step"], b["steady_ms_per_step"])
+    assert entry["setup_s"] == max(a["setup_s"], b["setup_s"])
+    assert entry["gpu_peak_gib"] is None  # CPU learners
+
+
+def test_bench_sweep_refuses_packs_at_once_below_one():
+    result = CliRunner().invoke(app, ["bench", "sweep", "--at-once", "0", "--packs", "1"])
+    assert result.exit_code == 2 and "--at-once" in result.output
+    assert "Traceback" not in result.output

@@ -330,3 +330,33 @@ def test_what_counts_as_out_of_memory():
         assert is_out_of_memory(e)  # raised from one
     assert not is_out_of_memory(RuntimeError("shapes do not match"))
     assert not is_out_of_memory(ValueError("out of range")) and not is_out_of_memory(None)
+
+
+def test_auto_runs_two_packs_on_each_gpu_with_half_its_memory_and_cpus(fake_gpu_ray, tmp_path,
+                                                                    monkeypatch):
+    """CUDA jobs under --pack auto: packs sized for half the free GPU memory, two at a time on
+    each GPU, each with half the CPUs per GPU; --gpus-per-pack 1 gives one pack a GPU."""
+    from pipeline.config import expand, load_config
+    from pipeline.run import packing
+
+    cfg = write_config(tmp_path, [{"set": {"device": "cuda", "precision": "float32"}}])
+    specs = [j.settings | {"task": j.task} for j in expand(load_config(cfg))]
+    need = packing.job_device_bytes(specs[0])
+    free = int(2 * 5 * need / packing.GPU_MEMORY_SHARE)  # 10 jobs a GPU, 5 in half of it
+    monkeypatch.setattr(packing, "gpu_free_bytes", lambda: free)
+    assert packing.auto_pack_size(specs, free // 2) == 5
+    out = tmp_path / "auto"
+    report = sweep(cfg, out, pack="auto", gpus_per_pack=None, cpus_per_pack=None)
+    assert report.ok and len(report.done) == 12
+    packs = read_manifest(out)["packs"]
+    # 12 jobs in packs of <= 5, their count a multiple of the 4 slots (2 GPUs x 2): 4 x 3.
+    assert sorted(len(p["jobs"]) for p in packs.values()) == [3, 3, 3, 3]
+    lines = pack_lines(out)
+    assert all(line["threads"] == 1 for line in lines)  # 4 CPUs / 2 GPUs / 2 packs
+    at_once = [sum(b["start"] <= a["start"] < b["end"] for b in lines) for a in lines]
+    assert max(at_once) <= 4
+    whole = tmp_path / "whole"
+    assert sweep(cfg, whole, pack="auto", gpus_per_pack=1, cpus_per_pack=None).ok
+    packs = read_manifest(whole)["packs"]
+    assert sorted(len(p["jobs"]) for p in packs.values()) == [6, 6]  # <= 10 a pack, 2 GPUs
+    assert all(line["threads"] == 2 for line in pack_lines(whole))

@@ -13,11 +13,12 @@
 #      (and first the same from the checkout OLD_CODE, when given);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
+#   O  each task's jobs in two packs at once on the one GPU (8 threads each, MuJoCo Warp),
+#      as `sweep --pack auto` runs them: one pack's physics and allocation overlap the
+#      other's update.
 #   C  anymal and allegro_hand packs of 96 on MuJoCo C;
 #   B  ball_balance's pack with its allocation on 8 worker processes;
-#   O  two ball_balance packs (53 + 52 jobs, 8 threads each) at once on the one GPU, so that
-#      one pack's physics and allocation overlap the other's update.
-# ONLY="A F O C" (names as above; C_humanoid etc. for one task) runs just those steps, in
+# ONLY="A F D O" (names as above; C_humanoid etc. for one task) runs just those steps, in
 # this order.
 # Steps: STEPS (default 400; the steady rate is over the steps after STEPS / 2).
 # GPU utilisation and memory are sampled every 5 s into RESULTS_DIR/gpu_util.csv.
@@ -58,24 +59,18 @@ timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
 log "F rc=$?"
 fi
-if want O; then  # two packs at once: each writes its own JSON; the sum is the GPU's rate
-  log "O start"
-  pids=()
-  for k in 53 52; do
-    timeout 240 fleetpipe ${B/--threads $(nproc)/--threads $(( $(nproc) / 2 ))} \
-      --task ball_balance --packs $k --backend cpu --precision tf32 \
-      --out "$R/O_ball_balance_two_packs_$k.json" > "$R/O_$k.log" 2>&1 &
-    pids+=($!)
-  done
-  wait "${pids[@]}"  # not the GPU sampler
-  log "O rc=$?"
-fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
-want D && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
+{ want D || want O; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
 done
 for t in humanoid ball_balance anymal allegro_hand; do
   bench "D_${t}_gpu" 300 --task $t --packs 96 --backend gpu --precision tf32
+done
+# O: two packs at once on the GPU, each half the task's jobs and half the threads, as
+# `sweep --pack auto` places them (`bench sweep --at-once 2` sums their rates)
+for t in ball_balance:53 humanoid:45 anymal:45 allegro_hand:53; do
+  bench "O_${t%%:*}_gpu" 300 --task "${t%%:*}" --packs "${t##*:}" --at-once 2 --backend gpu \
+    --precision tf32
 done
 for t in anymal allegro_hand; do
   bench "C_${t}_cpu" 240 --task $t --packs 96 --backend cpu --precision tf32

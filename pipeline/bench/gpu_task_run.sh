@@ -5,7 +5,9 @@
 # task's wall time from a short measured pack of all its jobs (`bench sweep`, K = the
 # task's job count, the config's precision), then runs `fleetpipe sweep CONFIG --only
 # task=TASK` (packs chosen by --pack auto) into RESULTS_DIR/sweep and records its wall
-# time. Everything lands in RESULTS_DIR as it comes: projection.json, sweep.log, one
+# time. The projection's packs are those `--pack auto` plans where memory allows: two at
+# once on the GPU (packing.AUTO_PACKS_PER_GPU), each half the jobs and half the threads
+# (`bench sweep --at-once 2`). Everything lands in RESULTS_DIR as it comes: projection.json, sweep.log, one
 # `fleetpipe status` snapshot a minute (status.log), wall.txt at the end, so a run cut short
 # still says how far it got; rerunning the same command resumes the sweep (finished jobs
 # are kept). Start it detached (setsid nohup ... &) where a session may end before the run.
@@ -27,14 +29,16 @@ C=${CONFIG:-paper_gpu}
 . "$(dirname "$0")/gpu_preflight.sh"
 stop_without_job_files
 backend=${BACKEND:-gpu}
-on_mujoco_c() {  # the sweep config on MuJoCo C: CONFIG with backend: cpu
-  printf 'extends: %s\ndescription: "%s on MuJoCo C"\ndefaults:\n  backend: cpu\n' \
-    "$C" "$C" > "$R/${C}_mujoco_c.yaml"
-  C="$R/${C}_mujoco_c.yaml"
-}
+# The sweep config on MuJoCo C: CONFIG with backend: cpu. It also counts the task's jobs
+# (the same jobs), which a config on Warp cannot where warp is not installed.
+mujoco_c="$R/$(basename "${C%.yaml}")_mujoco_c.yaml"
+printf 'extends: %s\ndescription: "%s on MuJoCo C"\ndefaults:\n  backend: cpu\n' \
+  "$C" "$C" > "$mujoco_c"
+on_mujoco_c() { C=$mujoco_c; }
 project() {  # BACKEND: a short measured pack of all the task's jobs -> projection.json
   log "projection on $1 start"
-  timeout 400 fleetpipe bench sweep --config "$C" --task "$task" --packs "$jobs" \
+  timeout 400 fleetpipe bench sweep --config "$C" --task "$task" \
+    --packs "$(( (jobs + 1) / 2 ))" --at-once 2 \
     --steps "${PROJECT_STEPS:-300}" --device cuda --backend "$1" --threads "$(nproc)" \
     --out "$R/projection_$1.json" > "$R/projection_$1.log" 2>&1
   local rc=$?
@@ -49,7 +53,8 @@ r = json.load(open(sys.argv[1]))
 p = r.get('projection') or next(iter(r.get('projection_by_precision', {}).values()), None)
 print(p['wall_s'] / 60 if p else 999)" "$R/projection_$1.json" 2>/dev/null || echo 999
 }
-jobs=$(fleetpipe sweep "$C" --only "task=$task" --dry-run 2>/dev/null | head -1 | awk '{print $1}')
+jobs=$(fleetpipe sweep "$mujoco_c" --only "task=$task" --dry-run 2>/dev/null | grep -m1 -oE '^[0-9]+ jobs' | awk '{print $1}')
+if [ -z "$jobs" ]; then log "no job count from: fleetpipe sweep $C --only task=$task --dry-run"; exit 2; fi
 log "$C, task $task: $jobs jobs; commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
 if [ "$backend" = auto ]; then

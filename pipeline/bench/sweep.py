@@ -11,9 +11,14 @@ same run, per task, the baseline: `--processes` P independent `run_job` processe
 (each one thread, physics and learner on the CPU, as `fleetpipe sweep --cpus-per-job 1`
 runs them), robot-steps/s over the window in which all of their fleet loops ran.
 
+With `--at-once M`, M packs of K jobs run at the same time on the one GPU, each in its own
+process with 1/M of the threads (as `fleetpipe sweep --pack auto` places them): the entry's
+rate is theirs together, its time per step the slowest pack's.
+
 Projection: each measured task's jobs of the config in packs of that task's best K (fewer
-where the task has fewer jobs), run one pack after another: setup + T x the steady per-step
-time of that pack size (interpolated between that task's measured sizes), summed. A task
+where the task has fewer jobs), M at a time for the best entry's M (the pack count rounded
+up to a multiple of M): per round, setup + T x the steady per-step time of that pack size
+(interpolated between that task's measured sizes with the same M), summed. A task
 with no measurement is not projected (its tasks' physics and networks differ too much for
 another task's rate to stand in): the projection lists it with its job count. Per K the
 fastest allocation setting counts; `--precision` values (the jobs' precision setting,
@@ -117,6 +122,32 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     }
 
 
+def _measure_pack_in_child(args: tuple[list[dict[str, Any]], int]) -> dict[str, Any]:
+    return measure_pack(*args)
+
+
+def measure_packs_at_once(spec_lists: list[list[dict[str, Any]]],
+                          allocation_workers: int = 0) -> dict[str, Any]:
+    """Run len(spec_lists) packs at the same time, each in its own process, and combine
+    them: robot-steps/s summed, per-step and setup times the slowest pack's, the parts'
+    shares and GPU memory of the packs (`packs`: each one's `measure_pack` entry)."""
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(len(spec_lists)) as pool:
+        packs = pool.map(_measure_pack_in_child,
+                         [(specs, allocation_workers) for specs in spec_lists])
+    slowest = max(packs, key=lambda r: r["steady_ms_per_step"])
+    peaks = [r["gpu_peak_gib"] for r in packs]
+    return {
+        **slowest,
+        "jobs": max(r["jobs"] for r in packs), "at_once": len(packs),
+        "robot_steps_per_s": sum(r["robot_steps_per_s"] for r in packs),
+        "steady_robot_steps_per_s": sum(r["steady_robot_steps_per_s"] for r in packs),
+        "setup_s": max(r["setup_s"] for r in packs), "wall_s": max(r["wall_s"] for r in packs),
+        "gpu_peak_gib": None if None in peaks else sum(peaks),
+        "packs": packs,
+    }
+
+
 def _baseline_job(spec: dict[str, Any]) -> tuple[float, float, float]:
     from workers.fleet import run_job
 
@@ -149,9 +180,10 @@ def raw_physics(task: str, worlds: int, steps: int, backend: str, threads: int) 
 def project(config: str, measured: dict[str, list[dict[str, Any]]],
             precision: str | None = None) -> dict[str, Any]:
     """Wall time of the config's jobs of the measured tasks, each task in packs of its best
-    measured K; `measured` maps a task to its pack entries (`measure_pack`). Per K the
-    fastest entry counts (of its allocation settings and precisions); `precision`: only
-    the entries of that precision."""
+    measured K, M at once for that entry's M (`at_once`, default 1); `measured` maps a task
+    to its pack entries (`measure_pack`, `measure_packs_at_once`). Per K and M the fastest
+    entry counts (of its allocation settings and precisions); `precision`: only the entries
+    of that precision."""
     from pipeline.config import expand, load_config
 
     jobs = expand(load_config(config))
@@ -162,21 +194,25 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
             entries = [r for r in entries if r.get("precision") == precision]
         if task not in counts or not entries:
             continue
-        fastest: dict[int, dict[str, Any]] = {}  # per K, its fastest allocation setting
+        fastest: dict[tuple[int, int], dict[str, Any]] = {}  # per (K, M), its fastest setting
         for r in entries:
-            if (r["jobs"] not in fastest or r["steady_ms_per_step"]
-                    < fastest[r["jobs"]]["steady_ms_per_step"]):
-                fastest[r["jobs"]] = r
-        sizes = sorted(fastest.values(), key=lambda r: r["jobs"])
-        best = max(sizes, key=lambda r: r["steady_robot_steps_per_s"])
+            key = (r["jobs"], r.get("at_once", 1))
+            if key not in fastest or r["steady_ms_per_step"] < fastest[key]["steady_ms_per_step"]:
+                fastest[key] = r
+        best = max(fastest.values(), key=lambda r: r["steady_robot_steps_per_s"])
+        at_once = best.get("at_once", 1)
+        sizes = sorted((r for (_, m), r in fastest.items() if m == at_once),
+                       key=lambda r: r["jobs"])
         n_packs = math.ceil(counts[task] / best["jobs"])
+        n_packs = min(counts[task], math.ceil(n_packs / at_once) * at_once)
         size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler
         steps = max(j.settings["steps"] for j in jobs if j.task == task)
         setup = min(sizes, key=lambda r: abs(r["jobs"] - size))["setup_s"]
-        seconds = n_packs * (setup + steps * _per_step_ms(sizes, size) / 1e3)
+        rounds = math.ceil(n_packs / at_once)
+        seconds = rounds * (setup + steps * _per_step_ms(sizes, size) / 1e3)
         total += seconds
         packs.append({"task": task, "jobs": counts[task], "packs": n_packs, "pack_size": size,
-                      "best_pack": best["jobs"],
+                      "at_once": at_once, "best_pack": best["jobs"],
                       "allocation_workers": best.get("allocation_workers", 0),
                       "precision": best.get("precision"), "steps": steps,
                       "seconds": seconds})
@@ -216,9 +252,10 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
         physics_worlds: list[int], json_out: bool,
         out_json: Path | None = None,
         allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
-        fastest_precision: bool = False) -> dict[str, Any]:
+        fastest_precision: bool = False, at_once: list[int] | None = None) -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
-    every measurement so that a run cut short keeps what it measured."""
+    every measurement so that a run cut short keeps what it measured; `at_once`: the
+    numbers of packs timed running together (default [1])."""
     import platform
 
     import torch
@@ -230,6 +267,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
         "allocation_workers": list(allocation_workers or [0]),
         "precisions": list(precisions or []), "fastest_precision": fastest_precision,
+        "at_once": list(at_once or [1]),
         "card": card, "host": platform.node(), "torch": torch.__version__, "by_task": {},
     }
 
@@ -251,20 +289,27 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
             all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend,
                                      device, threads)
-            for k, workers, precision in itertools.product(packs, allocation_workers or [0],
-                                                           precisions or [None]):
-                specs = (all_specs * math.ceil(k / len(all_specs)))[:k]
+            for k, workers, precision, m in itertools.product(
+                    packs, allocation_workers or [0], precisions or [None], at_once or [1]):
+                # M packs of K: the config's jobs in turn, then again from the first
+                specs = (all_specs * math.ceil(m * k / len(all_specs)))[:m * k]
                 specs = [{**s, "job_id": f"{s['job_id']}-{i}",
-                          "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}",
+                          "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}-m{m}",
+                          "threads": max(1, threads // m),
                           **({"precision": precision} if precision else {})}
                          for i, s in enumerate(specs)]
                 try:
-                    pack = measure_pack(specs, workers)
+                    if m == 1:
+                        pack = measure_pack(specs, workers)
+                    else:
+                        pack = measure_packs_at_once([specs[i * k:(i + 1) * k] for i in range(m)],
+                                                     workers)
                 except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
                     import traceback
 
                     label = f"{k}" if not workers else f"{k} (allocation on {workers})"
                     label += f", {precision}" if precision else ""
+                    label += f", {m} at once" if m > 1 else ""
                     entry.setdefault("errors", {})[label] = traceback.format_exc()
                     print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
                           flush=True)
@@ -300,7 +345,9 @@ def _print(result: dict[str, Any]) -> None:
                      if base else "-")
             top = sorted(r["share"].items(), key=lambda kv: -kv[1])[:4]
             workers = r.get("allocation_workers", 0)
-            rows.append((str(r["jobs"]), str(workers) if workers else "-",
+            m = r.get("at_once", 1)
+            rows.append((f"{m} x {r['jobs']}" if m > 1 else str(r["jobs"]),
+                         str(workers) if workers else "-",
                          str(r.get("precision") or "-"),
                          f"{r['robot_steps_per_s']:,.0f}",
                          f"{r['steady_robot_steps_per_s']:,.0f}",
@@ -326,6 +373,7 @@ def _print(result: dict[str, Any]) -> None:
              else result.get("projection_by_precision", {}))
     for precision, proj in found.items():
         parts = ", ".join(f"{p['task']} {p['jobs']} jobs in {p['packs']} x {p['pack_size']}"
+                          + (f", {p['at_once']} at once" if p.get("at_once", 1) > 1 else "")
                           + (f" ({p['precision']})" if p.get("precision") else "")
                           + f": {p['seconds'] / 60:.1f} min" for p in proj["packs"])
         missing = ", ".join(f"{t} ({c} jobs)" for t, c in proj["unmeasured_tasks"].items())

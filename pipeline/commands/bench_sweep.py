@@ -41,6 +41,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         fastest_precision: bool = typer.Option(False, "--fastest-precision", help="Project "
                                                "from each K's fastest precision, not per "
                                                "precision."),
+        at_once: str = typer.Option("1", "--at-once", help="Packs of K run at the same time "
+                                    "on the one GPU, each its own process with 1/M of the "
+                                    "threads (as `sweep --pack auto` places them); several, "
+                                    "comma-separated, are timed side by side."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
@@ -63,10 +67,11 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             workers = process_counts(allocation_workers, "--allocation-workers")
             sizes, worlds = int_list(packs, "--packs"), int_list(physics, "--physics")
             precisions = precision_list(precision, device)
+            concurrent = int_list(at_once, "--at-once")
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         run(config=config, tasks=tasks, packs=sizes, steps=steps,
             backend=backend, device=device, threads=threads, processes=processes,
             process_steps=process_steps, physics_worlds=worlds,
             json_out=json_out, out_json=out_json, allocation_workers=workers,
-            precisions=precisions, fastest_precision=fastest_precision)
+            precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent)

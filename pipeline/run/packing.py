@@ -1,17 +1,20 @@
 """Packs for `fleetpipe sweep --pack`: which pending jobs share a pack, how many, and the
 worker side of one pack.
 
-A pack is K jobs that `workers.pack.run_pack` runs in one process (one GPU): jobs of one
+A pack is K jobs that `workers.pack.run_pack` runs in one process (on one GPU or a share of one): jobs of one
 `workers.pack.pack_group` (same task, robots, steps, backend, device, learner shapes and
 precision: TF32 is a switch of the whole process).
 The driver splits each group's pending jobs into near-equal packs of at most K, as many as a
-multiple of the GPUs (so that no GPU idles while another runs a pack and no pack is a small
-straggler: the packs of a group finish together), submits each pack as one Ray task holding one GPU
-(`num_gpus=1` when its jobs learn on CUDA), and records every job of a finished pack as a
+multiple of the packs that run at once (so that no GPU idles while another runs a pack and no pack is a small
+straggler: the packs of a group finish together), submits each pack as one Ray task holding its
+share of a GPU (`num_gpus` 1, or 1 / `AUTO_PACKS_PER_GPU` under `auto`, when its jobs learn
+on CUDA), and records every job of a finished pack as a
 single job's result would be recorded. Sizes: `--pack K`, or `auto` (the default): on CUDA
-jobs, as many jobs as fit in the GPU's memory (`job_device_bytes`, at most
-`MAX_AUTO_PACK`); jobs on the CPU are not packed (independent processes use the cores as
-well, docs/benchmarks.md), unless `--pack K` asks for it.
+jobs, `AUTO_PACKS_PER_GPU` packs share each GPU (each with that share of its memory and of
+the CPUs per GPU), each as many jobs as fit in its share of the GPU's memory
+(`job_device_bytes`, at most `MAX_AUTO_PACK`); jobs on the CPU are not packed (independent
+processes use the cores as well, docs/benchmarks.md), unless `--pack K` asks for it.
+`--gpus-per-pack` and `--cpus-per-pack` override the shares.
 """
 
 from __future__ import annotations
@@ -23,6 +26,11 @@ from typing import Any
 # Largest pack `auto` forms: the largest size measured (docs/benchmarks.md, "Packed jobs").
 MAX_AUTO_PACK = 128
 GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for
+# Packs `auto` runs at once on one GPU: two ball_balance packs of 53 and 52 jobs (8 threads
+# each) made 1.33x the robot-steps/s of one pack of 105 on 16 threads (MuJoCo Warp, TF32,
+# an H200, 2026-12-21, docs/benchmarks.md): one pack's physics and allocation on its
+# cores overlap the other's update on the card.
+AUTO_PACKS_PER_GPU = 2
 
 
 def uses_cuda(spec: dict[str, Any], cluster_gpus: float) -> bool:

@@ -171,7 +171,13 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
                 header: dict[str, Any], entries: dict[str, dict], console: Any) -> list[Unit]:
     """Cut the jobs to run into packs (pipeline/run/packing.py) or leave them single; records
     each pack in the manifest (`header["packs"]`, each job's `pack`)."""
-    from pipeline.run.packing import auto_pack_size, gpu_free_bytes, split_packs, uses_cuda
+    from pipeline.run.packing import (
+        AUTO_PACKS_PER_GPU,
+        auto_pack_size,
+        gpu_free_bytes,
+        split_packs,
+        uses_cuda,
+    )
     from workers.pack import pack_group
 
     singles = [Unit([job]) for job in to_run]
@@ -179,17 +185,28 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
         return singles
     resources = ray.cluster_resources()
     cluster_gpus, cluster_cpus = resources.get("GPU", 0.0), resources.get("CPU", 1.0)
+    auto_share = None  # the GPU share of each pack `auto` plans for
     if pack == "auto":
         packable = [j for j in to_run if uses_cuda(specs[j.job_id], cluster_gpus)]
         free = gpu_free_bytes() if packable and cluster_gpus >= 1 else None
         if free is None:
             return singles  # no GPU: independent jobs use the cores as well as a pack
-        size = auto_pack_size([specs[j.job_id] for j in packable], free)
+        auto_share = gpus_per_pack if gpus_per_pack is not None else 1.0 / AUTO_PACKS_PER_GPU
+        size = auto_pack_size([specs[j.job_id] for j in packable],
+                              int(free * min(auto_share, 1.0)))
     else:
         packable, size = list(to_run), int(pack)
     if not packable or size < 2:
         return singles
-    cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus // max(cluster_gpus, 1.0))))
+    if gpus_per_pack is not None:
+        gpus_each = gpus_per_pack
+    elif auto_share is not None:
+        gpus_each = auto_share
+    else:
+        gpus_each = 1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0
+    # Default CPUs: the cluster's CPUs per GPU, shared by the packs that share a GPU.
+    share = gpus_each if 0 < gpus_each < 1 else 1.0
+    cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus * share // max(cluster_gpus, 1.0))))
     by_id = {j.job_id: j for j in packable}
     groups = {}
     for job in packable:
@@ -198,15 +215,11 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
     units = [Unit([job]) for job in to_run if job.job_id not in by_id]
     packs = header.setdefault("packs", {})
     first = len(packs)
-    gpus_each = gpus_per_pack if gpus_per_pack is not None else (
-        1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0)
     slots = int(cluster_gpus // gpus_each) if gpus_each > 0 else 1
     for i, ids in enumerate(split_packs(list(by_id), groups, size, max(slots, 1))):
         pack_id = f"pack-{first + i:03d}"
         jobs = [by_id[job_id] for job_id in ids]
-        gpus = gpus_per_pack if gpus_per_pack is not None else (
-            1.0 if uses_cuda(specs[ids[0]], cluster_gpus) else 0.0)
-        units.append(Unit(jobs, pack_id, cpus, gpus))
+        units.append(Unit(jobs, pack_id, cpus, gpus_each))
         packs[pack_id] = {"jobs": ids, "state": "pending", "node": None, "gpus": None,
                           "started_at": None, "finished_at": None, "pack_s": None}
         for job_id in ids:
