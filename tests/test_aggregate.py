@@ -187,6 +187,7 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
     assert f"{failed['job_id']}: RuntimeError: injected fault" in out
     assert "always / asa / ball_balance: 1 of 3" in out
     assert "5g / fd / ball_balance (3 seeds expected)" in out
+    assert "every cell of" not in out  # ball_balance has finished jobs: its cells one by one
     assert running["job_id"] in out and "not finished" in out
     assert "broken" in out and "unreadable" in out
 
@@ -212,6 +213,28 @@ def test_partial_sweep_says_what_is_missing(tmp_path):
     t1 = pd.read_csv(sweep / "tables" / "table1.csv")
     fd = t1[t1.policy == "fd"].iloc[0]
     assert fd.n_networks == 1  # fd has no 5g job: its seeds average over one network
+
+
+def test_a_task_not_run_yet_is_one_note_line(tmp_path):
+    """A grid run in parts (`--only task=...`): the cells of a task with no finished job are
+    summed up in one line, those of a task under way listed one by one."""
+    sweep = tmp_path / "parts"
+    skip = frozenset({("allegro_hand", n, p, s) for n in ("always", "5g")
+                      for p in ("fd", "asa") for s in (0, 1)} | {("ball_balance", "5g", "fd", 0),
+                                                                 ("ball_balance", "5g", "fd", 1)})
+    specs = make_sweep(sweep, tasks=("ball_balance", "allegro_hand"), networks=("always", "5g"),
+                       policies=("fd", "asa"), seeds=(0, 1), skip=skip)
+    jobs = {s["job_id"]: {"task": s["task"], "network": s["network"], "policy": s["policy"],
+                          "seed": s["seed"], "error": None, "spec": s,
+                          "state": "pending" if (s["task"], s["network"], s["policy"], s["seed"])
+                          in skip else "done"} for s in specs}
+    (sweep / "manifest.json").write_text(json.dumps({"format": 1, "name": "parts", "jobs": jobs}))
+    aggregate_sweep(sweep, figures=False)
+    notes = (sweep / "tables" / "NOTES.md").read_text()
+    assert "5 cell(s) without any finished job" in notes
+    assert "every cell of allegro_hand (4 cells, 8 jobs): no allegro_hand job has finished" in notes
+    assert "always / fd / allegro_hand" not in notes
+    assert "5g / fd / ball_balance (2 seeds expected)" in notes
 
 
 def test_without_manifest_missing_seeds_are_inferred(tmp_path):

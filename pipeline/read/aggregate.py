@@ -113,9 +113,18 @@ def _notes(sweep: Sweep, frame: pd.DataFrame, variant: str | None,
         notes += [f"  - {c['network']} / {c['policy']} / {c['task']}: {c['n_seeds']} of "
                   f"{c['expected']}" for c in report["cells_fewer_seeds"]]
     if report["cells_missing"]:
+        # A task with no finished job (a grid run in parts, `--only task=...`) is one line.
+        started = set(frame["task"])
+        idle: dict[str, list[dict[str, Any]]] = {}
+        for c in report["cells_missing"]:
+            if c["task"] not in started:
+                idle.setdefault(c["task"], []).append(c)
         notes.append(f"{len(report['cells_missing'])} cell(s) without any finished job:")
+        notes += [f"  - every cell of {task} ({len(cells)} cells, "
+                  f"{sum(c['expected'] for c in cells)} jobs): no {task} job has finished"
+                  for task, cells in sorted(idle.items())]
         notes += [f"  - {c['network']} / {c['policy']} / {c['task']} ({c['expected']} seeds "
-                  "expected)" for c in report["cells_missing"]]
+                  "expected)" for c in report["cells_missing"] if c["task"] not in idle]
     if not (report["failed"] or report["unfinished"] or report["unreadable"]
             or report["cells_fewer_seeds"] or report["cells_missing"]):
         notes.append("Complete: every expected cell has all its seeds.")
