@@ -170,6 +170,8 @@ def test_packs_at_once_run_together_and_add_up(tmp_path):
     assert entry["steady_ms_per_step"] == max(a["steady_ms_per_step"], b["steady_ms_per_step"])
     assert entry["setup_s"] == max(a["setup_s"], b["setup_s"])
     assert entry["gpu_peak_gib"] is None  # CPU learners
+    # Each pack saw the other one's CPU time as other processes' (Linux: /proc/stat).
+    assert all(0.0 <= p["other_cpu"] <= 1.0 for p in entry["packs"])
 
 
 def test_bench_sweep_refuses_packs_at_once_below_one():

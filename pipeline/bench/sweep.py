@@ -39,6 +39,25 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+# A pack whose cores other processes kept busier than this share of the time (`other_cpu`)
+# is flagged: a pack's threads wait for their slowest one, so every part slows down.
+BUSY_SHARE = 0.05
+
+
+def _busy_cpu_s() -> float | None:
+    """CPU seconds all processes have spent busy since boot (/proc/stat; None elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")  # less idle, iowait
+
+
+def _own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
 
 def config_specs(config: str, task: str, steps: int, out: Path, backend: str, device: str,
                  threads: int, precision: str | None = None) -> list[dict[str, Any]]:
@@ -92,9 +111,14 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     cuda = torch.cuda.is_available() and str(specs[0].get("device", "cpu")).startswith("cuda")
     if cuda:
         torch.cuda.reset_peak_memory_stats()
+    busy_before, own_before = _busy_cpu_s(), _own_cpu_s()
     started = time.perf_counter()
     results = run_pack(specs, on_step=on_step, allocation_workers=allocation_workers)
     wall = time.perf_counter() - started
+    busy_after, own_after = _busy_cpu_s(), _own_cpu_s()
+    other_cpu = (None if busy_before is None or busy_after is None else
+                 max(0.0, (busy_after - busy_before) - (own_after - own_before))
+                 / (wall * len(os.sched_getaffinity(0))))
     failed = [r for r in results if not r["ok"]]
     if failed:
         raise RuntimeError(f"{len(failed)} job(s) of the pack failed; first:\n"
@@ -119,6 +143,8 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
         "setup_s": setup, "wall_s": wall,
         "share": {part: v / steady_s for part, v in steady.items()},
         "gpu_peak_gib": torch.cuda.max_memory_allocated() / 2**30 if cuda else None,
+        # the share of the machine's CPU time other processes used while the pack ran
+        "other_cpu": other_cpu,
     }
 
 
@@ -363,6 +389,11 @@ def _print(result: dict[str, Any]) -> None:
                          f"{p['robot_steps_per_s']:,.0f} robot-steps/s")
         for k, error in entry.get("errors", {}).items():
             notes.append(f"pack of {k} failed: {error.strip().splitlines()[-1]}")
+        for r in entry["packs"]:  # packs at once or on workers share the cores by design
+            if (r.get("other_cpu") or 0.0) > BUSY_SHARE and r.get("at_once", 1) == 1 \
+                    and not r.get("allocation_workers"):
+                notes.append(f"K = {r['jobs']}: other processes used {100 * r['other_cpu']:.0f}% "
+                             "of the machine's CPU time while the pack ran: its rate may be low")
         print_table(f"packed jobs, {task}, {result['backend']} physics, "
                     f"{result['device']} learner, {result['card'] or 'no GPU'}, "
                     f"{result['cpus']} CPUs, {result['steps']} steps",
