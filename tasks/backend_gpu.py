@@ -27,6 +27,12 @@ _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions re
 _MAXVAL = 1e10  # MuJoCo C's mjMAXVAL: a larger |qpos| or |qvel| is an unstable world
 
 
+class GraphCaptureWarning(RuntimeWarning):
+    """A CUDA graph of the substeps (or of forward) could not be captured: its kernels are
+    launched one by one, hundreds a step, which makes the physics several times slower.
+    `GpuBackend.capture_failures` holds why."""
+
+
 class PhysicsOverflowWarning(RuntimeWarning):
     """A world needed more contacts or constraint rows than its buffers hold: MuJoCo Warp
     dropped them that step, so its physics was wrong. Raise the task's `nconmax` / `njmax`
@@ -82,6 +88,7 @@ class GpuBackend:
             mjw.OverflowType.ITERATIONS) & ~int(mjw.OverflowType.LS_ITERATIONS)
         self.overflow_steps: dict[str, int] = {}
         self._graphs: dict[int | str, object | None] = {}
+        self.capture_failures: dict[str, str] = {}  # graph name -> why its capture failed
         self._host: dict[str, np.ndarray] = {}
         self._qpos0 = np.array(model.qpos0, dtype=np.float64)
         self._unstable = np.zeros(self.n, dtype=bool)
@@ -113,13 +120,23 @@ class GpuBackend:
         """The CUDA graph of `nstep` substeps, captured on first use; None (launch the
         kernels one by one) if this Warp / MuJoCo Warp cannot capture them."""
         if nstep not in self._graphs:
-            try:
-                with self._wp.ScopedCapture() as capture:
-                    self._substeps(nstep)
-                self._graphs[nstep] = capture.graph
-            except Exception:  # noqa: BLE001 - any capture failure: run uncaptured
-                self._graphs[nstep] = None
+            self._graphs[nstep] = self._capture(f"{nstep} substeps",
+                                                lambda: self._substeps(nstep))
         return self._graphs[nstep]
+
+    def _capture(self, name: str, launch) -> object | None:
+        """A CUDA graph of what `launch()` runs; None, with a `GraphCaptureWarning` (once per
+        graph) and the reason in `capture_failures`, if capturing fails."""
+        try:
+            with self._wp.ScopedCapture() as capture:
+                launch()
+            return capture.graph
+        except Exception as e:  # noqa: BLE001 - any capture failure: run uncaptured
+            why = f"{type(e).__name__}: {e}"
+            self.capture_failures[name] = why
+            warnings.warn(f"MuJoCo Warp: no CUDA graph of {name} ({why}); its kernels run "
+                          "uncaptured, which is slower", GraphCaptureWarning, stacklevel=3)
+            return None
 
     def _forward(self) -> None:
         """mjw.forward of every world; on CUDA replayed from a graph captured on first use
@@ -130,12 +147,8 @@ class GpuBackend:
             self._mjw.forward(self._m, self._d)
             return
         if "forward" not in self._graphs:
-            try:
-                with wp.ScopedCapture() as capture:
-                    self._mjw.forward(self._m, self._d)
-                self._graphs["forward"] = capture.graph
-            except Exception:  # noqa: BLE001 - any capture failure: run uncaptured
-                self._graphs["forward"] = None
+            self._graphs["forward"] = self._capture(
+                "forward", lambda: self._mjw.forward(self._m, self._d))
         graph = self._graphs["forward"]
         if graph is None:
             self._mjw.forward(self._m, self._d)

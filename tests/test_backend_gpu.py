@@ -86,3 +86,19 @@ def test_missing_warp_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(backend_gpu, "warp_available", lambda: False)
     with pytest.raises(ImportError, match=r"pip install -e '\.\[gpu\]'"):
         backend_gpu.GpuBackend(BallBalance().model, 2)
+
+
+def test_a_failed_graph_capture_warns_says_why_and_still_steps(monkeypatch):
+    backend = backend_gpu.GpuBackend(BallBalance().model, 2, device="cpu")
+
+    def no_capture():
+        raise RuntimeError("capture not supported here")
+
+    monkeypatch.setattr(backend._wp, "ScopedCapture", no_capture)
+    with pytest.warns(backend_gpu.GraphCaptureWarning, match="no CUDA graph of 4 substeps"):
+        assert backend._graph(4) is None
+    assert backend.capture_failures == {"4 substeps": "RuntimeError: capture not supported here"}
+    before = backend.physics().qpos.copy()
+    backend._substeps(4)  # what step() runs without a graph
+    backend._pull()
+    assert not np.array_equal(backend.physics().qpos, before)
