@@ -98,5 +98,5 @@ def test_status_prints_rate_and_time_left_of_a_sweep_running_elsewhere(tmp_path,
     result = CliRunner().invoke(app, ["status", str(sweep)])
     assert result.exit_code == 0, result.output
     assert "running: 500/1,000 steps of 1 jobs (50%)" in result.output
-    assert "100 robot-steps/s now" in result.output
+    assert "100 robot-steps/s (each job's mean since its start)" in result.output
     assert "about 0.8 min at this rate" in result.output  # 5,000 robot-steps at 100/s

@@ -284,7 +284,7 @@ def _print_progress(console, progress: dict, running: int) -> None:
     line = f"  running: {steps:,}/{total:,} steps of {len(jobs)} jobs ({100 * steps / total:.0f}%)"
     if progress["robot_steps_per_s"]:
         eta = progress["eta_s"]
-        line += (f", {progress['robot_steps_per_s']:,.0f} robot-steps/s now; "
+        line += (f", {progress['robot_steps_per_s']:,.0f} robot-steps/s (each job's mean since its start); "
                  f"{progress['robot_steps_left']:,.0f} robot-steps left, about "
                  f"{eta / 60:.1f} min at this rate (setup of pending jobs not counted"
                  + (f"; {progress['pending_outside_run']} pending jobs outside the last run's "
