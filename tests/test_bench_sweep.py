@@ -178,3 +178,24 @@ def test_bench_sweep_refuses_packs_at_once_below_one():
     result = CliRunner().invoke(app, ["bench", "sweep", "--at-once", "0", "--packs", "1"])
     assert result.exit_code == 2 and "--at-once" in result.output
     assert "Traceback" not in result.output
+
+
+def test_projection_takes_each_tasks_faster_engine_and_interpolates_within_it():
+    c = [{**_pack(32, 40.0, 80e3, setup=5.0), "backend": "cpu"},
+         {**_pack(128, 120.0, 107e3, setup=12.0), "backend": "cpu"}]
+    warp = [{**_pack(64, 30.0, 213e3, setup=60.0), "backend": "gpu"},
+            {**_pack(128, 70.0, 183e3, setup=70.0), "backend": "gpu"}]
+    (bb,) = project("paper", {"ball_balance": c + warp})["packs"]
+    # Warp's K = 64 is the fastest entry: two packs of 53, between Warp's 64 and 128 only.
+    assert (bb["backend"], bb["packs"], bb["pack_size"]) == ("gpu", 2, 53)
+    assert bb["seconds"] == pytest.approx(2 * (60.0 + 10_000 * 30.0 * 53 / 64 / 1e3))
+    (bb,) = project("paper", {"ball_balance": c})["packs"]
+    assert bb["backend"] == "cpu" and bb["packs"] == 1
+
+
+@pytest.mark.parametrize("backend", ["cpu,cuda", ",", "warp"])
+def test_bench_sweep_refuses_an_unknown_engine_before_any_work(backend):
+    result = CliRunner().invoke(app, ["bench", "sweep", "--backend", backend, "--packs", "1"])
+    assert result.exit_code == 2, result.output
+    assert "--backend" in result.output and "not cpu or gpu" in result.output
+    assert "Traceback" not in result.output

@@ -39,6 +39,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+ENGINES = {"cpu": "MuJoCo C", "gpu": "MuJoCo Warp"}  # the `backend` setting's physics
+
 # A pack whose cores other processes kept busier than this share of the time (`other_cpu`)
 # is flagged: a pack's threads wait for their slowest one, so every part slows down.
 BUSY_SHARE = 0.05
@@ -206,10 +208,10 @@ def raw_physics(task: str, worlds: int, steps: int, backend: str, threads: int) 
 def project(config: str, measured: dict[str, list[dict[str, Any]]],
             precision: str | None = None) -> dict[str, Any]:
     """Wall time of the config's jobs of the measured tasks, each task in packs of its best
-    measured K, M at once for that entry's M (`at_once`, default 1); `measured` maps a task
-    to its pack entries (`measure_pack`, `measure_packs_at_once`). Per K and M the fastest
-    entry counts (of its allocation settings and precisions); `precision`: only the entries
-    of that precision."""
+    measured K, M at once for that entry's M (`at_once`, default 1), on that entry's physics
+    engine (`backend`); `measured` maps a task to its pack entries (`measure_pack`,
+    `measure_packs_at_once`). Per K, M and engine the fastest entry counts (of its
+    allocation settings and precisions); `precision`: only the entries of that precision."""
     from pipeline.config import expand, load_config
 
     jobs = expand(load_config(config))
@@ -220,14 +222,15 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
             entries = [r for r in entries if r.get("precision") == precision]
         if task not in counts or not entries:
             continue
-        fastest: dict[tuple[int, int], dict[str, Any]] = {}  # per (K, M), its fastest setting
+        # per (K, M, engine), its fastest setting
+        fastest: dict[tuple[int, int, str | None], dict[str, Any]] = {}
         for r in entries:
-            key = (r["jobs"], r.get("at_once", 1))
+            key = (r["jobs"], r.get("at_once", 1), r.get("backend"))
             if key not in fastest or r["steady_ms_per_step"] < fastest[key]["steady_ms_per_step"]:
                 fastest[key] = r
         best = max(fastest.values(), key=lambda r: r["steady_robot_steps_per_s"])
-        at_once = best.get("at_once", 1)
-        sizes = sorted((r for (_, m), r in fastest.items() if m == at_once),
+        at_once, engine = best.get("at_once", 1), best.get("backend")
+        sizes = sorted((r for (_, m, b), r in fastest.items() if m == at_once and b == engine),
                        key=lambda r: r["jobs"])
         n_packs = math.ceil(counts[task] / best["jobs"])
         n_packs = min(counts[task], math.ceil(n_packs / at_once) * at_once)
@@ -238,7 +241,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
         seconds = rounds * (setup + steps * _per_step_ms(sizes, size) / 1e3)
         total += seconds
         packs.append({"task": task, "jobs": counts[task], "packs": n_packs, "pack_size": size,
-                      "at_once": at_once, "best_pack": best["jobs"],
+                      "at_once": at_once, "backend": engine, "best_pack": best["jobs"],
                       "allocation_workers": best.get("allocation_workers", 0),
                       "precision": best.get("precision"), "steps": steps,
                       "seconds": seconds})
@@ -280,8 +283,9 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
         allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
         fastest_precision: bool = False, at_once: list[int] | None = None) -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
-    every measurement so that a run cut short keeps what it measured; `at_once`: the
-    numbers of packs timed running together (default [1])."""
+    every measurement so that a run cut short keeps what it measured; `backend`: one engine
+    or several, comma-separated, timed side by side (each pack entry names its engine);
+    `at_once`: the numbers of packs timed running together (default [1])."""
     import platform
 
     import torch
@@ -313,10 +317,13 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 entry["baseline"] = measure_processes(specs)
                 save()
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
-            all_specs = config_specs(config, task, steps, Path(tmp) / "packed", backend,
-                                     device, threads)
-            for k, workers, precision, m in itertools.product(
-                    packs, allocation_workers or [0], precisions or [None], at_once or [1]):
+            engines = backend.split(",")
+            specs_of = {b: config_specs(config, task, steps, Path(tmp) / f"packed-{b}", b,
+                                        device, threads) for b in engines}
+            for engine, k, workers, precision, m in itertools.product(
+                    engines, packs, allocation_workers or [0], precisions or [None],
+                    at_once or [1]):
+                all_specs = specs_of[engine]
                 # M packs of K: the config's jobs in turn, then again from the first
                 specs = (all_specs * math.ceil(m * k / len(all_specs)))[:m * k]
                 specs = [{**s, "job_id": f"{s['job_id']}-{i}",
@@ -334,12 +341,14 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                     import traceback
 
                     label = f"{k}" if not workers else f"{k} (allocation on {workers})"
+                    label += f", {engine}" if len(engines) > 1 else ""
                     label += f", {precision}" if precision else ""
                     label += f", {m} at once" if m > 1 else ""
                     entry.setdefault("errors", {})[label] = traceback.format_exc()
                     print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
                           flush=True)
                     continue
+                pack["backend"] = engine
                 entry["packs"].append(pack)
                 result.pop("projection", None)
                 result.pop("projection_by_precision", None)
@@ -348,9 +357,10 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                                           fastest_precision))
                 save()
                 print(json.dumps({"task": task, "pack": pack}), flush=True)
-        for worlds in physics_worlds:
-            rate = raw_physics(task, worlds, 200, backend, threads)
-            entry["physics"].append({"worlds": worlds, "robot_steps_per_s": rate})
+        for engine, worlds in itertools.product(backend.split(","), physics_worlds):
+            rate = raw_physics(task, worlds, 200, engine, threads)
+            entry["physics"].append({"worlds": worlds, "backend": engine,
+                                     "robot_steps_per_s": rate})
             save()
     save()
     if json_out:
@@ -373,6 +383,7 @@ def _print(result: dict[str, Any]) -> None:
             workers = r.get("allocation_workers", 0)
             m = r.get("at_once", 1)
             rows.append((f"{m} x {r['jobs']}" if m > 1 else str(r["jobs"]),
+                         ENGINES.get(r.get("backend"), result["backend"]),
                          str(workers) if workers else "-",
                          str(r.get("precision") or "-"),
                          f"{r['robot_steps_per_s']:,.0f}",
@@ -385,7 +396,7 @@ def _print(result: dict[str, Any]) -> None:
             notes.append(f"baseline: {base['processes']} independent jobs (CPU, one thread "
                          f"each): {base['robot_steps_per_s']:,.0f} robot-steps/s")
         for p in entry["physics"]:
-            notes.append(f"raw physics ({result['backend']}) at {p['worlds']} worlds: "
+            notes.append(f"raw physics ({p.get('backend', result['backend'])}) at {p['worlds']} worlds: "
                          f"{p['robot_steps_per_s']:,.0f} robot-steps/s")
         for k, error in entry.get("errors", {}).items():
             notes.append(f"pack of {k} failed: {error.strip().splitlines()[-1]}")
@@ -394,10 +405,9 @@ def _print(result: dict[str, Any]) -> None:
                     and not r.get("allocation_workers"):
                 notes.append(f"K = {r['jobs']}: other processes used {100 * r['other_cpu']:.0f}% "
                              "of the machine's CPU time while the pack ran: its rate may be low")
-        print_table(f"packed jobs, {task}, {result['backend']} physics, "
-                    f"{result['device']} learner, {result['card'] or 'no GPU'}, "
-                    f"{result['cpus']} CPUs, {result['steps']} steps",
-                    ("K", "alloc. workers", "precision", "robot-steps/s", "steady", "ms/step", "setup s",
+        print_table(f"packed jobs, {task}, {result['device']} learner, "
+                    f"{result['card'] or 'no GPU'}, {result['cpus']} CPUs, {result['steps']} steps",
+                    ("K", "physics", "alloc. workers", "precision", "robot-steps/s", "steady", "ms/step", "setup s",
                      "vs baseline",
                      "time per part (steady)", "GPU GiB"), rows, notes=notes, min_width=150)
     found = ({None: result["projection"]} if result.get("projection")
@@ -405,6 +415,8 @@ def _print(result: dict[str, Any]) -> None:
     for precision, proj in found.items():
         parts = ", ".join(f"{p['task']} {p['jobs']} jobs in {p['packs']} x {p['pack_size']}"
                           + (f", {p['at_once']} at once" if p.get("at_once", 1) > 1 else "")
+                          + (f" on {ENGINES.get(p['backend'], p['backend'])}" if p.get("backend")
+                             else "")
                           + (f" ({p['precision']})" if p.get("precision") else "")
                           + f": {p['seconds'] / 60:.1f} min" for p in proj["packs"])
         missing = ", ".join(f"{t} ({c} jobs)" for t, c in proj["unmeasured_tasks"].items())

@@ -18,7 +18,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         packs: str = typer.Option("1,8,32,64,128", "--packs", help="Pack sizes K to time."),
         steps: int = typer.Option(400, "--steps", min=2, help="Fleet steps per pack."),
         backend: str = typer.Option("cpu", "--backend", help="Physics of the packs: cpu "
-                                    "(MuJoCo C on --threads) | gpu (MuJoCo Warp)."),
+                                    "(MuJoCo C on --threads) | gpu (MuJoCo Warp); both, "
+                                    "comma-separated, are timed side by side and each task "
+                                    "projected on its faster one."),
         device: str = typer.Option("cpu", "--device", help="Learner device of the packs: "
                                    "cpu | cuda."),
         threads: int | None = typer.Option(None, "--threads", min=1, help="Threads of a "
@@ -60,8 +62,19 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         )
         from pipeline.bench.sweep import run
 
-        if backend not in ("cpu", "gpu"):
-            raise typer.BadParameter(f"{backend!r} is not cpu or gpu", param_hint="--backend")
+        engines = [b.strip() for b in backend.split(",") if b.strip()]
+        wrong = [b for b in engines if b not in ("cpu", "gpu")] or ([] if engines else [""])
+        if wrong:
+            raise typer.BadParameter(f"{wrong[0]!r} is not cpu or gpu (or both: cpu,gpu)",
+                                     param_hint="--backend")
+        if "gpu" in engines:
+            from tasks.backend_gpu import warp_available
+
+            if not warp_available():
+                raise typer.BadParameter("gpu (MuJoCo Warp) is not installed here: "
+                                         "pip install -e '.[gpu]', or --backend cpu",
+                                         param_hint="--backend")
+        backend = ",".join(dict.fromkeys(engines))
         try:
             tasks = config_tasks(config, task)
             workers = process_counts(allocation_workers, "--allocation-workers")
