@@ -18,6 +18,8 @@
 #      other's update.
 #   C  anymal and allegro_hand packs of 96 on MuJoCo C;
 #   B  ball_balance's pack with its allocation on 8 worker processes;
+#   T  every task's pack of 96 on both engines side by side and the grid projected from each
+#      task's faster one (`bench sweep --task all --backend cpu,gpu`: the benchmarks table);
 # ONLY="A F D O" (names as above; C_humanoid etc. for one task) runs just those steps, in
 # this order.
 # Steps: STEPS (default 400; the steady rate is over the steps after STEPS / 2).
@@ -77,4 +79,5 @@ for t in anymal allegro_hand; do
 done
 bench B_ball_balance_cpu_alloc8 150 --task ball_balance --packs 105 --backend cpu --precision tf32 \
   --allocation-workers 8
+bench T_all_tasks_both_engines 1200 --task all --packs 96 --backend cpu,gpu --precision tf32
 log "done"
