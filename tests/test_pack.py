@@ -71,6 +71,8 @@ def test_packed_jobs_write_what_they_write_alone(runs, name):
         assert b["learner_config"] == a["learner_config"]
         assert b["signal_shares"] == a["signal_shares"] and b["signal_shares"]
         assert set(b) == set(a)  # the same summary fields as a single job's
+        assert (a["pack"]["jobs"], b["pack"]["jobs"]) == (1, 3)
+        assert a["pack"]["gpu_peak_gib"] is None  # CPU learners
         if policy == "ft":
             assert sha(packed / "signals.json") == sha(alone / "signals.json")
         frame = pd.read_parquet(packed / "timeseries.parquet")

@@ -129,10 +129,12 @@ class JobParts:
 
     def write_outputs(self, frame: pd.DataFrame, learner_config: dict, setup_s: float,
                       timing: dict[str, float], shares: dict | None = None,
-                      signals: dict | None = None) -> dict[str, Any]:
+                      signals: dict | None = None,
+                      pack: dict | None = None) -> dict[str, Any]:
         """Write timeseries.parquet (and signals.json) and summary.json atomically; returns
         the summary. `shares` and `signals`: the threshold shares and the signals.json
-        payload where the job's policy ran in another process (default: this one's)."""
+        payload where the job's policy ran in another process (default: this one's); `pack`:
+        the pack the job ran in (its jobs, threads and peak GPU memory in GiB)."""
         from tasks.atomic import write_json_atomic, write_parquet_atomic
         from workers.metrics import final_metrics
 
@@ -154,6 +156,7 @@ class JobParts:
             "setup_s": setup_s,
             "wall_time_s": wall,
             "timing_s": timing,
+            "pack": pack,
         }
         if spec["signals"]:
             if signals is None:

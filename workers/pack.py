@@ -195,6 +195,12 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
             if bar is not None:
                 bar.stop()
         outcomes = []
+        # The pack's share of the machine, for sizing packs (`pipeline.run.packing`): its
+        # jobs, threads and the most GPU memory its process held.
+        cuda = str(device).startswith("cuda")
+        pack_info = {"jobs": k, "threads": int(first.get("threads") or 1),
+                     "gpu_peak_gib": (torch.cuda.max_memory_allocated(device) / 2**30
+                                      if cuda else None)}
         for j, p in enumerate(parts):
             job_id = p.spec["job_id"]
             if not alive[j]:
@@ -204,7 +210,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
                 shares, signals = allocation.summaries(j)
                 summary = p.write_outputs(recorders[j].to_frame(), learner.config_dict(j),
                                           setup_s, timer.totals, shares=shares,
-                                          signals=signals)
+                                          signals=signals, pack=pack_info)
                 outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
                                  "summary": summary, "exception": None})
             except Exception as e:  # noqa: BLE001
