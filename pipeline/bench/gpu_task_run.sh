@@ -2,8 +2,8 @@
 # One whole task of the paper's grid on the GPU machine, for real, beside its projection:
 #   bash pipeline/bench/gpu_task_run.sh TASK RESULTS_DIR [SWEEP_ARGS...]
 # Run from the repository root with `fleetpipe` (and ray) importable. It first projects the
-# task's wall time from a short measured pack of all its jobs (`bench sweep`, K = the
-# task's job count, the config's precision), then runs `fleetpipe sweep CONFIG --only
+# task's wall time from short measured packs of all its jobs (`bench sweep`, the config's
+# precision), then runs `fleetpipe sweep CONFIG --only
 # task=TASK` (packs chosen by --pack auto) into RESULTS_DIR/sweep and records its wall
 # time. The projection's packs are those `--pack auto` plans where memory allows: two at
 # once on the GPU (packing.AUTO_PACKS_PER_GPU), each half the jobs and half the threads

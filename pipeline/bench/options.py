@@ -1,5 +1,5 @@
 """The values of the benches' list options (`--packs 1,8,32`, `--workers 0,2`, `--task
-all`, `--precision float32,tf32`), checked before any work; a bad value raises OptionError naming the option."""
+all`, `--precision float32,tf32`, `--backend cpu,gpu`), checked before any work; a bad value raises OptionError naming the option."""
 
 from __future__ import annotations
 
@@ -64,3 +64,22 @@ def precision_list(text: str, device: str, option: str = "--precision") -> list[
     if "tf32" in values and not device.startswith("cuda"):
         raise OptionError(f"tf32 needs a CUDA device (--device cuda), not {device!r}", option)
     return values
+
+
+ENGINE_NAMES = ("cpu", "gpu")  # the backend setting: MuJoCo C, MuJoCo Warp
+
+
+def engine_list(text: str, option: str = "--backend") -> list[str]:
+    """Comma-separated physics engines (cpu, gpu), at least one, each once; gpu only where
+    MuJoCo Warp is installed."""
+    engines = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+    wrong = [v for v in engines if v not in ENGINE_NAMES] or ([] if engines else [""])
+    if wrong:
+        raise OptionError(f"{wrong[0]!r} is not cpu or gpu (or both: cpu,gpu)", option)
+    if "gpu" in engines:
+        from tasks.backend_gpu import warp_available
+
+        if not warp_available():
+            raise OptionError("gpu (MuJoCo Warp) is not installed here: pip install -e "
+                              "'.[gpu]', or --backend cpu", option)
+    return engines

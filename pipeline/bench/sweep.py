@@ -291,6 +291,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
     import torch
 
     threads = threads or len(os.sched_getaffinity(0))
+    engines = backend.split(",")
     card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
     result: dict[str, Any] = {
         "config": config, "tasks": tasks, "backend": backend, "device": device,
@@ -317,7 +318,6 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 entry["baseline"] = measure_processes(specs)
                 save()
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
-            engines = backend.split(",")
             specs_of = {b: config_specs(config, task, steps, Path(tmp) / f"packed-{b}", b,
                                         device, threads) for b in engines}
             for engine, k, workers, precision, m in itertools.product(
@@ -357,7 +357,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                                           fastest_precision))
                 save()
                 print(json.dumps({"task": task, "pack": pack}), flush=True)
-        for engine, worlds in itertools.product(backend.split(","), physics_worlds):
+        for engine, worlds in itertools.product(engines, physics_worlds):
             rate = raw_physics(task, worlds, 200, engine, threads)
             entry["physics"].append({"worlds": worlds, "backend": engine,
                                      "robot_steps_per_s": rate})

@@ -56,35 +56,24 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.bench.options import (
             OptionError,
             config_tasks,
+            engine_list,
             int_list,
             precision_list,
             process_counts,
         )
         from pipeline.bench.sweep import run
 
-        engines = [b.strip() for b in backend.split(",") if b.strip()]
-        wrong = [b for b in engines if b not in ("cpu", "gpu")] or ([] if engines else [""])
-        if wrong:
-            raise typer.BadParameter(f"{wrong[0]!r} is not cpu or gpu (or both: cpu,gpu)",
-                                     param_hint="--backend")
-        if "gpu" in engines:
-            from tasks.backend_gpu import warp_available
-
-            if not warp_available():
-                raise typer.BadParameter("gpu (MuJoCo Warp) is not installed here: "
-                                         "pip install -e '.[gpu]', or --backend cpu",
-                                         param_hint="--backend")
-        backend = ",".join(dict.fromkeys(engines))
         try:
             tasks = config_tasks(config, task)
             workers = process_counts(allocation_workers, "--allocation-workers")
             sizes, worlds = int_list(packs, "--packs"), int_list(physics, "--physics")
             precisions = precision_list(precision, device)
             concurrent = int_list(at_once, "--at-once")
+            engines = engine_list(backend)
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         run(config=config, tasks=tasks, packs=sizes, steps=steps,
-            backend=backend, device=device, threads=threads, processes=processes,
+            backend=",".join(engines), device=device, threads=threads, processes=processes,
             process_steps=process_steps, physics_worlds=worlds,
             json_out=json_out, out_json=out_json, allocation_workers=workers,
             precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent)

@@ -185,25 +185,25 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
         return singles
     resources = ray.cluster_resources()
     cluster_gpus, cluster_cpus = resources.get("GPU", 0.0), resources.get("CPU", 1.0)
-    auto_share = None  # the GPU share of each pack `auto` plans for
     if pack == "auto":
         packable = [j for j in to_run if uses_cuda(specs[j.job_id], cluster_gpus)]
         free = gpu_free_bytes() if packable and cluster_gpus >= 1 else None
         if free is None:
             return singles  # no GPU: independent jobs use the cores as well as a pack
-        auto_share = gpus_per_pack if gpus_per_pack is not None else 1.0 / AUTO_PACKS_PER_GPU
-        size = auto_pack_size([specs[j.job_id] for j in packable],
-                              int(free * min(auto_share, 1.0)))
     else:
-        packable, size = list(to_run), int(pack)
-    if not packable or size < 2:
+        packable = list(to_run)
+    if not packable:
         return singles
     if gpus_per_pack is not None:
         gpus_each = gpus_per_pack
-    elif auto_share is not None:
-        gpus_each = auto_share
+    elif pack == "auto":  # packs that share a GPU, each sized for its share of the memory
+        gpus_each = 1.0 / AUTO_PACKS_PER_GPU
     else:
         gpus_each = 1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0
+    size = (auto_pack_size([specs[j.job_id] for j in packable], int(free * min(gpus_each, 1.0)))
+            if pack == "auto" else int(pack))
+    if size < 2:
+        return singles
     # Default CPUs: the cluster's CPUs per GPU, shared by the packs that share a GPU.
     share = gpus_each if 0 < gpus_each < 1 else 1.0
     cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus * share // max(cluster_gpus, 1.0))))
