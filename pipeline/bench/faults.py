@@ -13,6 +13,10 @@ uniformly over the uninterrupted sweep's wall time) injects one fault, the kinds
 - `mlflow_lock`: a second process holds the sqlite store's lock (`BEGIN EXCLUSIVE`) for
   2-8 s (the moment is taken at or after the store exists).
 
+A trial whose sweep ends before its moment (a quicker run than the reference, or no job
+left running for a worker fault) starts afresh with the moment drawn on 0.8x the shorter
+wall time, so every trial injects its fault.
+
 Then it reruns the same command, as README says to, until the command exits 0 and no job
 waits to be logged (`tracking_pending.json`), at most `MAX_RESUMES` times, and checks
 against one uninterrupted sweep of the same config:
@@ -429,14 +433,29 @@ def run_trials(trials: int = 10, seed: int = 0, workdir: Path | None = None,
     def one(index: int) -> Trial:
         rng = random.Random(f"{seed}-{index}")
         fault = faults[index % len(faults)]
-        moment = round(rng.uniform(0.05, 0.95) * ref_run.wall_s, 2)
+        fraction = rng.uniform(0.05, 0.95)  # of the sweep's wall time
+        span_s = ref_run.wall_s
         sweep = Sweep(root / f"trial{index}", config, job_fn, max_parallel)
-        for _ in range(MAX_RESUMES):  # Ray did not start before the fault: start afresh
+        for _ in range(MAX_RESUMES):
+            moment = round(fraction * span_s, 2)
             shutil.rmtree(sweep.root, ignore_errors=True)
             run, hit_at, target, finished_then = faulted_run(sweep, fault, moment, rng)
-            if hit_at is not None or not run.ray_start_failed:
+            if hit_at is not None:
                 break
-            say(f"trial {index}: Ray did not start before the fault; the trial starts afresh")
+            if run.ray_start_failed:
+                say(f"trial {index}: Ray did not start before the fault; the trial starts "
+                    "afresh")
+            elif run.returncode == 0:
+                # The sweep ended before the moment: this run was quicker than the reference
+                # (whose Ray start was cold), or the fault's target was gone by then (no job
+                # running in the last seconds). Draw the moment on a shorter span and start
+                # afresh, so every trial hits.
+                span_s = 0.8 * min(span_s, run.wall_s)
+                say(f"trial {index}: the sweep ended ({run.wall_s:.1f} s) before the fault "
+                    f"at {moment} s; the trial starts afresh with the fault at "
+                    f"{fraction * span_s:.2f} s")
+            else:
+                break
         trial = Trial(index, fault, None if hit_at is None else round(hit_at, 2), target,
                       [run])
         while len(trial.runs) <= MAX_RESUMES and (trial.runs[-1].returncode != 0
