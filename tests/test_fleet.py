@@ -289,12 +289,12 @@ PINNED_SPEC = {"task": "ball_balance", "network": "mixed_scarce", "policy": "asa
                                          "pretrain_steps": 50, "critic_pretrain_steps": 50},
                              "policy_params": {"t_W": 30, "u_thresh": 0.0003,
                                                "r_thresh": 0.1, "threshold": 0.01}}}
-# 2026-12-21, the stacked Adam (workers/pack_learner.py: one Adam over all rows, plain
-# multiplies and adds) moved every number; the pins were remade on the two AMD EPYCs at hand
-# (AVX2 only, and AVX-512 without AMX: the same digits, before and after). The Xeon pin of
-# 2026-12-16 could not be remade without such a CPU: `PIN_PRINT=1` there adds it.
-_AMD = ("d5bd0891a67e5ae9fa84f78816358a6e83e72bbbc0b30150c47caee8faeed6e3",
-        "aa2d110393d2517bdca974d68f3ff786cd459d7ee109323342ff62025271a9ba")
+# 2026-12-21, the counter-based sampling streams (workers/job_streams.py) moved every number;
+# the pins were remade on the two AMD EPYCs at hand (AVX2 only, and AVX-512 without AMX: the
+# same digits). The Xeon pin of 2026-12-16 could not be remade without such a CPU:
+# `PIN_PRINT=1` there adds it.
+_AMD = ("fb6284ee5353e5f5c3c370f7611c0a2c3c6a214acfa3262e063a6f49dd57928e",
+        "7f1137514c5de11374de08956903a25a76549aeacbb898da75db8a96637b0e7e")
 PINNED_SHA256 = {  # (vendor, kernel set): (content, file or None)
     ("AuthenticAMD", "AVX2"): _AMD,
     ("AuthenticAMD", "AVX512"): _AMD,

@@ -9,8 +9,8 @@ from oracles import copy_member
 from pydantic import ValidationError
 from torch import nn
 
-from workers.critics import CriticHead, TransitionReplay, TwinQCritics
-from workers.ensemble import BatchedMLP, BootstrapDataset
+from workers.critics import CriticHead, TwinQCritics
+from workers.ensemble import BatchedMLP
 from workers.learner import Learner, LearnerConfig, resolve_precision
 from workers.learner_config import precision_name
 
@@ -373,49 +373,6 @@ def test_checkpoint_resumes_bit_identically(tmp_path):
                zip(all_state_tensors(a), all_state_tensors(b), strict=True))
     with pytest.raises(ValueError, match="config"):
         small_learner(goal=True, lr=1e-3).load(tmp_path / "learner.pt")
-
-
-# -------------------------------------------------------------------------- buffers
-def test_bootstrap_lists_follow_the_scheme_and_batches_come_from_them():
-    gen = torch.Generator().manual_seed(0)
-    for scheme, mean_multiplicity in (("poisson", 1.0), ("bernoulli", 0.5)):
-        data = BootstrapDataset(5, 1, 1, scheme, gen, torch.device("cpu"), capacity=16)
-        rows = torch.arange(20_000, dtype=torch.float32)[:, None]
-        for chunk in (slice(0, 7000), slice(7000, 7001), slice(7001, 20_000)):
-            data.add(rows[chunk], -rows[chunk])  # grows from 16 rows
-        counts = data.member_count.double() / 20_000
-        assert torch.allclose(counts, torch.full((5,), mean_multiplicity, dtype=torch.float64),
-                              atol=0.02)
-        distinct_share = 1 - np.exp(-1) if scheme == "poisson" else 0.5
-        for e in range(5):
-            index = data.member_index[e, :data.member_count[e]]
-            assert int(index.min()) >= 0 and int(index.max()) < 20_000
-            assert abs(index.unique().numel() / 20_000 - distinct_share) < 0.02
-        obs, act = data.sample(4000)
-        assert obs.shape == (5, 4000, 1) and torch.equal(act, -obs)
-        for e in range(5):
-            own = set(data.member_index[e, :data.member_count[e]].tolist())
-            assert set(obs[e, :, 0].long().tolist()) <= own
-        if scheme == "bernoulli":  # a member holds each sample at most once
-            index = data.member_index[0, :data.member_count[0]]
-            assert index.unique().numel() == index.numel()
-
-
-def test_replay_ring_keeps_newest_and_oversamples_violations():
-    replay = TransitionReplay(1, 1, capacity=10, event_capacity=4, device=torch.device("cpu"))
-    ids = torch.arange(15, dtype=torch.float32)[:, None]
-    violation = (torch.arange(15) % 5 == 0).float()  # rows 0, 5, 10
-    replay.add(ids, ids, violation, ids + 100, violation, torch.zeros(15))
-    assert len(replay) == 10 and replay.event_count("violation") == 3
-    assert sorted(replay.all.data[:, 0].tolist()) == list(range(5, 15))
-    batch = replay.sample(400, "violation", 0.25, torch.Generator().manual_seed(0))
-    assert batch["obs"].shape == (400, 1)
-    torch.testing.assert_close(batch["next_obs"], batch["obs"] + 100)
-    assert set(batch["obs"][:100, 0].tolist()) <= {0.0, 5.0, 10.0}
-    assert batch["violation"][:100].eq(1).all()
-    assert 0.05 < batch["violation"][100:].mean() < 0.4  # rows 5, 10 of the 10 kept
-    none = replay.sample(64, "success", 0.5, torch.Generator().manual_seed(0))
-    assert none["obs"].shape == (64, 1)  # no success stored: all drawn uniformly
 
 
 # ---------------------------------------------------------------------- bad inputs

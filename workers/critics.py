@@ -1,4 +1,4 @@
-"""Twin-Q critics of (state, action) probabilities and their transition replay.
+"""Twin-Q critics of (state, action) probabilities.
 
 The safety critic is Recovery RL's Q-risk: Q(s, a) estimates the discounted probability of a
 future constraint violation, trained on
@@ -9,7 +9,7 @@ the pessimistic min over the twins. Both live in one `TwinQCritics` bank: the 2K
 of K critics are one 2K-member `BatchedMLP` with a sigmoid output, so one step trains every
 twin of every critic with one batched forward and backward.
 
-`TransitionReplay` is a ring buffer of preallocated tensors holding (s, a, s', violation,
+Their transitions live in `workers.pack_stores.PackedReplay`: rings of (s, a, s', violation,
 done, success) rows, plus two smaller rings with copies of the violating and of the
 successful transitions, from which a fixed fraction of every batch is drawn (Recovery RL's
 `pos_fraction`: rare events would otherwise almost never reach a batch).
@@ -26,7 +26,6 @@ import torch
 from workers.ensemble import BatchedMLP
 
 Combine = Literal["max", "min"]
-EventName = Literal["violation", "success"]
 
 
 class CriticHead(NamedTuple):
@@ -139,99 +138,3 @@ def adam_kernel_options(device: torch.device, fused: bool) -> dict:
     if fused and device.type in ("cpu", "cuda"):
         return {"fused": True}
     return {"foreach": True}
-
-
-class _Ring:
-    """A ring of `capacity` packed float32 rows (width columns), overwritten oldest first."""
-
-    def __init__(self, capacity: int, width: int, device: torch.device) -> None:
-        self.data = torch.empty(capacity, width, device=device)
-        self.capacity = capacity
-        self.size = 0
-        self.next = 0  # row the next write starts at
-
-    def add(self, rows: torch.Tensor) -> None:
-        k = rows.shape[0]
-        if k == 0:
-            return
-        if k > self.capacity:  # only the newest `capacity` rows survive anyway
-            rows, k = rows[-self.capacity:], self.capacity
-        where = (self.next + torch.arange(k, device=rows.device)) % self.capacity
-        self.data[where] = rows
-        self.next = (self.next + k) % self.capacity
-        self.size = min(self.size + k, self.capacity)
-
-    def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:
-        u = torch.rand(n, generator=generator, device=self.data.device, dtype=torch.float64)
-        return self.data[(u * self.size).long().clamp_(max=self.size - 1)]
-
-    def state_dict(self) -> dict:
-        # Stored in chronological order so that a reload does not depend on `next`.
-        order = (self.next - self.size + torch.arange(self.size)) % self.capacity
-        return {"rows": self.data[order.to(self.data.device)].clone()}
-
-    def load_state_dict(self, state: dict) -> None:
-        rows = state["rows"].to(self.data.device)
-        if rows.shape[1] != self.data.shape[1]:
-            raise ValueError(f"checkpoint replay rows have width {rows.shape[1]}, expected "
-                             f"{self.data.shape[1]}")
-        self.size, self.next = 0, 0
-        self.add(rows)
-
-
-class TransitionReplay:
-    """Critic transitions in preallocated rings: all, violating only, successful only.
-
-    A row packs [obs (D) | act (A) | next_obs (D) | violation | done | success]; `sample`
-    returns views into one gathered (B, 2D + A + 3) tensor.
-    """
-
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, event_capacity: int,
-                 device: torch.device) -> None:
-        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
-        width = 2 * obs_dim + act_dim + 3
-        self.all = _Ring(capacity, width, device)
-        self.events = {"violation": _Ring(event_capacity, width, device),
-                       "success": _Ring(event_capacity, width, device)}
-        self._flag_col = {"violation": width - 3, "success": width - 1}
-
-    def __len__(self) -> int:
-        return self.all.size
-
-    def event_count(self, event: EventName) -> int:
-        return self.events[event].size
-
-    def add(self, obs: torch.Tensor, act: torch.Tensor, violation: torch.Tensor,
-            next_obs: torch.Tensor, done: torch.Tensor, success: torch.Tensor) -> None:
-        """k transitions: obs, next_obs (k, D); act (k, A); violation, done, success (k,)."""
-        rows = torch.cat([obs, act, next_obs, violation[:, None], done[:, None],
-                          success[:, None]], dim=1)
-        self.all.add(rows)
-        for name, ring in self.events.items():
-            flagged = rows[:, self._flag_col[name]] > 0.5
-            if bool(flagged.any()):
-                ring.add(rows[flagged])
-
-    def sample(self, batch: int, event: EventName, fraction: float,
-               generator: torch.Generator) -> dict[str, torch.Tensor]:
-        """`round(fraction * batch)` rows from the `event` ring (when it holds any), the rest
-        uniformly from all transitions. Returns obs, act, next_obs (B, .) and the flags (B,)."""
-        if self.all.size == 0:
-            raise RuntimeError("TransitionReplay.sample: no transitions stored")
-        ring = self.events[event]
-        n_event = round(fraction * batch) if ring.size > 0 else 0
-        rows = self.all.sample(batch - n_event, generator)
-        if n_event:
-            rows = torch.cat([ring.sample(n_event, generator), rows], dim=0)
-        d, a = self.obs_dim, self.act_dim
-        return {"obs": rows[:, :d], "act": rows[:, d:d + a], "next_obs": rows[:, d + a:2 * d + a],
-                "violation": rows[:, -3], "done": rows[:, -2], "success": rows[:, -1]}
-
-    def state_dict(self) -> dict:
-        return {"all": self.all.state_dict(),
-                "events": {name: ring.state_dict() for name, ring in self.events.items()}}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.all.load_state_dict(state["all"])
-        for name, ring in self.events.items():
-            ring.load_state_dict(state["events"][name])

@@ -32,10 +32,11 @@ only) keeps float32 tensors with TF32 tensor-core matmuls, and "auto" is the dev
 default: tf32 on CUDA, float32 on the CPU; what those choices were measured to give is in
 docs/benchmarks.md ("Learner", "Reproducibility").
 
-Everything random draws from two torch.Generators seeded from `seed` (initialisation on the
-CPU, so that weights do not depend on the device; sampling on the device): the same seed and
-the same calls give bit-identical results on CPU at a fixed thread count (and on CUDA, as
-far as tested).
+Everything random comes from `seed`: the initial weights from a torch.Generator on the CPU
+(so that weights do not depend on the device), the sampling from a counter-based stream
+(`workers.job_streams`: the same numbers on any device). The same seed and the same calls
+give bit-identical results on the CPU at a fixed thread count (and on CUDA, as far as
+tested).
 
 `Learner` is one job's view of the fleet engine's learner, `workers.pack_learner.PackedLearner`
 with K = 1 (the arithmetic lives there once), for the users that hold one learner: the

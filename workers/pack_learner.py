@@ -4,7 +4,7 @@
 in `workers.learner`'s docstring, which is also the one-job view of this class). It holds K
 jobs' learners of one task side by side, and each job keeps exactly what it would have
 alone (K = 1): its networks (drawn from its own init generator,
-in the same order), its sampling generator, its normaliser, its human dataset with its
+in the same order), its random stream, its normaliser, its human dataset with its
 bootstrap lists, its critic replay. What is shared is the arithmetic:
 
 - the K x E actor members of all jobs run as one stacked `torch.baddbmm` per layer
@@ -15,9 +15,11 @@ bootstrap lists, its critic replay. What is shared is the arithmetic:
 - `act`, `risk`, `goal_risk` of all K x N robots in one forward each;
 - the human datasets live in one (K, rows, D) store with one (K x E, slots) index of the
   bootstrap lists, the replays in (K, rows, width) rings (`workers.pack_stores`): adding
-  and sampling is a handful of batched gathers and scatters whatever K is. Only the random draws stay per job (one
-  `torch.rand` / `torch.poisson` per job and call, from that job's generator), so each
-  job draws exactly the numbers its own learner would.
+  and sampling is a handful of batched gathers and scatters whatever K is;
+- the random draws of all jobs (bootstrap multiplicities, minibatch rows) in one call per
+  store: each job's numbers are a counter-based function of its own key and of how many it
+  drew before (`workers.job_streams`), so each job draws exactly the numbers it would
+  draw alone, and the same numbers on the CPU and on CUDA.
 
 Each job's parameters are its rows of the stacked tensors; a job that is not training yet
 (the learner gate, rules.md#learner-gate: more than `batch` fleet samples) is left out of
@@ -26,10 +28,9 @@ update touch only those rows.
 
 Exactness: on the CPU a pack computes, job by job, the same numbers as each job in a pack of
 its own (tests/test_pack.py checks K > 1 against K = 1 on every output); elsewhere (CUDA)
-up to floating-point reassociation in the batched kernels. The stores and rings draw as
-`workers.ensemble.BootstrapDataset` and `workers.critics.TransitionReplay` (the one-job
-definitions, unit-tested in tests/test_learner.py) draw; K = 1 is checked against closed
-forms and numpy there too.
+up to floating-point reassociation in the batched kernels. The stores' statistics (bootstrap
+multiplicities, event oversampling, the newest rows kept) are checked in
+tests/test_pack_stores.py.
 
 Jobs of a pack must share the learner's shapes and optimiser settings (`pack_key`); the
 discounts and the event fractions may differ per job.
@@ -44,6 +45,7 @@ import torch
 
 from workers.critics import CriticHead, TwinQCritics
 from workers.ensemble import BatchedMLP
+from workers.job_streams import JobStreams
 from workers.learner_config import (
     LearnerConfig,
     precision_name,
@@ -252,17 +254,16 @@ class PackedLearner:
         set_matmul_precision(self.precision, dev)
         self.goal = [bool(g) for g in goal_critics]
 
-        # Job by job, in a fixed order, from each job's own seed: its generators (init on
-        # the CPU, so weights do not depend on the device; sampling on the device), actor
-        # and critics.
-        self.generators: list[torch.Generator] = []
+        # Job by job, in a fixed order, from each job's own seed: its init generator (on the
+        # CPU, so weights do not depend on the device), actor and critics; its sampling
+        # stream is keyed by the same seed (`JobStreams`).
+        self.streams = JobStreams(seeds, dev)
         self.actors: list[BatchedMLP] = []
         self.critics: list[TwinQCritics] = []  # (only to draw the initial weights)
         critic_in = self.obs_dim + self.act_dim
         for config, seed, goal in zip(configs, seeds, self.goal, strict=True):
-            init_seed, sample_seed = np.random.SeedSequence(int(seed)).generate_state(2)
+            init_seed = np.random.SeedSequence(int(seed)).generate_state(1)[0]
             init_gen = torch.Generator().manual_seed(int(init_seed))
-            self.generators.append(torch.Generator(device=dev).manual_seed(int(sample_seed)))
             self.actors.append(BatchedMLP(cfg.members, [self.obs_dim, cfg.hidden, cfg.hidden,
                                                         self.act_dim], init_gen,
                                           self.dtype).to(dev))
@@ -286,7 +287,7 @@ class PackedLearner:
         self.actor_adam = StackedAdam(self.actor, cfg.lr)
         self.critic_adam = StackedAdam(self.online, cfg.critic_lr)
         self.human = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
-                                     cfg.bootstrap, self.generators, dev, cfg.human_capacity)
+                                     cfg.bootstrap, self.streams, dev, cfg.human_capacity)
         rows = cfg.replay_capacity, cfg.event_capacity
         if max_transitions is not None:
             rows = tuple(min(r, max(int(max_transitions), 1)) for r in rows)
@@ -423,7 +424,7 @@ class PackedLearner:
         fractions = [self.configs[j].success_fraction if g else
                      self.configs[j].violating_fraction for j, g in zip(pair_job, pair_goal,
                                                                         strict=True)]
-        rows = self.replay.sample(pair_job, events, fractions, batch, self.generators)
+        rows = self.replay.sample(pair_job, events, fractions, batch, self.streams)
         d, a = self.obs_dim, self.act_dim
         pair_index = to_device(np.asarray(pair_job, dtype=np.int64), self.device)
         obs_n = self._norm_obs(rows[:, :, :d], pair_index)
@@ -436,7 +437,8 @@ class PackedLearner:
                 group = [j for j in jobs if 1 + self.goal[j] == heads]
                 if not group:
                     continue
-                where = [i for i, j in enumerate(pair_job) if j in set(group)]
+                in_group = set(group)
+                where = [i for i, j in enumerate(pair_job) if j in in_group]
                 where_t = to_device(np.asarray(where, dtype=np.int64), self.device)
                 x = next_obs_n[where_t].view(
                     len(group), heads * batch, d)
@@ -507,7 +509,7 @@ class PackedLearner:
             dataset = self.human
         else:
             dataset = PackedBootstrap(k, cfg.members, self.obs_dim, self.act_dim,
-                                      cfg.bootstrap, self.generators, self.device, obs.shape[0])
+                                      cfg.bootstrap, self.streams, self.device, obs.shape[0])
         n = obs.shape[0]
         dataset.add(jobs, self._to_device(np.tile(obs, (k, 1))),
                     self._to_device(np.tile(act, (k, 1))), [n] * k)
@@ -568,8 +570,8 @@ class PackedLearner:
     # --------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
         """Everything needed to continue bit-identically: the stacked networks, both Adams'
-        moments and step counts, normalisers, human store, replay rings and sampling
-        generators (tensors and plain values only: torch.load(weights_only=True))."""
+        moments and step counts, normalisers, human store, replay rings and each job's count
+        of random numbers drawn (tensors and plain values only: torch.load(weights_only=True))."""
         def adam(opt: StackedAdam) -> dict:
             return {"exp_avg": [t.detach().clone() for t in opt.exp_avg],
                     "exp_avg_sq": [t.detach().clone() for t in opt.exp_avg_sq],
@@ -599,7 +601,7 @@ class PackedLearner:
                       "member_count": h.member_count.clone()},
             "replay": {"all": rings(self.replay.all),
                        **{name: rings(r) for name, r in self.replay.events.items()}},
-            "generators": [g.get_state() for g in self.generators],
+            "streams_drawn": self.streams.state(),
             "updates_done": self.updates_done.tolist(),
             "fleet_samples": self.fleet_samples.tolist(),
             "polyak": self.polyak,
@@ -610,6 +612,10 @@ class PackedLearner:
         ValueError otherwise). The networks and moments are copied into the existing
         tensors, whose per-job views the optimisers hold."""
         mine = {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "goal_critic": self.goal}
+        if "streams_drawn" not in state:
+            raise ValueError("checkpoint from a learner that drew from torch generators (before "
+                             "the counter-based streams): it cannot continue bit-identically; "
+                             "rerun the job from its start")
         if state["dims"] != mine:
             raise ValueError(f"checkpoint dims {state['dims']} do not match this learner's "
                              f"{mine}")
@@ -644,9 +650,7 @@ class PackedLearner:
             r.data[:, :data.shape[1]] = data.to(dev)
             r.size = np.asarray(state["replay"][name]["size"], dtype=np.int64)
             r.next = np.asarray(state["replay"][name]["next"], dtype=np.int64)
-        # Generator states are CPU byte tensors whatever the device (map_location moves them).
-        for g, saved_state in zip(self.generators, state["generators"], strict=True):
-            g.set_state(saved_state.cpu())
+        self.streams.load(state["streams_drawn"])
         self.updates_done = np.asarray(state["updates_done"], dtype=np.int64)
         self.fleet_samples = np.asarray(state["fleet_samples"], dtype=np.int64)
         self.polyak = float(state["polyak"])

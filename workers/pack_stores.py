@@ -1,22 +1,27 @@
 """The stacked data stores of a pack's K jobs: human datasets, critic replays, event rings.
 
-`PackedBootstrap` holds K jobs' `workers.ensemble.BootstrapDataset`s in one store: obs
-(K, rows, D), act (K, rows, A), and the bootstrap lists of all K x E members as rows of one
-(K x E, slots) index. `PackedRings` holds K jobs' rings of packed rows in one
-(K, capacity, width) tensor; `PackedReplay` holds K jobs' `workers.critics.TransitionReplay`s
-(all transitions, and the violating and the successful ones, each in `PackedRings`; a row is
-obs (D), act (A), next_obs (D), violation, done, success: width 2D + A + 3). Adding and
-sampling is a handful of batched gathers and scatters whatever K is; only the random draws
-stay per job (from that job's generator), so each job draws exactly the numbers its own
-dataset and replay would. Used by `workers.pack_learner.PackedLearner`.
+`PackedBootstrap` holds K jobs' human datasets in one store: obs (K, rows, D), act
+(K, rows, A), and the bootstrap lists of all K x E members as rows of one (K x E, slots)
+index. `PackedRings` holds K jobs' rings of packed rows in one (K, capacity, width) tensor;
+`PackedReplay` holds K jobs' critic replays (all transitions, and the violating and the
+successful ones, each in `PackedRings`; a row is obs (D), act (A), next_obs (D),
+violation, done, success: width 2D + A + 3). Adding and
+sampling is a handful of batched gathers and scatters whatever K is, and so are the random
+draws: each job's numbers come from its own counter-based stream (`workers.job_streams`),
+all jobs' in one call, so a job draws exactly the numbers it draws in a pack of its own.
+Used by `workers.pack_learner.PackedLearner`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from workers.job_streams import JobStreams
 
 
 def to_device(x: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -51,19 +56,23 @@ def _grown(t: torch.Tensor, rows: int, dim: int) -> torch.Tensor:
 
 
 class PackedBootstrap:
-    """K jobs' `workers.ensemble.BootstrapDataset`s in one store.
+    """K jobs' human datasets (expert pairs and interventions) with one bootstrap index
+    list per ensemble member, in one store.
 
-    obs (K, rows, D), act (K, rows, A); job j's rows 0 .. size[j]-1 are its samples. The
-    bootstrap lists of all K x E members are rows of one (K x E, slots) index, each with its
-    count; job j's list e holds what its own dataset's list e would, in the same order.
+    obs (K, rows, D), act (K, rows, A); job j's rows 0 .. size[j]-1 are its samples, in the
+    order added (storage doubles when full). The bootstrap lists of all K x E members are
+    rows of one (K x E, slots) index, each with its count: when a job adds k samples, each
+    of its E members takes each new sample m times, m ~ Poisson(1) (scheme `poisson`) or
+    Bernoulli(0.5) (`bernoulli`; `none`: no lists, every member samples all rows). A member
+    samples uniformly with replacement from its list (from all rows while its list is
+    empty).
     """
 
     def __init__(self, jobs: int, members: int, obs_dim: int, act_dim: int, scheme: str,
-                 generators: Sequence[torch.Generator], device: torch.device,
-                 capacity: int) -> None:
+                 streams: JobStreams, device: torch.device, capacity: int) -> None:
         self.jobs, self.members = int(jobs), int(members)
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
-        self.scheme, self.generators, self.device = scheme, list(generators), device
+        self.scheme, self.streams, self.device = scheme, streams, device
         capacity = max(int(capacity), 1)
         self.obs = torch.empty(jobs, capacity, obs_dim, device=device)
         self.act = torch.empty(jobs, capacity, act_dim, device=device)
@@ -95,15 +104,11 @@ class PackedBootstrap:
         if self.scheme == "none":
             return
         e = self.members
-        # Each job's multiplicities from its own generator, the call its dataset makes.
-        mult = []
-        for j, k in zip(jobs_np, counts_np, strict=True):
-            rates = torch.ones(e, int(k), device=self.device)
-            if self.scheme == "poisson":
-                mult.append(torch.poisson(rates, generator=self.generators[j]).long())
-            else:
-                mult.append(torch.bernoulli(rates * 0.5, generator=self.generators[j]).long())
-        mult_flat = torch.cat([m.reshape(-1) for m in mult])
+        # Each job's multiplicities from its own stream, E x k numbers in (member, sample)
+        # order, all jobs in one draw.
+        u = self.streams.uniform_flat(jobs_np, e * counts_np)
+        mult_flat = (self.streams.poisson1(u) if self.scheme == "poisson"
+                     else (u < 0.5).long())
         # Entries in (job, member, sample) order: their row and their list (job * E + e).
         # (job, member, sample) order: each job's rows once per member.
         per_member = np.repeat(counts_np, e)
@@ -125,11 +130,10 @@ class PackedBootstrap:
 
     def sample(self, jobs: Sequence[int], batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(obs (J, E, batch, D), act (J, E, batch, A)) for jobs (J of them): each member's
-        batch from its own list, drawn as `BootstrapDataset.sample` draws it."""
+        batch from its own list (E x batch numbers of the job's stream, member by member)."""
         e = self.members
-        u = torch.stack([torch.rand(e, batch, generator=self.generators[j],
-                                    device=self.device, dtype=torch.float64) for j in jobs])
         jobs_np = np.asarray(jobs, dtype=np.int64)
+        u = self.streams.uniform(jobs_np, e * batch).view(len(jobs_np), e, batch)
         if np.any(self.size[jobs_np] == 0):
             raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
         size = to_device(self.size[jobs_np], self.device)[:, None, None]
@@ -151,8 +155,8 @@ class PackedBootstrap:
 
 
 class PackedRings:
-    """K jobs' `_Ring`s of packed rows in one (K, capacity, width) tensor; sizes and write
-    positions on the host."""
+    """K jobs' ring buffers of packed rows in one (K, capacity, width) tensor (a full ring
+    overwrites its oldest row); sizes and write positions on the host."""
 
     def __init__(self, jobs: int, capacity: int, width: int, device: torch.device) -> None:
         self.capacity, self.width, self.device = int(capacity), int(width), device
@@ -182,16 +186,16 @@ class PackedRings:
         self.data.view(-1, self.width)[dest_t] = rows[src_t]
 
     def indices(self, u: torch.Tensor, jobs: np.ndarray, counts: np.ndarray) -> torch.Tensor:
-        """Flat row indices of draws u (sum counts,), counts[i] of them for job jobs[i], as
-        `_Ring.sample` maps a draw to a row."""
+        """Flat row indices of draws u (sum counts,), counts[i] of them for job jobs[i]: u
+        in [0, 1) picks row floor(u x size) of the job's ring."""
         size = to_device(np.repeat(self.size[jobs], counts), self.device)
         base = to_device(np.repeat(jobs * self.capacity, counts), self.device)
         return base + torch.minimum((u * size).long(), size - 1)
 
 
 class PackedReplay:
-    """K jobs' `workers.critics.TransitionReplay`s: all transitions, and the violating and
-    the successful ones, each in `PackedRings`."""
+    """K jobs' critic replays: all transitions, and the violating and the successful ones
+    again, each in `PackedRings` (a row is obs, act, next_obs, violation, done, success)."""
 
     def __init__(self, jobs: int, obs_dim: int, act_dim: int, capacity: int,
                  event_capacity: int, device: torch.device) -> None:
@@ -220,11 +224,12 @@ class PackedReplay:
                 self.events[name].add(jobs, per, rows[to_device(flagged, self.device)])
 
     def sample(self, jobs: Sequence[int], events: Sequence[str], fractions: Sequence[float],
-               batch: int, generators: Sequence[torch.Generator]) -> torch.Tensor:
+               batch: int, streams: JobStreams) -> torch.Tensor:
         """One batch per (job, event) pair, (P, batch, width): for pair i, round(fraction *
-        batch) rows from job jobs[i]'s `events[i]` ring (when it holds any) then the rest
-        from all its transitions; drawn as `TransitionReplay.sample` draws them (all rows'
-        numbers first, then the event rows')."""
+        batch) rows from job jobs[i]'s `events[i]` ring (when it holds any) first, then the
+        rest from all its transitions. Each pair takes `batch` numbers of its job's stream
+        (pairs of one job in the order listed): the first for the rows from all
+        transitions, the last n_event for the event rows."""
         n_pairs = len(jobs)
         jobs_np = np.asarray(jobs, dtype=np.int64)
         is_violation = np.asarray([ev == "violation" for ev in events])
@@ -234,28 +239,23 @@ class PackedReplay:
                            0).astype(np.int64)
         if np.any(self.all.size[jobs_np] == 0):
             raise RuntimeError("PackedReplay.sample: a job has no transitions stored")
-        u_all, u_event = [], {"violation": [], "success": []}
-        event_pairs: dict[str, list[int]] = {"violation": [], "success": []}
-        for i, (j, ev) in enumerate(zip(jobs_np, events, strict=True)):
-            gen = generators[j]
-            u_all.append(torch.rand(batch - int(n_event[i]), generator=gen, device=self.device,
-                                    dtype=torch.float64))
-            if n_event[i]:
-                u_event[ev].append(torch.rand(int(n_event[i]), generator=gen,
-                                              device=self.device, dtype=torch.float64))
-                event_pairs[ev].append(i)
-        out = torch.empty(n_pairs * batch, self.width, device=self.device)
+        u = streams.uniform(jobs_np, batch)  # (P, batch)
+        n_all = batch - n_event
         pair = np.arange(n_pairs)
-        # Destination of each pair's draws: its event rows first, then its other rows.
-        dest_all = ranges(pair * batch + n_event, batch - n_event)
-        idx = self.all.indices(torch.cat(u_all), jobs_np, batch - n_event)
-        out[to_device(dest_all, self.device)] = self.all.data.view(-1, self.width)[idx]
-        for ev, pairs in event_pairs.items():
-            if not pairs:
+        # Draw i of pair p goes to row n_event[p] + i (all transitions) for i < n_all[p],
+        # else to row i - n_all[p] (event rows), so the event rows come first.
+        out = torch.empty(n_pairs * batch, self.width, device=self.device)
+        flat_all = to_device(ranges(pair * batch, n_all), self.device)
+        idx = self.all.indices(u.view(-1)[flat_all], jobs_np, n_all)
+        out[to_device(ranges(pair * batch + n_event, n_all), self.device)] = (
+            self.all.data.view(-1, self.width)[idx])
+        for ev, flag in (("violation", is_violation), ("success", ~is_violation)):
+            p = np.flatnonzero(flag & (n_event > 0))
+            if not p.size:
                 continue
-            p = np.asarray(pairs)
             ring = self.events[ev]
-            idx = ring.indices(torch.cat(u_event[ev]), jobs_np[p], n_event[p])
-            dest = ranges(p * batch, n_event[p])
-            out[to_device(dest, self.device)] = ring.data.view(-1, self.width)[idx]
+            draws = to_device(ranges(p * batch + n_all[p], n_event[p]), self.device)
+            idx = ring.indices(u.view(-1)[draws], jobs_np[p], n_event[p])
+            out[to_device(ranges(p * batch, n_event[p]), self.device)] = (
+                ring.data.view(-1, self.width)[idx])
         return out.view(n_pairs, batch, self.width)

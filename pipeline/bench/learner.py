@@ -173,7 +173,8 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     """One `PackedLearner.update()` of `jobs` jobs (every job past the gate, 2,000 human
     pairs and 20,000 critic transitions each; every `goal_every`-th job with a goal critic,
     0: none), median ms over `repeat` calls; with `profile`, the update's top operators
-    by device time (torch.profiler) and its kernel launch count. `sizes`: LearnerConfig
+    by device time (torch.profiler), its kernel launch count and its operator calls from
+    Python (each at least one launch on a GPU). `sizes`: LearnerConfig
     fields to change (hidden, critic_hidden, batch): tiny networks leave the per-job host
     work, which is what a pack's update costs beyond its arithmetic."""
     import torch
@@ -228,6 +229,11 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
         result["launches"] = sum(e.count for e in events
                                  if e.key in ("cudaLaunchKernel", "cuLaunchKernel",
                                               "cudaLaunchKernelExC"))
+        # Operators called from Python (not from inside another operator): each is at
+        # least one kernel launch on a GPU, so on the CPU this counts what would launch.
+        result["operators"] = sum(
+            1 for e in prof.events() if e.name.startswith("aten::")
+            and (e.cpu_parent is None or not e.cpu_parent.name.startswith("aten::")))
     return result
 
 
@@ -252,11 +258,12 @@ def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
     print_table(f"packed learner update: obs {obs_dim}, act {act_dim}, {device}, hidden "
                 f"{results[0]['hidden']}, batch {results[0]['batch']}",
                 ("K jobs", "precision", "update ms", "policy step ms", "critics step ms",
-                 "vs first", "launches"),
+                 "vs first", "launches", "operators"),
                 [(str(r["jobs"]), r["precision"], f"{r['update']['median_ms']:.2f}",
                   f"{r['policy_step']['median_ms']:.2f}",
                   f"{r['critics_step']['median_ms']:.2f}",
                   f"{base[r['jobs']] / r['update']['median_ms']:.2f}x",
-                  str(r.get("launches", "-"))) for r in results],
+                  str(r.get("launches", "-")), str(r.get("operators", "-")))
+                 for r in results],
                 notes=["vs first: the first precision's update time / this one's, same K"])
     return results

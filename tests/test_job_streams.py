@@ -1,0 +1,78 @@
+"""The counter-based random streams of a pack's jobs (workers/job_streams.py): a job draws
+the same numbers alone as in any pack and in any split of its calls; the numbers are
+uniform, independent between jobs and between neighbouring counters, and Poisson(1)
+counts have its moments (fixed keys, tolerances of about 4 standard errors)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from workers.job_streams import JobStreams, hash_uniform, stream_keys
+
+CPU = torch.device("cpu")
+
+
+def test_a_job_draws_the_same_numbers_alone_and_in_a_pack():
+    alone = JobStreams([5], CPU)
+    pack = JobStreams([9, 5, 7], CPU)
+    first = alone.uniform([0], 10)[0]
+    both = pack.uniform([0, 1, 1, 2], 5)  # job 1 listed twice: consecutive blocks
+    assert torch.equal(both[1], first[:5]) and torch.equal(both[2], first[5:])
+    flat = pack.uniform_flat([2, 1, 1], [4, 3, 2])  # entries after entry
+    assert torch.equal(flat[4:9], alone.uniform_flat([0], [5]))
+    assert alone.state() == [15] and pack.state() == [5, 15, 9]
+    other = JobStreams([9, 5, 7], CPU)  # another job's calls leave job 1's numbers alone
+    other.uniform([0, 0, 2], 7)
+    assert torch.equal(other.uniform([1], 15)[0], torch.cat([first, flat[4:9]]))
+
+
+def test_the_hash_is_integer_arithmetic_with_known_values():
+    keys = torch.as_tensor(stream_keys([0, 1]))[:, None, :]
+    index = torch.arange(3)[None, :].expand(2, 3)
+    u = hash_uniform(keys, index)
+    x = (u * 2.0 ** 32).long()
+    assert torch.equal(x.double() * 2.0 ** -32, u)  # multiples of 2^-32
+    assert bool((u >= 0).all() and (u < 1).all())
+    # A counter past 2^32 gets other numbers than its low word alone.
+    high = hash_uniform(keys[:1], torch.tensor([[1 << 32]]))
+    assert not torch.equal(high, u[:1, :1])
+    # Restarting from a saved count continues the stream.
+    a, b = JobStreams([3], CPU), JobStreams([3], CPU)
+    whole = a.uniform([0], 8)
+    b.uniform([0], 3)
+    saved = b.state()
+    c = JobStreams([3], CPU)
+    c.load(saved)
+    assert torch.equal(c.uniform([0], 5), whole[:, 3:])
+
+
+def test_numbers_are_uniform_and_independent():
+    streams = JobStreams(range(20), CPU)
+    n = 50_000
+    u = streams.uniform(np.arange(20), n).numpy()
+    se = np.sqrt(1 / 12 / n)
+    assert np.abs(u.mean(axis=1) - 0.5).max() < 4.5 * se
+    assert np.abs(u.var(axis=1) * 12 - 1).max() < 0.03
+    hist = np.bincount((u.ravel() * 64).astype(int), minlength=64)
+    expected = u.size / 64
+    assert ((hist - expected) ** 2 / expected).sum() < 63 + 5 * np.sqrt(2 * 63)
+    corr = np.corrcoef(u)
+    assert np.abs(corr[np.triu_indices(20, 1)]).max() < 4.5 / np.sqrt(n)
+    lag = [np.corrcoef(row[:-1], row[1:])[0, 1] for row in u]
+    assert np.abs(lag).max() < 4.5 / np.sqrt(n)
+    x = (u[0] * 2.0 ** 32).astype(np.int64)
+    bits = np.array([((x >> b) & 1).mean() for b in range(32)])
+    assert np.abs(bits - 0.5).max() < 4.5 * np.sqrt(0.25 / n)
+    # Neighbouring seeds at the same counter.
+    many = JobStreams(range(40_000), CPU).uniform(np.arange(40_000), 1)[:, 0].numpy()
+    assert abs(np.corrcoef(many[:-1], many[1:])[0, 1]) < 4.5 / np.sqrt(40_000)
+
+
+def test_poisson_counts_have_poisson_moments():
+    streams = JobStreams([11], CPU)
+    k = streams.poisson1(streams.uniform([0], 200_000)[0]).double().numpy()
+    assert abs(k.mean() - 1) < 0.01 and abs(k.var() - 1) < 0.02
+    share_zero = (k == 0).mean()
+    assert abs(share_zero - np.exp(-1)) < 0.005
+    assert k.min() == 0 and k.max() <= 15

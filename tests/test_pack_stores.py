@@ -1,0 +1,68 @@
+"""The stacked stores of a pack (workers/pack_stores.py): bootstrap lists follow their
+scheme and batches come from them, per job; replay rings keep the newest rows and
+oversample events, per job."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from workers.job_streams import JobStreams
+from workers.pack_stores import PackedBootstrap, PackedReplay
+
+CPU = torch.device("cpu")
+
+
+def test_bootstrap_lists_follow_the_scheme_and_batches_come_from_them():
+    e, n = 5, 20_000
+    for scheme, mean_multiplicity in (("poisson", 1.0), ("bernoulli", 0.5)):
+        data = PackedBootstrap(2, e, 1, 1, scheme, JobStreams([0, 1], CPU), CPU, capacity=16)
+        rows = torch.arange(n, dtype=torch.float32)[:, None]
+        for chunk in (slice(0, 7000), slice(7000, 7001), slice(7001, n)):  # grows from 16
+            k = chunk.stop - chunk.start
+            data.add([0, 1], torch.cat([rows[chunk], rows[chunk] + n]),
+                     torch.cat([-rows[chunk], -rows[chunk] - n]), [k, k])
+        counts = data.member_count.double().view(2, e) / n
+        assert torch.allclose(counts, torch.full((2, e), mean_multiplicity,
+                                                 dtype=torch.float64), atol=0.02)
+        distinct_share = 1 - np.exp(-1) if scheme == "poisson" else 0.5
+        slots = data.member_index.shape[1]
+        for lst in range(2 * e):
+            index = data.member_index[lst, :data.member_count[lst]]
+            assert int(index.min()) >= 0 and int(index.max()) < n
+            assert abs(index.unique().numel() / n - distinct_share) < 0.02
+        obs, act = data.sample([0, 1], 4000)
+        assert obs.shape == (2, e, 4000, 1) and torch.equal(act, -obs)
+        for j in range(2):
+            for m in range(e):
+                lst = j * e + m
+                own = set((data.member_index.view(-1)[lst * slots:lst * slots + int(
+                    data.member_count[lst])] + j * n).tolist())
+                assert set(obs[j, m, :, 0].long().tolist()) <= own
+        # The two jobs' lists differ (their own streams), members' lists too.
+        assert not torch.equal(data.member_count[:e], data.member_count[e:])
+        if scheme == "bernoulli":  # a member holds each sample at most once
+            index = data.member_index[0, :data.member_count[0]]
+            assert index.unique().numel() == index.numel()
+
+
+def test_replay_rings_keep_the_newest_rows_and_oversample_events():
+    replay = PackedReplay(2, 1, 1, capacity=10, event_capacity=4, device=CPU)
+    ids = torch.arange(15, dtype=torch.float32)[:, None]
+    violation = (torch.arange(15) % 5 == 0).float().numpy()  # rows 0, 5, 10
+    obs = torch.cat([ids, ids + 1000])
+    flags = np.concatenate([violation, np.zeros(15)])  # job 1 never violates
+    replay.add(np.array([0, 1]), np.array([15, 15]), obs, obs, flags, obs + 100, flags,
+               np.zeros(30))
+    assert replay.all.size.tolist() == [10, 10]
+    assert replay.events["violation"].size.tolist() == [3, 0]
+    assert sorted(replay.all.data[0, :, 0].tolist()) == list(range(5, 15))
+    streams = JobStreams([0, 1], CPU)
+    batch = replay.sample([0, 1], ["violation", "violation"], [0.25, 0.25], 400, streams)
+    assert batch.shape == (2, 400, 6)  # obs, act, next_obs, violation, done, success
+    torch.testing.assert_close(batch[:, :, 2], batch[:, :, 0] + 100)  # next_obs
+    assert set(batch[0, :100, 0].tolist()) <= {0.0, 5.0, 10.0}
+    assert batch[0, :100, 3].eq(1).all()  # the violation flag
+    assert 0.05 < float(batch[0, 100:, 3].mean()) < 0.4  # rows 5, 10 of the 10 kept
+    assert set(batch[1, :, 0].tolist()) <= set(range(1005, 1015))  # none held: uniform
+    assert streams.state() == [400, 400]

@@ -1,0 +1,126 @@
+"""Counter-based random numbers for the K jobs of a pack, drawn for all of them in one call.
+
+Job j's i-th number is a fixed function of its key (three 32-bit words from its seed) and i:
+u = hash(key_j, i) / 2^32, with `hash` three keyed rounds of a 32-bit xorshift-multiply
+mixer (each round a bijection of 32-bit words). A job keeps a counter of the numbers it has
+drawn; a call that draws n numbers for each of J jobs hashes the J x n counters at once:
+a few dozen whole-tensor integer operations whatever J is, where one `torch.Generator` per
+job costs one kernel launch (and its host work) per job and call (at K = 128 and a goal
+critic on every third job, about 900 launches per learner update).
+
+Properties the learner relies on:
+- a job's numbers depend only on its key and on how many it drew before, never on which
+  other jobs draw in the same call: a job in a pack of K draws exactly what it draws alone;
+- the hash is integer arithmetic only (values below 2^63 in int64, no overflow), so the
+  numbers are the same bits on any CPU and on CUDA;
+- uniforms are multiples of 2^-32 in [0, 1) (float64), as many bits as a row index needs.
+Statistics are checked in tests/test_job_streams.py (uniformity, Poisson moments, no
+correlation between jobs or neighbouring counters).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from workers.pack_stores import ranges, to_device
+
+_MASK = 0xFFFFFFFF
+# Odd multipliers below 2^31, so a product of a 32-bit word with one stays below 2^63.
+_MUL = (0x7FEB352D, 0x21F0AAAD)
+# Poisson(1)'s CDF at 0 .. 15 (P(X > 15) < 2^-32, below the uniforms' resolution).
+_POISSON1_CDF = np.cumsum([np.exp(-1.0) / float(np.prod(np.arange(1, k + 1)))
+                           for k in range(16)])
+
+
+def stream_keys(seeds: Sequence[int]) -> np.ndarray:
+    """(K, 3) int64 keys (32-bit words) from each job's seed: words 1-3 of
+    `np.random.SeedSequence(seed)` (word 0 seeds the job's network initialisation)."""
+    return np.asarray([np.random.SeedSequence(int(s)).generate_state(4)[1:4] for s in seeds],
+                      dtype=np.int64).reshape(-1, 3)
+
+
+def _round(x: torch.Tensor, key: torch.Tensor) -> torch.Tensor:
+    """One keyed mixing round of 32-bit words held in int64 (in place where it can)."""
+    x = x ^ key
+    x ^= x >> 16
+    x.mul_(_MUL[0]).bitwise_and_(_MASK)
+    x ^= x >> 15
+    x.mul_(_MUL[1]).bitwise_and_(_MASK)
+    x ^= x >> 16
+    return x
+
+
+def hash_uniform(keys: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """Uniforms in [0, 1) (float64) of counters `index` (int64, any shape) under `keys`
+    (int64 words, `index`'s shape plus a trailing 3, or broadcastable to it)."""
+    x = _round(index & _MASK, keys[..., 0])
+    x = _round(x, keys[..., 1] ^ (index >> 32))
+    x = _round(x, keys[..., 2])
+    return x.double().mul_(2.0 ** -32)
+
+
+class JobStreams:
+    """The random streams of K jobs: keys (K, 3) and counters (K,) on the host; draws on
+    `device`. Where a job appears more than once in one call, its entries take consecutive
+    blocks of its stream in the order listed."""
+
+    def __init__(self, seeds: Sequence[int], device: torch.device) -> None:
+        self.keys = stream_keys(seeds)
+        self.device = device
+        self.drawn = np.zeros(len(self.keys), dtype=np.int64)  # numbers drawn per job
+        self._keys_t = torch.as_tensor(self.keys, device=device)
+        self._poisson_cdf = torch.as_tensor(_POISSON1_CDF, dtype=torch.float64,
+                                            device=device)
+
+    def _starts(self, jobs: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """Each entry's first counter (entries of one job in order), advancing the job's
+        count by all its entries."""
+        order = np.argsort(jobs, kind="stable")
+        sorted_counts = counts[order]
+        before = np.cumsum(sorted_counts) - sorted_counts  # within the sorted list
+        first_of_job = np.r_[True, jobs[order][1:] != jobs[order][:-1]]
+        group_start = np.maximum.accumulate(np.where(first_of_job, before, 0))
+        offset = np.empty_like(counts)
+        offset[order] = before - group_start
+        starts = self.drawn[jobs] + offset
+        np.add.at(self.drawn, jobs, counts)
+        return starts
+
+    def uniform(self, jobs: Sequence[int] | np.ndarray, n: int) -> torch.Tensor:
+        """(J, n) float64 uniforms: row i the next n numbers of job jobs[i]."""
+        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
+        starts = self._starts(jobs_np, np.full(jobs_np.size, int(n), dtype=np.int64))
+        index = (to_device(starts, self.device)[:, None]
+                 + torch.arange(int(n), device=self.device))
+        keys = self._keys_t[to_device(jobs_np, self.device)][:, None, :]
+        return hash_uniform(keys, index)
+
+    def uniform_flat(self, jobs: Sequence[int] | np.ndarray,
+                     counts: Sequence[int] | np.ndarray) -> torch.Tensor:
+        """(sum counts,) float64 uniforms: counts[i] next numbers of job jobs[i], entry
+        after entry."""
+        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
+        counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
+        starts = self._starts(jobs_np, counts_np)
+        index = to_device(ranges(starts, counts_np), self.device)
+        keys = self._keys_t[to_device(np.repeat(jobs_np, counts_np), self.device)]
+        return hash_uniform(keys, index)
+
+    def poisson1(self, u: torch.Tensor) -> torch.Tensor:
+        """Poisson(1) counts (int64) of uniforms u by inversion of the CDF (exact
+        comparisons: the same counts on any device)."""
+        return torch.bucketize(u, self._poisson_cdf, right=True)
+
+    def state(self) -> list[int]:
+        """The counters, for checkpoints."""
+        return self.drawn.tolist()
+
+    def load(self, drawn: Sequence[int]) -> None:
+        """Continue from `state()`."""
+        if len(drawn) != self.drawn.size:
+            raise ValueError(f"checkpoint has {len(drawn)} job streams, this pack "
+                             f"{self.drawn.size}")
+        self.drawn = np.asarray(drawn, dtype=np.int64)
