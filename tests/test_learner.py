@@ -304,18 +304,14 @@ def test_update_does_nothing_at_or_below_batch_size():
     learner = small_learner()
     learner.add_human_data(obs, act)
     before = [t.clone() for t in all_state_tensors(learner)]
+    weights = learner.actor.weights[1].detach().clone()
     assert learner.update() is False
     after = all_state_tensors(learner)
     assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
     learner.add_human_data(obs[:1], act[:1])
     assert learner.update() is True
     assert learner.updates_done == learner.config.iters_per_step
-    assert not torch.equal(learner.actor.weights[1], before_weights(before, learner))
-
-
-def before_weights(before: list[torch.Tensor], learner: Learner) -> torch.Tensor:
-    shape = learner.actor.weights[1].shape
-    return next(t for t in before if t.shape == shape)
+    assert not torch.equal(learner.actor.weights[1], weights)
 
 
 def test_update_trains_critics_only_with_enough_transitions():

@@ -65,8 +65,15 @@ class MembersView:
 
     def __init__(self, bank: StackedMembers) -> None:
         self.bank = bank
-        self.weights, self.biases = bank.weights, bank.biases
-        self.members, self.n_layers = int(bank.offsets[-1]), len(bank.weights)
+        self.members, self.n_layers = int(bank.offsets[-1]), bank.n_layers
+
+    @property
+    def weights(self) -> list[torch.Tensor]:
+        return self.bank.weights
+
+    @property
+    def biases(self) -> list[torch.Tensor]:
+        return self.bank.biases
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() == 2:
@@ -74,8 +81,8 @@ class MembersView:
         return self.bank.forward(x)
 
     def parameters(self) -> list[torch.Tensor]:
-        """The weights and biases (`BatchedMLP.parameters()` order)."""
-        return list(self.bank.tensors)
+        """The weights and biases (`BatchedMLP.parameters()` order), views of the bank."""
+        return self.bank.weights + self.bank.biases
 
 
 class CriticsView:

@@ -68,25 +68,48 @@ def pack_key(config: LearnerConfig) -> str:
 
 
 class StackedMembers:
-    """The members of several jobs' `BatchedMLP`s (same layer sizes) in one set of stacked
-    tensors: layer l's weights of all members are one (M, in, out) leaf, job j's members
-    the rows offsets[j] .. offsets[j+1] - 1. A forward over all members uses the stacked
-    tensors as they are; one over some jobs gathers their rows (`rows`), and so do the
-    optimiser and the Polyak update."""
+    """The members of several jobs' `BatchedMLP`s (same layer sizes) in one (M, P) tensor:
+    row m holds member m's P parameters (every layer's weights, then every layer's biases,
+    each flattened), job j's members are the rows offsets[j] .. offsets[j+1] - 1. Layer l's
+    weights of all members are a (M, in, out) view of it (`weights`), so a forward over
+    all members reads the bank as it is, and one over some jobs gathers their rows once
+    (`params`). One tensor, so that Adam and the Polyak update are a handful of whole-tensor
+    operations (each one kernel launch on a GPU) whatever the number of layers and jobs."""
 
     def __init__(self, mlps: Sequence[BatchedMLP], dtype: torch.dtype) -> None:
         self.dtype = dtype
         counts = [m.members for m in mlps]
         self.offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        first = mlps[0]
+        self.shapes = ([tuple(w.shape[1:]) for w in first.weights]
+                       + [tuple(b.shape[1:]) for b in first.biases])
+        sizes = [int(np.prod(shape)) for shape in self.shapes]
+        self._bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.n_layers = len(first.weights)
         with torch.no_grad():
-            self.weights = [torch.cat([m.weights[layer].detach() for m in mlps])
-                            for layer in range(mlps[0].n_layers)]
-            self.biases = [torch.cat([m.biases[layer].detach() for m in mlps])
-                           for layer in range(mlps[0].n_layers)]
-        self.tensors = [*self.weights, *self.biases]
-        for t in self.tensors:
-            t.requires_grad_(True)
+            self.flat = torch.cat([torch.cat([t.detach().reshape(m.members, -1)
+                                              for t in (*m.weights, *m.biases)], dim=1)
+                                   for m in mlps]).contiguous()
+        self.flat.requires_grad_(True)
+        self.tensors = [self.flat]
         self._rows: dict[tuple, torch.Tensor] = {}
+
+    def split(self, bank: torch.Tensor) -> list[torch.Tensor]:
+        """Views of a (M', P) bank (this one's rows or a gather of them): the weights
+        (M', in, out) of every layer, then the biases (M', 1, out)."""
+        return [bank[:, int(lo):int(hi)].view(bank.shape[0], *shape)
+                for lo, hi, shape in zip(self._bounds[:-1], self._bounds[1:], self.shapes,
+                                         strict=True)]
+
+    @property
+    def weights(self) -> list[torch.Tensor]:
+        """Layer l's weights of every member, (M, in, out) views of the bank."""
+        return self.split(self.flat)[:self.n_layers]
+
+    @property
+    def biases(self) -> list[torch.Tensor]:
+        """Layer l's biases of every member, (M, 1, out) views of the bank."""
+        return self.split(self.flat)[self.n_layers:]
 
     def rows(self, jobs: Sequence[int], members: slice | None = None) -> torch.Tensor | None:
         """Device index of the member rows of `jobs` (each job's `members` slice of its own
@@ -101,29 +124,38 @@ class StackedMembers:
             index = np.concatenate(parts)
             total = int(self.offsets[-1])
             self._rows[key] = (None if index.size == total and np.array_equal(
-                index, np.arange(total)) else to_device(index, self.weights[0].device))
+                index, np.arange(total)) else to_device(index, self.flat.device))
         return self._rows[key]
 
-    def forward(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-        """x (M', B, in) through the members `rows` (all by default) -> (M', B, out)."""
-        if rows is None:
-            return _forward(self.weights, self.biases, x, self.dtype)
-        return _forward([w.index_select(0, rows) for w in self.weights],
-                        [b.index_select(0, rows) for b in self.biases], x, self.dtype)
+    def params(self, rows: torch.Tensor | None = None) -> list[torch.Tensor]:
+        """The weights and biases of the members `rows` (all by default): views of the bank,
+        or of one gather of those rows. Gradients taken with respect to these views stop
+        there (`flatten` joins them into the bank's layout)."""
+        return self.split(self.flat if rows is None else self.flat.index_select(0, rows))
+
+    def flatten(self, grads: Sequence[torch.Tensor]) -> torch.Tensor:
+        """Gradients of `params`' views -> one (M', P) tensor in the bank's layout."""
+        return torch.cat([g.reshape(g.shape[0], -1) for g in grads], dim=1)
+
+    def forward(self, x: torch.Tensor, rows: torch.Tensor | None = None,
+                params: Sequence[torch.Tensor] | None = None) -> torch.Tensor:
+        """x (M', B, in) through the members `rows` (all by default; or through `params`
+        from `params()`) -> (M', B, out)."""
+        params = self.params(rows) if params is None else params
+        return _forward(params[:self.n_layers], params[self.n_layers:], x, self.dtype)
 
     def copy_(self, other: StackedMembers) -> None:
-        """These tensors <- other's (targets start as copies of the online networks)."""
+        """This bank <- other's (targets start as copies of the online networks)."""
         with torch.no_grad():
-            for mine, theirs in zip(self.tensors, other.tensors, strict=True):
-                mine.copy_(theirs)
+            self.flat.copy_(other.flat)
 
 
 class StackedAdam:
-    """Adam (torch's defaults: betas 0.9, 0.999, eps 1e-8, no weight decay) over
-    `StackedMembers`, whole stacked tensors at a time: each job keeps its own moments (its
-    rows of the moment tensors) and its own step count, whose bias corrections are applied
-    per row, and a step updates only the rows of the jobs given. A handful of whole-tensor
-    operations per parameter tensor, whatever K is: a per-job optimiser would cost K lists
+    """Adam (torch's defaults: betas 0.9, 0.999, eps 1e-8, no weight decay) over a
+    `StackedMembers` bank, the whole (M, P) tensor at a time: each job keeps its own moments
+    (its rows of the moment tensors) and its own step count, whose bias corrections are
+    applied per row, and a step updates only the rows of the jobs given. About a dozen
+    whole-tensor operations per step, whatever K is: a per-job optimiser would cost K lists
     of tensors and K step counters per call, which at K = 128 was most of the update's time.
 
     Every operation is a plain IEEE multiply, add, divide or square root of each element
@@ -137,13 +169,14 @@ class StackedAdam:
     def __init__(self, bank: StackedMembers, lr: float) -> None:
         self.bank, self.lr = bank, float(lr)
         with torch.no_grad():
-            self.exp_avg = [torch.zeros_like(t) for t in bank.tensors]
-            self.exp_avg_sq = [torch.zeros_like(t) for t in bank.tensors]
+            self.exp_avg = [torch.zeros_like(bank.flat)]
+            self.exp_avg_sq = [torch.zeros_like(bank.flat)]
         self.steps = np.zeros(len(bank.offsets) - 1, dtype=np.int64)  # per job
         self.row_job = np.repeat(np.arange(len(self.steps)), np.diff(bank.offsets))
 
-    def step(self, jobs: Sequence[int], grads: Sequence[torch.Tensor]) -> None:
-        """One Adam step of `jobs` with the gradients of the stacked tensors `grads`."""
+    def step(self, jobs: Sequence[int], grad: torch.Tensor) -> None:
+        """One Adam step of `jobs` with the gradient `grad` (M', P) of their rows (all rows
+        when `jobs` is every job), from `StackedMembers.flatten`."""
         jobs_np = np.asarray(jobs, dtype=np.int64)
         self.steps[jobs_np] += 1
         rows = self.bank.rows(jobs)  # None: every row, in order
@@ -151,25 +184,25 @@ class StackedAdam:
             jobs_np, np.diff(self.bank.offsets)[jobs_np])
         step = self.steps[row_job].astype(np.float64)
         beta1, beta2 = self.betas
-        device = self.bank.weights[0].device
-        step_size = to_device((self.lr / (1.0 - beta1 ** step)).astype(np.float32), device)
-        bias2_sqrt = to_device(np.sqrt(1.0 - beta2 ** step).astype(np.float32), device)
+        device = self.bank.flat.device
+        step_size = to_device((self.lr / (1.0 - beta1 ** step)).astype(np.float32),
+                              device)[:, None]
+        bias2_sqrt = to_device(np.sqrt(1.0 - beta2 ** step).astype(np.float32),
+                               device)[:, None]
+        p, m, v = self.bank.flat, self.exp_avg[0], self.exp_avg_sq[0]
         with torch.no_grad():
-            for p, g, m, v in zip(self.bank.tensors, grads, self.exp_avg, self.exp_avg_sq,
-                                  strict=True):
-                if rows is not None:
-                    p_, g, m_, v_ = (t.index_select(0, rows) for t in (p, g, m, v))
-                else:
-                    p_, m_, v_ = p, m, v
-                shape = (-1,) + (1,) * (p.dim() - 1)
-                m_.mul_(beta1).add_(g * (1.0 - beta1))
-                v_.mul_(beta2).add_(g * g * (1.0 - beta2))
-                denom = v_.sqrt().div_(bias2_sqrt.view(shape)).add_(self.eps)
-                p_.sub_((m_ * step_size.view(shape)).div_(denom))
-                if rows is not None:
-                    p.index_copy_(0, rows, p_)
-                    m.index_copy_(0, rows, m_)
-                    v.index_copy_(0, rows, v_)
+            if rows is not None:
+                p_, m_, v_ = (t.index_select(0, rows) for t in (p, m, v))
+            else:
+                p_, m_, v_ = p, m, v
+            m_.mul_(beta1).add_(grad * (1.0 - beta1))
+            v_.mul_(beta2).add_(grad * grad * (1.0 - beta2))
+            denom = v_.sqrt().div_(bias2_sqrt).add_(self.eps)
+            p_.sub_((m_ * step_size).div_(denom))
+            if rows is not None:
+                p.index_copy_(0, rows, p_)
+                m.index_copy_(0, rows, m_)
+                v.index_copy_(0, rows, v_)
 
 
 def _forward(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.Tensor,
@@ -278,8 +311,7 @@ class PackedLearner:
         self.online = StackedMembers([c.online for c in self.critics], self.dtype)
         self.target = StackedMembers([c.target for c in self.critics], self.dtype)
         self.target.copy_(self.online)
-        for t in self.target.tensors:
-            t.requires_grad_(False)
+        self.target.flat.requires_grad_(False)
         self.gamma = torch.cat([c._gamma for c in self.critics])  # (heads, 1)
         self.use_max = torch.cat([c._use_max for c in self.critics])
         self.head_offsets = np.concatenate([[0], np.cumsum([len(c) for c in self.critics])])
@@ -404,10 +436,11 @@ class PackedLearner:
         j, e, b, _ = obs.shape
         index = to_device(np.asarray(jobs, dtype=np.int64), self.device)
         o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
-        pred = _job_blocks(torch.tanh, self.actor.forward(o, self.actor.rows(jobs)), e)
+        params = self.actor.params(self.actor.rows(jobs))
+        pred = _job_blocks(torch.tanh, self.actor.forward(o, params=params), e)
         target = self._norm_act(act.view(j * e, b, self.act_dim)).clamp_(-1.0, 1.0)
         loss = (pred - target).square().mean(dim=(1, 2)).sum()
-        self.actor_adam.step(jobs, torch.autograd.grad(loss, self.actor.tensors))
+        self.actor_adam.step(jobs, self.actor.flatten(torch.autograd.grad(loss, params)))
         return loss.detach()
 
     def critics_step(self, jobs: Sequence[int], batch: int | None = None) -> None:
@@ -477,23 +510,24 @@ class PackedLearner:
             q2 = next_q.view(pairs, 2, -1)
             merged = torch.where(use_max, q2.amax(dim=1), q2.amin(dim=1))
             y = signal + mask * gamma * merged
-        q = _job_blocks(torch.sigmoid, self.online.forward(_per_member(x, 2), rows).squeeze(-1),
-                        blocks).view(pairs, 2, b)
+        params = self.online.params(rows)
+        q = _job_blocks(torch.sigmoid, self.online.forward(_per_member(x, 2), params=params
+                                                           ).squeeze(-1), blocks).view(pairs, 2, b)
         loss = (q - y[:, None, :]).square().mean(dim=2).sum()
-        self.critic_adam.step(jobs, torch.autograd.grad(loss, self.online.tensors))
+        self.critic_adam.step(jobs, self.online.flatten(torch.autograd.grad(loss, params)))
         self._polyak_update(rows)
 
     def _polyak_update(self, rows: torch.Tensor | None) -> None:
         """target += polyak x (online - target) on the critic rows `rows` (None: all), in
         plain multiplies and adds (position-independent, as `StackedAdam`)."""
+        target, online = self.target.flat, self.online.flat
         with torch.no_grad():
-            for target, online in zip(self.target.tensors, self.online.tensors, strict=True):
-                if rows is None:
-                    target.add_((online - target).mul_(self.polyak))
-                else:
-                    t = target.index_select(0, rows)
-                    t.add_((online.index_select(0, rows) - t).mul_(self.polyak))
-                    target.index_copy_(0, rows, t)
+            if rows is None:
+                target.add_((online - target).mul_(self.polyak))
+            else:
+                t = target.index_select(0, rows)
+                t.add_((online.index_select(0, rows) - t).mul_(self.polyak))
+                target.index_copy_(0, rows, t)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
         """Behaviour cloning of every job on the same expert pairs obs (k, D), act (k, A):
