@@ -217,18 +217,6 @@ def _forward(weights: list[torch.Tensor], biases: list[torch.Tensor], x: torch.T
     return h.float()
 
 
-def _job_blocks(fn, x: torch.Tensor, rows: int | Sequence[int]) -> torch.Tensor:
-    """The elementwise `fn` of x, whose leading dimension holds the jobs' blocks (`rows`
-    rows each, or rows[i] for the i-th job). On the CPU block by block: a CPU kernel's
-    result for an element can depend on where it falls in the tensor (vectorised body or
-    scalar tail, measured: 1 float32 ulp of a sigmoid), and each job's own learner applies
-    `fn` to its block alone. On CUDA one call: every element takes the same code there."""
-    if x.device.type != "cpu":
-        return fn(x)
-    parts = x.split(rows if isinstance(rows, int) else list(rows))
-    return fn(x) if len(parts) == 1 else torch.cat([fn(part) for part in parts])
-
-
 def _per_member(x: torch.Tensor, members: int) -> torch.Tensor:
     """(J, B, D) one batch per job -> (J * members, B, D), each job's batch to each of its
     members (contiguous: stacked weights need one input matrix per member)."""
@@ -286,6 +274,10 @@ class PackedLearner:
         self.dtype = resolve_precision(cfg.precision, dev)
         set_matmul_precision(self.precision, dev)
         self.goal = [bool(g) for g in goal_critics]
+        # Elementwise functions job block by job block, so that a packed job's bits equal the
+        # job alone (`_job_blocks`); off on CUDA, and `bench learner --cuda-path` turns it off
+        # on the CPU to count and time the CUDA path's operators.
+        self.split_per_job = dev.type == "cpu"
 
         # Job by job, in a fixed order, from each job's own seed: its init generator (on the
         # CPU, so weights do not depend on the device), actor and critics; its sampling
@@ -332,6 +324,18 @@ class PackedLearner:
         self.active = np.ones(k, dtype=bool)  # False: the job failed, leave it out
 
     # ------------------------------------------------------------------ helpers
+    def _job_blocks(self, fn, x: torch.Tensor, rows: int | Sequence[int]) -> torch.Tensor:
+        """The elementwise `fn` of x, whose leading dimension holds the jobs' blocks (`rows`
+        rows each, or rows[i] for the i-th job): block by block when `split_per_job` (the
+        CPU's default: a CPU kernel's result for an element can depend on where it falls in
+        the tensor, vectorised body or scalar tail, measured: 1 float32 ulp of a sigmoid,
+        and each job's own learner applies `fn` to its block alone), else in one call (CUDA:
+        every element takes the same code there)."""
+        if not self.split_per_job:
+            return fn(x)
+        parts = x.split(rows if isinstance(rows, int) else list(rows))
+        return fn(x) if len(parts) == 1 else torch.cat([fn(part) for part in parts])
+
     def _to_device(self, x: np.ndarray) -> torch.Tensor:
         return to_device(np.asarray(x, dtype=np.float32), self.device)
 
@@ -367,7 +371,8 @@ class PackedLearner:
         """(J, E, B, A) members' actions in [-1, 1] units of jobs at obs_n (J, B, D)."""
         e = self.config.members
         out = self.actor.forward(_per_member(obs_n, e), self.actor.rows(jobs))
-        return _job_blocks(torch.tanh, out, e).view(len(jobs), e, obs_n.shape[1], self.act_dim)
+        return self._job_blocks(torch.tanh, out, e).view(len(jobs), e, obs_n.shape[1],
+                                                         self.act_dim)
 
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
         """obs (K*N, D) -> (actions (K*N, A) float32, uncertainty (K*N,) float64, the
@@ -392,16 +397,16 @@ class PackedLearner:
             o = self._norm_obs(self._to_device(obs).view(k, -1, self.obs_dim))
             x = torch.cat([o, self._norm_act(actions)], dim=2)  # (K, N, in)
             rows = self.online.rows(range(k), slice(0, 2))
-            q = _job_blocks(torch.sigmoid,
-                            self.online.forward(_per_member(x, 2), rows).squeeze(-1), 2)
+            q = self._job_blocks(torch.sigmoid,
+                                 self.online.forward(_per_member(x, 2), rows).squeeze(-1), 2)
             risk = q.view(k, 2, -1).amax(dim=1).reshape(-1).double().cpu().numpy()
             goals = [j for j in range(k) if self.goal[j]]
             goal_risk: dict[int, np.ndarray] = {}
             if goals:
                 xg = x[to_device(np.asarray(goals, dtype=np.int64), self.device)]
                 rows = self.online.rows(goals, slice(2, 4))
-                q = _job_blocks(torch.sigmoid,
-                                self.online.forward(_per_member(xg, 2), rows).squeeze(-1), 2)
+                q = self._job_blocks(torch.sigmoid, self.online.forward(
+                    _per_member(xg, 2), rows).squeeze(-1), 2)
                 g = (1.0 - q.view(len(goals), 2, -1).amin(dim=1)).double().cpu().numpy()
                 goal_risk = {j: g[i] for i, j in enumerate(goals)}
             return risk, goal_risk
@@ -437,7 +442,7 @@ class PackedLearner:
         index = to_device(np.asarray(jobs, dtype=np.int64), self.device)
         o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
         params = self.actor.params(self.actor.rows(jobs))
-        pred = _job_blocks(torch.tanh, self.actor.forward(o, params=params), e)
+        pred = self._job_blocks(torch.tanh, self.actor.forward(o, params=params), e)
         target = self._norm_act(act.view(j * e, b, self.act_dim)).clamp_(-1.0, 1.0)
         loss = (pred - target).square().mean(dim=(1, 2)).sum()
         self.actor_adam.step(jobs, self.actor.flatten(torch.autograd.grad(loss, params)))
@@ -505,14 +510,14 @@ class PackedLearner:
         rows = self.online.rows(jobs)
         blocks = [2 * int(self.head_offsets[j + 1] - self.head_offsets[j]) for j in jobs]
         with torch.no_grad():
-            next_q = _job_blocks(torch.sigmoid, self.target.forward(_per_member(next_x, 2), rows
-                                                                    ).squeeze(-1), blocks)
+            next_q = self._job_blocks(torch.sigmoid, self.target.forward(
+                _per_member(next_x, 2), rows).squeeze(-1), blocks)
             q2 = next_q.view(pairs, 2, -1)
             merged = torch.where(use_max, q2.amax(dim=1), q2.amin(dim=1))
             y = signal + mask * gamma * merged
         params = self.online.params(rows)
-        q = _job_blocks(torch.sigmoid, self.online.forward(_per_member(x, 2), params=params
-                                                           ).squeeze(-1), blocks).view(pairs, 2, b)
+        q = self._job_blocks(torch.sigmoid, self.online.forward(
+            _per_member(x, 2), params=params).squeeze(-1), blocks).view(pairs, 2, b)
         loss = (q - y[:, None, :]).square().mean(dim=2).sum()
         self.critic_adam.step(jobs, self.online.flatten(torch.autograd.grad(loss, params)))
         self._polyak_update(rows)

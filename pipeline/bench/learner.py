@@ -167,16 +167,36 @@ def run(obs_dim: int, act_dim: int, device: str, robots: int, repeat: int, steps
     return result
 
 
+# Operators that only make a view, allocate or read metadata: no kernel on a GPU.
+NO_KERNEL_OPS = frozenset(f"aten::{name}" for name in (
+    "view", "_unsafe_view", "_reshape_alias", "reshape", "view_as", "unsqueeze", "squeeze",
+    "expand", "expand_as", "select", "slice", "narrow", "split", "split_with_sizes",
+    "unbind", "transpose", "t", "permute", "as_strided", "alias", "detach", "lift_fresh",
+    "empty", "empty_like", "empty_strided", "resize_", "set_", "to", "contiguous"))
+
+
+def kernel_operators(events) -> int:
+    """The operators of a torch.profiler event list that do arithmetic or copy memory:
+    aten operators with no aten operator inside them, less views, allocations and
+    metadata (`NO_KERNEL_OPS`). Each is one kernel launch on a GPU, so on the CPU this
+    counts what the same calls would launch there."""
+    inner = {id(e.cpu_parent) for e in events
+             if e.cpu_parent is not None and e.name.startswith("aten::")}
+    return sum(1 for e in events if e.name.startswith("aten::") and id(e) not in inner
+               and e.name not in NO_KERNEL_OPS)
+
+
 def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision: str,
                    repeat: int = 30, goal_every: int = 0, profile: bool = False,
-                   seed: int = 0, sizes: dict | None = None) -> dict:
+                   seed: int = 0, sizes: dict | None = None, cuda_path: bool = False) -> dict:
     """One `PackedLearner.update()` of `jobs` jobs (every job past the gate, 2,000 human
     pairs and 20,000 critic transitions each; every `goal_every`-th job with a goal critic,
     0: none), median ms over `repeat` calls; with `profile`, the update's top operators
     by device time (torch.profiler), its kernel launch count and its operator calls from
     Python (each at least one launch on a GPU). `sizes`: LearnerConfig
     fields to change (hidden, critic_hidden, batch): tiny networks leave the per-job host
-    work, which is what a pack's update costs beyond its arithmetic."""
+    work, which is what a pack's update costs beyond its arithmetic. `cuda_path`: the
+    elementwise functions in one call, as on CUDA (`PackedLearner.split_per_job` off)."""
     import torch
 
     from workers.learner_config import LearnerConfig
@@ -189,6 +209,8 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     learner = PackedLearner(obs_dim, act_dim, low, high, [config] * jobs,
                             list(range(seed, seed + jobs)), goals, device=device,
                             max_transitions=40_000)
+    if cuda_path:
+        learner.split_per_job = False
     expert = rng.normal(size=(obs_dim, act_dim)) / np.sqrt(obs_dim)
     pairs, k = 2_000, 20_000
     all_jobs = list(range(jobs))
@@ -208,7 +230,8 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     result = {"jobs": jobs, "precision": learner.precision, "device": device,
               "obs_dim": obs_dim, "act_dim": act_dim, "goal_jobs": sum(goals),
               "hidden": config.hidden, "critic_hidden": config.critic_hidden,
-              "batch": config.batch, "load_average": os.getloadavg()[0],
+              "batch": config.batch, "cuda_path": not learner.split_per_job,
+              "load_average": os.getloadavg()[0],
               "update": _timed(learner.update, repeat, sync),
               "policy_step": _timed(lambda: learner.policy_step(all_jobs), repeat, sync),
               "critics_step": _timed(lambda: learner.critics_step(all_jobs), repeat, sync)}
@@ -229,23 +252,20 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
         result["launches"] = sum(e.count for e in events
                                  if e.key in ("cudaLaunchKernel", "cuLaunchKernel",
                                               "cudaLaunchKernelExC"))
-        # Operators called from Python (not from inside another operator): each is at
-        # least one kernel launch on a GPU, so on the CPU this counts what would launch.
-        result["operators"] = sum(
-            1 for e in prof.events() if e.name.startswith("aten::")
-            and (e.cpu_parent is None or not e.cpu_parent.name.startswith("aten::")))
+        result["operators"] = kernel_operators(prof.events())
     return result
 
 
 def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
                precisions: list[str], repeat: int, goal_every: int, profile: bool,
-               json_out: bool, sizes: dict | None = None) -> list[dict]:
+               json_out: bool, sizes: dict | None = None,
+               cuda_path: bool = False) -> list[dict]:
     """Each (K, precision) in turn, side by side in one process; a table or JSON lines."""
     results = []
     for k in jobs:
         for precision in precisions:
             r = measure_packed(k, obs_dim, act_dim, device, precision, repeat, goal_every,
-                               profile, sizes=sizes)
+                               profile, sizes=sizes, cuda_path=cuda_path)
             results.append(r)
             if json_out:
                 print(json.dumps(r), flush=True)

@@ -26,12 +26,17 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         goal_every: int = typer.Option(0, "--goal-every", min=0, help="With --jobs: every "
                                        "n-th job has a goal critic (0: none)."),
         profile: bool = typer.Option(False, "--profile", help="With --jobs: the update's "
-                                     "top operators (torch.profiler) and kernel launches."),
+                                     "top operators (torch.profiler), kernel launches and "
+                                     "operator calls from Python."),
         hidden: int = typer.Option(0, "--hidden", min=0, help="With --jobs: hidden width of "
                                    "the members and critics (0: the learner's, 256); tiny "
                                    "widths time the per-job host work alone."),
         batch: int = typer.Option(0, "--batch", min=0, help="With --jobs: minibatch (0: the "
                                   "learner's, 512)."),
+        cuda_path: bool = typer.Option(False, "--cuda-path", help="With --jobs on the CPU: "
+                                       "elementwise functions in one call per tensor, as on "
+                                       "CUDA, not job by job (the CPU's exactness split), to "
+                                       "count and time the CUDA path's operators."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:
         """Milliseconds per learner update, per act()/risk() for N robots, the per-step
@@ -49,7 +54,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             shape = {**({"hidden": hidden, "critic_hidden": hidden} if hidden else {}),
                      **({"batch": batch} if batch else {})}
             run_packed(sizes, obs, act, device, values, repeat, goal_every, profile, json_out,
-                       sizes=shape)
+                       sizes=shape, cuda_path=cuda_path)
             return
         if len(values) != 1:
             raise typer.BadParameter(f"give one precision, got {precision!r}",
