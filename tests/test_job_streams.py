@@ -1,11 +1,13 @@
 """The counter-based random streams of a pack's jobs (workers/job_streams.py): a job draws
 the same numbers alone as in any pack and in any split of its calls; the numbers are
 uniform, independent between jobs and between neighbouring counters, and Poisson(1)
-counts have its moments (fixed keys, tolerances of about 4 standard errors)."""
+counts have its moments (fixed keys, tolerances of about 4 standard errors); numbers
+drawn ahead for a run of calls are the ones the calls would draw."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from workers.job_streams import JobStreams, hash_uniform, stream_keys
@@ -76,3 +78,26 @@ def test_poisson_counts_have_poisson_moments():
     share_zero = (k == 0).mean()
     assert abs(share_zero - np.exp(-1)) < 0.005
     assert k.min() == 0 and k.max() <= 15
+
+
+def test_prefetched_numbers_are_the_ones_the_calls_would_draw():
+    lazy, ahead = JobStreams([1, 2, 3], CPU), JobStreams([1, 2, 3], CPU)
+    lazy.uniform([1], 4)
+    ahead.uniform([1], 4)
+    expected = [lazy.uniform([0, 2], 6), lazy.uniform_flat([2, 2, 0], [3, 1, 2]),
+                lazy.uniform([0, 0, 2], 2)]
+    with ahead.prefetched([2, 0], [6 + 4 + 2, 6 + 2 + 4]):
+        got = [ahead.uniform([0, 2], 6), ahead.uniform_flat([2, 2, 0], [3, 1, 2]),
+               ahead.uniform([0, 0, 2], 2)]
+    assert all(torch.equal(a, b) for a, b in zip(got, expected, strict=True))
+    assert ahead.state() == lazy.state()
+    with pytest.raises(RuntimeError, match="more numbers than were prefetched"):
+        with ahead.prefetched([0], [3]):
+            ahead.uniform([0], 4)
+    with pytest.raises(RuntimeError, match="more numbers than were prefetched"):
+        with ahead.prefetched([0], [3]):
+            ahead.uniform([1], 1)  # job 1 was not prefetched
+    with pytest.raises(RuntimeError, match="other numbers than were prefetched"):
+        with ahead.prefetched([0], [3]):
+            ahead.uniform([0], 2)
+    assert ahead.uniform([1], 1).shape == (1, 1)  # outside a block: drawn as before

@@ -20,7 +20,8 @@ correlation between jobs or neighbouring counters).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -65,7 +66,12 @@ def hash_uniform(keys: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 class JobStreams:
     """The random streams of K jobs: keys (K, 3) and counters (K,) on the host; draws on
     `device`. Where a job appears more than once in one call, its entries take consecutive
-    blocks of its stream in the order listed."""
+    blocks of its stream in the order listed.
+
+    `prefetched(jobs, counts)` draws what a run of calls will take in one hash call (the
+    learner's update: about 40 operators once instead of per call); the calls inside are
+    served from it, with the same numbers they would have drawn (a job's numbers depend only
+    on how many it drew before)."""
 
     def __init__(self, seeds: Sequence[int], device: torch.device) -> None:
         self.keys = stream_keys(seeds)
@@ -74,10 +80,14 @@ class JobStreams:
         self._keys_t = torch.as_tensor(self.keys, device=device)
         self._poisson_cdf = torch.as_tensor(_POISSON1_CDF, dtype=torch.float64,
                                             device=device)
+        self._buffer: torch.Tensor | None = None  # prefetched numbers, job after job
+        self._next = np.zeros(len(self.keys), dtype=np.int64)  # each job's next in it
+        self._end = np.zeros(len(self.keys), dtype=np.int64)  # and its end
 
-    def _starts(self, jobs: np.ndarray, counts: np.ndarray) -> np.ndarray:
-        """Each entry's first counter (entries of one job in order), advancing the job's
-        count by all its entries."""
+    @staticmethod
+    def _starts(jobs: np.ndarray, counts: np.ndarray, position: np.ndarray) -> np.ndarray:
+        """Each entry's first position (entries of one job in order) from the jobs'
+        `position`, which advances by all their entries."""
         order = np.argsort(jobs, kind="stable")
         sorted_counts = counts[order]
         before = np.cumsum(sorted_counts) - sorted_counts  # within the sorted list
@@ -85,14 +95,26 @@ class JobStreams:
         group_start = np.maximum.accumulate(np.where(first_of_job, before, 0))
         offset = np.empty_like(counts)
         offset[order] = before - group_start
-        starts = self.drawn[jobs] + offset
-        np.add.at(self.drawn, jobs, counts)
+        starts = position[jobs] + offset
+        np.add.at(position, jobs, counts)
+        return starts
+
+    def _served(self, jobs: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        """Positions in the prefetched buffer of each entry's numbers (their first)."""
+        starts = self._starts(jobs, counts, self._next)
+        if np.any(self._next[jobs] > self._end[jobs]):
+            raise RuntimeError("JobStreams: a call took more numbers than were prefetched "
+                               "for its jobs")
         return starts
 
     def uniform(self, jobs: Sequence[int] | np.ndarray, n: int) -> torch.Tensor:
         """(J, n) float64 uniforms: row i the next n numbers of job jobs[i]."""
         jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
-        starts = self._starts(jobs_np, np.full(jobs_np.size, int(n), dtype=np.int64))
+        counts = np.full(jobs_np.size, int(n), dtype=np.int64)
+        if self._buffer is not None:
+            first = to_device(self._served(jobs_np, counts), self.device)
+            return self._buffer[first[:, None] + torch.arange(int(n), device=self.device)]
+        starts = self._starts(jobs_np, counts, self.drawn)
         index = (to_device(starts, self.device)[:, None]
                  + torch.arange(int(n), device=self.device))
         keys = self._keys_t[to_device(jobs_np, self.device)][:, None, :]
@@ -104,10 +126,39 @@ class JobStreams:
         after entry."""
         jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
         counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
-        starts = self._starts(jobs_np, counts_np)
+        if self._buffer is not None:
+            first = self._served(jobs_np, counts_np)
+            return self._buffer[to_device(ranges(first, counts_np), self.device)]
+        starts = self._starts(jobs_np, counts_np, self.drawn)
         index = to_device(ranges(starts, counts_np), self.device)
         keys = self._keys_t[to_device(np.repeat(jobs_np, counts_np), self.device)]
         return hash_uniform(keys, index)
+
+    @contextlib.contextmanager
+    def prefetched(self, jobs: Sequence[int] | np.ndarray,
+                   counts: Sequence[int] | np.ndarray) -> Iterator[None]:
+        """Within the block, job jobs[i]'s calls take its next counts[i] numbers, drawn at
+        the start in one call (jobs distinct; other jobs may not draw). The block must take
+        exactly those numbers (checked when it ends without an error)."""
+        if self._buffer is not None:
+            raise RuntimeError("JobStreams.prefetched: already inside a prefetched block")
+        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
+        counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
+        if np.unique(jobs_np).size != jobs_np.size:
+            raise ValueError("JobStreams.prefetched: a job is listed twice")
+        buffer = self.uniform_flat(jobs_np, counts_np)
+        self._next[:] = 0
+        self._end[:] = 0  # jobs not prefetched can take nothing
+        self._next[jobs_np] = np.cumsum(counts_np) - counts_np
+        self._end[jobs_np] = self._next[jobs_np] + counts_np
+        self._buffer = buffer
+        try:
+            yield
+            if not np.array_equal(self._next, self._end):
+                raise RuntimeError("JobStreams.prefetched: the block took other numbers "
+                                   "than were prefetched")
+        finally:
+            self._buffer = None
 
     def poisson1(self, u: torch.Tensor) -> torch.Tensor:
         """Poisson(1) counts (int64) of uniforms u by inversion of the CDF (exact

@@ -594,10 +594,15 @@ class PackedLearner:
         if not jobs:
             return trains
         critic_jobs = [j for j in jobs if self.replay.all.size[j] >= cfg.batch]
-        for _ in range(cfg.iters_per_step):
-            self.policy_step(jobs)
-            if critic_jobs:
-                self.critics_step(critic_jobs)
+        # What the iterations draw, per job: E x batch per policy step, batch per critic
+        # (1 or 2) per critics step; drawn in one call (`JobStreams.prefetched`).
+        draws = np.full(self.jobs, cfg.members * cfg.batch, dtype=np.int64)
+        draws[critic_jobs] += cfg.batch * (1 + np.asarray(self.goal, dtype=np.int64)[critic_jobs])
+        with self.streams.prefetched(jobs, cfg.iters_per_step * draws[jobs]):
+            for _ in range(cfg.iters_per_step):
+                self.policy_step(jobs)
+                if critic_jobs:
+                    self.critics_step(critic_jobs)
         self.updates_done[trains] += cfg.iters_per_step
         return trains
 

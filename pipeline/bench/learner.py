@@ -172,7 +172,8 @@ NO_KERNEL_OPS = frozenset(f"aten::{name}" for name in (
     "view", "_unsafe_view", "_reshape_alias", "reshape", "view_as", "unsqueeze", "squeeze",
     "expand", "expand_as", "select", "slice", "narrow", "split", "split_with_sizes",
     "unbind", "transpose", "t", "permute", "as_strided", "alias", "detach", "lift_fresh",
-    "empty", "empty_like", "empty_strided", "resize_", "set_", "to", "contiguous"))
+    "empty", "empty_like", "empty_strided", "resize_", "set_", "to", "contiguous",
+    "resolve_conj", "resolve_neg", "result_type"))
 
 
 def kernel_operators(events) -> int:
