@@ -47,6 +47,31 @@ def test_bisection_finds_a_known_threshold():
     assert calls[0] == 6 and all(n == 1 for n in calls[1:])  # the flat one stops at round 0
 
 
+def test_more_points_a_round_take_fewer_rounds_to_the_same_threshold():
+    # effort(x) = 1000 * 2**-x, target 125 at x = 3; tolerance 0.2%.
+    rounds = {}
+    for points in (1, 5):
+        s = Search("ball_balance", "fd", 125.0, {"u_thresh": 0.01, "r_thresh": 0.5},
+                   KNOBS["fd"])
+        calls = []
+
+        def evaluate(pairs, calls=calls):
+            calls.append(sorted(x for _, x in pairs))
+            for search_, x in pairs:
+                search_.efforts[x] = 1000.0 * 2.0 ** -x
+
+        search([s], evaluate, tolerance=0.002, max_rounds=30, points=points)
+        assert s.done and not s.note and s.best == pytest.approx(3.0, abs=0.005)
+        span = KNOBS["fd"].span
+        first = [-span, 0.0, span] if points == 1 else [-span, -span / 2, 0.0, span / 2, span]
+        assert calls[0] == pytest.approx(first)
+        assert all(len(c) == points for c in calls[1:])
+        rounds[points] = len(calls)
+    assert rounds[5] < rounds[1] / 2  # the bracket shrinks 6-fold a round, not 2-fold
+    with pytest.raises(ValueError, match="points"):
+        search([], lambda pairs: None, points=0)
+
+
 def test_bisection_follows_an_effort_that_rises_or_turns():
     # Rising: effort(x) = 100 * 2**(x / 2) (more effort at higher thresholds, as FE's on
     # humanoid, where robots left alone fall and each hard reset holds a human): target

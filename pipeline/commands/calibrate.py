@@ -25,7 +25,12 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                    "task=effort,..."),
         tolerance: float = typer.Option(0.1, "--tolerance", min=0.0, help="Relative effort "
                                         "error that ends a search."),
-        max_rounds: int = typer.Option(8, "--max-rounds", min=0, help="Bisection rounds."),
+        max_rounds: int = typer.Option(8, "--max-rounds", min=0, help="Search rounds "
+                                       "after the first."),
+        points: int = typer.Option(1, "--points", min=1, help="Thresholds tried per policy "
+                                   "and round (1: bisection; P: the bracket shrinks "
+                                   "(P + 1)-fold a round, in fewer, larger rounds: for a GPU, "
+                                   "whose packs run a round's jobs at once)."),
         policies: str | None = typer.Option(None, "--policies", help="Only these policies, "
                                             "comma-separated [default: the sweep's]."),
         only: list[str] | None = typer.Option(
@@ -45,7 +50,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from pipeline.run.calibrate import calibrate_command
 
         calibrate_command(config, steps=steps, seeds=seeds, network=network, budget=budget,
-                          tolerance=tolerance, max_rounds=max_rounds, policies=policies,
+                          tolerance=tolerance, max_rounds=max_rounds, points=points,
+                          policies=policies,
                           out=out, only=only,
                           write_to=write_to, job_fn=job_fn,
                           command=shlex.join(["fleetpipe", *sys.argv[1:]]))

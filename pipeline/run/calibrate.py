@@ -38,7 +38,11 @@ the target lies outside every effort reached, and the x nearest to it is kept an
 (e.g. n-FD sends every free human whatever its thresholds; it keeps the sweep's values).
 Otherwise bisection on x, one round per step, all (task, policy) pairs of a round in one
 sweep, keeping the half whose ends still bracket the target, until the mean effort over
-the calibration seeds is within `tolerance` of the target or `max_rounds` is reached. The
+the calibration seeds is within `tolerance` of the target or `max_rounds` is reached.
+`points` P > 1 spreads P x's a round inside the bracket (and max(3, P), odd, over
+[-X, X] in round 0), keeping the sub-bracket that straddles the target: the bracket
+shrinks (P + 1)-fold a round, so a 10,000-step calibration takes two or three rounds of
+6 P jobs per task, each round one pack on a GPU, where bisection takes eight of 6. The
 evaluated x closest to the target wins (ties: the one nearest the sweep's own value,
 x = 0). Where effort is not monotone, more than one x may reach the target; the search
 finds one of them, and the header's evaluated efforts show the rest of the curve.
@@ -144,20 +148,35 @@ class Search:
         return min(self.efforts, key=lambda x: (self.error(x), abs(x)))
 
 
+def _bracket(s: Search, lo: float = -math.inf, hi: float = math.inf
+             ) -> tuple[float, float] | None:
+    """The neighbouring pair of evaluated x's in [lo, hi] whose efforts lie on either side of
+    the target, the one nearest x = 0 when several do; None when no pair does."""
+    xs = [x for x in sorted(s.efforts) if lo <= x <= hi]
+    above = [s.efforts[x] >= s.target for x in xs]
+    pairs = [(xs[i], xs[i + 1]) for i in range(len(xs) - 1) if above[i] != above[i + 1]]
+    return min(pairs, key=lambda ab: min(abs(ab[0]), abs(ab[1]))) if pairs else None
+
+
 def search(searches: list[Search], evaluate: Callable[[list[tuple[Search, float]]], None],
-           tolerance: float = 0.1, max_rounds: int = 8) -> list[Search]:
-    """Run the bisections in lockstep. `evaluate(pairs)` fills `s.efforts[x]` for each
+           tolerance: float = 0.1, max_rounds: int = 8, points: int = 1) -> list[Search]:
+    """Run the searches in lockstep. `evaluate(pairs)` fills `s.efforts[x]` for each
     (search, x) it is given (one round: one batch of runs). Effort may rise or fall with x
     (module docstring): a bracket is any pair of x's whose efforts lie on either side of
-    the target."""
-    evaluate([(s, x) for s in searches for x in (-s.knob.span, 0.0, s.knob.span)])
+    the target. `points` x's per search and round: round 0 spreads max(3, points) (odd, so
+    that x = 0 is one) over [-span, span], each later round `points` evenly inside the
+    bracket, which shrinks (points + 1)-fold (1: bisection). More points per round make
+    fewer, larger rounds: what a GPU running a round's jobs in one pack wants."""
+    if points < 1:
+        raise ValueError(f"points must be >= 1, got {points}")
+    first = max(3, points + (points % 2 == 0))
+    evaluate([(s, round(-s.knob.span + 2.0 * s.knob.span * i / (first - 1), 6))
+              for s in searches for i in range(first)])
     for s in searches:
-        xs = sorted(s.efforts)
-        above = [s.efforts[x] >= s.target for x in xs]
-        pairs = [(xs[i], xs[i + 1]) for i in range(len(xs) - 1) if above[i] != above[i + 1]]
+        bracket = _bracket(s)
         if s.error(s.best) <= tolerance:
             s.done = True
-        elif not pairs:
+        elif bracket is None:
             most, least = max(s.efforts.values()), min(s.efforts.values())
             s.done = True
             s.note = _join(s.note, (
@@ -166,18 +185,19 @@ def search(searches: list[Search], evaluate: Callable[[list[tuple[Search, float]
                 f"budget below the least effort reached ({least:.0f} at x = "
                 f"{min(s.efforts, key=s.efforts.get):g})"))
         else:
-            s.bracket = min(pairs, key=lambda ab: min(abs(ab[0]), abs(ab[1])))
+            s.bracket = bracket
     for _ in range(max_rounds):
         active = [s for s in searches if not s.done]
         if not active:
             break
-        mids = [(s, round((s.bracket[0] + s.bracket[1]) / 2.0, 6)) for s in active]
-        evaluate(mids)
-        for s, mid in mids:
+        inside = [(s, round((s.bracket[0] + s.bracket[1]) / 2.0 if points == 1 else
+                            s.bracket[0] + (s.bracket[1] - s.bracket[0]) * i / (points + 1), 6))
+                  for s in active for i in range(1, points + 1)]
+        evaluate(inside)
+        for s in active:
             a, b = s.bracket
-            same_side_as_a = (s.efforts[mid] >= s.target) == (s.efforts[a] >= s.target)
-            s.bracket = (mid, b) if same_side_as_a else (a, mid)
-            if s.error(mid) <= tolerance:
+            s.bracket = _bracket(s, a, b) or s.bracket  # a and b straddle: one pair does
+            if any(s.error(x) <= tolerance for x in s.efforts if a <= x <= b):
                 s.done = True
     for s in searches:
         if not s.done:
@@ -290,7 +310,7 @@ def target_effort(budget: float, steps: int, n_humans: int) -> float:
 class Settings:
     """What the calibration runs are: `steps` per run (None: per task, its longest t_W +
     `WARMUP_MARGIN`), `seeds`, the `network`, the `budget` kind, `tolerance` (relative
-    effort error) and `max_rounds` of bisection."""
+    effort error), `max_rounds` of the search and its `points` per round."""
 
     steps: int | None = None  # None: each task's longest t_W + WARMUP_MARGIN
     seeds: tuple[int, ...] = (0,)
@@ -298,6 +318,7 @@ class Settings:
     budget: str = "table3"
     tolerance: float = 0.1
     max_rounds: int = 8
+    points: int = 1  # x's per search and round (1: bisection)
     policies: tuple[str, ...] | None = None  # None: every policy of the grid
     tasks: tuple[str, ...] | None = None  # None: every task of the grid
 
@@ -437,7 +458,7 @@ def run_calibration(config: str | Path, settings: Settings = Settings(), *,
                 s.successes[x] = sum(successes) / len(successes)
 
     try:
-        search(searches, evaluate, settings.tolerance, settings.max_rounds)
+        search(searches, evaluate, settings.tolerance, settings.max_rounds, settings.points)
     finally:
         if started_ray:
             import ray
@@ -505,8 +526,9 @@ def calibrated_yaml(loaded: LoadedConfig, info: dict[str, Any], name: str | None
                  f"{k} {b:,.0f}" for k, b in info["budgets"].items()) + ".",
              f"# Calibration runs: steps per task {info['steps_by_task']} (longest t_W + "
              f"{WARMUP_MARGIN} unless set), seeds {s['seeds']}, network {s['network']}, "
-             f"tolerance {100 * s['tolerance']:.0f}%, at most {s['max_rounds']} bisection "
-             "rounds.",
+             f"tolerance {100 * s['tolerance']:.0f}%, at most {s['max_rounds']} rounds after "
+             "the first" + (" (bisection)." if s.get("points", 1) == 1 else
+                            f", {s['points']} thresholds a round."),
              "# task / policy: parameter paper -> sweep -> calibrated; effort reached / target, "
              "cumulative success there",
              ]
@@ -540,7 +562,7 @@ def _fmt(value: Any) -> str:
 
 def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0",
                       network: str = "always", budget: str = "table3", tolerance: float = 0.1,
-                      max_rounds: int = 8, policies: str | None = None,
+                      max_rounds: int = 8, points: int = 1, policies: str | None = None,
                       out: Path | None = None,
                       write_to: Path | None = None, job_fn: str | None = None,
                       command: str = "", only: list[str] | None = None,
@@ -586,7 +608,8 @@ def calibrate_command(config: str, *, steps: int | None = None, seeds: str = "0"
                 raise ConfigError(f"--only {' --only '.join(only)}: selects no job of the "
                                   "policies given with --policies")
         settings = Settings(steps=steps, seeds=seed_list, network=network, budget=budget,
-                            tolerance=tolerance, max_rounds=max_rounds, policies=chosen,
+                            tolerance=tolerance, max_rounds=max_rounds, points=points,
+                            policies=chosen,
                             tasks=tasks)
         policy_budgets(budget, list(grid.tasks), list(grid.policies), network)  # checks
         info = run_calibration(config, settings, out=out, write_to=write_to, job_fn=job_fn,
