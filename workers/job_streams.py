@@ -26,7 +26,7 @@ from collections.abc import Iterator, Sequence
 import numpy as np
 import torch
 
-from workers.pack_stores import ranges, to_device
+from workers.device_arrays import ranges, to_device
 
 _MASK = 0xFFFFFFFF
 # Odd multipliers below 2^31, so a product of a 32-bit word with one stays below 2^63.

@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from workers.critics import CriticHead, TwinQCritics
+from workers.device_arrays import to_device
 from workers.ensemble import BatchedMLP
 from workers.job_streams import JobStreams
 from workers.learner_config import (
@@ -52,7 +53,7 @@ from workers.learner_config import (
     resolve_precision,
     set_matmul_precision,
 )
-from workers.pack_stores import PackedBootstrap, PackedReplay, PackedRings, _grown, to_device
+from workers.pack_stores import PackedBootstrap, PackedReplay, PackedRings, _grown
 
 # Learner settings a pack's jobs may differ in (everything else must be equal).
 PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
