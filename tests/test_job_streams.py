@@ -101,3 +101,11 @@ def test_prefetched_numbers_are_the_ones_the_calls_would_draw():
         with ahead.prefetched([0], [3]):
             ahead.uniform([0], 2)
     assert ahead.uniform([1], 1).shape == (1, 1)  # outside a block: drawn as before
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_the_same_numbers_on_cuda():
+    cpu, cuda = JobStreams([4, 8], CPU), JobStreams([4, 8], torch.device("cuda"))
+    assert torch.equal(cpu.uniform([1, 0, 1], 300), cuda.uniform([1, 0, 1], 300).cpu())
+    u = cpu.uniform_flat([0], [1000])
+    assert torch.equal(cpu.poisson1(u), cuda.poisson1(u.cuda()).cpu())
