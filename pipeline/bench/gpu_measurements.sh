@@ -9,8 +9,11 @@
 #   A  ball_balance, a pack of its 105 jobs, MuJoCo C physics, the learner in float32 and in
 #      TF32, side by side (the same run: the learner's speed-up from precision);
 #   F  the packed learner's update alone (`bench learner --jobs`): K = 96, 128 at ball_balance's
-#      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile
-#      (and first the same from the checkout OLD_CODE, when given);
+#      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile,
+#      and K = 128 with tiny networks (the host work and launches alone); first the same from
+#      the checkout OLD_CODE, when given (e.g. `git archive 4d0e3f2 pipeline workers tasks
+#      configs pyproject.toml`, the update the 2x goal is measured against, with this
+#      checkout's pipeline/bench/learner.py and pipeline/commands/bench_learner.py copied in);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
 #   O  each task's jobs in two packs at once on the one GPU (8 threads each, MuJoCo Warp),
@@ -50,13 +53,21 @@ bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --pre
 if want F; then
 log "F start"
 # OLD_CODE: a checkout of the code before a learner change, timed first, in the same run.
+# Each learner twice: at the real sizes, and with networks of width 4 and minibatches of 8,
+# whose update is all host work and launches (what the operator count predicts).
 if [ -n "${OLD_CODE:-}" ]; then
   (cd "$OLD_CODE" && PYTHONPATH="$OLD_CODE:${PYTHONPATH:-}" timeout 150 python3 -m \
     pipeline.cli bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
-    --precision float32,tf32 --profile --json > "$R/F_learner_bb_old.jsonl" 2> "$R/F_old.log")
+    --precision float32,tf32 --profile --json > "$R/F_learner_bb_old.jsonl" 2> "$R/F_old.log"
+   PYTHONPATH="$OLD_CODE:${PYTHONPATH:-}" timeout 60 python3 -m pipeline.cli bench learner \
+    --jobs 128 --device cuda --obs 24 --act 3 --precision float32 --hidden 4 --batch 8 \
+    --goal-every 3 --profile --json > "$R/F_learner_host_old.jsonl" 2>> "$R/F_old.log")
 fi
 timeout 200 fleetpipe bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_bb.jsonl" 2> "$R/F.log"
+timeout 60 fleetpipe bench learner --jobs 128 --device cuda --obs 24 --act 3 \
+  --precision float32 --hidden 4 --batch 8 --goal-every 3 --profile --json \
+  > "$R/F_learner_host.jsonl" 2>> "$R/F.log"
 timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
 log "F rc=$?"

@@ -231,7 +231,9 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     result = {"jobs": jobs, "precision": learner.precision, "device": device,
               "obs_dim": obs_dim, "act_dim": act_dim, "goal_jobs": sum(goals),
               "hidden": config.hidden, "critic_hidden": config.critic_hidden,
-              "batch": config.batch, "cuda_path": not learner.split_per_job,
+              "batch": config.batch,
+              # (getattr: this file also times older checkouts, copied into them)
+              "cuda_path": not getattr(learner, "split_per_job", learner.device.type == "cpu"),
               "load_average": os.getloadavg()[0],
               "update": _timed(learner.update, repeat, sync),
               "policy_step": _timed(lambda: learner.policy_step(all_jobs), repeat, sync),
