@@ -178,13 +178,23 @@ NO_KERNEL_OPS = frozenset(f"aten::{name}" for name in (
 
 def kernel_operators(events) -> int:
     """The operators of a torch.profiler event list that do arithmetic or copy memory:
-    aten operators with no aten operator inside them, less views, allocations and
-    metadata (`NO_KERNEL_OPS`). Each is one kernel launch on a GPU, so on the CPU this
-    counts what the same calls would launch there."""
-    inner = {id(e.cpu_parent) for e in events
-             if e.cpu_parent is not None and e.name.startswith("aten::")}
-    return sum(1 for e in events if e.name.startswith("aten::") and id(e) not in inner
-               and e.name not in NO_KERNEL_OPS)
+    on each call path the lowest aten operator that is not a view, an allocation or a
+    metadata query (`NO_KERNEL_OPS`). Each is one kernel launch on a GPU, so on the CPU
+    this counts what the same calls would launch there."""
+    memo: dict[int, bool] = {}
+
+    def launches(e) -> bool:  # a kernel at e or below it
+        if id(e) not in memo:
+            below = [launches(c) for c in e.cpu_children]  # (all children, for the memo)
+            memo[id(e)] = any(below) or (e.name.startswith("aten::")
+                                         and e.name not in NO_KERNEL_OPS)
+        return memo[id(e)]
+
+    def is_kernel(e) -> bool:  # the lowest launching operator on its path
+        return (e.name.startswith("aten::") and e.name not in NO_KERNEL_OPS
+                and not any(launches(c) for c in e.cpu_children))
+
+    return sum(1 for e in events if is_kernel(e))
 
 
 def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision: str,
