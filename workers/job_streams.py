@@ -6,7 +6,8 @@ mixer (each round a bijection of 32-bit words). A job keeps a counter of the num
 drawn; a call that draws n numbers for each of J jobs hashes the J x n counters at once:
 a few dozen whole-tensor integer operations whatever J is, where one `torch.Generator` per
 job costs one kernel launch (and its host work) per job and call (at K = 128 and a goal
-critic on every third job, about 900 launches per learner update).
+critic on every third job, 778 of the learner update's 1,664 kernel operators:
+docs/benchmarks.md, "Fewer operators per update").
 
 Properties the learner relies on:
 - a job's numbers depend only on its key and on how many it drew before, never on which
