@@ -58,7 +58,7 @@ def test_replay_rings_keep_the_newest_rows_and_oversample_events():
     assert replay.events["violation"].size.tolist() == [3, 0]
     assert sorted(replay.all.data[0, :, 0].tolist()) == list(range(5, 15))
     streams = JobStreams([0, 1], CPU)
-    batch = replay.sample([0, 1], ["violation", "violation"], [0.25, 0.25], 400, streams)
+    batch = replay.sample([0, 1], [False, False], [0.25, 0.25], 400, streams)  # violations
     assert batch.shape == (2, 400, 6)  # obs, act, next_obs, violation, done, success
     torch.testing.assert_close(batch[:, :, 2], batch[:, :, 0] + 100)  # next_obs
     assert set(batch[0, :100, 0].tolist()) <= {0.0, 5.0, 10.0}

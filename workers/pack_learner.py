@@ -44,7 +44,7 @@ import numpy as np
 import torch
 
 from workers.critics import CriticHead, TwinQCritics
-from workers.device_arrays import to_device
+from workers.device_arrays import ranges, to_device
 from workers.ensemble import BatchedMLP
 from workers.job_streams import JobStreams
 from workers.learner_config import (
@@ -115,14 +115,15 @@ class StackedMembers:
     def rows(self, jobs: Sequence[int], members: slice | None = None) -> torch.Tensor | None:
         """Device index of the member rows of `jobs` (each job's `members` slice of its own
         members, default all), or None when that is every row in order."""
-        key = (tuple(int(j) for j in jobs), None if members is None else
-               (members.start, members.stop))
+        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
+        key = (jobs_np.tobytes(), None if members is None else (members.start, members.stop))
         if key not in self._rows:
-            parts = []
-            for j in key[0]:
-                own = np.arange(self.offsets[j], self.offsets[j + 1])
-                parts.append(own if members is None else own[members])
-            index = np.concatenate(parts)
+            first, count = self.offsets[jobs_np], np.diff(self.offsets)[jobs_np]
+            if members is not None:  # each job's own slice, clipped as a slice is
+                lo = np.minimum(0 if members.start is None else members.start, count)
+                hi = np.minimum(count if members.stop is None else members.stop, count)
+                first, count = first + lo, np.maximum(hi - lo, 0)
+            index = ranges(first, count)
             total = int(self.offsets[-1])
             self._rows[key] = (None if index.size == total and np.array_equal(
                 index, np.arange(total)) else to_device(index, self.flat.device))
@@ -258,6 +259,9 @@ class PackedLearner:
         self.jobs = k
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.configs = list(configs)
+        # Each job's event fractions, for the critics' batches (whole-array lookups).
+        self._violating_fraction = np.asarray([c.violating_fraction for c in self.configs])
+        self._success_fraction = np.asarray([c.success_fraction for c in self.configs])
         cfg = self.config = configs[0]
         self.device = dev = torch.device(device)
         low = np.asarray(act_low, dtype=np.float64).reshape(-1)
@@ -401,15 +405,15 @@ class PackedLearner:
             q = self._job_blocks(torch.sigmoid,
                                  self.online.forward(_per_member(x, 2), rows).squeeze(-1), 2)
             risk = q.view(k, 2, -1).amax(dim=1).reshape(-1).double().cpu().numpy()
-            goals = [j for j in range(k) if self.goal[j]]
+            goals = np.flatnonzero(np.asarray(self.goal, dtype=bool))
             goal_risk: dict[int, np.ndarray] = {}
-            if goals:
-                xg = x[to_device(np.asarray(goals, dtype=np.int64), self.device)]
+            if goals.size:
+                xg = x[to_device(goals, self.device)]
                 rows = self.online.rows(goals, slice(2, 4))
                 q = self._job_blocks(torch.sigmoid, self.online.forward(
                     _per_member(xg, 2), rows).squeeze(-1), 2)
-                g = (1.0 - q.view(len(goals), 2, -1).amin(dim=1)).double().cpu().numpy()
-                goal_risk = {j: g[i] for i, j in enumerate(goals)}
+                g = (1.0 - q.view(goals.size, 2, -1).amin(dim=1)).double().cpu().numpy()
+                goal_risk = dict(zip(goals.tolist(), g, strict=True))
             return risk, goal_risk
 
     # ---------------------------------------------------------------------- data
@@ -454,18 +458,16 @@ class PackedLearner:
         `batch` transitions per critic (default config.batch)."""
         cfg = self.config
         batch = cfg.batch if batch is None else int(batch)
-        pair_job, pair_goal = [], []
-        for j in jobs:
-            for goal in ([False, True] if self.goal[j] else [False]):
-                pair_job.append(j)
-                pair_goal.append(goal)
-        events = ["success" if g else "violation" for g in pair_goal]
-        fractions = [self.configs[j].success_fraction if g else
-                     self.configs[j].violating_fraction for j, g in zip(pair_job, pair_goal,
-                                                                        strict=True)]
-        rows = self.replay.sample(pair_job, events, fractions, batch, self.streams)
+        # One (job, critic) pair per head: the safety critic, then the goal critic if any.
+        jobs_np = np.asarray(jobs, dtype=np.int64)
+        heads_per_job = np.diff(self.head_offsets)[jobs_np]
+        pair_job = np.repeat(jobs_np, heads_per_job)
+        pair_goal = ranges(np.zeros_like(heads_per_job), heads_per_job) == 1
+        fractions = np.where(pair_goal, self._success_fraction[pair_job],
+                             self._violating_fraction[pair_job])
+        rows = self.replay.sample(pair_job, pair_goal, fractions, batch, self.streams)
         d, a = self.obs_dim, self.act_dim
-        pair_index = to_device(np.asarray(pair_job, dtype=np.int64), self.device)
+        pair_index = to_device(pair_job, self.device)
         obs_n = self._norm_obs(rows[:, :, :d], pair_index)
         next_obs_n = self._norm_obs(rows[:, :, d + a:2 * d + a], pair_index)
         # pi(s') of each job on all its batches at once (as the single learner does):
@@ -473,12 +475,12 @@ class PackedLearner:
         next_act = torch.empty(len(pair_job), batch, a, device=self.device)
         with torch.no_grad():
             for heads in (1, 2):
-                group = [j for j in jobs if 1 + self.goal[j] == heads]
-                if not group:
+                in_group = heads_per_job == heads
+                if not in_group.any():
                     continue
-                in_group = set(group)
-                where = [i for i, j in enumerate(pair_job) if j in in_group]
-                where_t = to_device(np.asarray(where, dtype=np.int64), self.device)
+                group = jobs_np[in_group]
+                where_t = to_device(np.flatnonzero(np.repeat(in_group, heads_per_job)),
+                                    self.device)
                 x = next_obs_n[where_t].view(
                     len(group), heads * batch, d)
                 mean_n = _mean_var(self._member_actions_n(group, x))[0]
@@ -487,7 +489,7 @@ class PackedLearner:
         x = torch.cat([obs_n, self._norm_act(rows[:, :, d:d + a])], dim=2)
         next_x = torch.cat([next_obs_n, next_act], dim=2)
         violation, done, success = rows[:, :, -3], rows[:, :, -2], rows[:, :, -1]
-        goal = to_device(np.asarray(pair_goal, dtype=bool), self.device)[:, None]
+        goal = to_device(pair_goal, self.device)[:, None]
         mask = 1.0 - done
         if cfg.violation_terminal:
             mask = mask * (1.0 - violation)
@@ -495,21 +497,21 @@ class PackedLearner:
             mask = torch.where(goal, mask * (1.0 - violation), mask)
         mask = torch.where(goal, mask * (1.0 - success), mask)
         signal = torch.where(goal, success, violation)
-        self._critic_update(list(jobs), x, signal, next_x, mask)
+        self._critic_update(jobs_np, x, signal, next_x, mask)
 
-    def _critic_update(self, jobs: list[int], x: torch.Tensor, signal: torch.Tensor,
+    def _critic_update(self, jobs: np.ndarray, x: torch.Tensor, signal: torch.Tensor,
                        next_x: torch.Tensor, mask: torch.Tensor) -> None:
         """`TwinQCritics.step` over the banks of `jobs` (their heads in order)."""
         pairs, b = signal.shape
-        heads = np.concatenate([np.arange(self.head_offsets[j], self.head_offsets[j + 1])
-                                for j in jobs])
+        heads_per_job = np.diff(self.head_offsets)[jobs]
+        heads = ranges(self.head_offsets[jobs], heads_per_job)
         if heads.size == len(self.gamma):
             gamma, use_max = self.gamma, self.use_max
         else:
             index = to_device(heads, self.device)
             gamma, use_max = self.gamma[index], self.use_max[index]
         rows = self.online.rows(jobs)
-        blocks = [2 * int(self.head_offsets[j + 1] - self.head_offsets[j]) for j in jobs]
+        blocks = (2 * heads_per_job).tolist()  # twins per job
         with torch.no_grad():
             next_q = self._job_blocks(torch.sigmoid, self.target.forward(
                 _per_member(next_x, 2), rows).squeeze(-1), blocks)
@@ -591,10 +593,10 @@ class PackedLearner:
         Returns (K,) bool, which jobs trained."""
         cfg = self.config
         trains = self.active & (self.fleet_samples > cfg.batch)
-        jobs = [int(j) for j in np.flatnonzero(trains)]
-        if not jobs:
+        jobs = np.flatnonzero(trains)
+        if not jobs.size:
             return trains
-        critic_jobs = [j for j in jobs if self.replay.all.size[j] >= cfg.batch]
+        critic_jobs = jobs[self.replay.all.size[jobs] >= cfg.batch]
         # What the iterations draw, per job: E x batch per policy step, batch per critic
         # (1 or 2) per critics step; drawn in one call (`JobStreams.prefetched`).
         draws = np.full(self.jobs, cfg.members * cfg.batch, dtype=np.int64)
@@ -602,7 +604,7 @@ class PackedLearner:
         with self.streams.prefetched(jobs, cfg.iters_per_step * draws[jobs]):
             for _ in range(cfg.iters_per_step):
                 self.policy_step(jobs)
-                if critic_jobs:
+                if critic_jobs.size:
                     self.critics_step(critic_jobs)
         self.updates_done[trains] += cfg.iters_per_step
         return trains

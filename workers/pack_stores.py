@@ -205,16 +205,17 @@ class PackedReplay:
                 per = np.bincount(owner[flagged], minlength=len(jobs))
                 self.events[name].add(jobs, per, rows[to_device(flagged, self.device)])
 
-    def sample(self, jobs: Sequence[int], events: Sequence[str], fractions: Sequence[float],
+    def sample(self, jobs: Sequence[int], success: Sequence[bool], fractions: Sequence[float],
                batch: int, streams: JobStreams) -> torch.Tensor:
         """One batch per (job, event) pair, (P, batch, width): for pair i, round(fraction *
-        batch) rows from job jobs[i]'s `events[i]` ring (when it holds any) first, then the
-        rest from all its transitions. Each pair takes `batch` numbers of its job's stream
+        batch) rows from job jobs[i]'s event ring (the successful transitions where
+        success[i], else the violating ones; when it holds any) first, then the rest from
+        all its transitions. Each pair takes `batch` numbers of its job's stream
         (pairs of one job in the order listed): the first for the rows from all
         transitions, the last n_event for the event rows."""
         n_pairs = len(jobs)
         jobs_np = np.asarray(jobs, dtype=np.int64)
-        is_violation = np.asarray([ev == "violation" for ev in events])
+        is_violation = ~np.asarray(success, dtype=bool)
         held = np.where(is_violation, self.events["violation"].size[jobs_np],
                         self.events["success"].size[jobs_np])
         n_event = np.where(held > 0, np.round(np.asarray(fractions, dtype=np.float64) * batch),
