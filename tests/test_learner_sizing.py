@@ -162,9 +162,9 @@ def _actual_bytes(learner) -> dict[str, int]:
         return sum(t.nbytes for t in ts)
 
     h = learner.human
-    nets = [*learner.actor.tensors, *learner.online.tensors, *learner.target.tensors,
-            *learner.actor_adam.exp_avg, *learner.actor_adam.exp_avg_sq,
-            *learner.critic_adam.exp_avg, *learner.critic_adam.exp_avg_sq,
+    nets = [learner.actor.flat, learner.online.flat, learner.target.flat,
+            learner.actor_adam.exp_avg, learner.actor_adam.exp_avg_sq,
+            learner.critic_adam.exp_avg, learner.critic_adam.exp_avg_sq,
             learner._obs_mean, learner._obs_inv_std]
     return {"replay": learner.replay.all.data.nbytes,
             "events": size(r.data for r in learner.replay.events.values()),
@@ -233,7 +233,7 @@ def test_pretrain_batch_is_the_pretraining_minibatch() -> None:
     for learner in learners:
         learner.pretrain(obs, act, steps=3)
         learner.pretrain_critic(obs, act, flags, nxt, flags, steps=3)
-    tensors = [[t.detach().clone() for t in (*lr.pack.actor.tensors, *lr.pack.online.tensors)]
+    tensors = [[t.detach().clone() for t in (lr.pack.actor.flat, lr.pack.online.flat)]
                for lr in learners]
     assert all(torch.equal(x, y) for x, y in zip(tensors[0], tensors[1], strict=True))
     assert not all(torch.equal(x, y) for x, y in zip(tensors[0], tensors[2], strict=True))

@@ -92,7 +92,6 @@ class StackedMembers:
                                               for t in (*m.weights, *m.biases)], dim=1)
                                    for m in mlps]).contiguous()
         self.flat.requires_grad_(True)
-        self.tensors = [self.flat]
         self._rows: dict[tuple, torch.Tensor] = {}
 
     def split(self, bank: torch.Tensor) -> list[torch.Tensor]:
@@ -171,8 +170,8 @@ class StackedAdam:
     def __init__(self, bank: StackedMembers, lr: float) -> None:
         self.bank, self.lr = bank, float(lr)
         with torch.no_grad():
-            self.exp_avg = [torch.zeros_like(bank.flat)]
-            self.exp_avg_sq = [torch.zeros_like(bank.flat)]
+            self.exp_avg = torch.zeros_like(bank.flat)
+            self.exp_avg_sq = torch.zeros_like(bank.flat)
         self.steps = np.zeros(len(bank.offsets) - 1, dtype=np.int64)  # per job
         self.row_job = np.repeat(np.arange(len(self.steps)), np.diff(bank.offsets))
 
@@ -191,7 +190,7 @@ class StackedAdam:
                               device)[:, None]
         bias2_sqrt = to_device(np.sqrt(1.0 - beta2 ** step).astype(np.float32),
                                device)[:, None]
-        p, m, v = self.bank.flat, self.exp_avg[0], self.exp_avg_sq[0]
+        p, m, v = self.bank.flat, self.exp_avg, self.exp_avg_sq
         with torch.no_grad():
             if rows is not None:
                 p_, m_, v_ = (t.index_select(0, rows) for t in (p, m, v))
@@ -600,7 +599,7 @@ class PackedLearner:
         # What the iterations draw, per job: E x batch per policy step, batch per critic
         # (1 or 2) per critics step; drawn in one call (`JobStreams.prefetched`).
         draws = np.full(self.jobs, cfg.members * cfg.batch, dtype=np.int64)
-        draws[critic_jobs] += cfg.batch * (1 + np.asarray(self.goal, dtype=np.int64)[critic_jobs])
+        draws[critic_jobs] += cfg.batch * np.diff(self.head_offsets)[critic_jobs]
         with self.streams.prefetched(jobs, cfg.iters_per_step * draws[jobs]):
             for _ in range(cfg.iters_per_step):
                 self.policy_step(jobs)
@@ -620,8 +619,7 @@ class PackedLearner:
         moments and step counts, normalisers, human store, replay rings and each job's count
         of random numbers drawn (tensors and plain values only: torch.load(weights_only=True))."""
         def adam(opt: StackedAdam) -> dict:
-            return {"exp_avg": [t.detach().clone() for t in opt.exp_avg],
-                    "exp_avg_sq": [t.detach().clone() for t in opt.exp_avg_sq],
+            return {"exp_avg": opt.exp_avg.clone(), "exp_avg_sq": opt.exp_avg_sq.clone(),
                     "steps": opt.steps.tolist()}
 
         def rings(r: PackedRings) -> dict:  # the rows written so far (the rest is unset)
@@ -633,9 +631,9 @@ class PackedLearner:
         return {
             "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "goal_critic": self.goal},
             "configs": [c.model_dump() for c in self.configs],
-            "actor": [t.detach().clone() for t in self.actor.tensors],
-            "online": [t.detach().clone() for t in self.online.tensors],
-            "target": [t.detach().clone() for t in self.target.tensors],
+            "actor": self.actor.flat.detach().clone(),
+            "online": self.online.flat.detach().clone(),
+            "target": self.target.flat.detach().clone(),
             "actor_adam": adam(self.actor_adam), "critic_adam": adam(self.critic_adam),
             "normalizer": {"mean": self._obs_mean.clone(), "inv_std": self._obs_inv_std.clone(),
                            "fitted": self.normalizer_fitted.tolist()},
@@ -673,13 +671,11 @@ class PackedLearner:
         dev = self.device
         with torch.no_grad():
             for name in ("actor", "online", "target"):
-                for mine_t, saved in zip(getattr(self, name).tensors, state[name], strict=True):
-                    mine_t.copy_(saved)
+                getattr(self, name).flat.copy_(state[name])
             for name in ("actor_adam", "critic_adam"):
                 opt, saved = getattr(self, name), state[name]
-                for key in ("exp_avg", "exp_avg_sq"):
-                    for mine_t, t in zip(getattr(opt, key), saved[key], strict=True):
-                        mine_t.copy_(t)
+                opt.exp_avg.copy_(saved["exp_avg"])
+                opt.exp_avg_sq.copy_(saved["exp_avg_sq"])
                 opt.steps = np.asarray(saved["steps"], dtype=np.int64)
         norm = state["normalizer"]
         self._obs_mean, self._obs_inv_std = norm["mean"].to(dev), norm["inv_std"].to(dev)

@@ -91,8 +91,8 @@ class PackedBootstrap:
         u = self.streams.uniform_flat(jobs_np, e * counts_np)
         mult_flat = (self.streams.poisson1(u) if self.scheme == "poisson"
                      else (u < 0.5).long())
-        # Entries in (job, member, sample) order: their row and their list (job * E + e).
-        # (job, member, sample) order: each job's rows once per member.
+        # Entries in (job, member, sample) order (each job's rows once per member): their
+        # row and their list (job * E + e).
         per_member = np.repeat(counts_np, e)
         entry_row = ranges(np.repeat(starts, e), per_member)
         entry_list = np.repeat((jobs_np[:, None] * e + np.arange(e)).reshape(-1), per_member)
@@ -115,9 +115,9 @@ class PackedBootstrap:
         batch from its own list (E x batch numbers of the job's stream, member by member)."""
         e = self.members
         jobs_np = np.asarray(jobs, dtype=np.int64)
-        u = self.streams.uniform(jobs_np, e * batch).view(len(jobs_np), e, batch)
         if np.any(self.size[jobs_np] == 0):
             raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
+        u = self.streams.uniform(jobs_np, e * batch).view(len(jobs_np), e, batch)
         size = to_device(self.size[jobs_np], self.device)[:, None, None]
         if self.scheme == "none":
             rows = torch.minimum((u * size).long(), size - 1)

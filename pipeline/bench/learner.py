@@ -203,8 +203,8 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     """One `PackedLearner.update()` of `jobs` jobs (every job past the gate, 2,000 human
     pairs and 20,000 critic transitions each; every `goal_every`-th job with a goal critic,
     0: none), median ms over `repeat` calls; with `profile`, the update's top operators
-    by device time (torch.profiler), its kernel launch count and its operator calls from
-    Python (each at least one launch on a GPU). `sizes`: LearnerConfig
+    by device time (torch.profiler), its kernel launch count and its kernel operators
+    (`kernel_operators`: one launch each on a GPU). `sizes`: LearnerConfig
     fields to change (hidden, critic_hidden, batch): tiny networks leave the per-job host
     work, which is what a pack's update costs beyond its arithmetic. `cuda_path`: the
     elementwise functions in one call, as on CUDA (`PackedLearner.split_per_job` off)."""

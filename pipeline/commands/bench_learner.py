@@ -27,7 +27,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "n-th job has a goal critic (0: none)."),
         profile: bool = typer.Option(False, "--profile", help="With --jobs: the update's "
                                      "top operators (torch.profiler), kernel launches and "
-                                     "operator calls from Python."),
+                                     "kernel operators (one launch each on a GPU)."),
         hidden: int = typer.Option(0, "--hidden", min=0, help="With --jobs: hidden width of "
                                    "the members and critics (0: the learner's, 256); tiny "
                                    "widths time the per-job host work alone."),

@@ -41,8 +41,9 @@ sweep, keeping the half whose ends still bracket the target, until the mean effo
 the calibration seeds is within `tolerance` of the target or `max_rounds` is reached.
 `points` P > 1 spreads P x's a round inside the bracket (and max(3, P), odd, over
 [-X, X] in round 0), keeping the sub-bracket that straddles the target: the bracket
-shrinks (P + 1)-fold a round, so a 10,000-step calibration takes two or three rounds of
-6 P jobs per task, each round one pack on a GPU, where bisection takes eight of 6. The
+shrinks (P + 1)-fold a round: fewer rounds of 6 P jobs per task (each one pack on a GPU)
+where bisection takes up to eight of 6 (tests/test_calibrate.py: P = 5 takes 5 rounds to
+0.2% on a smooth curve, bisection 11). The
 evaluated x closest to the target wins (ties: the one nearest the sweep's own value,
 x = 0). Where effort is not monotone, more than one x may reach the target; the search
 finds one of them, and the header's evaluated efforts show the rest of the curve.
@@ -190,6 +191,8 @@ def search(searches: list[Search], evaluate: Callable[[list[tuple[Search, float]
         active = [s for s in searches if not s.done]
         if not active:
             break
+        # (P = 1: the midpoint as bisection always computed it, so that the x's, and the
+        # job ids of an earlier calibration folder, stay the same to the last bit.)
         inside = [(s, round((s.bracket[0] + s.bracket[1]) / 2.0 if points == 1 else
                             s.bracket[0] + (s.bracket[1] - s.bracket[0]) * i / (points + 1), 6))
                   for s in active for i in range(1, points + 1)]
