@@ -153,7 +153,8 @@ def test_projection_runs_packs_at_once_in_rounds_when_that_is_fastest():
 
 
 def test_packs_at_once_run_together_and_add_up(tmp_path):
-    """Two packs of two quick ball_balance jobs in their own processes: the entry's rate is
+    """Two packs of two quick ball_balance jobs in their own processes, each allocating on two
+    forked worker processes (which a daemonic Pool worker could not fork): the entry's rate is
     the sum of theirs, its step time and setup the slowest's."""
     from pipeline.bench.sweep import config_specs, measure_packs_at_once
 
@@ -162,9 +163,10 @@ def test_packs_at_once_run_together_and_add_up(tmp_path):
     specs = [{**s, "job_id": f"{s['job_id']}-{i}", "out_dir": f"{s['out_dir']}-{i}",
               "overrides": {**(s.get("overrides") or {}), "learner": short}}
              for i, s in enumerate(specs)]
-    entry = measure_packs_at_once([specs[:2], specs[2:]])
+    entry = measure_packs_at_once([specs[:2], specs[2:]], allocation_workers=2)
     a, b = entry["packs"]
     assert entry["at_once"] == 2 and entry["jobs"] == a["jobs"] == b["jobs"] == 2
+    assert a["allocation_workers"] == b["allocation_workers"] == 2
     assert entry["steady_robot_steps_per_s"] == pytest.approx(
         a["steady_robot_steps_per_s"] + b["steady_robot_steps_per_s"])
     assert entry["steady_ms_per_step"] == max(a["steady_ms_per_step"], b["steady_ms_per_step"])

@@ -19,6 +19,8 @@
 #   O  each task's jobs in two packs at once on the one GPU (8 threads each, MuJoCo Warp),
 #      as `sweep --pack auto` runs them: one pack's physics and allocation overlap the
 #      other's update.
+#   P  as O, each pack's allocation on 4 worker processes (two packs: 2 x (1 + 4) of the 16
+#      cores), to set against O in the same run: whether `--pack auto` should use them.
 #   C  anymal and allegro_hand packs of 96 on MuJoCo C;
 #   B  ball_balance's pack with its allocation on 8 worker processes;
 #   T  every task's pack of 96 on both engines side by side and the grid projected from each
@@ -73,7 +75,7 @@ timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
 log "F rc=$?"
 fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
-{ want D || want O; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
+{ want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
 done
 for t in humanoid ball_balance anymal allegro_hand; do
@@ -84,6 +86,10 @@ done
 for t in ball_balance:53 humanoid:45 anymal:45 allegro_hand:53; do
   bench "O_${t%%:*}_gpu" 300 --task "${t%%:*}" --packs "${t##*:}" --at-once 2 --backend gpu \
     --precision tf32
+done
+for t in ball_balance:53 humanoid:45 anymal:45 allegro_hand:53; do
+  bench "P_${t%%:*}_gpu" 300 --task "${t%%:*}" --packs "${t##*:}" --at-once 2 --backend gpu \
+    --precision tf32 --allocation-workers 4
 done
 for t in anymal allegro_hand; do
   bench "C_${t}_cpu" 240 --task $t --packs 96 --backend cpu --precision tf32

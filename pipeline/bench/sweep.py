@@ -35,6 +35,7 @@ import multiprocessing
 import os
 import tempfile
 import time
+import traceback
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -150,8 +151,14 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     }
 
 
-def _measure_pack_in_child(args: tuple[list[dict[str, Any]], int]) -> dict[str, Any]:
-    return measure_pack(*args)
+def _measure_pack_in_child(conn, specs: list[dict[str, Any]], allocation_workers: int) -> None:
+    """A child process's pack: its `measure_pack` entry, or its traceback, sent on `conn`."""
+    try:
+        conn.send(("ok", measure_pack(specs, allocation_workers)))
+    except BaseException:  # noqa: BLE001 - the parent raises it with the child's traceback
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
 
 
 def measure_packs_at_once(spec_lists: list[list[dict[str, Any]]],
@@ -159,10 +166,29 @@ def measure_packs_at_once(spec_lists: list[list[dict[str, Any]]],
     """Run len(spec_lists) packs at the same time, each in its own process, and combine
     them: robot-steps/s summed, per-step and setup times the slowest pack's, the parts'
     shares and GPU memory of the packs (`packs`: each one's `measure_pack` entry)."""
+    # Plain processes, not a Pool: a Pool's workers are daemonic and may not fork, and a
+    # pack with allocation workers forks them.
     context = multiprocessing.get_context("spawn")
-    with context.Pool(len(spec_lists)) as pool:
-        packs = pool.map(_measure_pack_in_child,
-                         [(specs, allocation_workers) for specs in spec_lists])
+    children = []
+    for specs in spec_lists:
+        mine, theirs = context.Pipe(duplex=False)
+        child = context.Process(target=_measure_pack_in_child,
+                                args=(theirs, specs, allocation_workers))
+        child.start()
+        theirs.close()
+        children.append((child, mine))
+    packs = []
+    for child, conn in children:
+        try:
+            status, value = conn.recv()
+        except EOFError:
+            status, value = "error", "the process died without a result"
+        child.join()
+        if status == "error":
+            for other, _ in children:
+                other.kill()
+            raise RuntimeError(f"a pack run at once failed (exit code {child.exitcode}):\n{value}")
+        packs.append(value)
     slowest = max(packs, key=lambda r: r["steady_ms_per_step"])
     peaks = [r["gpu_peak_gib"] for r in packs]
     return {
@@ -338,8 +364,6 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                         pack = measure_packs_at_once([specs[i * k:(i + 1) * k] for i in range(m)],
                                                      workers)
                 except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
-                    import traceback
-
                     label = f"{k}" if not workers else f"{k} (allocation on {workers})"
                     label += f", {engine}" if len(engines) > 1 else ""
                     label += f", {precision}" if precision else ""
