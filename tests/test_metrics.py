@@ -165,3 +165,41 @@ def test_parquet_write_that_raises_leaves_no_partial_file(tmp_path, monkeypatch)
     monkeypatch.undo()
     assert os.listdir(tmp_path) == ["timeseries.parquet"]
     pd.testing.assert_frame_equal(pd.read_parquet(path), good)
+
+
+def test_a_pack_recorder_equals_each_job_recorded_alone():
+    """Three jobs recorded in one call per step (job 1 with its own humans, job 2 stopping
+    after two steps) give each job exactly the frame it gets alone."""
+    from workers.metrics import MetricsError
+
+    raw = np.array(STEPS, dtype=np.float64)  # (4 steps, 9 counters)
+    shifted = [raw, raw[::-1], raw + 1]
+    humans = [5, 3, 5]
+    pack = MetricsRecorder(4, n_humans=humans, n_robots=100, jobs=3)
+    alone = [MetricsRecorder(4, n_humans=h, n_robots=100) for h in humans]
+    for t in range(4):
+        jobs = np.arange(3) if t < 2 else np.arange(2)
+        rows = np.stack([shifted[j][t] for j in jobs])  # (k, 9)
+        s, v, hr, idle, eff, att, fail, rew, sw = rows.T
+        pack.record(t, jobs=jobs, successes=s.astype(int), violations=v.astype(int),
+                    hard_resets=hr.astype(int), idle=idle.astype(int),
+                    human_effort=eff.astype(int), attempts=att.astype(int),
+                    failed_attempts=fail.astype(int), reward=rew, switches=sw.astype(int))
+        for j in jobs:
+            s, v, hr, idle, eff, att, fail, rew, sw = shifted[j][t]
+            alone[j].record(t, int(s), int(v), int(hr), int(idle), int(eff), int(att),
+                            int(fail), float(rew), int(sw))
+    for j in range(3):
+        pd.testing.assert_frame_equal(pack.to_frame(j), alone[j].to_frame())
+    assert len(pack.to_frame(2)) == 2
+    # A job's invalid values: it records nothing, the others record theirs, the error names it.
+    with pytest.raises(MetricsError, match="job 1: reward must be finite at step 4") as caught:
+        pack2 = MetricsRecorder(6, jobs=3)
+        for t in range(4):
+            pack2.record(t, 0, 0, 0, 0, 1, 0, 0, 0.5, 0)
+        pack2.record(4, 0, 0, 0, 0, np.array([1, 2, -1]), 0, 0, np.array([1.0, np.nan, 2.0]), 0)
+    assert set(caught.value.failed) == {1, 2}
+    assert "job 2: human_effort must be a non-negative integer at step 4, got -1" in str(
+        caught.value)
+    assert [len(pack2.to_frame(j)) for j in range(3)] == [5, 4, 4]
+    assert pack2.to_frame(0)["human_effort"].tolist() == [1, 1, 1, 1, 1]

@@ -162,8 +162,8 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     learner.pretrain(*pretraining_pairs(task, parts[0].learner_config.pretrain_pairs))
     if noisy is not None:
         learner.pretrain_critic(*noisy)
-    recorders = [MetricsRecorder(steps, n_humans=p.spec["n_humans"], n_robots=n)
-                 for p in parts]
+    recorder = MetricsRecorder(steps, n_humans=[p.spec["n_humans"] for p in parts],
+                               n_robots=n, jobs=k)
     t_R = np.repeat([p.spec["t_R"] for p in parts], n).astype(np.int64)
     setup_s = time.perf_counter() - started
     errors: dict[int, str] = {}
@@ -189,7 +189,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     allocation = make_allocation(parts, n, workers, obs, env.act_dim)
     try:
         try:
-            fleet_loop(env, obs, expert, learner, allocation, recorders, t_R, steps,
+            fleet_loop(env, obs, expert, learner, allocation, recorder, t_R, steps,
                        [p.spec["job_id"] for p in parts], alive, fail, timer, advance)
         finally:
             if bar is not None:
@@ -208,7 +208,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
                 continue
             try:
                 shares, signals = allocation.summaries(j)
-                summary = p.write_outputs(recorders[j].to_frame(), learner.config_dict(j),
+                summary = p.write_outputs(recorder.to_frame(j), learner.config_dict(j),
                                           setup_s, timer.totals, shares=shares,
                                           signals=signals, pack=pack_info)
                 outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
@@ -220,7 +220,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     return outcomes
 
 
-def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
+def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
                t_R: np.ndarray, steps: int, job_ids: Sequence[str], alive: np.ndarray,
                fail: Callable[[int, str], None], timer: Timer,
                advance: Callable[[int], None]) -> None:
@@ -229,9 +229,12 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
 
     env: `reset(mask (K*N,))`, `step(actions (K*N, A)) -> TaskStep`, `n` = K*N; expert:
     obs (k, D) -> actions (k, A); learner: `PackedLearner` of the K jobs; allocation: its
-    `step` and one job state per job (`workers.pack_allocation`); recorders: K
-    `MetricsRecorder`s; t_R (K*N,) int: each robot's job's hard-reset length in steps;
+    `step` and one job state per job (`workers.pack_allocation`); recorder: the K jobs'
+    `MetricsRecorder`; t_R (K*N,) int: each robot's job's hard-reset length in steps;
     alive (K,) bool, cleared through `fail(job, error)`; `advance(t)` after every step."""
+    from workers.metrics import MetricsError
+    from workers.pack_allocation import EFFORT_COLUMN as EFFORT
+
     k = len(job_ids)
     n = env.n // k
     total = k * n
@@ -304,26 +307,25 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorders,
         learner.update()
         timer.lap("learning")
 
-        # 8. Each job's record.
+        # 8. Each job's record (every alive job at once).
         per_job = lambda x: x.reshape(k, n).sum(axis=1)  # noqa: E731
-        successes, violations = per_job(result.success), per_job(new_violation)
-        hard_resets, idles = per_job(new_hard_reset), per_job(idle)
         unstable = (per_job(result.unstable) if result.unstable is not None
                     else np.zeros(k, dtype=np.int64))  # an env that does not check
-        for j in np.flatnonzero(alive):
-            rows = slice(j * n, (j + 1) * n)
-            effort = efforts[j]
-            try:
-                recorders[j].record(
-                    t, successes=int(successes[j]), violations=int(violations[j]),
-                    hard_resets=int(hard_resets[j]), idle=int(idles[j]),
-                    human_effort=effort.effort, attempts=effort.attempts,
-                    failed_attempts=effort.failures,
-                    # rules.md#rohe-reward: Eq. 3's reward sums over all robots, idle ones included.
-                    reward=float(result.reward[rows].sum()),
-                    switches=effort.switches, instabilities=int(unstable[j]))
-            except Exception:  # noqa: BLE001
-                fail(int(j), traceback.format_exc())
+        live = np.flatnonzero(alive)
+        try:
+            recorder.record(
+                t, jobs=live, successes=per_job(result.success)[live],
+                violations=per_job(new_violation)[live],
+                hard_resets=per_job(new_hard_reset)[live], idle=per_job(idle)[live],
+                human_effort=efforts[live, EFFORT["effort"]],
+                attempts=efforts[live, EFFORT["attempts"]],
+                failed_attempts=efforts[live, EFFORT["failures"]],
+                # rules.md#rohe-reward: Eq. 3's reward sums over all robots, idle ones included.
+                reward=per_job(result.reward)[live],
+                switches=efforts[live, EFFORT["switches"]], instabilities=unstable[live])
+        except MetricsError as e:
+            for j, why in e.failed.items():
+                fail(j, why + "\n")
         timer.lap("metrics")
         advance(t)
         if not alive.any():

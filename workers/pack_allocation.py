@@ -33,6 +33,10 @@ import numpy as np
 
 from workers.assignment import HumanAssignment, StepEffort
 
+# A step's effort row: `StepEffort`'s fields in order (effort, holding, attempts, failures,
+# blocked_at_start, switches).
+EFFORT_FIELDS = len(dataclasses.fields(StepEffort))
+EFFORT_COLUMN = {f.name: i for i, f in enumerate(dataclasses.fields(StepEffort))}
 # The per-robot inputs of a step, as the workers read them from the shared buffers.
 _SIGNALS = ("in_hard_reset", "uncertainty", "risk", "goal_risk", "violating", "states",
             "actions")
@@ -90,21 +94,23 @@ class InProcessAllocation:
     def step(self, t: int, alive: np.ndarray, in_hard_reset: np.ndarray,
              uncertainty: np.ndarray, risk: np.ndarray, goal_risk: dict[int, np.ndarray],
              violating: np.ndarray, states: np.ndarray, actions: np.ndarray
-             ) -> tuple[np.ndarray, dict[int, StepEffort], dict[int, str]]:
+             ) -> tuple[np.ndarray, np.ndarray, dict[int, str]]:
         """Steps 2-4 of every alive job; arrays over all K x N robots, job-major, and
-        goal_risk {job: (N,)}. Returns (held (K*N,) bool, {job: effort}, {job: traceback}
-        for the jobs whose allocation raised)."""
+        goal_risk {job: (N,)}. Returns (held (K*N,) bool, efforts (K, EFFORT_FIELDS) int64:
+        each job's `StepEffort` as a row, zero for a job that did not allocate, {job:
+        traceback} for the jobs whose allocation raised)."""
         n = self.n
         held = np.zeros(len(self.jobs) * n, dtype=bool)
-        efforts: dict[int, StepEffort] = {}
+        efforts = np.zeros((len(self.jobs), EFFORT_FIELDS), dtype=np.int64)
         failures: dict[int, str] = {}
         for j in np.flatnonzero(alive):
             j = int(j)
             rows = slice(j * n, (j + 1) * n)
             try:
-                held[rows], efforts[j] = self.jobs[j].step(
+                held[rows], effort = self.jobs[j].step(
                     t, rows, in_hard_reset, uncertainty, risk, goal_risk.get(j), violating,
                     states, actions)
+                efforts[j] = dataclasses.astuple(effort)
             except Exception:  # noqa: BLE001 - this job fails, the pack goes on
                 failures[j] = traceback.format_exc()
         return held, efforts, failures
@@ -141,7 +147,7 @@ class PooledAllocation:
             "states": _shared((kn, obs_dim), obs_dtype),
             "actions": _shared((kn, act_dim), act_dtype),
             "held": _shared((kn,), bool),
-            "efforts": _shared((k, len(dataclasses.fields(StepEffort))), np.int64),
+            "efforts": _shared((k, EFFORT_FIELDS), np.int64),
         }
         edges = np.linspace(0, k, workers + 1).round().astype(int)
         self.blocks = [range(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:],
@@ -182,11 +188,11 @@ class PooledAllocation:
         for w in live:
             failures.update(self._recv(w, alive))
         held = buf["held"].copy()
-        efforts = {}
-        for j in np.flatnonzero(alive):
-            j = int(j)
-            if j not in failures:
-                efforts[j] = StepEffort(*(int(x) for x in buf["efforts"][j]))
+        efforts = buf["efforts"].copy()
+        # Rows of jobs that did not allocate this step are zero, as in process.
+        efforts[~alive] = 0
+        if failures:
+            efforts[list(failures)] = 0
         return held, efforts, failures
 
     def _send(self, w: int, message) -> None:
@@ -259,8 +265,7 @@ def _serve(conn, parts: Sequence, block: range, n: int, buf: dict[str, np.ndarra
             mine["uncertainty"], mine["risk"], goal, mine["violating"], mine["states"],
             mine["actions"])
         buf["held"][rows] = held
-        for i, effort in efforts.items():
-            buf["efforts"][first + i] = dataclasses.astuple(effort)
+        buf["efforts"][first:block.stop] = efforts
         conn.send({first + i: error for i, error in failures.items()})
 
 
