@@ -241,3 +241,37 @@ def test_seeded_protocol_run_is_reproducible():
             np.testing.assert_array_equal(u, v)
     other = random_protocol_run(6)
     assert [x[0] for x in one] != [x[0] for x in other]
+
+
+def test_a_pack_of_assignments_equals_each_job_alone():
+    """Three jobs with their own humans, t_T and t_B, stepped together (steps 2 and 4 in one
+    call, over the alive jobs, job 1 leaving after step 30) under random walks and hard
+    resets: every job's arrays and efforts are those of the same job alone, step by step."""
+    from workers.assignment import AssignmentPack
+
+    humans, t_T, t_B = [3, 1, 4], [2, 5, 0], [3, 1, 2]
+    pack = AssignmentPack(humans, N, t_T, t_B)
+    alone = [HumanAssignment(h, N, a, b) for h, a, b in zip(humans, t_T, t_B, strict=True)]
+    rng = np.random.default_rng(7)
+    for t in range(60):
+        live = np.array([0, 1, 2]) if t < 30 else np.array([0, 2])
+        resets = rng.random((3, N)) < 0.2
+        pack.begin_step(live, resets[live])
+        for j in live:
+            alone[j].begin_step(resets[j])
+        for j in live:
+            order, links = rng.permutation(N), rng.random(N) < 0.6
+            for a in (pack.job(j), alone[j]):
+                a.walk(order, links.__getitem__)
+        efforts = pack.end_step(live)
+        for row, j in zip(efforts, live, strict=True):
+            e = alone[j].end_step()
+            assert tuple(row) == (e.effort, e.holding, e.attempts, e.failures,
+                                  e.blocked_at_start, e.switches)
+            mine, theirs = pack.job(j), alone[j]
+            for name in ("held", "timer", "blocked", "last_held"):
+                np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name))
+            np.testing.assert_array_equal(mine.robot_holder(), theirs.robot_holder())
+    assert sum(int(a.last_held.max()) >= 0 for a in alone) == 3  # every job held robots
+    with pytest.raises(RuntimeError, match="without begin_step"):
+        pack.end_step(np.array([0]))

@@ -13,7 +13,7 @@ import pytest
 
 from tasks.base import TaskStep
 from workers.allocation import make_policy
-from workers.assignment import HumanAssignment
+from workers.assignment import StepEffort
 from workers.fleet import run_job
 from workers.learner import LearnerConfig
 from workers.metrics import MetricsRecorder
@@ -90,8 +90,9 @@ def only_violators(n: int, humans: int, steps: int):
 
 
 def run(env, learner, policy, humans, steps, *, t_T=1, t_R=3, t_B=5, network=None,
-        expert=None, assignment=None):
-    """The engine's loop on one job of `env.n` robots; returns (its frame, the expert)."""
+        expert=None, on_end_step=None):
+    """The engine's loop on one job of `env.n` robots; returns (its frame, the expert).
+    on_end_step(held (N,) bool, effort StepEffort): called as each step's assignment closes."""
     from types import SimpleNamespace
 
     network = network or make_network("always", env.n, seed=0, total_steps=steps)
@@ -99,8 +100,15 @@ def run(env, learner, policy, humans, steps, *, t_T=1, t_R=3, t_B=5, network=Non
     job = SimpleNamespace(spec={"n_humans": humans, "t_T": t_T, "t_B": t_B}, policy=policy,
                           network=network, link_rng=np.random.default_rng(1), uses_goal=False)
     allocation = InProcessAllocation([job], env.n)
-    if assignment is not None:
-        allocation.jobs[0].assignment = assignment
+    if on_end_step is not None:
+        pack, close = allocation.pack, allocation.pack.end_step
+
+        def end_step(jobs):
+            efforts = close(jobs)
+            on_end_step(pack.holder[0] >= 0, StepEffort(*(int(x) for x in efforts[0])))
+            return efforts
+
+        pack.end_step = end_step
     recorder = MetricsRecorder(steps, n_humans=humans, n_robots=env.n)
     errors: dict[int, str] = {}
     alive = np.ones(1, dtype=bool)
@@ -166,15 +174,12 @@ def test_human_data_only_from_held_non_violating_robots():
     learner = tiny_learner()
     held_log: list[tuple[np.ndarray, np.ndarray]] = []
 
-    class LoggingAssignment(HumanAssignment):
-        def end_step(self):
-            held_log.append((self.robot_held().copy(), env.violation.copy()))
-            return super().end_step()
+    def log(held, effort):
+        held_log.append((held.copy(), env.violation.copy()))
 
     policy = make_policy("random", {"budget": humans * steps, "std_frac": 0.0}, n, humans,
                          np.ones(n), np.random.default_rng(3), steps)
-    frame, expert = run(env, learner, policy, humans, steps, t_T=3,
-                        assignment=LoggingAssignment(humans, n, 3, 5))
+    frame, expert = run(env, learner, policy, humans, steps, t_T=3, on_end_step=log)
     expected = sum(int((held & ~viol).sum()) for held, viol in held_log)
     assert expected > 0 and frame["cum_hard_resets"].iat[-1] >= 1
     assert expert.labelled == expected == learner.human.size[0]
@@ -187,17 +192,11 @@ def test_effort_accounting_matches_protocol_with_failing_links():
     env = ScriptedEnv(n)
     efforts = []
 
-    class LoggingAssignment(HumanAssignment):
-        def end_step(self):
-            e = super().end_step()
-            efforts.append(e)
-            return e
-
     policy = make_policy("random", {"budget": humans * steps, "std_frac": 0.0}, n, humans,
                          np.ones(n), np.random.default_rng(5), steps)
     network = make_network("mixed_scarce", n, seed=2, total_steps=steps)
     frame, _ = run(env, tiny_learner(), policy, humans, steps, t_T=2, network=network,
-                   assignment=LoggingAssignment(humans, n, 2, 5))
+                   on_end_step=lambda held, effort: efforts.append(effort))
     assert frame["cum_failed_attempts"].iat[-1] > 0
     assert frame["human_effort"].tolist() == [e.holding + e.failures + e.blocked_at_start
                                               for e in efforts]

@@ -34,7 +34,7 @@ becomes free.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,33 +52,144 @@ class StepEffort:
     switches: int  # successful attempts on a robot other than the human's last one
 
 
+# A job's per-step counters: the columns of `AssignmentPack.counts`.
+_IN_STEP, _FREE_AT_START, _N_FREE, _BLOCKED_AT_START, _ATTEMPTS, _FAILURES, _SWITCHES = range(7)
+
+
+class AssignmentPack:
+    """The human assignments of K jobs of N robots each, job j with H_j humans, as (K, H)
+    arrays (H = max H_j; the columns past a job's H_j are never free), so that the keep
+    rule (step 2) and the close of the step (step 4) run for many jobs in one call. Each
+    job's attempts (step 3) go through its `HumanAssignment`, `job(j)`, whose arrays are
+    views of these rows. A job's numbers are those of the job alone: the same operations on
+    its own row."""
+
+    def __init__(self, n_humans: Sequence[int], n_robots: int, t_T: Sequence[int],
+                 t_B: Sequence[int]) -> None:
+        for j in range(len(n_humans)):
+            for name, value, low in (("n_humans", n_humans[j], 0), ("n_robots", n_robots, 1),
+                                     ("t_T", t_T[j], 0), ("t_B", t_B[j], 0)):
+                if int(value) != value or value < low:
+                    raise ValueError(f"HumanAssignment: {name} must be an integer >= {low}, "
+                                     f"got {value!r}")
+        k, self.n_robots = len(n_humans), int(n_robots)
+        self.k = k
+        self.n_humans = np.asarray(n_humans, dtype=np.int64).reshape(k)
+        h = int(self.n_humans.max(initial=0))
+        self.t_T = np.asarray(t_T, dtype=np.int64).reshape(k, 1)
+        self.t_B = np.asarray(t_B, dtype=np.int64).reshape(k, 1)
+        self.present = np.arange(h)[None, :] < self.n_humans[:, None]  # (K, H) real humans
+        self.held = np.full((k, h), -1, dtype=np.int64)
+        self.timer = np.zeros((k, h), dtype=np.int64)
+        self.blocked = np.zeros((k, h), dtype=np.int64)
+        self.last_held = np.full((k, h), -1, dtype=np.int64)
+        self.holder = np.full((k, self.n_robots), -1, dtype=np.int64)  # robot -> human
+        self.attempted = np.zeros((k, self.n_robots), dtype=bool)  # robot attempted this step
+        self.free_order = np.zeros((k, h), dtype=np.int64)  # free humans first, by index
+        self.counts = np.zeros((k, 7), dtype=np.int64)  # the _IN_STEP .. _SWITCHES columns
+        self._jobs = [HumanAssignment.view_of(self, j) for j in range(k)]
+
+    def job(self, j: int) -> HumanAssignment:
+        """Job j's assignment (its arrays are views of row j)."""
+        return self._jobs[j]
+
+    def begin_step(self, jobs: np.ndarray | slice,
+                   in_hard_reset: np.ndarray | None = None) -> None:
+        """Step 2 of the jobs `jobs` ((k,) indices, or a slice of them): the keep rule and
+        the humans blocked at the start of the step. in_hard_reset: (k, N) bool, robots
+        idling in a hard reset (None: none are). A holding human is kept if its timer < t_T
+        or its robot is in hard reset; others are released."""
+        rows = _rows(jobs)
+        if self.counts[rows, _IN_STEP].any():
+            raise RuntimeError("HumanAssignment.begin_step called twice without end_step")
+        held, timer = self.held[rows], self.timer[rows]  # views for a slice, else copies
+        holding = held >= 0
+        keep = holding & (timer < self.t_T[rows])
+        if in_hard_reset is not None:
+            keep |= holding & np.take_along_axis(in_hard_reset, np.where(holding, held, 0),
+                                                 axis=1)
+        release = holding & ~keep
+        if release.any():
+            which, _ = np.nonzero(release)
+            job_index = (np.arange(self.k)[rows])[which]
+            self.holder[job_index, held[release]] = -1
+            held[release] = -1
+            timer[release] = 0
+            if not isinstance(rows, slice):
+                self.held[rows], self.timer[rows] = held, timer
+        blocked = self.blocked[rows]
+        free = (held < 0) & (blocked == 0) & self.present[rows]
+        self.attempted[rows] = False
+        counts = self.counts[rows]
+        counts[:, _IN_STEP] = 1
+        counts[:, _FREE_AT_START] = counts[:, _N_FREE] = free.sum(axis=1)
+        counts[:, _BLOCKED_AT_START] = (blocked > 0).sum(axis=1)
+        counts[:, _ATTEMPTS:] = 0
+        if not isinstance(rows, slice):
+            self.counts[rows] = counts
+        # Free humans in index order; attempts take them from the front.
+        self.free_order[rows] = np.argsort(~free, axis=1, kind="stable")
+
+    def end_step(self, jobs: np.ndarray | slice) -> np.ndarray:
+        """Step 4 of the jobs `jobs`: decrement blocked countdowns, advance the timers of
+        holding humans. Returns the step's accounting, (k, 6) int64 rows of `StepEffort`'s
+        fields in order."""
+        rows = _rows(jobs)
+        counts = self.counts[rows]
+        if not counts[:, _IN_STEP].all():
+            raise RuntimeError("HumanAssignment.end_step called without begin_step")
+        holds = self.held[rows] >= 0
+        holding = holds.sum(axis=1)
+        failures, blocked_at_start = counts[:, _FAILURES], counts[:, _BLOCKED_AT_START]
+        efforts = np.stack([holding + failures + blocked_at_start, holding, counts[:, _ATTEMPTS],
+                            failures, blocked_at_start, counts[:, _SWITCHES]], axis=1)
+        blocked, timer = self.blocked[rows], self.timer[rows]
+        np.subtract(blocked, 1, out=blocked, where=blocked > 0)
+        timer += holds
+        if not isinstance(rows, slice):
+            self.blocked[rows], self.timer[rows] = blocked, timer
+        self.counts[rows, _IN_STEP] = 0
+        return efforts
+
+
+def _rows(jobs: np.ndarray | slice) -> np.ndarray | slice:
+    """`jobs` as a slice where they are consecutive (numpy then gives views, not copies)."""
+    if isinstance(jobs, slice):
+        return jobs
+    jobs = np.asarray(jobs, dtype=np.int64)
+    if len(jobs) and jobs[-1] - jobs[0] == len(jobs) - 1 and np.all(np.diff(jobs) == 1):
+        return slice(int(jobs[0]), int(jobs[-1]) + 1)
+    return jobs
+
+
 class HumanAssignment:
     """Which robot each of H humans holds, with timers and blocked countdowns.
 
     Arrays (updated in place): `held (H,) int64` robot index or -1, `timer (H,) int64` steps
     on the current robot, `blocked (H,) int64` remaining blocked countdown, `last_held (H,)`
-    the last robot each human held (-1 never).
+    the last robot each human held (-1 never). A job alone owns an `AssignmentPack` of one;
+    a job of a pack is a view of its row (`AssignmentPack.job`).
     """
 
     def __init__(self, n_humans: int, n_robots: int, t_T: int, t_B: int) -> None:
-        for name, value, low in (("n_humans", n_humans, 0), ("n_robots", n_robots, 1),
-                                 ("t_T", t_T, 0), ("t_B", t_B, 0)):
-            if int(value) != value or value < low:
-                raise ValueError(f"HumanAssignment: {name} must be an integer >= {low}, got {value!r}")
-        self.n_humans, self.n_robots = int(n_humans), int(n_robots)
-        self.t_T, self.t_B = int(t_T), int(t_B)
-        self.held = np.full(self.n_humans, -1, dtype=np.int64)
-        self.timer = np.zeros(self.n_humans, dtype=np.int64)
-        self.blocked = np.zeros(self.n_humans, dtype=np.int64)
-        self.last_held = np.full(self.n_humans, -1, dtype=np.int64)
-        self._holder = np.full(self.n_robots, -1, dtype=np.int64)  # robot -> human
-        # Per-step state.
-        self._in_step = False
-        self._attempted = np.zeros(self.n_robots, dtype=bool)  # robot attempted this step
-        self._n_free = 0
-        self._free_queue: list[int] = []
-        self._blocked_at_start = 0
-        self._attempts = self._failures = self._switches = 0
+        self._bind(AssignmentPack([n_humans], n_robots, [t_T], [t_B]), 0)
+
+    @classmethod
+    def view_of(cls, pack: AssignmentPack, j: int) -> HumanAssignment:
+        """Job j of `pack`."""
+        assignment = cls.__new__(cls)
+        assignment._bind(pack, j)
+        return assignment
+
+    def _bind(self, pack: AssignmentPack, j: int) -> None:
+        h = int(pack.n_humans[j])
+        self._pack, self._row = pack, slice(j, j + 1)
+        self.n_humans, self.n_robots = h, pack.n_robots
+        self.t_T, self.t_B = int(pack.t_T[j, 0]), int(pack.t_B[j, 0])
+        self.held, self.timer = pack.held[j, :h], pack.timer[j, :h]
+        self.blocked, self.last_held = pack.blocked[j, :h], pack.last_held[j, :h]
+        self._holder, self._attempted = pack.holder[j], pack.attempted[j]
+        self._free_order, self._counts = pack.free_order[j], pack.counts[j]
 
     # -- step 2 -------------------------------------------------------------------------
     def begin_step(self, in_hard_reset: np.ndarray | None = None) -> None:
@@ -87,33 +198,19 @@ class HumanAssignment:
         in_hard_reset: (N,) bool, robots idling in a hard reset (None: none are). A holding
         human is kept if its timer < t_T or its robot is in hard reset; others are released.
         """
-        if self._in_step:
-            raise RuntimeError("HumanAssignment.begin_step called twice without end_step")
-        holding = self.held >= 0
-        keep = holding & (self.timer < self.t_T)
         if in_hard_reset is not None:
             in_hard_reset = np.asarray(in_hard_reset)
             if in_hard_reset.shape != (self.n_robots,) or in_hard_reset.dtype != bool:
                 raise ValueError(f"begin_step: in_hard_reset must be a ({self.n_robots},) bool "
                                  f"array, got shape {in_hard_reset.shape} dtype {in_hard_reset.dtype}")
-            keep |= holding & in_hard_reset[np.where(holding, self.held, 0)]
-        release = holding & ~keep
-        self._holder[self.held[release]] = -1
-        self.held[release] = -1
-        self.timer[release] = 0
-        self._blocked_at_start = int(np.count_nonzero(self.blocked > 0))
-        self._attempted[:] = False
-        self._attempts = self._failures = self._switches = 0
-        # Free humans in index order; attempts take them from the front.
-        self._free_queue = np.flatnonzero((self.held < 0) & (self.blocked == 0)).tolist()
-        self._n_free = len(self._free_queue)
-        self._in_step = True
+            in_hard_reset = in_hard_reset[None, :]
+        self._pack.begin_step(self._row, in_hard_reset)
 
     # -- step 3 -------------------------------------------------------------------------
     def free_humans(self) -> int:
         """Humans that may still attempt a robot this step (not holding, not blocked, not
         tried yet)."""
-        return self._n_free
+        return int(self._counts[_N_FREE])
 
     def robot_held(self) -> np.ndarray:
         """(N,) bool: robots held by a human (a fresh array)."""
@@ -133,30 +230,31 @@ class HumanAssignment:
         Success: the human holds the robot, timer 0. Failure: the human is blocked for t_B
         steps (see the module docstring). Returns `connected`.
         """
-        if not self._in_step:
+        counts = self._counts
+        if not counts[_IN_STEP]:
             raise RuntimeError("HumanAssignment.attempt called outside begin_step/end_step")
         robot = int(robot)
         if not 0 <= robot < self.n_robots:
             raise ValueError(f"attempt: robot {robot} out of range [0, {self.n_robots})")
-        if self._n_free == 0:
+        if counts[_N_FREE] == 0:
             raise RuntimeError("attempt: no free human left this step")
         if self._holder[robot] >= 0:
             raise ValueError(f"attempt: robot {robot} is already held by human {self._holder[robot]}")
         if self._attempted[robot]:
             raise ValueError(f"attempt: robot {robot} was already attempted this step")
-        human = self._free_queue[len(self._free_queue) - self._n_free]  # lowest free index
+        human = int(self._free_order[counts[_FREE_AT_START] - counts[_N_FREE]])  # lowest free
         self._attempted[robot] = True
-        self._attempts += 1
-        self._n_free -= 1
+        counts[_ATTEMPTS] += 1
+        counts[_N_FREE] -= 1
         if connected:
             if self.last_held[human] >= 0 and self.last_held[human] != robot:
-                self._switches += 1
+                counts[_SWITCHES] += 1
             self.held[human] = robot
             self.timer[human] = 0
             self.last_held[human] = robot
             self._holder[robot] = human
         else:
-            self._failures += 1
+            counts[_FAILURES] += 1
             self.blocked[human] = self.t_B
         return bool(connected)
 
@@ -167,30 +265,18 @@ class HumanAssignment:
         connect(j) -> bool draws the link outcome for robot j; it is called only for robots
         actually attempted, in list order.
         """
+        free = self.free_humans()  # each attempt takes exactly one free human
         for robot in priority:
-            if self._n_free == 0:
+            if free == 0:
                 break
             robot = int(robot)
             if self._holder[robot] >= 0 or self._attempted[robot]:
                 continue
             self.attempt(robot, bool(connect(robot)))
+            free -= 1
 
     # -- step 4 -------------------------------------------------------------------------
     def end_step(self) -> StepEffort:
         """Close the step: decrement blocked countdowns, advance the timers of holding
         humans, return the step's accounting."""
-        if not self._in_step:
-            raise RuntimeError("HumanAssignment.end_step called without begin_step")
-        holding = int(np.count_nonzero(self.held >= 0))
-        effort = StepEffort(
-            effort=holding + self._failures + self._blocked_at_start,
-            holding=holding,
-            attempts=self._attempts,
-            failures=self._failures,
-            blocked_at_start=self._blocked_at_start,
-            switches=self._switches,
-        )
-        np.subtract(self.blocked, 1, out=self.blocked, where=self.blocked > 0)
-        self.timer[self.held >= 0] += 1
-        self._in_step = False
-        return effort
+        return StepEffort(*(int(x) for x in self._pack.end_step(self._row)[0]))

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from workers.assignment import HumanAssignment, StepEffort
+from workers.assignment import AssignmentPack, HumanAssignment, StepEffort
 
 # A step's effort row: `StepEffort`'s fields in order (effort, holding, attempts, failures,
 # blocked_at_start, switches).
@@ -43,38 +43,34 @@ _SIGNALS = ("in_hard_reset", "uncertainty", "risk", "goal_risk", "violating", "s
 
 
 def allocate_step(policy, assignment: HumanAssignment, network, link_rng, t: int,
-                  in_hard_reset: np.ndarray, uncertainty: np.ndarray, risk: np.ndarray,
-                  goal_risk: np.ndarray | None, violating: np.ndarray, states: np.ndarray,
-                  actions: np.ndarray) -> tuple[np.ndarray, StepEffort]:
-    """Steps 2-4 of one job's fleet step: the keep rule, the policy's attempts (each link
-    drawn from `link_rng` at the network's current p), the blocked countdowns. Returns
-    (held (N,) bool, the step's effort)."""
+                  uncertainty: np.ndarray, risk: np.ndarray, goal_risk: np.ndarray | None,
+                  violating: np.ndarray, states: np.ndarray, actions: np.ndarray) -> None:
+    """Step 3 of one job's fleet step, between its assignment's begin and end of the step
+    (steps 2 and 4, `AssignmentPack`): the policy's attempts, each link drawn from
+    `link_rng` at the network's current p."""
     from workers.allocation import StepSignals
     from workers.networks import connect
 
-    assignment.begin_step(in_hard_reset)
     p_now = network.p(t)
     signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk, goal_risk=goal_risk,
                           violating=violating, states=states, actions=actions, p_now=p_now)
     policy.allocate(signals, assignment, lambda i: bool(connect(link_rng, p_now[i])))
-    return assignment.robot_held(), assignment.end_step()
 
 
 class _JobState:
-    """One job's allocation state (what `allocate_step` needs) from its `JobParts`."""
+    """One job's allocation state (what `allocate_step` needs) from its `JobParts`, its
+    assignment a row of the pack's `AssignmentPack`."""
 
-    def __init__(self, parts, n: int) -> None:
-        spec = parts.spec
+    def __init__(self, parts, assignment: HumanAssignment) -> None:
         self.parts = parts
-        self.assignment = HumanAssignment(spec["n_humans"], n, spec["t_T"], spec["t_B"])
+        self.assignment = assignment
 
-    def step(self, t: int, rows: slice, in_hard_reset, uncertainty, risk, goal_risk,
-             violating, states, actions) -> tuple[np.ndarray, StepEffort]:
+    def step(self, t: int, rows: slice, uncertainty, risk, goal_risk, violating, states,
+             actions) -> None:
         p = self.parts
-        return allocate_step(p.policy, self.assignment, p.network, p.link_rng, t,
-                             in_hard_reset[rows], uncertainty[rows], risk[rows],
-                             goal_risk if p.uses_goal else None, violating[rows],
-                             states[rows], actions[rows])
+        allocate_step(p.policy, self.assignment, p.network, p.link_rng, t, uncertainty[rows],
+                      risk[rows], goal_risk if p.uses_goal else None, violating[rows],
+                      states[rows], actions[rows])
 
     def summaries(self) -> tuple[dict, dict | None]:
         """(threshold shares for summary.json, the signals.json payload or None)."""
@@ -85,11 +81,15 @@ class _JobState:
 
 
 class InProcessAllocation:
-    """The K jobs' allocation, job after job, in this process."""
+    """The K jobs' allocation in this process: steps 2 and 4 (the keep rule, the close of
+    the step) for all jobs at once, step 3 (the policy's attempts) job after job."""
 
     def __init__(self, parts: Sequence, n: int) -> None:
         self.n = n
-        self.jobs = [_JobState(p, n) for p in parts]
+        specs = [p.spec for p in parts]
+        self.pack = AssignmentPack([s["n_humans"] for s in specs], n,
+                                   [s["t_T"] for s in specs], [s["t_B"] for s in specs])
+        self.jobs = [_JobState(p, self.pack.job(j)) for j, p in enumerate(parts)]
 
     def step(self, t: int, alive: np.ndarray, in_hard_reset: np.ndarray,
              uncertainty: np.ndarray, risk: np.ndarray, goal_risk: dict[int, np.ndarray],
@@ -99,21 +99,25 @@ class InProcessAllocation:
         goal_risk {job: (N,)}. Returns (held (K*N,) bool, efforts (K, EFFORT_FIELDS) int64:
         each job's `StepEffort` as a row, zero for a job that did not allocate, {job:
         traceback} for the jobs whose allocation raised)."""
-        n = self.n
-        held = np.zeros(len(self.jobs) * n, dtype=bool)
-        efforts = np.zeros((len(self.jobs), EFFORT_FIELDS), dtype=np.int64)
+        n, k = self.n, len(self.jobs)
+        live = np.flatnonzero(alive)
+        self.pack.begin_step(live, in_hard_reset.reshape(k, n)[live])
         failures: dict[int, str] = {}
-        for j in np.flatnonzero(alive):
+        for j in live:
             j = int(j)
-            rows = slice(j * n, (j + 1) * n)
             try:
-                held[rows], effort = self.jobs[j].step(
-                    t, rows, in_hard_reset, uncertainty, risk, goal_risk.get(j), violating,
-                    states, actions)
-                efforts[j] = dataclasses.astuple(effort)
+                self.jobs[j].step(t, slice(j * n, (j + 1) * n), uncertainty, risk,
+                                  goal_risk.get(j), violating, states, actions)
             except Exception:  # noqa: BLE001 - this job fails, the pack goes on
                 failures[j] = traceback.format_exc()
-        return held, efforts, failures
+        efforts = np.zeros((k, EFFORT_FIELDS), dtype=np.int64)
+        efforts[live] = self.pack.end_step(live)
+        held = self.pack.holder >= 0
+        held[~alive] = False
+        if failures:
+            efforts[list(failures)] = 0
+            held[list(failures)] = False
+        return held.reshape(-1), efforts, failures
 
     def summaries(self, job: int) -> tuple[dict, dict | None]:
         return self.jobs[job].summaries()
