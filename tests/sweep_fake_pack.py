@@ -35,7 +35,8 @@ def run_pack(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "summary": fake_run_job(s)} for s in specs]
     line = {"jobs": [s["job_id"] for s in specs], "start": start, "end": time.time(),
             "gpus": [str(g) for g in ray.get_gpu_ids()], "pid": os.getpid(),
-            "threads": specs[0]["threads"]}
+            "threads": specs[0]["threads"],
+            "allocation_workers": specs[0].get("allocation_workers")}
     log = Path(specs[0]["out_dir"]).parents[1] / "packs.log"
     with open(log, "a") as f:
         fcntl.flock(f, fcntl.LOCK_EX)
@@ -46,7 +47,8 @@ def run_pack(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def _log(specs: list[dict[str, Any]], start: float, **extra: Any) -> None:
     line = {"jobs": [s["job_id"] for s in specs], "start": start, "end": time.time(),
             "gpus": [str(g) for g in ray.get_gpu_ids()], "pid": os.getpid(),
-            "threads": specs[0]["threads"], **extra}
+            "threads": specs[0]["threads"],
+            "allocation_workers": specs[0].get("allocation_workers"), **extra}
     with open(_sweep_dir(specs) / "packs.log", "a") as f:
         fcntl.flock(f, fcntl.LOCK_EX)
         f.write(json.dumps(line) + "\n")

@@ -144,12 +144,14 @@ def test_a_failing_job_fails_alone(runs, tmp_path, monkeypatch, workers):
 def test_a_dead_allocation_worker_fails_only_its_jobs(runs, tmp_path, monkeypatch):
     """The worker allocating job 2 exits at step 20 (as a crash or the OOM killer would end
     it): job 2 is recorded failed with the worker's exit code; jobs 0 and 1, on the other
-    worker, finish with the files they write alone."""
+    worker, finish with the files they write alone. The two workers are the jobs' own
+    setting, as a sweep sets it for a pack."""
     import os
 
     root, _ = runs
     break_fd_at_step_20(monkeypatch, lambda: os._exit(3))
-    results = run_pack([spec(*job, tmp_path / job[0]) for job in JOBS], allocation_workers=2)
+    results = run_pack([{**spec(*job, tmp_path / job[0]), "allocation_workers": 2}
+                        for job in JOBS])
     assert [r["ok"] for r in results] == [True, True, False]
     assert "exited (code 3)" in results[2]["traceback"]
     for policy in ("asa", "ft"):

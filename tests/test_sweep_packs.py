@@ -71,6 +71,8 @@ def test_packs_split_run_one_per_gpu_and_show_in_status(fake_gpu_ray, tmp_path):
             assert start["pack"] == pack_id and start["gpus"] == pack["gpus"]
     lines = pack_lines(out)
     assert len(lines) == 4 and all(line["threads"] == 2 for line in lines)
+    # `auto` allocation workers: none (pipeline/run/packing.py AUTO_ALLOCATION_WORKERS).
+    assert all(line["allocation_workers"] == 0 for line in lines)
     # Never more packs at once than GPUs, never two on one GPU at once; both GPUs used.
     at_once = [sum(b["start"] <= a["start"] < b["end"] for b in lines) for a in lines]
     assert max(at_once) == 2
@@ -115,11 +117,21 @@ def test_killed_pack_is_rerun_alone_and_failed_job_alone(fake_gpu_ray, tmp_path)
 
 
 def test_a_big_pack_size_still_uses_every_gpu(fake_gpu_ray, tmp_path):
+    """... and a pack's allocation workers, when asked for, reach its jobs' specs."""
     out = tmp_path / "out"
-    assert sweep(write_config(tmp_path), out, pack=100).ok
+    assert sweep(write_config(tmp_path), out, pack=100, allocation_workers=3).ok
     packs = read_manifest(out)["packs"]
     assert sorted(len(p["jobs"]) for p in packs.values()) == [6, 6]
     assert {tuple(p["gpus"]) for p in packs.values()} == {("0",), ("1",)}
+    assert all(p["allocation_workers"] == 3 for p in packs.values())
+    assert [line["allocation_workers"] for line in pack_lines(out)] == [3, 3]
+
+
+def test_sweep_refuses_a_bad_allocation_worker_count(tmp_path):
+    result = CliRunner().invoke(app, ["sweep", str(write_config(tmp_path)),
+                                      "--allocation-workers", "two"])
+    assert result.exit_code == 2 and "--allocation-workers" in result.output
+    assert "Traceback" not in result.output
 
 
 @pytest.mark.slow

@@ -169,6 +169,9 @@ RUN_DEFAULTS: dict[str, Any] = {
     "progress": None,  # None = a progress bar only on a terminal
     "signals": False,  # also write signals.json: quantiles of u, r, g (workers/signal_log.py)
     "signals_at": None,  # {signal: [values]}: signals.json also gives the shares at these
+    # A pack's allocation on this many forked processes (0: the pack's own process;
+    # workers/pack_allocation.py); a pack reads its first job's. Sweeps set it per pack.
+    "allocation_workers": 0,
 }
 # What `resolve_spec` fills into a spec that lacks a field.
 JOB_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in SPEC_FIELDS},

@@ -95,12 +95,13 @@ def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[
 
 def run_pack(specs: Sequence[dict[str, Any]],
              on_step: Callable[[int, dict[str, float]], None] | None = None,
-             allocation_workers: int = 0) -> list[dict[str, Any]]:
+             allocation_workers: int | None = None) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a job spec, `workers.job_spec`) as one pack; returns, per
     spec in order,
     {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
     seconds per part so far)` is called after every step (benchmarks). `allocation_workers`:
-    forked processes for the jobs' allocation (0: this one; `workers.pack_allocation`)."""
+    forked processes for the jobs' allocation (0: this one; `workers.pack_allocation`;
+    None: the first job's `allocation_workers` setting, a sweep's choice for the pack)."""
     import torch
 
     from tasks.demos import noisy_transitions, pretraining_pairs
@@ -124,6 +125,8 @@ def run_pack(specs: Sequence[dict[str, Any]],
             raise ValueError("jobs of one pack must share " + ", ".join(SHARED_FIELDS)
                              + " and the learner shapes (workers.pack.pack_group)")
         first = parts[0].spec
+        if allocation_workers is None:
+            allocation_workers = int(first.get("allocation_workers") or 0)
         try:
             outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
                                      load_expert, pretraining_pairs, noisy_transitions,

@@ -107,6 +107,11 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         gpus_per_pack: float | None = typer.Option(None, "--gpus-per-pack", min=0.0,
                                                    help="Ray GPUs per pack [default: 1 for "
                                                    "CUDA jobs, else 0]."),
+        allocation_workers: str = typer.Option("auto", "--allocation-workers",
+                                               help="Forked processes for each pack's "
+                                               "allocation: a count (0: the pack's own "
+                                               "process) or 'auto' (what the measurements "
+                                               "chose, pipeline/run/packing.py)."),
         pack_fn: str | None = typer.Option(None, "--pack-fn", hidden=True,
                                            help="The pack function (tests)."),
         calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "
@@ -127,6 +132,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         if pack not in ("auto", "off") and not (pack.isdigit() and int(pack) >= 1):
             raise typer.BadParameter(f"{pack!r} is not a pack size >= 1, 'auto' or 'off'",
                                      param_hint="--pack")
+        if allocation_workers != "auto" and not allocation_workers.isdigit():
+            raise typer.BadParameter(f"{allocation_workers!r} is not a process count >= 0 or "
+                                     "'auto'", param_hint="--allocation-workers")
         if calibrate:
             import shlex
             import sys
@@ -171,7 +179,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                job_fn=job_fn, console=err,
                                pack=pack if pack in ("auto", "off") else int(pack),
                                cpus_per_pack=cpus_per_pack, gpus_per_pack=gpus_per_pack,
-                               pack_fn=pack_fn, only=only)
+                               pack_fn=pack_fn, only=only,
+                               allocation_workers=(allocation_workers if allocation_workers
+                                                   == "auto" else int(allocation_workers)))
         except KeyboardInterrupt:  # before the jobs started (e.g. while joining Ray)
             err.print("interrupted before any job ran", highlight=False)
             raise typer.Exit(130) from None

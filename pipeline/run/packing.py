@@ -31,6 +31,20 @@ GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for
 # an H200, 2026-12-21, docs/benchmarks.md): one pack's physics and allocation on its
 # cores overlap the other's update on the card.
 AUTO_PACKS_PER_GPU = 2
+# Allocation worker processes `auto` gives each pack (workers/pack_allocation.py): none, as
+# measured so far. On the 2-core machine a pool of 2 ran 32 jobs' allocation at 0.81-0.90x
+# the pack's own process (docs/benchmarks.md, "Allocation on worker processes"); on a GPU
+# machine with idle cores the same comparison is step P of pipeline/bench/gpu_measurements.sh.
+AUTO_ALLOCATION_WORKERS = 0
+
+
+def pack_allocation_workers(setting: int | str, cpus: float) -> int:
+    """A pack's allocation worker processes: `setting` (`--allocation-workers`) when a
+    count, else (`auto`) AUTO_ALLOCATION_WORKERS, at most the pack's CPUs less the one its
+    own process runs on."""
+    if setting != "auto":
+        return int(setting)
+    return max(0, min(AUTO_ALLOCATION_WORKERS, int(cpus) - 1))
 
 
 def uses_cuda(spec: dict[str, Any], cluster_gpus: float) -> bool:

@@ -168,13 +168,17 @@ class Unit:
 
 def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
                 cpus_per_pack: float | None, gpus_per_pack: float | None,
-                header: dict[str, Any], entries: dict[str, dict], console: Any) -> list[Unit]:
+                header: dict[str, Any], entries: dict[str, dict], console: Any,
+                allocation_workers: int | str = "auto") -> list[Unit]:
     """Cut the jobs to run into packs (pipeline/run/packing.py) or leave them single; records
-    each pack in the manifest (`header["packs"]`, each job's `pack`)."""
+    each pack in the manifest (`header["packs"]`, each job's `pack`). A pack's jobs carry
+    its threads and its allocation worker processes (`allocation_workers`: a count, or
+    "auto", `packing.pack_allocation_workers`)."""
     from pipeline.run.packing import (
         AUTO_PACKS_PER_GPU,
         auto_pack_size,
         gpu_free_bytes,
+        pack_allocation_workers,
         split_packs,
         uses_cuda,
     )
@@ -208,9 +212,11 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
     share = gpus_each if 0 < gpus_each < 1 else 1.0
     cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus * share // max(cluster_gpus, 1.0))))
     by_id = {j.job_id: j for j in packable}
+    workers = pack_allocation_workers(allocation_workers, cpus)
     groups = {}
     for job in packable:
         specs[job.job_id]["threads"] = max(1, int(cpus))
+        specs[job.job_id]["allocation_workers"] = workers
         groups[job.job_id] = pack_group(specs[job.job_id])
     units = [Unit([job]) for job in to_run if job.job_id not in by_id]
     packs = header.setdefault("packs", {})
@@ -220,13 +226,16 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
         pack_id = f"pack-{first + i:03d}"
         jobs = [by_id[job_id] for job_id in ids]
         units.append(Unit(jobs, pack_id, cpus, gpus_each))
-        packs[pack_id] = {"jobs": ids, "state": "pending", "node": None, "gpus": None,
+        packs[pack_id] = {"jobs": ids, "state": "pending", "allocation_workers": workers,
+                          "node": None, "gpus": None,
                           "started_at": None, "finished_at": None, "pack_s": None}
         for job_id in ids:
             entries[job_id]["pack"] = pack_id
     console.print(f"{len(packable)} jobs in {len(units) - (len(to_run) - len(packable))} "
                   f"packs of <= {size} ({cpus:g} CPUs, "
-                  f"{units[-1].gpus:g} GPUs each)", highlight=False)
+                  f"{units[-1].gpus:g} GPUs each"
+                  + (f", allocation on {workers} worker processes" if workers else "") + ")",
+                  highlight=False)
     return units
 
 

@@ -64,7 +64,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               max_retries: int = DEFAULT_MAX_RETRIES, job_fn: str | None = None,
               console: Any = None, live: bool | None = None, pack: int | str = "auto",
               cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
-              pack_fn: str | None = None, only: list[str] | None = None) -> SweepReport:
+              pack_fn: str | None = None, only: list[str] | None = None,
+              allocation_workers: int | str = "auto") -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
     unless `force`. `only`: `--only` filters (pipeline/run/planning.py `parse_only`): run
     only the jobs they match, into the same folder (the manifest still lists every job of
@@ -77,7 +78,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     single jobs), "off" / 0 / 1 (single jobs), or K (packs of at most K jobs, on any device;
     pipeline/run/packing.py). A pack holds `gpus_per_pack` GPUs (default: 1 if its jobs learn
     on CUDA) and `cpus_per_pack` CPUs (default: the cluster's CPUs per GPU), and its jobs run
-    on that many threads. An unpacked job runs as a pack of one through `pack_fn` (default
+    on that many threads, its allocation on `allocation_workers` forked processes (a count,
+    or "auto": pipeline/run/packing.py `pack_allocation_workers`). An unpacked job runs as a pack of one through `pack_fn` (default
     `workers.pack:run_pack`), or with `job_fn` (a one-job function, tests) through that."""
     from rich.console import Console
 
@@ -160,7 +162,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                 hooks.reconcile()  # jobs an earlier, killed driver finished but never logged
             report.tracking_run_id = hooks.run_id
             units = plan_units(to_run, specs, pack, cpus_per_pack, gpus_per_pack, header,
-                               entries, console)
+                               entries, console, allocation_workers)
             drive(plan, units, specs, manifest, report, hooks, console, live,
                   max_parallel or units_in_parallel(units, cpus_per_job, gpus_per_job),
                   cpus_per_job, gpus_per_job, max_retries, job_fn, pack_fn)
