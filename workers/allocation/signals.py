@@ -29,20 +29,29 @@ class StepSignals:
     p_now: np.ndarray
 
     def __post_init__(self) -> None:
-        n = np.shape(self.uncertainty)[0] if np.ndim(self.uncertainty) == 1 else -1
-        if n < 0:
-            raise ValueError(f"StepSignals.uncertainty must be (N,), got shape {np.shape(self.uncertainty)}")
+        shape = _shape(self.uncertainty)
+        if len(shape) != 1:
+            raise ValueError(f"StepSignals.uncertainty must be (N,), got shape {shape}")
+        n = shape[0]
         for name in ("risk", "violating", "p_now") + (("goal_risk",) if self.goal_risk is not None else ()):
-            shape = np.shape(getattr(self, name))
+            shape = _shape(getattr(self, name))
             if shape != (n,):
                 raise ValueError(f"StepSignals.{name} must have shape ({n},), got {shape}")
         for name in ("states", "actions"):
-            shape = np.shape(getattr(self, name))
+            shape = _shape(getattr(self, name))
             if len(shape) != 2 or shape[0] != n:
                 raise ValueError(f"StepSignals.{name} must have shape ({n}, dim), got {shape}")
-        if np.asarray(self.violating).dtype != bool:
+        violating = self.violating
+        dtype = violating.dtype if isinstance(violating, np.ndarray) else np.asarray(violating).dtype
+        if dtype != np.bool_:
             raise ValueError("StepSignals.violating must be a bool array")
 
     @property
     def n_robots(self) -> int:
         return int(np.shape(self.uncertainty)[0])
+
+
+def _shape(x) -> tuple[int, ...]:
+    """x's shape (an array's own attribute: the fleet builds one StepSignals per job and
+    step, so the check must cost little)."""
+    return x.shape if isinstance(x, np.ndarray) else np.shape(x)
