@@ -11,8 +11,9 @@ j*N .. (j+1)*N - 1 are job j's):
   1. robot policy actions a_i and signals u_i, r_i (and g_i for FT): `PackedLearner.act` /
      `signals`, one forward over all K x E members and K x 2 (x 2) critics;
   2-4. keep rule, then each job's allocation policy assigns its released humans (links may
-     fail), blocked countdowns: each job's `HumanAssignment` and policy, job by job, in this
-     process or split over forked worker processes (`workers.pack_allocation`;
+     fail), blocked countdowns: the keep rule and the countdowns for all jobs at once
+     (`workers.assignment.AssignmentPack`), each job's policy job by job, in this process
+     or split over forked worker processes (`workers.pack_allocation`;
      `allocation_workers`);
   5. held+violating -> hard reset (t_R idle steps, then reset, no data); held -> expert
      action and a human sample (every job's labels in one pass); violating and not held ->
@@ -22,7 +23,7 @@ j*N .. (j+1)*N - 1 are job j's):
      without violation reset by themselves;
   7. learning: every job past the learner gate (rules.md#learner-gate) in one batched step
      (`workers.pack_learner`);
-  8. each job's counters in its `MetricsRecorder`.
+  8. every job's counters in one call to the pack's `MetricsRecorder`.
 
 On the CPU backend and CPU learner a job's files are the same bit for bit whether it runs
 alone or in a pack (tests/test_pack.py). A job whose own part fails (its spec, its policy,

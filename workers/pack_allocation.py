@@ -7,7 +7,9 @@ another's, so the K jobs can be split over W worker processes, each running its 
 jobs one after another, and every job draws and decides exactly what it would in the
 pack's own process (tests/test_pack.py checks the files bit for bit).
 
-- `InProcessAllocation`: job after job in this process (K small, or no spare cores).
+- `InProcessAllocation`: in this process (K small, or no spare cores): the keep rule and
+  the close of the step for all its jobs at once (`AssignmentPack`), the policies' attempts
+  job after job.
 - `PooledAllocation`: W forked workers; the step's signals go to them through shared
   memory (anonymous shared mappings made before the fork), the held robots and the effort
   counts come back the same way, and a pipe per worker carries only the step number and
