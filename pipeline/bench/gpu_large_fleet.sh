@@ -17,11 +17,8 @@
 set -u
 R=${1:?usage: gpu_large_fleet.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
-( while true; do nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used \
-    --format=csv,noheader >> "$R/gpu_mem.csv"; sleep 2; done ) &
-sampler=$!
-trap 'kill $sampler 2>/dev/null' EXIT
 . "$(dirname "$0")/gpu_preflight.sh"
+start_gpu_sampler "$R/gpu_mem.csv" 2
 stop_without_job_files
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"

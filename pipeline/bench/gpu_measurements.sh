@@ -32,10 +32,8 @@
 set -u
 R=${1:?usage: gpu_measurements.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
-( while true; do nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used \
-    --format=csv,noheader >> "$R/gpu_util.csv"; sleep 5; done ) &
-sampler=$!
-trap 'kill $sampler 2>/dev/null' EXIT
+. "$(dirname "$0")/gpu_preflight.sh"
+start_gpu_sampler "$R/gpu_util.csv" 5
 B="bench sweep --config paper --steps ${STEPS:-400} --device cuda --threads $(nproc)"
 want() {  # STEP: whether ONLY (empty: every step) names it or its letter
   [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $1 "* ]] || [[ " $ONLY " == *" ${1%%_*} "* ]]
@@ -47,7 +45,6 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
   timeout "$limit" fleetpipe $B "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
-. "$(dirname "$0")/gpu_preflight.sh"
 stop_without_job_files
 log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader)"

@@ -1,4 +1,6 @@
-# Sourced by the GPU scripts before any step (after they define `log`): stop_without_job_files
+# Sourced by the GPU scripts before any step (after they define `log`). start_gpu_sampler FILE
+# SECONDS appends the GPU's utilisation and memory to FILE every SECONDS until the script
+# exits. stop_without_job_files
 # logs the files every job reads (the four experts, the shipped network vectors) that are not
 # where the code looks and exits 2, so that a run on a machine whose copy lacks them stops at
 # once instead of failing each step after its setup.
@@ -14,4 +16,11 @@ stop_without_job_files() {
   local missing
   missing=$(missing_job_files)
   if [ -n "$missing" ]; then log "missing before any step: $missing"; exit 2; fi
+}
+
+start_gpu_sampler() {
+  ( while true; do nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used \
+      --format=csv,noheader >> "$1"; sleep "$2"; done ) &
+  sampler=$!
+  trap 'kill $sampler 2>/dev/null' EXIT
 }
