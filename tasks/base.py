@@ -176,6 +176,23 @@ def task_class(name: str) -> type[Task]:
 _DECLARED = ("name", "obs_dim", "act_dim", "episode_length", "goal_conditioned")
 
 
+def why_task_cannot_run(task: str) -> tuple[str, str] | None:
+    """(why jobs of `task` cannot run here, the same in a few words), or None when they
+    can: the task is declared but not built, or built but without a trained expert (its
+    jobs' supervisors). ValueError for a task the registry does not know."""
+    from tasks.experts.policy import expert_path
+
+    try:
+        task_class(task)
+    except TaskNotBuiltError as e:
+        return str(e), "task not built"
+    path = expert_path(task)
+    if not path.exists():
+        return (f"task {task!r} has no trained expert at {path} (train one with "
+                f"`fleetpipe expert train {task}`)", "no trained expert")
+    return None
+
+
 def make_task(name: str, n: int, seed: int, backend: str = "cpu",
               config: dict[str, Any] | None = None, nthread: int | None = None):
     """The batched env of `n` worlds of task `name` (`tasks.env.TaskEnv`), seeded.

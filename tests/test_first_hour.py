@@ -522,3 +522,19 @@ def test_readme_job_count_of_the_paper_grid_is_the_configs():
     n = len(expand(load_config("paper")))
     assert f"(420 - 30 = {n} jobs)" in readme
     assert "FT only on the goal-conditioned tasks" in readme
+
+
+@pytest.mark.slow
+def test_a_job_runs_where_ray_is_not_installed(tmp_path):
+    """`fleetpipe job` is one job in this process: it runs with `ray` unimportable (as on
+    a machine given only the job's own packages)."""
+    script = (
+        "import sys; sys.modules['ray'] = None\n"
+        "from pipeline.cli import app\n"
+        "app(['job', '--task', 'ball_balance', '--network', 'always', '--policy', 'random',"
+        " '--robots', '2', '--humans', '1', '--steps', '2', '--out', sys.argv[1],"
+        " '--overrides', '{\"learner\": {\"pretrain_steps\": 2, \"critic_pretrain_steps\": 2}}'])\n")
+    result = subprocess.run([sys.executable, "-c", script, str(tmp_path / "job")], cwd=REPO,
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads((tmp_path / "job" / "summary.json").read_text())["final"]["attempts"] >= 1

@@ -83,7 +83,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                 refuse(f"--overrides: unknown key {key!r}; valid keys (as in sweep files' "
                        f"defaults): {', '.join(OVERRIDE_SETTINGS)}")
             extra[key] = value
-        from pipeline.run.planning import why_task_cannot_run
+        from tasks.base import why_task_cannot_run
 
         try:  # the humans' policy (the expert) is needed from the first step
             why = why_task_cannot_run(task)

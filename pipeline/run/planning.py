@@ -131,26 +131,10 @@ def parse_only(only: Sequence[str], loaded: LoadedConfig,
 
 
 
-def why_task_cannot_run(task: str) -> tuple[str, str] | None:
-    """(why jobs of `task` cannot run here, the same in a few words), or None when they
-    can: the task is declared but not built, or built but without a trained expert (its
-    jobs' supervisors). ValueError for a task the registry does not know."""
-    from tasks.base import TaskNotBuiltError, task_class
-    from tasks.experts.policy import expert_path
-
-    try:
-        task_class(task)
-    except TaskNotBuiltError as e:
-        return str(e), "task not built"
-    path = expert_path(task)
-    if not path.exists():
-        return (f"task {task!r} has no trained expert at {path} (train one with "
-                f"`fleetpipe expert train {task}`)", "no trained expert")
-    return None
-
-
 def tasks_that_cannot_run(jobs: list[Job]) -> dict[str, tuple[str, str]]:
-    """Task -> `why_task_cannot_run` for the tasks of `jobs` that cannot run here."""
+    """Task -> `tasks.base.why_task_cannot_run` for the tasks of `jobs` that cannot run here."""
+    from tasks.base import why_task_cannot_run
+
     reasons = {task: why_task_cannot_run(task) for task in sorted({job.task for job in jobs})}
     return {task: why for task, why in reasons.items() if why}
 
