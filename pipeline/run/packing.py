@@ -32,9 +32,11 @@ GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for
 # cores overlap the other's update on the card.
 AUTO_PACKS_PER_GPU = 2
 # Allocation worker processes `auto` gives each pack (workers/pack_allocation.py): none, as
-# measured so far. On the 2-core machine a pool of 2 ran 32 jobs' allocation at 0.81-0.90x
-# the pack's own process (docs/benchmarks.md, "Allocation on worker processes"); on a GPU
-# machine with idle cores the same comparison is step P of pipeline/bench/gpu_measurements.sh.
+# measured so far (docs/benchmarks.md, "Allocation on worker processes"). On the 2-core
+# machine a pool of 2 ran 32 jobs' allocation at 0.81-0.90x the pack's own process; on an
+# H200 machine (16 cores, 2026-12-24) a ball_balance pack of 105 on MuJoCo C ran at 0.97x
+# with 8 workers (they took the cores of its physics). With MuJoCo Warp, which leaves the
+# cores idle, the comparison is step P of pipeline/bench/gpu_measurements.sh.
 AUTO_ALLOCATION_WORKERS = 0
 
 
