@@ -15,18 +15,22 @@ import numpy as np
 
 
 def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
-                     seed: int = 0, threads: int = 1) -> float:
+                     seed: int = 0, threads: int = 1, warmup: int = 20) -> float:
     """Robot-steps per second of the task's backend alone (random actions, auto-resets),
-    on `threads` MuJoCo threads (1: as a job runs by default)."""
+    on `threads` MuJoCo threads (1: as a job runs by default), after `warmup` untimed
+    steps (MuJoCo Warp compiles its kernels and captures its graphs on the first ones)."""
     from tasks import make_task
 
     env = make_task(task, robots, seed=seed, backend=backend, nthread=threads)
     rng = np.random.default_rng(seed)
     env.reset(None)
     low, high = env.action_low, env.action_high
-    actions = rng.uniform(low, high, size=(steps, robots, env.act_dim)).astype(np.float32)
+    actions = rng.uniform(low, high, size=(warmup + steps, robots, env.act_dim)).astype(
+        np.float32)
     start = time.perf_counter()
-    for t in range(steps):
+    for t in range(warmup + steps):
+        if t == warmup:
+            start = time.perf_counter()
         result = env.step(actions[t])
         finished = result.done | result.violation
         if finished.any():

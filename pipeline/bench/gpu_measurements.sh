@@ -15,6 +15,9 @@
 #      configs pyproject.toml`, the update the 2x goal is measured against, with this
 #      checkout's pipeline/bench/learner.py and pipeline/commands/bench_learner.py copied in);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
+#   W  each task's physics alone on MuJoCo Warp at its pack's world count (random actions,
+#      after 20 untimed steps), to set against the physics share of its pack's step: Warp's
+#      stepping, or the host work around it;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
 #   O  each task's jobs in two packs at once on the one GPU (8 threads each, MuJoCo Warp),
 #      as `sweep --pack auto` runs them: one pack's physics and allocation overlap the
@@ -72,9 +75,21 @@ timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
 log "F rc=$?"
 fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
-{ want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
+{ want W || want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
 done
+if want W; then
+log "W start"
+for t in ball_balance:10500 humanoid:9000 anymal:9000 allegro_hand:10500; do
+  timeout 200 python3 -c "import json, sys
+from pipeline.bench.fleet import raw_physics_rate
+task, worlds = sys.argv[1], int(sys.argv[2])
+print(json.dumps({'task': task, 'worlds': worlds, 'robot_steps_per_s':
+                  raw_physics_rate(task, worlds, 200, backend='gpu', threads=int(sys.argv[3]))}))" \
+    "${t%%:*}" "${t##*:}" "$(nproc)" >> "$R/W_raw_physics.jsonl" 2>> "$R/W.log"
+done
+log "W rc=$?"
+fi
 for t in humanoid ball_balance anymal allegro_hand; do
   bench "D_${t}_gpu" 300 --task $t --packs 96 --backend gpu --precision tf32
 done
