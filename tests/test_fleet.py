@@ -98,7 +98,8 @@ def run(env, learner, policy, humans, steps, *, t_T=1, t_R=3, t_B=5, network=Non
     network = network or make_network("always", env.n, seed=0, total_steps=steps)
     expert = expert or CountingExpert()
     job = SimpleNamespace(spec={"n_humans": humans, "t_T": t_T, "t_B": t_B}, policy=policy,
-                          network=network, link_rng=np.random.default_rng(1), uses_goal=False)
+                          allocator=policy, hyper={}, every_step=False, network=network,
+                          link_rng=np.random.default_rng(1), uses_goal=False)
     allocation = InProcessAllocation([job], env.n)
     if on_end_step is not None:
         pack, close = allocation.pack, allocation.pack.end_step

@@ -97,22 +97,23 @@ def test_pack_of_one_is_the_job(runs, tmp_path):
 
 
 def break_fd_at_step_20(monkeypatch, action) -> None:
-    """Make the fd job's policy call `action()` (raise, exit) when it allocates step 20."""
+    """Make the fd job's policy call `action()` (raise, exit) when it first allocates at
+    step 20 or later (it is called on steps with a free human)."""
     import workers.pack as pack
 
     class Breaking(pack.JobParts):
         def __init__(self, job_spec):
             super().__init__(job_spec)
             if self.spec["policy"] == "fd":
-                inner = self.policy
+                inner = self.allocator
 
                 class Broken:
                     def allocate(self, signals, assignment, connect):
-                        if signals.t == 20:
+                        if signals.t >= 20:
                             action()
                         return inner.allocate(signals, assignment, connect)
 
-                self.policy = Broken()
+                self.allocator = Broken()
 
     monkeypatch.setattr(pack, "JobParts", Breaking)
 

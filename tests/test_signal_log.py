@@ -79,21 +79,29 @@ def test_shares_at_extra_values_and_unknown_signal():
 def test_threshold_shares_count_non_violating_robot_steps_exactly():
     from workers.signal_log import ThresholdShares
 
-    inner = _Counting()
-    shares = ThresholdShares(inner, {"u_thresh": 0.3, "r_thresh": 0.5, "t_W": 5})
-    shares.allocate(_signals(0, [0.1, 0.3, 0.9, 0.5], [0.5, 0.4, 0.6, 1.0],
-                             [False, False, False, True]), "A", "C")
-    shares.allocate(_signals(1, [0.29, 0.31, 0.0, 0.0], [0.49, 0.5, 0.0, 0.0],
-                             [False] * 4), "A", "C")
-    assert [c[0] for c in inner.calls] == [0, 1]  # delegated, unchanged
-    out = shares.summary()
-    # 7 non-violating robot-steps; u >= 0.3: 0.3, 0.9, 0.31; r >= 0.5: 0.5, 0.6, 0.5.
-    assert out == {
+    # Job 0 has both thresholds, job 1 only u_thresh (another value), job 2 none (random).
+    shares = ThresholdShares([{"u_thresh": 0.3, "r_thresh": 0.5, "t_W": 5},
+                              {"u_thresh": 0.2}, {"budget": 10}], [False] * 3)
+    u0 = np.array([[0.1, 0.3, 0.9, 0.5], [0.1, 0.3, 0.9, 0.5], [1.0, 1.0, 1.0, 1.0]])
+    r0 = np.array([[0.5, 0.4, 0.6, 1.0], [0.5, 0.4, 0.6, 1.0], [1.0, 1.0, 1.0, 1.0]])
+    v0 = np.array([[False, False, False, True]] * 3)
+    shares.count(np.arange(3), v0, {"uncertainty": u0, "risk": r0})
+    # Step 1: job 1 is not counted (it failed, or is not among the jobs given).
+    shares.count(np.array([0, 2]), np.zeros((2, 4), dtype=bool),
+                 {"uncertainty": np.array([[0.29, 0.31, 0.0, 0.0], [0.0] * 4]),
+                  "risk": np.array([[0.49, 0.5, 0.0, 0.0], [0.0] * 4])})
+    # Job 0: 7 non-violating robot-steps; u >= 0.3: 0.3, 0.9, 0.31; r >= 0.5: 0.5, 0.6, 0.5.
+    assert shares.summary(0) == {
         "u_thresh": {"value": 0.3, "signal": "uncertainty", "rule": ">=", "share": 3 / 7,
                      "robot_steps": 7},
         "r_thresh": {"value": 0.5, "signal": "risk", "rule": ">=", "share": 3 / 7,
                      "robot_steps": 7}}
-    assert ThresholdShares(_Counting(), {"budget": 10}).summary() == {}  # random: none
+    # Job 1: 3 robot-steps, u >= 0.2: 0.3 and 0.9.
+    assert shares.summary(1) == {
+        "u_thresh": {"value": 0.2, "signal": "uncertainty", "rule": ">=", "share": 2 / 3,
+                     "robot_steps": 3}}
+    assert shares.summary(2) == {}  # random: none
+    assert ThresholdShares([{"budget": 10}], [False]).summary(0) == {}
 
 
 def test_threshold_shares_of_ft_use_its_combined_z():
@@ -104,12 +112,19 @@ def test_threshold_shares_of_ft_use_its_combined_z():
     n = 6
     policy = make_policy("ft", {"alpha": 0.5, "thresh": 0.0}, n, 1, np.ones(n),
                          np.random.default_rng(0), 10)
-    shares = ThresholdShares(policy, {"alpha": 0.5, "thresh": 0.0})
+    shares = ThresholdShares([{"alpha": 0.5, "thresh": 0.0}], [True])
+    # A job whose policy has no combined z does not count a `thresh` it may have.
+    assert ThresholdShares([{"thresh": 0.0}], [False]).summary(0) == {}
     a = HumanAssignment(1, n, 5, 5)
     u = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+    violating = np.array([False] * 5 + [True])
     a.begin_step(None)
-    shares.allocate(_signals(0, u, np.zeros(n), [False] * 5 + [True], g=u), a, lambda j: True)
+    signals = _signals(0, u, np.zeros(n), list(violating), g=u)
+    shares.count(np.array([0]), violating[None], {"uncertainty": u[None],
+                                                  "risk": np.zeros((1, n))})
+    policy.allocate(signals, a, lambda j: True)
+    shares.count_z(0, policy.combined_z(signals), violating)
     a.end_step()
     # One step: z = z(g) = z(u) is above 0 for the three largest; robot 5 is violating.
-    assert shares.summary()["thresh"] == {"value": 0.0, "signal": "combined_z", "rule": ">",
-                                          "share": 2 / 5, "robot_steps": 5}
+    assert shares.summary(0)["thresh"] == {"value": 0.0, "signal": "combined_z", "rule": ">",
+                                           "share": 2 / 5, "robot_steps": 5}

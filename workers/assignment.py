@@ -89,6 +89,11 @@ class AssignmentPack:
         self.counts = np.zeros((k, 7), dtype=np.int64)  # the _IN_STEP .. _SWITCHES columns
         self._jobs = [HumanAssignment.view_of(self, j) for j in range(k)]
 
+    def free_humans(self, jobs: np.ndarray) -> np.ndarray:
+        """(k,) int64: the humans of each job of `jobs` that may still attempt a robot this
+        step (as `HumanAssignment.free_humans`)."""
+        return self.counts[jobs, _N_FREE]
+
     def job(self, j: int) -> HumanAssignment:
         """Job j's assignment (its arrays are views of row j)."""
         return self._jobs[j]

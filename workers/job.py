@@ -93,7 +93,7 @@ class JobParts:
     generator, allocation policy and learner config."""
 
     def __init__(self, spec: dict[str, Any]) -> None:
-        from workers.allocation import make_policy, policy_info
+        from workers.allocation import Policy, make_policy, policy_info
         from workers.networks import make_network
 
         self.started = time.perf_counter()
@@ -118,23 +118,28 @@ class JobParts:
                              n_humans=spec["n_humans"], initial_p=self.network.initial_p,
                              rng=np.random.default_rng(self.seeds["policy"]),
                              total_steps=steps)
-        from workers.signal_log import SignalRecorder, ThresholdShares
+        from workers.signal_log import SignalRecorder
 
-        # Every job counts how often its signals pass its thresholds (summary.json); with
-        # `signals`, the full distributions are recorded too (signals.json).
-        self.shares = ThresholdShares(policy, self.hyper)
-        self.policy = SignalRecorder(self.shares, steps, n) if spec["signals"] else self.shares
+        # With `signals`, the full distributions of the signals are recorded (signals.json);
+        # every job's threshold shares (summary.json) are counted by its pack's allocation.
+        self.policy = policy
+        # What the pack calls to allocate: the policy, or the recorder wrapping it.
+        self.allocator = SignalRecorder(policy, steps, n) if spec["signals"] else policy
+        # Whether the policy must see every step's signals, even a step with no free human
+        # (FT's running moments, the signal recorder); others are called only to decide.
+        self.every_step = bool(spec["signals"]) or type(policy).observe is not Policy.observe
         self.uses_goal = policy_info(spec["policy"]).needs_goal_risk
         self.learner_config = learner_config_of(spec)
 
     def write_outputs(self, frame: pd.DataFrame, learner_config: dict, setup_s: float,
-                      timing: dict[str, float], shares: dict | None = None,
+                      timing: dict[str, float], shares: dict[str, Any],
                       signals: dict | None = None,
                       pack: dict | None = None) -> dict[str, Any]:
         """Write timeseries.parquet (and signals.json) and summary.json atomically; returns
-        the summary. `shares` and `signals`: the threshold shares and the signals.json
-        payload where the job's policy ran in another process (default: this one's); `pack`:
-        the pack the job ran in (its jobs, threads and peak GPU memory in GiB)."""
+        the summary. `shares`: the job's threshold shares (`ThresholdShares.summary`);
+        `signals`: the signals.json payload where the job's policy ran in another process
+        (default: this one's); `pack`: the pack the job ran in (its jobs, threads and peak
+        GPU memory in GiB)."""
         from tasks.atomic import write_json_atomic, write_parquet_atomic
         from workers.metrics import final_metrics
 
@@ -149,7 +154,7 @@ class JobParts:
             # what the learner computed in: float32, tf32 or bfloat16 (the setting resolved)
             "precision": learner_config.get("precision_resolved"),
             "final": final_metrics(frame),
-            "signal_shares": self.shares.summary() if shares is None else shares,
+            "signal_shares": shares,
             "versions": self.versions,
             "host": platform.node(),
             "pid": os.getpid(),
@@ -160,7 +165,7 @@ class JobParts:
         }
         if spec["signals"]:
             if signals is None:
-                signals = self.policy.summary(self.hyper, spec["signals_at"])
+                signals = self.allocator.summary(self.hyper, spec["signals_at"])
             write_json_atomic(signals, self.out_dir / "signals.json")
         write_json_atomic(summary, self.out_dir / "summary.json")
         return summary

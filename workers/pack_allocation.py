@@ -7,9 +7,9 @@ another's, so the K jobs can be split over W worker processes, each running its 
 jobs one after another, and every job draws and decides exactly what it would in the
 pack's own process (tests/test_pack.py checks the files bit for bit).
 
-- `InProcessAllocation`: in this process (K small, or no spare cores): the keep rule and
-  the close of the step for all its jobs at once (`AssignmentPack`), the policies' attempts
-  job after job.
+- `InProcessAllocation`: in this process (K small, or no spare cores): the keep rule, the
+  close of the step (`AssignmentPack`) and the threshold shares for all its jobs at once,
+  the policies' attempts job after job, for the jobs with a free human.
 - `PooledAllocation`: W forked workers; the step's signals go to them through shared
   memory (anonymous shared mappings made before the fork), the held robots and the effort
   counts come back the same way, and a pipe per worker carries only the step number and
@@ -46,10 +46,10 @@ _SIGNALS = ("in_hard_reset", "uncertainty", "risk", "goal_risk", "violating", "s
 
 def allocate_step(policy, assignment: HumanAssignment, network, link_rng, t: int,
                   uncertainty: np.ndarray, risk: np.ndarray, goal_risk: np.ndarray | None,
-                  violating: np.ndarray, states: np.ndarray, actions: np.ndarray) -> None:
+                  violating: np.ndarray, states: np.ndarray, actions: np.ndarray):
     """Step 3 of one job's fleet step, between its assignment's begin and end of the step
     (steps 2 and 4, `AssignmentPack`): the policy's attempts, each link drawn from
-    `link_rng` at the network's current p."""
+    `link_rng` at the network's current p. Returns the step's `StepSignals`."""
     from workers.allocation import StepSignals
     from workers.networks import connect
 
@@ -57,6 +57,7 @@ def allocate_step(policy, assignment: HumanAssignment, network, link_rng, t: int
     signals = StepSignals(t=t, uncertainty=uncertainty, risk=risk, goal_risk=goal_risk,
                           violating=violating, states=states, actions=actions, p_now=p_now)
     policy.allocate(signals, assignment, lambda i: bool(connect(link_rng, p_now[i])))
+    return signals
 
 
 class _JobState:
@@ -68,30 +69,41 @@ class _JobState:
         self.assignment = assignment
 
     def step(self, t: int, rows: slice, uncertainty, risk, goal_risk, violating, states,
-             actions) -> None:
+             actions):
         p = self.parts
-        allocate_step(p.policy, self.assignment, p.network, p.link_rng, t, uncertainty[rows],
-                      risk[rows], goal_risk if p.uses_goal else None, violating[rows],
-                      states[rows], actions[rows])
+        return allocate_step(p.allocator, self.assignment, p.network, p.link_rng, t,
+                             uncertainty[rows], risk[rows],
+                             goal_risk if p.uses_goal else None, violating[rows],
+                             states[rows], actions[rows])
 
-    def summaries(self) -> tuple[dict, dict | None]:
-        """(threshold shares for summary.json, the signals.json payload or None)."""
+    def signals_summary(self) -> dict | None:
+        """The signals.json payload, or None when the job records no signals."""
         p = self.parts
-        signals = (p.policy.summary(p.hyper, p.spec["signals_at"]) if p.spec["signals"]
-                   else None)
-        return p.shares.summary(), signals
+        return (p.allocator.summary(p.hyper, p.spec["signals_at"]) if p.spec["signals"]
+                else None)
 
 
 class InProcessAllocation:
     """The K jobs' allocation in this process: steps 2 and 4 (the keep rule, the close of
-    the step) for all jobs at once, step 3 (the policy's attempts) job after job."""
+    the step) and the threshold shares for all jobs at once, step 3 (the policy's
+    attempts) job after job, for the jobs that have a free human to send (or whose policy
+    must see every step: `JobParts.every_step`). A policy called with no free human does
+    nothing and draws nothing, so leaving it out changes no number."""
 
     def __init__(self, parts: Sequence, n: int) -> None:
+        from workers.signal_log import ThresholdShares
+
         self.n = n
         specs = [p.spec for p in parts]
         self.pack = AssignmentPack([s["n_humans"] for s in specs], n,
                                    [s["t_T"] for s in specs], [s["t_B"] for s in specs])
         self.jobs = [_JobState(p, self.pack.job(j)) for j, p in enumerate(parts)]
+        self.shares = ThresholdShares([p.hyper for p in parts],
+                                      [hasattr(p.policy, "combined_z") for p in parts])
+        self.every_step = np.array([p.every_step for p in parts], dtype=bool)
+        z_values = self.shares.values.get("thresh")
+        self.counts_z = (~np.isnan(z_values) if z_values is not None
+                         else np.zeros(len(parts), dtype=bool))
 
     def step(self, t: int, alive: np.ndarray, in_hard_reset: np.ndarray,
              uncertainty: np.ndarray, risk: np.ndarray, goal_risk: dict[int, np.ndarray],
@@ -104,12 +116,20 @@ class InProcessAllocation:
         n, k = self.n, len(self.jobs)
         live = np.flatnonzero(alive)
         self.pack.begin_step(live, in_hard_reset.reshape(k, n)[live])
+        self.shares.count(live, violating.reshape(k, n)[live],
+                          {"uncertainty": uncertainty.reshape(k, n)[live],
+                           "risk": risk.reshape(k, n)[live]})
+        deciding = live[(self.pack.free_humans(live) > 0) | self.every_step[live]]
         failures: dict[int, str] = {}
-        for j in live:
+        for j in deciding:
             j = int(j)
+            rows = slice(j * n, (j + 1) * n)
             try:
-                self.jobs[j].step(t, slice(j * n, (j + 1) * n), uncertainty, risk,
-                                  goal_risk.get(j), violating, states, actions)
+                signals = self.jobs[j].step(t, rows, uncertainty, risk, goal_risk.get(j),
+                                            violating, states, actions)
+                if self.counts_z[j]:  # after allocate: the policy has observed the step
+                    self.shares.count_z(j, self.jobs[j].parts.policy.combined_z(signals),
+                                        violating[rows])
             except Exception:  # noqa: BLE001 - this job fails, the pack goes on
                 failures[j] = traceback.format_exc()
         efforts = np.zeros((k, EFFORT_FIELDS), dtype=np.int64)
@@ -122,7 +142,8 @@ class InProcessAllocation:
         return held.reshape(-1), efforts, failures
 
     def summaries(self, job: int) -> tuple[dict, dict | None]:
-        return self.jobs[job].summaries()
+        """(threshold shares for summary.json, the signals.json payload or None)."""
+        return self.shares.summary(job), self.jobs[job].signals_summary()
 
     def close(self) -> None:
         return None

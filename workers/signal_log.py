@@ -12,6 +12,7 @@ their u and r).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -25,49 +26,67 @@ THRESHOLD_SIGNALS = {"u_thresh": "uncertainty", "r_thresh": "risk"}
 
 
 class ThresholdShares:
-    """An allocation policy that counts, for each of its thresholds, the non-violating
-    robot-steps whose signal passes it, then lets `policy` allocate (changing nothing).
+    """For K jobs, how often each job's signals pass each of its thresholds: the count of
+    non-violating robot-steps whose signal passes, over all non-violating robot-steps.
 
     Thresholds: u_thresh on the uncertainty and r_thresh on the risk (kept at or above:
-    the policies set x < thresh to 0), and FT's `thresh` on its combined z-score (kept
-    strictly above: z <= thresh becomes 0), read from the policy's hyperparameters. One
-    vectorised count per threshold per step (no loop over robots), two integers per
-    threshold in memory: every job carries it, and `summary()` goes into summary.json.
+    the policies set x < thresh to 0), read from each job's policy hyperparameters, and
+    FT's `thresh` on its combined z-score (kept strictly above: z <= thresh becomes 0),
+    counted by `count_z` once the policy has observed the step. `count` takes every job of
+    a step in one call: one comparison per threshold over the (k, N) signals, no loop over
+    jobs or robots. Memory: two integers per job and threshold; `summary(j)` goes into job
+    j's summary.json.
     """
 
-    def __init__(self, policy: Any, hyperparams: dict[str, Any] | None) -> None:
-        self.policy = policy
-        hyper = hyperparams or {}
-        self.thresholds = {key: float(hyper[key]) for key in THRESHOLD_SIGNALS if key in hyper}
-        # FT's combined z exists once the policy has observed this step's signals.
-        self.z_thresh = (float(hyper["thresh"]) if "thresh" in hyper
-                         and hasattr(policy, "combined_z") else None)
-        self.passing = dict.fromkeys([*self.thresholds, *(["thresh"] if self.z_thresh
-                                                              is not None else [])], 0)
-        self.robot_steps = 0
+    def __init__(self, hyperparams: Sequence[dict[str, Any] | None],
+                 combined_z: Sequence[bool]) -> None:
+        """hyperparams: each job's policy hyperparameters; combined_z: whether the job's
+        policy has FT's combined z-score (its `thresh` is then counted)."""
+        hypers = [h or {} for h in hyperparams]
+        self.k = len(hypers)
+        self.values: dict[str, np.ndarray] = {}  # key -> (K,) float64, NaN: the job has none
+        for key in (*THRESHOLD_SIGNALS, "thresh"):
+            values = np.array([float(h[key]) if key in h and (key != "thresh" or z)
+                               else np.nan for h, z in zip(hypers, combined_z, strict=True)])
+            if (~np.isnan(values)).any():
+                self.values[key] = values
+        self.passing = {key: np.zeros(self.k, dtype=np.int64) for key in self.values}
+        self.robot_steps = np.zeros(self.k, dtype=np.int64)
 
-    def allocate(self, signals: StepSignals, assignment: Any, connect: Any) -> None:
-        ok = ~np.asarray(signals.violating, dtype=bool)
-        self.robot_steps += int(np.count_nonzero(ok))
-        for key, value in self.thresholds.items():
-            x = np.asarray(getattr(signals, THRESHOLD_SIGNALS[key]), dtype=np.float64)
-            self.passing[key] += int(np.count_nonzero((x >= value) & ok))
-        self.policy.allocate(signals, assignment, connect)
-        if self.z_thresh is not None:  # after allocate: the policy has observed the step
-            z = self.policy.combined_z(signals)
-            self.passing["thresh"] += int(np.count_nonzero((z > self.z_thresh) & ok))
+    def count(self, jobs: np.ndarray, violating: np.ndarray,
+              signals: dict[str, np.ndarray]) -> None:
+        """One step of the jobs `jobs` ((k,) indices): violating (k, N) bool and signals
+        {"uncertainty": (k, N), "risk": (k, N)}, job j's robots in row j."""
+        ok = ~violating
+        self.robot_steps[jobs] += ok.sum(axis=1)
+        for key, signal in THRESHOLD_SIGNALS.items():
+            if key in self.values:
+                x = np.asarray(signals[signal], dtype=np.float64)
+                # A job without this threshold compares against NaN: never counted.
+                passing = (x >= self.values[key][jobs, None]) & ok
+                self.passing[key][jobs] += passing.sum(axis=1)
 
-    def summary(self) -> dict[str, Any]:
-        """{threshold name: {value, signal, rule, share, robot_steps}}: share = passing
-        non-violating robot-steps / all non-violating robot-steps (0 when there were none)."""
+    def count_z(self, job: int, z: np.ndarray, violating: np.ndarray) -> None:
+        """Job `job`'s combined z-scores of this step (N,) against its `thresh`."""
+        self.passing["thresh"][job] += int(np.count_nonzero(
+            (z > self.values["thresh"][job]) & ~violating))
+
+    def summary(self, job: int) -> dict[str, Any]:
+        """Job `job`'s {threshold name: {value, signal, rule, share, robot_steps}}: share =
+        passing non-violating robot-steps / all non-violating robot-steps (0 when there
+        were none)."""
         out = {}
-        for key, count in self.passing.items():
+        steps = int(self.robot_steps[job])
+        for key, values in self.values.items():
+            if np.isnan(values[job]):
+                continue
             is_z = key == "thresh"
-            out[key] = {"value": self.z_thresh if is_z else self.thresholds[key],
+            count = int(self.passing[key][job])
+            out[key] = {"value": float(values[job]),
                         "signal": "combined_z" if is_z else THRESHOLD_SIGNALS[key],
                         "rule": ">" if is_z else ">=",
-                        "share": count / self.robot_steps if self.robot_steps else 0.0,
-                        "robot_steps": self.robot_steps}
+                        "share": count / steps if steps else 0.0,
+                        "robot_steps": steps}
         return out
 
 
