@@ -61,3 +61,38 @@ def test_only_jobs_with_a_free_human_or_that_see_every_step_are_called():
         assert shares["u_thresh"]["share"] == (u_all[:, j] >= threshold).sum() / (STEPS * N)
     assert "r_thresh" not in allocation.summaries(0)[0]
     assert allocation.summaries(1)[0]["r_thresh"]["share"] == 1.0
+
+
+def test_no_policy_draws_or_attempts_without_a_free_human():
+    """What makes calling a policy only when it has a free human exact: every registered
+    policy, given a step whose humans are all busy, draws no random number and makes no
+    attempt (a policy that must see every step overrides `observe`, and is called)."""
+    from workers.allocation import POLICIES, StepSignals, load_task_hyperparams, make_policy
+    from workers.allocation.base import Policy
+    from workers.assignment import HumanAssignment
+
+    hyper = load_task_hyperparams("allegro_hand")  # all seven policies
+    n, rng = 8, np.random.default_rng(3)
+    for name in POLICIES:
+        policy = make_policy(name, hyper[name], n, 1, np.full(n, 0.9),
+                             np.random.default_rng(0), 100)
+        assignment = HumanAssignment(1, n, 10, 5)
+        assignment.begin_step(None)
+        assignment.attempt(0, True)  # the one human is now busy
+        before = policy.rng.bit_generator.state
+        kept = {k: np.copy(v) for k, v in vars(policy).items() if isinstance(v, np.ndarray)}
+        signals = StepSignals(t=50, uncertainty=rng.random(n), risk=rng.random(n),
+                              goal_risk=rng.random(n), violating=rng.random(n) < 0.5,
+                              states=rng.normal(size=(n, 3)), actions=rng.normal(size=(n, 2)),
+                              p_now=np.full(n, 0.9))
+
+        def connect(robot, name=name):
+            raise AssertionError(f"{name} attempted robot {robot} with no free human")
+
+        policy.allocate(signals, assignment, connect)
+        assert policy.rng.bit_generator.state == before, name
+        assert assignment.attempted().sum() == 1, name
+        if type(policy).observe is Policy.observe:  # (FT's running moments do move)
+            for key, value in kept.items():
+                assert np.array_equal(getattr(policy, key), value), (name, key)
+        assignment.end_step()
