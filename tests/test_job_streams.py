@@ -109,3 +109,26 @@ def test_the_same_numbers_on_cuda():
     assert torch.equal(cpu.uniform([1, 0, 1], 300), cuda.uniform([1, 0, 1], 300).cpu())
     u = cpu.uniform_flat([0], [1000])
     assert torch.equal(cpu.poisson1(u), cuda.poisson1(u.cuda()).cpu())
+
+
+def test_host_draws_are_the_device_draws_and_advance_the_same_counters():
+    """`uniform_flat_host` (numpy) gives the bits `uniform_flat` (torch) gives, and
+    Poisson(1) counts of them agree, so the bootstrap multiplicities drawn on the host are
+    the ones a draw on the device would give."""
+    seeds = [3, 1 << 40, 12345]
+    device, host = JobStreams(seeds, CPU), JobStreams(seeds, CPU)
+    device.uniform([1], 1 << 20)  # counters of different sizes, one past 2^20
+    host.uniform([1], 1 << 20)
+    for jobs, counts in (([0, 1, 2], [5, 0, 7]), ([2, 2, 0], [3, 4, 1000])):
+        a = device.uniform_flat(jobs, counts).numpy()
+        b = host.uniform_flat_host(jobs, counts)
+        assert b.dtype == np.float64 and np.array_equal(a, b)
+        assert np.array_equal(device.poisson1(torch.as_tensor(a)).numpy(), host.poisson1(b))
+        assert device.state() == host.state()
+    # The CDF's own values land where bucketize puts them (right: CDF[i] -> i + 1).
+    cdf = torch.as_tensor(np.r_[0.0, np.nextafter(0.36787944117144233, 0), 0.36787944117144233,
+                                0.7357588823428847, 0.9999999])
+    assert np.array_equal(device.poisson1(cdf).numpy(), host.poisson1(cdf.numpy()))
+    with pytest.raises(RuntimeError, match="inside a prefetched block"), \
+            host.prefetched([0], [2]):
+        host.uniform_flat_host([0], [2])

@@ -44,23 +44,29 @@ def stream_keys(seeds: Sequence[int]) -> np.ndarray:
                       dtype=np.int64).reshape(-1, 3)
 
 
-def _round(x: torch.Tensor, key: torch.Tensor) -> torch.Tensor:
-    """One keyed mixing round of 32-bit words held in int64 (in place where it can)."""
+def _round(x, key):
+    """One keyed mixing round of 32-bit words held in int64 (in place where it can), on
+    torch tensors or numpy arrays alike (the same integers)."""
     x = x ^ key
     x ^= x >> 16
-    x.mul_(_MUL[0]).bitwise_and_(_MASK)
+    x *= _MUL[0]
+    x &= _MASK
     x ^= x >> 15
-    x.mul_(_MUL[1]).bitwise_and_(_MASK)
+    x *= _MUL[1]
+    x &= _MASK
     x ^= x >> 16
     return x
 
 
-def hash_uniform(keys: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+def hash_uniform(keys, index):
     """Uniforms in [0, 1) (float64) of counters `index` (int64, any shape) under `keys`
-    (int64 words, `index`'s shape plus a trailing 3, or broadcastable to it)."""
+    (int64 words, `index`'s shape plus a trailing 3, or broadcastable to it): torch tensors
+    (on their device) or numpy arrays (on the host), the same bits."""
     x = _round(index & _MASK, keys[..., 0])
     x = _round(x, keys[..., 1] ^ (index >> 32))
     x = _round(x, keys[..., 2])
+    if isinstance(x, np.ndarray):
+        return x.astype(np.float64) * 2.0 ** -32
     return x.double().mul_(2.0 ** -32)
 
 
@@ -135,6 +141,19 @@ class JobStreams:
         keys = self._keys_t[to_device(np.repeat(jobs_np, counts_np), self.device)]
         return hash_uniform(keys, index)
 
+    def uniform_flat_host(self, jobs: Sequence[int] | np.ndarray,
+                          counts: Sequence[int] | np.ndarray) -> np.ndarray:
+        """As `uniform_flat`, hashed on the host into a numpy array (the same numbers, and
+        the counters advance alike): for draws whose results the host needs (sizes, row
+        lists), which on a GPU would otherwise be read back from the device."""
+        if self._buffer is not None:
+            raise RuntimeError("JobStreams.uniform_flat_host: inside a prefetched block")
+        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
+        counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
+        starts = self._starts(jobs_np, counts_np, self.drawn)
+        return hash_uniform(self.keys[np.repeat(jobs_np, counts_np)],
+                            ranges(starts, counts_np))
+
     @contextlib.contextmanager
     def prefetched(self, jobs: Sequence[int] | np.ndarray,
                    counts: Sequence[int] | np.ndarray) -> Iterator[None]:
@@ -161,9 +180,11 @@ class JobStreams:
         finally:
             self._buffer = None
 
-    def poisson1(self, u: torch.Tensor) -> torch.Tensor:
-        """Poisson(1) counts (int64) of uniforms u by inversion of the CDF (exact
-        comparisons: the same counts on any device)."""
+    def poisson1(self, u):
+        """Poisson(1) counts (int64) of uniforms u (a tensor, or a numpy array on the host)
+        by inversion of the CDF (exact comparisons: the same counts on any device)."""
+        if isinstance(u, np.ndarray):  # CDF[i-1] <= u < CDF[i] -> i, as bucketize's right
+            return np.searchsorted(_POISSON1_CDF, u, side="right").astype(np.int64)
         return torch.bucketize(u, self._poisson_cdf, right=True)
 
     def state(self) -> list[int]:

@@ -627,7 +627,7 @@ class PackedLearner:
                     "next": r.next.tolist()}
 
         h = self.human
-        rows, slots = int(h.size.max()), int(h.member_count.max()) if h.size.any() else 0
+        rows, slots = int(h.size.max()), int(h.member_count_host.max()) if h.size.any() else 0
         return {
             "dims": {"obs_dim": self.obs_dim, "act_dim": self.act_dim, "goal_critic": self.goal},
             "configs": [c.model_dump() for c in self.configs],
@@ -687,7 +687,7 @@ class PackedLearner:
         h.size = np.asarray(saved["size"], dtype=np.int64)
         h.member_index = _grown(h.member_index, slots, 1)
         h.member_index[:, :slots] = saved["member_index"].to(dev)
-        h.member_count = saved["member_count"].to(dev)
+        h.set_member_count(saved["member_count"])
         for name, r in (("all", self.replay.all), *self.replay.events.items()):
             data = state["replay"][name]["data"]
             r.data[:, :data.shape[1]] = data.to(dev)

@@ -61,7 +61,7 @@ class PackedBootstrap:
         self.size = np.zeros(jobs, dtype=np.int64)  # host copy: no device round trip
         self.member_index = torch.empty(jobs * members, capacity, dtype=torch.long,
                                         device=device)
-        self.member_count = torch.zeros(jobs * members, dtype=torch.long, device=device)
+        self.set_member_count(np.zeros(jobs * members, dtype=np.int64))
 
     def add(self, jobs: Sequence[int], obs: torch.Tensor, act: torch.Tensor,
             counts: Sequence[int]) -> None:
@@ -87,28 +87,34 @@ class PackedBootstrap:
             return
         e = self.members
         # Each job's multiplicities from its own stream, E x k numbers in (member, sample)
-        # order, all jobs in one draw.
-        u = self.streams.uniform_flat(jobs_np, e * counts_np)
-        mult_flat = (self.streams.poisson1(u) if self.scheme == "poisson"
-                     else (u < 0.5).long())
+        # order, all jobs in one draw, on the host: the new entries' count and slots are
+        # then known without reading anything back from the device.
+        u = self.streams.uniform_flat_host(jobs_np, e * counts_np)
+        mult = (self.streams.poisson1(u) if self.scheme == "poisson"
+                else (u < 0.5).astype(np.int64))
         # Entries in (job, member, sample) order (each job's rows once per member): their
-        # row and their list (job * E + e).
+        # row and their list (job * E + e); each repeated by its multiplicity.
         per_member = np.repeat(counts_np, e)
         entry_row = ranges(np.repeat(starts, e), per_member)
         entry_list = np.repeat((jobs_np[:, None] * e + np.arange(e)).reshape(-1), per_member)
-        entry_list_t = to_device(entry_list, self.device)
-        new_rows = torch.repeat_interleave(to_device(entry_row, self.device),
-                                           mult_flat)
-        new_list = torch.repeat_interleave(entry_list_t, mult_flat)
-        added = torch.zeros(self.jobs * e, dtype=torch.long, device=self.device)
-        added.index_add_(0, entry_list_t, mult_flat)
-        self.member_index = _grown(self.member_index,
-                                   int((self.member_count + added).max()), 1)
-        first = torch.cumsum(added, dim=0) - added
-        slot = (torch.arange(new_rows.shape[0], device=self.device) - first[new_list]
-                + self.member_count[new_list])
-        self.member_index[new_list, slot] = new_rows
-        self.member_count += added
+        new_rows, new_list = np.repeat(entry_row, mult), np.repeat(entry_list, mult)
+        added = np.bincount(entry_list, weights=mult, minlength=self.jobs * e).astype(np.int64)
+        counts_after = self.member_count_host + added
+        self.member_index = _grown(self.member_index, int(counts_after.max()), 1)
+        first = np.cumsum(added) - added
+        slot = np.arange(new_rows.size) - first[new_list] + self.member_count_host[new_list]
+        # One copy to the device for the three index arrays.
+        lists_slots_rows = to_device(np.stack([new_list, slot, new_rows]), self.device)
+        self.member_index[lists_slots_rows[0], lists_slots_rows[1]] = lists_slots_rows[2]
+        self.set_member_count(counts_after)
+
+    def set_member_count(self, counts: np.ndarray | torch.Tensor) -> None:
+        """Each list's entry count (K x E,), on the device (sampling reads it there) and
+        its host copy (adding reads it here)."""
+        host = (counts.detach().cpu().numpy() if isinstance(counts, torch.Tensor)
+                else np.asarray(counts))
+        self.member_count_host = host.astype(np.int64, copy=True)
+        self.member_count = to_device(self.member_count_host.copy(), self.device)
 
     def sample(self, jobs: Sequence[int], batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(obs (J, E, batch, D), act (J, E, batch, A)) for jobs (J of them): each member's
