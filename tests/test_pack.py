@@ -225,6 +225,12 @@ def assert_signals_match(packed, singles, goals, obs: np.ndarray, n: int) -> Non
         assert np.array_equal(risk[rows], learner.risk(obs[rows], act_j))
         if goals[j]:
             assert np.array_equal(goal_risk[j], learner.goal_risk(obs[rows], act_j))
+    # The fleet step's one call (one copy back from the device) gives the same numbers.
+    fused = packed.act_and_signals(obs)
+    assert fused[0].dtype == np.float32 and np.array_equal(fused[0], actions)
+    assert np.array_equal(fused[1], uncertainty) and np.array_equal(fused[2], risk)
+    assert fused[3].keys() == goal_risk.keys()
+    assert all(np.array_equal(fused[3][j], goal_risk[j]) for j in goal_risk)
 
 
 def test_packed_learner_matches_the_jobs_learners():

@@ -8,8 +8,9 @@ own `timeseries.parquet` and `summary.json` (`workers.job.JobParts`). What the p
 is the arithmetic. Per step t, on job-major flat arrays of K x N robots (rows
 j*N .. (j+1)*N - 1 are job j's):
 
-  1. robot policy actions a_i and signals u_i, r_i (and g_i for FT): `PackedLearner.act` /
-     `signals`, one forward over all K x E members and K x 2 (x 2) critics;
+  1. robot policy actions a_i and signals u_i, r_i (and g_i for FT):
+     `PackedLearner.act_and_signals`, one forward over all K x E members and K x 2 (x 2)
+     critics, one copy back to the host;
   2-4. keep rule, then each job's allocation policy assigns its released humans (links may
      fail), blocked countdowns: the keep rule and the countdowns for all jobs at once
      (`workers.assignment.AssignmentPack`), each job's policy job by job, in this process
@@ -259,8 +260,7 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
         clean = np.where(dead[:, None], np.float32(0), obs) if dead.any() else obs
 
         # 1. Robot policy and allocation signals of every job.
-        actions, uncertainty, actions_t = learner.act(clean)
-        risk, goal_risk = learner.signals(clean, actions_t)
+        actions, uncertainty, risk, goal_risk = learner.act_and_signals(clean)
         timer.lap("policy")
 
         # 2-4. Keep rule, assignment of released humans, blocked countdowns: each job's own

@@ -378,16 +378,50 @@ class PackedLearner:
         return self._job_blocks(torch.tanh, out, e).view(len(jobs), e, obs_n.shape[1],
                                                          self.act_dim)
 
+    def _policy_on_device(self, o: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised obs o (K, N, D) -> (actions (K, N, A), uncertainty (K, N)), on the
+        device, each job as `Learner.act`."""
+        mean_n, var_n = _mean_var(self._member_actions_n(range(self.jobs), o))
+        actions = torch.clamp(self._centre + self._half * mean_n, self._act_low,
+                              self._act_high)
+        uncertainty = (var_n * self._half.square()).mean(dim=2) / self.max_var
+        return actions, uncertainty
+
+    def _signals_on_device(self, o: torch.Tensor, actions: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Normalised obs o (K, N, D) and actions (K, N, A) -> (risk (K*N,), goal risk
+        (G, N) of the G jobs with a goal critic, or None), on the device."""
+        k = self.jobs
+        x = torch.cat([o, self._norm_act(actions)], dim=2)  # (K, N, in)
+        rows = self.online.rows(range(k), slice(0, 2))
+        q = self._job_blocks(torch.sigmoid,
+                             self.online.forward(_per_member(x, 2), rows).squeeze(-1), 2)
+        risk = q.view(k, 2, -1).amax(dim=1).reshape(-1)
+        if not self._goal_jobs.size:
+            return risk, None
+        xg = x[self._goal_jobs_t]
+        rows = self.online.rows(self._goal_jobs, slice(2, 4))
+        q = self._job_blocks(torch.sigmoid, self.online.forward(
+            _per_member(xg, 2), rows).squeeze(-1), 2)
+        return risk, 1.0 - q.view(self._goal_jobs.size, 2, -1).amin(dim=1)
+
+    @property
+    def _goal_jobs(self) -> np.ndarray:
+        return np.flatnonzero(np.asarray(self.goal, dtype=bool))
+
+    @property
+    def _goal_jobs_t(self) -> torch.Tensor:
+        return to_device(self._goal_jobs, self.device)
+
+    def _norm_obs_of(self, obs: np.ndarray) -> torch.Tensor:
+        """Host obs (K*N, D) -> each job's normalised obs (K, N, D) on the device."""
+        return self._norm_obs(self._to_device(obs).view(self.jobs, -1, self.obs_dim))
+
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, torch.Tensor]:
         """obs (K*N, D) -> (actions (K*N, A) float32, uncertainty (K*N,) float64, the
         actions as a device tensor (K, N, A) for `signals`), each job as `Learner.act`."""
-        k = self.jobs
         with torch.inference_mode():
-            o = self._norm_obs(self._to_device(obs).view(k, -1, self.obs_dim))
-            mean_n, var_n = _mean_var(self._member_actions_n(range(k), o))
-            actions = torch.clamp(self._centre + self._half * mean_n, self._act_low,
-                                  self._act_high)
-            uncertainty = (var_n * self._half.square()).mean(dim=2) / self.max_var
+            actions, uncertainty = self._policy_on_device(self._norm_obs_of(obs))
             return (actions.reshape(-1, self.act_dim).cpu().numpy(),
                     uncertainty.reshape(-1).double().cpu().numpy(), actions)
 
@@ -396,24 +430,35 @@ class PackedLearner:
         """Risk (K*N,) of every job (max of its safety twins, `Learner.risk`) and, for the
         jobs with a goal critic, goal risk (N,) (`Learner.goal_risk`), at obs (K*N, D) and
         actions (K, N, A) from `act`."""
-        k = self.jobs
         with torch.inference_mode():
-            o = self._norm_obs(self._to_device(obs).view(k, -1, self.obs_dim))
-            x = torch.cat([o, self._norm_act(actions)], dim=2)  # (K, N, in)
-            rows = self.online.rows(range(k), slice(0, 2))
-            q = self._job_blocks(torch.sigmoid,
-                                 self.online.forward(_per_member(x, 2), rows).squeeze(-1), 2)
-            risk = q.view(k, 2, -1).amax(dim=1).reshape(-1).double().cpu().numpy()
-            goals = np.flatnonzero(np.asarray(self.goal, dtype=bool))
-            goal_risk: dict[int, np.ndarray] = {}
-            if goals.size:
-                xg = x[to_device(goals, self.device)]
-                rows = self.online.rows(goals, slice(2, 4))
-                q = self._job_blocks(torch.sigmoid, self.online.forward(
-                    _per_member(xg, 2), rows).squeeze(-1), 2)
-                g = (1.0 - q.view(goals.size, 2, -1).amin(dim=1)).double().cpu().numpy()
-                goal_risk = dict(zip(goals.tolist(), g, strict=True))
-            return risk, goal_risk
+            risk, goal = self._signals_on_device(self._norm_obs_of(obs), actions)
+            return risk.double().cpu().numpy(), self._goal_dict(
+                None if goal is None else goal.double().cpu().numpy())
+
+    def _goal_dict(self, goal: np.ndarray | None) -> dict[int, np.ndarray]:
+        return {} if goal is None else dict(zip(self._goal_jobs.tolist(), goal, strict=True))
+
+    def act_and_signals(self, obs: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        """`act` and then `signals` at the same obs (K*N, D), the same numbers: (actions
+        (K*N, A) float32, uncertainty (K*N,), risk (K*N,), {goal job: goal risk (N,)}). The
+        obs go to the device and are normalised once, and everything comes back in one
+        copy (on a GPU, one wait for the queue a step instead of four)."""
+        n_all, a = obs.shape[0], self.act_dim
+        with torch.inference_mode():
+            o = self._norm_obs_of(obs)
+            actions, uncertainty = self._policy_on_device(o)
+            risk, goal = self._signals_on_device(o, actions)
+            # float32 actions and signals are exact in float64: one buffer, one copy.
+            parts = [actions.reshape(-1), uncertainty.reshape(-1), risk]
+            if goal is not None:
+                parts.append(goal.reshape(-1))
+            host = torch.cat([x.double() for x in parts]).cpu().numpy()
+        acts = host[:n_all * a].astype(np.float32).reshape(n_all, a)
+        rest = host[n_all * a:]
+        goal_host = (rest[2 * n_all:].reshape(self._goal_jobs.size, -1)
+                     if goal is not None else None)
+        return acts, rest[:n_all], rest[n_all:2 * n_all], self._goal_dict(goal_host)
 
     # ---------------------------------------------------------------------- data
     def add_human_data(self, jobs: Sequence[int], counts: Sequence[int], obs: np.ndarray,
