@@ -1,8 +1,9 @@
 """One job of the paper, apart from the arithmetic it shares with its pack-mates.
 
 `JobParts(spec)` is what a job owns: its resolved spec, its seed streams, its network, link
-generator, allocation policy (wrapped by the signal counters) and learner config, and the
-writing of its own `timeseries.parquet`, `signals.json` and `summary.json`. The fleet engine
+generator, allocation policy (and, with `signals`, the recorder wrapping it) and learner
+config, and the writing of its own `timeseries.parquet`, `signals.json` and `summary.json`
+(its threshold shares are counted by its pack's allocation). The fleet engine
 (`workers.pack.run_pack`) builds one per job, whether the pack holds one job or many, so a
 job's files do not depend on what ran beside it.
 """
