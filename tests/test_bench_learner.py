@@ -14,6 +14,8 @@ def operators(jobs: int, cuda_path: bool) -> int:
     r = measure_packed(jobs, 6, 2, "cpu", "float32", repeat=1, goal_every=3, profile=True,
                        sizes=TINY, cuda_path=cuda_path)
     assert r["cuda_path"] is cuda_path and r["update"]["median_ms"] > 0
+    # The fleet step's other learner calls are timed beside the update.
+    assert r["policy_and_signals"]["median_ms"] > 0 and r["add_labels"]["median_ms"] > 0
     return r["operators"]
 
 

@@ -8,7 +8,8 @@
 # RESULTS_DIR/progress.log when it ends, so a run cut short keeps what it has.
 #   A  ball_balance, a pack of its 105 jobs, MuJoCo C physics, the learner in float32 and in
 #      TF32, side by side (the same run: the learner's speed-up from precision);
-#   F  the packed learner's update alone (`bench learner --jobs`): K = 96, 128 at ball_balance's
+#   F  the packed learner's update alone (`bench learner --jobs`; beside it the fleet step's
+#      robot policy and signals and its new labels): K = 96, 128 at ball_balance's
 #      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile,
 #      and K = 128 with tiny networks (the host work and launches alone); first the same from
 #      the checkout OLD_CODE, when given (e.g. `git archive 4d0e3f2 pipeline workers tasks

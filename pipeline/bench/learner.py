@@ -248,6 +248,22 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
               "update": _timed(learner.update, repeat, sync),
               "policy_step": _timed(lambda: learner.policy_step(all_jobs), repeat, sync),
               "critics_step": _timed(lambda: learner.critics_step(all_jobs), repeat, sync)}
+    # The fleet step's other learner calls at N = 100 robots a job: the robot policy and
+    # signals (one call where the learner has it, else `act` then `signals`, as older
+    # checkouts step), and 5 new human labels a job.
+    robots = 100
+    fleet_obs = rng.normal(size=(jobs * robots, obs_dim)).astype(np.float32)
+    if hasattr(learner, "act_and_signals"):
+        def policy_and_signals():
+            learner.act_and_signals(fleet_obs)
+    else:
+        def policy_and_signals():
+            learner.signals(fleet_obs, learner.act(fleet_obs)[2])
+    labels = fleet_obs[:jobs * 5]
+    label_act = np.tanh(labels @ expert).astype(np.float32)
+    result["policy_and_signals"] = _timed(policy_and_signals, repeat, sync)
+    result["add_labels"] = _timed(lambda: learner.add_human_data(
+        all_jobs, [5] * jobs, labels, label_act), repeat, sync)
     if profile:
         from torch.profiler import ProfilerActivity
         from torch.profiler import profile as torch_profile
@@ -291,12 +307,16 @@ def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
     print_table(f"packed learner update: obs {obs_dim}, act {act_dim}, {device}, hidden "
                 f"{results[0]['hidden']}, batch {results[0]['batch']}",
                 ("K jobs", "precision", "update ms", "policy step ms", "critics step ms",
-                 "vs first", "launches", "operators"),
+                 "vs first", "launches", "operators", "policy + signals ms", "labels ms"),
                 [(str(r["jobs"]), r["precision"], f"{r['update']['median_ms']:.2f}",
                   f"{r['policy_step']['median_ms']:.2f}",
                   f"{r['critics_step']['median_ms']:.2f}",
                   f"{base[r['jobs']] / r['update']['median_ms']:.2f}x",
-                  str(r.get("launches", "-")), str(r.get("operators", "-")))
+                  str(r.get("launches", "-")), str(r.get("operators", "-")),
+                  f"{r['policy_and_signals']['median_ms']:.2f}",
+                  f"{r['add_labels']['median_ms']:.2f}")
                  for r in results],
-                notes=["vs first: the first precision's update time / this one's, same K"])
+                notes=["vs first: the first precision's update time / this one's, same K",
+                       "policy + signals: the fleet step's robot policy and signals at 100 "
+                       "robots a job; labels: 5 new human labels a job"])
     return results
