@@ -101,9 +101,6 @@ class InProcessAllocation:
         self.shares = ThresholdShares([p.hyper for p in parts],
                                       [hasattr(p.policy, "combined_z") for p in parts])
         self.every_step = np.array([p.every_step for p in parts], dtype=bool)
-        z_values = self.shares.values.get("thresh")
-        self.counts_z = (~np.isnan(z_values) if z_values is not None
-                         else np.zeros(len(parts), dtype=bool))
 
     def step(self, t: int, alive: np.ndarray, in_hard_reset: np.ndarray,
              uncertainty: np.ndarray, risk: np.ndarray, goal_risk: dict[int, np.ndarray],
@@ -127,7 +124,7 @@ class InProcessAllocation:
             try:
                 signals = self.jobs[j].step(t, rows, uncertainty, risk, goal_risk.get(j),
                                             violating, states, actions)
-                if self.counts_z[j]:  # after allocate: the policy has observed the step
+                if self.shares.counts_z[j]:  # after allocate: the policy observed the step
                     self.shares.count_z(j, self.jobs[j].parts.policy.combined_z(signals),
                                         violating[rows])
             except Exception:  # noqa: BLE001 - this job fails, the pack goes on

@@ -278,6 +278,9 @@ class PackedLearner:
         self.dtype = resolve_precision(cfg.precision, dev)
         set_matmul_precision(self.precision, dev)
         self.goal = [bool(g) for g in goal_critics]
+        # The jobs with a goal critic (fixed for the pack's life), on the host and the device.
+        self._goal_jobs = np.flatnonzero(np.asarray(self.goal, dtype=bool))
+        self._goal_jobs_t = to_device(self._goal_jobs, dev)
         # Elementwise functions job block by job block, so that a packed job's bits equal the
         # job alone (`_job_blocks`); off on CUDA, and `bench learner --cuda-path` turns it off
         # on the CPU to count and time the CUDA path's operators.
@@ -404,14 +407,6 @@ class PackedLearner:
         q = self._job_blocks(torch.sigmoid, self.online.forward(
             _per_member(xg, 2), rows).squeeze(-1), 2)
         return risk, 1.0 - q.view(self._goal_jobs.size, 2, -1).amin(dim=1)
-
-    @property
-    def _goal_jobs(self) -> np.ndarray:
-        return np.flatnonzero(np.asarray(self.goal, dtype=bool))
-
-    @property
-    def _goal_jobs_t(self) -> torch.Tensor:
-        return to_device(self._goal_jobs, self.device)
 
     def _norm_obs_of(self, obs: np.ndarray) -> torch.Tensor:
         """Host obs (K*N, D) -> each job's normalised obs (K, N, D) on the device."""

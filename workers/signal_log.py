@@ -51,6 +51,9 @@ class ThresholdShares:
             if (~np.isnan(values)).any():
                 self.values[key] = values
         self.passing = {key: np.zeros(self.k, dtype=np.int64) for key in self.values}
+        # (K,) bool: the jobs whose combined z-score is counted (`count_z`).
+        self.counts_z = (~np.isnan(self.values["thresh"]) if "thresh" in self.values
+                         else np.zeros(self.k, dtype=bool))
         self.robot_steps = np.zeros(self.k, dtype=np.int64)
 
     def count(self, jobs: np.ndarray, violating: np.ndarray,
