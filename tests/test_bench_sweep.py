@@ -201,3 +201,60 @@ def test_bench_sweep_refuses_an_unknown_engine_before_any_work(backend):
     assert result.exit_code == 2, result.output
     assert "--backend" in result.output and "not cpu or gpu" in result.output
     assert "Traceback" not in result.output
+
+
+def _short_specs(tmp_path, steps: int, batch: int) -> list[dict]:
+    """Two quick ball_balance jobs (random allocation: its humans are busy from the first
+    step) with a short pretraining and the learner batch `batch`."""
+    from pipeline.bench.sweep import config_specs
+
+    specs = [s for s in config_specs("quick_ball_balance", "ball_balance", steps, tmp_path,
+                                     "cpu", "cpu", 1) if s["policy"] == "random"][:2]
+    short = {"pretrain_steps": 5, "critic_pretrain_steps": 5, "pretrain_pairs": 64,
+             "batch": batch}
+    return [{**s, "overrides": {**(s.get("overrides") or {}), "learner": short}}
+            for s in specs]
+
+
+def test_steady_window_starts_where_the_pack_first_trains(tmp_path, monkeypatch):
+    """The bench's gate step is the first step on which the pack's learner trained (as its
+    `update` reported it), the steady window the steps from there on."""
+    from pipeline.bench.sweep import measure_pack
+    from workers.pack_learner import PackedLearner
+
+    seen: list[int] = []
+    update = PackedLearner.update
+
+    def spy(self):
+        trains = update(self)
+        seen.append(int(trains.sum()))
+        return trains
+
+    monkeypatch.setattr(PackedLearner, "update", spy)
+    entry = measure_pack(_short_specs(tmp_path, 12, batch=16))
+    first = next(t for t, n in enumerate(seen) if n)
+    assert 0 < first < 12 and entry["gate_step"] == first and entry["learner_trained"]
+    assert entry["trained_jobs_last"] == seen[-1] >= 1
+    assert entry["trained_jobs_mean"] == pytest.approx(sum(seen[first:]) / (12 - first))
+    assert entry["steady_robot_steps_per_s"] == pytest.approx(
+        2 * entry["robots"] / (entry["steady_ms_per_step"] / 1e3))
+    assert entry["share"]["learning"] > 0 and entry["pre_gate_ms_per_step"] > 0
+
+
+def test_a_bench_without_training_says_its_learning_is_not_measured(tmp_path):
+    from pipeline.bench.sweep import measure_pack
+
+    entry = measure_pack(_short_specs(tmp_path, 6, batch=512))
+    assert not entry["learner_trained"] and entry["gate_step"] is None
+    assert entry["trained_jobs_last"] == 0 and entry["share"]["learning"] < 0.05
+    proj = project("paper", {"ball_balance": [{**entry, "jobs": 53}]})
+    (bb,) = proj["packs"]
+    assert not bb["learner_trained"] and bb["gate_step"] == 0
+
+
+def test_projection_times_the_steps_before_the_gate_apart():
+    measured = {"humanoid": [{**_pack(45, 70.0, 120e3, setup=30.0), "gate_step": 103,
+                              "pre_gate_ms_per_step": 25.0, "at_once": 2}]}
+    (hu,) = project("paper", measured)["packs"]
+    assert (hu["packs"], hu["pack_size"], hu["gate_step"]) == (2, 45, 103)
+    assert hu["seconds"] == pytest.approx(30.0 + (103 * 25.0 + (10_000 - 103) * 70.0) / 1e3)

@@ -115,7 +115,7 @@ def run(env, learner, policy, humans, steps, *, t_T=1, t_R=3, t_B=5, network=Non
     alive = np.ones(1, dtype=bool)
     fleet_loop(env, env.reset(None), expert, learner, allocation, recorder,
                np.full(env.n, t_R, dtype=np.int64), steps, ["scripted"], alive,
-               errors.__setitem__, Timer(), lambda t: None)
+               errors.__setitem__, Timer(), lambda t, trained: None)
     assert alive[0], errors
     return recorder.to_frame(), expert
 

@@ -372,3 +372,32 @@ def test_auto_runs_two_packs_on_each_gpu_with_half_its_memory_and_cpus(fake_gpu_
     packs = read_manifest(whole)["packs"]
     assert sorted(len(p["jobs"]) for p in packs.values()) == [6, 6]  # <= 10 a pack, 2 GPUs
     assert all(line["threads"] == 2 for line in pack_lines(whole))
+
+
+def test_auto_packs_per_gpu_follow_the_physics_engine():
+    """Four packs share a GPU when their physics is MuJoCo Warp, two on MuJoCo C; jobs of
+    both engines take the fewer."""
+    from pipeline.run.packing import AUTO_PACKS_PER_GPU, auto_packs_per_gpu
+
+    assert auto_packs_per_gpu([{"backend": "gpu"}] * 3) == AUTO_PACKS_PER_GPU["gpu"] == 4
+    assert auto_packs_per_gpu([{"backend": "cpu"}, {}]) == AUTO_PACKS_PER_GPU["cpu"] == 2
+    assert auto_packs_per_gpu([{"backend": "gpu"}, {"backend": "cpu"}]) == 2
+
+
+def test_status_says_a_running_pack_is_running():
+    """A pack whose worker has not reported its node yet is running, not 'not started'."""
+    from pipeline.commands.sweep import _print_packs
+
+    manifest = {"packs": {
+        "pack-000": {"jobs": ["a", "b"], "state": "running", "node": None,
+                     "started_at": "2026-12-24T23:40:20.123456+00:00"},
+        "pack-001": {"jobs": ["c"], "state": "pending", "node": None, "started_at": None},
+        "pack-002": {"jobs": ["d"], "state": "done", "node": "127.0.0.1", "gpus": ["0"],
+                     "pack_s": 711.0}}}
+    buffer = io.StringIO()
+    _print_packs(Console(file=buffer, width=200), {"manifest": manifest, "jobs": {
+        "a": "running", "b": "running", "c": "pending", "d": "done"}}, Path("."))
+    text = buffer.getvalue()
+    assert "pack-000: 2 jobs (running since 2026-12-24T23:40:20): running 2" in text
+    assert "pack-001: 1 jobs (not started): pending 1" in text
+    assert "pack-002: 1 jobs (node 127.0.0.1, GPU 0, 711 s): done 1" in text

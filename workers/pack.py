@@ -96,12 +96,13 @@ def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[
 
 
 def run_pack(specs: Sequence[dict[str, Any]],
-             on_step: Callable[[int, dict[str, float]], None] | None = None,
+             on_step: Callable[[int, dict[str, float], int], None] | None = None,
              allocation_workers: int | None = None) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a job spec, `workers.job_spec`) as one pack; returns, per
     spec in order,
     {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
-    seconds per part so far)` is called after every step (benchmarks). `allocation_workers`:
+    seconds per part so far, jobs whose learner trained at step t)` is called after every
+    step (benchmarks). `allocation_workers`:
     forked processes for the jobs' allocation (0: this one; `workers.pack_allocation`;
     None: the first job's `allocation_workers` setting, a sweep's choice for the pack)."""
     import torch
@@ -184,11 +185,11 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     timer = Timer()
     progress = ProgressFiles([p.spec.get("out_dir") for p in parts], steps, n)
 
-    def advance(t: int) -> None:
+    def advance(t: int, trained: int) -> None:
         bar_advance()
         progress.step(t)
         if on_step is not None:
-            on_step(t, timer.totals)
+            on_step(t, timer.totals, trained)
 
     obs = env.reset(None)
     allocation = make_allocation(parts, n, workers, obs, env.act_dim)
@@ -228,7 +229,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
 def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
                t_R: np.ndarray, steps: int, job_ids: Sequence[str], alive: np.ndarray,
                fail: Callable[[int, str], None], timer: Timer,
-               advance: Callable[[int], None]) -> None:
+               advance: Callable[[int, int], None]) -> None:
     """The fleet step (rules.md#fleet-step; module docstring) for K jobs of N robots, `steps`
     times, from the first observations `obs` (K*N, D).
 
@@ -236,7 +237,8 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
     obs (k, D) -> actions (k, A); learner: `PackedLearner` of the K jobs; allocation: its
     `step` and one job state per job (`workers.pack_allocation`); recorder: the K jobs'
     `MetricsRecorder`; t_R (K*N,) int: each robot's job's hard-reset length in steps;
-    alive (K,) bool, cleared through `fail(job, error)`; `advance(t)` after every step."""
+    alive (K,) bool, cleared through `fail(job, error)`; `advance(t, trained)` after every
+    step, `trained` the number of jobs whose learner trained in it."""
     from workers.metrics import MetricsError
     from workers.pack_allocation import EFFORT_COLUMN as EFFORT
 
@@ -308,7 +310,7 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
         timer.lap("physics")
 
         # 7. Learning: every job past the gate, in one batched step.
-        learner.update()
+        trained = int(learner.update().sum())
         timer.lap("learning")
 
         # 8. Each job's record (every alive job at once).
@@ -331,6 +333,6 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
             for j, why in e.failed.items():
                 fail(j, why + "\n")
         timer.lap("metrics")
-        advance(t)
+        advance(t, trained)
         if not alive.any():
             return

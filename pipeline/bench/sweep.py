@@ -4,8 +4,9 @@ For each task asked for and each pack size K: one pack (`workers.pack.run_pack`)
 first K jobs of the sweep config's jobs of that task (their own networks, policies, seeds
 and settings; steps cut to `--steps`, in a temporary folder), timed by the pack's own
 per-part timer. Reported: robot-steps/s over all steps (learning included) and over the
-steps after the learner gate (rules.md#learner-gate) has opened in every job (`steady`:
-what most of a 10,000-step job runs at), the setup time (models, expert, demonstrations,
+steps from the first one on which a job's learner trained (the learner gate,
+rules.md#learner-gate; `steady`: what most of a 10,000-step job runs at; the steps before
+it are timed apart), the setup time (models, expert, demonstrations,
 batched pretraining), the share of time per part, and the GPU memory the pack held. In the
 same run, per task, the baseline: `--processes` P independent `run_job` processes at once
 (each one thread, physics and learner on the CPU, as `fleetpipe sweep --cpus-per-job 1`
@@ -17,7 +18,8 @@ rate is theirs together, its time per step the slowest pack's.
 
 Projection: each measured task's jobs of the config in packs of that task's best K (fewer
 where the task has fewer jobs), M at a time for the best entry's M (the pack count rounded
-up to a multiple of M): per round, setup + T x the steady per-step time of that pack size
+up to a multiple of M): per round, setup + the bench's gate step x its time per step
+before the gate + the remaining steps x the steady per-step time of that pack size
 (interpolated between that task's measured sizes with the same M), summed. A task
 with no measurement is not projected (its tasks' physics and networks differ too much for
 another task's rate to stand in): the projection lists it with its job count. Per K the
@@ -82,20 +84,6 @@ def config_specs(config: str, task: str, steps: int, out: Path, backend: str, de
     return specs
 
 
-def _gate_step(specs: list[dict]) -> int:
-    """A step by which every job's learner trains (the learner gate, rules.md#learner-gate),
-    conservatively: 3 x batch / humans (a human labels at most one robot a step), at least 1."""
-    from workers.job_spec import JOB_DEFAULTS
-    from workers.learner import LearnerConfig
-
-    worst = 1
-    for spec in specs:
-        overrides = (spec.get("overrides") or {}).get("learner", {})
-        batch = LearnerConfig.for_task(spec["task"], **overrides).batch
-        worst = max(worst, math.ceil(3 * batch / max(spec.get("n_humans", JOB_DEFAULTS["n_humans"]), 1)))
-    return worst
-
-
 def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> dict[str, Any]:
     """Run one pack and time it (robot-steps/s overall and after the gate, parts), its
     allocation on `allocation_workers` processes (0: the pack's own)."""
@@ -104,12 +92,24 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     from workers.pack import run_pack
 
     steps, n = specs[0]["steps"], specs[0]["n_robots"]
-    gate = min(_gate_step(specs), steps // 2)
-    marks: dict[str, Any] = {}
+    # The learner gate (rules.md#learner-gate) opens when a job's humans have given more
+    # than `batch` samples: at about batch / H steps for jobs whose humans are busy, much
+    # later (or never) for jobs that ask for help rarely. The pack's update costs nearly
+    # the same for any number of training jobs (its host work and launches dominate,
+    # docs/benchmarks.md), so the steady window starts at the first step on which any job
+    # trained; the steps before it are timed apart (`pre_gate_ms_per_step`).
+    marks: dict[str, Any] = {"trained": []}
+    before: dict[str, float] = {}
 
-    def on_step(t: int, totals: dict[str, float]) -> None:
-        if t == gate - 1:
-            marks["at_gate"] = dict(totals)
+    def on_step(t: int, totals: dict[str, float], trained: int) -> None:
+        if trained and "gate" not in marks:
+            marks["gate"], marks["at_gate"] = t, dict(before)
+        if "gate" in marks:
+            marks["trained"].append(trained)
+        if t == steps // 2 - 1:
+            marks["half"] = dict(totals)
+        before.clear()
+        before.update(totals)
 
     cuda = torch.cuda.is_available() and str(specs[0].get("device", "cpu")).startswith("cuda")
     if cuda:
@@ -130,19 +130,30 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     setup = results[0]["summary"]["setup_s"] + timing.get("setup", 0.0)
     loop = {k: v for k, v in timing.items() if k != "setup"}
     loop_s = sum(loop.values())
-    at_gate = {k: v for k, v in marks.get("at_gate", {}).items() if k != "setup"}
+    # No job trained in the bench's steps: the steady window is the second half, and the
+    # entry says that its learning is not measured (`learner_trained`).
+    trained = "gate" in marks
+    gate = marks["gate"] if trained else steps // 2
+    at_gate = {k: v for k, v in marks.get("at_gate" if trained else "half", {}).items()
+               if k != "setup"}
     steady = {k: loop[k] - at_gate.get(k, 0.0) for k in loop}
     steady_s = sum(steady.values())
+    pre_s = sum(at_gate.values())
     k = len(specs)
     return {
         "jobs": k, "allocation_workers": allocation_workers, "robots": n, "steps": steps,
         # what the learner computed in (the setting resolved on the device), and the setting
         "precision": results[0]["summary"]["precision"],
         "precision_setting": specs[0].get("precision"),
-        "gate_step": gate,
+        # the first step on which a job's learner trained (None: none did)
+        "gate_step": gate if trained else None, "learner_trained": trained,
+        "trained_jobs_mean": (sum(marks["trained"]) / len(marks["trained"])
+                              if marks["trained"] else 0.0),
+        "trained_jobs_last": marks["trained"][-1] if marks["trained"] else 0,
         "robot_steps_per_s": k * n * steps / loop_s,
         "steady_robot_steps_per_s": k * n * (steps - gate) / steady_s,
         "steady_ms_per_step": 1e3 * steady_s / (steps - gate),
+        "pre_gate_ms_per_step": 1e3 * pre_s / gate if gate else 0.0,
         "setup_s": setup, "wall_s": wall,
         "share": {part: v / steady_s for part, v in steady.items()},
         "gpu_peak_gib": torch.cuda.max_memory_allocated() / 2**30 if cuda else None,
@@ -262,14 +273,22 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
         n_packs = min(counts[task], math.ceil(n_packs / at_once) * at_once)
         size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler
         steps = max(j.settings["steps"] for j in jobs if j.task == task)
-        setup = min(sizes, key=lambda r: abs(r["jobs"] - size))["setup_s"]
+        nearest = min(sizes, key=lambda r: abs(r["jobs"] - size))
+        setup = nearest["setup_s"]
+        # Before the learner gate the steps cost what they cost in the bench before it; a
+        # bench in which no job trained leaves learning out (`learner_trained`).
+        gate = min(nearest.get("gate_step") or 0, steps)
+        steady_ms = _per_step_ms(sizes, size)
+        pre_ms = nearest.get("pre_gate_ms_per_step", steady_ms)
         rounds = math.ceil(n_packs / at_once)
-        seconds = rounds * (setup + steps * _per_step_ms(sizes, size) / 1e3)
+        seconds = rounds * (setup + (gate * pre_ms + (steps - gate) * steady_ms) / 1e3)
         total += seconds
         packs.append({"task": task, "jobs": counts[task], "packs": n_packs, "pack_size": size,
                       "at_once": at_once, "backend": engine, "best_pack": best["jobs"],
                       "allocation_workers": best.get("allocation_workers", 0),
                       "precision": best.get("precision"), "steps": steps,
+                      "gate_step": gate,
+                      "learner_trained": nearest.get("learner_trained", True),
                       "seconds": seconds})
     projected = {p["task"] for p in packs}
     return {"jobs_total": len(jobs), "jobs_projected": sum(p["jobs"] for p in packs),
@@ -424,6 +443,15 @@ def _print(result: dict[str, Any]) -> None:
                          f"{p['robot_steps_per_s']:,.0f} robot-steps/s")
         for k, error in entry.get("errors", {}).items():
             notes.append(f"pack of {k} failed: {error.strip().splitlines()[-1]}")
+        for r in entry["packs"]:
+            if r.get("learner_trained") is False:
+                notes.append(f"K = {r['jobs']}: no job's learner trained in the {r['steps']} "
+                             "steps (the learner gate, rules.md#learner-gate): its steady rate "
+                             "has no learning in it; give more --steps")
+            elif r.get("gate_step") is not None:
+                notes.append(f"K = {r['jobs']}: learner gate at step {r['gate_step']} "
+                             f"({r['pre_gate_ms_per_step']:.1f} ms a step before it), "
+                             f"{r['trained_jobs_mean']:.0f} jobs training a step after it")
         for r in entry["packs"]:  # packs at once or on workers share the cores by design
             if (r.get("other_cpu") or 0.0) > BUSY_SHARE and r.get("at_once", 1) == 1 \
                     and not r.get("allocation_workers"):
@@ -442,7 +470,9 @@ def _print(result: dict[str, Any]) -> None:
                           + (f" on {ENGINES.get(p['backend'], p['backend'])}" if p.get("backend")
                              else "")
                           + (f" ({p['precision']})" if p.get("precision") else "")
-                          + f": {p['seconds'] / 60:.1f} min" for p in proj["packs"])
+                          + f": {p['seconds'] / 60:.1f} min"
+                          + ("" if p.get("learner_trained", True) else " (learning not measured)")
+                          for p in proj["packs"])
         missing = ", ".join(f"{t} ({c} jobs)" for t, c in proj["unmeasured_tasks"].items())
         print(f"projected {result['config']}" + (f" in {precision}" if precision else "")
               + f": {proj['wall_s'] / 60:.1f} min for {proj['jobs_projected']} of "

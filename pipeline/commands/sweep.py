@@ -317,8 +317,13 @@ def _print_packs(console, info: dict, folder: Path) -> None:
         for job_id in pack["jobs"]:
             state = states.get(job_id, "pending")
             found[state] = found.get(state, 0) + 1
-        where = (f"node {pack['node']}" + (f", GPU {','.join(pack['gpus'])}" if pack.get("gpus")
-                                           else "")) if pack.get("node") else "not started"
+        if pack.get("node"):  # the worker reports where it ran when the pack ends
+            where = f"node {pack['node']}" + (f", GPU {','.join(pack['gpus'])}"
+                                              if pack.get("gpus") else "")
+        elif pack.get("state") == "running":
+            where = f"running since {str(pack.get('started_at') or '?')[:19]}"
+        else:
+            where = "not started"
         took = f", {pack['pack_s']:.0f} s" if pack.get("pack_s") else ""
         split = (f", out of memory: split into {' + '.join(pack['split_into'])}"
                  if pack.get("split_into") else "")

@@ -7,10 +7,10 @@ precision: TF32 is a switch of the whole process).
 The driver splits each group's pending jobs into near-equal packs of at most K, as many as a
 multiple of the packs that run at once (so that no GPU idles while another runs a pack and no pack is a small
 straggler: the packs of a group finish together), submits each pack as one Ray task holding its
-share of a GPU (`num_gpus` 1, or 1 / `AUTO_PACKS_PER_GPU` under `auto`, when its jobs learn
+share of a GPU (`num_gpus` 1, or 1 / `auto_packs_per_gpu` under `auto`, when its jobs learn
 on CUDA), and records every job of a finished pack as a
 single job's result would be recorded. Sizes: `--pack K`, or `auto` (the default): on CUDA
-jobs, `AUTO_PACKS_PER_GPU` packs share each GPU (each with that share of its memory and of
+jobs, `auto_packs_per_gpu` packs share each GPU (each with that share of its memory and of
 the CPUs per GPU), each as many jobs as fit in its share of the GPU's memory
 (`job_device_bytes`, at most `MAX_AUTO_PACK`); jobs on the CPU are not packed (independent
 processes use the cores as well, docs/benchmarks.md), unless `--pack K` asks for it.
@@ -26,11 +26,18 @@ from typing import Any
 # Largest pack `auto` forms: the largest size measured (docs/benchmarks.md, "Packed jobs").
 MAX_AUTO_PACK = 128
 GPU_MEMORY_SHARE = 0.8  # of the free GPU memory a pack may plan for
-# Packs `auto` runs at once on one GPU: two ball_balance packs of 53 and 52 jobs (8 threads
-# each) made 1.33x the robot-steps/s of one pack of 105 on 16 threads (MuJoCo Warp, TF32,
-# an H200, 2026-12-21, docs/benchmarks.md): one pack's physics and allocation on its
-# cores overlap the other's update on the card.
-AUTO_PACKS_PER_GPU = 2
+# Packs `auto` runs at once on one GPU, by the jobs' physics engine (`backend`): one pack's
+# physics and allocation on its cores overlap another's update on the card. MuJoCo Warp:
+# four packs projected each task's jobs 1.14-1.36x faster than two, and eight ball_balance
+# packs no faster than four (an H100, 16 cores, TF32, 2026-12-24, docs/benchmarks.md).
+# MuJoCo C: two (ball_balance, 1.33x one pack on an H200, 2026-12-21); more were not
+# measured, and its physics already shares the machine's cores.
+AUTO_PACKS_PER_GPU = {"gpu": 4, "cpu": 2}
+
+
+def auto_packs_per_gpu(specs: Sequence[dict[str, Any]]) -> int:
+    """Packs `auto` runs at once on a GPU for these jobs: the fewest of their engines'."""
+    return min(AUTO_PACKS_PER_GPU.get(str(s.get("backend", "cpu")), 2) for s in specs)
 # Allocation worker processes `auto` gives each pack (workers/pack_allocation.py): none, as
 # measured so far (docs/benchmarks.md, "Allocation on worker processes"). On the 2-core
 # machine a pool of 2 ran 32 jobs' allocation at 0.81-0.90x the pack's own process; on an

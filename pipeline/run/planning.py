@@ -159,8 +159,8 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
     its threads and its allocation worker processes (`allocation_workers`: a count, or
     "auto", `packing.pack_allocation_workers`)."""
     from pipeline.run.packing import (
-        AUTO_PACKS_PER_GPU,
         auto_pack_size,
+        auto_packs_per_gpu,
         gpu_free_bytes,
         pack_allocation_workers,
         split_packs,
@@ -185,7 +185,7 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
     if gpus_per_pack is not None:
         gpus_each = gpus_per_pack
     elif pack == "auto":  # packs that share a GPU, each sized for its share of the memory
-        gpus_each = 1.0 / AUTO_PACKS_PER_GPU
+        gpus_each = 1.0 / auto_packs_per_gpu([specs[j.job_id] for j in packable])
     else:
         gpus_each = 1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0
     size = (auto_pack_size([specs[j.job_id] for j in packable], int(free * min(gpus_each, 1.0)))
