@@ -42,11 +42,13 @@ def test_projection_uses_each_tasks_own_measurements():
     assert proj["unmeasured_tasks"] == {"anymal": 90, "humanoid": 90}
 
 
-def test_projection_beyond_the_largest_pack_scales_per_job():
+def test_projection_below_the_smallest_pack_takes_its_time():
+    """90 jobs in packs of at most 16: six of 15, each as slow a step as the 16 measured (a
+    smaller pack's step is not faster in proportion)."""
     proj = project("paper", {"humanoid": [_pack(16, 80.0, 20e3, setup=7.0)]})
     (hu,) = proj["packs"]
     assert (hu["packs"], hu["pack_size"]) == (math.ceil(90 / 16), 15)
-    assert hu["seconds"] == pytest.approx(6 * (7.0 + 10_000 * 80.0 * 15 / 16 / 1e3))
+    assert hu["seconds"] == pytest.approx(6 * (7.0 + 10_000 * 80.0 / 1e3))
 
 
 @pytest.mark.parametrize("tasks, wrong", [("ball_balance,cartpole", "'cartpole'"),
@@ -64,7 +66,7 @@ def test_projection_takes_each_pack_sizes_fastest_allocation_setting():
     fast["allocation_workers"] = 8
     (bb,) = project("paper", {"ball_balance": [slow, fast]})["packs"]
     assert bb["allocation_workers"] == 8
-    assert bb["seconds"] == pytest.approx(12.0 + 10_000 * 100.0 * 105 / 128 / 1e3)
+    assert bb["seconds"] == pytest.approx(12.0 + 10_000 * 100.0 / 1e3)  # 105 <= 128: its time
 
 
 @pytest.mark.parametrize("workers", ["1", "0,1", "-2", "x"])
@@ -120,7 +122,7 @@ def test_projection_is_per_precision_unless_told_to_take_the_fastest():
     assert (bb32["precision"], bbtf["precision"]) == ("float32", "tf32")
     ms = 40.0 + (120.0 - 40.0) * (105 - 32) / (128 - 32)
     assert bb32["seconds"] == pytest.approx(12.0 + 10_000 * ms / 1e3)
-    assert bbtf["seconds"] == pytest.approx(12.0 + 10_000 * 60.0 * 105 / 128 / 1e3)
+    assert bbtf["seconds"] == pytest.approx(12.0 + 10_000 * 60.0 / 1e3)  # below: K = 128's
     # Told to: each K's fastest precision (tf32 at 128, float32 at 32, the only one there).
     fastest = projections("paper", measured, fastest_precision=True)["projection"]
     (bb,) = fastest["packs"]
@@ -145,11 +147,12 @@ def test_projection_runs_packs_at_once_in_rounds_when_that_is_fastest():
     (bb,) = project("paper", {"ball_balance": [one, slow_two]})["packs"]
     assert (bb["packs"], bb["at_once"]) == (1, 1)
     assert bb["seconds"] == pytest.approx(20.0 + 10_000 * 50.0 / 1e3)
-    # 90 humanoid jobs, best two at once of 16: ceil(90 / 16) = 6 packs of 15, three rounds.
+    # 90 humanoid jobs, best two at once of 16: ceil(90 / 16) = 6 packs of 15, three rounds
+    # (a pack of 15 takes the time of the smallest measured, 16).
     (hu,) = project("paper", {"humanoid": [{**_pack(16, 80.0, 40e3, setup=7.0),
                                              "at_once": 2}]})["packs"]
     assert (hu["packs"], hu["pack_size"], hu["at_once"]) == (6, 15, 2)
-    assert hu["seconds"] == pytest.approx(3 * (7.0 + 10_000 * 80.0 * 15 / 16 / 1e3))
+    assert hu["seconds"] == pytest.approx(3 * (7.0 + 10_000 * 80.0 / 1e3))
 
 
 def test_packs_at_once_run_together_and_add_up(tmp_path):
@@ -190,7 +193,7 @@ def test_projection_takes_each_tasks_faster_engine_and_interpolates_within_it():
     (bb,) = project("paper", {"ball_balance": c + warp})["packs"]
     # Warp's K = 64 is the fastest entry: two packs of 53, between Warp's 64 and 128 only.
     assert (bb["backend"], bb["packs"], bb["pack_size"]) == ("gpu", 2, 53)
-    assert bb["seconds"] == pytest.approx(2 * (60.0 + 10_000 * 30.0 * 53 / 64 / 1e3))
+    assert bb["seconds"] == pytest.approx(2 * (60.0 + 10_000 * 30.0 / 1e3))
     (bb,) = project("paper", {"ball_balance": c})["packs"]
     assert bb["backend"] == "cpu" and bb["packs"] == 1
 
@@ -258,3 +261,25 @@ def test_projection_times_the_steps_before_the_gate_apart():
     (hu,) = project("paper", measured)["packs"]
     assert (hu["packs"], hu["pack_size"], hu["gate_step"]) == (2, 45, 103)
     assert hu["seconds"] == pytest.approx(30.0 + (103 * 25.0 + (10_000 - 103) * 70.0) / 1e3)
+
+
+def test_projection_splits_packs_that_would_not_fit_a_whole_run_in_memory():
+    """Four humanoid packs of 23 fit a 150-step bench, but over 10,000 steps a job's rings
+    hold every transition: on a card with room for 12 jobs in a quarter, 8 packs of 11-12
+    run in two rounds of four."""
+    from pipeline.config import expand, load_config
+    from pipeline.run import packing
+
+    spec = next(j.settings | {"task": j.task} for j in expand(load_config("paper"))
+                if j.task == "humanoid")
+    need = packing.job_device_bytes(spec)
+    free = int(4 * 12.5 * need / packing.GPU_MEMORY_SHARE)  # 12 jobs in a quarter
+    entry = {**_pack(23, 63.7, 148e3, setup=27.0), "at_once": 4}
+    (hu,) = project("paper", {"humanoid": [entry]}, gpu_free_bytes=free)["packs"]
+    assert hu["memory_pack_limit"] == 12
+    assert (hu["packs"], hu["pack_size"], hu["at_once"]) == (8, 12, 4)
+    assert hu["seconds"] == pytest.approx(2 * (27.0 + 10_000 * 63.7 / 1e3))
+    # Room for every job: the bench's packs stand.
+    (hu,) = project("paper", {"humanoid": [entry]}, gpu_free_bytes=100 * free)["packs"]
+    assert (hu["packs"], hu["pack_size"]) == (4, 23)
+    assert hu["seconds"] == pytest.approx(27.0 + 10_000 * 63.7 / 1e3)

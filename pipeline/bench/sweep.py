@@ -20,7 +20,10 @@ Projection: each measured task's jobs of the config in packs of that task's best
 where the task has fewer jobs), M at a time for the best entry's M (the pack count rounded
 up to a multiple of M): per round, setup + the bench's gate step x its time per step
 before the gate + the remaining steps x the steady per-step time of that pack size
-(interpolated between that task's measured sizes with the same M), summed. A task
+(interpolated between that task's measured sizes with the same M; below the smallest,
+its time), summed. On a GPU no pack holds more jobs than fit in 1/M of the card's free
+memory over a whole run (`pipeline.run.packing.auto_pack_size`, as `sweep --pack auto`
+plans them): more packs then run in more rounds. A task
 with no measurement is not projected (its tasks' physics and networks differ too much for
 another task's rate to stand in): the projection lists it with its job count. Per K the
 fastest allocation setting counts; `--precision` values (the jobs' precision setting,
@@ -243,13 +246,18 @@ def raw_physics(task: str, worlds: int, steps: int, backend: str, threads: int) 
 
 
 def project(config: str, measured: dict[str, list[dict[str, Any]]],
-            precision: str | None = None) -> dict[str, Any]:
+            precision: str | None = None, gpu_free_bytes: int | None = None) -> dict[str, Any]:
     """Wall time of the config's jobs of the measured tasks, each task in packs of its best
     measured K, M at once for that entry's M (`at_once`, default 1), on that entry's physics
     engine (`backend`); `measured` maps a task to its pack entries (`measure_pack`,
     `measure_packs_at_once`). Per K, M and engine the fastest entry counts (of its
-    allocation settings and precisions); `precision`: only the entries of that precision."""
+    allocation settings and precisions); `precision`: only the entries of that precision.
+    `gpu_free_bytes`: the card's free memory; then no pack holds more jobs than fit in 1/M
+    of it over a whole run (`packing.auto_pack_size`, as `sweep --pack auto` sizes them:
+    a short bench's rings hold a fraction of a full run's transitions, so its K may not fit
+    for 10,000 steps), and the extra packs run in more rounds."""
     from pipeline.config import expand, load_config
+    from pipeline.run.packing import auto_pack_size
 
     jobs = expand(load_config(config))
     counts = Counter(j.task for j in jobs)
@@ -270,6 +278,11 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
         sizes = sorted((r for (_, m, b), r in fastest.items() if m == at_once and b == engine),
                        key=lambda r: r["jobs"])
         n_packs = math.ceil(counts[task] / best["jobs"])
+        fits = None
+        if gpu_free_bytes:
+            fits = auto_pack_size([j.settings | {"task": task} for j in jobs if j.task == task],
+                                  int(gpu_free_bytes / at_once))
+            n_packs = max(n_packs, math.ceil(counts[task] / fits))
         n_packs = min(counts[task], math.ceil(n_packs / at_once) * at_once)
         size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler
         steps = max(j.settings["steps"] for j in jobs if j.task == task)
@@ -287,7 +300,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
                       "at_once": at_once, "backend": engine, "best_pack": best["jobs"],
                       "allocation_workers": best.get("allocation_workers", 0),
                       "precision": best.get("precision"), "steps": steps,
-                      "gate_step": gate,
+                      "gate_step": gate, "memory_pack_limit": fits,
                       "learner_trained": nearest.get("learner_trained", True),
                       "seconds": seconds})
     projected = {p["task"] for p in packs}
@@ -297,23 +310,29 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
 
 
 def projections(config: str, measured: dict[str, list[dict[str, Any]]],
-                fastest_precision: bool = False) -> dict[str, Any]:
+                fastest_precision: bool = False,
+                gpu_free_bytes: int | None = None) -> dict[str, Any]:
     """`{"projection": ...}` over all entries where they hold one precision or
     `fastest_precision` says so (each K's fastest precision counts), else
     `{"projection_by_precision": {precision: ...}}`, each precision on its own."""
     found = list(dict.fromkeys(r.get("precision") for entries in measured.values()
                                for r in entries))
     if fastest_precision or len(found) <= 1:
-        return {"projection": project(config, measured)}
-    return {"projection_by_precision": {p: project(config, measured, p) for p in found}}
+        return {"projection": project(config, measured, gpu_free_bytes=gpu_free_bytes)}
+    return {"projection_by_precision": {p: project(config, measured, p, gpu_free_bytes)
+                                        for p in found}}
 
 
 def _per_step_ms(sizes: list[dict[str, Any]], k: int) -> float:
     """Steady ms per step of a pack of k jobs, linear between the measured sizes around k
-    (`sizes` sorted by K); beyond the largest (or below the smallest) measured size, that
-    size's time per job scaled to k."""
-    below = [r for r in sizes if r["jobs"] <= k] or sizes[:1]
+    (`sizes` sorted by K); beyond the largest measured size, its time per job scaled to k;
+    below the smallest, the smallest's time: a smaller pack's step is not faster in
+    proportion (on an H100, ball_balance packs of 53, 27 and 14 jobs took 48.7, 40.5 and
+    39.9 ms a step, docs/benchmarks.md), so this is an upper estimate."""
+    below = [r for r in sizes if r["jobs"] <= k]
     above = [r for r in sizes if r["jobs"] >= k] or sizes[-1:]
+    if not below:
+        return sizes[0]["steady_ms_per_step"]
     lo, hi = below[-1], above[0]
     if hi["jobs"] == lo["jobs"]:
         return lo["steady_ms_per_step"] * k / lo["jobs"]
@@ -338,13 +357,17 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
     threads = threads or len(os.sched_getaffinity(0))
     engines = backend.split(",")
     card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    # what `sweep --pack auto` sizes packs by (the projection's memory limit)
+    free = (int(torch.cuda.mem_get_info()[0]) if card and device.startswith("cuda")
+            else None)
     result: dict[str, Any] = {
         "config": config, "tasks": tasks, "backend": backend, "device": device,
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
         "allocation_workers": list(allocation_workers or [0]),
         "precisions": list(precisions or []), "fastest_precision": fastest_precision,
         "at_once": list(at_once or [1]),
-        "card": card, "host": platform.node(), "torch": torch.__version__, "by_task": {},
+        "card": card, "gpu_free_bytes": free, "host": platform.node(),
+        "torch": torch.__version__, "by_task": {},
     }
 
     def save() -> None:
@@ -397,7 +420,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 result.pop("projection_by_precision", None)
                 result.update(projections(config, {t: e["packs"] for t, e in
                                                    result["by_task"].items()},
-                                          fastest_precision))
+                                          fastest_precision, free))
                 save()
                 print(json.dumps({"task": task, "pack": pack}), flush=True)
         for engine, worlds in itertools.product(engines, physics_worlds):
@@ -470,6 +493,9 @@ def _print(result: dict[str, Any]) -> None:
                           + (f" on {ENGINES.get(p['backend'], p['backend'])}" if p.get("backend")
                              else "")
                           + (f" ({p['precision']})" if p.get("precision") else "")
+                          + (f", at most {p['memory_pack_limit']} a pack by memory"
+                             if p.get("memory_pack_limit") and
+                             p["memory_pack_limit"] < p["best_pack"] else "")
                           + f": {p['seconds'] / 60:.1f} min"
                           + ("" if p.get("learner_trained", True) else " (learning not measured)")
                           for p in proj["packs"])
