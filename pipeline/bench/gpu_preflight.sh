@@ -4,6 +4,25 @@
 # logs the files every job reads (the four experts, the shipped network vectors) that are not
 # where the code looks and exits 2, so that a run on a machine whose copy lacks them stops at
 # once instead of failing each step after its setup.
+# A `fleetpipe` launcher that runs the app when imported (no `__main__` guard) makes every
+# process that `bench sweep --at-once` spawns run the command again (multiprocessing
+# re-imports the main script in a spawned child), and the packs die without a result. Where
+# the `fleetpipe` on PATH is such a script, or there is none, these scripts call
+# `python3 -m pipeline.cli` (from the repository root) through a launcher of their own.
+use_guarded_launcher() {
+  local found
+  found=$(command -v fleetpipe 2>/dev/null || true)
+  if [ -n "$found" ] && { ! [ -f "$found" ] || grep -q "__main__" "$found" 2>/dev/null; }; then
+    return 0
+  fi
+  local dir
+  dir=$(mktemp -d)
+  printf '#!/bin/sh\nexec python3 -m pipeline.cli "$@"\n' > "$dir/fleetpipe"
+  chmod +x "$dir/fleetpipe"
+  export PATH="$dir:$PATH"
+}
+use_guarded_launcher
+
 missing_job_files() {
   python3 -c "
 from tasks.paths import ARTIFACTS
