@@ -401,3 +401,38 @@ def test_status_says_a_running_pack_is_running():
     assert "pack-000: 2 jobs (running since 2026-12-24T23:40:20): running 2" in text
     assert "pack-001: 1 jobs (not started): pending 1" in text
     assert "pack-002: 1 jobs (node 127.0.0.1, GPU 0, 711 s): done 1" in text
+
+
+def test_auto_sizes_each_task_for_its_own_jobs_memory(fake_gpu_ray, tmp_path, monkeypatch):
+    """A grid of two tasks under --pack auto: each task's packs as large as its own jobs
+    fit (a humanoid job needs several times a ball_balance job's memory), not all of them
+    as small as the hungriest task's."""
+    from pipeline.config import expand, load_config
+    from pipeline.run import packing
+
+    raw = {"name": "two_tasks", "defaults": {"n_robots": 8, "n_humans": 2, "steps": 30,
+                                             "device": "cuda", "precision": "float32"},
+           "grid": {"tasks": ["ball_balance", "humanoid"], "networks": ["always"],
+                    "policies": ["random", "fd", "asa"], "seeds": [0, 1, 2, 3]}}
+    cfg = tmp_path / "two_tasks.yaml"
+    cfg.write_text(yaml.safe_dump(raw, sort_keys=False))
+    specs = {j.task: j.settings | {"task": j.task} for j in expand(load_config(cfg))}
+    small, big = (packing.job_device_bytes(specs[t]) for t in ("ball_balance", "humanoid"))
+    assert big > 2 * small
+    # Half a GPU (two packs share one) holds 6 ball_balance jobs and 2 humanoid jobs.
+    free = int(2 * 6.5 * small / packing.GPU_MEMORY_SHARE)
+    assert packing.auto_pack_size([specs["humanoid"]], free // 2) < 6
+    monkeypatch.setattr(packing, "gpu_free_bytes", lambda: free)
+    out = tmp_path / "out"
+    assert sweep(cfg, out, pack="auto", gpus_per_pack=None, cpus_per_pack=None).ok
+    manifest = read_manifest(out)
+    by_task: dict[str, list[int]] = {}
+    for pack in manifest["packs"].values():
+        tasks = {manifest["jobs"][j]["spec"]["task"] for j in pack["jobs"]}
+        assert len(tasks) == 1
+        by_task.setdefault(tasks.pop(), []).append(len(pack["jobs"]))
+    # 12 jobs a task; 4 slots (2 GPUs x 2): ball_balance in 4 packs of 3 (<= 6 fit),
+    # humanoid in packs of at most what fits (its own size), a multiple of 4 of them.
+    fits = packing.auto_pack_size([specs["humanoid"]], free // 2)
+    assert sorted(by_task["ball_balance"]) == [3, 3, 3, 3]
+    assert max(by_task["humanoid"]) <= fits and len(by_task["humanoid"]) % 4 == 0

@@ -12,7 +12,7 @@ on CUDA), and records every job of a finished pack as a
 single job's result would be recorded. Sizes: `--pack K`, or `auto` (the default): on CUDA
 jobs, `auto_packs_per_gpu` packs share each GPU (each with that share of its memory and of
 the CPUs per GPU), each as many jobs as fit in its share of the GPU's memory
-(`job_device_bytes`, at most `MAX_AUTO_PACK`); jobs on the CPU are not packed (independent
+(`job_device_bytes` of its own group's jobs, at most `MAX_AUTO_PACK`); jobs on the CPU are not packed (independent
 processes use the cores as well, docs/benchmarks.md), unless `--pack K` asks for it.
 `--gpus-per-pack` and `--cpus-per-pack` override the shares.
 """
@@ -20,7 +20,7 @@ processes use the cores as well, docs/benchmarks.md), unless `--pack K` asks for
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 # Largest pack `auto` forms: the largest size measured (docs/benchmarks.md, "Packed jobs").
@@ -87,18 +87,18 @@ def auto_pack_size(specs: Sequence[dict[str, Any]], free_bytes: int) -> int:
     return max(1, min(MAX_AUTO_PACK, int(GPU_MEMORY_SHARE * free_bytes // need)))
 
 
-def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int,
+def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int | Mapping[str, int],
                 slots: int = 1) -> list[list[str]]:
     """Job ids (in order) cut into packs: each group's jobs into ceil(n / size) packs of
-    near-equal size, that count rounded up to a multiple of `slots` (the packs that run at
-    once: the GPUs), so that every GPU gets a pack and the last ones finish together;
-    groups in order of their first job."""
+    near-equal size (`size`: one for all groups, or each group's own), that count rounded up
+    to a multiple of `slots` (the packs that run at once: the GPUs), so that every GPU gets
+    a pack and the last ones finish together; groups in order of their first job."""
     by_group: dict[str, list[str]] = {}
     for job_id in job_ids:
         by_group.setdefault(groups[job_id], []).append(job_id)
     packs = []
-    for members in by_group.values():
-        count = math.ceil(len(members) / size)
+    for group, members in by_group.items():
+        count = math.ceil(len(members) / (size[group] if isinstance(size, Mapping) else size))
         count = min(len(members), math.ceil(count / max(slots, 1)) * max(slots, 1))
         base, extra = divmod(len(members), count)
         start = 0

@@ -188,25 +188,30 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
         gpus_each = 1.0 / auto_packs_per_gpu([specs[j.job_id] for j in packable])
     else:
         gpus_each = 1.0 if uses_cuda(specs[packable[0].job_id], cluster_gpus) else 0.0
-    size = (auto_pack_size([specs[j.job_id] for j in packable], int(free * min(gpus_each, 1.0)))
-            if pack == "auto" else int(pack))
-    if size < 2:
-        return singles
     # Default CPUs: the cluster's CPUs per GPU, shared by the packs that share a GPU.
     share = gpus_each if 0 < gpus_each < 1 else 1.0
     cpus = cpus_per_pack or max(1.0, float(int(cluster_cpus * share // max(cluster_gpus, 1.0))))
-    by_id = {j.job_id: j for j in packable}
     workers = pack_allocation_workers(allocation_workers, cpus)
-    groups = {}
-    for job in packable:
-        specs[job.job_id]["threads"] = max(1, int(cpus))
-        specs[job.job_id]["allocation_workers"] = workers
-        groups[job.job_id] = pack_group(specs[job.job_id])
+    run_settings = {"threads": max(1, int(cpus)), "allocation_workers": workers}
+    # Under auto each pack group is sized for its own jobs' memory (a ball_balance job needs
+    # a quarter of a humanoid job's: one size for all would shrink ball_balance's packs).
+    by_id = {j.job_id: j for j in packable}
+    groups = {job_id: pack_group({**specs[job_id], **run_settings}) for job_id in by_id}
+    members: dict[str, list[dict]] = {}
+    for job_id, group in groups.items():
+        members.setdefault(group, []).append(specs[job_id])
+    sizes = ({g: auto_pack_size(m, int(free * min(gpus_each, 1.0))) for g, m in members.items()}
+             if pack == "auto" else dict.fromkeys(members, int(pack)))
+    if max(sizes.values()) < 2:
+        return singles
+    size = max(sizes.values())
+    for job_id in by_id:
+        specs[job_id].update(run_settings)
     units = [Unit([job]) for job in to_run if job.job_id not in by_id]
     packs = header.setdefault("packs", {})
     first = len(packs)
     slots = int(cluster_gpus // gpus_each) if gpus_each > 0 else 1
-    for i, ids in enumerate(split_packs(list(by_id), groups, size, max(slots, 1))):
+    for i, ids in enumerate(split_packs(list(by_id), groups, sizes, max(slots, 1))):
         pack_id = f"pack-{first + i:03d}"
         jobs = [by_id[job_id] for job_id in ids]
         units.append(Unit(jobs, pack_id, cpus, gpus_each))
