@@ -267,12 +267,13 @@ def test_projection_splits_packs_that_would_not_fit_a_whole_run_in_memory():
     """Four humanoid packs of 23 fit a 150-step bench, but over 10,000 steps a job's rings
     hold every transition: on a card with room for 12 jobs in a quarter, 8 packs of 11-12
     run in two rounds of four."""
+    from pathlib import Path
+
     from pipeline.config import expand, load_config
     from pipeline.run import packing
 
-    spec = next(j.settings | {"task": j.task} for j in expand(load_config("paper"))
-                if j.task == "humanoid")
-    need = packing.job_device_bytes(spec)
+    need = max(packing.job_device_bytes(j.spec(Path("jobs") / j.job_id, "", 1))
+               for j in expand(load_config("paper")) if j.task == "humanoid")
     free = int(4 * 12.5 * need / packing.GPU_MEMORY_SHARE)  # 12 jobs in a quarter
     entry = {**_pack(23, 63.7, 148e3, setup=27.0), "at_once": 4}
     (hu,) = project("paper", {"humanoid": [entry]}, gpu_free_bytes=free)["packs"]

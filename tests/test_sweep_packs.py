@@ -436,3 +436,33 @@ def test_auto_sizes_each_task_for_its_own_jobs_memory(fake_gpu_ray, tmp_path, mo
     fits = packing.auto_pack_size([specs["humanoid"]], free // 2)
     assert sorted(by_task["ball_balance"]) == [3, 3, 3, 3]
     assert max(by_task["humanoid"]) <= fits and len(by_task["humanoid"]) % 4 == 0
+
+
+@pytest.mark.parametrize("gib", [79.0, 139.0])
+def test_dry_run_shows_the_packs_and_rounds_for_a_gpu_of_that_memory(gib):
+    """`sweep --dry-run --gpu-memory GIB` prints each task's packs as --pack auto would cut
+    them there, and the rounds they take: ceil(jobs / what fits a quarter of the card),
+    rounded up to a multiple of the four packs at once, over four."""
+    import math
+
+    from pipeline.config import expand, load_config
+    from pipeline.run import packing
+
+    result = CliRunner().invoke(app, ["sweep", "paper_gpu", "--dry-run", "--gpu-memory",
+                                      str(gib), "--cpus", "16"])
+    assert result.exit_code == 0, result.output
+    assert "4 at once (4 CPUs, 0.25 GPUs each)" in result.output
+    jobs = expand(load_config("paper_gpu"))
+    for task in ("ball_balance", "humanoid", "anymal", "allegro_hand"):
+        specs = [j.spec(Path("jobs") / j.job_id, "", 1) for j in jobs if j.task == task]
+        fits = packing.auto_pack_size(specs, int(gib * 2**30 / 4))
+        packs = math.ceil(math.ceil(len(specs) / fits) / 4) * 4
+        line = next(x for x in result.output.splitlines() if x.startswith(f"  {task}:"))
+        assert f"{len(specs)} jobs in {packs} packs" in line, line
+        assert f"at most {fits} fit" in line and f"{packs // 4} round(s)" in line, line
+
+
+def test_dry_run_gpu_memory_of_cpu_jobs_says_they_are_not_packed():
+    result = CliRunner().invoke(app, ["sweep", "quick", "--dry-run", "--gpu-memory", "80"])
+    assert result.exit_code == 0, result.output
+    assert "no packs (jobs run one to a process)" in result.output

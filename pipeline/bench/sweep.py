@@ -280,8 +280,8 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
         n_packs = math.ceil(counts[task] / best["jobs"])
         fits = None
         if gpu_free_bytes:
-            fits = auto_pack_size([j.settings | {"task": task} for j in jobs if j.task == task],
-                                  int(gpu_free_bytes / at_once))
+            fits = auto_pack_size([j.spec(Path("jobs") / j.job_id, "", 1) for j in jobs
+                                   if j.task == task], int(gpu_free_bytes / at_once))
             n_packs = max(n_packs, math.ceil(counts[task] / fits))
         n_packs = min(counts[task], math.ceil(n_packs / at_once) * at_once)
         size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler

@@ -39,6 +39,40 @@ def _dry_run_details(job, blocked: str | None, memory: str | None = None) -> str
     return ("  " + ", ".join(parts)) if parts else ""
 
 
+def _print_pack_plan(plan, pack: str, cpus_per_pack: float | None,
+                     gpus_per_pack: float | None, allocation_workers: str, gpus: int,
+                     cpus: int | None, gpu_memory_gib: float) -> None:
+    """The packs `--pack` makes of the selected jobs on `gpus` GPUs with `gpu_memory_gib`
+    GiB free each and `cpus` CPUs, per task: packs, their sizes, and the rounds they take
+    (each round as long as one pack's run)."""
+    import os
+    from collections import defaultdict
+
+    from pipeline.run.planning import pack_plan
+    from tasks.paths import data_dir
+
+    specs = {j.job_id: j.spec(plan.folder.job_dir(j.job_id), str(data_dir()), 1)
+             for j in plan.selected}
+    cpus = cpus or os.cpu_count() or 1
+    result = pack_plan(plan.selected, specs, pack if pack in ("auto", "off") else int(pack),
+                       cpus_per_pack, gpus_per_pack, {}, defaultdict(dict),
+                       allocation_workers if allocation_workers == "auto"
+                       else int(allocation_workers),
+                       float(gpus), float(cpus), lambda: int(gpu_memory_gib * 2**30))
+    where = f"{gpus} GPU(s) with {gpu_memory_gib:g} GiB free each and {cpus} CPUs"
+    if not result.packs:
+        typer.echo(f"on {where}: no packs (jobs run one to a process)")
+        return
+    typer.echo(f"on {where}: {result.packed} jobs in {result.packs} packs, {result.slots} at "
+               f"once ({result.cpus:g} CPUs, {result.gpus:g} GPUs each):")
+    for g in result.groups:
+        sizes = "-".join(str(n) for n in (g["sizes"][0], g["sizes"][-1]) if n) if len(
+            g["sizes"]) > 1 else str(g["sizes"][0])
+        typer.echo(f"  {g['task']}: {g['jobs']} jobs in {g['packs']} packs of {sizes} "
+                   f"(at most {g['fits']} fit a pack's share over a whole run): "
+                   f"{g['rounds']} round(s)")
+
+
 def _print_where(err, report, tracking_uri: str | None, tracking: bool) -> None:
     """Where the sweep's tables, figures, report page and MLflow runs are."""
     root = report.sweep_dir.resolve()
@@ -85,6 +119,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         gpus_per_job: float = typer.Option(0.0, "--gpus-per-job", min=0.0, help="Ray GPUs per job."),
         dry_run: bool = typer.Option(False, "--dry-run", help="Validate, print the job count "
                                      "and ids, run nothing."),
+        gpu_memory: float | None = typer.Option(
+            None, "--gpu-memory", min=0.0, metavar="GIB",
+            help="With --dry-run: also the packs --pack would make on a machine with "
+            "--gpus GPUs of GIB GiB free each and --cpus CPUs, and the rounds each task's "
+            "packs take (packs at once on a GPU: pipeline/run/packing.py)."),
+        gpus: int = typer.Option(1, "--gpus", min=1, help="With --gpu-memory: the GPUs."),
+        cpus: int | None = typer.Option(None, "--cpus", min=1, help="With --gpu-memory: the "
+                                        "CPUs [default: this machine's]."),
         force: bool = typer.Option(False, "--force", help="Rerun every job, finished or not."),
         tracking_uri: str | None = typer.Option(None, "--tracking-uri", help="MLflow store "
                                                 "(default: sqlite:///<repo>/artifacts/mlflow.db)."),
@@ -170,6 +212,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                     err.print(f"[yellow]note:[/] {n} of {len(plan.selected)} jobs cannot run "
                               f"here: {reason}; they fail at once and the others go on",
                               highlight=False, soft_wrap=True)
+                if gpu_memory is not None:
+                    _print_pack_plan(plan, pack, cpus_per_pack, gpus_per_pack,
+                                     allocation_workers, gpus, cpus, gpu_memory)
                 return
             report = run_sweep(config, out=out, address=address, stage=stage,
                                max_parallel=max_parallel, cpus_per_job=cpus_per_job,

@@ -5,8 +5,9 @@ pipeline/run/packing.py with its Ray resources (`plan_units`)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -154,28 +155,65 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
                 cpus_per_pack: float | None, gpus_per_pack: float | None,
                 header: dict[str, Any], entries: dict[str, dict], console: Any,
                 allocation_workers: int | str = "auto") -> list[Unit]:
-    """Cut the jobs to run into packs (pipeline/run/packing.py) or leave them single; records
-    each pack in the manifest (`header["packs"]`, each job's `pack`). A pack's jobs carry
-    its threads and its allocation worker processes (`allocation_workers`: a count, or
+    """Cut the jobs to run into packs (pipeline/run/packing.py) or leave them single, for the
+    Ray cluster's CPUs and GPUs and the free memory of its first GPU (`pack_plan`); prints
+    the plan in a line."""
+    from pipeline.run.packing import gpu_free_bytes
+
+    resources = ray.cluster_resources()
+    plan = pack_plan(to_run, specs, pack, cpus_per_pack, gpus_per_pack, header, entries,
+                     allocation_workers, resources.get("GPU", 0.0), resources.get("CPU", 1.0),
+                     gpu_free_bytes)
+    if plan.packs:
+        console.print(f"{plan.packed} jobs in {plan.packs} packs of <= {plan.size} "
+                      f"({plan.cpus:g} CPUs, {plan.gpus:g} GPUs each"
+                      + (f", allocation on {plan.workers} worker processes" if plan.workers
+                         else "") + ")", highlight=False)
+    return plan.units
+
+
+@dataclass
+class PackPlan:
+    """`pack_plan`'s result: the units to run and, where jobs were packed, the packs' shape
+    (`groups`: per pack group, its task, jobs, pack sizes and rounds: packs / `slots`)."""
+
+    units: list[Unit]
+    packed: int = 0
+    packs: int = 0
+    size: int = 0
+    cpus: float = 0.0
+    gpus: float = 0.0
+    workers: int = 0
+    slots: int = 1
+    groups: list[dict[str, Any]] = field(default_factory=list)
+
+
+def pack_plan(to_run: list[Job], specs: dict[str, dict], pack: int | str,
+              cpus_per_pack: float | None, gpus_per_pack: float | None,
+              header: dict[str, Any], entries: dict[str, dict],
+              allocation_workers: int | str, cluster_gpus: float, cluster_cpus: float,
+              free_bytes: Callable[[], int | None]) -> PackPlan:
+    """The packs of `to_run` on a cluster of `cluster_gpus` GPUs and `cluster_cpus` CPUs
+    whose GPUs have `free_bytes()` bytes free (asked only where `auto` packs CUDA jobs);
+    records each pack in the manifest (`header["packs"]`, each job's `pack`). A pack's jobs
+    carry its threads and its allocation worker processes (`allocation_workers`: a count, or
     "auto", `packing.pack_allocation_workers`)."""
     from pipeline.run.packing import (
         auto_pack_size,
         auto_packs_per_gpu,
-        gpu_free_bytes,
         pack_allocation_workers,
         split_packs,
         uses_cuda,
     )
     from workers.pack import pack_group
 
-    singles = [Unit([job]) for job in to_run]
+    singles = PackPlan([Unit([job]) for job in to_run])
     if pack in (None, "off", 0, 1, "0", "1"):
         return singles
-    resources = ray.cluster_resources()
-    cluster_gpus, cluster_cpus = resources.get("GPU", 0.0), resources.get("CPU", 1.0)
+    free = None
     if pack == "auto":
         packable = [j for j in to_run if uses_cuda(specs[j.job_id], cluster_gpus)]
-        free = gpu_free_bytes() if packable and cluster_gpus >= 1 else None
+        free = free_bytes() if packable and cluster_gpus >= 1 else None
         if free is None:
             return singles  # no GPU: independent jobs use the cores as well as a pack
     else:
@@ -220,12 +258,17 @@ def plan_units(to_run: list[Job], specs: dict[str, dict], pack: int | str,
                           "started_at": None, "finished_at": None, "pack_s": None}
         for job_id in ids:
             entries[job_id]["pack"] = pack_id
-    console.print(f"{len(packable)} jobs in {len(units) - (len(to_run) - len(packable))} "
-                  f"packs of <= {size} ({cpus:g} CPUs, "
-                  f"{units[-1].gpus:g} GPUs each"
-                  + (f", allocation on {workers} worker processes" if workers else "") + ")",
-                  highlight=False)
-    return units
+    groups_out = []
+    for group, job_specs in members.items():
+        ids = [u for u in units if u.pack_id and groups[u.jobs[0].job_id] == group]
+        groups_out.append({"task": job_specs[0]["task"], "jobs": len(job_specs),
+                           "packs": len(ids), "sizes": sorted({len(u.jobs) for u in ids}),
+                           "fits": sizes[group],
+                           "rounds": math.ceil(len(ids) / max(slots, 1))})
+    packed_units = [u for u in units if u.pack_id]
+    return PackPlan(units, packed=len(packable), packs=len(packed_units), size=size,
+                    cpus=cpus, gpus=gpus_each, workers=workers, slots=max(slots, 1),
+                    groups=groups_out)
 
 
 def units_in_parallel(units: list[Unit], cpus_per_job: float, gpus_per_job: float) -> int:
