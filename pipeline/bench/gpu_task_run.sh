@@ -12,6 +12,7 @@
 # still says how far it got; rerunning the same command resumes the sweep (finished jobs
 # are kept). Start it detached (setsid nohup ... &) where a session may end before the run.
 # PROJECT_STEPS: steps of the projection's pack (default 300; 0 skips the projection).
+# WARM (default 1): first a 2-step pack on Warp, which compiles its kernels (0 skips it).
 # CONFIG: the sweep (default paper_gpu; paper_gpu_humanoid_calibrated: humanoid's calibrated
 # thresholds on the same engine).
 # BACKEND: the physics engine, gpu (MuJoCo Warp, the config's) or cpu (MuJoCo C on the
@@ -58,6 +59,14 @@ jobs=$(fleetpipe sweep "$mujoco_c" --only "task=$task" --dry-run 2>/dev/null | g
 if [ -z "$jobs" ]; then log "no job count from: fleetpipe sweep $C --only task=$task --dry-run"; exit 2; fi
 log "$C, task $task: $jobs jobs; commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
   "$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
+# Warp compiles its kernels on their first use on a machine (about a minute a task): a
+# 2-step pack first, so that the projection's setup and the sweep's are both warm.
+if [ "$backend" != cpu ] && [ "${WARM:-1}" = 1 ]; then
+  log "warm-up start"
+  timeout 300 fleetpipe bench sweep --config "$C" --task "$task" --packs 1 --steps 2 \
+    --device cuda --backend gpu --threads "$(nproc)" > "$R/warm_up.log" 2>&1
+  log "warm-up rc=$?"
+fi
 if [ "$backend" = auto ]; then
   if project gpu && python3 -c "import sys; sys.exit(float(sys.argv[1]) > float(sys.argv[2]))" \
       "$(projected_minutes gpu)" "${C_MINUTES:-16.5}"; then

@@ -471,7 +471,7 @@ def _print(result: dict[str, Any]) -> None:
                 notes.append(f"K = {r['jobs']}: no job's learner trained in the {r['steps']} "
                              "steps (the learner gate, rules.md#learner-gate): its steady rate "
                              "has no learning in it; give more --steps")
-            elif r.get("gate_step") is not None:
+            elif r.get("gate_step") is not None and "pre_gate_ms_per_step" in r:
                 notes.append(f"K = {r['jobs']}: learner gate at step {r['gate_step']} "
                              f"({r['pre_gate_ms_per_step']:.1f} ms a step before it), "
                              f"{r['trained_jobs_mean']:.0f} jobs training a step after it")
