@@ -284,3 +284,38 @@ def test_projection_splits_packs_that_would_not_fit_a_whole_run_in_memory():
     (hu,) = project("paper", {"humanoid": [entry]}, gpu_free_bytes=100 * free)["packs"]
     assert (hu["packs"], hu["pack_size"]) == (4, 23)
     assert hu["seconds"] == pytest.approx(27.0 + 10_000 * 63.7 / 1e3)
+
+
+def test_packs_auto_are_the_packs_the_sweep_plans(tmp_path):
+    """`--packs auto`: per task the largest pack --pack auto cuts its jobs into for the
+    card's memory, as many at once as it runs (MuJoCo Warp: four), the same numbers as the
+    dry run's plan."""
+    from pipeline.bench.sweep import config_specs, planned_packs
+    from pipeline.run import packing
+
+    gib = 79 * 2**30
+    for task, jobs in (("humanoid", 90), ("ball_balance", 105)):
+        specs = config_specs("paper_gpu", task, 10, tmp_path / task, "gpu", "cuda", 4)
+        specs = [{**s, "steps": 10_000} for s in specs]  # a whole run's memory
+        fits = packing.auto_pack_size(specs, gib // 4)
+        packs = math.ceil(math.ceil(jobs / fits) / 4) * 4
+        assert planned_packs(specs, gib) == (math.ceil(jobs / packs), 4)
+    assert planned_packs(specs, 10**15)[1] == 4  # one round: still four at once
+
+
+@pytest.mark.parametrize("argv", [["--packs", "auto"],
+                                  ["--packs", "auto", "--device", "cuda", "--at-once", "2"]])
+def test_bench_sweep_packs_auto_needs_cuda_and_its_own_at_once(argv):
+    result = CliRunner().invoke(app, ["bench", "sweep", *argv])
+    assert result.exit_code == 2, result.output
+    assert "--device cuda" in result.output and "Traceback" not in result.output
+
+
+def test_bench_sweep_packs_auto_without_a_gpu_says_so_before_any_work():
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA GPU")
+    result = CliRunner().invoke(app, ["bench", "sweep", "--packs", "auto", "--device", "cuda"])
+    assert result.exit_code == 2, result.output
+    assert "no CUDA GPU" in result.output and "Traceback" not in result.output

@@ -20,9 +20,9 @@
 #      after 20 untimed steps), to set against the physics share of its pack's step: Warp's
 #      stepping, or the host work around it;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
-#   O  each task's jobs in four packs at once on the one GPU (4 threads each, MuJoCo Warp),
-#      as `sweep --pack auto` runs them: one pack's physics and allocation overlap the
-#      others' updates.
+#   O  each task's packs as `sweep --pack auto` runs them on MuJoCo Warp on this GPU (four
+#      at once, 4 threads each, each sized for a whole run's memory: `--packs auto`): one
+#      pack's physics and allocation overlap the others' updates.
 #   P  as O, each pack's allocation on 2 worker processes (four packs: 4 x (1 + 2) of the 16
 #      cores), to set against O in the same run: whether `--pack auto` should use them.
 #   C  anymal and allegro_hand packs of 96 on MuJoCo C;
@@ -94,16 +94,15 @@ fi
 for t in humanoid ball_balance anymal allegro_hand; do
   bench "D_${t}_gpu" 300 --task $t --packs 96 --backend gpu --precision tf32
 done
-# O: four packs at once on the GPU, each a quarter of the task's jobs and of the threads,
-# as `sweep --pack auto` places them on MuJoCo Warp (`bench sweep --at-once 4` sums their
-# rates; its projection splits packs that a whole run's memory would not hold)
-for t in ball_balance:27 humanoid:23 anymal:23 allegro_hand:27; do
-  bench "O_${t%%:*}_gpu" 300 --task "${t%%:*}" --packs "${t##*:}" --at-once 4 --backend gpu \
-    --precision tf32
+# O: the packs `sweep --pack auto` runs on MuJoCo Warp on this GPU (`bench sweep --packs
+# auto`: each task's packs sized for a whole run's memory, four at once, each a quarter of
+# the threads; their rates summed, the projection in as many rounds as the plan takes)
+for t in ball_balance humanoid anymal allegro_hand; do
+  bench "O_${t}_gpu" 300 --task "$t" --packs auto --backend gpu --precision tf32
 done
-for t in ball_balance:27 humanoid:23 anymal:23 allegro_hand:27; do
-  bench "P_${t%%:*}_gpu" 300 --task "${t%%:*}" --packs "${t##*:}" --at-once 4 --backend gpu \
-    --precision tf32 --allocation-workers 2
+for t in ball_balance humanoid anymal allegro_hand; do
+  bench "P_${t}_gpu" 300 --task "$t" --packs auto --backend gpu --precision tf32 \
+    --allocation-workers 2
 done
 for t in anymal allegro_hand; do
   bench "C_${t}_cpu" 240 --task $t --packs 96 --backend cpu --precision tf32

@@ -5,9 +5,9 @@
 # task's wall time from short measured packs of all its jobs (`bench sweep`, the config's
 # precision), then runs `fleetpipe sweep CONFIG --only
 # task=TASK` (packs chosen by --pack auto) into RESULTS_DIR/sweep and records its wall
-# time. The projection's packs are those `--pack auto` plans where memory allows: M at
-# once on the GPU (packing.AUTO_PACKS_PER_GPU: 4 on MuJoCo Warp, 2 on MuJoCo C), each 1/M
-# of the jobs and of the threads (`bench sweep --at-once M`). Everything lands in RESULTS_DIR as it comes: projection.json, sweep.log, one
+# time. The projection's packs are those `--pack auto` plans on this GPU (`bench sweep
+# --packs auto`): sized for a whole run's memory, M at once (packing.AUTO_PACKS_PER_GPU: 4
+# on MuJoCo Warp, 2 on MuJoCo C), each with 1/M of the threads. Everything lands in RESULTS_DIR as it comes: projection.json, sweep.log, one
 # `fleetpipe status` snapshot a minute (status.log), wall.txt at the end, so a run cut short
 # still says how far it got; rerunning the same command resumes the sweep (finished jobs
 # are kept). Start it detached (setsid nohup ... &) where a session may end before the run.
@@ -38,9 +38,7 @@ printf 'extends: %s\ndescription: "%s on MuJoCo C"\ndefaults:\n  backend: cpu\n'
 on_mujoco_c() { C=$mujoco_c; }
 project() {  # BACKEND: a short measured pack of all the task's jobs -> projection.json
   log "projection on $1 start"
-  local m=2; [ "$1" = gpu ] && m=4
-  timeout 400 fleetpipe bench sweep --config "$C" --task "$task" \
-    --packs "$(( (jobs + m - 1) / m ))" --at-once $m \
+  timeout 400 fleetpipe bench sweep --config "$C" --task "$task" --packs auto \
     --steps "${PROJECT_STEPS:-300}" --device cuda --backend "$1" --threads "$(nproc)" \
     --out "$R/projection_$1.json" > "$R/projection_$1.log" 2>&1
   local rc=$?

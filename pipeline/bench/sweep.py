@@ -340,7 +340,20 @@ def _per_step_ms(sizes: list[dict[str, Any]], k: int) -> float:
     return lo["steady_ms_per_step"] * (1 - w) + hi["steady_ms_per_step"] * w
 
 
-def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: str,
+def planned_packs(specs: list[dict[str, Any]], free_bytes: int) -> tuple[int, int]:
+    """(K, M): the largest pack `sweep --pack auto` cuts these jobs (one task's, one engine's,
+    with their whole runs' steps) into on a GPU with `free_bytes` free, and how many such
+    packs it runs at once."""
+    from pipeline.run.packing import auto_pack_size, auto_packs_per_gpu, split_packs
+
+    at_once = auto_packs_per_gpu(specs)
+    fits = auto_pack_size(specs, int(free_bytes / at_once))
+    ids = [str(i) for i in range(len(specs))]
+    packs = split_packs(ids, dict.fromkeys(ids, "task"), fits, at_once)
+    return max(len(p) for p in packs), min(at_once, len(packs))
+
+
+def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backend: str,
         device: str, threads: int | None, processes: int, process_steps: int | None,
         physics_worlds: list[int], json_out: bool,
         out_json: Path | None = None,
@@ -349,10 +362,14 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured; `backend`: one engine
     or several, comma-separated, timed side by side (each pack entry names its engine);
-    `at_once`: the numbers of packs timed running together (default [1])."""
+    `at_once`: the numbers of packs timed running together (default [1]); `packs` "auto":
+    per task and engine the packs `sweep --pack auto` plans on this GPU (`planned_packs`),
+    as many at once as it runs them."""
     import platform
 
     import torch
+
+    from pipeline.config import expand, load_config
 
     threads = threads or len(os.sched_getaffinity(0))
     engines = backend.split(",")
@@ -365,7 +382,7 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
         "allocation_workers": list(allocation_workers or [0]),
         "precisions": list(precisions or []), "fastest_precision": fastest_precision,
-        "at_once": list(at_once or [1]),
+        "at_once": list(at_once or [1]), "pack_sizes": packs,
         "card": card, "gpu_free_bytes": free, "host": platform.node(),
         "torch": torch.__version__, "by_task": {},
     }
@@ -388,9 +405,20 @@ def run(config: str, tasks: list[str], packs: list[int], steps: int, backend: st
                 print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
             specs_of = {b: config_specs(config, task, steps, Path(tmp) / f"packed-{b}", b,
                                         device, threads) for b in engines}
-            for engine, k, workers, precision, m in itertools.product(
-                    engines, packs, allocation_workers or [0], precisions or [None],
-                    at_once or [1]):
+            if packs == "auto":
+                if free is None:
+                    raise ValueError("--packs auto needs a CUDA GPU (its free memory plans "
+                                     "the packs)")
+                # sized for the jobs' whole runs, not the bench's steps
+                whole = max(j.settings["steps"] for j in expand(load_config(config))
+                            if j.task == task)
+                shapes = {b: [planned_packs([{**s, "steps": whole} for s in specs_of[b]],
+                                            free)] for b in engines}
+            else:
+                shapes = {b: list(itertools.product(packs, at_once or [1])) for b in engines}
+            for engine, (k, m), workers, precision in (
+                    (b, shape, w, p) for b in engines for shape in shapes[b]
+                    for w in allocation_workers or [0] for p in precisions or [None]):
                 all_specs = specs_of[engine]
                 # M packs of K: the config's jobs in turn, then again from the first
                 specs = (all_specs * math.ceil(m * k / len(all_specs)))[:m * k]

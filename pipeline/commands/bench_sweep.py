@@ -15,7 +15,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         task: str = typer.Option("ball_balance", "--task", help="The config's jobs of these "
                                  "tasks are packed, one task after another (comma-separated, "
                                  "or all: every task of the config)."),
-        packs: str = typer.Option("1,8,32,64,128", "--packs", help="Pack sizes K to time."),
+        packs: str = typer.Option("1,8,32,64,128", "--packs", help="Pack sizes K to time, "
+                                  "or auto: the packs `sweep --pack auto` would run on this "
+                                  "GPU (each task's pack size for a whole run's memory, as "
+                                  "many at once as it runs; --device cuda)."),
         steps: int = typer.Option(400, "--steps", min=2, help="Fleet steps per pack."),
         backend: str = typer.Option("cpu", "--backend", help="Physics of the packs: cpu "
                                     "(MuJoCo C on --threads) | gpu (MuJoCo Warp); both, "
@@ -66,7 +69,20 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         try:
             tasks = config_tasks(config, task)
             workers = process_counts(allocation_workers, "--allocation-workers")
-            sizes, worlds = int_list(packs, "--packs"), int_list(physics, "--physics")
+            if packs.strip() == "auto":
+                if device != "cuda" or at_once.strip() != "1":
+                    raise OptionError("auto plans the packs for the GPU's memory and runs as "
+                                      "many at once as `sweep --pack auto`: give --device "
+                                      "cuda and leave --at-once out", "--packs")
+                import torch
+
+                if not torch.cuda.is_available():
+                    raise OptionError("auto plans the packs for the GPU's memory, and this "
+                                      "machine has no CUDA GPU", "--packs")
+                sizes: list[int] | str = "auto"
+            else:
+                sizes = int_list(packs, "--packs")
+            worlds = int_list(physics, "--physics")
             precisions = precision_list(precision, device)
             concurrent = int_list(at_once, "--at-once")
             engines = engine_list(backend)
