@@ -401,6 +401,12 @@ def test_status_says_a_running_pack_is_running():
     assert "pack-000: 2 jobs (running since 2026-12-24T23:40:20): running 2" in text
     assert "pack-001: 1 jobs (not started): pending 1" in text
     assert "pack-002: 1 jobs (node 127.0.0.1, GPU 0, 711 s): done 1" in text
+    assert "    a  running" not in text  # running jobs are counted, not listed
+    manifest["packs"]["pack-000"]["state"] = "done"
+    buffer = io.StringIO()
+    _print_packs(Console(file=buffer, width=200), {"manifest": manifest, "jobs": {
+        "a": "failed", "b": "done", "c": "pending", "d": "done"}}, Path("."))
+    assert "    a  failed" in buffer.getvalue() and "    b  done" not in buffer.getvalue()
 
 
 def test_auto_sizes_each_task_for_its_own_jobs_memory(fake_gpu_ray, tmp_path, monkeypatch):

@@ -350,8 +350,8 @@ def _print_progress(console, progress: dict, running: int) -> None:
 
 
 def _print_packs(console, info: dict, folder: Path) -> None:
-    """The last run's packs: where each ran (node, GPU) and its jobs' states; the jobs of
-    packs not done are listed."""
+    """The last run's packs: where each ran (node, GPU) and its jobs' states; the jobs that
+    failed, were interrupted or cannot be read are listed by name."""
     packs = info["manifest"].get("packs") or {}
     if not packs:
         return
@@ -375,6 +375,10 @@ def _print_packs(console, info: dict, folder: Path) -> None:
         console.print(f"  {pack_id}: {len(pack['jobs'])} jobs ({where}{took}{split}): "
                       + ", ".join(f"{s} {n}" for s, n in sorted(found.items())),
                       highlight=False)
-        if found.get("done", 0) < len(pack["jobs"]) and not split:
+        # A pack's jobs by name where some need a look (failed, interrupted, unreadable);
+        # running, pending and done ones are in the counts above.
+        if not split:
             for job_id in pack["jobs"]:
-                console.print(f"    {job_id}  {states.get(job_id, 'pending')}", highlight=False)
+                state = states.get(job_id, "pending")
+                if state not in ("done", "running", "pending"):
+                    console.print(f"    {job_id}  {state}", highlight=False)
