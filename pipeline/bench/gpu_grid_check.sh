@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# What one GPU lease (30 minutes) checks of the grid's speed, in order:
+# The checks of the grid's speed that fit in about 25 minutes on one GPU machine, in order:
 #   bash pipeline/bench/gpu_grid_check.sh RESULTS_DIR
 # Run from the repository root, detached (setsid nohup ... &), with `fleetpipe`, ray,
 # mujoco, warp-lang and mujoco-warp importable.
