@@ -257,7 +257,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
     a short bench's rings hold a fraction of a full run's transitions, so its K may not fit
     for 10,000 steps), and the extra packs run in more rounds."""
     from pipeline.config import expand, load_config
-    from pipeline.run.packing import auto_pack_size
+    from pipeline.run.packing import auto_pack_size, pack_count
 
     jobs = expand(load_config(config))
     counts = Counter(j.task for j in jobs)
@@ -277,13 +277,11 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
         at_once, engine = best.get("at_once", 1), best.get("backend")
         sizes = sorted((r for (_, m, b), r in fastest.items() if m == at_once and b == engine),
                        key=lambda r: r["jobs"])
-        n_packs = math.ceil(counts[task] / best["jobs"])
         fits = None
         if gpu_free_bytes:
             fits = auto_pack_size([j.spec(Path("jobs") / j.job_id, "", 1) for j in jobs
                                    if j.task == task], int(gpu_free_bytes / at_once))
-            n_packs = max(n_packs, math.ceil(counts[task] / fits))
-        n_packs = min(counts[task], math.ceil(n_packs / at_once) * at_once)
+        n_packs = pack_count(counts[task], min(best["jobs"], fits or best["jobs"]), at_once)
         size = math.ceil(counts[task] / n_packs)  # equal packs: the last one is not a straggler
         steps = max(j.settings["steps"] for j in jobs if j.task == task)
         nearest = min(sizes, key=lambda r: abs(r["jobs"] - size))
@@ -344,13 +342,11 @@ def planned_packs(specs: list[dict[str, Any]], free_bytes: int) -> tuple[int, in
     """(K, M): the largest pack `sweep --pack auto` cuts these jobs (one task's, one engine's,
     with their whole runs' steps) into on a GPU with `free_bytes` free, and how many such
     packs it runs at once."""
-    from pipeline.run.packing import auto_pack_size, auto_packs_per_gpu, split_packs
+    from pipeline.run.packing import auto_pack_size, auto_packs_per_gpu, pack_count
 
     at_once = auto_packs_per_gpu(specs)
-    fits = auto_pack_size(specs, int(free_bytes / at_once))
-    ids = [str(i) for i in range(len(specs))]
-    packs = split_packs(ids, dict.fromkeys(ids, "task"), fits, at_once)
-    return max(len(p) for p in packs), min(at_once, len(packs))
+    count = pack_count(len(specs), auto_pack_size(specs, int(free_bytes / at_once)), at_once)
+    return math.ceil(len(specs) / count), min(at_once, count)
 
 
 def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backend: str,

@@ -66,8 +66,8 @@ def _print_pack_plan(plan, pack: str, cpus_per_pack: float | None,
     typer.echo(f"on {where}: {result.packed} jobs in {result.packs} packs, {result.slots} at "
                f"once ({result.cpus:g} CPUs, {result.gpus:g} GPUs each):")
     for g in result.groups:
-        sizes = "-".join(str(n) for n in (g["sizes"][0], g["sizes"][-1]) if n) if len(
-            g["sizes"]) > 1 else str(g["sizes"][0])
+        low, high = g["sizes"][0], g["sizes"][-1]
+        sizes = f"{low}-{high}" if low != high else str(low)
         typer.echo(f"  {g['task']}: {g['jobs']} jobs in {g['packs']} packs of {sizes} "
                    f"(at most {g['fits']} fit a pack's share over a whole run): "
                    f"{g['rounds']} round(s)")

@@ -87,6 +87,13 @@ def auto_pack_size(specs: Sequence[dict[str, Any]], free_bytes: int) -> int:
     return max(1, min(MAX_AUTO_PACK, int(GPU_MEMORY_SHARE * free_bytes // need)))
 
 
+def pack_count(jobs: int, size: int, slots: int = 1) -> int:
+    """How many near-equal packs of at most `size` a group of `jobs` jobs is cut into: that
+    count rounded up to a multiple of `slots` (the packs that run at once), at most `jobs`."""
+    count = math.ceil(jobs / size)
+    return min(jobs, math.ceil(count / max(slots, 1)) * max(slots, 1))
+
+
 def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int | Mapping[str, int],
                 slots: int = 1) -> list[list[str]]:
     """Job ids (in order) cut into packs: each group's jobs into ceil(n / size) packs of
@@ -98,8 +105,8 @@ def split_packs(job_ids: Sequence[str], groups: dict[str, str], size: int | Mapp
         by_group.setdefault(groups[job_id], []).append(job_id)
     packs = []
     for group, members in by_group.items():
-        count = math.ceil(len(members) / (size[group] if isinstance(size, Mapping) else size))
-        count = min(len(members), math.ceil(count / max(slots, 1)) * max(slots, 1))
+        count = pack_count(len(members), size[group] if isinstance(size, Mapping) else size,
+                           slots)
         base, extra = divmod(len(members), count)
         start = 0
         for i in range(count):

@@ -258,14 +258,14 @@ def pack_plan(to_run: list[Job], specs: dict[str, dict], pack: int | str,
                           "started_at": None, "finished_at": None, "pack_s": None}
         for job_id in ids:
             entries[job_id]["pack"] = pack_id
+    packed_units = [u for u in units if u.pack_id]
     groups_out = []
     for group, job_specs in members.items():
-        ids = [u for u in units if u.pack_id and groups[u.jobs[0].job_id] == group]
+        mine = [len(u.jobs) for u in packed_units if groups[u.jobs[0].job_id] == group]
         groups_out.append({"task": job_specs[0]["task"], "jobs": len(job_specs),
-                           "packs": len(ids), "sizes": sorted({len(u.jobs) for u in ids}),
+                           "packs": len(mine), "sizes": sorted(set(mine)),
                            "fits": sizes[group],
-                           "rounds": math.ceil(len(ids) / max(slots, 1))})
-    packed_units = [u for u in units if u.pack_id]
+                           "rounds": math.ceil(len(mine) / max(slots, 1))})
     return PackPlan(units, packed=len(packable), packs=len(packed_units), size=size,
                     cpus=cpus, gpus=gpus_each, workers=workers, slots=max(slots, 1),
                     groups=groups_out)
