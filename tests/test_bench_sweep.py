@@ -8,7 +8,7 @@ import math
 import pytest
 from typer.testing import CliRunner
 
-from pipeline.bench.options import OptionError, precision_list
+from pipeline.bench.options import OptionError, graph_list, precision_list
 from pipeline.bench.sweep import project, projections
 from pipeline.cli import app
 
@@ -204,6 +204,37 @@ def test_bench_sweep_refuses_an_unknown_engine_before_any_work(backend):
     assert result.exit_code == 2, result.output
     assert "--backend" in result.output and "not cpu or gpu" in result.output
     assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize("command", [["sweep", "--packs", "1"], ["learner", "--jobs", "2"]])
+@pytest.mark.parametrize("graphs, says", [("on", "needs a CUDA device"),
+                                          ("off,maybe", "not on or off"), (",", "not on or off")])
+def test_the_benches_refuse_a_graph_setting_they_cannot_run_before_any_work(command, graphs,
+                                                                            says):
+    result = CliRunner().invoke(app, ["bench", *command, "--graphs", graphs])
+    assert result.exit_code == 2, result.output
+    assert "--graphs" in result.output and says in result.output
+    assert "Traceback" not in result.output
+
+
+def test_graph_list_reads_on_and_off():
+    assert graph_list("on,off", "cuda") == [True, False]
+    assert graph_list("off", "cpu") == [False]
+    assert graph_list("off,off", "cpu") == [False]
+
+
+def test_projection_takes_the_faster_graph_setting_of_each_pack():
+    """Packs timed with the update as a CUDA graph and kernel by kernel: each K's faster one
+    is projected, and the projection says which it was."""
+    base = {"jobs": 53, "at_once": 1, "backend": "gpu", "setup_s": 10.0, "gate_step": 0,
+            "pre_gate_ms_per_step": 0.0, "precision": "tf32", "learner_trained": True}
+    slow = {**base, "update_graphs": False, "steady_ms_per_step": 40.0,
+            "steady_robot_steps_per_s": 53 * 100 / 0.040}
+    fast = {**base, "update_graphs": True, "steady_ms_per_step": 25.0,
+            "steady_robot_steps_per_s": 53 * 100 / 0.025}
+    (bb,) = project("paper", {"ball_balance": [slow, fast]})["packs"]
+    assert bb["update_graphs"] is True
+    assert bb["seconds"] == pytest.approx(bb["packs"] * (10.0 + 10_000 * 25.0 / 1e3))
 
 
 def _short_specs(tmp_path, steps: int, batch: int) -> list[dict]:

@@ -1,8 +1,8 @@
 """The counter-based random streams of a pack's jobs (workers/job_streams.py): a job draws
 the same numbers alone as in any pack and in any split of its calls; the numbers are
 uniform, independent between jobs and between neighbouring counters, and Poisson(1)
-counts have its moments (fixed keys, tolerances of about 4 standard errors); numbers
-drawn ahead for a run of calls are the ones the calls would draw."""
+counts have its moments (fixed keys, tolerances of about 4 standard errors); the numbers a
+planned computation draws in one hash are the ones its calls would draw."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from workers.job_streams import JobStreams, hash_uniform, stream_keys
+from workers.device_arrays import HostInputs
+from workers.job_streams import JobStreams, PlannedDraws, hash_uniform, stream_keys
 
 CPU = torch.device("cpu")
 
@@ -80,27 +81,22 @@ def test_poisson_counts_have_poisson_moments():
     assert k.min() == 0 and k.max() <= 15
 
 
-def test_prefetched_numbers_are_the_ones_the_calls_would_draw():
-    lazy, ahead = JobStreams([1, 2, 3], CPU), JobStreams([1, 2, 3], CPU)
+def test_planned_draws_are_the_numbers_the_calls_would_draw():
+    lazy, planned = JobStreams([1, 2, 3], CPU), JobStreams([1, 2, 3], CPU)
     lazy.uniform([1], 4)
-    ahead.uniform([1], 4)
-    expected = [lazy.uniform([0, 2], 6), lazy.uniform_flat([2, 2, 0], [3, 1, 2]),
-                lazy.uniform([0, 0, 2], 2)]
-    with ahead.prefetched([2, 0], [6 + 4 + 2, 6 + 2 + 4]):
-        got = [ahead.uniform([0, 2], 6), ahead.uniform_flat([2, 2, 0], [3, 1, 2]),
-               ahead.uniform([0, 0, 2], 2)]
-    assert all(torch.equal(a, b) for a, b in zip(got, expected, strict=True))
-    assert ahead.state() == lazy.state()
-    with pytest.raises(RuntimeError, match="more numbers than were prefetched"):
-        with ahead.prefetched([0], [3]):
-            ahead.uniform([0], 4)
-    with pytest.raises(RuntimeError, match="more numbers than were prefetched"):
-        with ahead.prefetched([0], [3]):
-            ahead.uniform([1], 1)  # job 1 was not prefetched
-    with pytest.raises(RuntimeError, match="other numbers than were prefetched"):
-        with ahead.prefetched([0], [3]):
-            ahead.uniform([0], 2)
-    assert ahead.uniform([1], 1).shape == (1, 1)  # outside a block: drawn as before
+    planned.uniform([1], 4)
+    draws = PlannedDraws(planned)
+    places = [draws.take([0, 2], 6), draws.take([2, 2, 0], 2), draws.take([0, 0, 2], 2)]
+    inputs = HostInputs()
+    uniforms = draws.plan(inputs)
+    for _ in range(2):  # a plan runs again and again: each run takes the next numbers
+        expected = [lazy.uniform([0, 2], 6), lazy.uniform([2, 2, 0], 2),
+                    lazy.uniform([0, 0, 2], 2)]
+        u = uniforms(torch.as_tensor(inputs.fill()))
+        for at, want in zip(places, expected, strict=True):
+            assert torch.equal(u[at].view(want.shape), want)
+        assert planned.state() == lazy.state()
+    assert u.numel() == draws.size == 12 + 6 + 6
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -129,6 +125,3 @@ def test_host_draws_are_the_device_draws_and_advance_the_same_counters():
     cdf = torch.as_tensor(np.r_[0.0, np.nextafter(0.36787944117144233, 0), 0.36787944117144233,
                                 0.7357588823428847, 0.9999999])
     assert np.array_equal(device.poisson1(cdf).numpy(), host.poisson1(cdf.numpy()))
-    with pytest.raises(RuntimeError, match="inside a prefetched block"), \
-            host.prefetched([0], [2]):
-        host.uniform_flat_host([0], [2])

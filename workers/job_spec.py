@@ -172,6 +172,9 @@ RUN_DEFAULTS: dict[str, Any] = {
     # A pack's allocation on this many forked processes (0: the pack's own process;
     # workers/pack_allocation.py); a pack reads its first job's. Sweeps set it per pack.
     "allocation_workers": 0,
+    # On CUDA, the pack's learner update replayed as one CUDA graph (workers/update_graph.py;
+    # False: kernel by kernel); a pack reads its first job's. The same arithmetic either way.
+    "update_graphs": True,
 }
 # What `resolve_spec` fills into a spec that lacks a field.
 JOB_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in SPEC_FIELDS},

@@ -21,13 +21,12 @@ correlation between jobs or neighbouring counters).
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
-from workers.device_arrays import ranges, to_device
+from workers.device_arrays import HostInputs, ranges, to_device
 
 _MASK = 0xFFFFFFFF
 # Odd multipliers below 2^31, so a product of a 32-bit word with one stays below 2^63.
@@ -75,10 +74,9 @@ class JobStreams:
     `device`. Where a job appears more than once in one call, its entries take consecutive
     blocks of its stream in the order listed.
 
-    `prefetched(jobs, counts)` draws what a run of calls will take in one hash call (the
-    learner's update: about 40 operators once instead of per call); the calls inside are
-    served from it, with the same numbers they would have drawn (a job's numbers depend only
-    on how many it drew before)."""
+    A planned computation (the learner's update) draws what all its calls take in one hash
+    instead (`PlannedDraws`): the same numbers, since a job's numbers depend only on how many
+    it drew before."""
 
     def __init__(self, seeds: Sequence[int], device: torch.device) -> None:
         self.keys = stream_keys(seeds)
@@ -87,9 +85,6 @@ class JobStreams:
         self._keys_t = torch.as_tensor(self.keys, device=device)
         self._poisson_cdf = torch.as_tensor(_POISSON1_CDF, dtype=torch.float64,
                                             device=device)
-        self._buffer: torch.Tensor | None = None  # prefetched numbers, job after job
-        self._next = np.zeros(len(self.keys), dtype=np.int64)  # each job's next in it
-        self._end = np.zeros(len(self.keys), dtype=np.int64)  # and its end
 
     @staticmethod
     def _starts(jobs: np.ndarray, counts: np.ndarray, position: np.ndarray) -> np.ndarray:
@@ -106,21 +101,10 @@ class JobStreams:
         np.add.at(position, jobs, counts)
         return starts
 
-    def _served(self, jobs: np.ndarray, counts: np.ndarray) -> np.ndarray:
-        """Positions in the prefetched buffer of each entry's numbers (their first)."""
-        starts = self._starts(jobs, counts, self._next)
-        if np.any(self._next[jobs] > self._end[jobs]):
-            raise RuntimeError("JobStreams: a call took more numbers than were prefetched "
-                               "for its jobs")
-        return starts
-
     def uniform(self, jobs: Sequence[int] | np.ndarray, n: int) -> torch.Tensor:
         """(J, n) float64 uniforms: row i the next n numbers of job jobs[i]."""
         jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
         counts = np.full(jobs_np.size, int(n), dtype=np.int64)
-        if self._buffer is not None:
-            first = to_device(self._served(jobs_np, counts), self.device)
-            return self._buffer[first[:, None] + torch.arange(int(n), device=self.device)]
         starts = self._starts(jobs_np, counts, self.drawn)
         index = (to_device(starts, self.device)[:, None]
                  + torch.arange(int(n), device=self.device))
@@ -133,9 +117,6 @@ class JobStreams:
         after entry."""
         jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
         counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
-        if self._buffer is not None:
-            first = self._served(jobs_np, counts_np)
-            return self._buffer[to_device(ranges(first, counts_np), self.device)]
         starts = self._starts(jobs_np, counts_np, self.drawn)
         index = to_device(ranges(starts, counts_np), self.device)
         keys = self._keys_t[to_device(np.repeat(jobs_np, counts_np), self.device)]
@@ -146,39 +127,11 @@ class JobStreams:
         """As `uniform_flat`, hashed on the host into a numpy array (the same numbers, and
         the counters advance alike): for draws whose results the host needs (sizes, row
         lists), which on a GPU would otherwise be read back from the device."""
-        if self._buffer is not None:
-            raise RuntimeError("JobStreams.uniform_flat_host: inside a prefetched block")
         jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
         counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
         starts = self._starts(jobs_np, counts_np, self.drawn)
         return hash_uniform(self.keys[np.repeat(jobs_np, counts_np)],
                             ranges(starts, counts_np))
-
-    @contextlib.contextmanager
-    def prefetched(self, jobs: Sequence[int] | np.ndarray,
-                   counts: Sequence[int] | np.ndarray) -> Iterator[None]:
-        """Within the block, job jobs[i]'s calls take its next counts[i] numbers, drawn at
-        the start in one call (jobs distinct; other jobs may not draw). The block must take
-        exactly those numbers (checked when it ends without an error)."""
-        if self._buffer is not None:
-            raise RuntimeError("JobStreams.prefetched: already inside a prefetched block")
-        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
-        counts_np = np.asarray(counts, dtype=np.int64).reshape(-1)
-        if np.unique(jobs_np).size != jobs_np.size:
-            raise ValueError("JobStreams.prefetched: a job is listed twice")
-        buffer = self.uniform_flat(jobs_np, counts_np)
-        self._next[:] = 0
-        self._end[:] = 0  # jobs not prefetched can take nothing
-        self._next[jobs_np] = np.cumsum(counts_np) - counts_np
-        self._end[jobs_np] = self._next[jobs_np] + counts_np
-        self._buffer = buffer
-        try:
-            yield
-            if not np.array_equal(self._next, self._end):
-                raise RuntimeError("JobStreams.prefetched: the block took other numbers "
-                                   "than were prefetched")
-        finally:
-            self._buffer = None
 
     def poisson1(self, u):
         """Poisson(1) counts (int64) of uniforms u (a tensor, or a numpy array on the host)
@@ -197,3 +150,53 @@ class JobStreams:
             raise ValueError(f"checkpoint has {len(drawn)} job streams, this pack "
                              f"{self.drawn.size}")
         self.drawn = np.asarray(drawn, dtype=np.int64)
+
+
+class PlannedDraws:
+    """The random numbers a planned computation takes (`HostInputs`), drawn in one hash at
+    each run. `take(jobs, n)` while planning reserves (J, n) numbers, row i the next n of job
+    jobs[i] (a job listed twice takes consecutive blocks, in the order listed and of the calls),
+    and returns where they lie in the run's buffer; `plan(inputs)` registers the streams'
+    counters as an input (each fill reads them and advances them by what the plan takes) and
+    returns uniforms(values) -> the buffer (float64), on the device alone: every number
+    is the one the same calls would draw one by one (`JobStreams.uniform`)."""
+
+    def __init__(self, streams: JobStreams) -> None:
+        self.streams = streams
+        self._taken = np.zeros(len(streams.keys), dtype=np.int64)  # per job, so far
+        self._jobs: list[np.ndarray] = []  # each buffer entry's job and counter offset
+        self._offsets: list[np.ndarray] = []
+        self.size = 0
+
+    def take(self, jobs: Sequence[int] | np.ndarray, n: int) -> slice:
+        """Reserve n numbers for each of `jobs`; their place in the buffer (J x n entries,
+        job after job)."""
+        jobs_np = np.asarray(jobs, dtype=np.int64).reshape(-1)
+        counts = np.full(jobs_np.size, int(n), dtype=np.int64)
+        starts = JobStreams._starts(jobs_np, counts, self._taken)
+        self._jobs.append(np.repeat(jobs_np, counts))
+        self._offsets.append(ranges(starts, counts))
+        at = slice(self.size, self.size + int(counts.sum()))
+        self.size = at.stop
+        return at
+
+    def plan(self, inputs: HostInputs) -> Callable[[torch.Tensor], torch.Tensor]:
+        """Register the counters in `inputs`; uniforms(values) -> (size,) the numbers."""
+        streams, taken = self.streams, self._taken.copy()
+
+        def counters() -> np.ndarray:
+            start = streams.drawn.copy()
+            streams.drawn += taken
+            return start
+
+        at = inputs.add(taken.size, counters)
+        dev = streams.device
+        job = np.concatenate(self._jobs) if self._jobs else np.zeros(0, dtype=np.int64)
+        job_t = to_device(job, dev)
+        keys = streams._keys_t[job_t]
+        offset = to_device(np.concatenate(self._offsets) if self._offsets else job, dev)
+
+        def uniforms(values: torch.Tensor) -> torch.Tensor:
+            return hash_uniform(keys, values[at].long()[job_t] + offset)
+
+        return uniforms

@@ -164,7 +164,8 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
                             [p.learner_config for p in parts],
                             [p.seeds["learner"] for p in parts],
                             [p.uses_goal for p in parts], device=device,
-                            max_transitions=n * steps + (len(noisy[0]) if noisy else 0))
+                            max_transitions=n * steps + (len(noisy[0]) if noisy else 0),
+                            update_graphs=bool(first.get("update_graphs", True)))
     learner.pretrain(*pretraining_pairs(task, parts[0].learner_config.pretrain_pairs))
     if noisy is not None:
         learner.pretrain_critic(*noisy)

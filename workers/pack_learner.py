@@ -38,15 +38,15 @@ discounts and the event fractions may differ per job.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from workers.critics import CriticHead, TwinQCritics
-from workers.device_arrays import ranges, to_device
+from workers.device_arrays import HostInputs, ranges, to_device
 from workers.ensemble import BatchedMLP
-from workers.job_streams import JobStreams
+from workers.job_streams import JobStreams, PlannedDraws
 from workers.learner_config import (
     LearnerConfig,
     precision_name,
@@ -54,6 +54,7 @@ from workers.learner_config import (
     set_matmul_precision,
 )
 from workers.pack_stores import PackedBootstrap, PackedReplay, PackedRings, _grown
+from workers.update_graph import PlannedRuns
 
 # Learner settings a pack's jobs may differ in (everything else must be equal).
 PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
@@ -178,6 +179,13 @@ class StackedAdam:
     def step(self, jobs: Sequence[int], grad: torch.Tensor) -> None:
         """One Adam step of `jobs` with the gradient `grad` (M', P) of their rows (all rows
         when `jobs` is every job), from `StackedMembers.flatten`."""
+        scales = to_device(self.advance(jobs), self.bank.flat.device).float()
+        self.apply(self.bank.rows(jobs), grad, scales)
+
+    def advance(self, jobs: Sequence[int]) -> np.ndarray:
+        """The host part of a step of `jobs`: their step counts + 1, and (2, M') float32 per
+        row of theirs (the bank's order): the step size lr / (1 - beta1^t) and
+        sqrt(1 - beta2^t), the bias corrections of each row's own job."""
         jobs_np = np.asarray(jobs, dtype=np.int64)
         self.steps[jobs_np] += 1
         rows = self.bank.rows(jobs)  # None: every row, in order
@@ -185,11 +193,15 @@ class StackedAdam:
             jobs_np, np.diff(self.bank.offsets)[jobs_np])
         step = self.steps[row_job].astype(np.float64)
         beta1, beta2 = self.betas
-        device = self.bank.flat.device
-        step_size = to_device((self.lr / (1.0 - beta1 ** step)).astype(np.float32),
-                              device)[:, None]
-        bias2_sqrt = to_device(np.sqrt(1.0 - beta2 ** step).astype(np.float32),
-                               device)[:, None]
+        return np.stack([(self.lr / (1.0 - beta1 ** step)).astype(np.float32),
+                         np.sqrt(1.0 - beta2 ** step).astype(np.float32)])
+
+    def apply(self, rows: torch.Tensor | None, grad: torch.Tensor,
+              scales: torch.Tensor) -> None:
+        """The device part of a step: the members `rows` (None: all) with gradient `grad`
+        (M', P) and scales (2, M') float32 from `advance` (on the device alone)."""
+        step_size, bias2_sqrt = scales[0][:, None], scales[1][:, None]
+        beta1, beta2 = self.betas
         p, m, v = self.bank.flat, self.exp_avg, self.exp_avg_sq
         with torch.no_grad():
             if rows is not None:
@@ -242,12 +254,14 @@ class PackedLearner:
     j * N .. (j + 1) * N - 1 are job j's. `max_transitions`: the most critic transitions a
     job will add (N x T plus the pretraining ones); the rings are cut to it when it is below
     their capacity, which changes nothing (a ring that never wraps holds the same rows).
+    `update_graphs`: on CUDA, `update` replays its plan as one CUDA graph
+    (`workers.update_graph`; False: launched kernel by kernel, as on the CPU).
     """
 
     def __init__(self, obs_dim: int, act_dim: int, act_low: np.ndarray, act_high: np.ndarray,
                  configs: Sequence[LearnerConfig], seeds: Sequence[int],
                  goal_critics: Sequence[bool], device: str | torch.device = "cpu",
-                 max_transitions: int | None = None) -> None:
+                 max_transitions: int | None = None, update_graphs: bool = True) -> None:
         k = len(configs)
         if k < 1 or len(seeds) != k or len(goal_critics) != k:
             raise ValueError("PackedLearner needs one config, seed and goal flag per job")
@@ -329,6 +343,8 @@ class PackedLearner:
         self.fleet_samples = np.zeros(k, dtype=np.int64)
         self.updates_done = np.zeros(k, dtype=np.int64)
         self.active = np.ones(k, dtype=bool)  # False: the job failed, leave it out
+        # update()'s plan, replayed as a CUDA graph on CUDA unless update_graphs is False.
+        self._updates = PlannedRuns(dev, update_graphs)
 
     # ------------------------------------------------------------------ helpers
     def _job_blocks(self, fn, x: torch.Tensor, rows: int | Sequence[int]) -> torch.Tensor:
@@ -374,17 +390,20 @@ class PackedLearner:
                 self.normalizer_fitted[j] = True
 
     # ---------------------------------------------------------------- the policy
-    def _member_actions_n(self, jobs: Sequence[int], obs_n: torch.Tensor) -> torch.Tensor:
-        """(J, E, B, A) members' actions in [-1, 1] units of jobs at obs_n (J, B, D)."""
+    def _member_actions_n(self, rows: torch.Tensor | None, n_jobs: int, obs_n: torch.Tensor
+                          ) -> torch.Tensor:
+        """(J, E, B, A) members' actions in [-1, 1] units at obs_n (J, B, D) of the J jobs
+        whose actor rows are `rows` (`StackedMembers.rows`)."""
         e = self.config.members
-        out = self.actor.forward(_per_member(obs_n, e), self.actor.rows(jobs))
-        return self._job_blocks(torch.tanh, out, e).view(len(jobs), e, obs_n.shape[1],
+        out = self.actor.forward(_per_member(obs_n, e), rows)
+        return self._job_blocks(torch.tanh, out, e).view(n_jobs, e, obs_n.shape[1],
                                                          self.act_dim)
 
     def _policy_on_device(self, o: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised obs o (K, N, D) -> (actions (K, N, A), uncertainty (K, N)), on the
         device, each job as `Learner.act`."""
-        mean_n, var_n = _mean_var(self._member_actions_n(range(self.jobs), o))
+        mean_n, var_n = _mean_var(self._member_actions_n(self.actor.rows(range(self.jobs)),
+                                                          self.jobs, o))
         actions = torch.clamp(self._centre + self._half * mean_n, self._act_low,
                               self._act_high)
         uncertainty = (var_n * self._half.square()).mean(dim=2) / self.max_var
@@ -474,106 +493,167 @@ class PackedLearner:
                         np.asarray(success, dtype=np.float32))
 
     # ------------------------------------------------------------------ training
+    # A training step is planned, then run. The plan works out on the host what is fixed for
+    # its jobs (index layouts, the store rows they read, which networks' rows they train) and
+    # registers the host values it reads at every run (dataset and ring sizes, each job's
+    # stream counter, the Adam bias corrections) in one `HostInputs`; the run is device work
+    # alone on those values. `update` keeps its plan while its jobs stay the same, and on
+    # CUDA replays it as one CUDA graph (`workers.update_graph`).
     def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None,
                     batch: int | None = None) -> torch.Tensor:
         """One BC step of every member of `jobs`, in one batch of `batch` samples per member
         (default config.batch); returns the loss (the sum over the members of each member's
         MSE in half-range units, detached)."""
-        dataset = dataset or self.human
         batch = self.config.batch if batch is None else int(batch)
-        obs, act = dataset.sample(jobs, batch)  # (J, E, B, D), (J, E, B, A)
-        j, e, b, _ = obs.shape
-        index = to_device(np.asarray(jobs, dtype=np.int64), self.device)
-        o = self._norm_obs(obs, index).view(j * e, b, self.obs_dim)
-        params = self.actor.params(self.actor.rows(jobs))
-        pred = self._job_blocks(torch.tanh, self.actor.forward(o, params=params), e)
-        target = self._norm_act(act.view(j * e, b, self.act_dim)).clamp_(-1.0, 1.0)
-        loss = (pred - target).square().mean(dim=(1, 2)).sum()
-        self.actor_adam.step(jobs, self.actor.flatten(torch.autograd.grad(loss, params)))
-        return loss.detach()
+        inputs, run = self._plan([("policy", np.asarray(jobs, dtype=np.int64))],
+                                 dataset or self.human, batch)
+        return run(to_device(inputs.fill(), self.device))
 
     def critics_step(self, jobs: Sequence[int], batch: int | None = None) -> None:
         """One step of every critic of `jobs` (`Learner.critics_step`), in one batch of
         `batch` transitions per critic (default config.batch)."""
-        cfg = self.config
-        batch = cfg.batch if batch is None else int(batch)
-        # One (job, critic) pair per head: the safety critic, then the goal critic if any.
-        jobs_np = np.asarray(jobs, dtype=np.int64)
-        heads_per_job = np.diff(self.head_offsets)[jobs_np]
-        pair_job = np.repeat(jobs_np, heads_per_job)
+        batch = self.config.batch if batch is None else int(batch)
+        inputs, run = self._plan([("critics", np.asarray(jobs, dtype=np.int64))],
+                                 self.human, batch)
+        run(to_device(inputs.fill(), self.device))
+
+    def _plan(self, steps: Sequence[tuple[str, np.ndarray]], dataset: PackedBootstrap,
+              batch: int) -> tuple[HostInputs, Callable[[torch.Tensor], torch.Tensor | None]]:
+        """Plan `steps`, ("policy", jobs) or ("critics", jobs) in order, with minibatches of
+        `batch`, the policy's from `dataset`. Returns the plan's inputs and run(values):
+        values = the filled inputs on the device -> the last policy step's loss (None
+        without one). Each fill advances the host state the steps advance (stream counters,
+        Adam step counts), so a plan runs once per fill."""
+        inputs = HostInputs()
+        draws = PlannedDraws(self.streams)
+        planned = [self._plan_policy_step(jobs, dataset, batch, draws, inputs)
+                   if kind == "policy" else self._plan_critics_step(jobs, batch, draws, inputs)
+                   for kind, jobs in steps]
+        uniforms = draws.plan(inputs)
+
+        def run(values: torch.Tensor) -> torch.Tensor | None:
+            u = uniforms(values)
+            loss = None
+            for step in planned:
+                out = step(u, values)
+                loss = loss if out is None else out
+            return loss
+
+        return inputs, run
+
+    def _plan_policy_step(self, jobs: np.ndarray, dataset: PackedBootstrap, batch: int,
+                          draws: PlannedDraws, inputs: HostInputs) -> Callable:
+        """One BC step of `jobs` (`policy_step`) as a plan: step(u, values) -> loss."""
+        e, d, a = self.config.members, self.obs_dim, self.act_dim
+        n_jobs = jobs.size
+        gather = dataset.sample_plan(jobs, batch, inputs)
+        u_at = draws.take(jobs, e * batch)
+        scales_at = inputs.add(2 * n_jobs * e, lambda: self.actor_adam.advance(jobs))
+        index = to_device(jobs, self.device)
+        rows = self.actor.rows(jobs)
+
+        def step(u: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+            obs, act = gather(u[u_at], values)  # (J, E, B, D), (J, E, B, A)
+            o = self._norm_obs(obs, index).view(n_jobs * e, batch, d)
+            params = self.actor.params(rows)
+            pred = self._job_blocks(torch.tanh, self.actor.forward(o, params=params), e)
+            target = self._norm_act(act.view(n_jobs * e, batch, a)).clamp_(-1.0, 1.0)
+            loss = (pred - target).square().mean(dim=(1, 2)).sum()
+            grad = self.actor.flatten(torch.autograd.grad(loss, params))
+            self.actor_adam.apply(rows, grad, values[scales_at].view(2, -1).float())
+            return loss.detach()
+
+        return step
+
+    def _critic_pairs(self, jobs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One (job, critic) pair per head of `jobs`, the safety critic then the goal critic
+        if any: (heads per job, each pair's job, whether it is a goal pair)."""
+        heads_per_job = np.diff(self.head_offsets)[jobs]
+        pair_job = np.repeat(jobs, heads_per_job)
         pair_goal = ranges(np.zeros_like(heads_per_job), heads_per_job) == 1
+        return heads_per_job, pair_job, pair_goal
+
+    def _plan_critics_step(self, jobs: np.ndarray, batch: int, draws: PlannedDraws,
+                           inputs: HostInputs) -> Callable:
+        """One step of every critic of `jobs` (`critics_step`: `TwinQCritics.step` over the
+        banks of `jobs`, their heads in order) as a plan: step(u, values) -> None."""
+        cfg, dev = self.config, self.device
+        d, a = self.obs_dim, self.act_dim
+        heads_per_job, pair_job, pair_goal = self._critic_pairs(jobs)
         fractions = np.where(pair_goal, self._success_fraction[pair_job],
                              self._violating_fraction[pair_job])
-        rows = self.replay.sample(pair_job, pair_goal, fractions, batch, self.streams)
-        d, a = self.obs_dim, self.act_dim
-        pair_index = to_device(pair_job, self.device)
-        obs_n = self._norm_obs(rows[:, :, :d], pair_index)
-        next_obs_n = self._norm_obs(rows[:, :, d + a:2 * d + a], pair_index)
-        # pi(s') of each job on all its batches at once (as the single learner does):
-        # jobs with one critic and jobs with two in separate stacked forwards.
-        next_act = torch.empty(len(pair_job), batch, a, device=self.device)
-        with torch.no_grad():
-            for heads in (1, 2):
-                in_group = heads_per_job == heads
-                if not in_group.any():
-                    continue
-                group = jobs_np[in_group]
-                where_t = to_device(np.flatnonzero(np.repeat(in_group, heads_per_job)),
-                                    self.device)
-                x = next_obs_n[where_t].view(
-                    len(group), heads * batch, d)
-                mean_n = _mean_var(self._member_actions_n(group, x))[0]
-                next_act[where_t] = mean_n.view(
-                    len(group) * heads, batch, a)
-        x = torch.cat([obs_n, self._norm_act(rows[:, :, d:d + a])], dim=2)
-        next_x = torch.cat([next_obs_n, next_act], dim=2)
-        violation, done, success = rows[:, :, -3], rows[:, :, -2], rows[:, :, -1]
-        goal = to_device(pair_goal, self.device)[:, None]
-        mask = 1.0 - done
-        if cfg.violation_terminal:
-            mask = mask * (1.0 - violation)
-        else:
-            mask = torch.where(goal, mask * (1.0 - violation), mask)
-        mask = torch.where(goal, mask * (1.0 - success), mask)
-        signal = torch.where(goal, success, violation)
-        self._critic_update(jobs_np, x, signal, next_x, mask)
-
-    def _critic_update(self, jobs: np.ndarray, x: torch.Tensor, signal: torch.Tensor,
-                       next_x: torch.Tensor, mask: torch.Tensor) -> None:
-        """`TwinQCritics.step` over the banks of `jobs` (their heads in order)."""
-        pairs, b = signal.shape
-        heads_per_job = np.diff(self.head_offsets)[jobs]
+        gather = self.replay.sample_plan(pair_job, pair_goal, fractions, batch, inputs)
+        u_at = draws.take(pair_job, batch)
+        pair_index = to_device(pair_job, dev)
+        # pi(s') of each job on all its batches at once (as the single learner does): jobs
+        # with one critic and jobs with two in separate stacked forwards.
+        groups = []
+        for heads in (1, 2):
+            in_group = heads_per_job == heads
+            if in_group.any():
+                group = jobs[in_group]
+                groups.append((self.actor.rows(group), group.size, heads, to_device(
+                    np.flatnonzero(np.repeat(in_group, heads_per_job)), dev)))
+        goal = to_device(pair_goal, dev)[:, None]
         heads = ranges(self.head_offsets[jobs], heads_per_job)
         if heads.size == len(self.gamma):
             gamma, use_max = self.gamma, self.use_max
         else:
-            index = to_device(heads, self.device)
-            gamma, use_max = self.gamma[index], self.use_max[index]
+            head_index = to_device(heads, dev)
+            gamma, use_max = self.gamma[head_index], self.use_max[head_index]
         rows = self.online.rows(jobs)
         blocks = (2 * heads_per_job).tolist()  # twins per job
-        with torch.no_grad():
-            next_q = self._job_blocks(torch.sigmoid, self.target.forward(
-                _per_member(next_x, 2), rows).squeeze(-1), blocks)
-            q2 = next_q.view(pairs, 2, -1)
-            merged = torch.where(use_max, q2.amax(dim=1), q2.amin(dim=1))
-            y = signal + mask * gamma * merged
-        params = self.online.params(rows)
-        q = self._job_blocks(torch.sigmoid, self.online.forward(
-            _per_member(x, 2), params=params).squeeze(-1), blocks).view(pairs, 2, b)
-        loss = (q - y[:, None, :]).square().mean(dim=2).sum()
-        self.critic_adam.step(jobs, self.online.flatten(torch.autograd.grad(loss, params)))
-        self._polyak_update(rows)
+        n_rows = int(np.diff(self.online.offsets)[jobs].sum())
+        scales_at = inputs.add(2 * n_rows, lambda: self.critic_adam.advance(jobs))
+        polyak = self.polyak
+        n_pairs = pair_job.size
 
-    def _polyak_update(self, rows: torch.Tensor | None) -> None:
+        def step(u: torch.Tensor, values: torch.Tensor) -> None:
+            data = gather(u[u_at], values)  # (P, B, width)
+            obs_n = self._norm_obs(data[:, :, :d], pair_index)
+            next_obs_n = self._norm_obs(data[:, :, d + a:2 * d + a], pair_index)
+            next_act = torch.empty(n_pairs, batch, a, device=dev)
+            with torch.no_grad():
+                for actor_rows, n_group, n_heads, where in groups:
+                    x = next_obs_n[where].view(n_group, n_heads * batch, d)
+                    mean_n = _mean_var(self._member_actions_n(actor_rows, n_group, x))[0]
+                    next_act[where] = mean_n.view(n_group * n_heads, batch, a)
+            x = torch.cat([obs_n, self._norm_act(data[:, :, d:d + a])], dim=2)
+            next_x = torch.cat([next_obs_n, next_act], dim=2)
+            violation, done, success = data[:, :, -3], data[:, :, -2], data[:, :, -1]
+            mask = 1.0 - done
+            if cfg.violation_terminal:
+                mask = mask * (1.0 - violation)
+            else:
+                mask = torch.where(goal, mask * (1.0 - violation), mask)
+            mask = torch.where(goal, mask * (1.0 - success), mask)
+            signal = torch.where(goal, success, violation)
+            with torch.no_grad():
+                next_q = self._job_blocks(torch.sigmoid, self.target.forward(
+                    _per_member(next_x, 2), rows).squeeze(-1), blocks)
+                q2 = next_q.view(n_pairs, 2, -1)
+                merged = torch.where(use_max, q2.amax(dim=1), q2.amin(dim=1))
+                y = signal + mask * gamma * merged
+            params = self.online.params(rows)
+            q = self._job_blocks(torch.sigmoid, self.online.forward(
+                _per_member(x, 2), params=params).squeeze(-1), blocks).view(n_pairs, 2, batch)
+            loss = (q - y[:, None, :]).square().mean(dim=2).sum()
+            grad = self.online.flatten(torch.autograd.grad(loss, params))
+            self.critic_adam.apply(rows, grad, values[scales_at].view(2, -1).float())
+            self._polyak_update(rows, polyak)
+
+        return step
+
+    def _polyak_update(self, rows: torch.Tensor | None, polyak: float) -> None:
         """target += polyak x (online - target) on the critic rows `rows` (None: all), in
         plain multiplies and adds (position-independent, as `StackedAdam`)."""
         target, online = self.target.flat, self.online.flat
         with torch.no_grad():
             if rows is None:
-                target.add_((online - target).mul_(self.polyak))
+                target.add_((online - target).mul_(polyak))
             else:
                 t = target.index_select(0, rows)
-                t.add_((online.index_select(0, rows) - t).mul_(self.polyak))
+                t.add_((online.index_select(0, rows) - t).mul_(polyak))
                 target.index_copy_(0, rows, t)
 
     def pretrain(self, obs: np.ndarray, act: np.ndarray, steps: int | None = None) -> float:
@@ -628,30 +708,31 @@ class PackedLearner:
             self.polyak = polyak
 
     def update(self) -> np.ndarray:
-        """`Learner.update` of every active job: those past the gate train, in one batch.
-        Returns (K,) bool, which jobs trained."""
+        """`Learner.update` of every active job: those past the gate train, in one batch
+        (`iters_per_step` policy and critics steps, planned once while the jobs that train,
+        the event rings that hold rows and the stores' layout stay the same). Returns (K,)
+        bool, which jobs trained."""
         cfg = self.config
         trains = self.active & (self.fleet_samples > cfg.batch)
         jobs = np.flatnonzero(trains)
-        if not jobs.size:
+        if not jobs.size or not cfg.iters_per_step:
             return trains
         critic_jobs = jobs[self.replay.all.size[jobs] >= cfg.batch]
-        # What the iterations draw, per job: E x batch per policy step, batch per critic
-        # (1 or 2) per critics step; drawn in one call (`JobStreams.prefetched`).
-        draws = np.full(self.jobs, cfg.members * cfg.batch, dtype=np.int64)
-        draws[critic_jobs] += cfg.batch * np.diff(self.head_offsets)[critic_jobs]
-        with self.streams.prefetched(jobs, cfg.iters_per_step * draws[jobs]):
-            for _ in range(cfg.iters_per_step):
-                self.policy_step(jobs)
-                if critic_jobs.size:
-                    self.critics_step(critic_jobs)
+        steps = [("policy", jobs)] + ([("critics", critic_jobs)] if critic_jobs.size else [])
+        _, pair_job, pair_goal = self._critic_pairs(critic_jobs)
+        key = (jobs.tobytes(), critic_jobs.tobytes(),
+               self.replay.event_pattern(pair_job, pair_goal).tobytes(), self.human.layout(),
+               self._obs_mean.data_ptr(), self._obs_inv_std.data_ptr(), self.polyak)
+        self._updates.run(key, lambda: self._plan(steps * cfg.iters_per_step, self.human,
+                                                  cfg.batch))
         self.updates_done[trains] += cfg.iters_per_step
         return trains
 
     # ------------------------------------------------------------ one job's learner
     def config_dict(self, job: int) -> dict:
         """What `Learner.config_dict` gives for job `job`."""
-        return {**self.configs[job].model_dump(), "precision_resolved": self.precision}
+        return {**self.configs[job].model_dump(), "precision_resolved": self.precision,
+                "update_graphs": self._updates.graphs}
 
     # --------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:

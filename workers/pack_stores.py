@@ -14,13 +14,13 @@ Used by `workers.pack_learner.PackedLearner`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
-from workers.device_arrays import ranges, to_device
+from workers.device_arrays import HostInputs, ranges, to_device
 
 if TYPE_CHECKING:
     from workers.job_streams import JobStreams
@@ -114,32 +114,70 @@ class PackedBootstrap:
         host = (counts.detach().cpu().numpy() if isinstance(counts, torch.Tensor)
                 else np.asarray(counts))
         self.member_count_host = host.astype(np.int64, copy=True)
-        self.member_count = to_device(self.member_count_host.copy(), self.device)
+        counts_t = to_device(self.member_count_host.copy(), self.device)
+        if getattr(self, "member_count", None) is None:
+            self.member_count = counts_t
+        else:  # in place: a sampling plan holds this tensor
+            self.member_count.copy_(counts_t)
 
     def sample(self, jobs: Sequence[int], batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         """(obs (J, E, batch, D), act (J, E, batch, A)) for jobs (J of them): each member's
         batch from its own list (E x batch numbers of the job's stream, member by member)."""
+        inputs = HostInputs()
+        gather = self.sample_plan(jobs, batch, inputs)
+        values = to_device(inputs.fill(), self.device)  # (checks the sizes before any draw)
+        u = self.streams.uniform(np.asarray(jobs, dtype=np.int64), self.members * batch)
+        return gather(u, values)
+
+    def sample_plan(self, jobs: Sequence[int], batch: int, inputs: HostInputs
+                    ) -> Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+        """`sample` in two parts: what is fixed for these jobs (their lists, the store's
+        layout) is worked out now, and the jobs' dataset sizes are read from the host at each
+        `inputs.fill()`. Returns gather(u, values): u (J, E x batch) the jobs' uniforms,
+        values the filled inputs on the device -> (obs, act) as `sample`; it runs on the
+        device alone (no host arrays), so a CUDA graph can hold it."""
         e = self.members
         jobs_np = np.asarray(jobs, dtype=np.int64)
-        if np.any(self.size[jobs_np] == 0):
-            raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
-        u = self.streams.uniform(jobs_np, e * batch).view(len(jobs_np), e, batch)
-        size = to_device(self.size[jobs_np], self.device)[:, None, None]
-        if self.scheme == "none":
-            rows = torch.minimum((u * size).long(), size - 1)
-        else:
-            lists = (to_device(jobs_np, self.device)[:, None] * e
-                     + torch.arange(e, device=self.device))  # (J, E)
-            count = self.member_count[lists].unsqueeze(2)
-            has_own = count > 0
-            limit = torch.where(has_own, count, size)
-            pos = torch.minimum((u * limit).long(), limit - 1)
-            slots = self.member_index.shape[1]
-            own = self.member_index.view(-1)[lists.unsqueeze(2) * slots
-                                             + torch.where(has_own, pos, 0)]
-            rows = torch.where(has_own, own, pos)
-        flat = to_device(jobs_np, self.device)[:, None, None] * self.obs.shape[1] + rows
-        return self.obs.view(-1, self.obs_dim)[flat], self.act.view(-1, self.act_dim)[flat]
+        n_jobs, rows_per_job = jobs_np.size, self.obs.shape[1]
+
+        def sizes() -> np.ndarray:
+            size = self.size[jobs_np]
+            if np.any(size == 0):
+                raise RuntimeError("PackedBootstrap.sample: a job's dataset is empty")
+            return size
+
+        size_at = inputs.add(n_jobs, sizes)
+        jobs_t = to_device(jobs_np, self.device)
+        lists = jobs_t[:, None] * e + torch.arange(e, device=self.device)  # (J, E)
+        base = jobs_t[:, None, None] * rows_per_job
+        obs, act, member_index, member_count = (self.obs, self.act, self.member_index,
+                                                self.member_count)
+        slots = member_index.shape[1]
+
+        def gather(u: torch.Tensor, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            u = u.view(n_jobs, e, batch)
+            size = values[size_at].long()[:, None, None]
+            if self.scheme == "none":
+                rows = torch.minimum((u * size).long(), size - 1)
+            else:
+                count = member_count[lists].unsqueeze(2)
+                has_own = count > 0
+                limit = torch.where(has_own, count, size)
+                pos = torch.minimum((u * limit).long(), limit - 1)
+                own = member_index.view(-1)[lists.unsqueeze(2) * slots
+                                            + torch.where(has_own, pos, 0)]
+                rows = torch.where(has_own, own, pos)
+            flat = base + rows
+            return obs.view(-1, self.obs_dim)[flat], act.view(-1, self.act_dim)[flat]
+
+        return gather
+
+    def layout(self) -> tuple[int, ...]:
+        """What a `sample_plan` holds of this store: its tensors' addresses and row counts
+        (they change when the store grows, and a plan made before is then stale)."""
+        return (self.obs.data_ptr(), self.obs.shape[1], self.act.data_ptr(),
+                self.member_index.data_ptr(), self.member_index.shape[1],
+                self.member_count.data_ptr())
 
 
 class PackedRings:
@@ -172,13 +210,6 @@ class PackedRings:
         src_t = to_device(src, self.device)
         dest_t = to_device(dest, self.device)
         self.data.view(-1, self.width)[dest_t] = rows[src_t]
-
-    def indices(self, u: torch.Tensor, jobs: np.ndarray, counts: np.ndarray) -> torch.Tensor:
-        """Flat row indices of draws u (sum counts,), counts[i] of them for job jobs[i]: u
-        in [0, 1) picks row floor(u x size) of the job's ring."""
-        size = to_device(np.repeat(self.size[jobs], counts), self.device)
-        base = to_device(np.repeat(jobs * self.capacity, counts), self.device)
-        return base + torch.minimum((u * size).long(), size - 1)
 
 
 class PackedReplay:
@@ -219,32 +250,71 @@ class PackedReplay:
         all its transitions. Each pair takes `batch` numbers of its job's stream
         (pairs of one job in the order listed): the first for the rows from all
         transitions, the last n_event for the event rows."""
+        inputs = HostInputs()
+        gather = self.sample_plan(jobs, success, fractions, batch, inputs)
+        values = to_device(inputs.fill(), self.device)  # (checks the sizes before any draw)
+        u = streams.uniform(np.asarray(jobs, dtype=np.int64), batch)  # (P, batch)
+        return gather(u, values)
+
+    def event_pattern(self, jobs: np.ndarray, success: np.ndarray) -> np.ndarray:
+        """Which pairs' event rings hold any rows now (what fixes a `sample_plan`'s split of
+        each batch between event rows and all transitions)."""
+        return np.where(success, self.events["success"].size[jobs],
+                        self.events["violation"].size[jobs]) > 0
+
+    def sample_plan(self, jobs: Sequence[int], success: Sequence[bool],
+                    fractions: Sequence[float], batch: int, inputs: HostInputs
+                    ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """`sample` in two parts: how each pair's batch splits between its event ring and
+        all its transitions (fixed by which event rings hold rows now, `event_pattern`) and
+        the index layout are worked out now; the rings' sizes are read from the host at each
+        `inputs.fill()`. Returns gather(u, values): u (P, batch) the pairs' uniforms, values
+        the filled inputs on the device -> (P, batch, width) as `sample`, on the device
+        alone (a CUDA graph can hold it)."""
         n_pairs = len(jobs)
         jobs_np = np.asarray(jobs, dtype=np.int64)
-        is_violation = ~np.asarray(success, dtype=bool)
-        held = np.where(is_violation, self.events["violation"].size[jobs_np],
-                        self.events["success"].size[jobs_np])
-        n_event = np.where(held > 0, np.round(np.asarray(fractions, dtype=np.float64) * batch),
+        success_np = np.asarray(success, dtype=bool)
+        held = self.event_pattern(jobs_np, success_np)
+        n_event = np.where(held, np.round(np.asarray(fractions, dtype=np.float64) * batch),
                            0).astype(np.int64)
-        if np.any(self.all.size[jobs_np] == 0):
-            raise RuntimeError("PackedReplay.sample: a job has no transitions stored")
-        u = streams.uniform(jobs_np, batch)  # (P, batch)
+
+        def sizes_all() -> np.ndarray:
+            size = self.all.size[jobs_np]
+            if np.any(size == 0):
+                raise RuntimeError("PackedReplay.sample: a job has no transitions stored")
+            return size
+
         n_all = batch - n_event
         pair = np.arange(n_pairs)
+        dev = self.device
         # Draw i of pair p goes to row n_event[p] + i (all transitions) for i < n_all[p],
         # else to row i - n_all[p] (event rows), so the event rows come first.
-        out = torch.empty(n_pairs * batch, self.width, device=self.device)
-        flat_all = to_device(ranges(pair * batch, n_all), self.device)
-        idx = self.all.indices(u.view(-1)[flat_all], jobs_np, n_all)
-        out[to_device(ranges(pair * batch + n_event, n_all), self.device)] = (
-            self.all.data.view(-1, self.width)[idx])
-        for ev, flag in (("violation", is_violation), ("success", ~is_violation)):
+        parts = [(self.all, inputs.add(n_pairs, sizes_all), pair, n_all,
+                  to_device(ranges(pair * batch, n_all), dev),
+                  to_device(ranges(pair * batch + n_event, n_all), dev))]
+        for ev, flag in (("violation", ~success_np), ("success", success_np)):
             p = np.flatnonzero(flag & (n_event > 0))
             if not p.size:
                 continue
             ring = self.events[ev]
-            draws = to_device(ranges(p * batch + n_all[p], n_event[p]), self.device)
-            idx = ring.indices(u.view(-1)[draws], jobs_np[p], n_event[p])
-            out[to_device(ranges(p * batch, n_event[p]), self.device)] = (
-                ring.data.view(-1, self.width)[idx])
-        return out.view(n_pairs, batch, self.width)
+            at = inputs.add(p.size, lambda ring=ring, jobs=jobs_np[p]: ring.size[jobs])
+            parts.append((ring, at, p, n_event[p],
+                          to_device(ranges(p * batch + n_all[p], n_event[p]), dev),
+                          to_device(ranges(p * batch, n_event[p]), dev)))
+        # Per part: its ring, its sizes in the inputs, each draw's entry in those sizes and
+        # its ring's first row, the draws it reads and the rows it fills.
+        plan = [(ring, at, to_device(np.repeat(np.arange(p.size), counts), dev),
+                 to_device(np.repeat(jobs_np[p] * ring.capacity, counts), dev), draws, dest)
+                for ring, at, p, counts, draws, dest in parts]
+        width = self.width
+
+        def gather(u: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+            out = torch.empty(n_pairs * batch, width, device=dev)
+            u = u.reshape(-1)
+            for ring, at, entry, base, draws, dest in plan:
+                size = values[at].long()[entry]
+                idx = base + torch.minimum((u[draws] * size).long(), size - 1)
+                out[dest] = ring.data.view(-1, width)[idx]
+            return out.view(n_pairs, batch, width)
+
+        return gather

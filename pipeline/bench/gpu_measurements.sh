@@ -15,6 +15,12 @@
 #      the checkout OLD_CODE, when given (e.g. `git archive 4d0e3f2 pipeline workers tasks
 #      configs pyproject.toml`, the update the 2x goal is measured against, with this
 #      checkout's pipeline/bench/learner.py and pipeline/commands/bench_learner.py copied in);
+#   G  the update replayed as one CUDA graph against kernel by kernel (`bench learner
+#      --graphs on,off`, TF32, side by side): K = 27, 53, 96, 128 at ball_balance's sizes and
+#      K = 12, 23, 90 at humanoid's (the pack sizes `--pack auto` plans on an H100), after
+#      the CUDA checks that the graph computes what the kernels compute (G_check.log; with
+#      pytest where it is installed); then ball_balance's `--pack auto` packs on MuJoCo Warp
+#      with graphs on and off, side by side (G_ball_balance_gpu);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   W  each task's physics alone on MuJoCo Warp at its pack's world count (random actions,
 #      after 20 untimed steps), to set against the physics share of its pack's step: Warp's
@@ -75,6 +81,19 @@ timeout 120 fleetpipe bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --profile --json > "$R/F_learner_humanoid.jsonl" 2>> "$R/F.log"
 log "F rc=$?"
 fi
+if want G; then
+log "G start"
+timeout 180 python3 -m pytest -q -p no:cacheprovider tests/test_update_graph.py \
+  tests/test_pack.py -k "cuda" > "$R/G_check.log" 2>&1
+log "G check rc=$?"
+timeout 240 fleetpipe bench learner --jobs 27,53,96,128 --device cuda --obs 24 --act 3 \
+  --precision tf32 --graphs on,off --json > "$R/G_learner_bb.jsonl" 2> "$R/G.log"
+timeout 180 fleetpipe bench learner --jobs 12,23,90 --device cuda --obs 108 --act 21 \
+  --precision tf32 --graphs on,off --json > "$R/G_learner_humanoid.jsonl" 2>> "$R/G.log"
+log "G rc=$?"
+fi
+bench G_ball_balance_gpu 500 --task ball_balance --packs auto --backend gpu --precision tf32 \
+  --graphs on,off
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
 { want W || want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5

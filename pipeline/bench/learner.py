@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -199,7 +199,8 @@ def kernel_operators(events) -> int:
 
 def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision: str,
                    repeat: int = 30, goal_every: int = 0, profile: bool = False,
-                   seed: int = 0, sizes: dict | None = None, cuda_path: bool = False) -> dict:
+                   seed: int = 0, sizes: dict | None = None, cuda_path: bool = False,
+                   graphs: bool = False) -> dict:
     """One `PackedLearner.update()` of `jobs` jobs (every job past the gate, 2,000 human
     pairs and 20,000 critic transitions each; every `goal_every`-th job with a goal critic,
     0: none), median ms over `repeat` calls; with `profile`, the update's top operators
@@ -207,7 +208,10 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     (`kernel_operators`: one launch each on a GPU). `sizes`: LearnerConfig
     fields to change (hidden, critic_hidden, batch): tiny networks leave the per-job host
     work, which is what a pack's update costs beyond its arithmetic. `cuda_path`: the
-    elementwise functions in one call, as on CUDA (`PackedLearner.split_per_job` off)."""
+    elementwise functions in one call, as on CUDA (`PackedLearner.split_per_job` off).
+    `graphs`: on CUDA, the update replayed as one CUDA graph (`workers.update_graph`)."""
+    import inspect
+
     import torch
 
     from workers.learner_config import LearnerConfig
@@ -217,9 +221,12 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     rng = np.random.default_rng(seed)
     low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
     goals = [bool(goal_every) and j % goal_every == 0 for j in range(jobs)]
+    # (older checkouts, which this file also times, have no update_graphs)
+    graph_arg = ({"update_graphs": graphs} if "update_graphs" in inspect.signature(
+        PackedLearner).parameters else {})
     learner = PackedLearner(obs_dim, act_dim, low, high, [config] * jobs,
                             list(range(seed, seed + jobs)), goals, device=device,
-                            max_transitions=40_000)
+                            max_transitions=40_000, **graph_arg)
     if cuda_path:
         learner.split_per_job = False
     expert = rng.normal(size=(obs_dim, act_dim)) / np.sqrt(obs_dim)
@@ -244,6 +251,7 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
               "batch": config.batch,
               # (getattr: this file also times older checkouts, copied into them)
               "cuda_path": not getattr(learner, "split_per_job", learner.device.type == "cpu"),
+              "graphs": bool(getattr(getattr(learner, "_updates", None), "graphs", False)),
               "load_average": os.getloadavg()[0],
               "update": _timed(learner.update, repeat, sync),
               "policy_step": _timed(lambda: learner.policy_step(all_jobs), repeat, sync),
@@ -288,27 +296,33 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
 def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
                precisions: list[str], repeat: int, goal_every: int, profile: bool,
                json_out: bool, sizes: dict | None = None,
-               cuda_path: bool = False) -> list[dict]:
-    """Each (K, precision) in turn, side by side in one process; a table or JSON lines."""
+               cuda_path: bool = False, graphs: Sequence[bool] = (False,)) -> list[dict]:
+    """Each (K, precision, graphs) in turn, side by side in one process; a table or JSON
+    lines."""
     results = []
     for k in jobs:
         for precision in precisions:
-            r = measure_packed(k, obs_dim, act_dim, device, precision, repeat, goal_every,
-                               profile, sizes=sizes, cuda_path=cuda_path)
-            results.append(r)
-            if json_out:
-                print(json.dumps(r), flush=True)
+            for graphed in graphs:
+                r = measure_packed(k, obs_dim, act_dim, device, precision, repeat,
+                                   goal_every, profile, sizes=sizes, cuda_path=cuda_path,
+                                   graphs=graphed)
+                results.append(r)
+                if json_out:
+                    print(json.dumps(r), flush=True)
     if json_out:
         return results
     from pipeline.bench import print_table
 
+    first = results[0]
     base = {r["jobs"]: r["update"]["median_ms"] for r in results
-            if r["precision"] == results[0]["precision"]}
+            if (r["precision"], r["graphs"]) == (first["precision"], first["graphs"])}
     print_table(f"packed learner update: obs {obs_dim}, act {act_dim}, {device}, hidden "
                 f"{results[0]['hidden']}, batch {results[0]['batch']}",
-                ("K jobs", "precision", "update ms", "policy step ms", "critics step ms",
+                ("K jobs", "precision", "graphs", "update ms", "policy step ms",
+                 "critics step ms",
                  "vs first", "launches", "operators", "policy + signals ms", "labels ms"),
-                [(str(r["jobs"]), r["precision"], f"{r['update']['median_ms']:.2f}",
+                [(str(r["jobs"]), r["precision"], "on" if r["graphs"] else "off",
+                  f"{r['update']['median_ms']:.2f}",
                   f"{r['policy_step']['median_ms']:.2f}",
                   f"{r['critics_step']['median_ms']:.2f}",
                   f"{base[r['jobs']] / r['update']['median_ms']:.2f}x",
@@ -316,7 +330,8 @@ def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
                   f"{r['policy_and_signals']['median_ms']:.2f}",
                   f"{r['add_labels']['median_ms']:.2f}")
                  for r in results],
-                notes=["vs first: the first precision's update time / this one's, same K",
+                notes=["vs first: the first row's update time (its precision and graphs) / "
+                       "this one's, same K",
                        "policy + signals: the fleet step's robot policy and signals at 100 "
                        "robots a job; labels: 5 new human labels a job"])
     return results

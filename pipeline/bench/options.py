@@ -1,5 +1,5 @@
 """The values of the benches' list options (`--packs 1,8,32`, `--workers 0,2`, `--task
-all`, `--precision float32,tf32`, `--backend cpu,gpu`), checked before any work; a bad value raises OptionError naming the option."""
+all`, `--precision float32,tf32`, `--backend cpu,gpu`, `--graphs on,off`), checked before any work; a bad value raises OptionError naming the option."""
 
 from __future__ import annotations
 
@@ -83,3 +83,16 @@ def engine_list(text: str, option: str = "--backend") -> list[str]:
             raise OptionError("gpu (MuJoCo Warp) is not installed here: pip install -e "
                               "'.[gpu]', or --backend cpu", option)
     return engines
+
+
+def graph_list(text: str, device: str, option: str = "--graphs") -> list[bool]:
+    """Comma-separated on / off, each once, at least one: the update replayed as a CUDA
+    graph or launched kernel by kernel (`workers.update_graph`); on only on a CUDA device."""
+    values = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+    wrong = [v for v in values if v not in ("on", "off")] or ([] if values else [""])
+    if wrong:
+        raise OptionError(f"{wrong[0]!r} is not on or off (or both: on,off)", option)
+    if "on" in values and not device.startswith("cuda"):
+        raise OptionError(f"on needs a CUDA device (--device cuda), not {device!r}; "
+                          "the CPU runs the update kernel by kernel: --graphs off", option)
+    return [v == "on" for v in values]

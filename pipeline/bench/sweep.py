@@ -148,6 +148,8 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
         # what the learner computed in (the setting resolved on the device), and the setting
         "precision": results[0]["summary"]["precision"],
         "precision_setting": specs[0].get("precision"),
+        # whether the update was replayed as a CUDA graph (workers/update_graph.py)
+        "update_graphs": bool(results[0]["summary"]["learner_config"].get("update_graphs")),
         # the first step on which a job's learner trained (None: none did)
         "gate_step": gate if trained else None, "learner_trained": trained,
         "trained_jobs_mean": (sum(marks["trained"]) / len(marks["trained"])
@@ -251,7 +253,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
     measured K, M at once for that entry's M (`at_once`, default 1), on that entry's physics
     engine (`backend`); `measured` maps a task to its pack entries (`measure_pack`,
     `measure_packs_at_once`). Per K, M and engine the fastest entry counts (of its
-    allocation settings and precisions); `precision`: only the entries of that precision.
+    allocation settings, precisions and graph settings); `precision`: only the entries of that precision.
     `gpu_free_bytes`: the card's free memory; then no pack holds more jobs than fit in 1/M
     of it over a whole run (`packing.auto_pack_size`, as `sweep --pack auto` sizes them:
     a short bench's rings hold a fraction of a full run's transitions, so its K may not fit
@@ -298,6 +300,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
                       "at_once": at_once, "backend": engine, "best_pack": best["jobs"],
                       "allocation_workers": best.get("allocation_workers", 0),
                       "precision": best.get("precision"), "steps": steps,
+                      "update_graphs": best.get("update_graphs"),
                       "gate_step": gate, "memory_pack_limit": fits,
                       "learner_trained": nearest.get("learner_trained", True),
                       "seconds": seconds})
@@ -354,13 +357,15 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         physics_worlds: list[int], json_out: bool,
         out_json: Path | None = None,
         allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
-        fastest_precision: bool = False, at_once: list[int] | None = None) -> dict[str, Any]:
+        fastest_precision: bool = False, at_once: list[int] | None = None,
+        graphs: list[bool] | None = None) -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured; `backend`: one engine
     or several, comma-separated, timed side by side (each pack entry names its engine);
     `at_once`: the numbers of packs timed running together (default [1]); `packs` "auto":
     per task and engine the packs `sweep --pack auto` plans on this GPU (`planned_packs`),
-    as many at once as it runs them."""
+    as many at once as it runs them; `graphs`: the packs' update as one CUDA graph (True)
+    or kernel by kernel (False), each timed side by side (default: the jobs' setting)."""
     import platform
 
     import torch
@@ -378,6 +383,7 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
         "allocation_workers": list(allocation_workers or [0]),
         "precisions": list(precisions or []), "fastest_precision": fastest_precision,
+        "graphs": list(graphs or []),
         "at_once": list(at_once or [1]), "pack_sizes": packs,
         "card": card, "gpu_free_bytes": free, "host": platform.node(),
         "torch": torch.__version__, "by_task": {},
@@ -412,16 +418,19 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
                                             free)] for b in engines}
             else:
                 shapes = {b: list(itertools.product(packs, at_once or [1])) for b in engines}
-            for engine, (k, m), workers, precision in (
-                    (b, shape, w, p) for b in engines for shape in shapes[b]
-                    for w in allocation_workers or [0] for p in precisions or [None]):
+            for engine, (k, m), workers, precision, graphed in (
+                    (b, shape, w, p, g) for b in engines for shape in shapes[b]
+                    for w in allocation_workers or [0] for p in precisions or [None]
+                    for g in graphs or [None]):
                 all_specs = specs_of[engine]
                 # M packs of K: the config's jobs in turn, then again from the first
                 specs = (all_specs * math.ceil(m * k / len(all_specs)))[:m * k]
                 specs = [{**s, "job_id": f"{s['job_id']}-{i}",
-                          "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}-m{m}",
+                          "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}"
+                                     f"-m{m}-g{graphed}",
                           "threads": max(1, threads // m),
-                          **({"precision": precision} if precision else {})}
+                          **({"precision": precision} if precision else {}),
+                          **({"update_graphs": graphed} if graphed is not None else {})}
                          for i, s in enumerate(specs)]
                 try:
                     if m == 1:
@@ -434,6 +443,7 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
                     label += f", {engine}" if len(engines) > 1 else ""
                     label += f", {precision}" if precision else ""
                     label += f", {m} at once" if m > 1 else ""
+                    label += "" if graphed is None else f", graphs {'on' if graphed else 'off'}"
                     entry.setdefault("errors", {})[label] = traceback.format_exc()
                     print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
                           flush=True)
@@ -475,7 +485,8 @@ def _print(result: dict[str, Any]) -> None:
             rows.append((f"{m} x {r['jobs']}" if m > 1 else str(r["jobs"]),
                          ENGINES.get(r.get("backend"), result["backend"]),
                          str(workers) if workers else "-",
-                         str(r.get("precision") or "-"),
+                         str(r.get("precision") or "-")
+                         + (" graph" if r.get("update_graphs") else ""),
                          f"{r['robot_steps_per_s']:,.0f}",
                          f"{r['steady_robot_steps_per_s']:,.0f}",
                          f"{r['steady_ms_per_step']:.1f}", f"{r['setup_s']:.1f}", ratio,
@@ -504,6 +515,8 @@ def _print(result: dict[str, Any]) -> None:
                     and not r.get("allocation_workers"):
                 notes.append(f"K = {r['jobs']}: other processes used {100 * r['other_cpu']:.0f}% "
                              "of the machine's CPU time while the pack ran: its rate may be low")
+        if any(r.get("update_graphs") for r in entry["packs"]):
+            notes.append("graph: the update replayed as one CUDA graph (workers/update_graph.py)")
         print_table(f"packed jobs, {task}, {result['device']} learner, "
                     f"{result['card'] or 'no GPU'}, {result['cpus']} CPUs, {result['steps']} steps",
                     ("K", "physics", "alloc. workers", "precision", "robot-steps/s", "steady", "ms/step", "setup s",

@@ -37,15 +37,20 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "elementwise functions in one call per tensor, as on "
                                        "CUDA, not job by job (the CPU's exactness split), to "
                                        "count and time the CUDA path's operators."),
+        graphs: str = typer.Option("", "--graphs", help="With --jobs: on (CUDA: the update "
+                                   "replayed as one CUDA graph), off (kernel by kernel), or "
+                                   "on,off side by side (default: on on CUDA, off on the CPU)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:
         """Milliseconds per learner update, per act()/risk() for N robots, the per-step
         learner cost, and the batched-vs-looped ensemble speed-up."""
-        from pipeline.bench.options import OptionError, int_list, precision_list
+        from pipeline.bench.options import OptionError, graph_list, int_list, precision_list
 
         try:
             values = precision_list(precision, device)
             sizes = int_list(jobs, "--jobs")
+            graph_modes = graph_list(graphs or ("on" if device.startswith("cuda") else "off"),
+                                     device)
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         if sizes:
@@ -54,7 +59,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             shape = {**({"hidden": hidden, "critic_hidden": hidden} if hidden else {}),
                      **({"batch": batch} if batch else {})}
             run_packed(sizes, obs, act, device, values, repeat, goal_every, profile, json_out,
-                       sizes=shape, cuda_path=cuda_path)
+                       sizes=shape, cuda_path=cuda_path, graphs=graph_modes)
             return
         if len(values) != 1:
             raise typer.BadParameter(f"give one precision, got {precision!r}",

@@ -50,6 +50,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                     "on the one GPU, each its own process with 1/M of the "
                                     "threads (as `sweep --pack auto` places them); several, "
                                     "comma-separated, are timed side by side."),
+        graphs: str = typer.Option("", "--graphs", help="With --device cuda: on (each pack's "
+                                   "update replayed as one CUDA graph, the default), off "
+                                   "(kernel by kernel), or on,off side by side (each K's "
+                                   "faster one projected)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
@@ -60,6 +64,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             OptionError,
             config_tasks,
             engine_list,
+            graph_list,
             int_list,
             precision_list,
             process_counts,
@@ -86,10 +91,12 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             precisions = precision_list(precision, device)
             concurrent = int_list(at_once, "--at-once")
             engines = engine_list(backend)
+            graph_modes = graph_list(graphs, device) if graphs else []
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         run(config=config, tasks=tasks, packs=sizes, steps=steps,
             backend=",".join(engines), device=device, threads=threads, processes=processes,
             process_steps=process_steps, physics_worlds=worlds,
             json_out=json_out, out_json=out_json, allocation_workers=workers,
-            precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent)
+            precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent,
+            graphs=graph_modes)

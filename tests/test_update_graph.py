@@ -1,0 +1,152 @@
+"""The pack's planned update (workers/update_graph.py, PackedLearner._plan): its run is device
+work alone on its filled inputs (what a CUDA graph needs), the plan is kept while its key
+stays and made again when a job passes the gate or an event ring fills, and on CUDA the
+graph's replays compute what the kernel-by-kernel update computes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.overrides import TorchFunctionMode
+
+from workers.device_arrays import no_host_arrays
+from workers.learner_config import LearnerConfig
+from workers.pack_learner import PackedLearner
+
+D, A, K = 12, 3, 3
+
+
+def _learner(device: str = "cpu", graphs: bool = True, goals=(False, True, False),
+             capacity: int = 8) -> tuple[PackedLearner, np.random.Generator]:
+    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=2,
+                        critic_pretrain_steps=2, human_capacity=capacity)
+    low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
+    learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], list(goals), device=device,
+                            update_graphs=graphs)
+    rng = np.random.default_rng(3)
+    learner.pretrain(rng.normal(size=(30, D)).astype(np.float32), rng.uniform(-1, 1, (30, A)))
+    learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
+                            np.zeros(20), rng.normal(size=(20, D)), np.zeros(20))
+    return learner, rng
+
+
+def _feed(learner: PackedLearner, rng: np.random.Generator, counts: list[int],
+          events: bool = True) -> None:
+    """Human labels counts[j] for job j, and 6 transitions a job (some violating and
+    successful when `events`)."""
+    jobs = [j for j, c in enumerate(counts) if c]
+    n = sum(counts)
+    learner.add_human_data(jobs, [counts[j] for j in jobs],
+                           rng.normal(size=(n, D)).astype(np.float32),
+                           rng.uniform(-1, 1, (n, A)).astype(np.float32))
+    m = 6 * K
+    flags = (rng.random(m) < 0.3) if events else np.zeros(m, dtype=bool)
+    learner.add_transitions(np.arange(K), np.full(K, 6), rng.normal(size=(m, D)),
+                            rng.uniform(-1, 1, (m, A)), flags, rng.normal(size=(m, D)),
+                            np.zeros(m), flags[::-1].copy())
+
+
+class _NoHostReads(TorchFunctionMode):
+    """Fails on any call that reads a tensor back to the host or indexes with a bool mask
+    (a hidden nonzero: both wait for the device, which a CUDA graph cannot)."""
+
+    READS = {"item", "tolist", "numpy", "cpu", "__bool__", "__int__", "__float__",
+             "__index__", "nonzero", "masked_select"}
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        name = getattr(func, "__name__", "")
+        if name in self.READS:
+            raise AssertionError(f"the planned update reads a tensor on the host: {name}")
+        if name in {"__getitem__", "__setitem__"}:
+            index = args[1] if len(args) > 1 else None
+            for part in index if isinstance(index, tuple) else (index,):
+                if isinstance(part, torch.Tensor) and part.dtype == torch.bool:
+                    raise AssertionError("the planned update indexes with a bool mask")
+        return func(*args, **(kwargs or {}))
+
+
+def test_the_planned_update_runs_on_the_device_alone():
+    """The run of an update's plan (two iterations, policy and critics, goal critic jobs
+    among them) copies no host array and reads nothing back: the conditions of a CUDA
+    graph's capture, checked on the CPU."""
+    learner, rng = _learner()
+    _feed(learner, rng, [12, 12, 12])
+    jobs = np.arange(K)
+    inputs, run = learner._plan([("policy", jobs), ("critics", jobs)] * 2, learner.human, 8)
+    values = torch.as_tensor(inputs.fill())
+    before = learner.actor.flat.detach().clone()
+    with no_host_arrays(), _NoHostReads():
+        loss = run(values)
+    assert loss is not None and torch.isfinite(loss)
+    assert not torch.equal(before, learner.actor.flat.detach())  # it trained
+    with no_host_arrays(), pytest.raises(RuntimeError, match="must not read host arrays"):
+        learner._plan([("policy", jobs)], learner.human, 8)  # planning does copy
+
+
+def test_update_keeps_its_plan_while_its_key_stays(monkeypatch):
+    """A plan is made when the jobs that train change (a job passes the gate), when an event
+    ring first holds rows, and when the human store grows; otherwise each update reuses it."""
+    learner, rng = _learner()
+    made = []
+    plan = learner._plan
+    monkeypatch.setattr(learner, "_plan", lambda *a: made.append(1) or plan(*a))
+    _feed(learner, rng, [9, 0, 9], events=False)  # jobs 0 and 2 past the gate (> 8)
+    assert list(learner.update()) == [True, False, True] and len(made) == 1
+    for _ in range(3):
+        _feed(learner, rng, [1, 0, 1], events=False)
+        learner.update()
+    assert len(made) == 1
+    _feed(learner, rng, [1, 9, 1], events=False)  # job 1 passes the gate
+    assert learner.update().all() and len(made) == 2
+    _feed(learner, rng, [1, 1, 1], events=True)  # event rings get their first rows
+    learner.update()
+    assert len(made) == 3
+    _feed(learner, rng, [1, 1, 1], events=True)
+    learner.update()
+    assert len(made) == 3
+    _feed(learner, rng, [60, 60, 60], events=True)  # the store grows past its 8 rows
+    learner.update()
+    assert len(made) == 4
+    assert learner._updates.eager_runs == 8 and learner._updates.graph_runs == 0
+
+
+def test_a_plan_run_equals_the_steps_one_by_one():
+    """The update's plan (both iterations in one hash and one fill) gives the same bits as
+    the same steps called one at a time (`policy_step`, `critics_step`)."""
+    a, rng_a = _learner()
+    b, rng_b = _learner()
+    for learner, rng in ((a, rng_a), (b, rng_b)):
+        _feed(learner, rng, [12, 12, 12])
+    a.update()
+    jobs = np.arange(K)
+    for _ in range(a.config.iters_per_step):
+        b.policy_step(jobs)
+        b.critics_step(jobs)
+    for name in ("actor", "online", "target"):
+        assert torch.equal(getattr(a, name).flat, getattr(b, name).flat)
+    assert a.streams.state() == b.streams.state()
+    assert np.array_equal(a.actor_adam.steps, b.actor_adam.steps)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_graph_replays_agree_with_the_kernel_by_kernel_update_on_cuda():
+    """On CUDA the update replayed as a CUDA graph and the same update launched kernel by
+    kernel agree on every network after 8 updates across a gate change and the first event
+    rows (float32: to 1e-6; a graph replays the kernels it captured, so in practice the
+    same bits); graphs were captured and replayed: at least one while job 1 waits at the
+    gate and one after (the store is large enough not to grow)."""
+    runs = []
+    for graphs in (True, False):
+        learner, rng = _learner("cuda", graphs, goals=(False, True, True), capacity=4096)
+        for step in range(8):
+            _feed(learner, rng, [12, 0 if step < 2 else 12, 12], events=step >= 4)
+            learner.update()
+        torch.cuda.synchronize()
+        runs.append(learner)
+    graphed, eager = runs
+    for name in ("actor", "online", "target"):
+        assert torch.allclose(getattr(graphed, name).flat, getattr(eager, name).flat,
+                              rtol=0, atol=1e-6), name
+    assert graphed._updates.captures >= 2 and graphed._updates.graph_runs >= 2
+    assert eager._updates.graph_runs == 0
