@@ -286,6 +286,18 @@ def test_a_bench_without_training_says_its_learning_is_not_measured(tmp_path):
     assert not bb["learner_trained"] and bb["gate_step"] == 0
 
 
+def test_an_open_gate_bench_trains_every_job_from_the_first_step(tmp_path):
+    """With `bench_open_gate` (bench sweep --open-gate) the same jobs that never train in
+    6 steps at batch 512 train from step 0, all of them, and the entry says so."""
+    from pipeline.bench.sweep import measure_pack
+
+    specs = [{**s, "bench_open_gate": True} for s in _short_specs(tmp_path, 6, batch=512)]
+    entry = measure_pack(specs)
+    assert entry["open_gate"] and entry["learner_trained"] and entry["gate_step"] == 0
+    assert entry["trained_jobs_mean"] == entry["trained_jobs_last"] == 2
+    assert entry["pre_gate_ms_per_step"] == 0.0 and entry["share"]["learning"] > 0.05
+
+
 def test_projection_times_the_steps_before_the_gate_apart():
     measured = {"humanoid": [{**_pack(45, 70.0, 120e3, setup=30.0), "gate_step": 103,
                               "pre_gate_ms_per_step": 25.0, "at_once": 2}]}

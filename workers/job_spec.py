@@ -175,6 +175,10 @@ RUN_DEFAULTS: dict[str, Any] = {
     # On CUDA, the pack's learner update replayed as one CUDA graph (workers/update_graph.py;
     # False: kernel by kernel); a pack reads its first job's. The same arithmetic either way.
     "update_graphs": True,
+    # Benchmarks only (`fleetpipe bench sweep --open-gate`): every job's learner trains
+    # from the first step, as if its gate (rules.md#learner-gate) were passed, so that a
+    # short bench steps at a whole run's training load. It changes what the jobs learn.
+    "bench_open_gate": False,
 }
 # What `resolve_spec` fills into a spec that lacks a field.
 JOB_DEFAULTS: dict[str, Any] = {**{k: SETTING_DEFAULTS[k] for k in SPEC_FIELDS},

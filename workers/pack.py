@@ -169,6 +169,8 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
     learner.pretrain(*pretraining_pairs(task, parts[0].learner_config.pretrain_pairs))
     if noisy is not None:
         learner.pretrain_critic(*noisy)
+    if first.get("bench_open_gate"):  # benchmarks: a whole run's training load from step 0
+        learner.fleet_samples[:] = np.maximum(learner.fleet_samples, learner.config.batch + 1)
     recorder = MetricsRecorder(steps, n_humans=[p.spec["n_humans"] for p in parts],
                                n_robots=n, jobs=k)
     t_R = np.repeat([p.spec["t_R"] for p in parts], n).astype(np.int64)

@@ -3,10 +3,14 @@
 #   bash pipeline/bench/gpu_grid_check.sh RESULTS_DIR
 # Run from the repository root, detached (setsid nohup ... &), with `fleetpipe`, ray,
 # mujoco, warp-lang and mujoco-warp importable.
-#   1. ball_balance's 105 jobs for real on MuJoCo Warp, after their projection from a
-#      PROJECT_STEPS-step bench (default 300) of the packs `--pack auto` runs
-#      (gpu_task_run.sh; RESULTS_DIR/task): the projection against the run's wall time;
-#   2. every task's packs, four at once as `--pack auto` runs them on Warp (step O of
+#   1. the update as one CUDA graph (step G of gpu_measurements.sh; RESULTS_DIR/graphs):
+#      that it computes what the kernel-by-kernel update computes, the update alone with
+#      and without it, and ball_balance's packs with and without it;
+#   2. ball_balance's 105 jobs for real on MuJoCo Warp, after their projection from a
+#      PROJECT_STEPS-step bench (default 300) of the packs `--pack auto` runs, every job
+#      training from its first step (gpu_task_run.sh; RESULTS_DIR/task): the projection
+#      against the run's wall time;
+#   3. every task's packs, four at once as `--pack auto` runs them on Warp (step O of
 #      gpu_measurements.sh, STEPS steps, default 300; RESULTS_DIR/packs): the grid's
 #      projection on this card, its packs split where a whole run's memory needs it.
 # RESULTS_DIR/progress.log gets a line as each part starts and ends.
@@ -14,6 +18,9 @@ set -u
 R=${1:?usage: gpu_grid_check.sh RESULTS_DIR}; mkdir -p "$R"
 here=$(dirname "$0")
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
+log "graphs start"
+ONLY="G" STEPS=${STEPS:-300} bash "$here/gpu_measurements.sh" "$R/graphs"
+log "graphs rc=$?"
 log "task run start"
 PROJECT_STEPS=${PROJECT_STEPS:-300} BACKEND=gpu bash "$here/gpu_task_run.sh" ball_balance "$R/task"
 log "task run rc=$?"

@@ -27,7 +27,8 @@
 #      stepping, or the host work around it;
 #   D  the four tasks' packs of 96 on MuJoCo Warp, TF32 (the first Warp call compiles);
 #   O  each task's packs as `sweep --pack auto` runs them on MuJoCo Warp on this GPU (four
-#      at once, 4 threads each, each sized for a whole run's memory: `--packs auto`): one
+#      at once, 4 threads each, each sized for a whole run's memory: `--packs auto`), every
+#      job training from its first step (`--open-gate`: a whole run's training load): one
 #      pack's physics and allocation overlap the others' updates.
 #   P  as O, each pack's allocation on 2 worker processes (four packs: 4 x (1 + 2) of the 16
 #      cores), to set against O in the same run: whether `--pack auto` should use them.
@@ -93,7 +94,7 @@ timeout 180 fleetpipe bench learner --jobs 12,23,90 --device cuda --obs 108 --ac
 log "G rc=$?"
 fi
 bench G_ball_balance_gpu 500 --task ball_balance --packs auto --backend gpu --precision tf32 \
-  --graphs on,off
+  --graphs on,off --open-gate
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
 { want W || want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
@@ -117,7 +118,7 @@ done
 # auto`: each task's packs sized for a whole run's memory, four at once, each a quarter of
 # the threads; their rates summed, the projection in as many rounds as the plan takes)
 for t in ball_balance humanoid anymal allegro_hand; do
-  bench "O_${t}_gpu" 300 --task "$t" --packs auto --backend gpu --precision tf32
+  bench "O_${t}_gpu" 300 --task "$t" --packs auto --backend gpu --precision tf32 --open-gate
 done
 for t in ball_balance humanoid anymal allegro_hand; do
   bench "P_${t}_gpu" 300 --task "$t" --packs auto --backend gpu --precision tf32 \

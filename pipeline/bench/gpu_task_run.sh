@@ -12,6 +12,9 @@
 # still says how far it got; rerunning the same command resumes the sweep (finished jobs
 # are kept). Start it detached (setsid nohup ... &) where a session may end before the run.
 # PROJECT_STEPS: steps of the projection's pack (default 300; 0 skips the projection).
+# OPEN_GATE (default 1): the projection's jobs train from their first step (`bench sweep
+# --open-gate`: a whole run's training load, which a short bench's first steps lack; an
+# upper estimate), 0: they pass the learner gate as in a run.
 # WARM (default 1): first a 2-step pack on Warp, which compiles its kernels (0 skips it).
 # CONFIG: the sweep (default paper_gpu; paper_gpu_humanoid_calibrated: humanoid's calibrated
 # thresholds on the same engine).
@@ -38,9 +41,11 @@ printf 'extends: %s\ndescription: "%s on MuJoCo C"\ndefaults:\n  backend: cpu\n'
 on_mujoco_c() { C=$mujoco_c; }
 project() {  # BACKEND: a short measured pack of all the task's jobs -> projection.json
   log "projection on $1 start"
+  local gate=()
+  [ "${OPEN_GATE:-1}" = 1 ] && gate=(--open-gate)
   timeout 400 fleetpipe bench sweep --config "$C" --task "$task" --packs auto \
     --steps "${PROJECT_STEPS:-300}" --device cuda --backend "$1" --threads "$(nproc)" \
-    --out "$R/projection_$1.json" > "$R/projection_$1.log" 2>&1
+    "${gate[@]}" --out "$R/projection_$1.json" > "$R/projection_$1.log" 2>&1
   local rc=$?
   log "projection on $1 rc=$rc"
   [ $rc = 0 ] && cp "$R/projection_$1.json" "$R/projection.json"

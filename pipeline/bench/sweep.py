@@ -148,6 +148,8 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
         # what the learner computed in (the setting resolved on the device), and the setting
         "precision": results[0]["summary"]["precision"],
         "precision_setting": specs[0].get("precision"),
+        # every job trained from the first step (`bench sweep --open-gate`)
+        "open_gate": bool(specs[0].get("bench_open_gate")),
         # whether the update was replayed as a CUDA graph (workers/update_graph.py)
         "update_graphs": bool(results[0]["summary"]["learner_config"].get("update_graphs")),
         # the first step on which a job's learner trained (None: none did)
@@ -358,14 +360,18 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         out_json: Path | None = None,
         allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
         fastest_precision: bool = False, at_once: list[int] | None = None,
-        graphs: list[bool] | None = None) -> dict[str, Any]:
+        graphs: list[bool] | None = None, open_gate: bool = False) -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured; `backend`: one engine
     or several, comma-separated, timed side by side (each pack entry names its engine);
     `at_once`: the numbers of packs timed running together (default [1]); `packs` "auto":
     per task and engine the packs `sweep --pack auto` plans on this GPU (`planned_packs`),
     as many at once as it runs them; `graphs`: the packs' update as one CUDA graph (True)
-    or kernel by kernel (False), each timed side by side (default: the jobs' setting)."""
+    or kernel by kernel (False), each timed side by side (default: the jobs' setting);
+    `open_gate`: every job trains from the first step (the job setting `bench_open_gate`),
+    so that the packs step at a whole run's training load (a short bench's first steps
+    have few jobs past the learner gate, and on one GPU each training job's update also
+    slows the other packs' MuJoCo Warp physics: docs/benchmarks.md, 2026-12-25)."""
     import platform
 
     import torch
@@ -383,7 +389,7 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
         "allocation_workers": list(allocation_workers or [0]),
         "precisions": list(precisions or []), "fastest_precision": fastest_precision,
-        "graphs": list(graphs or []),
+        "graphs": list(graphs or []), "open_gate": open_gate,
         "at_once": list(at_once or [1]), "pack_sizes": packs,
         "card": card, "gpu_free_bytes": free, "host": platform.node(),
         "torch": torch.__version__, "by_task": {},
@@ -430,7 +436,8 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
                                      f"-m{m}-g{graphed}",
                           "threads": max(1, threads // m),
                           **({"precision": precision} if precision else {}),
-                          **({"update_graphs": graphed} if graphed is not None else {})}
+                          **({"update_graphs": graphed} if graphed is not None else {}),
+                          **({"bench_open_gate": True} if open_gate else {})}
                          for i, s in enumerate(specs)]
                 try:
                     if m == 1:

@@ -54,6 +54,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                    "update replayed as one CUDA graph, the default), off "
                                    "(kernel by kernel), or on,off side by side (each K's "
                                    "faster one projected)."),
+        open_gate: bool = typer.Option(False, "--open-gate", help="Every job's learner trains "
+                                       "from the first step (its gate counted as passed), "
+                                       "so that a short bench steps at a whole run's "
+                                       "training load: an upper estimate of a run's step."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
@@ -99,4 +103,4 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             process_steps=process_steps, physics_worlds=worlds,
             json_out=json_out, out_json=out_json, allocation_workers=workers,
             precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent,
-            graphs=graph_modes)
+            graphs=graph_modes, open_gate=open_gate)
