@@ -5,14 +5,15 @@
 # mujoco, warp-lang and mujoco-warp importable.
 #   1. the update as one CUDA graph (step G of gpu_measurements.sh; RESULTS_DIR/graphs):
 #      that it computes what the kernel-by-kernel update computes, the update alone with
-#      and without it, and ball_balance's packs with and without it;
+#      and without it, every task's packs with it (four at once as `--pack auto` plans
+#      them, and one larger pack a round) at a whole run's training load, and the grid
+#      projected from each task's faster shape (graphs/G_grid.json);
 #   2. ball_balance's 105 jobs for real on MuJoCo Warp, after their projection from a
 #      PROJECT_STEPS-step bench (default 300) of the packs `--pack auto` runs, every job
 #      training from its first step (gpu_task_run.sh; RESULTS_DIR/task): the projection
 #      against the run's wall time;
-#   3. every task's packs, four at once as `--pack auto` runs them on Warp (step O of
-#      gpu_measurements.sh, STEPS steps, default 300; RESULTS_DIR/packs): the grid's
-#      projection on this card, its packs split where a whole run's memory needs it.
+#   3. if the lease lasts: every task's packs, four at once as `--pack auto` runs them on
+#      Warp (step O of gpu_measurements.sh, STEPS steps, default 300; RESULTS_DIR/packs).
 # RESULTS_DIR/progress.log gets a line as each part starts and ends.
 set -u
 R=${1:?usage: gpu_grid_check.sh RESULTS_DIR}; mkdir -p "$R"

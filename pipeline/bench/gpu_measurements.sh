@@ -16,11 +16,13 @@
 #      configs pyproject.toml`, the update the 2x goal is measured against, with this
 #      checkout's pipeline/bench/learner.py and pipeline/commands/bench_learner.py copied in);
 #   G  the update replayed as one CUDA graph against kernel by kernel (`bench learner
-#      --graphs on,off`, TF32, side by side): K = 27, 53, 96, 128 at ball_balance's sizes and
-#      K = 12, 23, 90 at humanoid's (the pack sizes `--pack auto` plans on an H100), after
-#      the CUDA checks that the graph computes what the kernels compute (G_check.log; with
-#      pytest where it is installed); then ball_balance's `--pack auto` packs on MuJoCo Warp
-#      with graphs on and off, side by side (G_ball_balance_gpu);
+#      --graphs on,off`, TF32, side by side): K = 27, 53, 128 at ball_balance's sizes and
+#      K = 12, 23, 45 at humanoid's (pack sizes `--pack auto` plans on an H100), after the
+#      CUDA checks that the graph computes what the kernels compute (G_check.log; pytest
+#      must be installed); then each task's packs on MuJoCo Warp with the graph, every job
+#      training from its first step, four at once as `--pack auto` plans them
+#      (G_TASK_gpu; ball_balance's with graphs on and off) and as one larger pack a round
+#      (G_TASK_gpu_one), and the grid projected from each task's faster shape (G_grid.json);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   W  each task's physics alone on MuJoCo Warp at its pack's world count (random actions,
 #      after 20 untimed steps), to set against the physics share of its pack's step: Warp's
@@ -87,14 +89,38 @@ log "G start"
 timeout 180 python3 -m pytest -q -p no:cacheprovider tests/test_update_graph.py \
   tests/test_pack.py -k "cuda" > "$R/G_check.log" 2>&1
 log "G check rc=$?"
-timeout 240 fleetpipe bench learner --jobs 27,53,96,128 --device cuda --obs 24 --act 3 \
+timeout 200 fleetpipe bench learner --jobs 27,53,128 --device cuda --obs 24 --act 3 \
   --precision tf32 --graphs on,off --json > "$R/G_learner_bb.jsonl" 2> "$R/G.log"
-timeout 180 fleetpipe bench learner --jobs 12,23,90 --device cuda --obs 108 --act 21 \
+timeout 150 fleetpipe bench learner --jobs 12,23,45 --device cuda --obs 108 --act 21 \
   --precision tf32 --graphs on,off --json > "$R/G_learner_humanoid.jsonl" 2>> "$R/G.log"
-log "G rc=$?"
+log "G learner rc=$?"
 fi
-bench G_ball_balance_gpu 500 --task ball_balance --packs auto --backend gpu --precision tf32 \
-  --graphs on,off --open-gate
+# G, packs: each task's packs with the update as a graph, every job training from its first
+# step (a whole run's load): as `--pack auto` plans them (four at once), and as one pack a
+# round of as many jobs as a whole run's memory allows on an H100 (one process: no time
+# slicing of the card between processes); ball_balance's also without the graph.
+for t in ball_balance:105 humanoid:45 anymal:90 allegro_hand:53; do
+  task=${t%%:*}
+  side=(); [ "$task" = ball_balance ] && side=(--graphs on,off)
+  bench "G_${task}_gpu" 400 --task "$task" --packs auto --backend gpu --precision tf32 \
+    --open-gate "${side[@]}"
+  bench "G_${task}_gpu_one" 400 --task "$task" --packs "${t##*:}" --backend gpu \
+    --precision tf32 --open-gate
+done
+if want G; then  # the grid from every G pack measured, each task's fastest shape
+  python3 - "$R" > "$R/G_grid.json" 2>> "$R/G.log" <<'PY'
+import glob, json, sys
+from pipeline.bench.sweep import project
+measured, free = {}, None
+for f in glob.glob(f"{sys.argv[1]}/G_*_gpu*.json"):
+    r = json.load(open(f))
+    free = free or r.get("gpu_free_bytes")
+    for task, entry in r["by_task"].items():
+        measured.setdefault(task, []).extend(entry["packs"])
+print(json.dumps(project("paper_gpu", measured, gpu_free_bytes=free), indent=1))
+PY
+  log "G grid rc=$?"
+fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
 { want W || want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
