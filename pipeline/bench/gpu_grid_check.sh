@@ -7,7 +7,8 @@
 #      that it computes what the kernel-by-kernel update computes, the update alone with
 #      and without it, every task's packs with it (four at once as `--pack auto` plans
 #      them, and one larger pack a round) at a whole run's training load, and the grid
-#      projected from each task's faster shape (graphs/G_grid.json);
+#      projected from each task's faster shape (graphs/G_grid.json); with OLD_CODE (a
+#      checkout of the update before, see gpu_measurements.sh F), its float32 update first;
 #   2. ball_balance's 105 jobs for real on MuJoCo Warp, after their projection from a
 #      PROJECT_STEPS-step bench (default 300) of the packs `--pack auto` runs, every job
 #      training from its first step (gpu_task_run.sh; RESULTS_DIR/task): the projection

@@ -16,8 +16,10 @@
 #      configs pyproject.toml`, the update the 2x goal is measured against, with this
 #      checkout's pipeline/bench/learner.py and pipeline/commands/bench_learner.py copied in);
 #   G  the update replayed as one CUDA graph against kernel by kernel (`bench learner
-#      --graphs on,off`, TF32, side by side): K = 27, 53, 128 at ball_balance's sizes and
-#      K = 12, 23, 45 at humanoid's (pack sizes `--pack auto` plans on an H100), after the
+#      --graphs on,off`, side by side): K = 27, 53, 96, 128 at ball_balance's sizes (float32
+#      and TF32; after OLD_CODE's float32 update at K = 96, 128 when OLD_CODE is given, as
+#      in F: the 2x goal's baseline) and K = 12, 23, 45 at humanoid's (TF32; pack sizes
+#      `--pack auto` plans on an H100), after the
 #      CUDA checks that the graph computes what the kernels compute (G_check.log; pytest
 #      must be installed); then each task's packs on MuJoCo Warp with the graph, every job
 #      training from its first step, four at once as `--pack auto` plans them
@@ -89,8 +91,14 @@ log "G start"
 timeout 180 python3 -m pytest -q -p no:cacheprovider tests/test_update_graph.py \
   tests/test_pack.py -k "cuda" > "$R/G_check.log" 2>&1
 log "G check rc=$?"
-timeout 200 fleetpipe bench learner --jobs 27,53,128 --device cuda --obs 24 --act 3 \
-  --precision tf32 --graphs on,off --json > "$R/G_learner_bb.jsonl" 2> "$R/G.log"
+# The 2x goal's baseline, the float32 update of OLD_CODE (as in F), first, in the same run.
+if [ -n "${OLD_CODE:-}" ]; then
+  (cd "$OLD_CODE" && PYTHONPATH="$OLD_CODE:${PYTHONPATH:-}" timeout 150 python3 -m \
+    pipeline.cli bench learner --jobs 96,128 --device cuda --obs 24 --act 3 \
+    --precision float32 --json > "$R/G_learner_bb_old.jsonl" 2> "$R/G_old.log")
+fi
+timeout 240 fleetpipe bench learner --jobs 27,53,96,128 --device cuda --obs 24 --act 3 \
+  --precision float32,tf32 --graphs on,off --json > "$R/G_learner_bb.jsonl" 2> "$R/G.log"
 timeout 150 fleetpipe bench learner --jobs 12,23,45 --device cuda --obs 108 --act 21 \
   --precision tf32 --graphs on,off --json > "$R/G_learner_humanoid.jsonl" 2>> "$R/G.log"
 log "G learner rc=$?"
