@@ -135,18 +135,30 @@ def test_dry_run_prints_each_scale_jobs_learner_and_memory() -> None:
     small = [line for line in lines if "n_robots=100," in line]
     assert len(big) == len(small) == 3
     assert all("batch=51200 replay_capacity=20000000 event_capacity=2000000" in line
-               and "replay 4.32 GB" in line and "total 5.35 GB" in line for line in big)
+               and "replay 2.96 GB" in line and "total 3.28 GB" in line for line in big)
     assert all("batch=512 replay_capacity=1000000 event_capacity=100000" in line
-               and "total 107 MB" in line for line in small)
+               and "total 57 MB" in line for line in small)
 
 
 def test_memory_at_the_stage_sizes() -> None:
-    cases = {100: (47_520_000, 43_200_000), 1000: (432_000_000, 86_400_000),
-             10_000: (4_320_000_000, 864_000_000)}
-    for n, (replay, events) in cases.items():
+    """ball_balance (D = 24, A = 3), T = 2000: the replay as rows of act, flags and two int64
+    links (40 bytes) with the observations apart (96 bytes each): N x T + 20,000
+    pretraining transitions and, where the ring holds them all (or all but a few: N =
+    10,000's ring is N x T), 1.125 x its rows + N observations, the event stores 40-byte
+    linked rows; a ring of 500,000 rows for 2 x 10^6 + 20,000 transitions wraps, and keeps
+    two observations a row and whole 216-byte event rows."""
+    cases = {100: (220_000, 100_000), 1000: (2_000_000, 200_000),
+             10_000: (20_000_000, 2_000_000)}
+    for n, (rows, event_rows) in cases.items():
         m = learner_memory("ball_balance", n, n // 20, 2000,
                            fleet_learner("ball_balance", n, n // 20, 2000))
-        assert (m.replay, m.events) == (replay, events)
+        states = rows + -(-rows // 8) + n
+        assert (m.replay_rows, m.state_rows) == (rows, states)
+        assert (m.replay, m.events) == (40 * rows + 96 * states, 2 * 40 * event_rows)
+    wraps = learner_memory("ball_balance", 1000, 50, 2000,
+                           {"replay_capacity": 500_000, "event_capacity": 100_000})
+    assert (wraps.replay_rows, wraps.state_rows) == (500_000, 1_000_000)
+    assert (wraps.replay, wraps.events) == (40 * 500_000 + 96 * 10**6, 2 * 216 * 100_000)
     # FT's goal critic doubles the critics' share of the networks.
     one = learner_memory("ball_balance", 100, 5, 100)
     two = learner_memory("ball_balance", 100, 5, 100, goal_critic=True)
@@ -166,8 +178,9 @@ def _actual_bytes(learner) -> dict[str, int]:
             learner.actor_adam.exp_avg, learner.actor_adam.exp_avg_sq,
             learner.critic_adam.exp_avg, learner.critic_adam.exp_avg_sq,
             learner._obs_mean, learner._obs_inv_std]
-    return {"replay": learner.replay.all.data.nbytes,
-            "events": size(r.data for r in learner.replay.events.values()),
+    return {"replay": learner.replay.all.nbytes(),
+            "events": sum(r.nbytes() if hasattr(r, "nbytes") else r.data.nbytes
+                          for r in learner.replay.events.values()),
             "human": size([h.obs, h.act, h.member_index, h.member_count]),
             "networks": size(nets)}
 
@@ -187,7 +200,7 @@ def test_stated_memory_matches_a_built_learner(n: int, goal: bool) -> None:
     d, a = info.obs_dim, info.act_dim
     low, high = -np.ones(a, np.float32), np.ones(a, np.float32)
     learner = PackedLearner(d, a, low, high, [cfg], [0], [goal],
-                            max_transitions=n * steps + 20_000)
+                            max_transitions=n * steps + 20_000, robots=n)
     if n <= 1000:  # the human dataset through its doublings, as the fleet fills it
         rng = np.random.default_rng(0)
         rows = rng.normal(size=(cfg.pretrain_pairs + h * steps, d)).astype(np.float32)
@@ -208,8 +221,9 @@ def test_stated_memory_matches_a_built_learner(n: int, goal: bool) -> None:
     total = sum(actual.values()) if n <= 1000 else None
     if total is not None:
         assert abs(stated.total - total) <= 0.01 * total
-    assert learner.replay.all.data.shape[1] == stated.replay_rows
-    assert learner.replay.events["violation"].data.shape[1] == stated.event_rows
+    assert learner.replay.all.capacity == stated.replay_rows
+    assert learner.replay.all.states.capacity == stated.state_rows
+    assert learner.replay.events["violation"].capacity == stated.event_rows
     if n <= 1000:
         assert learner.human.obs.shape[1] == stated.human_rows
         assert learner.human.member_index.shape[1] == stated.index_slots

@@ -75,6 +75,13 @@ def test_packed_jobs_write_what_they_write_alone(runs, name):
         assert a["pack"]["gpu_peak_gib"] is None  # CPU learners
         if policy == "ft":
             assert sha(packed / "signals.json") == sha(alone / "signals.json")
+        # The replay's robots share their consecutive transitions' observations: the
+        # critic's 20,000 pretraining transitions take two each, the fleet's about one.
+        replay = b["replay"]
+        assert replay == a["replay"]
+        fleet = replay["transitions"] - 20_000
+        fresh = replay["observations"] - 2 * 20_000 - fleet  # first observations stored
+        assert fleet > 0 and 0 <= fresh < 0.5 * fleet, replay
         frame = pd.read_parquet(packed / "timeseries.parquet")
         assert len(frame) == STEPS and frame["cum_human_effort"].iat[-1] > 0
 

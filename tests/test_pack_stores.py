@@ -5,6 +5,7 @@ oversample events, per job."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from workers.job_streams import JobStreams
@@ -56,7 +57,7 @@ def test_replay_rings_keep_the_newest_rows_and_oversample_events():
                np.zeros(30))
     assert replay.all.size.tolist() == [10, 10]
     assert replay.events["violation"].size.tolist() == [3, 0]
-    assert sorted(replay.all.data[0, :, 0].tolist()) == list(range(5, 15))
+    assert sorted(replay.all.gather(torch.arange(10))[:, 0].tolist()) == list(range(5, 15))
     streams = JobStreams([0, 1], CPU)
     batch = replay.sample([0, 1], [False, False], [0.25, 0.25], 400, streams)  # violations
     assert batch.shape == (2, 400, 6)  # obs, act, next_obs, violation, done, success
@@ -66,3 +67,67 @@ def test_replay_rings_keep_the_newest_rows_and_oversample_events():
     assert 0.05 < float(batch[0, 100:, 3].mean()) < 0.4  # rows 5, 10 of the 10 kept
     assert set(batch[1, :, 0].tolist()) <= set(range(1005, 1015))  # none held: uniform
     assert streams.state() == [400, 400]
+
+
+def _transitions(rng, robots: int, steps: int, d: int = 3):
+    """A fleet's transitions, (robots, obs, next_obs, continues) a step: each step some
+    robots act; a robot's obs is its last next_obs (it continues) unless it was reset (done)
+    or did not act the step before."""
+    state = rng.normal(size=(robots, d)).astype(np.float32)
+    acted = np.zeros(robots, dtype=bool)
+    out = []
+    for _ in range(steps):
+        acting = rng.random(robots) < 0.8
+        fresh = ~acted & acting
+        state[fresh] = rng.normal(size=(int(fresh.sum()), d))  # a reset or a human's spell
+        ids = np.flatnonzero(acting)
+        nxt = (state[ids] + 0.1).astype(np.float32)
+        done = rng.random(ids.size) < 0.05
+        out.append((ids, state[ids].copy(), nxt, acted[ids].copy()))
+        state[ids] = nxt
+        acted[:] = False
+        acted[ids[~done]] = True  # a done robot resets: its next obs is new
+    return out
+
+
+@pytest.mark.parametrize("grows", [True, False])
+def test_transition_store_gives_back_whole_rows_and_shares_continuing_observations(grows):
+    """Transitions added with their robots come back as the whole rows they were (obs, act,
+    next_obs, flags), bit for bit; where the store grows, a transition that starts from its
+    robot's last next_obs adds one observation, not two (and the store grows past its
+    first rows when needed); where it wraps, the newest `capacity` transitions stay."""
+    from workers.pack_stores import TransitionStore
+
+    rng = np.random.default_rng(0)
+    robots, d, a = 6, 3, 2
+    steps = _transitions(rng, robots, 40, d)
+    total = sum(ids.size for ids, *_ in steps)
+    cap = total if grows else 50
+    store = TransitionStore(2, cap, d, a, CPU, grows=grows, robots=robots if grows else 0)
+    first_rows = store.states.capacity
+    whole = []
+    for ids, obs, nxt, _ in steps:
+        counts = np.array([ids.size, 1])  # job 1: one transition a step, no robots
+        o = np.concatenate([obs, obs[:1] + 7]).astype(np.float32)
+        n_ = np.concatenate([nxt, nxt[:1] + 7]).astype(np.float32)
+        tail = rng.normal(size=(ids.size + 1, a + 3)).astype(np.float32)
+        store.add(np.array([0, 1]), counts, torch.from_numpy(o), torch.from_numpy(tail),
+                  torch.from_numpy(n_), np.r_[ids, 0] if grows else None, o, n_)
+        whole.append(np.concatenate([o, tail[:, :a], n_, tail[:, a:]], axis=1))
+    rows = np.concatenate([w[:-1] for w in whole])  # job 0's
+    rows_1 = np.stack([w[-1] for w in whole])  # job 1's, one a step
+    held = int(store.size[0])
+    got = store.gather(torch.arange(held)).numpy() if grows else None
+    if grows:
+        assert held == total and np.array_equal(got, rows)
+        continuing = sum(int(c.sum()) for *_, c in steps)
+        assert continuing > total / 2
+        assert store.states.size[0] == 2 * total - continuing  # one observation each
+        job_1 = store.gather(cap + torch.arange(len(steps))).numpy()
+        assert np.array_equal(job_1, rows_1)
+    else:
+        assert held == cap and store.states.size[0] == 2 * cap
+        newest = rows[-cap:]
+        order = (np.arange(cap) + store.tail.next[0]) % cap  # oldest first
+        assert np.array_equal(store.gather(torch.as_tensor(order)).numpy(), newest)
+    assert store.states.capacity >= first_rows

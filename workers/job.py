@@ -135,12 +135,13 @@ class JobParts:
     def write_outputs(self, frame: pd.DataFrame, learner_config: dict, setup_s: float,
                       timing: dict[str, float], shares: dict[str, Any],
                       signals: dict | None = None,
-                      pack: dict | None = None) -> dict[str, Any]:
+                      pack: dict | None = None, replay: dict | None = None) -> dict[str, Any]:
         """Write timeseries.parquet (and signals.json) and summary.json atomically; returns
         the summary. `shares`: the job's threshold shares (`ThresholdShares.summary`);
         `signals`: the signals.json payload where the job's policy ran in another process
         (default: this one's); `pack`: the pack the job ran in (its jobs, threads and peak
-        GPU memory in GiB)."""
+        GPU memory in GiB); `replay`: what its critic replay holds at the end
+        (`PackedLearner.replay_rows`)."""
         from tasks.atomic import write_json_atomic, write_parquet_atomic
         from workers.metrics import final_metrics
 
@@ -163,6 +164,7 @@ class JobParts:
             "wall_time_s": wall,
             "timing_s": timing,
             "pack": pack,
+            "replay": replay,
         }
         if spec["signals"]:
             if signals is None:

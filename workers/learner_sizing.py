@@ -33,6 +33,22 @@ RING_BUDGET_BYTES = 40 * 2**30
 # The learner keys `fleet_learner` may set: the scale stage varies them with the fleet
 # (its table and claim compare jobs that differ in these, n_robots and n_humans alone).
 FLEET_SIZED_KEYS = ("replay_capacity", "event_capacity", "batch", "pretrain_batch")
+# Observation rows an append-only `workers.pack_stores.TransitionStore` starts with beyond
+# one a transition (its next observation): a robot's observation is stored again only where it
+# is not the one its last transition ended in (a reset, a hard reset, a spell under a
+# human). Measured 2026-12-25 (20 robots, 2 humans, 1000 steps, seed 0, tiny networks): 0.2%
+# of the fleet's transitions on allegro_hand FT, 0.35% on ball_balance ASA and anymal FD,
+# 2.7% on humanoid Random (`docs/benchmarks.md`, "Memory: each observation once").
+STATE_MARGIN = 0.125
+
+
+def shares_observations(transitions: int, capacity: int) -> bool:
+    """Whether a replay of `capacity` rows that will be given `transitions` transitions
+    keeps every observation of the run, append-only (`TransitionStore(grows=True)`): where
+    the ring holds all of them but at most STATE_MARGIN / 2 of its capacity (the critic's
+    pretraining transitions, which come first, are the ones a ring sized N x T drops), the
+    store's first rows hold the run's observations."""
+    return transitions <= capacity + math.floor(STATE_MARGIN / 2 * capacity)
 FLOAT_BYTES, INDEX_BYTES = 4, 8  # float32 stores and networks; int64 bootstrap index
 # The growth of the bootstrap lists: mean and variance of one sample's multiplicity in one
 # member's list (workers.ensemble: Poisson(1), Bernoulli(0.5), none).
@@ -119,8 +135,14 @@ def _doubled(capacity: int, first: int, per_step: int, total: int) -> int:
 class LearnerMemory:
     """One job's learner memory (bytes; the device's, CUDA or CPU) and the rows behind it.
 
-    replay: the (replay_rows, 2D + A + 3) float32 ring of all critic transitions; events:
-    the violating and the successful rings, (event_rows, 2D + A + 3) each; human: the human
+    replay: the store of all critic transitions (`workers.pack_stores.TransitionStore`):
+    (replay_rows, A + 3) float32 rows of act and flags, (replay_rows, 2) int64 links, and
+    (state_rows, D) float32 observations (when it holds the whole run, its robots'
+    consecutive transitions share them: replay_rows x (1 + STATE_MARGIN) + N to start,
+    more only if the run's robots start over from new observations more often; else 2 x
+    replay_rows); events: the violating and the successful stores, event_rows rows each,
+    of act, flags and two links into the same observations where those are shared, else
+    whole (event_rows, 2D + A + 3) float32 rows; human: the human
     dataset at the capacity its doublings reach with every human busy on every step, obs
     (human_rows, D) and act (human_rows, A) float32 and the bootstrap index (members,
     index_slots) int64; networks: the actor members with their two Adam moments, the
@@ -135,6 +157,7 @@ class LearnerMemory:
     networks: int
     update: int
     replay_rows: int
+    state_rows: int
     event_rows: int
     human_rows: int
     index_slots: int
@@ -178,6 +201,10 @@ def learner_memory(task: str, n_robots: int, n_humans: int, steps: int,
     noisy = NOISY_TRANSITIONS if cfg.critic_pretrain_steps > 0 else 0
     transitions = max(n_robots * steps + noisy, 1)
     replay_rows = min(cfg.replay_capacity, transitions)
+    shared = shares_observations(transitions, replay_rows)
+    state_rows = (replay_rows + math.ceil(STATE_MARGIN * replay_rows) + n_robots if shared
+                  else 2 * replay_rows)
+    link_row = FLOAT_BYTES * (a + 3) + 2 * INDEX_BYTES  # act, flags and two links
     event_rows = min(cfg.event_capacity, transitions)
     pairs = cfg.pretrain_pairs if cfg.pretrain_data_in_dataset else 0
     human_rows = _doubled(cfg.human_capacity, pairs, n_humans, pairs + n_humans * steps)
@@ -201,10 +228,11 @@ def learner_memory(task: str, n_robots: int, n_humans: int, steps: int,
     update = FLOAT_BYTES * batch * (2 * e * (2 * d + 2 * h + 3 * a)
                                     + heads * (3 * width + 2 * e * h + 4 * (d + a) + 20 * hc))
     return LearnerMemory(
-        replay=FLOAT_BYTES * width * replay_rows,
-        events=2 * FLOAT_BYTES * width * event_rows,
+        replay=link_row * replay_rows + FLOAT_BYTES * d * state_rows,
+        events=2 * event_rows * (link_row if shared else FLOAT_BYTES * width),
         human=FLOAT_BYTES * (d + a) * human_rows + INDEX_BYTES * e * (index_slots + 1),
-        networks=networks, update=update, replay_rows=replay_rows, event_rows=event_rows,
+        networks=networks, update=update, replay_rows=replay_rows, state_rows=state_rows,
+        event_rows=event_rows,
         human_rows=human_rows, index_slots=index_slots)
 
 

@@ -165,7 +165,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
                             [p.seeds["learner"] for p in parts],
                             [p.uses_goal for p in parts], device=device,
                             max_transitions=n * steps + (len(noisy[0]) if noisy else 0),
-                            update_graphs=bool(first.get("update_graphs", True)))
+                            update_graphs=bool(first.get("update_graphs", True)), robots=n)
     learner.pretrain(*pretraining_pairs(task, parts[0].learner_config.pretrain_pairs))
     if noisy is not None:
         learner.pretrain_critic(*noisy)
@@ -219,7 +219,8 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
                 shares, signals = allocation.summaries(j)
                 summary = p.write_outputs(recorder.to_frame(j), learner.config_dict(j),
                                           setup_s, timer.totals, shares=shares,
-                                          signals=signals, pack=pack_info)
+                                          signals=signals, pack=pack_info,
+                                          replay=learner.replay_rows(j))
                 outcomes.append({"job_id": job_id, "ok": True, "traceback": None,
                                  "summary": summary, "exception": None})
             except Exception as e:  # noqa: BLE001
@@ -252,6 +253,7 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
     # numbers it gets alone (BLAS picks its kernel by the row count); on CUDA one call.
     label_per_job = learner.device.type == "cpu"
     job_of_robot = np.repeat(np.arange(k), n)
+    robot_in_job = np.tile(np.arange(n), k)  # each robot's index in its job
     violating = np.zeros(total, dtype=bool)
     reset_countdown = np.zeros(total, dtype=np.int64)
     timer.lap("setup")
@@ -307,7 +309,8 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
             jobs = np.flatnonzero(counts)
             learner.add_transitions(jobs, counts[jobs], obs[acting], actions[acting],
                                     new_violation[acting], result.obs[acting],
-                                    result.done[acting], result.success[acting])
+                                    result.done[acting], result.success[acting],
+                                    robots=robot_in_job[acting])
         obs, violating = end_of_step_resets(env, result, violating, reset_countdown,
                                             new_hard_reset | in_hard_reset)
         timer.lap("physics")

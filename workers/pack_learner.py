@@ -53,6 +53,7 @@ from workers.learner_config import (
     resolve_precision,
     set_matmul_precision,
 )
+from workers.learner_sizing import shares_observations
 from workers.pack_stores import PackedBootstrap, PackedReplay, PackedRings, _grown
 from workers.update_graph import PlannedRuns
 
@@ -255,13 +256,15 @@ class PackedLearner:
     job will add (N x T plus the pretraining ones); the rings are cut to it when it is below
     their capacity, which changes nothing (a ring that never wraps holds the same rows).
     `update_graphs`: on CUDA, `update` replays its plan as one CUDA graph
-    (`workers.update_graph`; False: launched kernel by kernel, as on the CPU).
+    (`workers.update_graph`; False: launched kernel by kernel, as on the CPU). `robots`:
+    each job's robots (N), for `add_transitions(..., robots=...)`.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, act_low: np.ndarray, act_high: np.ndarray,
                  configs: Sequence[LearnerConfig], seeds: Sequence[int],
                  goal_critics: Sequence[bool], device: str | torch.device = "cpu",
-                 max_transitions: int | None = None, update_graphs: bool = True) -> None:
+                 max_transitions: int | None = None, update_graphs: bool = True,
+                 robots: int = 0) -> None:
         k = len(configs)
         if k < 1 or len(seeds) != k or len(goal_critics) != k:
             raise ValueError("PackedLearner needs one config, seed and goal flag per job")
@@ -336,7 +339,12 @@ class PackedLearner:
         rows = cfg.replay_capacity, cfg.event_capacity
         if max_transitions is not None:
             rows = tuple(min(r, max(int(max_transitions), 1)) for r in rows)
-        self.replay = PackedReplay(k, self.obs_dim, self.act_dim, rows[0], rows[1], dev)
+        # A ring that holds (nearly) the whole run keeps its observations append-only, and
+        # its robots' consecutive transitions share them (`TransitionStore`).
+        holds_run = max_transitions is not None and shares_observations(max_transitions,
+                                                                        rows[0])
+        self.replay = PackedReplay(k, self.obs_dim, self.act_dim, rows[0], rows[1], dev,
+                                   grows=holds_run, robots=robots)
         self._obs_mean = torch.zeros(k, 1, self.obs_dim, device=dev)
         self._obs_inv_std = torch.ones(k, 1, self.obs_dim, device=dev)
         self.normalizer_fitted = np.zeros(k, dtype=bool)
@@ -483,14 +491,21 @@ class PackedLearner:
 
     def add_transitions(self, jobs: np.ndarray, counts: np.ndarray, obs: np.ndarray,
                         act: np.ndarray, violation: np.ndarray, next_obs: np.ndarray,
-                        done: np.ndarray, success: np.ndarray) -> None:
+                        done: np.ndarray, success: np.ndarray,
+                        robots: np.ndarray | None = None) -> None:
         """Append counts[i] critic transitions to job jobs[i] (rows job after job; the
-        flags as in `Learner.add_transitions`)."""
+        flags as in `Learner.add_transitions`). `robots`: each row's robot in its job (at
+        most one row a robot), so that a transition continuing its robot's last one shares
+        that observation in the replay (the same rows come out either way)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        next_obs = np.asarray(next_obs, dtype=np.float32)
         self.replay.add(np.asarray(jobs, dtype=np.int64), np.asarray(counts, dtype=np.int64),
                         self._to_device(obs), self._to_device(act),
                         np.asarray(violation, dtype=np.float32), self._to_device(next_obs),
                         np.asarray(done, dtype=np.float32),
-                        np.asarray(success, dtype=np.float32))
+                        np.asarray(success, dtype=np.float32), robots,
+                        obs if robots is not None else None,
+                        next_obs if robots is not None else None)
 
     # ------------------------------------------------------------------ training
     # A training step is planned, then run. The plan works out on the host what is fixed for
@@ -722,6 +737,7 @@ class PackedLearner:
         _, pair_job, pair_goal = self._critic_pairs(critic_jobs)
         key = (jobs.tobytes(), critic_jobs.tobytes(),
                self.replay.event_pattern(pair_job, pair_goal).tobytes(), self.human.layout(),
+               self.replay.layout(),
                self._obs_mean.data_ptr(), self._obs_inv_std.data_ptr(), self.polyak)
         self._updates.run(key, lambda: self._plan(steps * cfg.iters_per_step, self.human,
                                                   cfg.batch))
@@ -733,6 +749,16 @@ class PackedLearner:
         """What `Learner.config_dict` gives for job `job`."""
         return {**self.configs[job].model_dump(), "precision_resolved": self.precision,
                 "update_graphs": self._updates.graphs}
+
+    def replay_rows(self, job: int) -> dict[str, int]:
+        """What job `job`'s critic replay holds: transitions, the observations they link to
+        (where consecutive transitions share them, about one a transition) and the event
+        stores' rows."""
+        store = self.replay.all
+        return {"transitions": int(store.size[job]),
+                "observations": int(store.states.size[job]),
+                **{f"{name}_transitions": int(r.size[job])
+                   for name, r in self.replay.events.items()}}
 
     # --------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
@@ -765,8 +791,7 @@ class PackedLearner:
                           torch.arange(slots, device=h.device) < h.member_count[:, None],
                           h.member_index[:, :slots], 0),
                       "member_count": h.member_count.clone()},
-            "replay": {"all": rings(self.replay.all),
-                       **{name: rings(r) for name, r in self.replay.events.items()}},
+            "replay": {name: rings(r) for name, r in self.replay.rings().items()},
             "streams_drawn": self.streams.state(),
             "updates_done": self.updates_done.tolist(),
             "fleet_samples": self.fleet_samples.tolist(),
@@ -809,11 +834,20 @@ class PackedLearner:
         h.member_index = _grown(h.member_index, slots, 1)
         h.member_index[:, :slots] = saved["member_index"].to(dev)
         h.set_member_count(saved["member_count"])
-        for name, r in (("all", self.replay.all), *self.replay.events.items()):
+        mine = self.replay.rings()
+        if set(state["replay"]) != set(mine):
+            raise ValueError("checkpoint's replay holds other stores than this learner's "
+                             f"({sorted(state['replay'])} against {sorted(mine)}; before "
+                             "the observation store the rows were whole): rerun the job "
+                             "from its start")
+        for name, r in mine.items():
             data = state["replay"][name]["data"]
+            if data.shape[1] > r.capacity:
+                r.grow(data.shape[1])
             r.data[:, :data.shape[1]] = data.to(dev)
             r.size = np.asarray(state["replay"][name]["size"], dtype=np.int64)
             r.next = np.asarray(state["replay"][name]["next"], dtype=np.int64)
+        self.replay.all.forget_robots()
         self.streams.load(state["streams_drawn"])
         self.updates_done = np.asarray(state["updates_done"], dtype=np.int64)
         self.fleet_samples = np.asarray(state["fleet_samples"], dtype=np.int64)

@@ -14,6 +14,7 @@ Used by `workers.pack_learner.PackedLearner`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -21,6 +22,7 @@ import numpy as np
 import torch
 
 from workers.device_arrays import HostInputs, ranges, to_device
+from workers.learner_sizing import STATE_MARGIN
 
 if TYPE_CHECKING:
     from workers.job_streams import JobStreams
@@ -181,12 +183,13 @@ class PackedBootstrap:
 
 
 class PackedRings:
-    """K jobs' ring buffers of packed rows in one (K, capacity, width) tensor (a full ring
-    overwrites its oldest row); sizes and write positions on the host."""
+    """K jobs' ring buffers of packed rows in one (K, capacity, width) tensor of `dtype` (a
+    full ring overwrites its oldest row); sizes and write positions on the host."""
 
-    def __init__(self, jobs: int, capacity: int, width: int, device: torch.device) -> None:
+    def __init__(self, jobs: int, capacity: int, width: int, device: torch.device,
+                 dtype: torch.dtype = torch.float32) -> None:
         self.capacity, self.width, self.device = int(capacity), int(width), device
-        self.data = torch.empty(jobs, self.capacity, width, device=device)
+        self.data = torch.empty(jobs, self.capacity, width, device=device, dtype=dtype)
         self.size = np.zeros(jobs, dtype=np.int64)
         self.next = np.zeros(jobs, dtype=np.int64)
 
@@ -211,36 +214,233 @@ class PackedRings:
         dest_t = to_device(dest, self.device)
         self.data.view(-1, self.width)[dest_t] = rows[src_t]
 
+    def grow(self, capacity: int) -> None:
+        """At least `capacity` rows per job (a ring that has never wrapped: its rows stay
+        where they are)."""
+        if capacity > self.capacity:
+            full = self.size >= self.capacity
+            if np.any(full & (self.next != 0)):  # its oldest row is not at its start
+                raise RuntimeError("PackedRings.grow: a ring that wrapped cannot grow")
+            data = torch.empty(self.data.shape[0], int(capacity), self.width,
+                               dtype=self.data.dtype, device=self.device)
+            data[:, :self.capacity] = self.data
+            self.next[full] = self.capacity  # a full ring's next row is past its old end
+            self.data, self.capacity = data, int(capacity)
+
+
+
+
+class TransitionStore:
+    """K jobs' critic transitions (obs, act, next_obs, violation, done, success), each kept
+    as one row of act and the flags (`tail`, (K, capacity, A + 3)) and the indices of its
+    obs and next_obs (`links`, (K, capacity, 2) int64) in a store of observations
+    (`states`, (K, state rows, D)). Where a robot's transition starts from the observation
+    its last transition ended in (the same float32 bits), that observation is not stored
+    again: with robots that act on most steps, nearly every transition adds one
+    observation rather than two. `gather` returns the rows storing them whole would.
+
+    `grows` (the store holds nearly every transition of the run,
+    `workers.learner_sizing.shares_observations`): its observations are append-only, start
+    at capacity x (1 + STATE_MARGIN) + `robots` rows and grow when a job needs more, and a
+    transition's first observation is shared with its robot's last one (the transitions'
+    own ring may still drop its oldest rows). Otherwise (a ring that wraps over much of
+    the run) every transition stores both of its observations, in a ring of 2 x capacity
+    rows: what a transition links to is then never overwritten while it lives."""
+
+    def __init__(self, jobs: int, capacity: int, obs_dim: int, act_dim: int,
+                 device: torch.device, grows: bool, robots: int = 0,
+                 states: TransitionStore | None = None) -> None:
+        self.obs_dim, self.device, self.grows = int(obs_dim), device, bool(grows)
+        self.tail = PackedRings(jobs, capacity, act_dim + 3, device)
+        self.links = PackedRings(jobs, capacity, 2, device, torch.int64)
+        # `states`: another store whose (append-only) observations this one's rows link to
+        # (`add_links`: a selection of its transitions kept again, e.g. the violating ones).
+        self._shared = states
+        if states is None:
+            rows = (capacity + math.ceil(STATE_MARGIN * capacity) + int(robots) if grows
+                    else 2 * capacity)
+            self._own_states = PackedRings(jobs, rows, obs_dim, device)
+        # Each (job, robot)'s last next observation: its row in `states` and its bits, to
+        # find the transitions that continue it (only where the store grows).
+        self._last_row = np.full((jobs, max(int(robots), 0)), -1, dtype=np.int64)
+        self._last_obs = np.zeros((jobs, max(int(robots), 0), obs_dim), dtype=np.float32)
+
+    @property
+    def states(self) -> PackedRings:
+        """The observations this store's links index (its own, or the store it shares)."""
+        return self._own_states if self._shared is None else self._shared.states
+
+    @property
+    def size(self) -> np.ndarray:
+        """Transitions held per job (K,)."""
+        return self.tail.size
+
+    @property
+    def capacity(self) -> int:
+        return self.tail.capacity
+
+    def nbytes(self) -> int:
+        """Bytes of this store's tensors (a shared observation store is its owner's)."""
+        own = self.states.data.nbytes if self._shared is None else 0
+        return self.tail.data.nbytes + self.links.data.nbytes + own
+
+    def rings(self) -> dict[str, PackedRings]:
+        """Its tensors' rings by name (checkpoints): tail, links and its own states."""
+        out = {"tail": self.tail, "links": self.links}
+        if self._shared is None:
+            out["states"] = self._own_states
+        return out
+
+    def layout(self) -> tuple[int, ...]:
+        """The observation store's address and rows (they change when it grows)."""
+        return self.states.data.data_ptr(), self.states.capacity
+
+    def forget_robots(self) -> None:
+        """No transition continues one added before (after a restore: the same rows come
+        out of `gather` either way)."""
+        self._last_row[:] = -1
+
+    def add(self, jobs: np.ndarray, counts: np.ndarray, obs: torch.Tensor,
+            tail: torch.Tensor, next_obs: torch.Tensor, robots: np.ndarray | None = None,
+            obs_host: np.ndarray | None = None, next_host: np.ndarray | None = None) -> None:
+        """Append counts[i] transitions to job jobs[i] (jobs distinct, rows job after job):
+        obs and next_obs (R, D), tail (R, A + 3) on the device; `robots` (R,), each row's
+        robot in its job, with the host copies of obs and next_obs, lets a transition share
+        its first observation with its robot's last one (where the store grows)."""
+        jobs = np.asarray(jobs, dtype=np.int64)
+        counts = np.asarray(counts, dtype=np.int64)
+        cap = self.capacity
+        kept = np.arange(int(counts.sum()))
+        if np.any(counts > cap):  # only the newest `capacity` of a job's rows would stay
+            keep = np.minimum(counts, cap)
+            rows = kept = ranges(np.cumsum(counts) - keep, keep)
+            index = to_device(rows, self.device)
+            obs, tail, next_obs = obs[index], tail[index], next_obs[index]
+            if robots is not None:
+                robots, obs_host, next_host = robots[rows], obs_host[rows], next_host[rows]
+            counts = keep
+        n = int(counts.sum())
+        if not n:
+            return kept, np.zeros((0, 2), dtype=np.int64)
+        job_of_row = np.repeat(jobs, counts)
+        same = np.zeros(n, dtype=bool)
+        if self.grows and robots is not None and self._last_row.shape[1]:
+            robots = np.asarray(robots, dtype=np.int64)
+            last = self._last_row[job_of_row, robots]
+            same = (last >= 0) & (np.ascontiguousarray(obs_host, dtype=np.float32).view(
+                np.uint32) == self._last_obs[job_of_row, robots].view(np.uint32)).all(axis=1)
+        # New observations of each job, row by row: a row's first observation where it is not
+        # shared, then its next one (so a wrapping ring's newest transitions hold its newest
+        # observations).
+        fresh = ~same
+        slot = np.repeat(np.arange(jobs.size), counts)  # each row's entry in `jobs`
+        per_row = fresh.astype(np.int64) + 1
+        added = np.bincount(slot, weights=per_row, minlength=jobs.size).astype(np.int64)
+        states = self.states
+        if self.grows:
+            need = int((states.size[jobs] + added).max())
+            if need > states.capacity:
+                states.grow(max(need, states.capacity + math.ceil(STATE_MARGIN * cap)))
+        before = np.cumsum(per_row) - per_row - np.repeat(np.cumsum(added) - added, counts)
+        first_row = (np.repeat(states.next[jobs], counts) + before) % states.capacity
+        next_row = (first_row + fresh) % states.capacity
+        if self.grows and robots is not None and self._last_row.shape[1]:
+            first_row = np.where(same, self._last_row[job_of_row, robots], first_row)
+            self._last_row[job_of_row, robots] = next_row
+            self._last_obs[job_of_row, robots] = next_host
+        # Rows of cat([obs, next_obs]) in the order the new observations are stored.
+        row = np.arange(n)
+        order = np.stack([row, row + n], axis=1)[np.stack([fresh, np.ones(n, dtype=bool)],
+                                                          axis=1)]
+        states.add(jobs, added, torch.cat([obs, next_obs])[to_device(order, self.device)])
+        links = np.stack([first_row, next_row], axis=1)
+        self.tail.add(jobs, counts, tail)
+        self.links.add(jobs, counts, to_device(links, self.device))
+        return kept, links
+
+    def add_links(self, jobs: np.ndarray, counts: np.ndarray, tail: torch.Tensor,
+                  links: np.ndarray) -> None:
+        """Append counts[i] rows to job jobs[i]: tail (R, A + 3) on the device and their
+        links (R, 2) into the shared observations (as `add` of the owner returned them)."""
+        self.tail.add(jobs, counts, tail)
+        self.links.add(jobs, counts, to_device(np.asarray(links, dtype=np.int64), self.device))
+
+    def gather(self, flat_rows: torch.Tensor) -> torch.Tensor:
+        """Transitions at flat rows (job x capacity + row) of the store -> (len, 2D + A + 3):
+        obs, act, next_obs, violation, done, success, as they were added (device only)."""
+        tail = self.tail.data.view(-1, self.tail.width)[flat_rows]
+        links = self.links.data.view(-1, 2)[flat_rows]
+        base = torch.div(flat_rows, self.capacity, rounding_mode="floor") * self.states.capacity
+        obs = self.states.data.view(-1, self.obs_dim)
+        a = tail.shape[1] - 3
+        return torch.cat([obs[base + links[:, 0]], tail[:, :a], obs[base + links[:, 1]],
+                          tail[:, a:]], dim=1)
+
 
 class PackedReplay:
-    """K jobs' critic replays: all transitions, and the violating and the successful ones
-    again, each in `PackedRings` (a row is obs, act, next_obs, violation, done, success)."""
+    """K jobs' critic replays: all transitions (a `TransitionStore`), and the violating and
+    the successful ones again. `grows`: the store of all transitions holds (nearly) every
+    one of the run, its observations append-only, and its robots' consecutive transitions
+    share them; the event stores are then rows of act and flags linking to the same
+    observations. Otherwise the event stores are `PackedRings` of whole rows (obs, act,
+    next_obs, violation, done, success). `robots`: the robots of a job."""
 
     def __init__(self, jobs: int, obs_dim: int, act_dim: int, capacity: int,
-                 event_capacity: int, device: torch.device) -> None:
+                 event_capacity: int, device: torch.device, grows: bool = False,
+                 robots: int = 0) -> None:
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.width = 2 * obs_dim + act_dim + 3
         self.device = device
-        self.all = PackedRings(jobs, capacity, self.width, device)
-        self.events = {"violation": PackedRings(jobs, event_capacity, self.width, device),
-                       "success": PackedRings(jobs, event_capacity, self.width, device)}
+        self.all = TransitionStore(jobs, capacity, obs_dim, act_dim, device, grows, robots)
+        self.events: dict[str, TransitionStore | PackedRings] = {
+            name: (TransitionStore(jobs, event_capacity, obs_dim, act_dim, device, True,
+                                   states=self.all) if grows
+                   else PackedRings(jobs, event_capacity, self.width, device))
+            for name in ("violation", "success")}
+
+    def layout(self) -> tuple[int, ...]:
+        """What a `sample_plan` holds of the stores' addresses (the observations' store
+        moves when it grows)."""
+        return self.all.layout()
+
+    def rings(self) -> dict[str, PackedRings]:
+        """Every ring of the replay by name (checkpoints)."""
+        out = {f"all_{k}": r for k, r in self.all.rings().items()}
+        for name, store in self.events.items():
+            if isinstance(store, TransitionStore):
+                out.update({f"{name}_{k}": r for k, r in store.rings().items()})
+            else:
+                out[name] = store
+        return out
 
     def add(self, jobs: np.ndarray, counts: np.ndarray, obs: torch.Tensor, act: torch.Tensor,
             violation: np.ndarray, next_obs: torch.Tensor, done: np.ndarray,
-            success: np.ndarray) -> None:
+            success: np.ndarray, robots: np.ndarray | None = None,
+            obs_host: np.ndarray | None = None, next_host: np.ndarray | None = None) -> None:
         """Rows (sum counts) job after job; the flags as host arrays (events are counted on
-        the host, so adding never waits for the device)."""
+        the host, so adding never waits for the device); `robots` with the host obs and
+        next_obs: see `TransitionStore.add`."""
         flags = to_device(np.stack([violation, done, success], axis=1).astype(
             np.float32), self.device)
-        rows = torch.cat([obs, act, next_obs, flags[:, 0:1], flags[:, 1:2], flags[:, 2:3]],
-                         dim=1)
-        self.all.add(jobs, counts, rows)
+        tail = torch.cat([act, flags], dim=1)
+        kept, links = self.all.add(jobs, counts, obs, tail, next_obs, robots, obs_host,
+                                   next_host)
         owner = np.repeat(np.arange(len(jobs)), counts)
+        rows = None
         for name, flag in (("violation", violation), ("success", success)):
+            store = self.events[name]
             flagged = np.flatnonzero(np.asarray(flag) > 0.5)
-            if flagged.size:
+            if isinstance(store, TransitionStore):  # the kept rows, linked
+                at = np.flatnonzero(np.asarray(flag)[kept] > 0.5)
+                if at.size:
+                    per = np.bincount(owner[kept[at]], minlength=len(jobs))
+                    store.add_links(jobs, per, tail[to_device(kept[at], self.device)],
+                                    links[at])
+            elif flagged.size:
+                if rows is None:
+                    rows = torch.cat([obs, act, next_obs, flags], dim=1)
                 per = np.bincount(owner[flagged], minlength=len(jobs))
-                self.events[name].add(jobs, per, rows[to_device(flagged, self.device)])
+                store.add(jobs, per, rows[to_device(flagged, self.device)])
 
     def sample(self, jobs: Sequence[int], success: Sequence[bool], fractions: Sequence[float],
                batch: int, streams: JobStreams) -> torch.Tensor:
@@ -301,8 +501,8 @@ class PackedReplay:
             parts.append((ring, at, p, n_event[p],
                           to_device(ranges(p * batch + n_all[p], n_event[p]), dev),
                           to_device(ranges(p * batch, n_event[p]), dev)))
-        # Per part: its ring, its sizes in the inputs, each draw's entry in those sizes and
-        # its ring's first row, the draws it reads and the rows it fills.
+        # Per part: its store, its sizes in the inputs, each draw's entry in those sizes and
+        # its store's first row, the draws it reads and the rows it fills.
         plan = [(ring, at, to_device(np.repeat(np.arange(p.size), counts), dev),
                  to_device(np.repeat(jobs_np[p] * ring.capacity, counts), dev), draws, dest)
                 for ring, at, p, counts, draws, dest in parts]
@@ -314,7 +514,8 @@ class PackedReplay:
             for ring, at, entry, base, draws, dest in plan:
                 size = values[at].long()[entry]
                 idx = base + torch.minimum((u[draws] * size).long(), size - 1)
-                out[dest] = ring.data.view(-1, width)[idx]
+                out[dest] = (ring.gather(idx) if isinstance(ring, TransitionStore)
+                             else ring.data.view(-1, width)[idx])
             return out.view(n_pairs, batch, width)
 
         return gather
