@@ -6,7 +6,7 @@
 #   1. the update as one CUDA graph (step G of gpu_measurements.sh; RESULTS_DIR/graphs):
 #      that it computes what the kernel-by-kernel update computes, the update alone with
 #      and without it, every task's packs with it (four at once as `--pack auto` plans
-#      them, and one larger pack a round) at a whole run's training load, and the grid
+#      them, and one pack of all its jobs) at a whole run's training load, and the grid
 #      projected from each task's faster shape (graphs/G_grid.json); with OLD_CODE (a
 #      checkout of the update before, see gpu_measurements.sh F), its float32 update first;
 #   2. ball_balance's 105 jobs for real on MuJoCo Warp, after their projection from a

@@ -23,7 +23,7 @@
 #      CUDA checks that the graph computes what the kernels compute (G_check.log; pytest
 #      must be installed); then each task's packs on MuJoCo Warp with the graph, every job
 #      training from its first step, four at once as `--pack auto` plans them
-#      (G_TASK_gpu; ball_balance's with graphs on and off) and as one larger pack a round
+#      (G_TASK_gpu; ball_balance's with graphs on and off) and as one pack of all its jobs
 #      (G_TASK_gpu_one), and the grid projected from each task's faster shape (G_grid.json);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   W  each task's physics alone on MuJoCo Warp at its pack's world count (random actions,
@@ -104,10 +104,11 @@ timeout 150 fleetpipe bench learner --jobs 12,23,45 --device cuda --obs 108 --ac
 log "G learner rc=$?"
 fi
 # G, packs: each task's packs with the update as a graph, every job training from its first
-# step (a whole run's load): as `--pack auto` plans them (four at once), and as one pack a
-# round of as many jobs as a whole run's memory allows on an H100 (one process: no time
-# slicing of the card between processes); ball_balance's also without the graph.
-for t in ball_balance:105 humanoid:45 anymal:90 allegro_hand:53; do
+# step (a whole run's load): as `--pack auto` plans them (four at once), and all of a task's
+# jobs in one pack (one process: no time slicing of the card between processes; a whole
+# run's memory fits an H100 since each replay observation is stored once); ball_balance's
+# also without the graph.
+for t in ball_balance:105 humanoid:90 anymal:90 allegro_hand:105; do
   task=${t%%:*}
   side=(); [ "$task" = ball_balance ] && side=(--graphs on,off)
   bench "G_${task}_gpu" 400 --task "$task" --packs auto --backend gpu --precision tf32 \
