@@ -9,9 +9,9 @@ the pessimistic min over the twins. Both live in one `TwinQCritics` bank: the 2K
 of K critics are one 2K-member `BatchedMLP` with a sigmoid output, so one step trains every
 twin of every critic with one batched forward and backward.
 
-Their transitions live in `workers.pack_stores.PackedReplay`: rings of (s, a, s', violation,
-done, success) rows, plus two smaller rings with copies of the violating and of the
-successful transitions, from which a fixed fraction of every batch is drawn (Recovery RL's
+Their transitions live in `workers.pack_stores.PackedReplay`: (s, a, s', violation, done,
+success) transitions, plus two smaller stores with the violating and the successful
+transitions again, from which a fixed fraction of every batch is drawn (Recovery RL's
 `pos_fraction`: rare events would otherwise almost never reach a batch).
 """
 

@@ -1,11 +1,13 @@
-"""The stacked data stores of a pack's K jobs: human datasets, critic replays, event rings.
+"""The stacked data stores of a pack's K jobs: human datasets, critic replays, event stores.
 
 `PackedBootstrap` holds K jobs' human datasets in one store: obs (K, rows, D), act
 (K, rows, A), and the bootstrap lists of all K x E members as rows of one (K x E, slots)
 index. `PackedRings` holds K jobs' rings of packed rows in one (K, capacity, width) tensor;
-`PackedReplay` holds K jobs' critic replays (all transitions, and the violating and the
-successful ones, each in `PackedRings`; a row is obs (D), act (A), next_obs (D),
-violation, done, success: width 2D + A + 3). Adding and
+`TransitionStore` holds K jobs' critic transitions as rows of act and flags linked to
+their observations, each observation stored once where a robot's transitions follow one
+another; `PackedReplay` holds K jobs' critic replays (all transitions in a
+`TransitionStore`, and the violating and the successful ones again; a transition comes
+out as obs (D), act (A), next_obs (D), violation, done, success: width 2D + A + 3). Adding and
 sampling is a handful of batched gathers and scatters whatever K is, and so are the random
 draws: each job's numbers come from its own counter-based stream (`workers.job_streams`),
 all jobs' in one call, so a job draws exactly the numbers it draws in a pack of its own.
