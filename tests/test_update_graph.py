@@ -18,12 +18,17 @@ D, A, K = 12, 3, 3
 
 
 def _learner(device: str = "cpu", graphs: bool = True, goals=(False, True, False),
-             capacity: int = 8) -> tuple[PackedLearner, np.random.Generator]:
+             capacity: int = 8, holds_run: bool = False
+             ) -> tuple[PackedLearner, np.random.Generator]:
+    """A pack of three; `holds_run`: its replay sized for the run (observations shared,
+    event stores linked), else a ring that wraps."""
     cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=2,
-                        critic_pretrain_steps=2, human_capacity=capacity)
+                        critic_pretrain_steps=2, human_capacity=capacity,
+                        replay_capacity=1000, event_capacity=200)
     low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
     learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], list(goals), device=device,
-                            update_graphs=graphs)
+                            update_graphs=graphs, max_transitions=1000 if holds_run else None,
+                            robots=6)
     rng = np.random.default_rng(3)
     learner.pretrain(rng.normal(size=(30, D)).astype(np.float32), rng.uniform(-1, 1, (30, A)))
     learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
@@ -44,7 +49,7 @@ def _feed(learner: PackedLearner, rng: np.random.Generator, counts: list[int],
     flags = (rng.random(m) < 0.3) if events else np.zeros(m, dtype=bool)
     learner.add_transitions(np.arange(K), np.full(K, 6), rng.normal(size=(m, D)),
                             rng.uniform(-1, 1, (m, A)), flags, rng.normal(size=(m, D)),
-                            np.zeros(m), flags[::-1].copy())
+                            np.zeros(m), flags[::-1].copy(), robots=np.tile(np.arange(6), K))
 
 
 class _NoHostReads(TorchFunctionMode):
@@ -66,11 +71,13 @@ class _NoHostReads(TorchFunctionMode):
         return func(*args, **(kwargs or {}))
 
 
-def test_the_planned_update_runs_on_the_device_alone():
+@pytest.mark.parametrize("holds_run", [False, True])
+def test_the_planned_update_runs_on_the_device_alone(holds_run):
     """The run of an update's plan (two iterations, policy and critics, goal critic jobs
-    among them) copies no host array and reads nothing back: the conditions of a CUDA
-    graph's capture, checked on the CPU."""
-    learner, rng = _learner()
+    among them; the replay a wrapping ring or one that holds the run, with linked event
+    stores) copies no host array and reads nothing back: the conditions of a CUDA graph's
+    capture, checked on the CPU."""
+    learner, rng = _learner(holds_run=holds_run)
     _feed(learner, rng, [12, 12, 12])
     jobs = np.arange(K)
     inputs, run = learner._plan([("policy", jobs), ("critics", jobs)] * 2, learner.human, 8)
@@ -138,7 +145,8 @@ def test_graph_replays_agree_with_the_kernel_by_kernel_update_on_cuda():
     gate and one after (the store is large enough not to grow)."""
     runs = []
     for graphs in (True, False):
-        learner, rng = _learner("cuda", graphs, goals=(False, True, True), capacity=4096)
+        learner, rng = _learner("cuda", graphs, goals=(False, True, True), capacity=4096,
+                                holds_run=True)
         for step in range(8):
             _feed(learner, rng, [12, 0 if step < 2 else 12, 12], events=step >= 4)
             learner.update()
