@@ -228,12 +228,12 @@ def test_projection_takes_the_faster_graph_setting_of_each_pack():
     is projected, and the projection says which it was."""
     base = {"jobs": 53, "at_once": 1, "backend": "gpu", "setup_s": 10.0, "gate_step": 0,
             "pre_gate_ms_per_step": 0.0, "precision": "tf32", "learner_trained": True}
-    slow = {**base, "update_graphs": False, "steady_ms_per_step": 40.0,
+    slow = {**base, "cuda_graphs": False, "steady_ms_per_step": 40.0,
             "steady_robot_steps_per_s": 53 * 100 / 0.040}
-    fast = {**base, "update_graphs": True, "steady_ms_per_step": 25.0,
+    fast = {**base, "cuda_graphs": True, "steady_ms_per_step": 25.0,
             "steady_robot_steps_per_s": 53 * 100 / 0.025}
     (bb,) = project("paper", {"ball_balance": [slow, fast]})["packs"]
-    assert bb["update_graphs"] is True
+    assert bb["cuda_graphs"] is True
     assert bb["seconds"] == pytest.approx(bb["packs"] * (10.0 + 10_000 * 25.0 / 1e3))
 
 

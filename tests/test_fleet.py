@@ -347,7 +347,7 @@ def test_pinned_job_parquet_sha256(tmp_path):
             return
     pinned_content, pinned_file = PINNED_SHA256[kind]
     assert summary["learner_config"]["precision_resolved"] == summary["precision"] == "float32"
-    assert summary["learner_config"]["update_graphs"] is False  # CUDA graphs: CUDA only
+    assert summary["learner_config"]["cuda_graphs"] is False  # CUDA graphs: CUDA only
     assert summary["final"]["cumulative_human_effort"] > 0  # the pin covers allocation too
     # Numbers first: if this holds and the next fails, only pandas/pyarrow's encoding moved.
     assert content == pinned_content, "the job's numbers changed (see requirements.lock)"

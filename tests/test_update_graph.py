@@ -27,7 +27,7 @@ def _learner(device: str = "cpu", graphs: bool = True, goals=(False, True, False
                         replay_capacity=1000, event_capacity=200)
     low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
     learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], list(goals), device=device,
-                            update_graphs=graphs, max_transitions=1000 if holds_run else None,
+                            cuda_graphs=graphs, max_transitions=1000 if holds_run else None,
                             robots=6)
     rng = np.random.default_rng(3)
     learner.pretrain(rng.normal(size=(30, D)).astype(np.float32), rng.uniform(-1, 1, (30, A)))
@@ -158,3 +158,88 @@ def test_graph_replays_agree_with_the_kernel_by_kernel_update_on_cuda():
                               rtol=0, atol=1e-6), name
     assert graphed._updates.captures >= 2 and graphed._updates.graph_runs >= 2
     assert eager._updates.graph_runs == 0
+
+
+def _expert(seed: int = 0):
+    """A small expert module of the test's sizes (random weights), as the pack's label."""
+    from tasks.experts.policy import Expert
+
+    torch.manual_seed(seed)
+    return Expert(D, A, [16], np.zeros(D), np.ones(D), 5.0, -np.ones(A), np.ones(A)).eval()
+
+
+def test_the_planned_forward_runs_on_the_device_alone():
+    """The run of `act_and_signals`' plan (policy, signals, goal risk and the expert's labels)
+    copies no host array and reads nothing back: a CUDA graph can hold it."""
+    learner, rng = _learner()
+    expert = _expert()
+    obs = rng.normal(size=(K * 6, D)).astype(np.float32)
+    inputs, run = learner._plan_forward(obs.shape[0], expert)
+    learner._forward_obs = obs
+    values = torch.as_tensor(inputs.fill())
+    with torch.inference_mode(), no_host_arrays(), _NoHostReads():
+        out = run(values)
+    assert out.shape == (K * 6 * (2 * A + 2) + 6,)  # one job (job 1) has a goal critic
+    assert torch.isfinite(out).all()
+
+
+def test_forward_with_labels_gives_the_same_numbers_and_the_experts_actions():
+    """`act_and_signals(obs, label=expert)` gives the same actions and signals, bit for bit,
+    as without a label, and the expert's own actions at every robot; its plan is kept from
+    call to call while the networks train, and made again when a checkpoint's normaliser
+    replaces the tensors it reads."""
+    learner, rng = _learner()
+    expert = _expert()
+    obs = rng.normal(size=(K * 6, D)).astype(np.float32)
+    plain = learner.act_and_signals(obs)
+    labelled = learner.act_and_signals(obs, label=expert)
+    assert plain.labels is None and labelled.labels.dtype == np.float32
+    for got, want in zip(labelled[:3], plain[:3], strict=True):
+        assert np.array_equal(got, want)
+    assert labelled.goal_risk.keys() == {1}
+    assert np.array_equal(labelled.goal_risk[1], plain.goal_risk[1])
+    assert np.array_equal(labelled.labels, expert(obs))
+    runs = learner._forwards.eager_runs
+    _feed(learner, rng, [12, 12, 12])
+    learner.update()  # the parameters change in place: the same plan, new numbers
+    again = learner.act_and_signals(obs, label=expert)
+    assert not np.array_equal(again.actions, labelled.actions)
+    assert learner._forwards._runs == 2 and learner._forwards.eager_runs == runs + 1
+    state = learner.state_dict()
+    learner.load_state_dict(state)  # new normaliser tensors: a new plan
+    assert np.array_equal(learner.act_and_signals(obs, label=expert).actions, again.actions)
+    assert learner._forwards._runs == 1
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_the_forward_graph_agrees_with_the_kernel_by_kernel_forward_on_cuda():
+    """On CUDA the step's forward replayed as a CUDA graph and the same forward launched
+    kernel by kernel agree (float32: to 1e-6) on actions, signals, goal risk and labels at
+    every step of 6, with updates in between (the graph reads the trained parameters) and
+    the normaliser fitted after the capture; graphs were captured and replayed."""
+    outputs = []
+    for graphs in (True, False):
+        learner, rng = _learner("cuda", graphs, goals=(False, True, True), capacity=4096,
+                                holds_run=True)
+        learner.normalizer_fitted[:] = False
+        expert = _expert().to("cuda")
+        obs_rng = np.random.default_rng(11)
+        steps = []
+        for step in range(6):
+            obs = obs_rng.normal(size=(K * 6, D)).astype(np.float32)
+            if step == 3:
+                learner.fit_normalizer(obs, range(K))
+            steps.append(learner.act_and_signals(obs, label=expert))
+            _feed(learner, rng, [12, 12, 12], events=step >= 2)
+            learner.update()
+        outputs.append(steps)
+        if graphs:
+            assert learner._forwards.captures == 1 and learner._forwards.graph_runs == 5
+    for graphed, eager in zip(*outputs, strict=True):
+        for name in ("actions", "uncertainty", "risk", "labels"):
+            np.testing.assert_allclose(getattr(graphed, name), getattr(eager, name),
+                                       rtol=0, atol=1e-6, err_msg=name)
+        assert graphed.goal_risk.keys() == eager.goal_risk.keys() == {1, 2}
+        for j in (1, 2):
+            np.testing.assert_allclose(graphed.goal_risk[j], eager.goal_risk[j], rtol=0,
+                                       atol=1e-6)

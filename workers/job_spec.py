@@ -172,9 +172,10 @@ RUN_DEFAULTS: dict[str, Any] = {
     # A pack's allocation on this many forked processes (0: the pack's own process;
     # workers/pack_allocation.py); a pack reads its first job's. Sweeps set it per pack.
     "allocation_workers": 0,
-    # On CUDA, the pack's learner update replayed as one CUDA graph (workers/update_graph.py;
-    # False: kernel by kernel); a pack reads its first job's. The same arithmetic either way.
-    "update_graphs": True,
+    # On CUDA, the pack's per-step forward (policy, signals, expert labels) and its learner
+    # update each replayed as one CUDA graph (workers/update_graph.py; False: kernel by
+    # kernel); a pack reads its first job's. The same arithmetic either way.
+    "cuda_graphs": True,
     # Benchmarks only (`fleetpipe bench sweep --open-gate`): every job's learner trains
     # from the first step, as if its gate (rules.md#learner-gate) were passed, so that a
     # short bench steps at a whole run's training load. It changes what the jobs learn.

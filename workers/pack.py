@@ -10,7 +10,8 @@ j*N .. (j+1)*N - 1 are job j's):
 
   1. robot policy actions a_i and signals u_i, r_i (and g_i for FT):
      `PackedLearner.act_and_signals`, one forward over all K x E members and K x 2 (x 2)
-     critics, one copy back to the host;
+     critics (on CUDA with the expert's action at every robot, step 5's labels; one CUDA
+     graph), one copy back to the host;
   2-4. keep rule, then each job's allocation policy assigns its released humans (links may
      fail), blocked countdowns: the keep rule and the countdowns for all jobs at once
      (`workers.assignment.AssignmentPack`), each job's policy job by job, in this process
@@ -165,7 +166,7 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
                             [p.seeds["learner"] for p in parts],
                             [p.uses_goal for p in parts], device=device,
                             max_transitions=n * steps + (len(noisy[0]) if noisy else 0),
-                            update_graphs=bool(first.get("update_graphs", True)), robots=n)
+                            cuda_graphs=bool(first.get("cuda_graphs", True)), robots=n)
     learner.pretrain(*pretraining_pairs(task, parts[0].learner_config.pretrain_pairs))
     if noisy is not None:
         learner.pretrain_critic(*noisy)
@@ -238,20 +239,25 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
     times, from the first observations `obs` (K*N, D).
 
     env: `reset(mask (K*N,))`, `step(actions (K*N, A)) -> TaskStep`, `n` = K*N; expert:
-    obs (k, D) -> actions (k, A); learner: `PackedLearner` of the K jobs; allocation: its
+    obs (k, D) -> actions (k, A) (on CUDA, a torch module acts inside step 1); learner: `PackedLearner` of the K jobs; allocation: its
     `step` and one job state per job (`workers.pack_allocation`); recorder: the K jobs'
     `MetricsRecorder`; t_R (K*N,) int: each robot's job's hard-reset length in steps;
     alive (K,) bool, cleared through `fail(job, error)`; `advance(t, trained)` after every
     step, `trained` the number of jobs whose learner trained in it."""
+    import torch
+
     from workers.metrics import MetricsError
     from workers.pack_allocation import EFFORT_COLUMN as EFFORT
 
     k = len(job_ids)
     n = env.n // k
     total = k * n
-    # On the CPU each job's labels come from its own expert call, so that they are the
-    # numbers it gets alone (BLAS picks its kernel by the row count); on CUDA one call.
+    # On the CPU each job's labels come from its own expert call on its held robots, so
+    # that they are the numbers it gets alone (BLAS picks its kernel by the row count); on
+    # CUDA the expert acts at every robot inside step 1's forward (one CUDA graph with the
+    # policy and signals), and the held robots' rows are the labels.
     label_per_job = learner.device.type == "cpu"
+    label = expert if not label_per_job and isinstance(expert, torch.nn.Module) else None
     job_of_robot = np.repeat(np.arange(k), n)
     robot_in_job = np.tile(np.arange(n), k)  # each robot's index in its job
     violating = np.zeros(total, dtype=bool)
@@ -266,8 +272,10 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
         dead = ~alive[job_of_robot]
         clean = np.where(dead[:, None], np.float32(0), obs) if dead.any() else obs
 
-        # 1. Robot policy and allocation signals of every job.
-        actions, uncertainty, risk, goal_risk = learner.act_and_signals(clean)
+        # 1. Robot policy and allocation signals of every job (on CUDA also the expert's
+        # action at every robot, in the same forward: the labels of step 5).
+        forward = learner.act_and_signals(clean, label=label)
+        actions, uncertainty, risk, goal_risk = forward[:4]
         timer.lap("policy")
 
         # 2-4. Keep rule, assignment of released humans, blocked countdowns: each job's own
@@ -292,7 +300,9 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
             if label_per_job:  # a matrix product's rows depend on its row count on the CPU
                 human_actions = np.concatenate([expert(obs[j * n:(j + 1) * n][human[j * n:(
                     j + 1) * n]]) for j in jobs])
-            else:
+            elif label is not None:
+                human_actions = forward.labels[human]
+            else:  # an expert that is not a torch module (scripted tests)
                 human_actions = expert(obs[human])
             actions[human] = human_actions
             learner.add_human_data(jobs, counts[jobs], obs[human], human_actions)

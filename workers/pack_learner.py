@@ -12,7 +12,9 @@ bootstrap lists, its critic replay. What is shared is the arithmetic:
   K x 2C twin-Q networks of all jobs' critics (C = 1, or 2 for Fleet-ThriftyDAgger);
 - one Adam over all jobs' stacked tensors with per-job step counts, one Polyak update
   (`StackedAdam`: whole-tensor operations whatever K is);
-- `act`, `risk`, `goal_risk` of all K x N robots in one forward each;
+- `act`, `risk`, `goal_risk` of all K x N robots in one forward each, and the fleet step's
+  `act_and_signals` all of them (and the expert's labels) in one planned forward, one CUDA
+  graph on CUDA;
 - the human datasets live in one (K, rows, D) store with one (K x E, slots) index of the
   bootstrap lists, the replays in (K, rows, width) rings (`workers.pack_stores`): adding
   and sampling is a handful of batched gathers and scatters whatever K is;
@@ -39,6 +41,7 @@ discounts and the event fractions may differ per job.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -56,6 +59,18 @@ from workers.learner_config import (
 from workers.learner_sizing import shares_observations
 from workers.pack_stores import PackedBootstrap, PackedReplay, PackedRings, _grown
 from workers.update_graph import PlannedRuns
+
+
+class StepForward(NamedTuple):
+    """What `PackedLearner.act_and_signals` gives at the fleet's obs (K*N robots, job-major;
+    host arrays)."""
+
+    actions: np.ndarray  # (K*N, A) float32, the robot policies' actions
+    uncertainty: np.ndarray  # (K*N,) float64, each robot's ensemble variance / max
+    risk: np.ndarray  # (K*N,) float64, the safety critics' risk
+    goal_risk: dict[int, np.ndarray]  # {job with a goal critic: (N,) float64 goal risk}
+    labels: np.ndarray | None  # (K*N, A) float32, `label`'s actions at every robot
+
 
 # Learner settings a pack's jobs may differ in (everything else must be equal).
 PER_JOB_FIELDS: tuple[str, ...] = ("gamma_risk", "gamma_goal", "violating_fraction",
@@ -255,15 +270,15 @@ class PackedLearner:
     j * N .. (j + 1) * N - 1 are job j's. `max_transitions`: the most critic transitions a
     job will add (N x T plus the pretraining ones); the rings are cut to it when it is below
     their capacity, which changes nothing (a ring that never wraps holds the same rows).
-    `update_graphs`: on CUDA, `update` replays its plan as one CUDA graph
-    (`workers.update_graph`; False: launched kernel by kernel, as on the CPU). `robots`:
+    `cuda_graphs`: on CUDA, `update` and `act_and_signals` each replay their plan as one
+    CUDA graph (`workers.update_graph`; False: launched kernel by kernel, as on the CPU). `robots`:
     each job's robots (N), for `add_transitions(..., robots=...)`.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, act_low: np.ndarray, act_high: np.ndarray,
                  configs: Sequence[LearnerConfig], seeds: Sequence[int],
                  goal_critics: Sequence[bool], device: str | torch.device = "cpu",
-                 max_transitions: int | None = None, update_graphs: bool = True,
+                 max_transitions: int | None = None, cuda_graphs: bool = True,
                  robots: int = 0) -> None:
         k = len(configs)
         if k < 1 or len(seeds) != k or len(goal_critics) != k:
@@ -351,8 +366,11 @@ class PackedLearner:
         self.fleet_samples = np.zeros(k, dtype=np.int64)
         self.updates_done = np.zeros(k, dtype=np.int64)
         self.active = np.ones(k, dtype=bool)  # False: the job failed, leave it out
-        # update()'s plan, replayed as a CUDA graph on CUDA unless update_graphs is False.
-        self._updates = PlannedRuns(dev, update_graphs)
+        # The plans of update() and act_and_signals(), each replayed as a CUDA graph on CUDA
+        # unless cuda_graphs is False.
+        self._updates = PlannedRuns(dev, cuda_graphs)
+        self._forwards = PlannedRuns(dev, cuda_graphs)
+        self._forward_obs: np.ndarray | None = None  # act_and_signals' obs, for its plan
 
     # ------------------------------------------------------------------ helpers
     def _job_blocks(self, fn, x: torch.Tensor, rows: int | Sequence[int]) -> torch.Tensor:
@@ -407,32 +425,44 @@ class PackedLearner:
         return self._job_blocks(torch.tanh, out, e).view(n_jobs, e, obs_n.shape[1],
                                                          self.act_dim)
 
-    def _policy_on_device(self, o: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _forward_rows(self) -> tuple[torch.Tensor | None, ...]:
+        """The member rows a forward over every job reads (`StackedMembers.rows`: made on
+        the host once, then looked up): the actors', the safety critics', the goal
+        critics' (None where there are none)."""
+        k = range(self.jobs)
+        goal = (self.online.rows(self._goal_jobs, slice(2, 4)) if self._goal_jobs.size
+                else None)
+        return self.actor.rows(k), self.online.rows(k, slice(0, 2)), goal
+
+    def _policy_on_device(self, o: torch.Tensor, rows: tuple | None = None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised obs o (K, N, D) -> (actions (K, N, A), uncertainty (K, N)), on the
-        device, each job as `Learner.act`."""
-        mean_n, var_n = _mean_var(self._member_actions_n(self.actor.rows(range(self.jobs)),
-                                                          self.jobs, o))
+        device, each job as `Learner.act`; `rows`: `_forward_rows()`, made before."""
+        rows = self._forward_rows() if rows is None else rows
+        mean_n, var_n = _mean_var(self._member_actions_n(rows[0], self.jobs, o))
         actions = torch.clamp(self._centre + self._half * mean_n, self._act_low,
                               self._act_high)
         uncertainty = (var_n * self._half.square()).mean(dim=2) / self.max_var
         return actions, uncertainty
 
-    def _signals_on_device(self, o: torch.Tensor, actions: torch.Tensor
+    def _signals_on_device(self, o: torch.Tensor, actions: torch.Tensor,
+                           rows: tuple | None = None
                            ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Normalised obs o (K, N, D) and actions (K, N, A) -> (risk (K*N,), goal risk
-        (G, N) of the G jobs with a goal critic, or None), on the device."""
+        (G, N) of the G jobs with a goal critic, or None), on the device; `rows`:
+        `_forward_rows()`, made before."""
         k = self.jobs
+        _, safety_rows, goal_rows = self._forward_rows() if rows is None else rows
         x = torch.cat([o, self._norm_act(actions)], dim=2)  # (K, N, in)
-        rows = self.online.rows(range(k), slice(0, 2))
         q = self._job_blocks(torch.sigmoid,
-                             self.online.forward(_per_member(x, 2), rows).squeeze(-1), 2)
+                             self.online.forward(_per_member(x, 2), safety_rows).squeeze(-1),
+                             2)
         risk = q.view(k, 2, -1).amax(dim=1).reshape(-1)
         if not self._goal_jobs.size:
             return risk, None
         xg = x[self._goal_jobs_t]
-        rows = self.online.rows(self._goal_jobs, slice(2, 4))
         q = self._job_blocks(torch.sigmoid, self.online.forward(
-            _per_member(xg, 2), rows).squeeze(-1), 2)
+            _per_member(xg, 2), goal_rows).squeeze(-1), 2)
         return risk, 1.0 - q.view(self._goal_jobs.size, 2, -1).amin(dim=1)
 
     def _norm_obs_of(self, obs: np.ndarray) -> torch.Tensor:
@@ -460,27 +490,55 @@ class PackedLearner:
     def _goal_dict(self, goal: np.ndarray | None) -> dict[int, np.ndarray]:
         return {} if goal is None else dict(zip(self._goal_jobs.tolist(), goal, strict=True))
 
-    def act_and_signals(self, obs: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, np.ndarray]]:
-        """`act` and then `signals` at the same obs (K*N, D), the same numbers: (actions
-        (K*N, A) float32, uncertainty (K*N,), risk (K*N,), {goal job: goal risk (N,)}). The
-        obs go to the device and are normalised once, and everything comes back in one
-        copy (on a GPU, one wait for the queue a step instead of four)."""
+    def act_and_signals(self, obs: np.ndarray, label: Callable[[torch.Tensor], torch.Tensor]
+                        | None = None) -> StepForward:
+        """`act` and then `signals` at the same obs (K*N, D), the same numbers, and, where
+        `label` is given (the task's expert as a device module: raw obs (M, D) -> actions
+        (M, A)), its actions at every robot: a `StepForward`. The obs go to the device in
+        one copy and are normalised once, and everything comes back in one copy (on a GPU,
+        one wait for the queue a step instead of four). It is planned like `update`: on
+        CUDA its run is replayed as one CUDA graph (`workers.update_graph`)."""
         n_all, a = obs.shape[0], self.act_dim
+        self._forward_obs = obs
+        key = (n_all, label is not None, id(label), self.actor.flat.data_ptr(),
+               self.online.flat.data_ptr(), self._obs_mean.data_ptr(),
+               self._obs_inv_std.data_ptr())
         with torch.inference_mode():
-            o = self._norm_obs_of(obs)
-            actions, uncertainty = self._policy_on_device(o)
-            risk, goal = self._signals_on_device(o, actions)
-            # float32 actions and signals are exact in float64: one buffer, one copy.
+            out = self._forwards.run(key, lambda: self._plan_forward(n_all, label))
+            host = out.cpu().numpy()
+        self._forward_obs = None
+        acts = host[:n_all * a].astype(np.float32).reshape(n_all, a)
+        rest = host[n_all * a:]
+        goal_end = 2 * n_all + self._goal_jobs.size * (n_all // self.jobs)  # (G, N) of them
+        goal_host = (rest[2 * n_all:goal_end].reshape(self._goal_jobs.size, -1)
+                     if self._goal_jobs.size else None)
+        labels = (rest[goal_end:].astype(np.float32).reshape(n_all, a)
+                  if label is not None else None)
+        return StepForward(acts, rest[:n_all], rest[n_all:2 * n_all],
+                           self._goal_dict(goal_host), labels)
+
+    def _plan_forward(self, n_all: int, label) -> tuple[HostInputs, Callable]:
+        """The plan of `act_and_signals` at K*N = n_all robots: its one host input is the
+        obs (float32, exact in the float64 inputs), its run device work alone whose result
+        is one float64 vector (actions, uncertainty, risk, goal risk, labels; float32
+        values, exact in float64)."""
+        inputs = HostInputs()
+        at = inputs.add(n_all * self.obs_dim, lambda: self._forward_obs)
+        rows = self._forward_rows()
+
+        def run(values: torch.Tensor) -> torch.Tensor:
+            raw = values[at].float().view(self.jobs, -1, self.obs_dim)
+            o = self._norm_obs(raw)
+            actions, uncertainty = self._policy_on_device(o, rows)
+            risk, goal = self._signals_on_device(o, actions, rows)
             parts = [actions.reshape(-1), uncertainty.reshape(-1), risk]
             if goal is not None:
                 parts.append(goal.reshape(-1))
-            host = torch.cat([x.double() for x in parts]).cpu().numpy()
-        acts = host[:n_all * a].astype(np.float32).reshape(n_all, a)
-        rest = host[n_all * a:]
-        goal_host = (rest[2 * n_all:].reshape(self._goal_jobs.size, -1)
-                     if goal is not None else None)
-        return acts, rest[:n_all], rest[n_all:2 * n_all], self._goal_dict(goal_host)
+            if label is not None:
+                parts.append(label(raw.view(n_all, self.obs_dim)).reshape(-1))
+            return torch.cat([x.double() for x in parts])
+
+        return inputs, run
 
     # ---------------------------------------------------------------------- data
     def add_human_data(self, jobs: Sequence[int], counts: Sequence[int], obs: np.ndarray,
@@ -748,7 +806,7 @@ class PackedLearner:
     def config_dict(self, job: int) -> dict:
         """What `Learner.config_dict` gives for job `job`."""
         return {**self.configs[job].model_dump(), "precision_resolved": self.precision,
-                "update_graphs": self._updates.graphs}
+                "cuda_graphs": self._updates.graphs}
 
     def replay_rows(self, job: int) -> dict[str, int]:
         """What job `job`'s critic replay holds: transitions, the observations they link to

@@ -2,9 +2,11 @@
 
 The pack's update (`PackedLearner.update`) is a few hundred small kernels, and at K = 128
 jobs most of its time on a GPU was the host launching them (docs/benchmarks.md, "The update
-against its baseline"). A plan (`PackedLearner._plan`) splits it into the host values it
+against its baseline"); the fleet step's forward (`PackedLearner.act_and_signals`: policy,
+signals and, on CUDA, the expert's labels) is some fifty more every step. A plan
+(`PackedLearner._plan`, `_plan_forward`) splits such a computation into the host values it
 reads at each run (`workers.device_arrays.HostInputs`: sizes, stream counters, Adam's bias
-corrections) and device work alone on those values. `PlannedRuns` keeps the plan while its
+corrections; the forward's observations) and device work alone on those values. `PlannedRuns` keeps the plan while its
 key (which jobs train, which event rings hold rows, the stores' addresses) stays the same,
 and on CUDA:
 

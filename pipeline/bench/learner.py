@@ -209,7 +209,8 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     fields to change (hidden, critic_hidden, batch): tiny networks leave the per-job host
     work, which is what a pack's update costs beyond its arithmetic. `cuda_path`: the
     elementwise functions in one call, as on CUDA (`PackedLearner.split_per_job` off).
-    `graphs`: on CUDA, the update replayed as one CUDA graph (`workers.update_graph`)."""
+    `graphs`: on CUDA, the update and the policy and signals each replayed as one CUDA
+    graph (`workers.update_graph`)."""
     import inspect
 
     import torch
@@ -221,9 +222,11 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     rng = np.random.default_rng(seed)
     low, high = -np.ones(act_dim, np.float32), np.ones(act_dim, np.float32)
     goals = [bool(goal_every) and j % goal_every == 0 for j in range(jobs)]
-    # (older checkouts, which this file also times, have no update_graphs)
-    graph_arg = ({"update_graphs": graphs} if "update_graphs" in inspect.signature(
-        PackedLearner).parameters else {})
+    # (older checkouts, which this file also times, name the switch update_graphs, or
+    # have none)
+    known = inspect.signature(PackedLearner).parameters
+    graph_arg = next(({name: graphs} for name in ("cuda_graphs", "update_graphs")
+                      if name in known), {})
     learner = PackedLearner(obs_dim, act_dim, low, high, [config] * jobs,
                             list(range(seed, seed + jobs)), goals, device=device,
                             max_transitions=40_000, **graph_arg)
@@ -270,6 +273,16 @@ def measure_packed(jobs: int, obs_dim: int, act_dim: int, device: str, precision
     labels = fleet_obs[:jobs * 5]
     label_act = np.tanh(labels @ expert).astype(np.float32)
     result["policy_and_signals"] = _timed(policy_and_signals, repeat, sync)
+    forward = getattr(learner, "act_and_signals", None)
+    if forward is not None and "label" in inspect.signature(forward).parameters:
+        # The fleet step's forward on CUDA: with the expert's labels at every robot (an
+        # expert of humanoid's and allegro_hand's width, random weights).
+        from tasks.experts.policy import Expert
+
+        label = Expert(obs_dim, act_dim, [256, 128], np.zeros(obs_dim), np.ones(obs_dim),
+                       5.0, low, high).to(learner.device).eval()
+        result["policy_signals_labels"] = _timed(
+            lambda: learner.act_and_signals(fleet_obs, label=label), repeat, sync)
     result["add_labels"] = _timed(lambda: learner.add_human_data(
         all_jobs, [5] * jobs, labels, label_act), repeat, sync)
     if profile:
@@ -320,7 +333,8 @@ def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
                 f"{results[0]['hidden']}, batch {results[0]['batch']}",
                 ("K jobs", "precision", "graphs", "update ms", "policy step ms",
                  "critics step ms",
-                 "vs first", "launches", "operators", "policy + signals ms", "labels ms"),
+                 "vs first", "launches", "operators", "policy + signals ms",
+                 "+ expert ms", "labels ms"),
                 [(str(r["jobs"]), r["precision"], "on" if r["graphs"] else "off",
                   f"{r['update']['median_ms']:.2f}",
                   f"{r['policy_step']['median_ms']:.2f}",
@@ -328,10 +342,14 @@ def run_packed(jobs: list[int], obs_dim: int, act_dim: int, device: str,
                   f"{base[r['jobs']] / r['update']['median_ms']:.2f}x",
                   str(r.get("launches", "-")), str(r.get("operators", "-")),
                   f"{r['policy_and_signals']['median_ms']:.2f}",
+                  (f"{r['policy_signals_labels']['median_ms']:.2f}"
+                   if "policy_signals_labels" in r else "-"),
                   f"{r['add_labels']['median_ms']:.2f}")
                  for r in results],
                 notes=["vs first: the first row's update time (its precision and graphs) / "
                        "this one's, same K",
                        "policy + signals: the fleet step's robot policy and signals at 100 "
-                       "robots a job; labels: 5 new human labels a job"])
+                       "robots a job; + expert: the same forward with an expert's actions "
+                       "at every robot (the CUDA fleet step's); labels: 5 new human "
+                       "labels a job"])
     return results

@@ -86,13 +86,14 @@ def engine_list(text: str, option: str = "--backend") -> list[str]:
 
 
 def graph_list(text: str, device: str, option: str = "--graphs") -> list[bool]:
-    """Comma-separated on / off, each once, at least one: the update replayed as a CUDA
-    graph or launched kernel by kernel (`workers.update_graph`); on only on a CUDA device."""
+    """Comma-separated on / off, each once, at least one: the update (and the step's
+    forward) replayed as CUDA graphs or launched kernel by kernel (`workers.update_graph`);
+    on only on a CUDA device."""
     values = list(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
     wrong = [v for v in values if v not in ("on", "off")] or ([] if values else [""])
     if wrong:
         raise OptionError(f"{wrong[0]!r} is not on or off (or both: on,off)", option)
     if "on" in values and not device.startswith("cuda"):
         raise OptionError(f"on needs a CUDA device (--device cuda), not {device!r}; "
-                          "the CPU runs the update kernel by kernel: --graphs off", option)
+                          "the CPU runs kernel by kernel: --graphs off", option)
     return [v == "on" for v in values]

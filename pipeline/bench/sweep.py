@@ -150,8 +150,9 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
         "precision_setting": specs[0].get("precision"),
         # every job trained from the first step (`bench sweep --open-gate`)
         "open_gate": bool(specs[0].get("bench_open_gate")),
-        # whether the update was replayed as a CUDA graph (workers/update_graph.py)
-        "update_graphs": bool(results[0]["summary"]["learner_config"].get("update_graphs")),
+        # whether the forward and the update were replayed as CUDA graphs
+        # (workers/update_graph.py)
+        "cuda_graphs": bool(results[0]["summary"]["learner_config"].get("cuda_graphs")),
         # the first step on which a job's learner trained (None: none did)
         "gate_step": gate if trained else None, "learner_trained": trained,
         "trained_jobs_mean": (sum(marks["trained"]) / len(marks["trained"])
@@ -302,7 +303,7 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
                       "at_once": at_once, "backend": engine, "best_pack": best["jobs"],
                       "allocation_workers": best.get("allocation_workers", 0),
                       "precision": best.get("precision"), "steps": steps,
-                      "update_graphs": best.get("update_graphs"),
+                      "cuda_graphs": best.get("cuda_graphs"),
                       "gate_step": gate, "memory_pack_limit": fits,
                       "learner_trained": nearest.get("learner_trained", True),
                       "seconds": seconds})
@@ -436,7 +437,7 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
                                      f"-m{m}-g{graphed}",
                           "threads": max(1, threads // m),
                           **({"precision": precision} if precision else {}),
-                          **({"update_graphs": graphed} if graphed is not None else {}),
+                          **({"cuda_graphs": graphed} if graphed is not None else {}),
                           **({"bench_open_gate": True} if open_gate else {})}
                          for i, s in enumerate(specs)]
                 try:
@@ -493,7 +494,7 @@ def _print(result: dict[str, Any]) -> None:
                          ENGINES.get(r.get("backend"), result["backend"]),
                          str(workers) if workers else "-",
                          str(r.get("precision") or "-")
-                         + (" graph" if r.get("update_graphs") else ""),
+                         + (" graph" if r.get("cuda_graphs") else ""),
                          f"{r['robot_steps_per_s']:,.0f}",
                          f"{r['steady_robot_steps_per_s']:,.0f}",
                          f"{r['steady_ms_per_step']:.1f}", f"{r['setup_s']:.1f}", ratio,
@@ -522,8 +523,9 @@ def _print(result: dict[str, Any]) -> None:
                     and not r.get("allocation_workers"):
                 notes.append(f"K = {r['jobs']}: other processes used {100 * r['other_cpu']:.0f}% "
                              "of the machine's CPU time while the pack ran: its rate may be low")
-        if any(r.get("update_graphs") for r in entry["packs"]):
-            notes.append("graph: the update replayed as one CUDA graph (workers/update_graph.py)")
+        if any(r.get("cuda_graphs") for r in entry["packs"]):
+            notes.append("graph: the step's forward and the update each replayed as one CUDA "
+                         "graph (workers/update_graph.py)")
         print_table(f"packed jobs, {task}, {result['device']} learner, "
                     f"{result['card'] or 'no GPU'}, {result['cpus']} CPUs, {result['steps']} steps",
                     ("K", "physics", "alloc. workers", "precision", "robot-steps/s", "steady", "ms/step", "setup s",

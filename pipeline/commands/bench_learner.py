@@ -38,7 +38,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "CUDA, not job by job (the CPU's exactness split), to "
                                        "count and time the CUDA path's operators."),
         graphs: str = typer.Option("", "--graphs", help="With --jobs: on (CUDA: the update "
-                                   "replayed as one CUDA graph), off (kernel by kernel), or "
+                                   "and the policy and signals each replayed as one CUDA "
+                                   "graph), off (kernel by kernel), or "
                                    "on,off side by side (default: on on CUDA, off on the CPU)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:

@@ -51,7 +51,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                     "threads (as `sweep --pack auto` places them); several, "
                                     "comma-separated, are timed side by side."),
         graphs: str = typer.Option("", "--graphs", help="With --device cuda: on (each pack's "
-                                   "update replayed as one CUDA graph, the default), off "
+                                   "forward and update each replayed as one CUDA graph, the "
+                                   "default), off "
                                    "(kernel by kernel), or on,off side by side (each K's "
                                    "faster one projected)."),
         open_gate: bool = typer.Option(False, "--open-gate", help="Every job's learner trains "
