@@ -36,6 +36,7 @@ from pipeline.commands import (  # noqa: E402 - after the help patch above
     bench_fleet,
     bench_learner,
     bench_physics,
+    bench_precision,
     bench_sweep,
     calibrate,
     expert,
@@ -47,7 +48,8 @@ from pipeline.commands import (  # noqa: E402 - after the help patch above
 
 app = typer.Typer(help="Fleet supervisor allocation experiments (ASA, n-ASA and baselines).",
                   no_args_is_help=True, pretty_exceptions_show_locals=False)
-bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics, sweep, faults.",
+bench_app = typer.Typer(help="Benchmarks: allocation, learner, fleet, physics, precision, sweep, "
+                        "faults.",
                         no_args_is_help=True)
 expert_app = typer.Typer(help="Train and evaluate the expert supervisors.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
@@ -55,7 +57,7 @@ app.add_typer(expert_app, name="expert")
 
 # One entry per module in pipeline/commands/.
 COMMAND_MODULES = (bench_allocation, bench_faults, calibrate, expert, job, bench_fleet, networks,
-                   bench_learner, bench_physics, bench_sweep, results, sweep)
+                   bench_learner, bench_physics, bench_precision, bench_sweep, results, sweep)
 
 for _module in COMMAND_MODULES:
     _module.register(app, bench_app, expert_app)

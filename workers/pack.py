@@ -21,8 +21,9 @@ j*N .. (j+1)*N - 1 are job j's):
      action and a human sample (every job's labels in one pass); violating and not held ->
      zero action, idle;
   6. physics of all K x N worlds in one backend call (`tasks.packed_env.PackedTaskEnv`:
-     MuJoCo C over the threads given, or MuJoCo Warp with nworld = K x N); episodes that end
-     without violation reset by themselves;
+     MuJoCo C over the threads given, or MuJoCo Warp with nworld = K x N); the acting
+     robots' transitions into their jobs' replays (timed apart, as "replay"); episodes that
+     end without violation reset by themselves;
   7. learning: every job past the learner gate (rules.md#learner-gate) in one batched step
      (`workers.pack_learner`);
   8. every job's counters in one call to the pack's `MetricsRecorder`.
@@ -321,6 +322,7 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
                                     new_violation[acting], result.obs[acting],
                                     result.done[acting], result.success[acting],
                                     robots=robot_in_job[acting])
+        timer.lap("replay")
         obs, violating = end_of_step_resets(env, result, violating, reset_countdown,
                                             new_hard_reset | in_hard_reset)
         timer.lap("physics")
