@@ -66,10 +66,13 @@ def test_learners_by_precision_on_the_cpu():
 
 
 def test_a_job_per_precision_reads_its_summary(tmp_path):
+    seen = []
     rows = measure_jobs("ball_balance", "cpu", "cpu", ["bfloat16"], [0], steps=6, robots=3,
-                        humans=1, policy="random", network="always", learner=TINY)
+                        humans=1, policy="random", network="always", learner=TINY,
+                        on_row=seen.append)
     assert [(r["precision"], r["resolved"]) for r in rows] == [("float32", "float32"),
                                                                 ("bfloat16", "bfloat16")]
+    assert seen == rows  # each row as its job ended
     for r in rows:
         assert r["effort"] >= 0 and r["successes"] >= 0
         assert r["rohe"] == pytest.approx(100 * r["successes"] / (1 + r["effort"]))

@@ -13,8 +13,11 @@
 #      PROJECT_STEPS-step bench (default 300) of the packs `--pack auto` runs, every job
 #      training from its first step (gpu_task_run.sh; RESULTS_DIR/task): the projection
 #      against the run's wall time;
-#   3. if the lease lasts: every task's packs, four at once as `--pack auto` runs them on
-#      Warp (step O of gpu_measurements.sh, STEPS steps, default 300; RESULTS_DIR/packs).
+#   3. learning quality in TF32 and bfloat16 against float32 on every task (step Q of
+#      gpu_measurements.sh; RESULTS_DIR/quality);
+#   4. if the lease lasts: every task's packs, four at once as `--pack auto` runs them on
+#      Warp (step O, STEPS steps, default 300; RESULTS_DIR/packs), then ball_balance's ASA
+#      job at paper scale in each precision (step QJ).
 # RESULTS_DIR/progress.log gets a line as each part starts and ends.
 set -u
 R=${1:?usage: gpu_grid_check.sh RESULTS_DIR}; mkdir -p "$R"
@@ -26,7 +29,13 @@ log "graphs rc=$?"
 log "task run start"
 PROJECT_STEPS=${PROJECT_STEPS:-300} BACKEND=gpu bash "$here/gpu_task_run.sh" ball_balance "$R/task"
 log "task run rc=$?"
+log "quality start"
+ONLY="Q" bash "$here/gpu_measurements.sh" "$R/quality"
+log "quality rc=$?"
 log "packs start"
 ONLY="O" STEPS=${STEPS:-300} bash "$here/gpu_measurements.sh" "$R/packs"
 log "packs rc=$?"
+log "quality jobs start"
+ONLY="QJ" bash "$here/gpu_measurements.sh" "$R/quality"
+log "quality jobs rc=$?"
 log "done"

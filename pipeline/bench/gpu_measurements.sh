@@ -26,6 +26,9 @@
 #      (G_TASK_gpu; ball_balance's with graphs on and off) and as one pack of all its jobs
 #      (G_TASK_gpu_one), and the grid projected from each task's faster shape (G_grid.json);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
+#   Q  learning quality per precision (`bench precision --task all`, TF32 and bfloat16
+#      against float32 and float32's seed spread); QJ: ball_balance's ASA job at paper scale
+#      in each precision, two seeds (Warp physics);
 #   W  each task's physics alone on MuJoCo Warp at its pack's world count (random actions,
 #      after 20 untimed steps), to set against the physics share of its pack's step: Warp's
 #      stepping, or the host work around it;
@@ -101,6 +104,12 @@ timeout 240 fleetpipe bench learner --jobs 27,53,96,128 --device cuda --obs 24 -
   --precision float32,tf32 --graphs on,off --json > "$R/G_learner_bb.jsonl" 2> "$R/G.log"
 timeout 150 fleetpipe bench learner --jobs 12,23,45 --device cuda --obs 108 --act 21 \
   --precision tf32 --graphs on,off --json > "$R/G_learner_humanoid.jsonl" 2>> "$R/G.log"
+# bfloat16 with the graph: once the update is bound by the card's arithmetic, 16-bit
+# activations halve its memory traffic as well as its matmuls' time.
+timeout 120 fleetpipe bench learner --jobs 27,96,128 --device cuda --obs 24 --act 3 \
+  --precision bfloat16 --graphs on --json > "$R/G_learner_bb_bf16.jsonl" 2>> "$R/G.log"
+timeout 100 fleetpipe bench learner --jobs 12,23,90 --device cuda --obs 108 --act 21 \
+  --precision bfloat16 --graphs on --json > "$R/G_learner_humanoid_bf16.jsonl" 2>> "$R/G.log"
 log "G learner rc=$?"
 fi
 # G, packs: each task's packs with the update as a graph, every job training from its first
@@ -131,6 +140,22 @@ PY
   log "G grid rc=$?"
 fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
+# Q: learning quality in TF32 and bfloat16 against float32, every task (`bench precision`:
+# held-out BC loss, uncertainty and risk beside float32's seed spread); QJ: ball_balance's
+# ASA job at paper scale in each precision, two seeds.
+if want Q; then
+  log "Q start"
+  timeout 420 fleetpipe bench precision --task all --device cuda --precision tf32,bfloat16 \
+    --seeds 0,1 --json > "$R/Q_precision.jsonl" 2> "$R/Q.log"
+  log "Q rc=$?"
+fi
+if want QJ; then
+  log "QJ start"
+  timeout 580 fleetpipe bench precision --task ball_balance --device cuda \
+    --precision tf32,bfloat16 --seeds 0,1 --updates 0 --job-steps 10000 --backend gpu \
+    --json > "$R/QJ_precision_jobs.jsonl" 2> "$R/QJ.log"
+  log "QJ rc=$?"
+fi
 { want W || want D || want O || want P; } && for _ in $(seq 1 $(( ${WAIT_FOR_WARP_S:-0} / 5 ))); do
   python3 -c "import warp" 2>/dev/null && break; sleep 5
 done

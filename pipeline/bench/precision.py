@@ -27,6 +27,7 @@ worse, not that two precisions are equal.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -112,10 +113,12 @@ def within_spread(distance: dict[str, float], spread: dict[str, float]) -> bool:
 
 def measure_learners(task: str, device: str, precisions: list[str], seeds: list[int],
                      updates: int = 200, labels: int = 5, transitions: int = 100,
-                     held_out: int = 2000, learner: dict | None = None) -> dict[str, Any]:
+                     held_out: int = 2000, learner: dict | None = None,
+                     on_row: Callable[[dict], None] | None = None) -> dict[str, Any]:
     """Part 1 of the module docstring: {rows: [{precision, seed, seconds, bc_loss,
     uncertainty_q, risk_q, vs_float32: distances or None}], spread: float32's second seed
-    against its first (None with one seed), within_spread: {precision: bool}}."""
+    against its first (None with one seed), within_spread: {precision: bool}};
+    `on_row(row)` as each learner is measured (a run cut short keeps those)."""
     from tasks.demos import pretraining_pairs
 
     obs, act = pretraining_pairs(task, held_out, seed=1)  # other episodes than seed 0's
@@ -131,6 +134,8 @@ def measure_learners(task: str, device: str, precisions: list[str], seeds: list[
             half = model.pack._half.cpu().numpy().astype(np.float64)
             rows.append({"precision": precision, "resolved": model.precision,
                          "seed": seed, "seconds": seconds, **_summary(out)})
+            if on_row is not None:
+                on_row(rows[-1])
     for row in rows:
         ref = outputs["float32", row["seed"]]
         row["vs_float32"] = (None if row["precision"] == "float32" else
@@ -149,9 +154,11 @@ def measure_learners(task: str, device: str, precisions: list[str], seeds: list[
 
 def measure_jobs(task: str, device: str, backend: str, precisions: list[str],
                  seeds: list[int], steps: int, robots: int, humans: int, policy: str,
-                 network: str, learner: dict | None = None) -> list[dict[str, Any]]:
+                 network: str, learner: dict | None = None,
+                 on_row: Callable[[dict], None] | None = None) -> list[dict[str, Any]]:
     """Part 2: one job per precision and seed (the `learner` overrides in its spec);
-    [{precision, resolved, seed, successes, effort, rohe, seconds}] (float32 first)."""
+    [{precision, resolved, seed, successes, effort, rohe, seconds}] (float32 first);
+    `on_row(row)` as each job ends."""
     import tempfile
 
     from workers.fleet import run_job
@@ -173,6 +180,8 @@ def measure_jobs(task: str, device: str, backend: str, precisions: list[str],
                          "seed": seed, "successes": m["cumulative_success"],
                          "effort": m["cumulative_human_effort"], "rohe": m["rohe"],
                          "seconds": seconds})
+            if on_row is not None:
+                on_row(rows[-1])
     return rows
 
 
@@ -181,18 +190,26 @@ def run(tasks: list[str], device: str, precisions: list[str], seeds: list[int],
         job_policy: str, job_network: str, backend: str, json_out: bool,
         learner: dict | None = None, labels: int = 5) -> list[dict]:
     """Both parts for each task (`learner`: LearnerConfig overrides for both); prints a
-    table per task (or one JSON object per task)."""
+    table per task, or with `json_out` a JSON line per learner and job as it ends ({task,
+    part: learner | job, ...}) and one JSON object per task."""
     import json
 
     results = []
+    def row_printer(task: str, part: str) -> Callable[[dict], None] | None:
+        if not json_out:
+            return None
+        return lambda row: print(json.dumps({"task": task, "part": part, **row}), flush=True)
+
     for task in tasks:
+
         result = measure_learners(task, device, precisions, seeds, updates, labels=labels,
-                                  held_out=held_out, learner=learner)
+                                  held_out=held_out, learner=learner,
+                                  on_row=row_printer(task, "learner"))
         result["learner_overrides"] = dict(learner or {})
         if job_steps:
             result["jobs"] = measure_jobs(task, device, backend, precisions, seeds,
                                           job_steps, job_robots, job_humans, job_policy,
-                                          job_network, learner)
+                                          job_network, learner, on_row=row_printer(task, "job"))
             result["job_settings"] = {"steps": job_steps, "robots": job_robots,
                                       "humans": job_humans, "policy": job_policy,
                                       "network": job_network, "backend": backend}
