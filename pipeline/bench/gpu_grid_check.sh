@@ -9,6 +9,8 @@
 #      them, and one pack of all its jobs) at a whole run's training load, and the grid
 #      projected from each task's faster shape (graphs/G_grid.json); with OLD_CODE (a
 #      checkout of the update before, see gpu_measurements.sh F), its float32 update first;
+#      then ball_balance's and humanoid's packs at once under CUDA's Multi-Process Service
+#      (step M);
 #   2. ball_balance's 105 jobs for real on MuJoCo Warp, after their projection from a
 #      PROJECT_STEPS-step bench (default 300) of the packs `--pack auto` runs, every job
 #      training from its first step (gpu_task_run.sh; RESULTS_DIR/task): the projection
@@ -24,7 +26,7 @@ R=${1:?usage: gpu_grid_check.sh RESULTS_DIR}; mkdir -p "$R"
 here=$(dirname "$0")
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 log "graphs start"
-ONLY="G" STEPS=${STEPS:-300} bash "$here/gpu_measurements.sh" "$R/graphs"
+ONLY="G M" STEPS=${STEPS:-300} bash "$here/gpu_measurements.sh" "$R/graphs"
 log "graphs rc=$?"
 log "task run start"
 PROJECT_STEPS=${PROJECT_STEPS:-300} BACKEND=gpu bash "$here/gpu_task_run.sh" ball_balance "$R/task"

@@ -25,6 +25,10 @@
 #      training from its first step, four at once as `--pack auto` plans them
 #      (G_TASK_gpu; ball_balance's with graphs on and off) and as one pack of all its jobs
 #      (G_TASK_gpu_one), and the grid projected from each task's faster shape (G_grid.json);
+#   M  G's packs at once (`--packs auto`) of ball_balance and humanoid under CUDA's
+#      Multi-Process Service, whose kernels then share the card side by side, not in time
+#      slices (`start_mps` in gpu_preflight.sh; skipped with a log line where it does not
+#      start);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   Q  learning quality per precision (`bench precision --task all`, TF32 and bfloat16
 #      against float32 and float32's seed spread); QJ: ball_balance's ASA job at paper scale
@@ -138,6 +142,15 @@ for f in glob.glob(f"{sys.argv[1]}/G_*_gpu*.json"):
 print(json.dumps(project("paper_gpu", measured, gpu_free_bytes=free), indent=1))
 PY
   log "G grid rc=$?"
+fi
+# M: G's packs at once of ball_balance and humanoid under CUDA's Multi-Process Service (their
+# kernels side by side on the card, not in time slices), against G_TASK_gpu.
+if want M && start_mps; then
+  for task in ball_balance humanoid; do
+    bench "M_${task}_gpu" 400 --task "$task" --packs auto --backend gpu --precision tf32 \
+      --open-gate
+  done
+  stop_mps
 fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
 # Q: learning quality in TF32 and bfloat16 against float32, every task (`bench precision`:

@@ -3,7 +3,7 @@
 # exits. stop_without_job_files
 # logs the files every job reads (the four experts, the shipped network vectors) that are not
 # where the code looks and exits 2, so that a run on a machine whose copy lacks them stops at
-# once instead of failing each step after its setup.
+# once instead of failing each step after its setup. start_mps / stop_mps: below.
 # A `fleetpipe` launcher that runs the app when imported (no `__main__` guard) makes every
 # process that `bench sweep --at-once` spawns run the command again (multiprocessing
 # re-imports the main script in a spawned child), and the packs die without a result. Where
@@ -37,9 +37,36 @@ stop_without_job_files() {
   if [ -n "$missing" ]; then log "missing before any step: $missing"; exit 2; fi
 }
 
+# start_mps: CUDA's Multi-Process Service for the processes started after it, so that packs
+# at once run their kernels on the card's multiprocessors side by side instead of taking
+# turns (time slices); returns 1, with a log line saying why, where the control program is
+# missing, its daemon does not start, or a CUDA client fails under it. stop_mps ends it (and
+# the scripts' exit does).
+start_mps() {
+  command -v nvidia-cuda-mps-control > /dev/null 2>&1 || {
+    log "mps: nvidia-cuda-mps-control not found"; return 1; }
+  CUDA_MPS_PIPE_DIRECTORY=$(mktemp -d); CUDA_MPS_LOG_DIRECTORY=$(mktemp -d)
+  export CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
+  if ! nvidia-cuda-mps-control -d; then
+    log "mps: the daemon did not start"
+    unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY; return 1
+  fi
+  if ! timeout 90 python3 -c "import torch; torch.ones(1, device='cuda').sum().item()"; then
+    log "mps: a CUDA client failed under it"; stop_mps; return 1
+  fi
+  log "mps: on"
+}
+
+stop_mps() {
+  [ -n "${CUDA_MPS_PIPE_DIRECTORY:-}" ] || return 0
+  echo quit | nvidia-cuda-mps-control; sleep 2
+  unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
+  log "mps: off"
+}
+
 start_gpu_sampler() {
   ( while true; do nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used \
       --format=csv,noheader >> "$1"; sleep "$2"; done ) &
   sampler=$!
-  trap 'kill $sampler 2>/dev/null' EXIT
+  trap 'kill $sampler 2>/dev/null; stop_mps' EXIT
 }
