@@ -24,6 +24,7 @@ import numpy as np
 from tasks.records import Physics, ResetState
 
 _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
+_KERNELS: dict[str, object] = {}  # Warp kernels of this module, defined on first use
 _MAXVAL = 1e10  # MuJoCo C's mjMAXVAL: a larger |qpos| or |qvel| is an unstable world
 
 
@@ -44,6 +45,39 @@ def warp_available() -> bool:
     from importlib.util import find_spec
 
     return find_spec("warp") is not None and find_spec("mujoco_warp") is not None
+
+
+def _mirror_kernel(wp):
+    """The Warp kernel that writes each world's qpos, qvel, ctrl, sensordata (float32) and
+    overflow flags (int32 bits, exact in float32) into one row of a (N, width) float32
+    array, so that what the host mirrors reaches it in one device-to-host copy a step
+    instead of five (each one a wait for the device)."""
+    if "mirror" not in _KERNELS:
+        @wp.kernel
+        def gather_mirrors(qpos: wp.array2d(dtype=wp.float32),
+                           qvel: wp.array2d(dtype=wp.float32),
+                           ctrl: wp.array2d(dtype=wp.float32),
+                           sensordata: wp.array2d(dtype=wp.float32),
+                           overflow: wp.array(dtype=wp.int32),
+                           out: wp.array2d(dtype=wp.float32)):
+            w = wp.tid()
+            col = int(0)
+            for i in range(qpos.shape[1]):
+                out[w, col + i] = qpos[w, i]
+            col += qpos.shape[1]
+            for i in range(qvel.shape[1]):
+                out[w, col + i] = qvel[w, i]
+            col += qvel.shape[1]
+            for i in range(ctrl.shape[1]):
+                out[w, col + i] = ctrl[w, i]
+            col += ctrl.shape[1]
+            for i in range(sensordata.shape[1]):
+                out[w, col + i] = sensordata[w, i]
+            col += sensordata.shape[1]
+            out[w, col] = wp.float32(overflow[w])
+
+        _KERNELS["mirror"] = gather_mirrors
+    return _KERNELS["mirror"]
 
 
 class GpuBackend:
@@ -90,6 +124,12 @@ class GpuBackend:
         self._graphs: dict[int | str, object | None] = {}
         self.capture_failures: dict[str, str] = {}  # graph name -> why its capture failed
         self._host: dict[str, np.ndarray] = {}
+        # The mirrors' columns in one (N, width) staging row per world (`_mirror_kernel`).
+        widths = [getattr(self._d, name).shape[1] for name in _MIRRORED]
+        self._columns = np.concatenate([[0], np.cumsum(widths)]).astype(np.int64)
+        with wp.ScopedDevice(self.device):
+            self._staging = wp.empty((self.n, int(self._columns[-1]) + 1), dtype=wp.float32)
+        self._overflow_flags = np.zeros(self.n, dtype=np.int64)
         self._qpos0 = np.array(model.qpos0, dtype=np.float64)
         self._unstable = np.zeros(self.n, dtype=bool)
         with wp.ScopedDevice(self.device):
@@ -98,12 +138,20 @@ class GpuBackend:
 
     # --- host mirrors ---------------------------------------------------------------------
     def _pull(self) -> None:
-        """Copy what the task functions read into the host float64 mirrors (allocated once)."""
-        for name in _MIRRORED:
-            device_rows = getattr(self._d, name).numpy()
+        """Copy what the task functions read into the host float64 mirrors (allocated once),
+        and the worlds' overflow flags into `_overflow_flags`: one gather on the device, one
+        copy to the host."""
+        wp, d = self._wp, self._d
+        with wp.ScopedDevice(self.device):
+            wp.launch(_mirror_kernel(wp), dim=self.n,
+                      inputs=[d.qpos, d.qvel, d.ctrl, d.sensordata, d.overflow],
+                      outputs=[self._staging])
+            rows = self._staging.numpy()
+        for name, lo, hi in zip(_MIRRORED, self._columns[:-1], self._columns[1:], strict=True):
             if name not in self._host:
-                self._host[name] = np.empty(device_rows.shape, dtype=np.float64)
-            np.copyto(self._host[name], device_rows)
+                self._host[name] = np.empty((self.n, int(hi - lo)), dtype=np.float64)
+            np.copyto(self._host[name], rows[:, lo:hi])
+        self._overflow_flags[:] = rows[:, -1]
 
     def physics(self) -> Physics:
         """Current qpos (N,nq), qvel (N,nv), ctrl (N,nu), sensordata (N,ns): host copies of
@@ -200,7 +248,7 @@ class GpuBackend:
 
     def _check_overflow(self) -> None:
         """Count and report worlds whose buffers overflowed since the last check."""
-        flags = self._d.overflow.numpy() & self._overflow_bits
+        flags = self._overflow_flags & self._overflow_bits  # as `_pull` read them
         if not flags.any():
             return
         for kind in self._mjw.OverflowType:
