@@ -3,8 +3,9 @@
 Same interface as `tasks.backend_cpu.CpuBackend` (`physics()`, `step(ctrl, nstep)`,
 `reset(ids, state)`, `set_ctrl(ids, ctrl)`), so every task function runs unchanged: the worlds live on the device
 (`mujoco_warp.Data` with `nworld = N`), and after each control step the four arrays the task
-functions read (qpos, qvel, ctrl, sensordata; a few hundred bytes a world) are copied to
-host numpy arrays. Substeps run on the device without a round trip; on CUDA they are
+functions read (qpos, qvel, ctrl, sensordata; a few hundred bytes a world) and the worlds'
+overflow flags are gathered into one device array and copied to host numpy arrays at once
+(one wait for the device a step). Substeps run on the device without a round trip; on CUDA they are
 captured once into a CUDA graph and replayed. Warp also runs on the CPU (device "cpu"),
 which is how the tests exercise this backend on a machine without a GPU.
 
@@ -61,20 +62,19 @@ def _mirror_kernel(wp):
                            overflow: wp.array(dtype=wp.int32),
                            out: wp.array2d(dtype=wp.float32)):
             w = wp.tid()
-            col = int(0)
+            at_qvel = qpos.shape[1]
+            at_ctrl = at_qvel + qvel.shape[1]
+            at_sensors = at_ctrl + ctrl.shape[1]
+            at_flags = at_sensors + sensordata.shape[1]
             for i in range(qpos.shape[1]):
-                out[w, col + i] = qpos[w, i]
-            col += qpos.shape[1]
+                out[w, i] = qpos[w, i]
             for i in range(qvel.shape[1]):
-                out[w, col + i] = qvel[w, i]
-            col += qvel.shape[1]
+                out[w, at_qvel + i] = qvel[w, i]
             for i in range(ctrl.shape[1]):
-                out[w, col + i] = ctrl[w, i]
-            col += ctrl.shape[1]
+                out[w, at_ctrl + i] = ctrl[w, i]
             for i in range(sensordata.shape[1]):
-                out[w, col + i] = sensordata[w, i]
-            col += sensordata.shape[1]
-            out[w, col] = wp.float32(overflow[w])
+                out[w, at_sensors + i] = sensordata[w, i]
+            out[w, at_flags] = wp.float32(overflow[w])
 
         _KERNELS["mirror"] = gather_mirrors
     return _KERNELS["mirror"]
