@@ -90,3 +90,74 @@ def test_mps_that_cannot_serve_is_skipped_with_a_reason(tmp_path, control, clien
     assert "pipe=\n" in log  # nothing left set for the next steps
     if control == "exit 0":  # a daemon that started is stopped again
         assert calls.splitlines()[-1] == " quit"
+
+
+def _wheel(folder: Path, name: str, body: str) -> None:
+    """A minimal pure-Python wheel of module `name` whose __init__ is `body`."""
+    import zipfile
+
+    info = f"{name}-1.0.dist-info"
+    with zipfile.ZipFile(folder / f"{name}-1.0-py3-none-any.whl", "w") as z:
+        z.writestr(f"{name}/__init__.py", body)
+        z.writestr(f"{info}/METADATA", f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n")
+        z.writestr(f"{info}/WHEEL", "Wheel-Version: 1.0\nRoot-Is-Purelib: true\nTag: py3-none-any\n")
+        z.writestr(f"{info}/RECORD", "")
+
+
+def _tar_parts(folder: Path, name: str, body: str, parts: int) -> None:
+    """Module `name` (its __init__ `body`) as an xz tarball split into `parts` files, and
+    the count, as offline_carry.sh leaves them."""
+    import io
+    import lzma
+    import tarfile
+
+    raw = io.BytesIO()
+    with tarfile.open(fileobj=raw, mode="w") as tar:
+        data = body.encode()
+        member = tarfile.TarInfo(f"./{name}/__init__.py")
+        member.size = len(data)
+        tar.addfile(member, io.BytesIO(data))
+    blob = lzma.compress(raw.getvalue())
+    step = -(-len(blob) // parts)
+    for i in range(parts):
+        (folder / f"{name}.part.a{'abcdefgh'[i]}").write_bytes(blob[i * step:(i + 1) * step])
+    (folder / f"{name}.nparts").write_text(f"{parts}\n")
+
+
+def test_offline_install_waits_for_every_part_then_installs(tmp_path):
+    """offline_install.sh stages folders as they come, says which parts are missing (exit
+    3), and once all are there installs the wheels and the unpacked trees into the site,
+    writes env.sh and checks the imports (stub warp, ray and mujoco_warp here)."""
+    first, second = tmp_path / "c1", tmp_path / "c2"
+    first.mkdir(), second.mkdir()
+    _tar_parts(first, "warp", "class config:\n    version = 'stub'\n", 1)
+    _tar_parts(second, "ray", "__version__ = 'stub'\n", 2)
+    (second / "ray.part.ab").rename(tmp_path / "late.ab")  # the second part comes later
+    _wheel(second, "mujoco_warp", "")
+    for d in (first, second):
+        (d / "warp.nparts").write_text("1\n"), (d / "ray.nparts").write_text("2\n")
+    env = {"OFFLINE_STAGE": str(tmp_path / "stage"), "OFFLINE_SITE": str(tmp_path / "site"),
+           "PATH": "/usr/bin:/bin"}
+    import os
+    import sys
+
+    env["PATH"] = f"{Path(sys.executable).parent}:{env['PATH']}"
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p.endswith("site-packages"))
+    script = str(BENCH / "offline_install.sh")
+
+    def install(*folders: Path) -> subprocess.CompletedProcess:
+        return subprocess.run(["bash", script, *map(str, folders)], capture_output=True,
+                              text=True, cwd=tmp_path, env=env)
+
+    waiting = install(first, second)
+    assert waiting.returncode == 3 and "ray: 1 of 2 parts here" in waiting.stdout
+    third = tmp_path / "c3"
+    third.mkdir()
+    (tmp_path / "late.ab").rename(third / "ray.part.ab")
+    done = install(third)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "ray stub" in done.stdout and "ready" in done.stdout
+    site = tmp_path / "site"
+    assert (site / "warp" / "__init__.py").is_file() and (site / "mujoco_warp").is_dir()
+    assert f"PYTHONPATH={site}:{tmp_path}" in (site / "env.sh").read_text()
+    assert "python3 -m pipeline.cli" in (site / "bin" / "fleetpipe").read_text()
