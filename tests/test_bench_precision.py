@@ -50,7 +50,7 @@ def test_learners_by_precision_on_the_cpu():
     obs = np.random.default_rng(1).normal(size=(50, a.obs_dim)).astype(np.float32)
     assert np.array_equal(a.act(obs)[0], b.act(obs)[0])
     result = measure_learners("ball_balance", "cpu", ["bfloat16"], [0, 1], updates=12,
-                              labels=40, transitions=50, held_out=300, learner=TINY)
+                              labels=40, transitions=50, held_out=300, overrides=TINY)
     rows = {(r["precision"], r["seed"]): r for r in result["rows"]}
     assert set(rows) == {("float32", 0), ("float32", 1), ("bfloat16", 0), ("bfloat16", 1)}
     assert rows["float32", 0]["vs_float32"] is None
@@ -68,7 +68,7 @@ def test_learners_by_precision_on_the_cpu():
 def test_a_job_per_precision_reads_its_summary(tmp_path):
     seen = []
     rows = measure_jobs("ball_balance", "cpu", "cpu", ["bfloat16"], [0], steps=6, robots=3,
-                        humans=1, policy="random", network="always", learner=TINY,
+                        humans=1, policy="random", network="always", overrides=TINY,
                         on_row=seen.append)
     assert [(r["precision"], r["resolved"]) for r in rows] == [("float32", "float32"),
                                                                 ("bfloat16", "bfloat16")]

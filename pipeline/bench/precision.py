@@ -48,8 +48,8 @@ def ks_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def train_learner(task: str, precision: str, seed: int, device: str, updates: int,
-                  labels: int, transitions: int, learner: dict | None = None):
-    """The task's learner (its `LearnerConfig` with the `learner` overrides, in `precision`
+                  labels: int, transitions: int, overrides: dict | None = None):
+    """The task's learner (its `LearnerConfig` with the `overrides`, in `precision`
     on `device`) after a job's pretraining and `updates` fleet steps of learning on fixed
     data (expert labels of seed 2, the noisy transitions in turn); returns (learner,
     seconds)."""
@@ -58,7 +58,7 @@ def train_learner(task: str, precision: str, seed: int, device: str, updates: in
     from workers.learner import Learner, LearnerConfig
 
     t = task_class(task)()
-    cfg = LearnerConfig.for_task(task, precision=precision, **(learner or {}))
+    cfg = LearnerConfig.for_task(task, precision=precision, **(overrides or {}))
     started = time.perf_counter()
     model = Learner(t.obs_dim, t.act_dim, t.action_low, t.action_high, cfg, device=device,
                     seed=seed)
@@ -81,14 +81,23 @@ def train_learner(task: str, precision: str, seed: int, device: str, updates: in
     return model, time.perf_counter() - started
 
 
-def learner_outputs(learner, obs: np.ndarray, act: np.ndarray) -> dict[str, np.ndarray]:
-    """The learner at held-out pairs obs (k, D), act (k, A): its actions, uncertainty and
-    risk, and each pair's squared error in half-range units (mean over action dims)."""
-    actions, uncertainty = learner.act(obs)
-    half = (learner.pack._half.cpu().numpy()).astype(np.float64)
+def half_range(task: str) -> np.ndarray:
+    """(A,) half the width of the task's action range (the unit of actions' errors)."""
+    from tasks.base import task_class
+
+    t = task_class(task)()
+    return (np.asarray(t.action_high, np.float64) - np.asarray(t.action_low, np.float64)) / 2
+
+
+def learner_outputs(model, obs: np.ndarray, act: np.ndarray, half: np.ndarray
+                    ) -> dict[str, np.ndarray]:
+    """The `Learner` at held-out pairs obs (k, D), act (k, A): its actions, uncertainty and
+    risk, and each pair's squared error in half-range units (`half` (A,); mean over action
+    dims)."""
+    actions, uncertainty = model.act(obs)
     error = (((actions.astype(np.float64) - act) / half) ** 2).mean(axis=1)
     return {"actions": actions, "uncertainty": uncertainty,
-            "risk": learner.risk(obs, actions), "error": error}
+            "risk": model.risk(obs, actions), "error": error}
 
 
 def _summary(out: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -113,7 +122,7 @@ def within_spread(distance: dict[str, float], spread: dict[str, float]) -> bool:
 
 def measure_learners(task: str, device: str, precisions: list[str], seeds: list[int],
                      updates: int = 200, labels: int = 5, transitions: int = 100,
-                     held_out: int = 2000, learner: dict | None = None,
+                     held_out: int = 2000, overrides: dict | None = None,
                      on_row: Callable[[dict], None] | None = None) -> dict[str, Any]:
     """Part 1 of the module docstring: {rows: [{precision, seed, seconds, bc_loss,
     uncertainty_q, risk_q, vs_float32: distances or None}], spread: float32's second seed
@@ -124,14 +133,13 @@ def measure_learners(task: str, device: str, precisions: list[str], seeds: list[
     obs, act = pretraining_pairs(task, held_out, seed=1)  # other episodes than seed 0's
     outputs: dict[tuple[str, int], dict[str, np.ndarray]] = {}
     rows = []
-    half = None
+    half = half_range(task)
     for precision in ["float32"] + [p for p in precisions if p != "float32"]:
         for seed in seeds:
             model, seconds = train_learner(task, precision, seed, device, updates, labels,
-                                           transitions, learner)
+                                           transitions, overrides)
             trained = model.updates_done // max(model.config.iters_per_step, 1)
-            out = outputs[precision, seed] = learner_outputs(model, obs, act)
-            half = model.pack._half.cpu().numpy().astype(np.float64)
+            out = outputs[precision, seed] = learner_outputs(model, obs, act, half)
             rows.append({"precision": precision, "resolved": model.precision,
                          "seed": seed, "seconds": seconds, **_summary(out)})
             if on_row is not None:
@@ -149,14 +157,15 @@ def measure_learners(task: str, device: str, precisions: list[str], seeds: list[
                 verdicts[p] = all(within_spread(r["vs_float32"], spread) for r in rows
                                   if r["precision"] == p)
     return {"task": task, "device": device, "seeds": seeds, "updates": updates,
-            "labels": labels, "trained_updates": trained, "held_out": held_out, "rows": rows, "spread": spread, "within_spread": verdicts}
+            "labels": labels, "trained_updates": trained, "held_out": held_out,
+            "rows": rows, "spread": spread, "within_spread": verdicts}
 
 
 def measure_jobs(task: str, device: str, backend: str, precisions: list[str],
                  seeds: list[int], steps: int, robots: int, humans: int, policy: str,
-                 network: str, learner: dict | None = None,
+                 network: str, overrides: dict | None = None,
                  on_row: Callable[[dict], None] | None = None) -> list[dict[str, Any]]:
-    """Part 2: one job per precision and seed (the `learner` overrides in its spec);
+    """Part 2: one job per precision and seed (the learner `overrides` in its spec);
     [{precision, resolved, seed, successes, effort, rohe, seconds}] (float32 first);
     `on_row(row)` as each job ends."""
     import tempfile
@@ -173,7 +182,7 @@ def measure_jobs(task: str, device: str, backend: str, precisions: list[str],
                                    "steps": steps, "device": device, "backend": backend,
                                    "precision": precision, "out_dir": out,
                                    "progress": False,
-                                   "overrides": {"learner": dict(learner or {})}})
+                                   "overrides": {"learner": dict(overrides or {})}})
                 seconds = time.perf_counter() - started
             m = summary["final"]
             rows.append({"precision": precision, "resolved": summary["precision"],
@@ -188,28 +197,28 @@ def measure_jobs(task: str, device: str, backend: str, precisions: list[str],
 def run(tasks: list[str], device: str, precisions: list[str], seeds: list[int],
         updates: int, held_out: int, job_steps: int, job_robots: int, job_humans: int,
         job_policy: str, job_network: str, backend: str, json_out: bool,
-        learner: dict | None = None, labels: int = 5) -> list[dict]:
-    """Both parts for each task (`learner`: LearnerConfig overrides for both); prints a
+        overrides: dict | None = None, labels: int = 5) -> list[dict]:
+    """Both parts for each task (`overrides`: LearnerConfig fields for both); prints a
     table per task, or with `json_out` a JSON line per learner and job as it ends ({task,
     part: learner | job, ...}) and one JSON object per task."""
     import json
 
-    results = []
     def row_printer(task: str, part: str) -> Callable[[dict], None] | None:
         if not json_out:
             return None
         return lambda row: print(json.dumps({"task": task, "part": part, **row}), flush=True)
 
+    results = []
     for task in tasks:
-
         result = measure_learners(task, device, precisions, seeds, updates, labels=labels,
-                                  held_out=held_out, learner=learner,
+                                  held_out=held_out, overrides=overrides,
                                   on_row=row_printer(task, "learner"))
-        result["learner_overrides"] = dict(learner or {})
+        result["learner_overrides"] = dict(overrides or {})
         if job_steps:
             result["jobs"] = measure_jobs(task, device, backend, precisions, seeds,
                                           job_steps, job_robots, job_humans, job_policy,
-                                          job_network, learner, on_row=row_printer(task, "job"))
+                                          job_network, overrides,
+                                          on_row=row_printer(task, "job"))
             result["job_settings"] = {"steps": job_steps, "robots": job_robots,
                                       "humans": job_humans, "policy": job_policy,
                                       "network": job_network, "backend": backend}

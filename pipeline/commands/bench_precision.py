@@ -88,5 +88,5 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
 
         run(list(tasks), device, values, seed_list, updates, held_out, job_steps, job_robots,
             job_humans, job_policy, job_network, backend, json_out,
-            learner={**({"pretrain_steps": pretrain_steps} if pretrain_steps else {}),
+            overrides={**({"pretrain_steps": pretrain_steps} if pretrain_steps else {}),
                      **({"pretrain_pairs": pairs} if pairs else {})}, labels=labels)
