@@ -42,12 +42,19 @@ def config_tasks(config: str, text: str, option: str = "--task") -> list[str]:
         in_config = list(dict.fromkeys(j.task for j in expand(load_config(config))))
     except ConfigError as e:
         raise OptionError(str(e), "--config") from None
-    names = in_config if text.strip() == "all" else [t.strip() for t in text.split(",")
-                                                      if t.strip()]
-    wrong = [t for t in names if t not in in_config]
+    return task_list(text, in_config, option, f" with jobs in {config!r}")
+
+
+def task_list(text: str, valid: list[str] | tuple[str, ...], option: str = "--task",
+              where: str = "") -> list[str]:
+    """The tasks of `text` (a comma-separated list, or all), each one of `valid`;
+    OptionError otherwise (`where` says what makes a task valid, e.g. " with jobs in ...")."""
+    names = list(valid) if text.strip() == "all" else [t.strip() for t in text.split(",")
+                                                       if t.strip()]
+    wrong = [t for t in names if t not in valid]
     if wrong or not names:
-        raise OptionError(f"{', '.join(map(repr, wrong)) or 'no task'}: not a task with "
-                          f"jobs in {config!r}; valid: {', '.join(in_config)} or all", option)
+        raise OptionError(f"{', '.join(map(repr, wrong)) or 'no task'}: not a task{where}; "
+                          f"valid: {', '.join(valid)} or all", option)
     return list(dict.fromkeys(names))
 
 

@@ -47,18 +47,14 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             engine_list,
             int_list,
             precision_list,
+            task_list,
         )
         from tasks.base import TASKS
         from workers.allocation import POLICIES
         from workers.networks import NETWORK_NAMES
 
         try:
-            tasks = TASKS if task.strip() == "all" else [t.strip() for t in task.split(",")
-                                                          if t.strip()]
-            wrong = [t for t in tasks if t not in TASKS]
-            if wrong or not tasks:
-                raise OptionError(f"{', '.join(map(repr, wrong)) or 'no task'}: valid: "
-                                  f"{', '.join(TASKS)} or all", "--task")
+            tasks = task_list(task, TASKS)
             cuda = device.startswith("cuda")
             values = precision_list(precision or ("tf32,bfloat16" if cuda else "bfloat16"),
                                     device)
@@ -86,7 +82,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         from pipeline.bench.precision import run
 
-        run(list(tasks), device, values, seed_list, updates, held_out, job_steps, job_robots,
+        run(tasks, device, values, seed_list, updates, held_out, job_steps, job_robots,
             job_humans, job_policy, job_network, backend, json_out,
             overrides={**({"pretrain_steps": pretrain_steps} if pretrain_steps else {}),
                      **({"pretrain_pairs": pairs} if pairs else {})}, labels=labels)
