@@ -12,9 +12,8 @@
 #      robot policy and signals and its new labels): K = 96, 128 at ball_balance's
 #      sizes and K = 90 at humanoid's, float32 / TF32 / bfloat16 side by side, with a profile,
 #      and K = 128 with tiny networks (the host work and launches alone); first the same from
-#      the checkout OLD_CODE, when given (e.g. `git archive 4d0e3f2 pipeline workers tasks
-#      configs pyproject.toml`, the update the 2x goal is measured against, with this
-#      checkout's pipeline/bench/learner.py and pipeline/commands/bench_learner.py copied in);
+#      the checkout OLD_CODE, when given (`bash pipeline/bench/old_code.sh 4d0e3f2 DIR`: the
+#      update the 2x goal is measured against, with this checkout's learner bench);
 #   G  the update replayed as one CUDA graph against kernel by kernel (`bench learner
 #      --graphs on,off`, side by side): K = 27, 53, 96, 128 at ball_balance's sizes (float32
 #      and TF32; after OLD_CODE's float32 update at K = 96, 128 when OLD_CODE is given, as
