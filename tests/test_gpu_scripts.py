@@ -161,3 +161,23 @@ def test_offline_install_waits_for_every_part_then_installs(tmp_path):
     assert (site / "warp" / "__init__.py").is_file() and (site / "mujoco_warp").is_dir()
     assert f"PYTHONPATH={site}:{tmp_path}" in (site / "env.sh").read_text()
     assert "python3 -m pipeline.cli" in (site / "bin" / "fleetpipe").read_text()
+
+
+def test_old_code_is_the_commit_with_this_checkouts_learner_bench(tmp_path):
+    """old_code.sh REV DIR: REV's code (here the parent commit), with this checkout's
+    learner bench files copied over it."""
+    root = BENCH.parents[1]
+    parent = subprocess.run(["git", "rev-parse", "--verify", "-q", "HEAD~1"],
+                            capture_output=True, text=True, cwd=root)
+    if parent.returncode != 0:
+        pytest.skip("needs the repository's history")
+    first = parent.stdout.strip()
+    out = tmp_path / "old"
+    result = subprocess.run(["bash", str(BENCH / "old_code.sh"), first, str(out)],
+                            capture_output=True, text=True, cwd=root)
+    assert result.returncode == 0, result.stderr
+    for name in ("pipeline/bench/learner.py", "pipeline/commands/bench_learner.py"):
+        assert (out / name).read_text() == (root / name).read_text()
+    listed = subprocess.run(["git", "ls-tree", "-r", "--name-only", first, "workers"],
+                            capture_output=True, text=True, cwd=root).stdout.split()
+    assert listed and all((out / f).is_file() for f in listed)
