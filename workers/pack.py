@@ -240,11 +240,12 @@ def fleet_loop(env, obs: np.ndarray, expert, learner, allocation, recorder,
     times, from the first observations `obs` (K*N, D).
 
     env: `reset(mask (K*N,))`, `step(actions (K*N, A)) -> TaskStep`, `n` = K*N; expert:
-    obs (k, D) -> actions (k, A) (on CUDA, a torch module acts inside step 1); learner: `PackedLearner` of the K jobs; allocation: its
-    `step` and one job state per job (`workers.pack_allocation`); recorder: the K jobs'
-    `MetricsRecorder`; t_R (K*N,) int: each robot's job's hard-reset length in steps;
-    alive (K,) bool, cleared through `fail(job, error)`; `advance(t, trained)` after every
-    step, `trained` the number of jobs whose learner trained in it."""
+    obs (k, D) -> actions (k, A) (on CUDA, a torch module acts inside step 1); learner:
+    `PackedLearner` of the K jobs; allocation: its `step` and one job state per job
+    (`workers.pack_allocation`); recorder: the K jobs' `MetricsRecorder`; t_R (K*N,) int:
+    each robot's job's hard-reset length in steps; alive (K,) bool, cleared through
+    `fail(job, error)`; `advance(t, trained)` after every step, `trained` the number of
+    jobs whose learner trained in it."""
     import torch
 
     from workers.metrics import MetricsError

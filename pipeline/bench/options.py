@@ -1,5 +1,6 @@
 """The values of the benches' list options (`--packs 1,8,32`, `--workers 0,2`, `--task
-all`, `--precision float32,tf32`, `--backend cpu,gpu`, `--graphs on,off`), checked before any work; a bad value raises OptionError naming the option."""
+all`, `--precision float32,tf32`, `--backend cpu,gpu`, `--graphs on,off`), checked before
+any work; a bad value raises OptionError naming the option."""
 
 from __future__ import annotations
 

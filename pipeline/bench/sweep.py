@@ -256,7 +256,8 @@ def project(config: str, measured: dict[str, list[dict[str, Any]]],
     measured K, M at once for that entry's M (`at_once`, default 1), on that entry's physics
     engine (`backend`); `measured` maps a task to its pack entries (`measure_pack`,
     `measure_packs_at_once`). Per K, M and engine the fastest entry counts (of its
-    allocation settings, precisions and graph settings); `precision`: only the entries of that precision.
+    allocation settings, precisions and graph settings); `precision`: only the entries of
+    that precision.
     `gpu_free_bytes`: the card's free memory; then no pack holds more jobs than fit in 1/M
     of it over a whole run (`packing.auto_pack_size`, as `sweep --pack auto` sizes them:
     a short bench's rings hold a fraction of a full run's transitions, so its K may not fit
