@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch.overrides import TorchFunctionMode
 
-from workers.device_arrays import no_host_arrays
+from workers.device_arrays import HostArrayInCapture, no_host_arrays
 from workers.learner_config import LearnerConfig
 from workers.pack_learner import PackedLearner
 
@@ -87,7 +87,7 @@ def test_the_planned_update_runs_on_the_device_alone(holds_run):
         loss = run(values)
     assert loss is not None and torch.isfinite(loss)
     assert not torch.equal(before, learner.actor.flat.detach())  # it trained
-    with no_host_arrays(), pytest.raises(RuntimeError, match="must not read host arrays"):
+    with no_host_arrays(), pytest.raises(HostArrayInCapture, match="must not read host arrays"):
         learner._plan([("policy", jobs)], learner.human, 8)  # planning does copy
 
 
@@ -243,3 +243,42 @@ def test_the_forward_graph_agrees_with_the_kernel_by_kernel_forward_on_cuda():
         for j in (1, 2):
             np.testing.assert_allclose(graphed.goal_risk[j], eager.goal_risk[j], rtol=0,
                                        atol=1e-6)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_a_plan_that_cannot_be_captured_runs_eager_with_a_warning():
+    """A plan whose run reads a device value on the host (not capturable) warns once, keeps
+    why, turns its graphs off and still gives every run's result; a plan that copies a host
+    array inside the capture is a bug and raises."""
+    from workers.device_arrays import HostInputs
+    from workers.update_graph import GraphCaptureWarning, PlannedRuns
+
+    runs = PlannedRuns(torch.device("cuda"))
+    state = {"x": np.arange(4.0)}
+
+    def plan():
+        inputs = HostInputs()
+        at = inputs.add(4, lambda: state["x"])
+        return inputs, lambda values: torch.tensor(values[at].sum().item() * 2.0,
+                                                   device="cuda")
+
+    out = [float(runs.run("k", plan))]
+    with pytest.warns(GraphCaptureWarning, match="kernel by kernel"):
+        state["x"] = state["x"] + 1
+        out.append(float(runs.run("k", plan)))
+    state["x"] = state["x"] + 1
+    out.append(float(runs.run("k", plan)))
+    assert out == [12.0, 20.0, 28.0]
+    assert runs.graphs is False and runs.capture_failure and runs.graph_runs == 0
+    bad = PlannedRuns(torch.device("cuda"))
+
+    def copies_inside():
+        from workers.device_arrays import to_device
+
+        inputs = HostInputs()
+        inputs.add(1, lambda: np.ones(1))
+        return inputs, lambda values: to_device(np.ones(2), torch.device("cuda")) + values[0]
+
+    bad.run("k", copies_inside)  # the warm-up is eager: copying is allowed there
+    with pytest.raises(HostArrayInCapture):
+        bad.run("k", copies_inside)

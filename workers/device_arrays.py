@@ -10,14 +10,20 @@ import numpy as np
 import torch
 
 
+class HostArrayInCapture(RuntimeError):
+    """`to_device` was called inside `no_host_arrays()`: a planned computation copies a host
+    array where it must run on the device alone (a bug in the plan, not the device's)."""
+
+
 def to_device(x: np.ndarray, device: torch.device) -> torch.Tensor:
     """A host array on `device`. To CUDA through pinned memory without waiting: a plain
     `.to("cuda")` of a host tensor synchronises the stream, which would stall the CPU on
     every index array while the GPU still works on the last update. Refused inside
     `no_host_arrays()` (a planned computation that must run on the device alone)."""
     if _no_host_arrays:
-        raise RuntimeError("to_device inside a computation that must not read host arrays "
-                           "(a captured update: plan its host inputs with HostInputs)")
+        raise HostArrayInCapture("to_device inside a computation that must not read host "
+                                 "arrays (a captured update: plan its host inputs with "
+                                 "HostInputs)")
     t = torch.from_numpy(np.ascontiguousarray(x))
     if device.type != "cuda":
         return t

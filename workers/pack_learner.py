@@ -805,8 +805,11 @@ class PackedLearner:
     # ------------------------------------------------------------ one job's learner
     def config_dict(self, job: int) -> dict:
         """What `Learner.config_dict` gives for job `job`."""
+        failures = [r.capture_failure for r in (self._updates, self._forwards)
+                    if r.capture_failure]
         return {**self.configs[job].model_dump(), "precision_resolved": self.precision,
-                "cuda_graphs": self._updates.graphs}
+                "cuda_graphs": self._updates.graphs and self._forwards.graphs,
+                **({"graph_capture_failures": failures} if failures else {})}
 
     def replay_rows(self, job: int) -> dict[str, int]:
         """What job `job`'s critic replay holds: transitions, the observations they link to

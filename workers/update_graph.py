@@ -20,18 +20,27 @@ and on CUDA:
 A graph replays the kernels it captured, on the same tensors: so each run computes what the
 eager run computes, on the same data (tests/test_update_graph.py checks it where CUDA is).
 On the CPU every run is eager (and the same bits as without a plan, tests/test_pack.py).
+Where this torch or driver cannot capture a plan, its runs stay eager: a
+`GraphCaptureWarning` says why (once per `PlannedRuns`), `capture_failure` keeps it, and
+`graphs` turns False (what a job's summary then records).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Hashable
 from typing import Any
 
 import torch
 
-from workers.device_arrays import HostInputs, no_host_arrays, to_device
+from workers.device_arrays import HostArrayInCapture, HostInputs, no_host_arrays, to_device
 
 Plan = tuple[HostInputs, Callable[[torch.Tensor], Any]]
+
+
+class GraphCaptureWarning(RuntimeWarning):
+    """A planned computation could not be captured as a CUDA graph: it runs kernel by kernel
+    (slower, the same arithmetic). `PlannedRuns.capture_failure` holds why."""
 
 
 class PlannedRuns:
@@ -53,6 +62,7 @@ class PlannedRuns:
         self._pool = torch.cuda.graph_pool_handle() if self.graphs else None
         self._stream = torch.cuda.Stream(device) if self.graphs else None
         self.graph_runs = self.eager_runs = self.captures = 0
+        self.capture_failure: str | None = None
 
     def run(self, key: Hashable, plan: Callable[[], Plan]) -> Any:
         """Run the plan of `key` once (made by `plan()` when the key is new) on its inputs
@@ -74,25 +84,44 @@ class PlannedRuns:
             torch.cuda.current_stream(self.device).wait_stream(self._stream)
             return out
         if self._graph is None:
-            self._capture(values)
+            if not self._capture(values):  # not capturable here: this run and later eager
+                self.eager_runs += 1
+                return fn(to_device(values, self.device))
         else:
             self._copy_in(values)
         self._graph.replay()
         self.graph_runs += 1
         return self._out
 
-    def _capture(self, values) -> None:
+    def _capture(self, values) -> bool:
+        """Capture the plan's run as the graph; False (graphs off from now on, with a
+        warning) where it cannot be captured. A plan that copies a host array inside is a
+        bug and raises."""
         inputs, fn = self._plan
         self._host = torch.empty(values.size, dtype=torch.float64, pin_memory=True)
         self._static = torch.empty(values.size, dtype=torch.float64, device=self.device)
         self._copy_in(values)
         graph = torch.cuda.CUDAGraph()
-        # No host array may be copied inside: the graph would copy it again at every replay,
-        # from memory that is gone by then.
-        with no_host_arrays(), torch.cuda.graph(graph, pool=self._pool, stream=self._stream):
-            self._out = fn(self._static)
+        try:
+            # No host array may be copied inside: the graph would copy it again at every
+            # replay, from memory that is gone by then.
+            with no_host_arrays(), torch.cuda.graph(graph, pool=self._pool,
+                                                    stream=self._stream):
+                self._out = fn(self._static)
+        except HostArrayInCapture:
+            raise
+        except Exception as e:  # noqa: BLE001 - any other capture failure: run eager
+            torch.cuda.synchronize(self.device)
+            self.capture_failure = f"{type(e).__name__}: {e}".strip()
+            self.graphs = False
+            self._graph = self._out = self._host = self._static = None
+            warnings.warn(f"no CUDA graph of a planned computation ({self.capture_failure}); "
+                          "it runs kernel by kernel, which is slower", GraphCaptureWarning,
+                          stacklevel=3)
+            return False
         self._graph = graph
         self.captures += 1
+        return True
 
     def _copy_in(self, values) -> None:
         """The inputs into the graph's buffer; the pinned buffer is reused only once the GPU
