@@ -131,3 +131,32 @@ def test_transition_store_gives_back_whole_rows_and_shares_continuing_observatio
         order = (np.arange(cap) + store.tail.next[0]) % cap  # oldest first
         assert np.array_equal(store.gather(torch.as_tensor(order)).numpy(), newest)
     assert store.states.capacity >= first_rows
+
+
+def test_a_ring_in_step_reuses_the_placement_and_another_ring_cannot():
+    """Two rings of one capacity fed the same jobs and counts: the second, given the first's
+    placement, writes exactly where it would have alone (also past a wrap and when a job
+    adds more rows than its ring holds); a ring of another capacity or write position
+    refuses it."""
+    from workers.pack_stores import PackedRings
+
+    dev = torch.device("cpu")
+    first, second, alone = (PackedRings(3, 5, 2, dev) for _ in range(3))
+    rng = np.random.default_rng(0)
+    for counts in ([2, 0, 3], [4, 1, 0], [7, 2, 1], [1, 1, 1]):
+        counts = np.asarray(counts)
+        jobs = np.flatnonzero(counts)
+        rows = torch.as_tensor(rng.normal(size=(int(counts.sum()), 2)), dtype=torch.float32)
+        placed = first.add(jobs, counts[jobs], rows)
+        second.add(jobs, counts[jobs], rows * 2, placed)
+        alone.add(jobs, counts[jobs], rows * 2)
+        assert np.array_equal(second.next, alone.next) and np.array_equal(second.size, alone.size)
+        for j in range(3):  # the rows written so far (the rest of a ring is unset)
+            assert torch.equal(second.data[j, :alone.size[j]], alone.data[j, :alone.size[j]])
+    other = PackedRings(3, 6, 2, dev)
+    one = np.array([0]), np.array([1]), torch.zeros(1, 2)
+    with pytest.raises(ValueError, match="another ring's placement"):
+        other.add(*one, first.add(*one))  # another capacity
+    first.add(*one)
+    with pytest.raises(ValueError, match="another ring's placement"):
+        alone.add(*one, first.add(*one))  # two adds behind `first`

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -184,6 +184,18 @@ class PackedBootstrap:
                 self.member_count.data_ptr())
 
 
+class Placement(NamedTuple):
+    """Where a `PackedRings.add` put its rows: the index of the kept rows among those given
+    (None: all of them, in order), their flat destinations (job x capacity + row), on the
+    device; and the ring's write positions of those jobs before the add, and its capacity
+    (what a ring in step must match to reuse it)."""
+
+    source: torch.Tensor | None
+    dest: torch.Tensor
+    start: np.ndarray
+    capacity: int
+
+
 class PackedRings:
     """K jobs' ring buffers of packed rows in one (K, capacity, width) tensor of `dtype` (a
     full ring overwrites its oldest row); sizes and write positions on the host."""
@@ -195,9 +207,13 @@ class PackedRings:
         self.size = np.zeros(jobs, dtype=np.int64)
         self.next = np.zeros(jobs, dtype=np.int64)
 
-    def add(self, jobs: np.ndarray, counts: np.ndarray, rows: torch.Tensor) -> None:
+    def add(self, jobs: np.ndarray, counts: np.ndarray, rows: torch.Tensor,
+            placed: Placement | None = None) -> Placement | None:
         """Append counts[i] rows (of `rows`, job after job) to job jobs[i]'s ring (jobs
-        distinct)."""
+        distinct). Returns where they went (None: nowhere, no rows), which a ring kept in
+        step with this one (the same jobs and counts added to the same capacity and write
+        positions: a store's links beside its rows) passes as `placed` instead of working
+        it out and copying it to the device again."""
         cap = self.capacity
         jobs = np.asarray(jobs, dtype=np.int64)
         counts = np.asarray(counts, dtype=np.int64)
@@ -205,16 +221,24 @@ class PackedRings:
             raise ValueError("PackedRings.add: a job is listed twice")
         keep = np.minimum(counts, cap)  # only the newest `capacity` rows survive anyway
         if not keep.any():
-            return
-        ends = np.cumsum(counts)
-        src = ranges(ends - keep, keep)
-        within = ranges(np.zeros_like(keep), keep)
-        dest = np.repeat(jobs * cap, keep) + (np.repeat(self.next[jobs], keep) + within) % cap
+            return None
+        if placed is None:
+            ends = np.cumsum(counts)
+            src = ranges(ends - keep, keep)
+            within = ranges(np.zeros_like(keep), keep)
+            dest = (np.repeat(jobs * cap, keep)
+                    + (np.repeat(self.next[jobs], keep) + within) % cap)
+            # Every row kept (no job added more than its ring holds): the rows as given.
+            placed = Placement(None if src.size == rows.shape[0] else
+                               to_device(src, self.device), to_device(dest, self.device),
+                               self.next[jobs].copy(), cap)
+        elif placed.capacity != cap or not np.array_equal(placed.start, self.next[jobs]):
+            raise ValueError("PackedRings.add: `placed` is another ring's placement")
         self.next[jobs] = (self.next[jobs] + keep) % cap
         self.size[jobs] = np.minimum(self.size[jobs] + keep, cap)
-        src_t = to_device(src, self.device)
-        dest_t = to_device(dest, self.device)
-        self.data.view(-1, self.width)[dest_t] = rows[src_t]
+        kept = rows if placed.source is None else rows[placed.source]
+        self.data.view(-1, self.width)[placed.dest] = kept
+        return placed
 
     def grow(self, capacity: int) -> None:
         """At least `capacity` rows per job (a ring that has never wrapped: its rows stay
@@ -356,16 +380,17 @@ class TransitionStore:
                                                           axis=1)]
         states.add(jobs, added, torch.cat([obs, next_obs])[to_device(order, self.device)])
         links = np.stack([first_row, next_row], axis=1)
-        self.tail.add(jobs, counts, tail)
-        self.links.add(jobs, counts, to_device(links, self.device))
+        placed = self.tail.add(jobs, counts, tail)
+        self.links.add(jobs, counts, to_device(links, self.device), placed)
         return kept, links
 
     def add_links(self, jobs: np.ndarray, counts: np.ndarray, tail: torch.Tensor,
                   links: np.ndarray) -> None:
         """Append counts[i] rows to job jobs[i]: tail (R, A + 3) on the device and their
         links (R, 2) into the shared observations (as `add` of the owner returned them)."""
-        self.tail.add(jobs, counts, tail)
-        self.links.add(jobs, counts, to_device(np.asarray(links, dtype=np.int64), self.device))
+        placed = self.tail.add(jobs, counts, tail)
+        self.links.add(jobs, counts, to_device(np.asarray(links, dtype=np.int64), self.device),
+                       placed)
 
     def gather(self, flat_rows: torch.Tensor) -> torch.Tensor:
         """Transitions at flat rows (job x capacity + row) of the store -> (len, 2D + A + 3):
