@@ -182,3 +182,67 @@ def test_old_code_is_the_commit_with_this_checkouts_learner_bench(tmp_path):
     listed = subprocess.run(["git", "ls-tree", "-r", "--name-only", first, "workers"],
                             capture_output=True, text=True, cwd=root).stdout.split()
     assert listed and all((out / f).is_file() for f in listed)
+
+
+FAKE_FLEETPIPE = '''#!{python}
+# __main__: a launcher with a main guard, which the preflight keeps.
+# Parses the command line with the real CLI and records it, without running it (a sweep's
+# --dry-run runs for real: the task script reads its job count from it).
+import json, os, subprocess, sys
+
+import click
+import typer.main
+
+from pipeline.cli import app
+
+args = sys.argv[1:]
+log = open(os.environ["FAKE_FLEETPIPE_LOG"], "a")
+if args[:1] == ["sweep"] and "--dry-run" in args:
+    log.write("RAN " + json.dumps(args) + "\\n")
+    sys.exit(subprocess.call([sys.executable, "-m", "pipeline.cli", *args]))
+command, context, rest, name = typer.main.get_command(app), None, list(args), "fleetpipe"
+try:
+    while isinstance(command, click.Group):
+        context = click.Context(command, info_name=name, parent=context)
+        name, rest = rest[0], rest[1:]
+        command = command.get_command(context, name)
+        if command is None:
+            raise click.UsageError(f"no command {{name!r}}")
+    command.make_context(name, rest, parent=context)
+    log.write("OK " + json.dumps(args) + "\\n")
+except click.ClickException as e:
+    log.write("BAD " + json.dumps(args) + " " + e.format_message() + "\\n")
+    sys.exit(2)
+'''
+
+
+def test_every_fleetpipe_call_of_the_grid_check_parses(tmp_path):
+    """gpu_grid_check.sh, run with a `fleetpipe` that only parses its arguments with the
+    real CLI (and a stand-in nvidia-smi): every command line it would run on the GPU
+    machine is one the CLI takes, so a lease is not lost to a misspelt option."""
+    import os
+    import sys
+
+    root = BENCH.parents[1]
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "fleetpipe").write_text(FAKE_FLEETPIPE.format(python=sys.executable))
+    (bin_dir / "nvidia-smi").write_text("#!/bin/sh\necho 'stand-in GPU'\n")
+    for f in ("fleetpipe", "nvidia-smi"):
+        (bin_dir / f).chmod(0o755)
+    log = tmp_path / "calls.log"
+    env = {**os.environ, "FAKE_FLEETPIPE_LOG": str(log), "PYTHONPATH": str(root),
+           "PATH": f"{bin_dir}:{Path(sys.executable).parent}:/usr/bin:/bin",
+           "OLD_CODE": "", "STEPS": "10"}
+    result = subprocess.run(["bash", str(BENCH / "gpu_grid_check.sh"), str(tmp_path / "R")],
+                            capture_output=True, text=True, cwd=root, env=env, timeout=600)
+    assert result.returncode == 0, result.stderr
+    calls = log.read_text().splitlines()
+    bad = [c for c in calls if c.startswith("BAD")]
+    assert not bad, bad
+    text = "\n".join(calls)
+    for expected in ('"bench", "learner"', '"--graphs", "on,off"', '"bench", "precision"',
+                     '"--packs", "auto"', '"--open-gate"', '"--job-steps", "10000"',
+                     '"sweep", "paper_gpu", "--only", "task=ball_balance"'):
+        assert expected in text, expected
+    assert len(calls) >= 20
