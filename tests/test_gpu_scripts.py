@@ -216,10 +216,10 @@ except click.ClickException as e:
 '''
 
 
-def test_every_fleetpipe_call_of_the_grid_check_parses(tmp_path):
-    """gpu_grid_check.sh, run with a `fleetpipe` that only parses its arguments with the
-    real CLI (and a stand-in nvidia-smi): every command line it would run on the GPU
-    machine is one the CLI takes, so a lease is not lost to a misspelt option."""
+def _run_with_parse_only_fleetpipe(tmp_path: Path, script: str, *args: str,
+                                   **env_extra: str) -> str:
+    """Run a GPU script with a `fleetpipe` that only parses its arguments with the real CLI
+    (and a stand-in nvidia-smi); the calls it saw, one line each (OK, BAD or RAN)."""
     import os
     import sys
 
@@ -233,16 +233,38 @@ def test_every_fleetpipe_call_of_the_grid_check_parses(tmp_path):
     log = tmp_path / "calls.log"
     env = {**os.environ, "FAKE_FLEETPIPE_LOG": str(log), "PYTHONPATH": str(root),
            "PATH": f"{bin_dir}:{Path(sys.executable).parent}:/usr/bin:/bin",
-           "OLD_CODE": "", "STEPS": "10"}
-    result = subprocess.run(["bash", str(BENCH / "gpu_grid_check.sh"), str(tmp_path / "R")],
-                            capture_output=True, text=True, cwd=root, env=env, timeout=600)
+           "OLD_CODE": "", "STEPS": "10", **env_extra}
+    result = subprocess.run(["bash", str(BENCH / script), *args], capture_output=True,
+                            text=True, cwd=root, env=env, timeout=600)
     assert result.returncode == 0, result.stderr
     calls = log.read_text().splitlines()
     bad = [c for c in calls if c.startswith("BAD")]
     assert not bad, bad
-    text = "\n".join(calls)
+    return "\n".join(calls)
+
+
+def test_every_fleetpipe_call_of_the_grid_check_parses(tmp_path):
+    """gpu_grid_check.sh: every command line it would run on the GPU machine is one the CLI
+    takes, so a lease is not lost to a misspelt option."""
+    text = _run_with_parse_only_fleetpipe(tmp_path, "gpu_grid_check.sh", str(tmp_path / "R"))
+    calls = text.splitlines()
     for expected in ('"bench", "learner"', '"--graphs", "on,off"', '"bench", "precision"',
                      '"--packs", "auto"', '"--open-gate"', '"--job-steps", "10000"',
                      '"sweep", "paper_gpu", "--only", "task=ball_balance"'):
         assert expected in text, expected
     assert len(calls) >= 20
+
+
+def test_every_fleetpipe_call_of_the_other_gpu_steps_parses(tmp_path):
+    """The steps of gpu_measurements.sh that the grid check does not run (but W, which
+    steps physics itself), and gpu_large_fleet.sh: their command lines parse too."""
+    for sub in ("m", "l"):
+        (tmp_path / sub).mkdir()
+    text = _run_with_parse_only_fleetpipe(tmp_path / "m", "gpu_measurements.sh",
+                                          str(tmp_path / "M"), ONLY="A F C D P B T")
+    for expected in ('"--precision", "float32,tf32"', '"--allocation-workers", "8"',
+                     '"--task", "all"', '"--backend", "cpu,gpu"', '"--profile"'):
+        assert expected in text, expected
+    text = _run_with_parse_only_fleetpipe(tmp_path / "l", "gpu_large_fleet.sh",
+                                          str(tmp_path / "L"))
+    assert '"job"' in text and '"--batch", "51200"' in text
