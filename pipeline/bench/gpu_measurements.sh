@@ -157,7 +157,7 @@ bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf
 # ASA job at paper scale in each precision, two seeds.
 if want Q; then
   log "Q start"
-  timeout 420 fleetpipe bench precision --task all --device cuda --precision tf32,bfloat16 \
+  timeout 560 fleetpipe bench precision --task all --device cuda --precision tf32,bfloat16 \
     --seeds 0,1 --json > "$R/Q_precision.jsonl" 2> "$R/Q.log"
   log "Q rc=$?"
 fi
