@@ -54,7 +54,8 @@ import numpy as np
 import torch
 
 from workers.learner_config import TASK_LEARNER_DEFAULTS, LearnerConfig, resolve_precision
-from workers.pack_learner import PackedLearner, StackedMembers
+from workers.pack_learner import PackedLearner
+from workers.stacked_banks import StackedMembers
 
 __all__ = ["TASK_LEARNER_DEFAULTS", "Learner", "LearnerConfig", "resolve_precision"]
 

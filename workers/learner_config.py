@@ -87,7 +87,7 @@ class LearnerConfig(BaseModel):
     fused_adam: bool = Field(True, description="torch Adam's fused kernel (else foreach) in "
                              "the one-job critics module (workers.critics.TwinQCritics); the "
                              "fleet engine's learner steps its own stacked Adam "
-                             "(workers.pack_learner.StackedAdam) and does not read it")
+                             "(workers.stacked_banks.StackedAdam) and does not read it")
 
     @model_validator(mode="after")
     def _check(self) -> LearnerConfig:
