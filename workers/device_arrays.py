@@ -79,9 +79,9 @@ class HostInputs:
         out = np.empty(self.size, dtype=np.float64)
         at = 0
         for n, read in self._readers:
-            values = np.asarray(read(), dtype=np.float64).reshape(-1)
+            values = np.asarray(read())  # cast into `out` below, without a float64 copy
             if values.size != n:
                 raise RuntimeError(f"HostInputs: an input read {values.size} values, not {n}")
-            out[at:at + n] = values
+            out[at:at + n] = values.reshape(-1)
             at += n
         return out

@@ -324,7 +324,7 @@ class PackedLearner:
         CUDA its run is replayed as one CUDA graph (`workers.update_graph`)."""
         n_all, a = obs.shape[0], self.act_dim
         self._forward_obs = obs
-        key = (n_all, label is not None, id(label), self.actor.flat.data_ptr(),
+        key = (n_all, id(label), self.actor.flat.data_ptr(),
                self.online.flat.data_ptr(), self._obs_mean.data_ptr(),
                self._obs_inv_std.data_ptr())
         with torch.inference_mode():

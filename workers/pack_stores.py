@@ -328,11 +328,14 @@ class TransitionStore:
 
     def add(self, jobs: np.ndarray, counts: np.ndarray, obs: torch.Tensor,
             tail: torch.Tensor, next_obs: torch.Tensor, robots: np.ndarray | None = None,
-            obs_host: np.ndarray | None = None, next_host: np.ndarray | None = None) -> None:
+            obs_host: np.ndarray | None = None, next_host: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
         """Append counts[i] transitions to job jobs[i] (jobs distinct, rows job after job):
         obs and next_obs (R, D), tail (R, A + 3) on the device; `robots` (R,), each row's
         robot in its job, with the host copies of obs and next_obs, lets a transition share
-        its first observation with its robot's last one (where the store grows)."""
+        its first observation with its robot's last one (where the store grows). Returns
+        (the given rows that were kept, their (R', 2) links into the observations), for the
+        event stores that link to them."""
         jobs = np.asarray(jobs, dtype=np.int64)
         counts = np.asarray(counts, dtype=np.int64)
         cap = self.capacity
