@@ -368,8 +368,8 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
     or several, comma-separated, timed side by side (each pack entry names its engine);
     `at_once`: the numbers of packs timed running together (default [1]); `packs` "auto":
     per task and engine the packs `sweep --pack auto` plans on this GPU (`planned_packs`),
-    as many at once as it runs them; `graphs`: the packs' update as one CUDA graph (True)
-    or kernel by kernel (False), each timed side by side (default: the jobs' setting);
+    as many at once as it runs them; `graphs`: the packs' forward and update as CUDA graphs
+    (True) or kernel by kernel (False), each timed side by side (default: the jobs' setting);
     `open_gate`: every job trains from the first step (the job setting `bench_open_gate`),
     so that the packs step at a whole run's training load (a short bench's first steps
     have few jobs past the learner gate, and on one GPU each training job's update also
