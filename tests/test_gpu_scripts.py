@@ -268,3 +268,15 @@ def test_every_fleetpipe_call_of_the_other_gpu_steps_parses(tmp_path):
     text = _run_with_parse_only_fleetpipe(tmp_path / "l", "gpu_large_fleet.sh",
                                           str(tmp_path / "L"))
     assert '"job"' in text and '"--batch", "51200"' in text
+
+
+def test_every_fleetpipe_call_of_the_precision_check_parses(tmp_path):
+    """gpu_precision_check.sh: its command lines parse, and its packs run in bfloat16 unless
+    PRECISION says otherwise."""
+    text = _run_with_parse_only_fleetpipe(tmp_path, "gpu_precision_check.sh",
+                                          str(tmp_path / "R"))
+    for expected in ('"--precision", "float32,tf32,bfloat16"', '"--graphs", "on"',
+                     '"--packs", "auto"', '"--open-gate"', '"--precision", "bfloat16"',
+                     '"bench", "precision"', '"--task", "allegro_hand"'):
+        assert expected in text, expected
+    assert len(text.splitlines()) == 8
