@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# How the packs that share one GPU use it, in about 20 minutes on one GPU machine:
+#   bash pipeline/bench/gpu_sharing_check.sh RESULTS_DIR
+# Run from the repository root, detached (setsid nohup ... &), with `fleetpipe`, mujoco,
+# warp-lang and mujoco-warp importable. In order:
+#   1. each task's physics alone on MuJoCo Warp (random actions, after 20 untimed steps) at
+#      one `--pack auto` pack's world count and at four packs' (physics.jsonl): the floor
+#      under a step whose card is busy all the time;
+#   2. each task's packs as `--pack auto` plans them (four at once, every job training from
+#      its first step), in their processes' usual turns on the card (packs_TASK.json) and
+#      then under CUDA's Multi-Process Service, which runs the processes' kernels side by
+#      side (mps_TASK.json; skipped with a log line where it does not start), side by side
+#      in one run;
+#   3. each task's jobs in one pack (one process, one CUDA context: one_TASK.json);
+#   4. the grid projected from each way (grid_packs.json, grid_mps.json, grid_one.json).
+# PRECISION (default: bfloat16 but ball_balance in TF32, each task's faster precision on an
+# H100 on 2026-12-25), STEPS (default 300), PHYSICS=0 skips step 1. RESULTS_DIR/progress.log gets a line as each
+# part starts and ends.
+set -u
+R=${1:?usage: gpu_sharing_check.sh RESULTS_DIR}; mkdir -p "$R"
+log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
+. "$(dirname "$0")/gpu_preflight.sh"
+start_gpu_sampler "$R/gpu_util.csv" 5
+stop_without_job_files
+S=${STEPS:-300}
+log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
+  "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
+precision() {  # TASK -> its precision
+  if [ -n "${PRECISION:-}" ]; then echo "$PRECISION"
+  elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
+}
+TASKS="ball_balance:27:105 humanoid:23:90 anymal:23:90 allegro_hand:27:105"  # task:K:jobs
+log "physics start"
+[ "${PHYSICS:-1}" = 0 ] || for t in $TASKS; do
+  IFS=: read -r task k jobs <<< "$t"
+  for worlds in $((k * 100)) $((4 * k * 100)); do
+    timeout 150 python3 -c "import json, sys
+from pipeline.bench.fleet import raw_physics_rate
+task, worlds = sys.argv[1], int(sys.argv[2])
+print(json.dumps({'task': task, 'worlds': worlds, 'robot_steps_per_s':
+                  raw_physics_rate(task, worlds, 200, backend='gpu', threads=int(sys.argv[3]))}))" \
+      "$task" "$worlds" "$(nproc)" >> "$R/physics.jsonl" 2>> "$R/physics.log"
+  done
+done
+log "physics rc=$?"
+B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
+   --open-gate)
+bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RESULTS_DIR
+  local name=$1 limit=$2; shift 2
+  log "$name start"
+  timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
+  log "$name rc=$?"
+}
+for t in $TASKS; do
+  IFS=: read -r task k jobs <<< "$t"
+  bench "packs_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")"
+  if start_mps; then
+    bench "mps_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")"
+    stop_mps
+  fi
+done
+for t in $TASKS; do
+  IFS=: read -r task k jobs <<< "$t"
+  bench "one_$task" 300 --task "$task" --packs "$jobs" --precision "$(precision "$task")"
+done
+for way in packs mps one; do
+  python3 - "$R" "$way" > "$R/grid_$way.json" 2>> "$R/grid.log" <<'PY'
+import glob, json, sys
+from pipeline.bench.sweep import project
+measured, free = {}, None
+for f in sorted(glob.glob(f"{sys.argv[1]}/{sys.argv[2]}_*.json")):
+    r = json.load(open(f))
+    free = free or r.get("gpu_free_bytes")
+    for task, entry in r["by_task"].items():
+        measured.setdefault(task, []).extend(entry["packs"])
+print(json.dumps(project("paper_gpu", measured, gpu_free_bytes=free), indent=1))
+PY
+  log "grid $way rc=$?"
+done
+log "done"
