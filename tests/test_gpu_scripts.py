@@ -284,18 +284,18 @@ def test_every_fleetpipe_call_of_the_precision_check_parses(tmp_path):
 
 def test_every_fleetpipe_call_of_the_sharing_check_parses(tmp_path):
     """gpu_sharing_check.sh: its command lines parse (its physics step, which steps physics
-    itself, left out); without CUDA's Multi-Process Service (none here) it runs every task's packs in turns and in one pack, each in its faster
-    precision, and projects the grid from each way."""
+    itself, left out): every task's packs in turns, under MPS and in one pack, each in its
+    faster precision, and the grid projected from each way."""
     text = _run_with_parse_only_fleetpipe(tmp_path, "gpu_sharing_check.sh",
                                           str(tmp_path / "R"), PHYSICS="0")
     calls = text.splitlines()
-    assert len(calls) == 8
-    assert sum('"--packs", "auto"' in c for c in calls) == 4
+    assert len(calls) == 12
+    assert sum('"--packs", "auto"' in c for c in calls) == 8
+    assert sum('"--gpu-sharing", "mps"' in c for c in calls) == 4
     for task, jobs, precision in (("ball_balance", 105, "tf32"), ("humanoid", 90, "bfloat16"),
                                   ("anymal", 90, "bfloat16"),
                                   ("allegro_hand", 105, "bfloat16")):
         one = [c for c in calls if f'"--packs", "{jobs}"' in c and f'"{task}"' in c]
         assert len(one) == 1 and f'"--precision", "{precision}"' in one[0], (task, calls)
     progress = (tmp_path / "R" / "progress.log").read_text()
-    assert "mps: nvidia-cuda-mps-control not found" in progress
     assert "grid one rc=0" in progress

@@ -9,8 +9,9 @@
 #   2. each task's packs as `--pack auto` plans them (four at once, every job training from
 #      its first step), in their processes' usual turns on the card (packs_TASK.json) and
 #      then under CUDA's Multi-Process Service, which runs the processes' kernels side by
-#      side (mps_TASK.json; skipped with a log line where it does not start), side by side
-#      in one run;
+#      side (`--gpu-sharing mps`, as `fleetpipe sweep --gpu-sharing mps` starts it;
+#      mps_TASK.json, whose `gpu_sharing` says whether it started and why not), side by
+#      side in one run;
 #   3. each task's jobs in one pack (one process, one CUDA context: one_TASK.json);
 #   4. the grid projected from each way (grid_packs.json, grid_mps.json, grid_one.json).
 # PRECISION (default: bfloat16 but ball_balance in TF32, each task's faster precision on an
@@ -54,10 +55,8 @@ bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RES
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
   bench "packs_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")"
-  if start_mps; then
-    bench "mps_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")"
-    stop_mps
-  fi
+  bench "mps_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")" \
+    --gpu-sharing mps
 done
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"

@@ -38,12 +38,15 @@ import json
 import math
 import multiprocessing
 import os
+import sys
 import tempfile
 import time
 import traceback
 from collections import Counter
 from pathlib import Path
 from typing import Any
+
+from pipeline.run.gpu_sharing import GpuSharing
 
 ENGINES = {"cpu": "MuJoCo C", "gpu": "MuJoCo Warp"}  # the `backend` setting's physics
 
@@ -362,7 +365,8 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         out_json: Path | None = None,
         allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
         fastest_precision: bool = False, at_once: list[int] | None = None,
-        graphs: list[bool] | None = None, open_gate: bool = False) -> dict[str, Any]:
+        graphs: list[bool] | None = None, open_gate: bool = False,
+        gpu_sharing: str = "turns") -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured; `backend`: one engine
     or several, comma-separated, timed side by side (each pack entry names its engine);
@@ -373,7 +377,23 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
     `open_gate`: every job trains from the first step (the job setting `bench_open_gate`),
     so that the packs step at a whole run's training load (a short bench's first steps
     have few jobs past the learner gate, and on one GPU each training job's update also
-    slows the other packs' MuJoCo Warp physics: docs/benchmarks.md, 2026-12-25)."""
+    slows the other packs' MuJoCo Warp physics: docs/benchmarks.md, 2026-12-25);
+    `gpu_sharing`: packs at once on the GPU in turns or under CUDA's Multi-Process Service
+    (started before this process touches CUDA, so that it and every pack are its clients;
+    pipeline/run/gpu_sharing.py), recorded as the result's `gpu_sharing`."""
+    with GpuSharing(gpu_sharing) as sharing:
+        if sharing.why:
+            print(f"warning: packs on one GPU take turns on it: {sharing.why}", file=sys.stderr,
+                  flush=True)
+        return _run(config, tasks, packs, steps, backend, device, threads, processes,
+                    process_steps, physics_worlds, json_out, out_json, allocation_workers,
+                    precisions, fastest_precision, at_once, graphs, open_gate, sharing)
+
+
+def _run(config, tasks, packs, steps, backend, device, threads, processes, process_steps,
+         physics_worlds, json_out, out_json, allocation_workers, precisions,
+         fastest_precision, at_once, graphs, open_gate, sharing) -> dict[str, Any]:
+    """`run`'s measurements, under `sharing` (a started GpuSharing)."""
     import platform
 
     import torch
@@ -394,7 +414,7 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         "graphs": list(graphs or []), "open_gate": open_gate,
         "at_once": list(at_once or [1]), "pack_sizes": packs,
         "card": card, "gpu_free_bytes": free, "host": platform.node(),
-        "torch": torch.__version__, "by_task": {},
+        "torch": torch.__version__, "gpu_sharing": sharing.record(), "by_task": {},
     }
 
     def save() -> None:

@@ -59,6 +59,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "from the first step (its gate counted as passed), "
                                        "so that a short bench steps at a whole run's "
                                        "training load: an upper estimate of a run's step."),
+        gpu_sharing: str = typer.Option("turns", "--gpu-sharing", help="Packs at once on "
+                                        "the GPU: 'turns' (time slices) or 'mps' (CUDA's "
+                                        "Multi-Process Service, started for the bench; "
+                                        "turns, with a warning, where it cannot start)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
@@ -75,6 +79,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             process_counts,
         )
         from pipeline.bench.sweep import run
+        from pipeline.run.gpu_sharing import GPU_SHARING
 
         try:
             tasks = config_tasks(config, task)
@@ -86,7 +91,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                       "cuda and leave --at-once out", "--packs")
                 import torch
 
-                if not torch.cuda.is_available():
+                # Under MPS this process must not touch CUDA before the daemon runs (a
+                # process joins MPS when it first initialises CUDA): `run` checks the GPU.
+                if gpu_sharing != "mps" and not torch.cuda.is_available():
                     raise OptionError("auto plans the packs for the GPU's memory, and this "
                                       "machine has no CUDA GPU", "--packs")
                 sizes: list[int] | str = "auto"
@@ -97,6 +104,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             concurrent = int_list(at_once, "--at-once")
             engines = engine_list(backend)
             graph_modes = graph_list(graphs, device) if graphs else []
+            if gpu_sharing not in GPU_SHARING:
+                raise OptionError(f"{gpu_sharing!r} is not one of {', '.join(GPU_SHARING)}",
+                                  "--gpu-sharing")
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         run(config=config, tasks=tasks, packs=sizes, steps=steps,
@@ -104,4 +114,4 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             process_steps=process_steps, physics_worlds=worlds,
             json_out=json_out, out_json=out_json, allocation_workers=workers,
             precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent,
-            graphs=graph_modes, open_gate=open_gate)
+            graphs=graph_modes, open_gate=open_gate, gpu_sharing=gpu_sharing)

@@ -154,6 +154,11 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                                "allocation: a count (0: the pack's own "
                                                "process) or 'auto' (what the measurements "
                                                "chose, pipeline/run/packing.py)."),
+        gpu_sharing: str = typer.Option("turns", "--gpu-sharing", help="How packs on one "
+                                        "GPU share it: 'turns' (time slices) or 'mps' (CUDA's "
+                                        "Multi-Process Service, started for the local Ray's "
+                                        "workers and stopped at the end; turns, with a "
+                                        "warning, where it cannot start)."),
         pack_fn: str | None = typer.Option(None, "--pack-fn", hidden=True,
                                            help="The pack function (tests)."),
         calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "
@@ -166,6 +171,7 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         from rich.console import Console
 
         from pipeline.config import STAGE_FIELDS, ConfigError
+        from pipeline.run.gpu_sharing import GPU_SHARING
         from pipeline.run.manifest import SweepBusyError, SweepFolderUnwritable, state_on_disk
         from pipeline.run.ray_cluster import RayConnectError
         from pipeline.run.sweep import run_sweep
@@ -177,6 +183,9 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         if allocation_workers != "auto" and not allocation_workers.isdigit():
             raise typer.BadParameter(f"{allocation_workers!r} is not a process count >= 0 or "
                                      "'auto'", param_hint="--allocation-workers")
+        if gpu_sharing not in GPU_SHARING:
+            raise typer.BadParameter(f"{gpu_sharing!r} is not one of {', '.join(GPU_SHARING)}",
+                                     param_hint="--gpu-sharing")
         if calibrate:
             import shlex
             import sys
@@ -226,7 +235,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                cpus_per_pack=cpus_per_pack, gpus_per_pack=gpus_per_pack,
                                pack_fn=pack_fn, only=only,
                                allocation_workers=(allocation_workers if allocation_workers
-                                                   == "auto" else int(allocation_workers)))
+                                                   == "auto" else int(allocation_workers)),
+                               gpu_sharing=gpu_sharing)
         except KeyboardInterrupt:  # before the jobs started (e.g. while joining Ray)
             err.print("interrupted before any job ran", highlight=False)
             raise typer.Exit(130) from None

@@ -202,7 +202,8 @@ class Manifest:
     """manifest.json: the sweep's jobs and their states, rewritten atomically on each change.
 
     Layout: `{format, name, config_path, config, stages, selection: {stage, job_ids},
-    driver: {pid, host, started_at, finished_at, address}, counts, timing, updated_at,
+    driver: {pid, host, started_at, finished_at, address}, gpu_sharing: {asked, used, why},
+    counts, timing, updated_at,
     jobs: {job_id: {task, network, policy, seed, stages, state, attempts, error,
     started_at, finished_at, job_s, overhead_s, node, spec}}}`.
     """

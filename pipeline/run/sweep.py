@@ -27,6 +27,7 @@ from typing import Any
 import ray
 
 from pipeline.config import Job, LoadedConfig
+from pipeline.run.gpu_sharing import GpuSharing, check_gpu_sharing
 from pipeline.run.hooks import Hooks
 from pipeline.run.manifest import (
     MANIFEST_FORMAT,
@@ -65,7 +66,8 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               console: Any = None, live: bool | None = None, pack: int | str = "auto",
               cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
               pack_fn: str | None = None, only: list[str] | None = None,
-              allocation_workers: int | str = "auto") -> SweepReport:
+              allocation_workers: int | str = "auto",
+              gpu_sharing: str = "turns") -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
     unless `force`. `only`: `--only` filters (pipeline/run/planning.py `parse_only`): run
     only the jobs they match, into the same folder (the manifest still lists every job of
@@ -80,11 +82,15 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     on CUDA) and `cpus_per_pack` CPUs (default: the cluster's CPUs per GPU), and its jobs run
     on that many threads, its allocation on `allocation_workers` forked processes (a count,
     or "auto": pipeline/run/packing.py `pack_allocation_workers`). An unpacked job runs as a pack of one through `pack_fn` (default
-    `workers.pack:run_pack`), or with `job_fn` (a one-job function, tests) through that."""
+    `workers.pack:run_pack`), or with `job_fn` (a one-job function, tests) through that.
+    `gpu_sharing`: how packs on one GPU share it, "turns" or "mps" (CUDA's Multi-Process
+    Service for the local Ray's workers; pipeline/run/gpu_sharing.py): recorded in the
+    manifest's header, with why where "mps" was asked and could not be used."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
     plan = plan_sweep(config, out, stage, only)
+    check_gpu_sharing(gpu_sharing)
     if address is not None:
         check_ray_address(address)  # before any work: a dead address is an error at once
     folder, loaded = plan.folder, plan.loaded
@@ -146,9 +152,22 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                                       "jobs_skipped": report.skipped, "wall_s": report.wall_s})
             return report
 
+        sharing = GpuSharing(gpu_sharing)
+        if gpu_sharing == "mps" and address is not None:
+            sharing.why = ("MPS is started only for a local Ray: start a daemon on each node "
+                           "of the cluster (pipeline/run/gpu_sharing.py)")
+        else:
+            sharing.__enter__()  # before Ray starts: its workers inherit the daemon's pipes
+        if sharing.asked == "mps" and sharing.used != "mps":
+            warn(f"packs on one GPU take turns on it: {sharing.why}")
+        header["gpu_sharing"] = sharing.record()
         console.print("starting Ray ..." if address is None else f"joining Ray at {address} ...",
                       highlight=False)
-        started_ray = connect_ray(address)
+        try:
+            started_ray = connect_ray(address)
+        except BaseException:
+            sharing.__exit__(None, None, None)
+            raise
         parallel = max_parallel or default_parallelism(cpus_per_job, gpus_per_job)
         console.print(f"Ray ready ({ray.cluster_resources().get('CPU', 0):g} CPUs); running "
                       f"{min(parallel, len(to_run))} job(s) at a time", highlight=False)
@@ -180,6 +199,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                 signal.signal(signal.SIGTERM, previous_handler)
             if started_ray:
                 ray.shutdown()
+            sharing.__exit__(None, None, None)  # after Ray: no client left on the daemon
         if last_write is not None:
             raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
