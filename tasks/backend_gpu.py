@@ -164,6 +164,29 @@ class GpuBackend:
         for _ in range(nstep):
             self._mjw.step(self._m, self._d)
 
+    # MuJoCo Warp's execution options that change how it computes, not the model's physics
+    # (the solver's budget and tolerances are the task's, in its MjModel).
+    EXECUTION_OPTIONS = ("graph_conditional", "broadphase")
+
+    def set_execution_options(self, **options: object) -> None:
+        """Set MuJoCo Warp execution options: `graph_conditional` (bool: the solver's loops
+        stop early inside the CUDA graph) and `broadphase` (a BroadphaseType name: "NXN",
+        "SAP_TILE", "SAP_SEGMENTED"). The graphs captured so far hold the old options: they
+        are dropped and captured again on next use. ValueError for another name or a bad
+        value, before anything changes."""
+        for name, value in options.items():
+            if name not in self.EXECUTION_OPTIONS:
+                raise ValueError(f"{name!r} is not a MuJoCo Warp execution option; valid: "
+                                 f"{', '.join(self.EXECUTION_OPTIONS)}")
+            kinds = [k.name for k in self._mjw.BroadphaseType]
+            if name == "broadphase" and value not in kinds:
+                raise ValueError(f"broadphase {value!r} is not one of {', '.join(kinds)}")
+        self._graphs = {}
+        for name, value in options.items():
+            value = (self._mjw.BroadphaseType[value] if name == "broadphase"
+                     else bool(value))
+            setattr(self._m.opt, name, value)
+
     def _graph(self, nstep: int) -> object | None:
         """The CUDA graph of `nstep` substeps, captured on first use; None (launch the
         kernels one by one) if this Warp / MuJoCo Warp cannot capture them."""

@@ -102,3 +102,19 @@ def test_a_failed_graph_capture_warns_says_why_and_still_steps(monkeypatch):
     backend._substeps(4)  # what step() runs without a graph
     backend._pull()
     assert not np.array_equal(backend.physics().qpos, before)
+
+
+def test_execution_options_are_checked_set_and_drop_the_captured_graphs():
+    backend = backend_gpu.GpuBackend(BallBalance().model, 2, device="cpu")
+    backend._graphs["forward"] = object()  # a graph captured with the old options
+    for bad, match in (({"iterations": 3}, "'iterations' is not a MuJoCo Warp execution "
+                        "option; valid: graph_conditional, broadphase"),
+                       ({"broadphase": "BVH"}, "broadphase 'BVH' is not one of NXN, "
+                        "SAP_TILE, SAP_SEGMENTED")):
+        with pytest.raises(ValueError, match=match):
+            backend.set_execution_options(graph_conditional=False, **bad)
+        assert backend._m.opt.graph_conditional and "forward" in backend._graphs
+    backend.set_execution_options(graph_conditional=False, broadphase="SAP_TILE")
+    assert backend._m.opt.graph_conditional is False
+    assert backend._m.opt.broadphase == backend._mjw.BroadphaseType.SAP_TILE
+    assert backend._graphs == {}

@@ -15,13 +15,19 @@ import numpy as np
 
 
 def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
-                     seed: int = 0, threads: int = 1, warmup: int = 20) -> float:
+                     seed: int = 0, threads: int = 1, warmup: int = 20,
+                     warp_options: dict | None = None) -> float:
     """Robot-steps per second of the task's backend alone (random actions, auto-resets),
     on `threads` MuJoCo threads (1: as a job runs by default), after `warmup` untimed
-    steps (MuJoCo Warp compiles its kernels and captures its graphs on the first ones)."""
+    steps (MuJoCo Warp compiles its kernels and captures its graphs on the first ones);
+    `warp_options`: MuJoCo Warp execution options (`GpuBackend.set_execution_options`)."""
     from tasks import make_task
 
     env = make_task(task, robots, seed=seed, backend=backend, nthread=threads)
+    if warp_options:
+        if backend != "gpu":
+            raise ValueError("warp_options are for the gpu backend (MuJoCo Warp)")
+        env.backend.set_execution_options(**warp_options)
     rng = np.random.default_rng(seed)
     env.reset(None)
     low, high = env.action_low, env.action_high

@@ -3,20 +3,21 @@
 #   bash pipeline/bench/gpu_sharing_check.sh RESULTS_DIR
 # Run from the repository root, detached (setsid nohup ... &), with `fleetpipe`, mujoco,
 # warp-lang and mujoco-warp importable. In order:
-#   1. each task's physics alone on MuJoCo Warp (random actions, after 20 untimed steps) at
-#      one `--pack auto` pack's world count and at four packs' (physics.jsonl): the floor
-#      under a step whose card is busy all the time;
-#   2. each task's packs as `--pack auto` plans them (four at once, every job training from
+#   1. each task's packs as `--pack auto` plans them (four at once, every job training from
 #      its first step), in their processes' usual turns on the card (packs_TASK.json) and
 #      then under CUDA's Multi-Process Service, which runs the processes' kernels side by
 #      side (`--gpu-sharing mps`, as `fleetpipe sweep --gpu-sharing mps` starts it;
 #      mps_TASK.json, whose `gpu_sharing` says whether it started and why not), side by
 #      side in one run;
+#   2. each task's physics alone on MuJoCo Warp (random actions, after 20 untimed steps) at
+#      one `--pack auto` pack's world count and at four packs', and at four packs' without
+#      the CUDA graph's conditional nodes in the solver's loops (physics.jsonl): the floor
+#      under a step whose card is busy all the time;
 #   3. each task's jobs in one pack (one process, one CUDA context: one_TASK.json);
 #   4. the grid projected from each way (grid_packs.json, grid_mps.json, grid_one.json).
 # PRECISION (default: bfloat16 but ball_balance in TF32, each task's faster precision on an
-# H100 on 2026-12-25), STEPS (default 300), PHYSICS=0 skips step 1. RESULTS_DIR/progress.log gets a line as each
-# part starts and ends.
+# H100 on 2026-12-25), STEPS (default 300); PHYSICS=0 skips step 2. RESULTS_DIR/progress.log
+# gets a line as each part starts and ends.
 set -u
 R=${1:?usage: gpu_sharing_check.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
@@ -31,19 +32,6 @@ precision() {  # TASK -> its precision
   elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
 }
 TASKS="ball_balance:27:105 humanoid:23:90 anymal:23:90 allegro_hand:27:105"  # task:K:jobs
-log "physics start"
-[ "${PHYSICS:-1}" = 0 ] || for t in $TASKS; do
-  IFS=: read -r task k jobs <<< "$t"
-  for worlds in $((k * 100)) $((4 * k * 100)); do
-    timeout 150 python3 -c "import json, sys
-from pipeline.bench.fleet import raw_physics_rate
-task, worlds = sys.argv[1], int(sys.argv[2])
-print(json.dumps({'task': task, 'worlds': worlds, 'robot_steps_per_s':
-                  raw_physics_rate(task, worlds, 200, backend='gpu', threads=int(sys.argv[3]))}))" \
-      "$task" "$worlds" "$(nproc)" >> "$R/physics.jsonl" 2>> "$R/physics.log"
-  done
-done
-log "physics rc=$?"
 B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
    --open-gate)
 bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RESULTS_DIR
@@ -58,6 +46,23 @@ for t in $TASKS; do
   bench "mps_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")" \
     --gpu-sharing mps
 done
+log "physics start"
+[ "${PHYSICS:-1}" = 0 ] || for t in $TASKS; do
+  IFS=: read -r task k jobs <<< "$t"
+  # one pack's worlds; four packs' worlds, as they are and with MuJoCo Warp's solver loops
+  # run to their caps without the graph's conditional nodes
+  for run in "$((k * 100)):{}" "$((4 * k * 100)):{}" \
+             "$((4 * k * 100)):{\"graph_conditional\": false}"; do
+    timeout 150 python3 -c "import json, sys
+from pipeline.bench.fleet import raw_physics_rate
+task, worlds, options = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
+print(json.dumps({'task': task, 'worlds': worlds, 'warp_options': options,
+                  'robot_steps_per_s': raw_physics_rate(task, worlds, 200, backend='gpu',
+                  threads=int(sys.argv[4]), warp_options=options)}), flush=True)" \
+      "$task" "${run%%:*}" "${run#*:}" "$(nproc)" >> "$R/physics.jsonl" 2>> "$R/physics.log"
+  done
+done
+log "physics rc=$?"
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
   bench "one_$task" 300 --task "$task" --packs "$jobs" --precision "$(precision "$task")"
