@@ -98,6 +98,7 @@ def test_update_keeps_its_plan_while_its_key_stays(monkeypatch):
     made = []
     plan = learner._plan
     monkeypatch.setattr(learner, "_plan", lambda *a: made.append(1) or plan(*a))
+    runs_before = learner._updates.eager_runs  # the pretraining's steps
     _feed(learner, rng, [9, 0, 9], events=False)  # jobs 0 and 2 past the gate (> 8)
     assert list(learner.update()) == [True, False, True] and len(made) == 1
     for _ in range(3):
@@ -115,7 +116,8 @@ def test_update_keeps_its_plan_while_its_key_stays(monkeypatch):
     _feed(learner, rng, [60, 60, 60], events=True)  # the store grows past its 8 rows
     learner.update()
     assert len(made) == 4
-    assert learner._updates.eager_runs == 8 and learner._updates.graph_runs == 0
+    assert learner._updates.eager_runs - runs_before == 8
+    assert learner._updates.graph_runs == 0
 
 
 def test_a_plan_run_equals_the_steps_one_by_one():
@@ -282,3 +284,39 @@ def test_a_plan_that_cannot_be_captured_runs_eager_with_a_warning():
     bad.run("k", copies_inside)  # the warm-up is eager: copying is allowed there
     with pytest.raises(HostArrayInCapture):
         bad.run("k", copies_inside)
+
+
+def test_pretraining_keeps_one_plan_per_phase_and_gives_the_bits_of_fresh_plans(monkeypatch):
+    """BC and then critic pretraining run through kept plans (one each, so that on CUDA
+    their thousands of steps replay as graphs), with the same bits as a plan made afresh
+    for every step."""
+    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=5,
+                        critic_pretrain_steps=4, human_capacity=8, replay_capacity=1000,
+                        event_capacity=200)
+    low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
+
+    def pretrained(fresh: bool) -> PackedLearner:
+        learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], [False, True, False],
+                                robots=6)
+        made = []
+        plan = learner._plan
+        monkeypatch.setattr(learner, "_plan", lambda *a: made.append(1) or plan(*a))
+        if fresh:  # what policy_step and critics_step did before plans were kept
+            def run_fresh(steps, dataset, batch):
+                inputs, run = learner._plan(steps, dataset, batch)
+                return run(torch.as_tensor(inputs.fill()))
+            monkeypatch.setattr(learner, "_run_steps", run_fresh)
+        rng = np.random.default_rng(3)
+        loss = learner.pretrain(rng.normal(size=(30, D)).astype(np.float32),
+                                rng.uniform(-1, 1, (30, A)))
+        learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
+                                np.zeros(20), rng.normal(size=(20, D)), np.zeros(20))
+        assert len(made) == (9 if fresh else 2), len(made)
+        learner.loss = loss
+        return learner
+
+    kept, fresh = pretrained(False), pretrained(True)
+    for name in ("actor", "online", "target"):
+        assert torch.equal(getattr(kept, name).flat, getattr(fresh, name).flat), name
+    assert kept.loss == fresh.loss and kept.streams.state() == fresh.streams.state()
+    assert np.array_equal(kept.critic_adam.steps, fresh.critic_adam.steps)

@@ -394,25 +394,38 @@ class PackedLearner:
     # its jobs (index layouts, the store rows they read, which networks' rows they train) and
     # registers the host values it reads at every run (dataset and ring sizes, each job's
     # stream counter, the Adam bias corrections) in one `HostInputs`; the run is device work
-    # alone on those values. `update` keeps its plan while its jobs stay the same, and on
-    # CUDA replays it as one CUDA graph (`workers.update_graph`).
+    # alone on those values. A plan is kept while what it was made for stays the same (its
+    # steps' jobs, the stores' addresses, which event rings hold rows, the normaliser's
+    # tensors, the critics' polyak: `_run_steps`' key), and on CUDA replayed as one CUDA
+    # graph (`workers.update_graph`): the fleet's updates, and the thousands of pretraining
+    # steps (BC, then the critics) a job starts with.
     def policy_step(self, jobs: Sequence[int], dataset: PackedBootstrap | None = None,
                     batch: int | None = None) -> torch.Tensor:
         """One BC step of every member of `jobs`, in one batch of `batch` samples per member
         (default config.batch); returns the loss (the sum over the members of each member's
         MSE in half-range units, detached)."""
         batch = self.config.batch if batch is None else int(batch)
-        inputs, run = self._plan([("policy", np.asarray(jobs, dtype=np.int64))],
-                                 dataset or self.human, batch)
-        return run(to_device(inputs.fill(), self.device))
+        return self._run_steps([("policy", np.asarray(jobs, dtype=np.int64))],
+                               dataset or self.human, batch)
 
     def critics_step(self, jobs: Sequence[int], batch: int | None = None) -> None:
         """One step of every critic of `jobs` (`Learner.critics_step`), in one batch of
         `batch` transitions per critic (default config.batch)."""
         batch = self.config.batch if batch is None else int(batch)
-        inputs, run = self._plan([("critics", np.asarray(jobs, dtype=np.int64))],
-                                 self.human, batch)
-        run(to_device(inputs.fill(), self.device))
+        self._run_steps([("critics", np.asarray(jobs, dtype=np.int64))], self.human, batch)
+
+    def _run_steps(self, steps: Sequence[tuple[str, np.ndarray]], dataset: PackedBootstrap,
+                   batch: int) -> torch.Tensor | None:
+        """Run `steps` (as `_plan` takes them) once, through the kept plan (and on CUDA its
+        graph) where the plan made for them still holds; returns the plan's run's result."""
+        patterns = []
+        for jobs in dict.fromkeys(j.tobytes() for kind, j in steps if kind == "critics"):
+            _, pair_job, pair_goal = self._critic_pairs(np.frombuffer(jobs, dtype=np.int64))
+            patterns.append(self.replay.event_pattern(pair_job, pair_goal).tobytes())
+        key = (tuple((kind, jobs.tobytes()) for kind, jobs in steps), batch, tuple(patterns),
+               dataset.layout(), self.human.layout(), self.replay.layout(),
+               self._obs_mean.data_ptr(), self._obs_inv_std.data_ptr(), self.polyak)
+        return self._updates.run(key, lambda: self._plan(steps, dataset, batch))
 
     def _plan(self, steps: Sequence[tuple[str, np.ndarray]], dataset: PackedBootstrap,
               batch: int) -> tuple[HostInputs, Callable[[torch.Tensor], torch.Tensor | None]]:
@@ -616,13 +629,7 @@ class PackedLearner:
             return trains
         critic_jobs = jobs[self.replay.all.size[jobs] >= cfg.batch]
         steps = [("policy", jobs)] + ([("critics", critic_jobs)] if critic_jobs.size else [])
-        _, pair_job, pair_goal = self._critic_pairs(critic_jobs)
-        key = (jobs.tobytes(), critic_jobs.tobytes(),
-               self.replay.event_pattern(pair_job, pair_goal).tobytes(), self.human.layout(),
-               self.replay.layout(),
-               self._obs_mean.data_ptr(), self._obs_inv_std.data_ptr(), self.polyak)
-        self._updates.run(key, lambda: self._plan(steps * cfg.iters_per_step, self.human,
-                                                  cfg.batch))
+        self._run_steps(steps * cfg.iters_per_step, self.human, cfg.batch)
         self.updates_done[trains] += cfg.iters_per_step
         return trains
 
