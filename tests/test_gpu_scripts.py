@@ -219,7 +219,8 @@ except click.ClickException as e:
 def _run_with_parse_only_fleetpipe(tmp_path: Path, script: str, *args: str,
                                    **env_extra: str) -> str:
     """Run a GPU script with a `fleetpipe` that only parses its arguments with the real CLI
-    (and a stand-in nvidia-smi); the calls it saw, one line each (OK, BAD or RAN)."""
+    (and a stand-in nvidia-smi); the calls it saw, one line each (OK, BAD or RAN).
+    `env_extra`: more environment; its EXTRA_PATH goes ahead of PATH."""
     import os
     import sys
 
@@ -234,6 +235,8 @@ def _run_with_parse_only_fleetpipe(tmp_path: Path, script: str, *args: str,
     env = {**os.environ, "FAKE_FLEETPIPE_LOG": str(log), "PYTHONPATH": str(root),
            "PATH": f"{bin_dir}:{Path(sys.executable).parent}:/usr/bin:/bin",
            "OLD_CODE": "", "STEPS": "10", **env_extra}
+    if "EXTRA_PATH" in env:  # more stand-in programs, ahead of the rest
+        env["PATH"] = f"{env.pop('EXTRA_PATH')}:{env['PATH']}"
     result = subprocess.run(["bash", str(BENCH / script), *args], capture_output=True,
                             text=True, cwd=root, env=env, timeout=600)
     assert result.returncode == 0, result.stderr
@@ -284,18 +287,39 @@ def test_every_fleetpipe_call_of_the_precision_check_parses(tmp_path):
 
 def test_every_fleetpipe_call_of_the_sharing_check_parses(tmp_path):
     """gpu_sharing_check.sh: its command lines parse (its physics step, which steps physics
-    itself, left out): every task's packs in turns, under MPS and in one pack, each in its
-    faster precision, and the grid projected from each way."""
-    text = _run_with_parse_only_fleetpipe(tmp_path, "gpu_sharing_check.sh",
-                                          str(tmp_path / "R"), PHYSICS="0")
-    calls = text.splitlines()
-    assert len(calls) == 12
-    assert sum('"--packs", "auto"' in c for c in calls) == 8
-    assert sum('"--gpu-sharing", "mps"' in c for c in calls) == 4
-    for task, jobs, precision in (("ball_balance", 105, "tf32"), ("humanoid", 90, "bfloat16"),
-                                  ("anymal", 90, "bfloat16"),
-                                  ("allegro_hand", 105, "bfloat16")):
-        one = [c for c in calls if f'"--packs", "{jobs}"' in c and f'"{task}"' in c]
-        assert len(one) == 1 and f'"--precision", "{precision}"' in one[0], (task, calls)
-    progress = (tmp_path / "R" / "progress.log").read_text()
-    assert "grid one rc=0" in progress
+    itself, left out): every task's packs in turns, under MPS where it starts (here, with
+    a stand-in daemon and no CUDA, it does not: its benches are skipped and the reason
+    logged; with `_client_fails` passing, they run) and in one pack, each in its faster
+    precision, and the grid projected from each way."""
+    for mps_starts in (False, True):
+        root = tmp_path / str(mps_starts)
+        root.mkdir()
+        extra = {}
+        if mps_starts:
+            shim = root / "shim"
+            shim.mkdir()
+            real = BENCH.parents[1]
+            # the real package, with a client check that passes (no CUDA here)
+            (shim / "sitecustomize.py").write_text(
+                "import pipeline.run.gpu_sharing as g\ng._client_fails = lambda env: ''\n")
+            control = root / "control"
+            control.mkdir()
+            (control / "nvidia-cuda-mps-control").write_text("#!/bin/sh\ncat > /dev/null\n")
+            (control / "nvidia-cuda-mps-control").chmod(0o755)
+            extra = {"PYTHONPATH": f"{shim}:{real}", "EXTRA_PATH": str(control)}
+        text = _run_with_parse_only_fleetpipe(root, "gpu_sharing_check.sh", str(root / "R"),
+                                              PHYSICS="0", **extra)
+        calls = text.splitlines()
+        mps = 4 if mps_starts else 0
+        assert len(calls) == 8 + mps, calls
+        assert sum('"--packs", "auto"' in c for c in calls) == 4 + mps
+        assert sum('"--gpu-sharing", "mps"' in c for c in calls) == mps
+        for task, jobs, precision in (("ball_balance", 105, "tf32"),
+                                      ("humanoid", 90, "bfloat16"),
+                                      ("anymal", 90, "bfloat16"),
+                                      ("allegro_hand", 105, "bfloat16")):
+            one = [c for c in calls if f'"--packs", "{jobs}"' in c and f'"{task}"' in c]
+            assert len(one) == 1 and f'"--precision", "{precision}"' in one[0], (task, calls)
+        progress = (root / "R" / "progress.log").read_text()
+        assert ("mps: mps" in progress) == mps_starts, progress
+        assert "grid one rc=0" in progress

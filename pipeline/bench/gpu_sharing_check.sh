@@ -7,8 +7,8 @@
 #      its first step), in their processes' usual turns on the card (packs_TASK.json) and
 #      then under CUDA's Multi-Process Service, which runs the processes' kernels side by
 #      side (`--gpu-sharing mps`, as `fleetpipe sweep --gpu-sharing mps` starts it;
-#      mps_TASK.json, whose `gpu_sharing` says whether it started and why not), side by
-#      side in one run;
+#      mps_TASK.json, whose `gpu_sharing` says whether it started), side by side in one
+#      run; skipped, with the reason in progress.log, where MPS does not start here;
 #   2. each task's physics alone on MuJoCo Warp (random actions, after 20 untimed steps) at
 #      one `--pack auto` pack's world count and at four packs', and at four packs' without
 #      the CUDA graph's conditional nodes in the solver's loops (physics.jsonl): the floor
@@ -40,11 +40,17 @@ bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RES
   timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
+# Whether MPS starts here at all (a container may not allow its daemon): if not, its benches
+# would only repeat the turns' ones.
+mps=$(timeout 120 python3 -c "from pipeline.run.gpu_sharing import GpuSharing
+with GpuSharing('mps') as s:
+    print(s.used, s.why)" 2>&1 | tail -1)
+log "mps: $mps"
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
   bench "packs_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")"
-  bench "mps_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")" \
-    --gpu-sharing mps
+  [[ "$mps" == mps* ]] && bench "mps_$task" 240 --task "$task" --packs auto \
+    --precision "$(precision "$task")" --gpu-sharing mps
 done
 log "physics start"
 [ "${PHYSICS:-1}" = 0 ] || for t in $TASKS; do
