@@ -362,3 +362,31 @@ def test_bench_sweep_packs_auto_without_a_gpu_says_so_before_any_work():
     result = CliRunner().invoke(app, ["bench", "sweep", "--packs", "auto", "--device", "cuda"])
     assert result.exit_code == 2, result.output
     assert "no CUDA GPU" in result.output and "Traceback" not in result.output
+
+
+def test_the_projection_from_bench_files_merges_their_packs(tmp_path):
+    """`python3 -m pipeline.bench.project_files CONFIG FILE...` (the GPU scripts' last step):
+    every file's packs of a task count together, the first file's free GPU memory sizes
+    them; no file leaves every task unmeasured."""
+    import json
+    import subprocess
+    import sys
+
+    from pipeline.bench.project_files import project_files
+
+    bb = {"by_task": {"ball_balance": {"packs": [_pack(32, 40.0, 80e3, setup=5.0)]}},
+          "gpu_free_bytes": None}
+    more = {"by_task": {"ball_balance": {"packs": [_pack(128, 100.0, 128e3, setup=12.0)]},
+                        "humanoid": {"packs": [_pack(16, 80.0, 20e3, setup=7.0)]}}}
+    files = [tmp_path / "a.json", tmp_path / "b.json"]
+    for f, r in zip(files, (bb, more), strict=True):
+        f.write_text(json.dumps(r))
+    expected = project("paper", {"ball_balance": bb["by_task"]["ball_balance"]["packs"]
+                                 + more["by_task"]["ball_balance"]["packs"],
+                                 "humanoid": more["by_task"]["humanoid"]["packs"]})
+    assert project_files("paper", files) == expected
+    printed = subprocess.run([sys.executable, "-m", "pipeline.bench.project_files", "paper",
+                              *map(str, files)], capture_output=True, text=True, check=True)
+    assert json.loads(printed.stdout) == json.loads(json.dumps(expected))
+    assert project_files("paper", [])["unmeasured_tasks"] == {
+        "ball_balance": 105, "humanoid": 90, "anymal": 90, "allegro_hand": 105}

@@ -51,6 +51,7 @@
 # Steps: STEPS (default 400; the steady rate is over the steps after STEPS / 2).
 # GPU utilisation and memory are sampled every 5 s into RESULTS_DIR/gpu_util.csv.
 set -u
+shopt -s nullglob  # a pattern that matches nothing is no file, not itself
 R=${1:?usage: gpu_measurements.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
@@ -129,17 +130,8 @@ for t in ball_balance:105 humanoid:90 anymal:90 allegro_hand:105; do
     --precision tf32 --open-gate
 done
 if want G; then  # the grid from every G pack measured, each task's fastest shape
-  python3 - "$R" > "$R/G_grid.json" 2>> "$R/G.log" <<'PY'
-import glob, json, sys
-from pipeline.bench.sweep import project
-measured, free = {}, None
-for f in glob.glob(f"{sys.argv[1]}/G_*_gpu*.json"):
-    r = json.load(open(f))
-    free = free or r.get("gpu_free_bytes")
-    for task, entry in r["by_task"].items():
-        measured.setdefault(task, []).extend(entry["packs"])
-print(json.dumps(project("paper_gpu", measured, gpu_free_bytes=free), indent=1))
-PY
+  python3 -m pipeline.bench.project_files paper_gpu "$R"/G_*_gpu*.json > "$R/G_grid.json" \
+    2>> "$R/G.log"
   log "G grid rc=$?"
 fi
 # M: G's packs at once of ball_balance and humanoid under CUDA's Multi-Process Service (their

@@ -17,6 +17,7 @@
 #      precision (packs_ball_balance_tf32.json).
 # RESULTS_DIR/progress.log gets a line as each part starts and ends.
 set -u
+shopt -s nullglob  # a pattern that matches nothing is no file, not itself
 R=${1:?usage: gpu_precision_check.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
@@ -53,19 +54,9 @@ for task in ball_balance humanoid anymal allegro_hand; do
   run "packs_$task.log.txt" 300 "${B[@]}" --task "$task" --precision "$P" \
     --out "$R/packs_$task.json"
 done
-python3 - "$R" > "$R/grid.json" 2> "$R/grid.log" <<'PY'
-import glob, json, sys
-from pipeline.bench.sweep import project
-measured, free = {}, None
-for f in sorted(glob.glob(f"{sys.argv[1]}/packs_*.json")):
-    if f.endswith("_tf32.json"):
-        continue
-    r = json.load(open(f))
-    free = free or r.get("gpu_free_bytes")
-    for task, entry in r["by_task"].items():
-        measured.setdefault(task, []).extend(entry["packs"])
-print(json.dumps(project("paper_gpu", measured, gpu_free_bytes=free), indent=1))
-PY
+packs=(); for f in "$R"/packs_*.json; do [[ "$f" == *_tf32.json ]] || packs+=("$f"); done
+python3 -m pipeline.bench.project_files paper_gpu "${packs[@]}" > "$R/grid.json" \
+  2> "$R/grid.log"
 log "grid rc=$?"
 run quality.jsonl 480 bench precision --task all --device cuda --precision tf32,bfloat16 \
   --seeds 0,1 --json

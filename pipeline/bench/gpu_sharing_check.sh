@@ -19,6 +19,7 @@
 # H100 on 2026-12-25), STEPS (default 300); PHYSICS=0 skips step 2. RESULTS_DIR/progress.log
 # gets a line as each part starts and ends.
 set -u
+shopt -s nullglob  # a pattern that matches nothing is no file, not itself
 R=${1:?usage: gpu_sharing_check.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
@@ -74,17 +75,8 @@ for t in $TASKS; do
   bench "one_$task" 300 --task "$task" --packs "$jobs" --precision "$(precision "$task")"
 done
 for way in packs mps one; do
-  python3 - "$R" "$way" > "$R/grid_$way.json" 2>> "$R/grid.log" <<'PY'
-import glob, json, sys
-from pipeline.bench.sweep import project
-measured, free = {}, None
-for f in sorted(glob.glob(f"{sys.argv[1]}/{sys.argv[2]}_*.json")):
-    r = json.load(open(f))
-    free = free or r.get("gpu_free_bytes")
-    for task, entry in r["by_task"].items():
-        measured.setdefault(task, []).extend(entry["packs"])
-print(json.dumps(project("paper_gpu", measured, gpu_free_bytes=free), indent=1))
-PY
+  python3 -m pipeline.bench.project_files paper_gpu "$R/${way}"_*.json \
+    > "$R/grid_$way.json" 2>> "$R/grid.log"
   log "grid $way rc=$?"
 done
 log "done"
