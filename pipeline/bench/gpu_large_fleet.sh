@@ -18,10 +18,7 @@ set -u
 R=${1:?usage: gpu_large_fleet.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
-start_gpu_sampler "$R/gpu_mem.csv" 2
-stop_without_job_files
-log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
-  "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
+begin_results "$R/gpu_mem.csv" 2
 LEARNER='"learner": {"replay_capacity": 20000000, "event_capacity": 2000000, "batch": 51200, "pretrain_batch": 512}'
 job() {  # POLICY STEPS PARAMS_JSON
   log "$1 start"

@@ -55,7 +55,6 @@ shopt -s nullglob  # a pattern that matches nothing is no file, not itself
 R=${1:?usage: gpu_measurements.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
-start_gpu_sampler "$R/gpu_util.csv" 5
 B="bench sweep --config paper --steps ${STEPS:-400} --device cuda --threads $(nproc)"
 want() {  # STEP: whether ONLY (empty: every step) names it or its letter
   [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $1 "* ]] || [[ " $ONLY " == *" ${1%%_*} "* ]]
@@ -67,9 +66,7 @@ bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RES
   timeout "$limit" fleetpipe $B "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
-stop_without_job_files
-log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
-  "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
+begin_results "$R/gpu_util.csv" 5
 bench A_ball_balance_cpu 240 --task ball_balance --packs 105 --backend cpu --precision float32,tf32
 if want F; then
 log "F start"

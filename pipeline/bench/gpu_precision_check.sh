@@ -21,12 +21,9 @@ shopt -s nullglob  # a pattern that matches nothing is no file, not itself
 R=${1:?usage: gpu_precision_check.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
-start_gpu_sampler "$R/gpu_util.csv" 5
-stop_without_job_files
+begin_results "$R/gpu_util.csv" 5
 P=${PRECISION:-bfloat16}
 S=${STEPS:-300}
-log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
-  "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 run() {  # NAME TIMEOUT_S ARGS...: one fleetpipe command, stdout to NAME, stderr to NAME.log
   local name=$1 limit=$2; shift 2
   log "$name start"

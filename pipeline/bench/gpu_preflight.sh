@@ -3,7 +3,9 @@
 # exits. stop_without_job_files
 # logs the files every job reads (the four experts, the shipped network vectors) that are not
 # where the code looks and exits 2, so that a run on a machine whose copy lacks them stops at
-# once instead of failing each step after its setup. start_mps / stop_mps: below.
+# once instead of failing each step after its setup. begin_results FILE SECONDS: the three
+# at the start of a results folder (the sampler into FILE, the check, the commit and card
+# in the log). start_mps / stop_mps: below.
 # A `fleetpipe` launcher that runs the app when imported (no `__main__` guard) makes every
 # process that `bench sweep --at-once` spawns run the command again (multiprocessing
 # re-imports the main script in a spawned child), and the packs die without a result. Where
@@ -42,6 +44,13 @@ stop_without_job_files() {
 # turns (time slices); returns 1, with a log line saying why, where the control program is
 # missing, its daemon does not start, or a CUDA client fails under it. stop_mps ends it (and
 # the scripts' exit does).
+begin_results() {
+  start_gpu_sampler "$1" "$2"
+  stop_without_job_files
+  log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
+    "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
+}
+
 start_mps() {
   command -v nvidia-cuda-mps-control > /dev/null 2>&1 || {
     log "mps: nvidia-cuda-mps-control not found"; return 1; }

@@ -23,11 +23,8 @@ shopt -s nullglob  # a pattern that matches nothing is no file, not itself
 R=${1:?usage: gpu_sharing_check.sh RESULTS_DIR}; mkdir -p "$R"
 log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
-start_gpu_sampler "$R/gpu_util.csv" 5
-stop_without_job_files
+begin_results "$R/gpu_util.csv" 5
 S=${STEPS:-300}
-log "commit ${COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)};" \
-  "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 precision() {  # TASK -> its precision
   if [ -n "${PRECISION:-}" ]; then echo "$PRECISION"
   elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
