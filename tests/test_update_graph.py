@@ -91,6 +91,26 @@ def test_the_planned_update_runs_on_the_device_alone(holds_run):
         learner._plan([("policy", jobs)], learner.human, 8)  # planning does copy
 
 
+def test_the_pretraining_plans_run_on_the_device_alone():
+    """The runs of the pretraining's plans (BC on its bootstrap of the expert pairs, then the
+    critics on the pretraining transitions) copy no host array and read nothing back, so
+    that on CUDA they can be captured."""
+    from workers.pack_stores import PackedBootstrap
+
+    learner, rng = _learner()
+    cfg, jobs = learner.config, np.arange(K)
+    dataset = PackedBootstrap(K, cfg.members, D, A, cfg.bootstrap, learner.streams,
+                              learner.device, 30)
+    dataset.add(list(jobs), torch.as_tensor(rng.normal(size=(K * 30, D)), dtype=torch.float32),
+                torch.as_tensor(rng.uniform(-1, 1, (K * 30, A)), dtype=torch.float32),
+                [30] * K)
+    for steps, data in (([("policy", jobs)], dataset), ([("critics", jobs)], learner.human)):
+        inputs, run = learner._plan(steps, data, 8)
+        values = torch.as_tensor(inputs.fill())
+        with no_host_arrays(), _NoHostReads():
+            run(values)
+
+
 def test_update_keeps_its_plan_while_its_key_stays(monkeypatch):
     """A plan is made when the jobs that train change (a job passes the gate), when an event
     ring first holds rows, and when the human store grows; otherwise each update reuses it."""
@@ -159,6 +179,35 @@ def test_graph_replays_agree_with_the_kernel_by_kernel_update_on_cuda():
         assert torch.allclose(getattr(graphed, name).flat, getattr(eager, name).flat,
                               rtol=0, atol=1e-6), name
     assert graphed._updates.captures >= 2 and graphed._updates.graph_runs >= 2
+    assert eager._updates.graph_runs == 0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_pretraining_replayed_as_graphs_agrees_with_kernel_by_kernel_on_cuda():
+    """On CUDA a pack's pretraining (BC, then the critics) replayed as graphs and launched
+    kernel by kernel agree on every network (to 1e-6); each phase was captured once."""
+    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=6,
+                        critic_pretrain_steps=5, human_capacity=64, replay_capacity=1000,
+                        event_capacity=200)
+    low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
+    runs = []
+    for graphs in (True, False):
+        learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], [False, True, False],
+                                device="cuda", cuda_graphs=graphs, robots=6)
+        rng = np.random.default_rng(3)
+        learner.pretrain(rng.normal(size=(30, D)).astype(np.float32),
+                         rng.uniform(-1, 1, (30, A)))
+        learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
+                                np.zeros(20), rng.normal(size=(20, D)), np.zeros(20))
+        torch.cuda.synchronize()
+        runs.append(learner)
+    graphed, eager = runs
+    for name in ("actor", "online", "target"):
+        assert torch.allclose(getattr(graphed, name).flat, getattr(eager, name).flat,
+                              rtol=0, atol=1e-6), name
+    # each phase: its first run warms up (eager), the second is captured, then replays
+    assert graphed._updates.captures == 2
+    assert graphed._updates.graph_runs == (6 - 1) + (5 - 1)
     assert eager._updates.graph_runs == 0
 
 

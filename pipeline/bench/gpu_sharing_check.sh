@@ -2,7 +2,7 @@
 # How the packs that share one GPU use it, in about 20 minutes on one GPU machine:
 #   bash pipeline/bench/gpu_sharing_check.sh RESULTS_DIR
 # Run from the repository root, detached (setsid nohup ... &), with `fleetpipe`, mujoco,
-# warp-lang and mujoco-warp importable. In order:
+# warp-lang and mujoco-warp importable (pytest for the CUDA checks, check.log, first). Then:
 #   1. each task's packs as `--pack auto` plans them (four at once, every job training from
 #      its first step), in their processes' usual turns on the card (packs_TASK.json) and
 #      then under CUDA's Multi-Process Service, which runs the processes' kernels side by
@@ -30,6 +30,11 @@ precision() {  # TASK -> its precision
   elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
 }
 TASKS="ball_balance:27:105 humanoid:23:90 anymal:23:90 allegro_hand:27:105"  # task:K:jobs
+# The CUDA checks first: the graphs (update, forward, pretraining) against kernel by kernel.
+log "check start"
+timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_update_graph.py \
+  tests/test_pack.py -k "cuda" > "$R/check.log" 2>&1
+log "check rc=$?"
 B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
    --open-gate)
 bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RESULTS_DIR
