@@ -30,10 +30,33 @@ def _learner(device: str = "cpu", graphs: bool = True, goals=(False, True, False
                             cuda_graphs=graphs, max_transitions=1000 if holds_run else None,
                             robots=6)
     rng = np.random.default_rng(3)
-    learner.pretrain(rng.normal(size=(30, D)).astype(np.float32), rng.uniform(-1, 1, (30, A)))
+    _pretrain(learner, rng)
+    return learner, rng
+
+
+def _pretrain(learner: PackedLearner, rng: np.random.Generator) -> float:
+    """BC on 30 random expert pairs, then critic pretraining on 20 transitions; the BC loss."""
+    loss = learner.pretrain(rng.normal(size=(30, D)).astype(np.float32),
+                            rng.uniform(-1, 1, (30, A)))
     learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
                             np.zeros(20), rng.normal(size=(20, D)), np.zeros(20))
-    return learner, rng
+    return loss
+
+
+def _pretraining_learner(device: str = "cpu", graphs: bool = True) -> PackedLearner:
+    """A pack of three with 6 BC and 5 critic pretraining steps, not yet pretrained."""
+    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=6,
+                        critic_pretrain_steps=5, human_capacity=64, replay_capacity=1000,
+                        event_capacity=200)
+    low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
+    return PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], [False, True, False],
+                         device=device, cuda_graphs=graphs, robots=6)
+
+
+def _assert_networks_close(a: PackedLearner, b: PackedLearner, atol: float) -> None:
+    for name in ("actor", "online", "target"):
+        assert torch.allclose(getattr(a, name).flat, getattr(b, name).flat, rtol=0,
+                              atol=atol), name
 
 
 def _feed(learner: PackedLearner, rng: np.random.Generator, counts: list[int],
@@ -175,9 +198,7 @@ def test_graph_replays_agree_with_the_kernel_by_kernel_update_on_cuda():
         torch.cuda.synchronize()
         runs.append(learner)
     graphed, eager = runs
-    for name in ("actor", "online", "target"):
-        assert torch.allclose(getattr(graphed, name).flat, getattr(eager, name).flat,
-                              rtol=0, atol=1e-6), name
+    _assert_networks_close(graphed, eager, 1e-6)
     assert graphed._updates.captures >= 2 and graphed._updates.graph_runs >= 2
     assert eager._updates.graph_runs == 0
 
@@ -186,25 +207,14 @@ def test_graph_replays_agree_with_the_kernel_by_kernel_update_on_cuda():
 def test_pretraining_replayed_as_graphs_agrees_with_kernel_by_kernel_on_cuda():
     """On CUDA a pack's pretraining (BC, then the critics) replayed as graphs and launched
     kernel by kernel agree on every network (to 1e-6); each phase was captured once."""
-    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=6,
-                        critic_pretrain_steps=5, human_capacity=64, replay_capacity=1000,
-                        event_capacity=200)
-    low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
     runs = []
     for graphs in (True, False):
-        learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], [False, True, False],
-                                device="cuda", cuda_graphs=graphs, robots=6)
-        rng = np.random.default_rng(3)
-        learner.pretrain(rng.normal(size=(30, D)).astype(np.float32),
-                         rng.uniform(-1, 1, (30, A)))
-        learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
-                                np.zeros(20), rng.normal(size=(20, D)), np.zeros(20))
+        learner = _pretraining_learner("cuda", graphs)
+        _pretrain(learner, np.random.default_rng(3))
         torch.cuda.synchronize()
         runs.append(learner)
     graphed, eager = runs
-    for name in ("actor", "online", "target"):
-        assert torch.allclose(getattr(graphed, name).flat, getattr(eager, name).flat,
-                              rtol=0, atol=1e-6), name
+    _assert_networks_close(graphed, eager, 1e-6)
     # each phase: its first run warms up (eager), the second is captured, then replays
     assert graphed._updates.captures == 2
     assert graphed._updates.graph_runs == (6 - 1) + (5 - 1)
@@ -339,14 +349,8 @@ def test_pretraining_keeps_one_plan_per_phase_and_gives_the_bits_of_fresh_plans(
     """BC and then critic pretraining run through kept plans (one each, so that on CUDA
     their thousands of steps replay as graphs), with the same bits as a plan made afresh
     for every step."""
-    cfg = LearnerConfig(hidden=16, critic_hidden=16, batch=8, pretrain_steps=5,
-                        critic_pretrain_steps=4, human_capacity=8, replay_capacity=1000,
-                        event_capacity=200)
-    low, high = -np.ones(A, np.float32), np.ones(A, np.float32)
-
     def pretrained(fresh: bool) -> PackedLearner:
-        learner = PackedLearner(D, A, low, high, [cfg] * K, [5, 6, 7], [False, True, False],
-                                robots=6)
+        learner = _pretraining_learner()
         made = []
         plan = learner._plan
         monkeypatch.setattr(learner, "_plan", lambda *a: made.append(1) or plan(*a))
@@ -355,13 +359,8 @@ def test_pretraining_keeps_one_plan_per_phase_and_gives_the_bits_of_fresh_plans(
                 inputs, run = learner._plan(steps, dataset, batch)
                 return run(torch.as_tensor(inputs.fill()))
             monkeypatch.setattr(learner, "_run_steps", run_fresh)
-        rng = np.random.default_rng(3)
-        loss = learner.pretrain(rng.normal(size=(30, D)).astype(np.float32),
-                                rng.uniform(-1, 1, (30, A)))
-        learner.pretrain_critic(rng.normal(size=(20, D)), rng.uniform(-1, 1, (20, A)),
-                                np.zeros(20), rng.normal(size=(20, D)), np.zeros(20))
-        assert len(made) == (9 if fresh else 2), len(made)
-        learner.loss = loss
+        learner.loss = _pretrain(learner, np.random.default_rng(3))
+        assert len(made) == (6 + 5 if fresh else 2), len(made)  # a plan per step, or per phase
         return learner
 
     kept, fresh = pretrained(False), pretrained(True)

@@ -418,12 +418,12 @@ class PackedLearner:
                    batch: int) -> torch.Tensor | None:
         """Run `steps` (as `_plan` takes them) once, through the kept plan (and on CUDA its
         graph) where the plan made for them still holds; returns the plan's run's result."""
-        patterns = []
-        for jobs in dict.fromkeys(j.tobytes() for kind, j in steps if kind == "critics"):
-            _, pair_job, pair_goal = self._critic_pairs(np.frombuffer(jobs, dtype=np.int64))
-            patterns.append(self.replay.event_pattern(pair_job, pair_goal).tobytes())
-        key = (tuple((kind, jobs.tobytes()) for kind, jobs in steps), batch, tuple(patterns),
-               dataset.layout(), self.human.layout(), self.replay.layout(),
+        critics = {jobs.tobytes(): jobs for kind, jobs in steps if kind == "critics"}
+        patterns = tuple(self.replay.event_pattern(*self._critic_pairs(jobs)[1:]).tobytes()
+                         for jobs in critics.values())
+        # `dataset` is only the policy steps' (the critics read the replay alone)
+        key = (tuple((kind, jobs.tobytes()) for kind, jobs in steps), batch, patterns,
+               dataset.layout(), self.replay.layout(),
                self._obs_mean.data_ptr(), self._obs_inv_std.data_ptr(), self.polyak)
         return self._updates.run(key, lambda: self._plan(steps, dataset, batch))
 

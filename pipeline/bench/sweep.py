@@ -385,118 +385,109 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         if sharing.why:
             print(f"warning: packs on one GPU take turns on it: {sharing.why}", file=sys.stderr,
                   flush=True)
-        return _run(config, tasks, packs, steps, backend, device, threads, processes,
-                    process_steps, physics_worlds, json_out, out_json, allocation_workers,
-                    precisions, fastest_precision, at_once, graphs, open_gate, sharing)
+        import platform
 
+        import torch
 
-def _run(config, tasks, packs, steps, backend, device, threads, processes, process_steps,
-         physics_worlds, json_out, out_json, allocation_workers, precisions,
-         fastest_precision, at_once, graphs, open_gate, sharing) -> dict[str, Any]:
-    """`run`'s measurements, under `sharing` (a started GpuSharing)."""
-    import platform
+        from pipeline.config import expand, load_config
 
-    import torch
+        threads = threads or len(os.sched_getaffinity(0))
+        engines = backend.split(",")
+        card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+        # what `sweep --pack auto` sizes packs by (the projection's memory limit)
+        free = (int(torch.cuda.mem_get_info()[0]) if card and device.startswith("cuda")
+                else None)
+        result: dict[str, Any] = {
+            "config": config, "tasks": tasks, "backend": backend, "device": device,
+            "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
+            "allocation_workers": list(allocation_workers or [0]),
+            "precisions": list(precisions or []), "fastest_precision": fastest_precision,
+            "graphs": list(graphs or []), "open_gate": open_gate,
+            "at_once": list(at_once or [1]), "pack_sizes": packs,
+            "card": card, "gpu_free_bytes": free, "host": platform.node(),
+            "torch": torch.__version__, "gpu_sharing": sharing.record(), "by_task": {},
+        }
 
-    from pipeline.config import expand, load_config
+        def save() -> None:
+            if out_json is not None:
+                out_json.write_text(json.dumps(result, indent=1))
 
-    threads = threads or len(os.sched_getaffinity(0))
-    engines = backend.split(",")
-    card = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    # what `sweep --pack auto` sizes packs by (the projection's memory limit)
-    free = (int(torch.cuda.mem_get_info()[0]) if card and device.startswith("cuda")
-            else None)
-    result: dict[str, Any] = {
-        "config": config, "tasks": tasks, "backend": backend, "device": device,
-        "steps": steps, "threads": threads, "cpus": len(os.sched_getaffinity(0)),
-        "allocation_workers": list(allocation_workers or [0]),
-        "precisions": list(precisions or []), "fastest_precision": fastest_precision,
-        "graphs": list(graphs or []), "open_gate": open_gate,
-        "at_once": list(at_once or [1]), "pack_sizes": packs,
-        "card": card, "gpu_free_bytes": free, "host": platform.node(),
-        "torch": torch.__version__, "gpu_sharing": sharing.record(), "by_task": {},
-    }
-
-    def save() -> None:
-        if out_json is not None:
-            out_json.write_text(json.dumps(result, indent=1))
-
-    for task in tasks:
-        entry: dict[str, Any] = {"packs": [], "physics": []}
-        result["by_task"][task] = entry
-        with tempfile.TemporaryDirectory() as tmp:
-            if processes:
-                specs = config_specs(config, task, process_steps or steps,
-                                     Path(tmp) / "alone", "cpu", "cpu", 1)
-                specs = (specs * math.ceil(processes / len(specs)))[:processes]
-                specs = [{**s, "out_dir": f"{s['out_dir']}-{i}"} for i, s in enumerate(specs)]
-                entry["baseline"] = measure_processes(specs)
+        for task in tasks:
+            entry: dict[str, Any] = {"packs": [], "physics": []}
+            result["by_task"][task] = entry
+            with tempfile.TemporaryDirectory() as tmp:
+                if processes:
+                    specs = config_specs(config, task, process_steps or steps,
+                                         Path(tmp) / "alone", "cpu", "cpu", 1)
+                    specs = (specs * math.ceil(processes / len(specs)))[:processes]
+                    specs = [{**s, "out_dir": f"{s['out_dir']}-{i}"} for i, s in enumerate(specs)]
+                    entry["baseline"] = measure_processes(specs)
+                    save()
+                    print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
+                specs_of = {b: config_specs(config, task, steps, Path(tmp) / f"packed-{b}", b,
+                                            device, threads) for b in engines}
+                if packs == "auto":
+                    if free is None:
+                        raise ValueError("--packs auto needs a CUDA GPU (its free memory plans "
+                                         "the packs)")
+                    # sized for the jobs' whole runs, not the bench's steps
+                    whole = max(j.settings["steps"] for j in expand(load_config(config))
+                                if j.task == task)
+                    shapes = {b: [planned_packs([{**s, "steps": whole} for s in specs_of[b]],
+                                                free)] for b in engines}
+                else:
+                    shapes = {b: list(itertools.product(packs, at_once or [1])) for b in engines}
+                for engine, (k, m), workers, precision, graphed in (
+                        (b, shape, w, p, g) for b in engines for shape in shapes[b]
+                        for w in allocation_workers or [0] for p in precisions or [None]
+                        for g in graphs or [None]):
+                    all_specs = specs_of[engine]
+                    # M packs of K: the config's jobs in turn, then again from the first
+                    specs = (all_specs * math.ceil(m * k / len(all_specs)))[:m * k]
+                    specs = [{**s, "job_id": f"{s['job_id']}-{i}",
+                              "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}"
+                                         f"-m{m}-g{graphed}",
+                              "threads": max(1, threads // m),
+                              **({"precision": precision} if precision else {}),
+                              **({"cuda_graphs": graphed} if graphed is not None else {}),
+                              **({"bench_open_gate": True} if open_gate else {})}
+                             for i, s in enumerate(specs)]
+                    try:
+                        if m == 1:
+                            pack = measure_pack(specs, workers)
+                        else:
+                            pack = measure_packs_at_once(
+                                [specs[i * k:(i + 1) * k] for i in range(m)], workers)
+                    except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
+                        label = f"{k}" if not workers else f"{k} (allocation on {workers})"
+                        label += f", {engine}" if len(engines) > 1 else ""
+                        label += f", {precision}" if precision else ""
+                        label += f", {m} at once" if m > 1 else ""
+                        label += "" if graphed is None else f", graphs {'on' if graphed else 'off'}"
+                        entry.setdefault("errors", {})[label] = traceback.format_exc()
+                        print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
+                              flush=True)
+                        continue
+                    pack["backend"] = engine
+                    entry["packs"].append(pack)
+                    result.pop("projection", None)
+                    result.pop("projection_by_precision", None)
+                    result.update(projections(config, {t: e["packs"] for t, e in
+                                                       result["by_task"].items()},
+                                              fastest_precision, free))
+                    save()
+                    print(json.dumps({"task": task, "pack": pack}), flush=True)
+            for engine, worlds in itertools.product(engines, physics_worlds):
+                rate = raw_physics(task, worlds, 200, engine, threads)
+                entry["physics"].append({"worlds": worlds, "backend": engine,
+                                         "robot_steps_per_s": rate})
                 save()
-                print(json.dumps({"task": task, "baseline": entry["baseline"]}), flush=True)
-            specs_of = {b: config_specs(config, task, steps, Path(tmp) / f"packed-{b}", b,
-                                        device, threads) for b in engines}
-            if packs == "auto":
-                if free is None:
-                    raise ValueError("--packs auto needs a CUDA GPU (its free memory plans "
-                                     "the packs)")
-                # sized for the jobs' whole runs, not the bench's steps
-                whole = max(j.settings["steps"] for j in expand(load_config(config))
-                            if j.task == task)
-                shapes = {b: [planned_packs([{**s, "steps": whole} for s in specs_of[b]],
-                                            free)] for b in engines}
-            else:
-                shapes = {b: list(itertools.product(packs, at_once or [1])) for b in engines}
-            for engine, (k, m), workers, precision, graphed in (
-                    (b, shape, w, p, g) for b in engines for shape in shapes[b]
-                    for w in allocation_workers or [0] for p in precisions or [None]
-                    for g in graphs or [None]):
-                all_specs = specs_of[engine]
-                # M packs of K: the config's jobs in turn, then again from the first
-                specs = (all_specs * math.ceil(m * k / len(all_specs)))[:m * k]
-                specs = [{**s, "job_id": f"{s['job_id']}-{i}",
-                          "out_dir": f"{s['out_dir']}-{i}-w{workers}-{precision or 'config'}"
-                                     f"-m{m}-g{graphed}",
-                          "threads": max(1, threads // m),
-                          **({"precision": precision} if precision else {}),
-                          **({"cuda_graphs": graphed} if graphed is not None else {}),
-                          **({"bench_open_gate": True} if open_gate else {})}
-                         for i, s in enumerate(specs)]
-                try:
-                    if m == 1:
-                        pack = measure_pack(specs, workers)
-                    else:
-                        pack = measure_packs_at_once([specs[i * k:(i + 1) * k] for i in range(m)],
-                                                     workers)
-                except Exception as e:  # noqa: BLE001 - e.g. out of GPU memory: keep the rest
-                    label = f"{k}" if not workers else f"{k} (allocation on {workers})"
-                    label += f", {engine}" if len(engines) > 1 else ""
-                    label += f", {precision}" if precision else ""
-                    label += f", {m} at once" if m > 1 else ""
-                    label += "" if graphed is None else f", graphs {'on' if graphed else 'off'}"
-                    entry.setdefault("errors", {})[label] = traceback.format_exc()
-                    print(f"{task}: pack of {label} failed: {type(e).__name__}: {e}",
-                          flush=True)
-                    continue
-                pack["backend"] = engine
-                entry["packs"].append(pack)
-                result.pop("projection", None)
-                result.pop("projection_by_precision", None)
-                result.update(projections(config, {t: e["packs"] for t, e in
-                                                   result["by_task"].items()},
-                                          fastest_precision, free))
-                save()
-                print(json.dumps({"task": task, "pack": pack}), flush=True)
-        for engine, worlds in itertools.product(engines, physics_worlds):
-            rate = raw_physics(task, worlds, 200, engine, threads)
-            entry["physics"].append({"worlds": worlds, "backend": engine,
-                                     "robot_steps_per_s": rate})
-            save()
-    save()
-    if json_out:
-        print(json.dumps(result))
+        save()
+        if json_out:
+            print(json.dumps(result))
+            return result
+        _print(result)
         return result
-    _print(result)
-    return result
 
 
 def _print(result: dict[str, Any]) -> None:

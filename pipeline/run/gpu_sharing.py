@@ -47,9 +47,9 @@ def check_gpu_sharing(value: str) -> str:
 
 @dataclass
 class GpuSharing:
-    """A context manager: `with GpuSharing("mps") as sharing:` runs its body under MPS where it
-    starts (`sharing.used == "mps"`), in turns otherwise (`sharing.why` says why). On exit it
-    stops a daemon it started and restores the environment."""
+    """`with GpuSharing("mps") as sharing:` (or `start()` ... `stop()`) runs its body under MPS
+    where it starts (`sharing.used == "mps"`), in turns otherwise (`sharing.why` says why).
+    On exit it stops a daemon it started and restores the environment."""
 
     asked: str = "turns"
     used: str = "turns"
@@ -61,14 +61,22 @@ class GpuSharing:
     def __post_init__(self) -> None:
         check_gpu_sharing(self.asked)
 
-    def __enter__(self) -> GpuSharing:
+    def start(self) -> GpuSharing:
+        """Start (or join) the daemon where "mps" is asked; `used` and `why` say how it went."""
         if self.asked == "mps":
             self.why = self._start()
             self.used = "mps" if not self.why else "turns"
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def stop(self) -> None:
+        """Stop a daemon `start` started and restore the environment (again: nothing)."""
         self._stop()
+
+    def __enter__(self) -> GpuSharing:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
 
     def record(self) -> dict[str, str]:
         """What a sweep's manifest or a bench's JSON records."""

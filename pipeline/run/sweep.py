@@ -157,7 +157,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
             sharing.why = ("MPS is started only for a local Ray: start a daemon on each node "
                            "of the cluster (pipeline/run/gpu_sharing.py)")
         else:
-            sharing.__enter__()  # before Ray starts: its workers inherit the daemon's pipes
+            sharing.start()  # before Ray starts: its workers inherit the daemon's pipes
         if sharing.asked == "mps" and sharing.used != "mps":
             warn(f"packs on one GPU take turns on it: {sharing.why}")
         header["gpu_sharing"] = sharing.record()
@@ -166,7 +166,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
         try:
             started_ray = connect_ray(address)
         except BaseException:
-            sharing.__exit__(None, None, None)
+            sharing.stop()
             raise
         parallel = max_parallel or default_parallelism(cpus_per_job, gpus_per_job)
         console.print(f"Ray ready ({ray.cluster_resources().get('CPU', 0):g} CPUs); running "
@@ -199,7 +199,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                 signal.signal(signal.SIGTERM, previous_handler)
             if started_ray:
                 ray.shutdown()
-            sharing.__exit__(None, None, None)  # after Ray: no client left on the daemon
+            sharing.stop()  # after Ray: no client left on the daemon
         if last_write is not None:
             raise last_write
         status = "KILLED" if report.interrupted else "FAILED" if report.failed else "FINISHED"
