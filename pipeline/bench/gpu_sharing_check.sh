@@ -10,9 +10,9 @@
 #      mps_TASK.json, whose `gpu_sharing` says whether it started), side by side in one
 #      run; skipped, with the reason in progress.log, where MPS does not start here;
 #   2. each task's physics alone on MuJoCo Warp (random actions, after 20 untimed steps) at
-#      one `--pack auto` pack's world count and at four packs', and at four packs' without
-#      the CUDA graph's conditional nodes in the solver's loops (physics.jsonl): the floor
-#      under a step whose card is busy all the time;
+#      four `--pack auto` packs' world count, as it is and without the CUDA graph's
+#      conditional nodes in the solver's loops (physics.jsonl): the floor under a step whose
+#      card is busy all the time (ONE_PACK_PHYSICS=1 adds one pack's world count);
 #   3. each task's jobs in one pack (one process, one CUDA context: one_TASK.json);
 #   4. the grid projected from each way (grid_packs.json, grid_mps.json, grid_one.json).
 # PRECISION (default: bfloat16 but ball_balance in TF32, each task's faster precision on an
@@ -58,10 +58,11 @@ done
 log "physics start"
 [ "${PHYSICS:-1}" = 0 ] || for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
-  # one pack's worlds; four packs' worlds, as they are and with MuJoCo Warp's solver loops
-  # run to their caps without the graph's conditional nodes
-  for run in "$((k * 100)):{}" "$((4 * k * 100)):{}" \
-             "$((4 * k * 100)):{\"graph_conditional\": false}"; do
+  # four packs' worlds, as they are and with MuJoCo Warp's solver loops run to their caps
+  # without the graph's conditional nodes; one pack's worlds where asked
+  runs=("$((4 * k * 100)):{}" "$((4 * k * 100)):{\"graph_conditional\": false}")
+  [ "${ONE_PACK_PHYSICS:-0}" = 1 ] && runs+=("$((k * 100)):{}")
+  for run in "${runs[@]}"; do
     timeout 150 python3 -c "import json, sys
 from pipeline.bench.fleet import raw_physics_rate
 task, worlds, options = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
