@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 from typer.testing import CliRunner
@@ -177,6 +178,39 @@ def test_packs_at_once_run_together_and_add_up(tmp_path):
     assert entry["gpu_peak_gib"] is None  # CPU learners
     # Each pack saw the other one's CPU time as other processes' (Linux: /proc/stat).
     assert all(0.0 <= p["other_cpu"] <= 1.0 for p in entry["packs"])
+
+
+def test_packs_at_once_start_their_steps_together_after_unequal_setups(tmp_path):
+    """One pack takes 400 BC pretraining steps, the other 5: it finishes its setup seconds
+    later, and the packs still start their first steps together (the start line), so that
+    their timed steps overlap."""
+    from pipeline.bench.sweep import config_specs, measure_packs_at_once
+
+    specs = config_specs("quick_ball_balance", "ball_balance", 4, tmp_path, "cpu", "cpu", 1)[:2]
+
+    def short(spec: dict, i: int, steps: int) -> dict:
+        learner = {"pretrain_steps": steps, "critic_pretrain_steps": 5, "pretrain_pairs": 64}
+        return {**spec, "job_id": f"{spec['job_id']}-{i}", "out_dir": f"{spec['out_dir']}-{i}",
+                "overrides": {**(spec.get("overrides") or {}), "learner": learner}}
+
+    entry = measure_packs_at_once([[short(specs[0], 0, 5)], [short(specs[1], 1, 400)]])
+    quick, slow = entry["packs"]
+    assert slow["setup_s"] > quick["setup_s"] + 1.0
+    assert abs(slow["steps_started_at"] - quick["steps_started_at"]) < 0.5
+
+
+def test_a_pack_at_once_that_fails_in_setup_releases_the_others(tmp_path):
+    """A pack whose setup fails never reaches the start line: the bench raises its error
+    at once instead of leaving the other pack waiting there."""
+    from pipeline.bench.sweep import config_specs, measure_packs_at_once
+
+    specs = config_specs("quick_ball_balance", "ball_balance", 4, tmp_path, "cpu", "cpu", 1)[:2]
+    bad = {**specs[1], "job_id": "bad", "out_dir": f"{specs[1]['out_dir']}-bad",
+           "overrides": {"learner": {"pretrain_pairs": -1}}}
+    started = time.perf_counter()
+    with pytest.raises(RuntimeError, match="a pack run at once failed"):
+        measure_packs_at_once([[specs[0]], [bad]])
+    assert time.perf_counter() - started < 120  # not the start line's 900 s timeout
 
 
 def test_bench_sweep_refuses_packs_at_once_below_one():

@@ -99,12 +99,15 @@ def _failure(job_id: str, error: str, exc: BaseException | None = None) -> dict[
 
 def run_pack(specs: Sequence[dict[str, Any]],
              on_step: Callable[[int, dict[str, float], int], None] | None = None,
-             allocation_workers: int | None = None) -> list[dict[str, Any]]:
+             allocation_workers: int | None = None,
+             on_ready: Callable[[], None] | None = None) -> list[dict[str, Any]]:
     """Run the jobs `specs` (each a job spec, `workers.job_spec`) as one pack; returns, per
     spec in order,
     {job_id, ok, traceback, summary, exception}. Never raises for a job's own failure. `on_step(t,
     seconds per part so far, jobs whose learner trained at step t)` is called after every
-    step (benchmarks). `allocation_workers`:
+    step, and `on_ready()` once between the setup and the first step (benchmarks: packs in
+    other processes wait there for each other, so that their steps are timed together).
+    `allocation_workers`:
     forked processes for the jobs' allocation (0: this one; `workers.pack_allocation`;
     None: the first job's `allocation_workers` setting, a sweep's choice for the pack)."""
     import torch
@@ -135,7 +138,7 @@ def run_pack(specs: Sequence[dict[str, Any]],
         try:
             outcomes = _run_lockstep(parts, first, started, torch, make_packed_task,
                                      load_expert, pretraining_pairs, noisy_transitions,
-                                     PackedLearner, on_step, allocation_workers)
+                                     PackedLearner, on_step, allocation_workers, on_ready)
         except Exception as e:  # noqa: BLE001 - a shared part failed: every job fails
             error = traceback.format_exc()
             outcomes = [_failure(p.spec["job_id"], error, e) for p in parts]
@@ -146,7 +149,7 @@ def run_pack(specs: Sequence[dict[str, Any]],
 
 def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, make_packed_task,
                   load_expert, pretraining_pairs, noisy_transitions, PackedLearner,
-                  on_step, workers: int) -> list[dict[str, Any]]:
+                  on_step, workers: int, on_ready=None) -> list[dict[str, Any]]:
     from workers.metrics import MetricsRecorder
     from workers.pack_allocation import make_allocation
 
@@ -187,6 +190,8 @@ def _run_lockstep(parts: list[JobParts], first: dict, started: float, torch, mak
 
     bar, bar_advance = progress_bar(first["progress"], steps,
                                     first["job_id"] if k == 1 else f"pack of {k}")
+    if on_ready is not None:  # before the timer: a wait there is not the pack's setup
+        on_ready()
     timer = Timer()
     progress = ProgressFiles([p.spec.get("out_dir") for p in parts], steps, n)
 

@@ -49,6 +49,9 @@ from typing import Any
 from pipeline.run.gpu_sharing import GpuSharing
 
 ENGINES = {"cpu": "MuJoCo C", "gpu": "MuJoCo Warp"}  # the `backend` setting's physics
+# How long packs at once wait at their start line for the slowest one's setup (seconds; an
+# allegro_hand pack's setup, Warp's compile included, took 134 s on an H100, 2026-12-25).
+START_LINE_TIMEOUT_S = 900.0
 
 # A pack whose cores other processes kept busier than this share of the time (`other_cpu`)
 # is flagged: a pack's threads wait for their slowest one, so every part slows down.
@@ -90,9 +93,11 @@ def config_specs(config: str, task: str, steps: int, out: Path, backend: str, de
     return specs
 
 
-def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> dict[str, Any]:
+def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0,
+                 start_line: Any = None) -> dict[str, Any]:
     """Run one pack and time it (robot-steps/s overall and after the gate, parts), its
-    allocation on `allocation_workers` processes (0: the pack's own)."""
+    allocation on `allocation_workers` processes (0: the pack's own); `start_line`: a
+    barrier the pack waits at between its setup and its first step (packs at once)."""
     import torch
 
     from workers.pack import run_pack
@@ -122,7 +127,13 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
         torch.cuda.reset_peak_memory_stats()
     busy_before, own_before = _busy_cpu_s(), _own_cpu_s()
     started = time.perf_counter()
-    results = run_pack(specs, on_step=on_step, allocation_workers=allocation_workers)
+    def on_ready() -> None:
+        if start_line is not None:
+            start_line.wait()
+        marks["steps_started_at"] = time.time()
+
+    results = run_pack(specs, on_step=on_step, allocation_workers=allocation_workers,
+                       on_ready=on_ready)
     wall = time.perf_counter() - started
     busy_after, own_after = _busy_cpu_s(), _own_cpu_s()
     other_cpu = (None if busy_before is None or busy_after is None else
@@ -166,6 +177,8 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
         "steady_ms_per_step": 1e3 * steady_s / (steps - gate),
         "pre_gate_ms_per_step": 1e3 * pre_s / gate if gate else 0.0,
         "setup_s": setup, "wall_s": wall,
+        # when the first step started (Unix time, s): packs at once start theirs together
+        "steps_started_at": marks["steps_started_at"],
         "share": {part: v / steady_s for part, v in steady.items()},
         "gpu_peak_gib": torch.cuda.max_memory_allocated() / 2**30 if cuda else None,
         # the share of the machine's CPU time other processes used while the pack ran
@@ -173,10 +186,11 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0) -> di
     }
 
 
-def _measure_pack_in_child(conn, specs: list[dict[str, Any]], allocation_workers: int) -> None:
+def _measure_pack_in_child(conn, specs: list[dict[str, Any]], allocation_workers: int,
+                           start_line: Any = None) -> None:
     """A child process's pack: its `measure_pack` entry, or its traceback, sent on `conn`."""
     try:
-        conn.send(("ok", measure_pack(specs, allocation_workers)))
+        conn.send(("ok", measure_pack(specs, allocation_workers, start_line)))
     except BaseException:  # noqa: BLE001 - the parent raises it with the child's traceback
         conn.send(("error", traceback.format_exc()))
     finally:
@@ -187,30 +201,42 @@ def measure_packs_at_once(spec_lists: list[list[dict[str, Any]]],
                           allocation_workers: int = 0) -> dict[str, Any]:
     """Run len(spec_lists) packs at the same time, each in its own process, and combine
     them: robot-steps/s summed, per-step and setup times the slowest pack's, the parts'
-    shares and GPU memory of the packs (`packs`: each one's `measure_pack` entry)."""
+    shares and GPU memory of the packs (`packs`: each one's `measure_pack` entry). The packs
+    wait for each other between their setup and their first step (a start line), so that
+    their steps run together however long each one's setup took."""
+    from multiprocessing.connection import wait
+
     # Plain processes, not a Pool: a Pool's workers are daemonic and may not fork, and a
     # pack with allocation workers forks them.
     context = multiprocessing.get_context("spawn")
+    start_line = context.Barrier(len(spec_lists), timeout=START_LINE_TIMEOUT_S)
     children = []
     for specs in spec_lists:
         mine, theirs = context.Pipe(duplex=False)
         child = context.Process(target=_measure_pack_in_child,
-                                args=(theirs, specs, allocation_workers))
+                                args=(theirs, specs, allocation_workers, start_line))
         child.start()
         theirs.close()
         children.append((child, mine))
-    packs = []
-    for child, conn in children:
-        try:
-            status, value = conn.recv()
-        except EOFError:
-            status, value = "error", "the process died without a result"
-        child.join()
-        if status == "error":
-            for other, _ in children:
-                other.kill()
-            raise RuntimeError(f"a pack run at once failed (exit code {child.exitcode}):\n{value}")
-        packs.append(value)
+    results: dict[int, Any] = {}
+    waiting = {conn: i for i, (_, conn) in enumerate(children)}
+    while waiting:
+        for conn in wait(list(waiting)):
+            i = waiting.pop(conn)
+            try:
+                status, value = conn.recv()
+            except EOFError:
+                status, value = "error", "the process died without a result"
+            child = children[i][0]
+            child.join()
+            if status == "error":
+                start_line.abort()  # the others may be waiting for it at the start line
+                for other, _ in children:
+                    other.kill()
+                raise RuntimeError(f"a pack run at once failed (exit code {child.exitcode}):"
+                                   f"\n{value}")
+            results[i] = value
+    packs = [results[i] for i in range(len(children))]
     slowest = max(packs, key=lambda r: r["steady_ms_per_step"])
     peaks = [r["gpu_peak_gib"] for r in packs]
     return {
