@@ -323,3 +323,39 @@ def test_every_fleetpipe_call_of_the_sharing_check_parses(tmp_path):
         progress = (root / "R" / "progress.log").read_text()
         assert ("mps: mps" in progress) == mps_starts, progress
         assert "grid one rc=0" in progress
+
+
+def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
+    """gpu_concurrency_check.sh: its command lines parse: each task's `--pack auto` packs in
+    turns and, where MPS starts (a stand-in daemon and a passing client check here), under
+    MPS, and its jobs in 8 and 16 packs at once under MPS, each K enough for all its
+    jobs."""
+    for mps_starts in (False, True):
+        root = tmp_path / str(mps_starts)
+        root.mkdir()
+        extra = {}
+        if mps_starts:
+            shim = root / "shim"
+            shim.mkdir()
+            (shim / "sitecustomize.py").write_text(
+                "import pipeline.run.gpu_sharing as g\ng._client_fails = lambda env: ''\n")
+            control = root / "control"
+            control.mkdir()
+            (control / "nvidia-cuda-mps-control").write_text("#!/bin/sh\ncat > /dev/null\n")
+            (control / "nvidia-cuda-mps-control").chmod(0o755)
+            extra = {"PYTHONPATH": f"{shim}:{BENCH.parents[1]}", "EXTRA_PATH": str(control)}
+        calls = _run_with_parse_only_fleetpipe(root, "gpu_concurrency_check.sh",
+                                               str(root / "R"), **extra).splitlines()
+        assert len(calls) == (16 if mps_starts else 4), calls
+        assert sum('"--gpu-sharing", "turns"' in c for c in calls) == 4
+        assert sum('"--gpu-sharing", "mps"' in c for c in calls) == (12 if mps_starts else 0)
+        for task, jobs in (("allegro_hand", 105), ("humanoid", 90), ("anymal", 90),
+                           ("ball_balance", 105)):
+            mine = [c for c in calls if f'"{task}"' in c]
+            for m in (8, 16) if mps_starts else ():
+                (call,) = [c for c in mine if f'"--at-once", "{m}"' in c]
+                k = int(call.split('"--packs", "')[1].split('"')[0])
+                assert k * m >= jobs > (k - 1) * m, (task, m, k)
+        progress = (root / "R" / "progress.log").read_text()
+        assert ("mps: mps" in progress) == mps_starts, progress
+        assert progress.endswith("done\n")  # (the stand-in writes no bench files to project)

@@ -51,7 +51,7 @@ def calls(log: Path) -> list[str]:
 
 
 def test_a_bad_setting_names_the_valid_ones():
-    with pytest.raises(ValueError, match="'slices' is not one of: turns, mps"):
+    with pytest.raises(ValueError, match="'slices' is not one of: auto, turns, mps"):
         check_gpu_sharing("slices")
     with pytest.raises(ValueError):
         GpuSharing("slices")
@@ -98,6 +98,55 @@ def test_mps_declined_where_it_cannot_start(control, monkeypatch):
     with GpuSharing("mps") as sharing:
         pass
     assert sharing.used == "turns" and "nvidia-cuda-mps-control is not on PATH" in sharing.why
+
+
+def _gpu_processes(monkeypatch, tmp_path, listing: str, rc: int = 0) -> None:
+    """A stand-in nvidia-smi on PATH that lists `listing` as the GPUs' processes."""
+    smi = tmp_path / "bin" / "nvidia-smi"
+    smi.write_text(f"#!/bin/sh\nprintf '{listing}'\nexit {rc}\n")
+    smi.chmod(0o755)
+
+
+def test_auto_starts_mps_for_cuda_work_on_gpus_that_run_nothing_else(control, monkeypatch,
+                                                                       tmp_path):
+    log, _ = control
+    monkeypatch.setattr(gpu_sharing, "_client_fails", lambda env: "")
+    _gpu_processes(monkeypatch, tmp_path, "")
+    with GpuSharing("auto") as sharing:
+        pipe = os.environ[PIPE_ENV]
+    assert (sharing.used, sharing.why, sharing.declined) == ("mps", "", False)
+    assert calls(log) == [f"[-d] stdin=[] pipe={pipe}", f"[] stdin=[quit] pipe={pipe}"]
+
+
+def test_auto_takes_turns_without_a_warning_where_mps_would_not_serve(control, monkeypatch,
+                                                                       tmp_path):
+    """Work on the CPU, GPUs that run another process (whose work the daemon would hold up),
+    GPUs whose processes cannot be listed, no control program: turns, each with its reason,
+    none of them a warning (`declined` is for MPS asked by name), and no daemon started."""
+    log, _ = control
+    monkeypatch.setattr(gpu_sharing, "_client_fails", lambda env: "")
+    _gpu_processes(monkeypatch, tmp_path, "")
+    with GpuSharing("auto", cuda_work=False) as sharing:
+        pass
+    assert sharing.used == "turns" and sharing.why == "no job learns on CUDA"
+    _gpu_processes(monkeypatch, tmp_path, "4242\n777\n")
+    with GpuSharing("auto") as sharing:
+        assert PIPE_ENV not in os.environ
+    assert sharing.used == "turns" and "other processes (4242, 777)" in sharing.why
+    _gpu_processes(monkeypatch, tmp_path, "", rc=9)
+    with GpuSharing("auto") as sharing:
+        pass
+    assert sharing.used == "turns" and "not listed: nvidia-smi exit 9" in sharing.why
+    assert not sharing.declined and calls(log) == []
+    # asked by name, MPS starts beside the other process
+    _gpu_processes(monkeypatch, tmp_path, "4242\n")
+    with GpuSharing("mps") as sharing:
+        pass
+    assert sharing.used == "mps" and len(calls(log)) == 2
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")
+    with GpuSharing("auto") as sharing:
+        pass
+    assert sharing.used == "turns" and "is not on PATH" in sharing.why and not sharing.declined
 
 
 def test_a_running_daemon_is_joined_and_left_running(control, monkeypatch, tmp_path):
@@ -147,10 +196,23 @@ def test_a_sweep_under_mps_passes_the_daemon_to_its_workers(control, monkeypatch
     assert PIPE_ENV not in os.environ
 
 
+def test_a_cpu_sweep_under_auto_starts_no_daemon(control, monkeypatch, tmp_path):
+    """The default: a sweep of CPU jobs asks nothing of MPS and records why."""
+    log, _ = control
+    if ray.is_initialized():
+        ray.shutdown()
+    run_sweep(_config(tmp_path), out=tmp_path / "out", tracking=False, aggregate=False,
+              job_fn=ENV_JOB)
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["gpu_sharing"] == {"asked": "auto", "used": "turns",
+                                       "why": "no job learns on CUDA"}
+    assert calls(log) == []
+
+
 def test_the_cli_rejects_a_bad_gpu_sharing_before_any_work(tmp_path):
     for command in (["sweep", str(_config(tmp_path)), "--out", str(tmp_path / "out")],
                     ["bench", "sweep", "--steps", "2"]):
         result = CliRunner().invoke(app, [*command, "--gpu-sharing", "slices"])
         assert result.exit_code == 2, result.output
-        assert "'slices' is not one of turns, mps" in result.output
+        assert "'slices' is not one of auto, turns, mps" in result.output
     assert not (tmp_path / "out").exists()

@@ -51,7 +51,8 @@ with GpuSharing('mps') as s:
 log "mps: $mps"
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
-  bench "packs_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")"
+  bench "packs_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")" \
+    --gpu-sharing turns
   [[ "$mps" == mps* ]] && bench "mps_$task" 240 --task "$task" --packs auto \
     --precision "$(precision "$task")" --gpu-sharing mps
 done
@@ -63,19 +64,22 @@ log "physics start"
   runs=("$((4 * k * 100)):{}" "$((4 * k * 100)):{\"graph_conditional\": false}")
   [ "${ONE_PACK_PHYSICS:-0}" = 1 ] && runs+=("$((k * 100)):{}")
   for run in "${runs[@]}"; do
+    # the line goes to the file itself: Warp prints its kernel loads on stdout
     timeout 150 python3 -c "import json, sys
 from pipeline.bench.fleet import raw_physics_rate
 task, worlds, options = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
-print(json.dumps({'task': task, 'worlds': worlds, 'warp_options': options,
-                  'robot_steps_per_s': raw_physics_rate(task, worlds, 200, backend='gpu',
-                  threads=int(sys.argv[4]), warp_options=options)}), flush=True)" \
-      "$task" "${run%%:*}" "${run#*:}" "$(nproc)" >> "$R/physics.jsonl" 2>> "$R/physics.log"
+line = json.dumps({'task': task, 'worlds': worlds, 'warp_options': options,
+                   'robot_steps_per_s': raw_physics_rate(task, worlds, 200, backend='gpu',
+                   threads=int(sys.argv[4]), warp_options=options)})
+open(sys.argv[5], 'a').write(line + chr(10))" \
+      "$task" "${run%%:*}" "${run#*:}" "$(nproc)" "$R/physics.jsonl" >> "$R/physics.log" 2>&1
   done
 done
 log "physics rc=$?"
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
-  bench "one_$task" 300 --task "$task" --packs "$jobs" --precision "$(precision "$task")"
+  bench "one_$task" 300 --task "$task" --packs "$jobs" --precision "$(precision "$task")" \
+    --gpu-sharing turns
 done
 for way in packs mps one; do
   python3 -m pipeline.bench.project_files paper_gpu "$R/${way}"_*.json \

@@ -46,6 +46,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from pipeline.bench.options import OptionError
 from pipeline.run.gpu_sharing import GpuSharing
 
 ENGINES = {"cpu": "MuJoCo C", "gpu": "MuJoCo Warp"}  # the `backend` setting's physics
@@ -392,7 +393,7 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
         allocation_workers: list[int] | None = None, precisions: list[str] | None = None,
         fastest_precision: bool = False, at_once: list[int] | None = None,
         graphs: list[bool] | None = None, open_gate: bool = False,
-        gpu_sharing: str = "turns") -> dict[str, Any]:
+        gpu_sharing: str = "auto") -> dict[str, Any]:
     """Measure each task in turn (baseline, packs, raw physics), rewriting `out_json` after
     every measurement so that a run cut short keeps what it measured; `backend`: one engine
     or several, comma-separated, timed side by side (each pack entry names its engine);
@@ -405,10 +406,11 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
     have few jobs past the learner gate, and on one GPU each training job's update also
     slows the other packs' MuJoCo Warp physics: docs/benchmarks.md, 2026-12-25);
     `gpu_sharing`: packs at once on the GPU in turns or under CUDA's Multi-Process Service
-    (started before this process touches CUDA, so that it and every pack are its clients;
-    pipeline/run/gpu_sharing.py), recorded as the result's `gpu_sharing`."""
-    with GpuSharing(gpu_sharing) as sharing:
-        if sharing.why:
+    (started before this process touches CUDA, so that it and every pack are its clients),
+    or "auto" (MPS on a CUDA device that runs no other process; pipeline/run/gpu_sharing.py),
+    recorded as the result's `gpu_sharing`."""
+    with GpuSharing(gpu_sharing, cuda_work=device.startswith("cuda")) as sharing:
+        if sharing.declined:
             print(f"warning: packs on one GPU take turns on it: {sharing.why}", file=sys.stderr,
                   flush=True)
         import platform
@@ -454,8 +456,8 @@ def run(config: str, tasks: list[str], packs: list[int] | str, steps: int, backe
                                             device, threads) for b in engines}
                 if packs == "auto":
                     if free is None:
-                        raise ValueError("--packs auto needs a CUDA GPU (its free memory plans "
-                                         "the packs)")
+                        raise OptionError("auto plans the packs for the GPU's memory, and "
+                                          "this machine has no CUDA GPU", "--packs")
                     # sized for the jobs' whole runs, not the bench's steps
                     whole = max(j.settings["steps"] for j in expand(load_config(config))
                                 if j.task == task)

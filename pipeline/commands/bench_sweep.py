@@ -59,10 +59,12 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                        "from the first step (its gate counted as passed), "
                                        "so that a short bench steps at a whole run's "
                                        "training load: an upper estimate of a run's step."),
-        gpu_sharing: str = typer.Option("turns", "--gpu-sharing", help="Packs at once on "
-                                        "the GPU: 'turns' (time slices) or 'mps' (CUDA's "
+        gpu_sharing: str = typer.Option("auto", "--gpu-sharing", help="Packs at once on "
+                                        "the GPU: 'turns' (time slices), 'mps' (CUDA's "
                                         "Multi-Process Service, started for the bench; "
-                                        "turns, with a warning, where it cannot start)."),
+                                        "turns, with a warning, where it cannot start) or "
+                                        "'auto' (as `sweep`: mps for --device cuda on a GPU "
+                                        "that runs no other process, else turns)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
         out_json: Path | None = typer.Option(None, "--out", help="Also write the results "
                                              "to this JSON file (rewritten as they come)."),
@@ -89,13 +91,8 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                     raise OptionError("auto plans the packs for the GPU's memory and runs as "
                                       "many at once as `sweep --pack auto`: give --device "
                                       "cuda and leave --at-once out", "--packs")
-                import torch
-
-                # Under MPS this process must not touch CUDA before the daemon runs (a
-                # process joins MPS when it first initialises CUDA): `run` checks the GPU.
-                if gpu_sharing != "mps" and not torch.cuda.is_available():
-                    raise OptionError("auto plans the packs for the GPU's memory, and this "
-                                      "machine has no CUDA GPU", "--packs")
+                # `run` checks the GPU, after starting MPS where it does: a process joins
+                # MPS when it first initialises CUDA, so this one must not touch it before.
                 sizes: list[int] | str = "auto"
             else:
                 sizes = int_list(packs, "--packs")
@@ -109,9 +106,12 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                   "--gpu-sharing")
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
-        run(config=config, tasks=tasks, packs=sizes, steps=steps,
-            backend=",".join(engines), device=device, threads=threads, processes=processes,
-            process_steps=process_steps, physics_worlds=worlds,
-            json_out=json_out, out_json=out_json, allocation_workers=workers,
-            precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent,
-            graphs=graph_modes, open_gate=open_gate, gpu_sharing=gpu_sharing)
+        try:
+            run(config=config, tasks=tasks, packs=sizes, steps=steps,
+                backend=",".join(engines), device=device, threads=threads, processes=processes,
+                process_steps=process_steps, physics_worlds=worlds,
+                json_out=json_out, out_json=out_json, allocation_workers=workers,
+                precisions=precisions, fastest_precision=fastest_precision, at_once=concurrent,
+                graphs=graph_modes, open_gate=open_gate, gpu_sharing=gpu_sharing)
+        except OptionError as e:  # what only the GPU's own check can tell (before any work)
+            raise typer.BadParameter(str(e), param_hint=e.option) from None

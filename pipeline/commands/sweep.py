@@ -154,11 +154,13 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                                "allocation: a count (0: the pack's own "
                                                "process) or 'auto' (what the measurements "
                                                "chose, pipeline/run/packing.py)."),
-        gpu_sharing: str = typer.Option("turns", "--gpu-sharing", help="How packs on one "
-                                        "GPU share it: 'turns' (time slices) or 'mps' (CUDA's "
+        gpu_sharing: str = typer.Option("auto", "--gpu-sharing", help="How packs on one "
+                                        "GPU share it: 'turns' (time slices), 'mps' (CUDA's "
                                         "Multi-Process Service, started for the local Ray's "
                                         "workers and stopped at the end; turns, with a "
-                                        "warning, where it cannot start)."),
+                                        "warning, where it cannot start) or 'auto' (mps for "
+                                        "CUDA jobs on GPUs that run no other process, else "
+                                        "turns)."),
         pack_fn: str | None = typer.Option(None, "--pack-fn", hidden=True,
                                            help="The pack function (tests)."),
         calibrate: bool = typer.Option(False, "--calibrate", help="First set each policy's "

@@ -8,13 +8,20 @@ are small (a 27-job update, a few thousand worlds of physics), so the packs `--p
 runs four to a GPU may gain from it.
 
 `gpu_sharing` is a run setting, not a job setting: it changes how fast packs run, never what
-they compute (each process's kernels, and the order of its own, stay the same). "turns" (the
-default) leaves the card as it is. "mps" starts a daemon for the processes this driver
-starts (the local Ray's workers, or a bench's packs) and stops it at the end; where a daemon
-is already running for this user (CUDA_MPS_PIPE_DIRECTORY set), it is used and left running.
-Where MPS cannot start (no CUDA device, no `nvidia-cuda-mps-control`, the daemon or a client
-fails), the packs run in turns, with a warning that says why: the sweep's work never waits
-on it. Only the machine the driver runs on gets a daemon: on a Ray cluster, start one on each
+they compute (each process's kernels, and the order of its own, stay the same). "turns"
+leaves the card as it is. "mps" starts a daemon for the processes this driver starts (the
+local Ray's workers, or a bench's packs) and stops it at the end; where a daemon is already
+running for this user (CUDA_MPS_PIPE_DIRECTORY set), it is used and left running. Where MPS
+cannot start (no CUDA device, no `nvidia-cuda-mps-control`, the daemon or a client fails),
+the packs run in turns, with a warning that says why: the sweep's work never waits on it.
+
+"auto" (the default) is "mps" where the work learns on CUDA and the GPUs run no other
+process, and "turns" otherwise, without a warning (`why` says which). The other processes
+matter because an MPS server serves one user's processes: while it runs, another user's
+CUDA work on its GPUs waits for it. Measured on an H100 (2026-12-25, docs/benchmarks.md):
+four packs a GPU stepped 1.03-1.43x faster under MPS than in turns, 1.19x over the grid.
+
+Only the machine the driver runs on gets a daemon: on a Ray cluster, start one on each
 node (`nvidia-cuda-mps-control -d`, with the same CUDA_MPS_PIPE_DIRECTORY in the workers'
 environment).
 """
@@ -27,8 +34,10 @@ import sys
 import tempfile
 from dataclasses import dataclass, field
 
-GPU_SHARING = ("turns", "mps")
+GPU_SHARING = ("auto", "turns", "mps")
 CONTROL = "nvidia-cuda-mps-control"
+# What lists the processes on the GPUs ("auto" starts no daemon beside another's work).
+GPU_PROCESSES = ("nvidia-smi", "--query-compute-apps=pid", "--format=csv,noheader")
 PIPE_ENV, LOG_ENV = "CUDA_MPS_PIPE_DIRECTORY", "CUDA_MPS_LOG_DIRECTORY"
 # A CUDA client under the daemon, in a fresh process (this one may already hold a context):
 # a daemon that starts but serves no client (another user's daemon, a card in exclusive mode
@@ -49,9 +58,11 @@ def check_gpu_sharing(value: str) -> str:
 class GpuSharing:
     """`with GpuSharing("mps") as sharing:` (or `start()` ... `stop()`) runs its body under MPS
     where it starts (`sharing.used == "mps"`), in turns otherwise (`sharing.why` says why).
-    On exit it stops a daemon it started and restores the environment."""
+    On exit it stops a daemon it started and restores the environment. `cuda_work`: whether
+    the work may learn on CUDA ("auto" starts nothing for work that does not)."""
 
-    asked: str = "turns"
+    asked: str = "auto"
+    cuda_work: bool = True
     used: str = "turns"
     why: str = ""
     started_daemon: bool = False
@@ -62,11 +73,19 @@ class GpuSharing:
         check_gpu_sharing(self.asked)
 
     def start(self) -> GpuSharing:
-        """Start (or join) the daemon where "mps" is asked; `used` and `why` say how it went."""
-        if self.asked == "mps":
-            self.why = self._start()
+        """Start (or join) the daemon where "mps" (or "auto") is asked; `used` and `why` say
+        how it went."""
+        if self.asked == "auto" and not self.cuda_work:
+            self.why = "no job learns on CUDA"
+        elif self.asked in ("mps", "auto"):
+            self.why = self._start(auto=self.asked == "auto")
             self.used = "mps" if not self.why else "turns"
         return self
+
+    @property
+    def declined(self) -> bool:
+        """MPS was asked for by name and the packs take turns: worth a warning."""
+        return self.asked == "mps" and self.used != "mps"
 
     def stop(self) -> None:
         """Stop a daemon `start` started and restore the environment (again: nothing)."""
@@ -82,14 +101,20 @@ class GpuSharing:
         """What a sweep's manifest or a bench's JSON records."""
         return {"asked": self.asked, "used": self.used, "why": self.why}
 
-    def _start(self) -> str:
-        """Start (or join) the daemon; the reason it is not used, or "" when it is."""
+    def _start(self, auto: bool = False) -> str:
+        """Start (or join) the daemon; the reason it is not used, or "" when it is. `auto`:
+        only on GPUs that run no other process."""
         if os.environ.get(PIPE_ENV):
             why = _client_fails(dict(os.environ))
             return f"the running MPS daemon at {os.environ[PIPE_ENV]} {why}" if why else ""
         control = shutil.which(CONTROL)
         if control is None:
             return f"{CONTROL} is not on PATH"
+        if auto:
+            others = _gpu_processes()
+            if others:
+                return (f"the GPUs run other processes ({others}), whose work an MPS "
+                        "server would hold up; --gpu-sharing mps starts it anyway")
         # Short paths: the daemon's pipes are Unix sockets, whose paths are at most 107 bytes.
         pipe, log = tempfile.mkdtemp(prefix="fp-mps-"), tempfile.mkdtemp(prefix="fp-mpslog-")
         self._dirs = [pipe, log]
@@ -135,6 +160,18 @@ class GpuSharing:
         for d in self._dirs:
             shutil.rmtree(d, ignore_errors=True)
         self._dirs = []
+
+
+def _gpu_processes() -> str:
+    """The processes on the GPUs (their pids, comma-separated; "" for none), or why they could
+    not be listed (taken as a reason not to start a daemon)."""
+    try:
+        listed = subprocess.run(GPU_PROCESSES, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return f"not listed: {type(e).__name__}"
+    if listed.returncode != 0:
+        return f"not listed: {GPU_PROCESSES[0]} exit {listed.returncode}"
+    return ", ".join(line.strip() for line in listed.stdout.splitlines() if line.strip())
 
 
 def _client_fails(env: dict[str, str]) -> str:

@@ -67,7 +67,7 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
               cpus_per_pack: float | None = None, gpus_per_pack: float | None = None,
               pack_fn: str | None = None, only: list[str] | None = None,
               allocation_workers: int | str = "auto",
-              gpu_sharing: str = "turns") -> SweepReport:
+              gpu_sharing: str = "auto") -> SweepReport:
     """Run the sweep (or resume it); returns what happened. Jobs already done are skipped
     unless `force`. `only`: `--only` filters (pipeline/run/planning.py `parse_only`): run
     only the jobs they match, into the same folder (the manifest still lists every job of
@@ -83,9 +83,10 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
     on that many threads, its allocation on `allocation_workers` forked processes (a count,
     or "auto": pipeline/run/packing.py `pack_allocation_workers`). An unpacked job runs as a pack of one through `pack_fn` (default
     `workers.pack:run_pack`), or with `job_fn` (a one-job function, tests) through that.
-    `gpu_sharing`: how packs on one GPU share it, "turns" or "mps" (CUDA's Multi-Process
-    Service for the local Ray's workers; pipeline/run/gpu_sharing.py): recorded in the
-    manifest's header, with why where "mps" was asked and could not be used."""
+    `gpu_sharing`: how packs on one GPU share it, "turns", "mps" (CUDA's Multi-Process
+    Service for the local Ray's workers) or "auto" (MPS for CUDA work on GPUs that run
+    nothing else; pipeline/run/gpu_sharing.py): recorded in the manifest's header, with why
+    the packs take turns where they do."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
@@ -152,14 +153,18 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                                       "jobs_skipped": report.skipped, "wall_s": report.wall_s})
             return report
 
-        sharing = GpuSharing(gpu_sharing)
-        if gpu_sharing == "mps" and address is not None:
+        # A job whose device is "auto" may learn on CUDA: Ray's GPUs are not known yet.
+        sharing = GpuSharing(gpu_sharing, cuda_work=any(
+            str(specs[j.job_id].get("device", "cpu")) != "cpu" for j in to_run))
+        if gpu_sharing != "turns" and address is not None:
             sharing.why = ("MPS is started only for a local Ray: start a daemon on each node "
                            "of the cluster (pipeline/run/gpu_sharing.py)")
         else:
             sharing.start()  # before Ray starts: its workers inherit the daemon's pipes
-        if sharing.asked == "mps" and sharing.used != "mps":
+        if sharing.declined:
             warn(f"packs on one GPU take turns on it: {sharing.why}")
+        elif sharing.used == "mps":
+            note("packs on one GPU run side by side under CUDA's Multi-Process Service")
         header["gpu_sharing"] = sharing.record()
         console.print("starting Ray ..." if address is None else f"joining Ray at {address} ...",
                       highlight=False)

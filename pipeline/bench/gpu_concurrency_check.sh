@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# How many packs at once one GPU runs best under CUDA's Multi-Process Service, in about 20
+# minutes on one GPU machine:
+#   bash pipeline/bench/gpu_concurrency_check.sh RESULTS_DIR
+# Run from the repository root, detached (setsid nohup ... &), with `fleetpipe`, mujoco,
+# warp-lang and mujoco-warp importable. Each task, the heaviest first, side by side in one
+# run: its packs as `--pack auto` plans them (four at once) in turns (turns4_TASK.json) and
+# under MPS (mps4_TASK.json), then its jobs cut into 8 and 16 packs run at once under MPS
+# (mps8_TASK.json, mps16_TASK.json; the machine's cores shared out among them). Every
+# bench: MuJoCo Warp, both CUDA graphs, every job training from its first step, the packs
+# starting their steps together. Then the grid projected from each way (grid_WAY.json).
+# On an H100 (2026-12-25) four packs stepped 1.19x faster under MPS than in turns, and one
+# process of physics alone at four packs' worlds ran slower than four packs' whole steps
+# under MPS: the card runs more of MuJoCo Warp's small kernels at once than one process
+# gives it. If MPS does not start here, the MPS benches are skipped (progress.log says why).
+# PRECISION (default: bfloat16 but ball_balance in TF32, each task's faster precision on an
+# H100 on 2026-12-25), STEPS (default 300), AT_ONCE (default "8 16"). RESULTS_DIR/
+# progress.log gets a line as each part starts and ends.
+set -u
+shopt -s nullglob  # a pattern that matches nothing is no file, not itself
+R=${1:?usage: gpu_concurrency_check.sh RESULTS_DIR}; mkdir -p "$R"
+log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
+. "$(dirname "$0")/gpu_preflight.sh"
+begin_results "$R/gpu_util.csv" 5
+S=${STEPS:-300}
+precision() {  # TASK -> its precision
+  if [ -n "${PRECISION:-}" ]; then echo "$PRECISION"
+  elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
+}
+TASKS="allegro_hand:105 humanoid:90 anymal:90 ball_balance:105"  # task:jobs, heaviest first
+B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
+   --open-gate)
+bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RESULTS_DIR
+  local name=$1 limit=$2; shift 2
+  log "$name start"
+  timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
+  log "$name rc=$?"
+}
+# Whether MPS starts here at all (a container may not allow its daemon).
+mps=$(timeout 120 python3 -c "from pipeline.run.gpu_sharing import GpuSharing
+with GpuSharing('mps') as s:
+    print(s.used, s.why)" 2>&1 | tail -1)
+log "mps: $mps"
+for t in $TASKS; do
+  IFS=: read -r task jobs <<< "$t"
+  p=$(precision "$task")
+  bench "turns4_$task" 300 --task "$task" --packs auto --precision "$p" --gpu-sharing turns
+  [[ "$mps" == mps* ]] || continue
+  bench "mps4_$task" 300 --task "$task" --packs auto --precision "$p" --gpu-sharing mps
+  for m in ${AT_ONCE:-8 16}; do
+    bench "mps${m}_$task" 300 --task "$task" --packs "$(( (jobs + m - 1) / m ))" \
+      --at-once "$m" --precision "$p" --gpu-sharing mps
+  done
+done
+for way in turns4 mps4 ${AT_ONCE:-8 16}; do
+  [ "$way" = turns4 ] || [ "$way" = mps4 ] || way="mps$way"
+  files=("$R/${way}"_*.json)
+  [ ${#files[@]} -gt 0 ] || continue
+  python3 -m pipeline.bench.project_files paper_gpu "${files[@]}" \
+    > "$R/grid_$way.json" 2>> "$R/grid.log"
+  log "grid $way rc=$?"
+done
+log "done"
