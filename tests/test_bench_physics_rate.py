@@ -42,3 +42,30 @@ def test_the_warm_up_is_not_timed(monkeypatch):
     assert rate > 10 * 50 / 0.5  # the 0.5 s first step lies outside the timed window
     slow = raw_physics_rate("ball_balance", 10, 50, warmup=0)
     assert slow < 10 * 50 / 0.5
+
+
+def test_bench_physics_parts_add_up_to_the_step(monkeypatch):
+    """`bench physics`: the parts' milliseconds add up to the timed steps' wall time (the
+    loop's own bookkeeping aside), resets are counted, and MuJoCo C has no host copy."""
+    from pipeline.bench.physics import bench
+
+    result = bench("humanoid", robots=40, steps=30, threads=1, warmup=2)
+    ms = result["ms_per_step"]
+    assert set(ms) == {"backend", "pull", "reset", "task"} and ms["pull"] == 0.0
+    assert min(ms.values()) >= 0.0 and ms["backend"] > ms["task"] > 0.0
+    total_s = sum(ms.values()) * 30 / 1e3
+    assert 0.9 * result["wall_s"] <= total_s <= result["wall_s"]
+    assert result["resets_per_step"] > 0  # random actions topple humanoids
+
+
+def test_bench_physics_on_mujoco_warp_times_its_host_copy_apart():
+    import pytest
+
+    pytest.importorskip("mujoco_warp")
+    from pipeline.bench.physics import bench
+
+    result = bench("ball_balance", robots=8, steps=4, backend="gpu", warmup=1)
+    ms = result["ms_per_step"]
+    assert result["backend"] == "gpu" and ms["pull"] > 0.0 and ms["backend"] > 0.0
+    total_s = sum(ms.values()) * 4 / 1e3
+    assert 0.9 * result["wall_s"] <= total_s <= result["wall_s"]

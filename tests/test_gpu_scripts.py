@@ -329,7 +329,7 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
     """gpu_concurrency_check.sh: its command lines parse: each task's `--pack auto` packs in
     turns and, where MPS starts (a stand-in daemon and a passing client check here), under
     MPS, and its jobs in 8 and 16 packs at once under MPS, each K enough for all its
-    jobs."""
+    jobs; before them, each task's physics alone by part at all its jobs' worlds."""
     for mps_starts in (False, True):
         root = tmp_path / str(mps_starts)
         root.mkdir()
@@ -346,6 +346,10 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
             extra = {"PYTHONPATH": f"{shim}:{BENCH.parents[1]}", "EXTRA_PATH": str(control)}
         calls = _run_with_parse_only_fleetpipe(root, "gpu_concurrency_check.sh",
                                                str(root / "R"), **extra).splitlines()
+        parts = [c for c in calls if '"bench", "physics"' in c]
+        assert len(parts) == 4 and all('"--backend", "gpu"' in c for c in parts)
+        assert '"--robots", "10500"' in parts[0]  # allegro_hand's 105 jobs' worlds
+        calls = [c for c in calls if c not in parts]
         assert len(calls) == (16 if mps_starts else 4), calls
         assert sum('"--gpu-sharing", "turns"' in c for c in calls) == 4
         assert sum('"--gpu-sharing", "mps"' in c for c in calls) == (12 if mps_starts else 0)

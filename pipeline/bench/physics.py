@@ -1,11 +1,19 @@
-"""Robot-steps per second of the CPU backend (physics + task functions, no policy).
+"""Robot-steps per second of a task's backend (physics + task functions, no policy), and
+where a step's time goes.
 
     fleetpipe bench physics [--task ball_balance] [--robots 100] [--steps 1000]
-        [--engine batch|rollout] [--threads K] [--set timestep=0.01 ...] [--json]
+        [--backend cpu|gpu] [--engine batch|rollout] [--threads K] [--warmup W]
+        [--set timestep=0.01 ...] [--json]
 
 Random actions in the action box, episodes reset as the fleet resets them (done or
-violating). Prints robot-steps/s over the timed steps and whether the state stayed
-finite, a coarse stability check for physics options.
+violating). Prints robot-steps/s over the timed steps, whether the state stayed finite (a
+coarse stability check for physics options), and each part's milliseconds a step:
+`backend` the backend's step (MuJoCo C's step on the cores; on MuJoCo Warp the control's
+copy to the device, the substeps' graph and the wait for it), `pull` (MuJoCo Warp: the
+copy of what the task functions read back to the host, after the device is done),
+`reset` (the episodes that ended, each reset with its forward), `task` (the task's
+functions on the host: controls, reward, violation, success, observation), and `resets`,
+the worlds reset a step. Random actions end more episodes than a trained fleet's do.
 """
 
 from __future__ import annotations
@@ -17,43 +25,95 @@ import numpy as np
 
 def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
           engine: str = "batch", threads: int | None = None,
-          config: dict | None = None, seed: int = 0) -> dict:
-    """Time `steps` env steps of `robots` worlds; returns a dict of the measurements."""
+          config: dict | None = None, seed: int = 0, backend: str = "cpu",
+          warmup: int = 0) -> dict:
+    """Time `steps` env steps of `robots` worlds after `warmup` untimed ones (MuJoCo Warp
+    compiles its kernels and captures its graphs on the first); returns a dict of the
+    measurements (`ms_per_step`: each part's, module docstring)."""
     from tasks.base import task_class
     from tasks.env import TaskEnv
 
     env = TaskEnv(task_class(task)(config), n=robots, seed=seed, nthread=threads,
-                  engine=engine)
+                  engine=engine, backend=backend)
+    parts = _PartTimer(env)
     rng = np.random.default_rng(seed)
-    actions = rng.uniform(env.action_low, env.action_high, size=(steps, robots, env.act_dim))
-    violations = 0
+    actions = rng.uniform(env.action_low, env.action_high,
+                          size=(warmup + steps, robots, env.act_dim))
+    violations = resets = 0
     started = time.perf_counter()
-    for t in range(steps):
+    for t in range(warmup + steps):
+        if t == warmup:
+            parts.totals = dict.fromkeys(parts.totals, 0.0)
+            violations = resets = 0
+            started = time.perf_counter()
+        t0 = time.perf_counter()
         result = env.step(actions[t])
+        parts.totals["step"] += time.perf_counter() - t0
         violations += int(result.violation.sum())
         ended = result.done | result.violation
         if ended.any():
+            resets += int(ended.sum())
+            t0 = time.perf_counter()
             env.reset(ended)
+            parts.totals["reset"] += time.perf_counter() - t0
     wall = time.perf_counter() - started
+    totals = parts.totals
+    ms = {"backend": totals["backend"] - totals["pull"], "pull": totals["pull"],
+          "reset": totals["reset"], "task": totals["step"] - totals["backend"]}
     finite = bool(np.isfinite(env.backend.physics().qpos).all())
-    return {"task": task, "robots": robots, "steps": steps, "engine": engine,
-            "threads": env.backend.nthread, "config": env.task.config,
+    return {"task": task, "robots": robots, "steps": steps, "backend": backend,
+            "engine": engine, "threads": getattr(env.backend, "nthread", None),
+            "config": env.task.config,
             "robot_steps_per_s": robots * steps / wall, "wall_s": wall,
-            "finite": finite}
+            "ms_per_step": {k: 1e3 * v / steps for k, v in ms.items()},
+            "resets_per_step": resets / steps, "finite": finite}
+
+
+class _PartTimer:
+    """Seconds in the backend's step and (MuJoCo Warp) its host copies, by wrapping the
+    env's backend; `totals` also holds the caller's "step" and "reset". On MuJoCo Warp a
+    copy waits for the device first, so `pull` is the copy alone and `backend` the rest
+    of the backend's step, the device's work with it."""
+
+    def __init__(self, env) -> None:
+        self.totals = {"step": 0.0, "reset": 0.0, "backend": 0.0, "pull": 0.0}
+        backend = env.backend
+        step = backend.step
+
+        def timed_step(ctrl, nstep):
+            t0 = time.perf_counter()
+            step(ctrl, nstep)
+            self.totals["backend"] += time.perf_counter() - t0
+
+        backend.step = timed_step
+        pull = getattr(backend, "_pull", None)
+        if pull is not None:
+            wp = backend._wp
+
+            def timed_pull():
+                wp.synchronize_device(backend.device)
+                t0 = time.perf_counter()
+                pull()
+                self.totals["pull"] += time.perf_counter() - t0
+
+            backend._pull = timed_pull
 
 
 def run(task: str, robots: int, steps: int, engine: str, threads: int | None,
-        config: dict, json_out: bool) -> dict:
+        config: dict, json_out: bool, backend: str = "cpu", warmup: int = 0) -> dict:
     """`bench` with `config` as task-config overrides ({key: number or string}, parsed by
     the command from its KEY=VALUE options); prints one line (or one JSON object) and
     returns the measurements."""
     import json
 
-    result = bench(task, robots, steps, engine, threads, config)
+    result = bench(task, robots, steps, engine, threads, config, backend=backend,
+                   warmup=warmup)
     if json_out:
         print(json.dumps(result))
     else:
-        print(f"{result['task']} N={result['robots']} engine={result['engine']} "
-              f"threads={result['threads']}: {result['robot_steps_per_s']:,.0f} robot-steps/s "
-              f"(finite={result['finite']})")
+        parts = ", ".join(f"{k} {v:.2f}" for k, v in result["ms_per_step"].items())
+        print(f"{result['task']} N={result['robots']} backend={result['backend']} "
+              f"engine={result['engine']} threads={result['threads']}: "
+              f"{result['robot_steps_per_s']:,.0f} robot-steps/s (finite={result['finite']}); "
+              f"ms a step: {parts}; {result['resets_per_step']:.1f} worlds reset a step")
     return result

@@ -11,14 +11,27 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
         task: str = typer.Option("ball_balance", "--task"),
         robots: int = typer.Option(100, "--robots", help="N worlds."),
         steps: int = typer.Option(1000, "--steps", help="Env steps to time."),
+        backend: str = typer.Option("cpu", "--backend", help="Physics: cpu (MuJoCo C) | gpu "
+                                    "(MuJoCo Warp)."),
         engine: str = typer.Option("batch", "--engine", help="CPU backend engine: batch | rollout."),
         threads: int | None = typer.Option(None, "--threads", help="MuJoCo threads (default: all cores)."),
         settings: list[str] = typer.Option([], "--set", metavar="KEY=VALUE",
                                            help="Task config override (repeatable)."),
+        warmup: int = typer.Option(0, "--warmup", help="Untimed steps first (MuJoCo Warp "
+                                   "compiles and captures on the first)."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:
-        """Robot-steps/s of the CPU backend: physics and task functions, random actions."""
+        """Robot-steps/s of a backend (physics and task functions, random actions) and ms a
+        step by part: the backend's step, its host copies, resets, task functions."""
+        from pipeline.bench.options import OptionError, engine_list
         from pipeline.bench.physics import run
         from pipeline.commands.key_values import parse_key_values
 
-        run(task, robots, steps, engine, threads, parse_key_values(settings), json_out)
+        try:
+            engines = engine_list(backend)
+            if len(engines) != 1:
+                raise OptionError(f"{backend!r}: one engine, cpu or gpu", "--backend")
+        except OptionError as e:
+            raise typer.BadParameter(str(e), param_hint=e.option) from None
+        run(task, robots, steps, engine, threads, parse_key_values(settings), json_out,
+            backend=backend, warmup=warmup)
