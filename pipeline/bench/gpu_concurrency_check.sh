@@ -38,14 +38,15 @@ bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RES
   timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
-# Where physics alone spends its step in one process at all the task's jobs' worlds: the substeps'
-# graph and the wait for it, the host copies, resets, task functions (`bench physics`).
+# Where physics alone spends its step in one process at all the task's jobs' worlds: the
+# substeps' graph and the wait for it, the host copies, resets, task functions (`bench
+# physics`).
 [ "${PARTS:-1}" = 0 ] || for t in $TASKS; do
   IFS=: read -r task jobs <<< "$t"
   log "parts_$task start"
   # Warp prints its kernel loads on stdout: only the JSON line goes to the file
-  timeout 150 fleetpipe bench physics --backend gpu --task "$task" --robots "$(( jobs * 100 ))" \
-    --steps 200 --warmup 20 --json 2>> "$R/parts.log" | grep '^{' >> "$R/physics_parts.jsonl"
+  timeout 150 fleetpipe bench physics --backend gpu --task "$task" \
+    --robots "$(( jobs * 100 ))" --steps 200 --warmup 20 --json 2>> "$R/parts.log" | grep '^{' >> "$R/physics_parts.jsonl"
   log "parts_$task rc=${PIPESTATUS[0]}"
 done
 # Whether MPS starts here at all (a container may not allow its daemon).
