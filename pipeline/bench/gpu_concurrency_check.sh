@@ -46,7 +46,8 @@ bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RES
   log "parts_$task start"
   # Warp prints its kernel loads on stdout: only the JSON line goes to the file
   timeout 150 fleetpipe bench physics --backend gpu --task "$task" \
-    --robots "$(( jobs * 100 ))" --steps 200 --warmup 20 --json 2>> "$R/parts.log" | grep '^{' >> "$R/physics_parts.jsonl"
+    --robots "$(( jobs * 100 ))" --steps 200 --warmup 20 --json 2>> "$R/parts.log" \
+    | grep '^{' >> "$R/physics_parts.jsonl"
   log "parts_$task rc=${PIPESTATUS[0]}"
 done
 # Whether MPS starts here at all (a container may not allow its daemon).
