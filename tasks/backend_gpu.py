@@ -6,7 +6,10 @@ Same interface as `tasks.backend_cpu.CpuBackend` (`physics()`, `step(ctrl, nstep
 functions read (qpos, qvel, ctrl, sensordata; a few hundred bytes a world) and the worlds'
 overflow flags are gathered into one device array and copied to host numpy arrays at once
 (one wait for the device a step). Substeps run on the device without a round trip; on CUDA they are
-captured once into a CUDA graph and replayed. Warp also runs on the CPU (device "cpu"),
+captured once into a CUDA graph and replayed. A reset of a few worlds computes their sensors
+on a small Data of its own, so that the other worlds are left exactly as they were (as MuJoCo
+C resets one world alone) and the forward costs a few worlds, not all N. Warp also runs on
+the CPU (device "cpu"),
 which is how the tests exercise this backend on a machine without a GPU.
 
 Numbers: MuJoCo Warp computes in float32 and its solver is not MuJoCo C's, so trajectories
@@ -27,6 +30,9 @@ from tasks.records import Physics, ResetState
 _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
 _KERNELS: dict[str, object] = {}  # Warp kernels of this module, defined on first use
 _MAXVAL = 1e10  # MuJoCo C's mjMAXVAL: a larger |qpos| or |qvel| is an unstable world
+# A reset of at most this many worlds computes their sensors on a Data of its own this size
+# (`GpuBackend._reset_on_spare`): a fleet of 100 robots a job resets a few worlds a step.
+RESET_WORLDS = 64
 
 
 class GraphCaptureWarning(RuntimeWarning):
@@ -96,7 +102,8 @@ class GpuBackend:
     """
 
     def __init__(self, model: mujoco.MjModel, n: int, device: str | None = None,
-                 nconmax: int | None = None, njmax: int | None = None) -> None:
+                 nconmax: int | None = None, njmax: int | None = None,
+                 reset_worlds: int = RESET_WORLDS) -> None:
         if n < 1:
             raise ValueError(f"n (worlds) must be >= 1, got {n}")
         if not warp_available():
@@ -132,6 +139,11 @@ class GpuBackend:
         self._overflow_flags = np.zeros(self.n, dtype=np.int64)
         self._qpos0 = np.array(model.qpos0, dtype=np.float64)
         self._unstable = np.zeros(self.n, dtype=bool)
+        # Resets of at most `reset_worlds` worlds compute their sensors on a Data of that
+        # many worlds (`_reset_on_spare`), made on first use; 0: always on all N worlds.
+        self.reset_worlds = max(0, min(int(reset_worlds), self.n - 1))
+        self._model, self._sizes = model, {"nconmax": nconmax, "njmax": njmax}
+        self._spare: dict[str, object] | None = None
         with wp.ScopedDevice(self.device):
             mjw.forward(self._m, self._d)
         self._pull()
@@ -210,19 +222,29 @@ class GpuBackend:
             return None
 
     def _forward(self) -> None:
-        """mjw.forward of every world; on CUDA replayed from a graph captured on first use
-        (uncaptured, forward is hundreds of kernel launches: a fixed cost per reset that
-        dominated the step of large fleets)."""
+        """mjw.forward of every world; on CUDA replayed from a graph (uncaptured, forward is
+        hundreds of kernel launches: a fixed cost per reset that dominated the step of large
+        fleets)."""
+        self._run_captured("forward", lambda: self._mjw.forward(self._m, self._d))
+
+    def _run_captured(self, name: str, launch) -> None:
+        """Run what `launch()` launches; on CUDA from the CUDA graph `name`, captured on the
+        second use (the first, uncaptured, loads the kernels' modules) and replayed after.
+        MuJoCo Warp defines some kernels (reset_data's) anew at every call, and hashing
+        them costs milliseconds of host time a call: a replay skips that too."""
         wp = self._wp
         if not wp.get_device(self.device).is_cuda:
-            self._mjw.forward(self._m, self._d)
+            launch()
             return
-        if "forward" not in self._graphs:
-            self._graphs["forward"] = self._capture(
-                "forward", lambda: self._mjw.forward(self._m, self._d))
-        graph = self._graphs["forward"]
+        if name not in self._graphs:
+            self._graphs[name] = False  # used once, uncaptured
+            launch()
+            return
+        if self._graphs[name] is False:
+            self._graphs[name] = self._capture(name, launch)
+        graph = self._graphs[name]
         if graph is None:
-            self._mjw.forward(self._m, self._d)
+            launch()
         else:
             wp.capture_launch(graph)
 
@@ -251,9 +273,9 @@ class GpuBackend:
         MuJoCo C's unstable worlds)."""
         h, k = self._host, ids.size
         sensors_before = h["sensordata"].copy()
-        self.reset(ids, ResetState(np.tile(self._qpos0, (k, 1)),
-                                   np.zeros((k, h["qvel"].shape[1])),
-                                   np.zeros((k, h["ctrl"].shape[1]))))
+        self._reset(ids, ResetState(np.tile(self._qpos0, (k, 1)),
+                                    np.zeros((k, h["qvel"].shape[1])),
+                                    np.zeros((k, h["ctrl"].shape[1]))), spare=False)
         # The first forward still reads the world's stale constraint rows (NaN) and leaves
         # NaN in its constraint forces and sensors; a second one starts from finite rows.
         # Forward leaves every world's state and warmstart as they are.
@@ -271,9 +293,16 @@ class GpuBackend:
 
     def _check_overflow(self) -> None:
         """Count and report worlds whose buffers overflowed since the last check."""
-        flags = self._overflow_flags & self._overflow_bits  # as `_pull` read them
+        if self._count_overflow(self._overflow_flags):  # as `_pull` read them
+            with self._wp.ScopedDevice(self.device):
+                self._d.overflow.zero_()
+
+    def _count_overflow(self, flags: np.ndarray) -> bool:
+        """Count the buffer overflows in per-world `flags` (MuJoCo Warp's overflow bits) in
+        `overflow_steps`, warning once per kind; whether there were any."""
+        flags = flags & self._overflow_bits
         if not flags.any():
-            return
+            return False
         for kind in self._mjw.OverflowType:
             if kind.value & self._overflow_bits and kind.value.bit_count() == 1:
                 hit = int(((flags & kind.value) != 0).sum())
@@ -286,8 +315,7 @@ class GpuBackend:
                             f" raise the task's nconmax/njmax", PhysicsOverflowWarning,
                             stacklevel=3)
                     self.overflow_steps[name] = self.overflow_steps.get(name, 0) + hit
-        with self._wp.ScopedDevice(self.device):
-            self._d.overflow.zero_()
+        return True
 
     def get_state(self) -> dict[str, np.ndarray]:
         """Every world's qpos, qvel, ctrl (host copies), for checkpoints. The solver's
@@ -314,7 +342,14 @@ class GpuBackend:
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
         """Put worlds `ids` (k,) into `state` (k rows each): model defaults (zero warmstart,
         time, activations), the drawn qpos/qvel/ctrl, then forward for their sensors; the
-        other worlds' state and observations are left as they were."""
+        other worlds' state and observations are left as they were. Up to `reset_worlds`
+        worlds: the forward on a spare Data (`_reset_on_spare`), which also leaves the other
+        worlds' next steps exactly as without the reset; more: a forward on all N."""
+        self._reset(ids, state, spare=True)
+
+    def _reset(self, ids: np.ndarray, state: ResetState, spare: bool) -> None:
+        """`reset`; `spare`: where at most `reset_worlds` worlds reset, their forward runs
+        on the spare Data (`_reset_on_spare`) instead of on all N worlds."""
         ids = np.asarray(ids, dtype=np.int64)
         if not ids.size:
             return
@@ -324,16 +359,75 @@ class GpuBackend:
         sensors_before = self._host["sensordata"].copy()
         with wp.ScopedDevice(self.device):
             self._reset_mask.assign(mask)
-            mjw.reset_data(self._m, d, reset=self._reset_mask)
+            self._run_captured("masked reset",
+                               lambda: mjw.reset_data(self._m, d, reset=self._reset_mask))
             # The host mirrors hold every other world's state exactly (float32 -> float64
             # -> float32 is lossless): write the drawn rows into them and send them whole.
             for name, rows in (("qpos", state.qpos), ("qvel", state.qvel),
                                ("ctrl", state.ctrl)):
                 self._host[name][ids] = rows
                 getattr(d, name).assign(self._host[name].astype(np.float32))
+            if spare and ids.size <= self.reset_worlds:
+                self._reset_on_spare(ids)
+                return
             # forward recomputes every world's sensors at its current state; the solver's
             # warmstart is only written by step, so the other worlds' next step is unchanged.
             self._forward()
         self._pull()
         keep = ~mask
         self._host["sensordata"][keep] = sensors_before[keep]
+
+    def _reset_on_spare(self, ids: np.ndarray) -> None:
+        """The sensors of just-reset worlds `ids` (their state already written to the host
+        mirrors and the device) from a forward on a spare Data of `reset_worlds` worlds:
+        the worlds' rows copied in, model defaults elsewhere, then forward, in one CUDA
+        graph, and one copy back. A forward on all N worlds costs nearly a substep of all
+        of them, and some world resets at almost every step of a fleet.
+
+        The N worlds' own forward is not needed: a step computes everything it uses from
+        the state (qpos, qvel, ctrl, activations, warmstart, time), which reset_data and the
+        writes above have set. MuJoCo Warp's arithmetic is per world, so the sensors are
+        the ones a forward on all N worlds gives (tests/test_backend_gpu.py)."""
+        wp, mjw = self._wp, self._mjw
+        spare, k = self._spare_data(), ids.size
+        for name in ("qpos", "qvel", "ctrl"):
+            rows = spare["host"][name]
+            rows[:] = spare["defaults"][name]
+            rows[:k] = self._host[name][ids]
+            spare["in"][name].assign(rows)
+
+        def launch() -> None:
+            data = spare["data"]
+            mjw.reset_data(self._m, data)
+            for name in ("qpos", "qvel", "ctrl"):
+                wp.copy(getattr(data, name), spare["in"][name])
+            mjw.forward(self._m, data)
+            wp.launch(_mirror_kernel(wp), dim=self.reset_worlds,
+                      inputs=[data.qpos, data.qvel, data.ctrl, data.sensordata, data.overflow],
+                      outputs=[spare["staging"]])
+
+        self._run_captured("spare forward", launch)
+        # What `_pull` would read for these worlds after a forward on all N (the state as
+        # the device holds it, in float32, and the sensors).
+        rows = spare["staging"].numpy()[:k]
+        for name, lo, hi in zip(_MIRRORED, self._columns[:-1], self._columns[1:], strict=True):
+            self._host[name][ids] = rows[:, lo:hi]
+        self._count_overflow(rows[:, -1].astype(np.int64))
+
+    def _spare_data(self) -> dict[str, object]:
+        """The spare Data of `reset_worlds` worlds and its buffers, made on first use."""
+        if self._spare is None:
+            wp, mjw, c = self._wp, self._mjw, self.reset_worlds
+            with wp.ScopedDevice(self.device):
+                data = mjw.make_data(self._model, nworld=c, **self._sizes)
+                mjw.reset_data(self._m, data)
+                defaults = {name: getattr(data, name).numpy().copy()
+                            for name in ("qpos", "qvel", "ctrl")}
+                self._spare = {
+                    "data": data, "defaults": defaults,
+                    "host": {name: v.copy() for name, v in defaults.items()},
+                    "in": {name: wp.empty(v.shape, dtype=wp.float32)
+                           for name, v in defaults.items()},
+                    "staging": wp.empty((c, int(self._columns[-1]) + 1), dtype=wp.float32),
+                }
+        return self._spare

@@ -118,3 +118,108 @@ def test_execution_options_are_checked_set_and_drop_the_captured_graphs():
     assert backend._m.opt.graph_conditional is False
     assert backend._m.opt.broadphase == backend._mjw.BroadphaseType.SAP_TILE
     assert backend._graphs == {}
+
+
+def _warp_env(task: str, n: int, reset_worlds: int | None = None) -> TaskEnv:
+    from tasks.base import task_class
+
+    env = TaskEnv(task_class(task)(), n, seed=5, backend="gpu", device="cpu")
+    if reset_worlds is not None:
+        env.backend.reset_worlds = reset_worlds
+    return env
+
+
+def _same_physics(a: TaskEnv, b: TaskEnv, rows=slice(None)) -> bool:
+    return all(np.array_equal(x[rows], y[rows])
+               for x, y in zip(a.backend.physics(), b.backend.physics(), strict=True))
+
+
+@pytest.mark.parametrize("task", ["ball_balance", "humanoid"])
+def test_a_few_worlds_reset_on_the_spare_data_get_the_same_state_and_sensors(task):
+    """Resets of up to `reset_worlds` worlds run their forward on a spare Data: the reset
+    worlds' state, sensors and observations are those of a forward on all N worlds, bit
+    for bit (Warp's CPU device), and their next steps too."""
+    n = 12
+    spare, whole = _warp_env(task, n), _warp_env(task, n, reset_worlds=0)
+    assert spare.backend.reset_worlds == min(backend_gpu.RESET_WORLDS, n - 1) == n - 1
+    rng = np.random.default_rng(0)
+    spare.reset(None), whole.reset(None)  # all 12: the forward on all worlds, both
+    assert spare.backend._spare is None
+    reset = np.zeros(n, dtype=bool)
+    reset[[1, 5, 7]] = True
+    for t in range(4):
+        actions = rng.uniform(spare.action_low, spare.action_high, size=(n, spare.act_dim))
+        spare.step(actions), whole.step(actions)
+        if t == 1:
+            a, b = spare.reset(reset), whole.reset(reset)
+            assert spare.backend._spare is not None
+            np.testing.assert_array_equal(a[reset], b[reset])
+        assert _same_physics(spare, whole, reset), t
+
+
+def test_a_reset_on_the_spare_data_leaves_the_other_worlds_steps_as_without_it():
+    """MuJoCo C resets one world alone; so does the spare Data: the other worlds step on
+    exactly as if no world had reset (a forward on all N worlds recomputes their derived
+    quantities at their current state, and on ball_balance their next steps move)."""
+    n = 12
+    reset_one, reset_none = _warp_env("ball_balance", n), _warp_env("ball_balance", n)
+    reset_one.reset(None), reset_none.reset(None)
+    rng = np.random.default_rng(1)
+    others = np.arange(n) != 4
+    for t in range(6):
+        actions = rng.uniform(reset_one.action_low, reset_one.action_high, size=(n, 3))
+        reset_one.step(actions), reset_none.step(actions)
+        if t == 1:
+            reset_one.reset(~others)
+        assert _same_physics(reset_one, reset_none, others), t
+    assert not _same_physics(reset_one, reset_none, ~others)
+
+
+def test_more_resets_than_the_spare_holds_take_the_forward_on_all_worlds():
+    n = 8
+    env, whole = _warp_env("ball_balance", n, reset_worlds=2), _warp_env("ball_balance", n, 0)
+    env.reset(None), whole.reset(None)
+    three = np.zeros(n, dtype=bool)
+    three[:3] = True
+    env.reset(three), whole.reset(three)
+    assert env.backend._spare is None and _same_physics(env, whole)
+
+
+def test_work_run_captured_runs_once_then_is_captured_then_replayed():
+    """`_run_captured` on a CUDA device (a stand-in Warp here): the first call launches
+    the kernels (loading their modules), the second captures them into a graph and replays
+    it, later calls only replay; a failed capture launches them again each time."""
+    from contextlib import contextmanager
+    from types import SimpleNamespace
+
+    backend = backend_gpu.GpuBackend(BallBalance().model, 2, device="cpu")
+    events: list[str] = []
+    capturing = [False]
+
+    @contextmanager
+    def scoped_capture():
+        capturing[0] = True
+        yield SimpleNamespace(graph="graph")
+        capturing[0] = False
+
+    backend._wp = SimpleNamespace(
+        get_device=lambda device: SimpleNamespace(is_cuda=True),
+        ScopedCapture=scoped_capture,
+        capture_launch=lambda graph: events.append(f"replay {graph}"))
+
+    def launch():
+        events.append("captured" if capturing[0] else "launched")
+
+    for _ in range(3):
+        backend._run_captured("masked reset", launch)
+    assert events == ["launched", "captured", "replay graph", "replay graph"]
+
+    def no_capture():
+        raise RuntimeError("no capture here")
+
+    backend._wp.ScopedCapture = no_capture
+    events.clear()
+    with pytest.warns(backend_gpu.GraphCaptureWarning):
+        for _ in range(3):
+            backend._run_captured("spare forward", launch)
+    assert events == ["launched"] * 3

@@ -67,5 +67,8 @@ def test_bench_physics_on_mujoco_warp_times_its_host_copy_apart():
     result = bench("ball_balance", robots=8, steps=4, backend="gpu", warmup=1)
     ms = result["ms_per_step"]
     assert result["backend"] == "gpu" and ms["pull"] > 0.0 and ms["backend"] > 0.0
+    assert result["reset_worlds"] == 7  # the default, at most the worlds less one
+    assert bench("ball_balance", robots=8, steps=1, backend="gpu",
+                 reset_worlds=0)["reset_worlds"] == 0
     total_s = sum(ms.values()) * 4 / 1e3
     assert 0.9 * result["wall_s"] <= total_s <= result["wall_s"]

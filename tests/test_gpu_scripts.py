@@ -347,7 +347,8 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
         calls = _run_with_parse_only_fleetpipe(root, "gpu_concurrency_check.sh",
                                                str(root / "R"), **extra).splitlines()
         parts = [c for c in calls if '"bench", "physics"' in c]
-        assert len(parts) == 4 and all('"--backend", "gpu"' in c for c in parts)
+        assert len(parts) == 8 and all('"--backend", "gpu"' in c for c in parts)
+        assert sum('"--reset-worlds", "0"' in c for c in parts) == 4
         assert '"--robots", "10500"' in parts[0]  # allegro_hand's 105 jobs' worlds
         calls = [c for c in calls if c not in parts]
         assert len(calls) == (16 if mps_starts else 4), calls

@@ -9,8 +9,8 @@
 # (mps8_TASK.json, mps16_TASK.json; the machine's cores shared out among them). Every
 # bench: MuJoCo Warp, both CUDA graphs, every job training from its first step, the packs
 # starting their steps together. Then the grid projected from each way (grid_WAY.json).
-# First, each task's physics alone in one process at all its jobs' worlds, by part
-# (physics_parts.jsonl; PARTS=0 skips it).
+# First, each task's physics alone in one process at all its jobs' worlds, by part, with the
+# resets' forward on a spare Data and on all worlds (physics_parts.jsonl; PARTS=0 skips it).
 # On an H100 (2026-12-25) four packs stepped 1.19x faster under MPS than in turns, and one
 # process of physics alone at four packs' worlds ran slower than four packs' whole steps
 # under MPS: the card runs more of MuJoCo Warp's small kernels at once than one process
@@ -43,12 +43,15 @@ bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RES
 # physics`).
 [ "${PARTS:-1}" = 0 ] || for t in $TASKS; do
   IFS=: read -r task jobs <<< "$t"
-  log "parts_$task start"
-  # Warp prints its kernel loads on stdout: only the JSON line goes to the file
-  timeout 150 fleetpipe bench physics --backend gpu --task "$task" \
-    --robots "$(( jobs * 100 ))" --steps 200 --warmup 20 --json 2>> "$R/parts.log" \
-    | grep '^{' >> "$R/physics_parts.jsonl"
-  log "parts_$task rc=${PIPESTATUS[0]}"
+  # resets' forward on a spare Data (the default), and on all worlds (the code before it)
+  for spare in "" 0; do
+    log "parts_$task${spare:+ reset-worlds $spare} start"
+    # Warp prints its kernel loads on stdout: only the JSON line goes to the file
+    timeout 150 fleetpipe bench physics --backend gpu --task "$task" \
+      --robots "$(( jobs * 100 ))" --steps 100 --warmup 20 ${spare:+--reset-worlds $spare} \
+      --json 2>> "$R/parts.log" | grep '^{' >> "$R/physics_parts.jsonl"
+    log "parts_$task rc=${PIPESTATUS[0]}"
+  done
 done
 # Whether MPS starts here at all (a container may not allow its daemon).
 mps=$(timeout 120 python3 -c "from pipeline.run.gpu_sharing import GpuSharing

@@ -3,7 +3,7 @@ where a step's time goes.
 
     fleetpipe bench physics [--task ball_balance] [--robots 100] [--steps 1000]
         [--backend cpu|gpu] [--engine batch|rollout] [--threads K] [--warmup W]
-        [--set timestep=0.01 ...] [--json]
+        [--reset-worlds R] [--set timestep=0.01 ...] [--json]
 
 Random actions in the action box, episodes reset as the fleet resets them (done or
 violating). Prints robot-steps/s over the timed steps, whether the state stayed finite (a
@@ -26,15 +26,21 @@ import numpy as np
 def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
           engine: str = "batch", threads: int | None = None,
           config: dict | None = None, seed: int = 0, backend: str = "cpu",
-          warmup: int = 0) -> dict:
+          warmup: int = 0, reset_worlds: int | None = None) -> dict:
     """Time `steps` env steps of `robots` worlds after `warmup` untimed ones (MuJoCo Warp
     compiles its kernels and captures its graphs on the first); returns a dict of the
-    measurements (`ms_per_step`: each part's, module docstring)."""
+    measurements (`ms_per_step`: each part's, module docstring). `reset_worlds`: MuJoCo
+    Warp's spare Data size for resets (`GpuBackend.reset_worlds`; 0: every reset's forward
+    on all worlds; None: the default)."""
     from tasks.base import task_class
     from tasks.env import TaskEnv
 
     env = TaskEnv(task_class(task)(config), n=robots, seed=seed, nthread=threads,
                   engine=engine, backend=backend)
+    if reset_worlds is not None:
+        if backend != "gpu":
+            raise ValueError("reset_worlds is MuJoCo Warp's (backend gpu)")
+        env.backend.reset_worlds = max(0, min(int(reset_worlds), robots - 1))
     parts = _PartTimer(env)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(env.action_low, env.action_high,
@@ -63,6 +69,7 @@ def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
     finite = bool(np.isfinite(env.backend.physics().qpos).all())
     return {"task": task, "robots": robots, "steps": steps, "backend": backend,
             "engine": engine, "threads": getattr(env.backend, "nthread", None),
+            "reset_worlds": getattr(env.backend, "reset_worlds", None),
             "config": env.task.config,
             "robot_steps_per_s": robots * steps / wall, "wall_s": wall,
             "ms_per_step": {k: 1e3 * v / steps for k, v in ms.items()},
@@ -100,14 +107,15 @@ class _PartTimer:
 
 
 def run(task: str, robots: int, steps: int, engine: str, threads: int | None,
-        config: dict, json_out: bool, backend: str = "cpu", warmup: int = 0) -> dict:
+        config: dict, json_out: bool, backend: str = "cpu", warmup: int = 0,
+        reset_worlds: int | None = None) -> dict:
     """`bench` with `config` as task-config overrides ({key: number or string}, parsed by
     the command from its KEY=VALUE options); prints one line (or one JSON object) and
     returns the measurements."""
     import json
 
     result = bench(task, robots, steps, engine, threads, config, backend=backend,
-                   warmup=warmup)
+                   warmup=warmup, reset_worlds=reset_worlds)
     if json_out:
         print(json.dumps(result))
     else:

@@ -19,6 +19,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
                                            help="Task config override (repeatable)."),
         warmup: int = typer.Option(0, "--warmup", help="Untimed steps first (MuJoCo Warp "
                                    "compiles and captures on the first)."),
+        reset_worlds: int | None = typer.Option(None, "--reset-worlds", min=0, help="MuJoCo "
+                                                "Warp: resets of up to this many worlds "
+                                                "run their forward on a spare Data (0: on "
+                                                "all worlds) [default: the backend's]."),
         json_out: bool = typer.Option(False, "--json", help="Print one JSON object."),
     ) -> None:
         """Robot-steps/s of a backend (physics and task functions, random actions) and ms a
@@ -31,7 +35,10 @@ def register(app: typer.Typer, bench_app: typer.Typer, expert_app: typer.Typer) 
             engines = engine_list(backend)
             if len(engines) != 1:
                 raise OptionError(f"{backend!r}: one engine, cpu or gpu", "--backend")
+            if reset_worlds is not None and engines != ["gpu"]:
+                raise OptionError("--reset-worlds is MuJoCo Warp's: give --backend gpu",
+                                  "--reset-worlds")
         except OptionError as e:
             raise typer.BadParameter(str(e), param_hint=e.option) from None
         run(task, robots, steps, engine, threads, parse_key_values(settings), json_out,
-            backend=backend, warmup=warmup)
+            backend=backend, warmup=warmup, reset_worlds=reset_worlds)
