@@ -223,3 +223,31 @@ def test_work_run_captured_runs_once_then_is_captured_then_replayed():
         for _ in range(3):
             backend._run_captured("spare forward", launch)
     assert events == ["launched"] * 3
+
+
+def test_resets_on_cuda_replay_their_graphs_and_agree_with_the_forward_on_all_worlds():
+    """On CUDA: the masked reset and the spare Data's forward are captured on their second
+    use and replayed after, and the reset worlds' observations agree with a forward on all
+    worlds (to float32 and solver tolerance: CUDA's contact order may differ run to run)."""
+    import torch
+
+    if not torch.cuda.is_available():
+        pytest.skip("needs a CUDA device")
+    from tasks.base import task_class
+
+    n = 256
+    spare, whole = (TaskEnv(task_class("humanoid")(), n, seed=5, backend="gpu",
+                            device="cuda") for _ in range(2))
+    whole.backend.reset_worlds = 0
+    spare.reset(None), whole.reset(None)
+    rng = np.random.default_rng(0)
+    for t in range(4):
+        actions = rng.uniform(spare.action_low, spare.action_high, size=(n, spare.act_dim))
+        spare.step(actions), whole.step(actions)
+        mask = np.zeros(n, dtype=bool)
+        mask[rng.choice(n, 5, replace=False)] = True
+        a, b = spare.reset(mask), whole.reset(mask)
+        np.testing.assert_allclose(a[mask], b[mask], atol=1e-4, rtol=1e-4)
+    graphs = spare.backend._graphs
+    assert graphs["masked reset"] not in (None, False)
+    assert graphs["spare forward"] not in (None, False)

@@ -38,6 +38,11 @@ bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RES
   timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
+# The CUDA checks first: resets on the spare Data against a forward on all worlds.
+log "check start"
+timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_backend_gpu.py -k "cuda" \
+  > "$R/check.log" 2>&1
+log "check rc=$?"
 # Where physics alone spends its step in one process at all the task's jobs' worlds: the
 # substeps' graph and the wait for it, the host copies, resets, task functions (`bench
 # physics`).
