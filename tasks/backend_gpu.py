@@ -356,7 +356,8 @@ class GpuBackend:
         wp, mjw, d = self._wp, self._mjw, self._d
         mask = np.zeros(self.n, dtype=bool)
         mask[ids] = True
-        sensors_before = self._host["sensordata"].copy()
+        on_spare = spare and ids.size <= self.reset_worlds
+        sensors_before = None if on_spare else self._host["sensordata"].copy()
         with wp.ScopedDevice(self.device):
             self._reset_mask.assign(mask)
             self._run_captured("masked reset",
@@ -367,11 +368,12 @@ class GpuBackend:
                                ("ctrl", state.ctrl)):
                 self._host[name][ids] = rows
                 getattr(d, name).assign(self._host[name].astype(np.float32))
-            if spare and ids.size <= self.reset_worlds:
+            if on_spare:
                 self._reset_on_spare(ids)
                 return
-            # forward recomputes every world's sensors at its current state; the solver's
-            # warmstart is only written by step, so the other worlds' next step is unchanged.
+            # forward recomputes every world's sensors at its current state (and the other
+            # derived quantities: on ball_balance the other worlds' next steps move with
+            # them, docs/benchmarks.md, which the spare Data avoids)
             self._forward()
         self._pull()
         keep = ~mask
@@ -415,7 +417,11 @@ class GpuBackend:
         self._count_overflow(rows[:, -1].astype(np.int64))
 
     def _spare_data(self) -> dict[str, object]:
-        """The spare Data of `reset_worlds` worlds and its buffers, made on first use."""
+        """The spare Data of `reset_worlds` worlds and its buffers, made on first use (and
+        again, with its graph, where `reset_worlds` changed since)."""
+        if self._spare is not None and self._spare["worlds"] != self.reset_worlds:
+            self._spare = None
+            self._graphs.pop("spare forward", None)
         if self._spare is None:
             wp, mjw, c = self._wp, self._mjw, self.reset_worlds
             with wp.ScopedDevice(self.device):
@@ -424,7 +430,7 @@ class GpuBackend:
                 defaults = {name: getattr(data, name).numpy().copy()
                             for name in ("qpos", "qvel", "ctrl")}
                 self._spare = {
-                    "data": data, "defaults": defaults,
+                    "worlds": c, "data": data, "defaults": defaults,
                     "host": {name: v.copy() for name, v in defaults.items()},
                     "in": {name: wp.empty(v.shape, dtype=wp.float32)
                            for name, v in defaults.items()},

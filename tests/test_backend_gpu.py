@@ -251,3 +251,15 @@ def test_resets_on_cuda_replay_their_graphs_and_agree_with_the_forward_on_all_wo
     graphs = spare.backend._graphs
     assert graphs["masked reset"] not in (None, False)
     assert graphs["spare forward"] not in (None, False)
+
+
+def test_a_changed_spare_size_makes_a_new_spare_data():
+    n = 10
+    env, whole = _warp_env("ball_balance", n), _warp_env("ball_balance", n, reset_worlds=0)
+    env.reset(None), whole.reset(None)
+    for size, count in ((2, 2), (5, 4)):
+        env.backend.reset_worlds = size
+        mask = np.zeros(n, dtype=bool)
+        mask[:count] = True
+        env.reset(mask), whole.reset(mask)
+        assert env.backend._spare["worlds"] == size and _same_physics(env, whole, mask)
