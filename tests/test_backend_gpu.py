@@ -241,7 +241,7 @@ def test_resets_on_cuda_replay_their_graphs_and_agree_with_the_forward_on_all_wo
     whole.backend.reset_worlds = 0
     spare.reset(None), whole.reset(None)
     rng = np.random.default_rng(0)
-    for t in range(4):
+    for _ in range(4):
         actions = rng.uniform(spare.action_low, spare.action_high, size=(n, spare.act_dim))
         spare.step(actions), whole.step(actions)
         mask = np.zeros(n, dtype=bool)

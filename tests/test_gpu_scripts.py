@@ -285,6 +285,19 @@ def test_every_fleetpipe_call_of_the_precision_check_parses(tmp_path):
     assert len(text.splitlines()) == 8
 
 
+def _mps_that_starts(root: Path) -> dict[str, str]:
+    """The environment in which a GPU script's MPS starts here: a stand-in control program
+    and the real package with a CUDA client check that passes (there is no CUDA here)."""
+    shim, control = root / "shim", root / "control"
+    shim.mkdir()
+    control.mkdir()
+    (shim / "sitecustomize.py").write_text(
+        "import pipeline.run.gpu_sharing as g\ng._client_fails = lambda env: ''\n")
+    (control / "nvidia-cuda-mps-control").write_text("#!/bin/sh\ncat > /dev/null\n")
+    (control / "nvidia-cuda-mps-control").chmod(0o755)
+    return {"PYTHONPATH": f"{shim}:{BENCH.parents[1]}", "EXTRA_PATH": str(control)}
+
+
 def test_every_fleetpipe_call_of_the_sharing_check_parses(tmp_path):
     """gpu_sharing_check.sh: its command lines parse (its physics step, which steps physics
     itself, left out): every task's packs in turns, under MPS where it starts (here, with
@@ -294,19 +307,7 @@ def test_every_fleetpipe_call_of_the_sharing_check_parses(tmp_path):
     for mps_starts in (False, True):
         root = tmp_path / str(mps_starts)
         root.mkdir()
-        extra = {}
-        if mps_starts:
-            shim = root / "shim"
-            shim.mkdir()
-            real = BENCH.parents[1]
-            # the real package, with a client check that passes (no CUDA here)
-            (shim / "sitecustomize.py").write_text(
-                "import pipeline.run.gpu_sharing as g\ng._client_fails = lambda env: ''\n")
-            control = root / "control"
-            control.mkdir()
-            (control / "nvidia-cuda-mps-control").write_text("#!/bin/sh\ncat > /dev/null\n")
-            (control / "nvidia-cuda-mps-control").chmod(0o755)
-            extra = {"PYTHONPATH": f"{shim}:{real}", "EXTRA_PATH": str(control)}
+        extra = _mps_that_starts(root) if mps_starts else {}
         text = _run_with_parse_only_fleetpipe(root, "gpu_sharing_check.sh", str(root / "R"),
                                               PHYSICS="0", **extra)
         calls = text.splitlines()
@@ -333,17 +334,7 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
     for mps_starts in (False, True):
         root = tmp_path / str(mps_starts)
         root.mkdir()
-        extra = {}
-        if mps_starts:
-            shim = root / "shim"
-            shim.mkdir()
-            (shim / "sitecustomize.py").write_text(
-                "import pipeline.run.gpu_sharing as g\ng._client_fails = lambda env: ''\n")
-            control = root / "control"
-            control.mkdir()
-            (control / "nvidia-cuda-mps-control").write_text("#!/bin/sh\ncat > /dev/null\n")
-            (control / "nvidia-cuda-mps-control").chmod(0o755)
-            extra = {"PYTHONPATH": f"{shim}:{BENCH.parents[1]}", "EXTRA_PATH": str(control)}
+        extra = _mps_that_starts(root) if mps_starts else {}
         calls = _run_with_parse_only_fleetpipe(root, "gpu_concurrency_check.sh",
                                                str(root / "R"), **extra).splitlines()
         parts = [c for c in calls if '"bench", "physics"' in c]

@@ -25,19 +25,9 @@ log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
 begin_results "$R/gpu_util.csv" 5
 S=${STEPS:-300}
-precision() {  # TASK -> its precision
-  if [ -n "${PRECISION:-}" ]; then echo "$PRECISION"
-  elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
-}
 TASKS="allegro_hand:105 humanoid:90 anymal:90 ball_balance:105"  # task:jobs, heaviest first
 B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
    --open-gate)
-bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RESULTS_DIR
-  local name=$1 limit=$2; shift 2
-  log "$name start"
-  timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
-  log "$name rc=$?"
-}
 # The CUDA checks first: resets on the spare Data against a forward on all worlds.
 log "check start"
 timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_backend_gpu.py -k "cuda" \
@@ -59,18 +49,17 @@ log "check rc=$?"
   done
 done
 # Whether MPS starts here at all (a container may not allow its daemon).
-mps=$(timeout 120 python3 -c "from pipeline.run.gpu_sharing import GpuSharing
-with GpuSharing('mps') as s:
-    print(s.used, s.why)" 2>&1 | tail -1)
+mps=$(mps_usable)
 log "mps: $mps"
 for t in $TASKS; do
   IFS=: read -r task jobs <<< "$t"
-  p=$(precision "$task")
-  bench "turns4_$task" 300 --task "$task" --packs auto --precision "$p" --gpu-sharing turns
+  p=$(task_precision "$task")
+  bench_into "turns4_$task" 300 --task "$task" --packs auto --precision "$p" \
+    --gpu-sharing turns
   [[ "$mps" == mps* ]] || continue
-  bench "mps4_$task" 300 --task "$task" --packs auto --precision "$p" --gpu-sharing mps
+  bench_into "mps4_$task" 300 --task "$task" --packs auto --precision "$p" --gpu-sharing mps
   for m in ${AT_ONCE:-8 16}; do
-    bench "mps${m}_$task" 300 --task "$task" --packs "$(( (jobs + m - 1) / m ))" \
+    bench_into "mps${m}_$task" 300 --task "$task" --packs "$(( (jobs + m - 1) / m ))" \
       --at-once "$m" --precision "$p" --gpu-sharing mps
   done
 done

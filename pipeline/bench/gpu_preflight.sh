@@ -5,7 +5,7 @@
 # where the code looks and exits 2, so that a run on a machine whose copy lacks them stops at
 # once instead of failing each step after its setup. begin_results FILE SECONDS: the three
 # at the start of a results folder (the sampler into FILE, the check, the commit and card
-# in the log). start_mps / stop_mps: below.
+# in the log). start_mps / stop_mps, task_precision, bench_into and mps_usable: below.
 # A `fleetpipe` launcher that runs the app when imported (no `__main__` guard) makes every
 # process that `bench sweep --at-once` spawns run the command again (multiprocessing
 # re-imports the main script in a spawned child), and the packs die without a result. Where
@@ -78,4 +78,28 @@ start_gpu_sampler() {
       --format=csv,noheader >> "$1"; sleep "$2"; done ) &
   sampler=$!
   trap 'kill $sampler 2>/dev/null; stop_mps' EXIT
+}
+
+# task_precision TASK: $PRECISION where set, else the task's faster precision on an H100 on
+# 2026-12-25 (bfloat16, but TF32 for ball_balance).
+task_precision() {
+  if [ -n "${PRECISION:-}" ]; then echo "$PRECISION"
+  elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
+}
+
+# bench_into NAME TIMEOUT_S ARGS...: `fleetpipe` with the script's array B (a bench sweep's
+# common arguments) and ARGS, its JSON in $R/NAME.json and its output in $R/NAME.log.
+bench_into() {
+  local name=$1 limit=$2; shift 2
+  log "$name start"
+  timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
+  log "$name rc=$?"
+}
+
+# mps_usable: "mps " where CUDA's Multi-Process Service starts here, as `--gpu-sharing mps`
+# starts it (a container may not allow its daemon), else "turns WHY".
+mps_usable() {
+  timeout 120 python3 -c "from pipeline.run.gpu_sharing import GpuSharing
+with GpuSharing('mps') as s:
+    print(s.used, s.why)" 2>&1 | tail -1
 }

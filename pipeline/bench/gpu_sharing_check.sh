@@ -25,10 +25,6 @@ log() { echo "$(date -u +%FT%T) $*" >> "$R/progress.log"; }
 . "$(dirname "$0")/gpu_preflight.sh"
 begin_results "$R/gpu_util.csv" 5
 S=${STEPS:-300}
-precision() {  # TASK -> its precision
-  if [ -n "${PRECISION:-}" ]; then echo "$PRECISION"
-  elif [ "$1" = ball_balance ]; then echo tf32; else echo bfloat16; fi
-}
 TASKS="ball_balance:27:105 humanoid:23:90 anymal:23:90 allegro_hand:27:105"  # task:K:jobs
 # The CUDA checks first: the graphs (update, forward, pretraining) against kernel by kernel.
 log "check start"
@@ -37,24 +33,17 @@ timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_update_graph.py 
 log "check rc=$?"
 B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
    --open-gate)
-bench() {  # NAME TIMEOUT_S ARGS...: one bench sweep, its JSON and log under RESULTS_DIR
-  local name=$1 limit=$2; shift 2
-  log "$name start"
-  timeout "$limit" fleetpipe "${B[@]}" "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
-  log "$name rc=$?"
-}
 # Whether MPS starts here at all (a container may not allow its daemon): if not, its benches
 # would only repeat the turns' ones.
-mps=$(timeout 120 python3 -c "from pipeline.run.gpu_sharing import GpuSharing
-with GpuSharing('mps') as s:
-    print(s.used, s.why)" 2>&1 | tail -1)
+mps=$(mps_usable)
 log "mps: $mps"
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
-  bench "packs_$task" 240 --task "$task" --packs auto --precision "$(precision "$task")" \
+  p=$(task_precision "$task")
+  bench_into "packs_$task" 240 --task "$task" --packs auto --precision "$p" \
     --gpu-sharing turns
-  [[ "$mps" == mps* ]] && bench "mps_$task" 240 --task "$task" --packs auto \
-    --precision "$(precision "$task")" --gpu-sharing mps
+  [[ "$mps" == mps* ]] && bench_into "mps_$task" 240 --task "$task" --packs auto \
+    --precision "$p" --gpu-sharing mps
 done
 log "physics start"
 [ "${PHYSICS:-1}" = 0 ] || for t in $TASKS; do
@@ -72,14 +61,15 @@ line = json.dumps({'task': task, 'worlds': worlds, 'warp_options': options,
                    'robot_steps_per_s': raw_physics_rate(task, worlds, 200, backend='gpu',
                    threads=int(sys.argv[4]), warp_options=options)})
 open(sys.argv[5], 'a').write(line + chr(10))" \
-      "$task" "${run%%:*}" "${run#*:}" "$(nproc)" "$R/physics.jsonl" >> "$R/physics.log" 2>&1
+      "$task" "${run%%:*}" "${run#*:}" "$(nproc)" "$R/physics.jsonl" \
+      >> "$R/physics.log" 2>&1
   done
 done
 log "physics rc=$?"
 for t in $TASKS; do
   IFS=: read -r task k jobs <<< "$t"
-  bench "one_$task" 300 --task "$task" --packs "$jobs" --precision "$(precision "$task")" \
-    --gpu-sharing turns
+  bench_into "one_$task" 300 --task "$task" --packs "$jobs" \
+    --precision "$(task_precision "$task")" --gpu-sharing turns
 done
 for way in packs mps one; do
   python3 -m pipeline.bench.project_files paper_gpu "$R/${way}"_*.json \
