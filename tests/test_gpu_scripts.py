@@ -327,10 +327,11 @@ def test_every_fleetpipe_call_of_the_sharing_check_parses(tmp_path):
 
 
 def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
-    """gpu_concurrency_check.sh: its command lines parse: each task's `--pack auto` packs in
-    turns and, where MPS starts (a stand-in daemon and a passing client check here), under
-    MPS, and its jobs in 8 and 16 packs at once under MPS, each K enough for all its
-    jobs; before them, each task's physics alone by part at all its jobs' worlds."""
+    """gpu_concurrency_check.sh: its command lines parse: each task's `--pack auto` packs
+    under MPS where it starts (a stand-in daemon and a passing client check here), and its
+    jobs in 8 and 16 packs at once under MPS, each K enough for all its jobs; the two
+    heaviest tasks' packs also in turns, and before all that, their physics alone by part
+    at all their jobs' worlds."""
     for mps_starts in (False, True):
         root = tmp_path / str(mps_starts)
         root.mkdir()
@@ -338,12 +339,14 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
         calls = _run_with_parse_only_fleetpipe(root, "gpu_concurrency_check.sh",
                                                str(root / "R"), **extra).splitlines()
         parts = [c for c in calls if '"bench", "physics"' in c]
-        assert len(parts) == 8 and all('"--backend", "gpu"' in c for c in parts)
-        assert sum('"--reset-worlds", "0"' in c for c in parts) == 4
+        assert len(parts) == 4 and all('"--backend", "gpu"' in c for c in parts)
+        assert sum('"--reset-worlds", "0"' in c for c in parts) == 2
         assert '"--robots", "10500"' in parts[0]  # allegro_hand's 105 jobs' worlds
+        assert '"--robots", "9000"' in parts[2]  # humanoid's 90
         calls = [c for c in calls if c not in parts]
-        assert len(calls) == (16 if mps_starts else 4), calls
-        assert sum('"--gpu-sharing", "turns"' in c for c in calls) == 4
+        assert len(calls) == (14 if mps_starts else 2), calls
+        turns = [c for c in calls if '"--gpu-sharing", "turns"' in c]
+        assert len(turns) == 2 and '"allegro_hand"' in turns[0] and '"humanoid"' in turns[1]
         assert sum('"--gpu-sharing", "mps"' in c for c in calls) == (12 if mps_starts else 0)
         for task, jobs in (("allegro_hand", 105), ("humanoid", 90), ("anymal", 90),
                            ("ball_balance", 105)):

@@ -9,8 +9,10 @@
 # (mps8_TASK.json, mps16_TASK.json; the machine's cores shared out among them). Every
 # bench: MuJoCo Warp, both CUDA graphs, every job training from its first step, the packs
 # starting their steps together. Then the grid projected from each way (grid_WAY.json).
-# First, each task's physics alone in one process at all its jobs' worlds, by part, with the
-# resets' forward on a spare Data and on all worlds (physics_parts.jsonl; PARTS=0 skips it).
+# First, physics alone in one process at all the task's jobs' worlds, by part, with the
+# resets' forward on a spare Data and on all worlds (physics_parts.jsonl). To fit one lease
+# of 30 minutes (about 25 here), the turns and the parts are timed for the two heaviest
+# tasks only: TURNS_TASKS and PARTS_TASKS (default "allegro_hand humanoid") name others.
 # On an H100 (2026-12-25) four packs stepped 1.19x faster under MPS than in turns, and one
 # process of physics alone at four packs' worlds ran slower than four packs' whole steps
 # under MPS: the card runs more of MuJoCo Warp's small kernels at once than one process
@@ -36,8 +38,9 @@ log "check rc=$?"
 # Where physics alone spends its step in one process at all the task's jobs' worlds: the
 # substeps' graph and the wait for it, the host copies, resets, task functions (`bench
 # physics`).
-[ "${PARTS:-1}" = 0 ] || for t in $TASKS; do
+for t in $TASKS; do
   IFS=: read -r task jobs <<< "$t"
+  [[ " ${PARTS_TASKS-allegro_hand humanoid} " == *" $task "* ]] || continue
   # resets' forward on a spare Data (the default), and on all worlds (the code before it)
   for spare in "" 0; do
     log "parts_$task${spare:+ reset-worlds $spare} start"
@@ -54,8 +57,9 @@ log "mps: $mps"
 for t in $TASKS; do
   IFS=: read -r task jobs <<< "$t"
   p=$(task_precision "$task")
-  bench_into "turns4_$task" 300 --task "$task" --packs auto --precision "$p" \
-    --gpu-sharing turns
+  [[ " ${TURNS_TASKS-allegro_hand humanoid} " == *" $task "* ]] &&
+    bench_into "turns4_$task" 300 --task "$task" --packs auto --precision "$p" \
+      --gpu-sharing turns
   [[ "$mps" == mps* ]] || continue
   bench_into "mps4_$task" 300 --task "$task" --packs auto --precision "$p" --gpu-sharing mps
   for m in ${AT_ONCE:-8 16}; do
