@@ -64,11 +64,12 @@ def test_bench_physics_on_mujoco_warp_times_its_host_copy_apart():
     pytest.importorskip("mujoco_warp")
     from pipeline.bench.physics import bench
 
-    result = bench("ball_balance", robots=8, steps=4, backend="gpu", warmup=1)
-    ms = result["ms_per_step"]
-    assert result["backend"] == "gpu" and ms["pull"] > 0.0 and ms["backend"] > 0.0
-    assert result["reset_worlds"] == 7  # the default, at most the worlds less one
-    assert bench("ball_balance", robots=8, steps=1, backend="gpu",
-                 reset_worlds=0)["reset_worlds"] == 0
-    total_s = sum(ms.values()) * 4 / 1e3
-    assert 0.9 * result["wall_s"] <= total_s <= result["wall_s"]
+    for reset_worlds, expected in ((None, 7), (0, 0)):  # the default: the worlds less one
+        result = bench("humanoid", robots=8, steps=30, backend="gpu", warmup=1,
+                       reset_worlds=reset_worlds)
+        ms = result["ms_per_step"]
+        assert result["backend"] == "gpu" and result["reset_worlds"] == expected
+        assert ms["pull"] > 0.0 and ms["backend"] > 0.0 and min(ms.values()) >= 0.0
+        assert result["resets_per_step"] > 0  # (a reset on all worlds copies back too)
+        total_s = sum(ms.values()) * 30 / 1e3
+        assert 0.9 * result["wall_s"] <= total_s <= result["wall_s"]

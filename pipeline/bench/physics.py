@@ -77,19 +77,23 @@ def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
 
 
 class _PartTimer:
-    """Seconds in the backend's step and (MuJoCo Warp) its host copies, by wrapping the
-    env's backend; `totals` also holds the caller's "step" and "reset". On MuJoCo Warp a
-    copy waits for the device first, so `pull` is the copy alone and `backend` the rest
-    of the backend's step, the device's work with it."""
+    """Seconds in the backend's step and (MuJoCo Warp) the step's host copy, by wrapping the
+    env's backend; `totals` also holds the caller's "step" and "reset". On MuJoCo Warp the
+    copy waits for the device first, so `pull` is the copy alone and `backend` the rest of
+    the backend's step, the device's work with it (a reset's own copy stays the reset's)."""
 
     def __init__(self, env) -> None:
         self.totals = {"step": 0.0, "reset": 0.0, "backend": 0.0, "pull": 0.0}
         backend = env.backend
-        step = backend.step
+        step, in_step = backend.step, [False]
 
         def timed_step(ctrl, nstep):
             t0 = time.perf_counter()
-            step(ctrl, nstep)
+            in_step[0] = True
+            try:
+                step(ctrl, nstep)
+            finally:
+                in_step[0] = False
             self.totals["backend"] += time.perf_counter() - t0
 
         backend.step = timed_step
@@ -98,6 +102,9 @@ class _PartTimer:
             wp = backend._wp
 
             def timed_pull():
+                if not in_step[0]:
+                    pull()
+                    return
                 wp.synchronize_device(backend.device)
                 t0 = time.perf_counter()
                 pull()

@@ -126,13 +126,13 @@ def measure_pack(specs: list[dict[str, Any]], allocation_workers: int = 0,
     cuda = torch.cuda.is_available() and str(specs[0].get("device", "cpu")).startswith("cuda")
     if cuda:
         torch.cuda.reset_peak_memory_stats()
-    busy_before, own_before = _busy_cpu_s(), _own_cpu_s()
-    started = time.perf_counter()
     def on_ready() -> None:
         if start_line is not None:
             start_line.wait()
         marks["steps_started_at"] = time.time()
 
+    busy_before, own_before = _busy_cpu_s(), _own_cpu_s()
+    started = time.perf_counter()
     results = run_pack(specs, on_step=on_step, allocation_workers=allocation_workers,
                        on_ready=on_ready)
     wall = time.perf_counter() - started
