@@ -19,7 +19,8 @@ the packs run in turns, with a warning that says why: the sweep's work never wai
 process, and "turns" otherwise, without a warning (`why` says which). The other processes
 matter because an MPS server serves one user's processes: while it runs, another user's
 CUDA work on its GPUs waits for it. Measured on an H100 (2026-12-25, docs/benchmarks.md):
-four packs a GPU stepped 1.03-1.43x faster under MPS than in turns, 1.19x over the grid.
+four packs a GPU stepped 1.03-1.43x faster under MPS than in turns (the four tasks'
+steps together: 1.19x).
 
 Only the machine the driver runs on gets a daemon: on a Ray cluster, start one on each
 node (`nvidia-cuda-mps-control -d`, with the same CUDA_MPS_PIPE_DIRECTORY in the workers'
