@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import json
 import tempfile
-import time
-
-import numpy as np
 
 
 def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
@@ -21,6 +18,7 @@ def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
     on `threads` MuJoCo threads (1: as a job runs by default), after `warmup` untimed
     steps (MuJoCo Warp compiles its kernels and captures its graphs on the first ones);
     `warp_options`: MuJoCo Warp execution options (`GpuBackend.set_execution_options`)."""
+    from pipeline.bench.physics import random_steps
     from tasks import make_task
 
     env = make_task(task, robots, seed=seed, backend=backend, nthread=threads)
@@ -28,20 +26,8 @@ def raw_physics_rate(task: str, robots: int, steps: int, backend: str = "cpu",
         if backend != "gpu":
             raise ValueError("warp_options are for the gpu backend (MuJoCo Warp)")
         env.backend.set_execution_options(**warp_options)
-    rng = np.random.default_rng(seed)
     env.reset(None)
-    low, high = env.action_low, env.action_high
-    actions = rng.uniform(low, high, size=(warmup + steps, robots, env.act_dim)).astype(
-        np.float32)
-    start = time.perf_counter()
-    for t in range(warmup + steps):
-        if t == warmup:
-            start = time.perf_counter()
-        result = env.step(actions[t])
-        finished = result.done | result.violation
-        if finished.any():
-            env.reset(finished)
-    return robots * steps / (time.perf_counter() - start)
+    return robots * steps / random_steps(env, steps, warmup, seed)["wall_s"]
 
 
 def run(task: str, robots: int, humans: int, steps: int, policy: str, network: str,

@@ -42,30 +42,11 @@ def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
             raise ValueError("reset_worlds is MuJoCo Warp's (backend gpu)")
         env.backend.reset_worlds = max(0, min(int(reset_worlds), robots - 1))
     parts = _PartTimer(env)
-    rng = np.random.default_rng(seed)
-    actions = rng.uniform(env.action_low, env.action_high,
-                          size=(warmup + steps, robots, env.act_dim))
-    violations = resets = 0
-    started = time.perf_counter()
-    for t in range(warmup + steps):
-        if t == warmup:
-            parts.totals = dict.fromkeys(parts.totals, 0.0)
-            violations = resets = 0
-            started = time.perf_counter()
-        t0 = time.perf_counter()
-        result = env.step(actions[t])
-        parts.totals["step"] += time.perf_counter() - t0
-        violations += int(result.violation.sum())
-        ended = result.done | result.violation
-        if ended.any():
-            resets += int(ended.sum())
-            t0 = time.perf_counter()
-            env.reset(ended)
-            parts.totals["reset"] += time.perf_counter() - t0
-    wall = time.perf_counter() - started
+    run = random_steps(env, steps, warmup, seed, parts)
     totals = parts.totals
     ms = {"backend": totals["backend"] - totals["pull"], "pull": totals["pull"],
           "reset": totals["reset"], "task": totals["step"] - totals["backend"]}
+    wall = run["wall_s"]
     finite = bool(np.isfinite(env.backend.physics().qpos).all())
     return {"task": task, "robots": robots, "steps": steps, "backend": backend,
             "engine": engine, "threads": getattr(env.backend, "nthread", None),
@@ -73,7 +54,39 @@ def bench(task: str = "ball_balance", robots: int = 100, steps: int = 1000,
             "config": env.task.config,
             "robot_steps_per_s": robots * steps / wall, "wall_s": wall,
             "ms_per_step": {k: 1e3 * v / steps for k, v in ms.items()},
-            "resets_per_step": resets / steps, "finite": finite}
+            "resets_per_step": run["resets"] / steps, "finite": finite}
+
+
+def random_steps(env, steps: int, warmup: int = 0, seed: int = 0,
+                 parts: _PartTimer | None = None) -> dict:
+    """Step `env` with uniform random actions in its action box, `warmup` untimed steps and
+    then `steps` timed ones, resetting the worlds whose episode ended (done or violating)
+    as the fleet does; `parts`: its "step" and "reset" seconds added up (and zeroed after
+    the warm-up). Returns the timed steps' wall_s and resets (worlds)."""
+    rng = np.random.default_rng(seed)
+    # drawn before the clock starts (float32: half the memory of a large fleet's draws)
+    actions = rng.uniform(env.action_low, env.action_high,
+                          size=(warmup + steps, env.n, env.act_dim)).astype(np.float32)
+    resets = 0
+    started = time.perf_counter()
+    for t in range(warmup + steps):
+        if t == warmup:
+            if parts is not None:
+                parts.totals = dict.fromkeys(parts.totals, 0.0)
+            resets = 0
+            started = time.perf_counter()
+        t0 = time.perf_counter()
+        result = env.step(actions[t])
+        if parts is not None:
+            parts.totals["step"] += time.perf_counter() - t0
+        ended = result.done | result.violation
+        if ended.any():
+            resets += int(ended.sum())
+            t0 = time.perf_counter()
+            env.reset(ended)
+            if parts is not None:
+                parts.totals["reset"] += time.perf_counter() - t0
+    return {"wall_s": time.perf_counter() - started, "resets": resets}
 
 
 class _PartTimer:
