@@ -47,51 +47,6 @@ def test_preflight_supplies_a_launcher_where_there_is_none(tmp_path):
     assert "python3 -m pipeline.cli" in _launcher_after_preflight(tmp_path, None)
 
 
-def _mps_session(tmp_path: Path, control: str | None, client_ok: bool) -> tuple[int, str, str]:
-    """start_mps then stop_mps with a fake `nvidia-cuda-mps-control` (None: none on PATH)
-    and a fake python3 whose CUDA client check passes or fails; (start's status, the log,
-    what the control program was called with)."""
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    calls = tmp_path / "calls"
-    if control is not None:
-        (bin_dir / "nvidia-cuda-mps-control").write_text(
-            f'#!/bin/sh\necho "$@ $(cat 2>/dev/null | tr -d \'\\n\')" >> "{calls}"\n{control}\n')
-        (bin_dir / "nvidia-cuda-mps-control").chmod(0o755)
-    (bin_dir / "python3").write_text(f"#!/bin/sh\nexit {0 if client_ok else 1}\n")
-    (bin_dir / "python3").chmod(0o755)
-    (bin_dir / "fleetpipe").write_text("#!/bin/sh\n# __main__\n")
-    (bin_dir / "fleetpipe").chmod(0o755)
-    script = (f'export PATH="{bin_dir}:/usr/bin:/bin"; log() {{ echo "$*" >> "{tmp_path}/log"; }}; '
-              f'. "{BENCH / "gpu_preflight.sh"}"; start_mps < /dev/null; rc=$?; '
-              'echo "pipe=${CUDA_MPS_PIPE_DIRECTORY:-}" >> ' + f'"{tmp_path}/log"; '
-              'stop_mps; exit $rc')
-    result = subprocess.run(["bash", "-c", script], capture_output=True, text=True,
-                            cwd=tmp_path)
-    log = (tmp_path / "log").read_text()
-    return result.returncode, log, calls.read_text() if calls.exists() else ""
-
-
-def test_mps_starts_and_stops(tmp_path):
-    rc, log, calls = _mps_session(tmp_path, "exit 0", client_ok=True)
-    assert rc == 0 and "mps: on" in log and "mps: off" in log
-    assert "pipe=/" in log  # the clients started after it find the daemon
-    assert calls.splitlines() == ["-d ", " quit"]
-
-
-@pytest.mark.parametrize("control, client_ok, says", [
-    (None, True, "nvidia-cuda-mps-control not found"),
-    ("exit 1", True, "the daemon did not start"),
-    ("exit 0", False, "a CUDA client failed under it"),
-])
-def test_mps_that_cannot_serve_is_skipped_with_a_reason(tmp_path, control, client_ok, says):
-    rc, log, calls = _mps_session(tmp_path, control, client_ok)
-    assert rc == 1 and f"mps: {says}" in log
-    assert "pipe=\n" in log  # nothing left set for the next steps
-    if control == "exit 0":  # a daemon that started is stopped again
-        assert calls.splitlines()[-1] == " quit"
-
-
 def _wheel(folder: Path, name: str, body: str) -> None:
     """A minimal pure-Python wheel of module `name` whose __init__ is `body`."""
     import zipfile
@@ -358,3 +313,22 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
         progress = (root / "R" / "progress.log").read_text()
         assert ("mps: mps" in progress) == mps_starts, progress
         assert progress.endswith("done\n")  # (the stand-in writes no bench files to project)
+
+
+def test_the_measurements_take_turns_but_step_m_under_mps(tmp_path):
+    """gpu_measurements.sh: its benches' packs take turns on the GPU (the sweep's default is
+    now MPS where it can), and step M runs its two tasks' packs under `--gpu-sharing mps`
+    where MPS starts, and not at all where it does not."""
+    for mps_starts in (False, True):
+        root = tmp_path / str(mps_starts)
+        root.mkdir()
+        extra = _mps_that_starts(root) if mps_starts else {}
+        calls = _run_with_parse_only_fleetpipe(root, "gpu_measurements.sh", str(root / "M"),
+                                               ONLY="A M", **extra).splitlines()
+        sweeps = [c for c in calls if '"bench", "sweep"' in c]
+        mps = [c for c in sweeps if '"--gpu-sharing", "mps"' in c]
+        assert len(mps) == (2 if mps_starts else 0), calls
+        assert all('"--gpu-sharing", "turns"' in c for c in sweeps if c not in mps)
+        assert any('"ball_balance"' in c and '"--packs", "105"' in c for c in sweeps)
+        progress = (root / "M" / "progress.log").read_text()
+        assert ("mps: mps" in progress) == mps_starts, progress

@@ -26,8 +26,8 @@
 #      (G_TASK_gpu_one), and the grid projected from each task's faster shape (G_grid.json);
 #   M  G's packs at once (`--packs auto`) of ball_balance and humanoid under CUDA's
 #      Multi-Process Service, whose kernels then share the card side by side, not in time
-#      slices (`start_mps` in gpu_preflight.sh; skipped with a log line where it does not
-#      start);
+#      slices (`--gpu-sharing mps`; skipped with a log line where it does not start; every
+#      other bench's packs take turns);
 #   C  humanoid's 90 jobs in one pack on MuJoCo C, TF32;
 #   Q  learning quality per precision (`bench precision --task all`, TF32 and bfloat16
 #      against float32 and float32's seed spread); QJ: ball_balance's ASA job at paper scale
@@ -59,11 +59,14 @@ B="bench sweep --config paper --steps ${STEPS:-400} --device cuda --threads $(np
 want() {  # STEP: whether ONLY (empty: every step) names it or its letter
   [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $1 "* ]] || [[ " $ONLY " == *" ${1%%_*} "* ]]
 }
-bench() {  # NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RESULTS_DIR
+# NAME TIMEOUT_S ARGS...: one measurement, its JSON and log under RESULTS_DIR; its packs
+# take turns on the GPU unless SHARING names another way (`--gpu-sharing`)
+bench() {
   local name=$1 limit=$2; shift 2
   want "$name" || return 0
   log "$name start"
-  timeout "$limit" fleetpipe $B "$@" --out "$R/$name.json" > "$R/$name.log" 2>&1
+  timeout "$limit" fleetpipe $B --gpu-sharing "${SHARING:-turns}" "$@" \
+    --out "$R/$name.json" > "$R/$name.log" 2>&1
   log "$name rc=$?"
 }
 begin_results "$R/gpu_util.csv" 5
@@ -133,12 +136,13 @@ if want G; then  # the grid from every G pack measured, each task's fastest shap
 fi
 # M: G's packs at once of ball_balance and humanoid under CUDA's Multi-Process Service (their
 # kernels side by side on the card, not in time slices), against G_TASK_gpu.
-if want M && start_mps; then
-  for task in ball_balance humanoid; do
-    bench "M_${task}_gpu" 400 --task "$task" --packs auto --backend gpu --precision tf32 \
-      --open-gate
+if want M; then
+  mps=$(mps_usable)
+  log "mps: $mps"
+  [[ "$mps" == mps* ]] && for task in ball_balance humanoid; do
+    SHARING=mps bench "M_${task}_gpu" 400 --task "$task" --packs auto --backend gpu \
+      --precision tf32 --open-gate
   done
-  stop_mps
 fi
 bench C_humanoid_cpu 240 --task humanoid --packs 90 --backend cpu --precision tf32
 # Q: learning quality in TF32 and bfloat16 against float32, every task (`bench precision`:

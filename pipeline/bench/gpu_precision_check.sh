@@ -46,7 +46,7 @@ run learner_bb.jsonl 150 bench learner --jobs 96,128 --device cuda --obs 24 --ac
 run learner_humanoid.jsonl 100 bench learner --jobs 90 --device cuda --obs 108 --act 21 \
   --precision float32,tf32,bfloat16 --graphs on --json
 B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --packs auto
-   --backend gpu --open-gate)
+   --backend gpu --open-gate --gpu-sharing turns)  # as measured on 2026-12-25
 for task in ball_balance humanoid anymal allegro_hand; do
   run "packs_$task.log.txt" 300 "${B[@]}" --task "$task" --precision "$P" \
     --out "$R/packs_$task.json"

@@ -5,7 +5,7 @@
 # where the code looks and exits 2, so that a run on a machine whose copy lacks them stops at
 # once instead of failing each step after its setup. begin_results FILE SECONDS: the three
 # at the start of a results folder (the sampler into FILE, the check, the commit and card
-# in the log). start_mps / stop_mps, task_precision, bench_into and mps_usable: below.
+# in the log). task_precision, bench_into and mps_usable: below.
 # A `fleetpipe` launcher that runs the app when imported (no `__main__` guard) makes every
 # process that `bench sweep --at-once` spawns run the command again (multiprocessing
 # re-imports the main script in a spawned child), and the packs die without a result. Where
@@ -39,11 +39,6 @@ stop_without_job_files() {
   if [ -n "$missing" ]; then log "missing before any step: $missing"; exit 2; fi
 }
 
-# start_mps: CUDA's Multi-Process Service for the processes started after it, so that packs
-# at once run their kernels on the card's multiprocessors side by side instead of taking
-# turns (time slices); returns 1, with a log line saying why, where the control program is
-# missing, its daemon does not start, or a CUDA client fails under it. stop_mps ends it (and
-# the scripts' exit does).
 begin_results() {
   start_gpu_sampler "$1" "$2"
   stop_without_job_files
@@ -51,33 +46,11 @@ begin_results() {
     "$(nvidia-smi --query-gpu=name --format=csv,noheader)"
 }
 
-start_mps() {
-  command -v nvidia-cuda-mps-control > /dev/null 2>&1 || {
-    log "mps: nvidia-cuda-mps-control not found"; return 1; }
-  CUDA_MPS_PIPE_DIRECTORY=$(mktemp -d); CUDA_MPS_LOG_DIRECTORY=$(mktemp -d)
-  export CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
-  if ! nvidia-cuda-mps-control -d; then
-    log "mps: the daemon did not start"
-    unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY; return 1
-  fi
-  if ! timeout 90 python3 -c "import torch; torch.ones(1, device='cuda').sum().item()"; then
-    log "mps: a CUDA client failed under it"; stop_mps; return 1
-  fi
-  log "mps: on"
-}
-
-stop_mps() {
-  [ -n "${CUDA_MPS_PIPE_DIRECTORY:-}" ] || return 0
-  echo quit | nvidia-cuda-mps-control; sleep 2
-  unset CUDA_MPS_PIPE_DIRECTORY CUDA_MPS_LOG_DIRECTORY
-  log "mps: off"
-}
-
 start_gpu_sampler() {
   ( while true; do nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used \
       --format=csv,noheader >> "$1"; sleep "$2"; done ) &
   sampler=$!
-  trap 'kill $sampler 2>/dev/null; stop_mps' EXIT
+  trap 'kill $sampler 2>/dev/null' EXIT
 }
 
 # task_precision TASK: $PRECISION where set, else the task's faster precision on an H100 on
