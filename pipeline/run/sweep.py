@@ -38,6 +38,7 @@ from pipeline.run.manifest import (
     state_on_disk,
     storage_error,
 )
+from pipeline.run.packing import uses_cuda
 from pipeline.run.planning import plan_sweep, plan_units, units_in_parallel
 from pipeline.run.progress import print_header
 from pipeline.run.ray_cluster import check_ray_address, connect_ray, default_parallelism
@@ -153,9 +154,9 @@ def run_sweep(config: str | Path | LoadedConfig, *, out: str | Path | None = Non
                                       "jobs_skipped": report.skipped, "wall_s": report.wall_s})
             return report
 
-        # A job whose device is "auto" may learn on CUDA: Ray's GPUs are not known yet.
+        # Ray's GPUs are not known yet: a job whose device is "auto" may learn on CUDA.
         sharing = GpuSharing(gpu_sharing, cuda_work=any(
-            str(specs[j.job_id].get("device", "cpu")) != "cpu" for j in to_run))
+            uses_cuda(specs[j.job_id], cluster_gpus=1) for j in to_run))
         if gpu_sharing != "turns" and address is not None:
             sharing.why = ("MPS is started only for a local Ray: start a daemon on each node "
                            "of the cluster (pipeline/run/gpu_sharing.py)")
