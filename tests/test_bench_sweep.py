@@ -195,8 +195,10 @@ def test_packs_at_once_start_their_steps_together_after_unequal_setups(tmp_path)
 
     entry = measure_packs_at_once([[short(specs[0], 0, 5)], [short(specs[1], 1, 400)]])
     quick, slow = entry["packs"]
-    assert slow["setup_s"] > quick["setup_s"] + 1.0
-    assert abs(slow["steps_started_at"] - quick["steps_started_at"]) < 0.5
+    # (bounds relative to the setups' gap: 10 s here, less on a faster CPU)
+    gap = slow["setup_s"] - quick["setup_s"]
+    assert gap > 0.2
+    assert abs(slow["steps_started_at"] - quick["steps_started_at"]) < min(0.5, gap / 4)
 
 
 def test_a_pack_at_once_that_fails_in_setup_releases_the_others(tmp_path):

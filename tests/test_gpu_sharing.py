@@ -100,7 +100,7 @@ def test_mps_declined_where_it_cannot_start(control, monkeypatch):
     assert sharing.used == "turns" and "nvidia-cuda-mps-control is not on PATH" in sharing.why
 
 
-def _gpu_processes(monkeypatch, tmp_path, listing: str, rc: int = 0) -> None:
+def _gpu_processes(tmp_path, listing: str, rc: int = 0) -> None:
     """A stand-in nvidia-smi on PATH that lists `listing` as the GPUs' processes."""
     smi = tmp_path / "bin" / "nvidia-smi"
     smi.write_text(f"#!/bin/sh\nprintf '{listing}'\nexit {rc}\n")
@@ -111,7 +111,7 @@ def test_auto_starts_mps_for_cuda_work_on_gpus_that_run_nothing_else(control, mo
                                                                        tmp_path):
     log, _ = control
     monkeypatch.setattr(gpu_sharing, "_client_fails", lambda env: "")
-    _gpu_processes(monkeypatch, tmp_path, "")
+    _gpu_processes(tmp_path, "")
     with GpuSharing("auto") as sharing:
         pipe = os.environ[PIPE_ENV]
     assert (sharing.used, sharing.why, sharing.declined) == ("mps", "", False)
@@ -125,21 +125,21 @@ def test_auto_takes_turns_without_a_warning_where_mps_would_not_serve(control, m
     none of them a warning (`declined` is for MPS asked by name), and no daemon started."""
     log, _ = control
     monkeypatch.setattr(gpu_sharing, "_client_fails", lambda env: "")
-    _gpu_processes(monkeypatch, tmp_path, "")
+    _gpu_processes(tmp_path, "")
     with GpuSharing("auto", cuda_work=False) as sharing:
         pass
     assert sharing.used == "turns" and sharing.why == "no job learns on CUDA"
-    _gpu_processes(monkeypatch, tmp_path, "4242\n777\n")
+    _gpu_processes(tmp_path, "4242\n777\n")
     with GpuSharing("auto") as sharing:
         assert PIPE_ENV not in os.environ
     assert sharing.used == "turns" and "other processes (4242, 777)" in sharing.why
-    _gpu_processes(monkeypatch, tmp_path, "", rc=9)
+    _gpu_processes(tmp_path, "", rc=9)
     with GpuSharing("auto") as sharing:
         pass
     assert sharing.used == "turns" and "not listed: nvidia-smi exit 9" in sharing.why
     assert not sharing.declined and calls(log) == []
     # asked by name, MPS starts beside the other process
-    _gpu_processes(monkeypatch, tmp_path, "4242\n")
+    _gpu_processes(tmp_path, "4242\n")
     with GpuSharing("mps") as sharing:
         pass
     assert sharing.used == "mps" and len(calls(log)) == 2
