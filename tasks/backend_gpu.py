@@ -93,6 +93,8 @@ class GpuBackend:
     nconmax: contacts per world (pooled over the worlds: one world may take more while
     others take fewer); njmax: constraint rows per world (a hard cap). None: MuJoCo Warp's
     heuristic for the model; tasks set them from measured maxima (their default_config).
+    cuda_graphs: on CUDA, replay the substeps, forwards and resets from CUDA graphs (the
+    default); False launches their kernels one by one, as on Warp's CPU device.
     Overflow is never silent: after every step the per-world overflow flags are read; a
     flagged step warns (`PhysicsOverflowWarning`, once per kind) and is counted in
     `overflow_steps` {kind: world-steps}.
@@ -129,6 +131,9 @@ class GpuBackend:
             mjw.OverflowType.ITERATIONS) & ~int(mjw.OverflowType.LS_ITERATIONS)
         self.overflow_steps: dict[str, int] = {}
         self._graphs: dict[int | str, object | None] = {}
+        # False: the same kernels in the same order, launched one by one (so that each
+        # kernel's device time can be measured: `fleetpipe bench physics --kernels`).
+        self.cuda_graphs = True
         self.capture_failures: dict[str, str] = {}  # graph name -> why its capture failed
         self._host: dict[str, np.ndarray] = {}
         # The mirrors' columns in one (N, width) staging row per world (`_mirror_kernel`).
@@ -233,7 +238,7 @@ class GpuBackend:
         MuJoCo Warp defines some kernels (reset_data's) anew at every call, and hashing
         them costs milliseconds of host time a call: a replay skips that too."""
         wp = self._wp
-        if not wp.get_device(self.device).is_cuda:
+        if not (self.cuda_graphs and wp.get_device(self.device).is_cuda):
             launch()
             return
         if name not in self._graphs:
@@ -255,7 +260,8 @@ class GpuBackend:
         nstep = int(nstep)
         with wp.ScopedDevice(self.device):
             self._d.ctrl.assign(ctrl)
-            graph = self._graph(nstep) if wp.get_device(self.device).is_cuda else None
+            graph = (self._graph(nstep)
+                     if self.cuda_graphs and wp.get_device(self.device).is_cuda else None)
             if graph is not None:
                 wp.capture_launch(graph)
             else:

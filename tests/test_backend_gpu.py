@@ -188,7 +188,8 @@ def test_more_resets_than_the_spare_holds_take_the_forward_on_all_worlds():
 def test_work_run_captured_runs_once_then_is_captured_then_replayed():
     """`_run_captured` on a CUDA device (a stand-in Warp here): the first call launches
     the kernels (loading their modules), the second captures them into a graph and replays
-    it, later calls only replay; a failed capture launches them again each time."""
+    it, later calls only replay; with `cuda_graphs` off, or where a capture fails, it
+    launches them at every call."""
     from contextlib import contextmanager
     from types import SimpleNamespace
 
@@ -213,6 +214,13 @@ def test_work_run_captured_runs_once_then_is_captured_then_replayed():
     for _ in range(3):
         backend._run_captured("masked reset", launch)
     assert events == ["launched", "captured", "replay graph", "replay graph"]
+    # with the graphs off (for kernel timing) the kernels launch at every call
+    backend.cuda_graphs = False
+    events.clear()
+    for _ in range(2):
+        backend._run_captured("masked reset", launch)
+    assert events == ["launched", "launched"]
+    backend.cuda_graphs = True
 
     def no_capture():
         raise RuntimeError("no capture here")

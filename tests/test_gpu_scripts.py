@@ -286,7 +286,7 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
     under MPS where it starts (a stand-in daemon and a passing client check here), and its
     jobs in 8 and 16 packs at once under MPS, each K enough for all its jobs; the two
     heaviest tasks' packs also in turns, and before all that, their physics alone by part
-    at all their jobs' worlds."""
+    at all their jobs' worlds, and its kernels' device times."""
     for mps_starts in (False, True):
         root = tmp_path / str(mps_starts)
         root.mkdir()
@@ -296,6 +296,8 @@ def test_every_fleetpipe_call_of_the_concurrency_check_parses(tmp_path):
         parts = [c for c in calls if '"bench", "physics"' in c]
         assert len(parts) == 4 and all('"--backend", "gpu"' in c for c in parts)
         assert sum('"--reset-worlds", "0"' in c for c in parts) == 2
+        # the default resets' run also times each kernel; the other is its comparison
+        assert [('"--kernels", "10"' in c) for c in parts] == [True, False] * 2
         assert '"--robots", "10500"' in parts[0]  # allegro_hand's 105 jobs' worlds
         assert '"--robots", "9000"' in parts[2]  # humanoid's 90
         calls = [c for c in calls if c not in parts]

@@ -10,7 +10,8 @@
 # bench: MuJoCo Warp, both CUDA graphs, every job training from its first step, the packs
 # starting their steps together. Then the grid projected from each way (grid_WAY.json).
 # First, physics alone in one process at all the task's jobs' worlds, by part, with the
-# resets' forward on a spare Data and on all worlds (physics_parts.jsonl). To fit one lease
+# resets' forward on a spare Data and on all worlds, and each kernel's device time
+# (physics_parts.jsonl). To fit one lease
 # of 30 minutes (about 25 here), the turns and the parts are timed for the two heaviest
 # tasks only: TURNS_TASKS and PARTS_TASKS (default "allegro_hand humanoid") name others.
 # On an H100 (2026-12-25) four packs stepped 1.19x faster under MPS than in turns, and one
@@ -37,16 +38,18 @@ timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_backend_gpu.py -
 log "check rc=$?"
 # Where physics alone spends its step in one process at all the task's jobs' worlds: the
 # substeps' graph and the wait for it, the host copies, resets, task functions (`bench
-# physics`).
+# physics`); with the default resets, then 10 steps with the graphs off and each kernel's
+# device time (`--kernels`: their sum against the replayed step says how busy the card is).
 for t in $TASKS; do
   IFS=: read -r task jobs <<< "$t"
   [[ " ${PARTS_TASKS-allegro_hand humanoid} " == *" $task "* ]] || continue
   # resets' forward on a spare Data (the default), and on all worlds (the code before it)
   for spare in "" 0; do
     log "parts_$task${spare:+ reset-worlds $spare} start"
+    if [ -n "$spare" ]; then way=(--reset-worlds "$spare"); else way=(--kernels 10); fi
     # Warp prints its kernel loads on stdout: only the JSON line goes to the file
     timeout 150 fleetpipe bench physics --backend gpu --task "$task" \
-      --robots "$(( jobs * 100 ))" --steps 100 --warmup 20 ${spare:+--reset-worlds $spare} \
+      --robots "$(( jobs * 100 ))" --steps 100 --warmup 20 "${way[@]}" \
       --json 2>> "$R/parts.log" | grep '^{' >> "$R/physics_parts.jsonl"
     log "parts_$task rc=${PIPESTATUS[0]}"
   done
