@@ -136,3 +136,14 @@ def test_on_cuda_the_kernels_are_timed_one_by_one_and_steps_agree_with_the_graph
     table = result["kernels"]
     assert table["by_phase"]["step"]["ms"] > 0 and table["by_phase"]["step"]["launches"] > 10
     assert table["top"] and table["top"][0]["kind"] == "kernel"
+
+
+def test_the_kernel_report_puts_the_device_sum_beside_the_replayed_step():
+    tally = {("step", "kernel", "solve"): [8, 6.0], ("reset", "kernel", "reset_nworld"): [2, 2.0]}
+    text = physics.kernel_report(physics.kernel_table(tally, steps=2),
+                                 {"backend": 5.0, "pull": 0.5, "reset": 0.5, "task": 1.0})
+    first, header, *rows = text.splitlines()
+    assert "4.00 ms (step 3.00 ms in 4 launches, reset 1.00 ms in 1 launches)" in first
+    assert "against 6.00 ms" in first and "phase" in header
+    assert rows[0].split() == ["3.000", "4.0", "75.0%", "step", "kernel", "solve"]
+    assert len(rows) == 2
