@@ -86,6 +86,33 @@ def _mirror_kernel(wp):
     return _KERNELS["mirror"]
 
 
+def _scatter_kernel(wp):
+    """The Warp kernel that writes reset worlds' drawn states into the Data: row r of
+    `rows` (k, nq + nv + nu) float32, the world's qpos, qvel and ctrl side by side, goes to
+    world ids[r], so that a reset sends its k rows to the device in one copy instead of
+    all N worlds' qpos, qvel and ctrl in three."""
+    if "scatter" not in _KERNELS:
+        @wp.kernel
+        def scatter_states(ids: wp.array(dtype=wp.int32),
+                           rows: wp.array2d(dtype=wp.float32),
+                           qpos: wp.array2d(dtype=wp.float32),
+                           qvel: wp.array2d(dtype=wp.float32),
+                           ctrl: wp.array2d(dtype=wp.float32)):
+            r = wp.tid()
+            w = ids[r]
+            at_qvel = qpos.shape[1]
+            at_ctrl = at_qvel + qvel.shape[1]
+            for i in range(qpos.shape[1]):
+                qpos[w, i] = rows[r, i]
+            for i in range(qvel.shape[1]):
+                qvel[w, i] = rows[r, at_qvel + i]
+            for i in range(ctrl.shape[1]):
+                ctrl[w, i] = rows[r, at_ctrl + i]
+
+        _KERNELS["scatter"] = scatter_states
+    return _KERNELS["scatter"]
+
+
 class GpuBackend:
     """MuJoCo Warp: `physics()` host copies, `step(ctrl, nstep)`, `reset(ids, state)`.
 
@@ -126,6 +153,11 @@ class GpuBackend:
                 mjw.OverflowType.LS_ITERATIONS)
             self._d = mjw.make_data(model, nworld=self.n, nconmax=nconmax, njmax=njmax)
             self._reset_mask = wp.zeros(self.n, dtype=bool)
+            # A reset's worlds and their drawn qpos | qvel | ctrl rows (`_scatter_kernel`).
+            state_width = sum(getattr(self._d, name).shape[1] for name in ("qpos", "qvel",
+                                                                             "ctrl"))
+            self._reset_ids = wp.empty(self.n, dtype=wp.int32)
+            self._reset_rows = wp.empty((self.n, state_width), dtype=wp.float32)
         # Buffer overflows (dropped contacts or rows); the iteration caps are not ones.
         self._overflow_bits = int(mjw.OverflowType.ALL) & ~int(
             mjw.OverflowType.ITERATIONS) & ~int(mjw.OverflowType.LS_ITERATIONS)
@@ -346,9 +378,9 @@ class GpuBackend:
             self._d.ctrl.assign(self._host["ctrl"].astype(np.float32))
 
     def reset(self, ids: np.ndarray, state: ResetState) -> None:
-        """Put worlds `ids` (k,) into `state` (k rows each): model defaults (zero warmstart,
-        time, activations), the drawn qpos/qvel/ctrl, then forward for their sensors; the
-        other worlds' state and observations are left as they were. Up to `reset_worlds`
+        """Put distinct worlds `ids` (k,) into `state` (k rows each): model defaults (zero
+        warmstart, time, activations), the drawn qpos/qvel/ctrl, then forward for their
+        sensors; the other worlds' state and observations are left as they were. Up to `reset_worlds`
         worlds: the forward on a spare Data (`_reset_on_spare`), which also leaves the other
         worlds' next steps exactly as without the reset; more: a forward on all N."""
         self._reset(ids, state, spare=True)
@@ -368,12 +400,18 @@ class GpuBackend:
             self._reset_mask.assign(mask)
             self._run_captured("masked reset",
                                lambda: mjw.reset_data(self._m, d, reset=self._reset_mask))
-            # The host mirrors hold every other world's state exactly (float32 -> float64
-            # -> float32 is lossless): write the drawn rows into them and send them whole.
+            # The drawn rows into the host mirrors, and to the device in one copy of k rows
+            # (`_scatter_kernel`); the other worlds' state is left as it is.
             for name, rows in (("qpos", state.qpos), ("qvel", state.qvel),
                                ("ctrl", state.ctrl)):
                 self._host[name][ids] = rows
-                getattr(d, name).assign(self._host[name].astype(np.float32))
+            k = ids.size
+            self._reset_ids[:k].assign(ids.astype(np.int32))
+            self._reset_rows[:k].assign(np.concatenate(
+                [self._host[name][ids] for name in ("qpos", "qvel", "ctrl")],
+                axis=1).astype(np.float32))
+            wp.launch(_scatter_kernel(wp), dim=k,
+                      inputs=[self._reset_ids, self._reset_rows, d.qpos, d.qvel, d.ctrl])
             if on_spare:
                 self._reset_on_spare(ids)
                 return

@@ -67,6 +67,28 @@ def test_masked_reset_leaves_other_worlds_alone(envs):
     assert gpu.elapsed[2] == 0 and gpu.elapsed[0] == 5
 
 
+@pytest.mark.parametrize("reset_worlds", [0, 4])
+def test_a_reset_writes_only_its_worlds_rows_on_the_device(reset_worlds):
+    """The device's qpos, qvel and ctrl after a reset: the drawn rows (in float32) in the
+    reset worlds, every other world's bits as before (the rows go to the device alone, by
+    the scatter kernel), on both forward paths."""
+    env = _warp_env("humanoid", 10, reset_worlds=reset_worlds)
+    env.reset(None)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        env.step(rng.uniform(env.action_low, env.action_high, size=(10, env.act_dim)))
+    d = env.backend._d
+    before = {name: getattr(d, name).numpy().copy() for name in ("qpos", "qvel", "ctrl")}
+    ids = np.array([7, 1, 4])
+    drawn = env.task.sample_reset(rng, ids.size)
+    env.backend.reset(ids, drawn)
+    keep = np.setdiff1d(np.arange(10), ids)
+    for name in ("qpos", "qvel", "ctrl"):
+        now = getattr(d, name).numpy()
+        np.testing.assert_array_equal(now[keep], before[name][keep])
+        np.testing.assert_array_equal(now[ids], getattr(drawn, name).astype(np.float32))
+
+
 @pytest.mark.slow
 def test_episode_outcomes_match_the_cpu_backend(envs):
     from tasks.experts import load_expert
