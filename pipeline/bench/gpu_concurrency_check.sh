@@ -11,9 +11,9 @@
 # starting their steps together. Then the grid projected from each way (grid_WAY.json).
 # First, physics alone in one process at all the task's jobs' worlds, by part, with the
 # resets' forward on a spare Data and on all worlds, and each kernel's device time
-# (physics_parts.jsonl). To fit one lease
-# of 30 minutes (about 25 here), the turns and the parts are timed for the two heaviest
-# tasks only: TURNS_TASKS and PARTS_TASKS (default "allegro_hand humanoid") name others.
+# (physics_parts.jsonl). To fit one lease of 30 minutes (about 25 here), the turns and the
+# parts are timed for the two heaviest tasks only: TURNS_TASKS and PARTS_TASKS (default
+# "allegro_hand humanoid") name others.
 # On an H100 (2026-12-25) four packs stepped 1.19x faster under MPS than in turns, and one
 # process of physics alone at four packs' worlds ran slower than four packs' whole steps
 # under MPS: the card runs more of MuJoCo Warp's small kernels at once than one process
