@@ -67,12 +67,18 @@ def test_masked_reset_leaves_other_worlds_alone(envs):
     assert gpu.elapsed[2] == 0 and gpu.elapsed[0] == 5
 
 
+@pytest.mark.parametrize("device", ["cpu", "cuda"])
 @pytest.mark.parametrize("reset_worlds", [0, 4])
-def test_a_reset_writes_only_its_worlds_rows_on_the_device(reset_worlds):
+def test_a_reset_writes_only_its_worlds_rows_on_the_device(reset_worlds, device):
     """The device's qpos, qvel and ctrl after a reset: the drawn rows (in float32) in the
     reset worlds, every other world's bits as before (the rows go to the device alone, by
-    the scatter kernel), on both forward paths."""
-    env = _warp_env("humanoid", 10, reset_worlds=reset_worlds)
+    the scatter kernel), on both forward paths; on Warp's CPU device and on CUDA."""
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            pytest.skip("needs a CUDA device")
+    env = _warp_env("humanoid", 10, reset_worlds=reset_worlds, device=device)
     env.reset(None)
     rng = np.random.default_rng(4)
     for _ in range(3):
@@ -142,10 +148,11 @@ def test_execution_options_are_checked_set_and_drop_the_captured_graphs():
     assert backend._graphs == {}
 
 
-def _warp_env(task: str, n: int, reset_worlds: int | None = None) -> TaskEnv:
+def _warp_env(task: str, n: int, reset_worlds: int | None = None,
+              device: str = "cpu") -> TaskEnv:
     from tasks.base import task_class
 
-    env = TaskEnv(task_class(task)(), n, seed=5, backend="gpu", device="cpu")
+    env = TaskEnv(task_class(task)(), n, seed=5, backend="gpu", device=device)
     if reset_worlds is not None:
         env.backend.reset_worlds = reset_worlds
     return env

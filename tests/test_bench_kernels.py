@@ -88,6 +88,9 @@ def test_the_kernel_timer_tallies_each_phase_of_the_timed_steps_only():
 
 def test_kernel_times_need_cuda_and_are_refused_before_any_step(monkeypatch):
     pytest.importorskip("mujoco_warp")
+    import warp as wp
+
+    monkeypatch.setattr(wp, "is_cuda_available", lambda: False)  # Warp's CPU device
     steps = []
     monkeypatch.setattr(physics, "random_steps", lambda *a, **k: steps.append(1))
     with pytest.raises(ValueError, match="CUDA device"):
