@@ -31,10 +31,11 @@ S=${STEPS:-300}
 TASKS="allegro_hand:105 humanoid:90 anymal:90 ball_balance:105"  # task:jobs, heaviest first
 B=(bench sweep --config paper --steps "$S" --device cuda --threads "$(nproc)" --backend gpu
    --open-gate)
-# The CUDA checks first: resets on the spare Data against a forward on all worlds.
+# The CUDA checks first: a reset's rows on the device, resets on the spare Data against a
+# forward on all worlds, steps with the graphs off against replayed ones (`--kernels`).
 log "check start"
-timeout 150 python3 -m pytest -q -p no:cacheprovider tests/test_backend_gpu.py -k "cuda" \
-  > "$R/check.log" 2>&1
+timeout 200 python3 -m pytest -q -p no:cacheprovider tests/test_backend_gpu.py \
+  tests/test_bench_kernels.py -k "cuda" > "$R/check.log" 2>&1
 log "check rc=$?"
 # Where physics alone spends its step in one process at all the task's jobs' worlds: the
 # substeps' graph and the wait for it, the host copies, resets, task functions (`bench
