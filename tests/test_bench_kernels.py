@@ -138,7 +138,8 @@ def test_on_cuda_the_kernels_are_timed_one_by_one_and_steps_agree_with_the_graph
                            kernels=3)
     table = result["kernels"]
     assert table["by_phase"]["step"]["ms"] > 0 and table["by_phase"]["step"]["launches"] > 10
-    assert table["top"] and table["top"][0]["kind"] == "kernel"
+    assert table["by_kind_ms_per_step"]["kernel"] > 0
+    assert any(row["kind"] == "kernel" for row in table["top"])
 
 
 def test_the_kernel_report_puts_the_device_sum_beside_the_replayed_step():
