@@ -28,6 +28,7 @@ import numpy as np
 from tasks.records import Physics, ResetState
 
 _MIRRORED = ("qpos", "qvel", "ctrl", "sensordata")  # what the task functions read
+_STATE = ("qpos", "qvel", "ctrl")  # what a reset writes, side by side in one row a world
 _KERNELS: dict[str, object] = {}  # Warp kernels of this module, defined on first use
 _MAXVAL = 1e10  # MuJoCo C's mjMAXVAL: a larger |qpos| or |qvel| is an unstable world
 # A reset of at most this many worlds computes their sensors on a Data of its own this size
@@ -154,8 +155,7 @@ class GpuBackend:
             self._d = mjw.make_data(model, nworld=self.n, nconmax=nconmax, njmax=njmax)
             self._reset_mask = wp.zeros(self.n, dtype=bool)
             # A reset's worlds and their drawn qpos | qvel | ctrl rows (`_scatter_kernel`).
-            state_width = sum(getattr(self._d, name).shape[1] for name in ("qpos", "qvel",
-                                                                             "ctrl"))
+            state_width = sum(getattr(self._d, name).shape[1] for name in _STATE)
             self._reset_ids = wp.empty(self.n, dtype=wp.int32)
             self._reset_rows = wp.empty((self.n, state_width), dtype=wp.float32)
         # Buffer overflows (dropped contacts or rows); the iteration caps are not ones.
@@ -359,7 +359,7 @@ class GpuBackend:
         """Every world's qpos, qvel, ctrl (host copies), for checkpoints. The solver's
         warmstart is not included: a restored run continues to solver tolerance, not bit
         for bit (the CPU backend restores exactly)."""
-        return {k: self._host[k].copy() for k in ("qpos", "qvel", "ctrl")}
+        return {k: self._host[k].copy() for k in _STATE}
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         """Restore what `get_state` returned (every world reset into it)."""
@@ -402,18 +402,17 @@ class GpuBackend:
                                lambda: mjw.reset_data(self._m, d, reset=self._reset_mask))
             # The drawn rows into the host mirrors, and to the device in one copy of k rows
             # (`_scatter_kernel`); the other worlds' state is left as it is.
-            for name, rows in (("qpos", state.qpos), ("qvel", state.qvel),
-                               ("ctrl", state.ctrl)):
-                self._host[name][ids] = rows
+            for name in _STATE:
+                self._host[name][ids] = getattr(state, name)
+            rows = np.concatenate([self._host[name][ids] for name in _STATE],
+                                  axis=1).astype(np.float32)
             k = ids.size
             self._reset_ids[:k].assign(ids.astype(np.int32))
-            self._reset_rows[:k].assign(np.concatenate(
-                [self._host[name][ids] for name in ("qpos", "qvel", "ctrl")],
-                axis=1).astype(np.float32))
+            self._reset_rows[:k].assign(rows)
             wp.launch(_scatter_kernel(wp), dim=k,
                       inputs=[self._reset_ids, self._reset_rows, d.qpos, d.qvel, d.ctrl])
             if on_spare:
-                self._reset_on_spare(ids)
+                self._reset_on_spare(ids, rows)
                 return
             # forward recomputes every world's sensors at its current state (and the other
             # derived quantities: on ball_balance the other worlds' next steps move with
@@ -423,12 +422,13 @@ class GpuBackend:
         keep = ~mask
         self._host["sensordata"][keep] = sensors_before[keep]
 
-    def _reset_on_spare(self, ids: np.ndarray) -> None:
+    def _reset_on_spare(self, ids: np.ndarray, rows: np.ndarray) -> None:
         """The sensors of just-reset worlds `ids` (their state already written to the host
-        mirrors and the device) from a forward on a spare Data of `reset_worlds` worlds:
-        the worlds' rows copied in, model defaults elsewhere, then forward, in one CUDA
-        graph, and one copy back. A forward on all N worlds costs nearly a substep of all
-        of them, and some world resets at almost every step of a fleet.
+        mirrors and the device; `rows` (k, width) float32 as `_scatter_kernel` reads them)
+        from a forward on a spare Data of `reset_worlds` worlds: the worlds' rows copied in,
+        model defaults elsewhere, then forward, in one CUDA graph, and one copy back. A
+        forward on all N worlds costs nearly a substep of all of them, and some world
+        resets at almost every step of a fleet.
 
         The N worlds' own forward is not needed: a step computes everything it uses from
         the state (qpos, qvel, ctrl, activations, warmstart, time), which reset_data and the
@@ -436,17 +436,16 @@ class GpuBackend:
         the ones a forward on all N worlds gives (tests/test_backend_gpu.py)."""
         wp, mjw = self._wp, self._mjw
         spare, k = self._spare_data(), ids.size
-        for name in ("qpos", "qvel", "ctrl"):
-            rows = spare["host"][name]
-            rows[:] = spare["defaults"][name]
-            rows[:k] = self._host[name][ids]
-            spare["in"][name].assign(rows)
+        host = spare["host"]
+        host[:k] = rows
+        host[k:] = spare["defaults"][k:]
+        spare["in"].assign(host)
 
         def launch() -> None:
             data = spare["data"]
             mjw.reset_data(self._m, data)
-            for name in ("qpos", "qvel", "ctrl"):
-                wp.copy(getattr(data, name), spare["in"][name])
+            wp.launch(_scatter_kernel(wp), dim=self.reset_worlds,
+                      inputs=[spare["ids"], spare["in"], data.qpos, data.qvel, data.ctrl])
             mjw.forward(self._m, data)
             wp.launch(_mirror_kernel(wp), dim=self.reset_worlds,
                       inputs=[data.qpos, data.qvel, data.ctrl, data.sensordata, data.overflow],
@@ -455,10 +454,10 @@ class GpuBackend:
         self._run_captured("spare forward", launch)
         # What `_pull` would read for these worlds after a forward on all N (the state as
         # the device holds it, in float32, and the sensors).
-        rows = spare["staging"].numpy()[:k]
+        pulled = spare["staging"].numpy()[:k]
         for name, lo, hi in zip(_MIRRORED, self._columns[:-1], self._columns[1:], strict=True):
-            self._host[name][ids] = rows[:, lo:hi]
-        self._count_overflow(rows[:, -1].astype(np.int64))
+            self._host[name][ids] = pulled[:, lo:hi]
+        self._count_overflow(pulled[:, -1].astype(np.int64))
 
     def _spare_data(self) -> dict[str, object]:
         """The spare Data of `reset_worlds` worlds and its buffers, made on first use (and
@@ -471,13 +470,13 @@ class GpuBackend:
             with wp.ScopedDevice(self.device):
                 data = mjw.make_data(self._model, nworld=c, **self._sizes)
                 mjw.reset_data(self._m, data)
-                defaults = {name: getattr(data, name).numpy().copy()
-                            for name in ("qpos", "qvel", "ctrl")}
+                # its worlds' rows as `_scatter_kernel` reads them: the model's defaults
+                defaults = np.concatenate([getattr(data, name).numpy() for name in _STATE],
+                                          axis=1)
                 self._spare = {
-                    "worlds": c, "data": data, "defaults": defaults,
-                    "host": {name: v.copy() for name, v in defaults.items()},
-                    "in": {name: wp.empty(v.shape, dtype=wp.float32)
-                           for name, v in defaults.items()},
+                    "worlds": c, "data": data, "defaults": defaults, "host": defaults.copy(),
+                    "in": wp.empty(defaults.shape, dtype=wp.float32),
+                    "ids": wp.array(np.arange(c, dtype=np.int32), dtype=wp.int32),
                     "staging": wp.empty((c, int(self._columns[-1]) + 1), dtype=wp.float32),
                 }
         return self._spare

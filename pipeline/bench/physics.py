@@ -160,6 +160,9 @@ class _KernelTimer:
 
     def __init__(self, wp) -> None:
         self._wp = wp
+        self._kinds = {wp.TIMING_KERNEL: "kernel", wp.TIMING_KERNEL_BUILTIN: "builtin",
+                       wp.TIMING_MEMCPY: "memcpy", wp.TIMING_MEMSET: "memset",
+                       wp.TIMING_GRAPH: "graph"}
         # (phase, kind, name) -> [launches, milliseconds]
         self.tally: dict[tuple[str, str, str], list[float]] = {}
 
@@ -174,12 +177,9 @@ class _KernelTimer:
             yield
         finally:
             results = wp.timing_end()
-        kinds = {wp.TIMING_KERNEL: "kernel", wp.TIMING_KERNEL_BUILTIN: "builtin",
-                 wp.TIMING_MEMCPY: "memcpy", wp.TIMING_MEMSET: "memset",
-                 wp.TIMING_GRAPH: "graph"}
         for r in results:
             entry = self.tally.setdefault(
-                (name, kinds.get(r.filter, "other"), kernel_name(r.name)), [0, 0.0])
+                (name, self._kinds.get(r.filter, "other"), kernel_name(r.name)), [0, 0.0])
             entry[0] += 1
             entry[1] += r.elapsed
 
